@@ -1,0 +1,212 @@
+//! Unicycle kinematics (SPEC §1) integrated with RK4 over one step with the controls held
+//! (SPEC §10), after the agent's local limits (SPEC §11).
+
+use lasso_core::messages::{AgentState, Command, Header, limit_flags};
+use lasso_core::scenario::{AgentSpec, LimitsSpec};
+
+/// The agent's local limits.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AgentLimits {
+    /// m/s.
+    pub min_speed_mps: f64,
+    /// m/s.
+    pub max_speed_mps: f64,
+    /// Largest |a|, m/s².
+    pub max_accel_mps2: f64,
+}
+
+impl From<&LimitsSpec> for AgentLimits {
+    fn from(l: &LimitsSpec) -> Self {
+        AgentLimits {
+            min_speed_mps: l.min_speed_mps,
+            max_speed_mps: l.max_speed_mps,
+            max_accel_mps2: l.max_accel_mps2,
+        }
+    }
+}
+
+/// The state at tick 0 of agent `id` (1-based) from its scenario table.
+pub fn initial_state(id: u32, spec: &AgentSpec, run_id: u64) -> AgentState {
+    AgentState {
+        header: Header::new(id, run_id, 0, 0),
+        position_m: spec.position_m,
+        speed_mps: spec.speed_mps,
+        heading_rad: spec.heading_deg.to_radians(),
+        ..AgentState::default()
+    }
+}
+
+/// Applies the limits to a command at the current speed: scales the acceleration vector to
+/// `max_accel_mps2`, then cuts u_V so that the speed after `dt_s` stays within bounds.
+/// Returns (u_α, u_V) and the [`limit_flags`] that acted.
+pub fn limit_command(
+    speed_mps: f64,
+    u_alpha: f64,
+    u_v: f64,
+    dt_s: f64,
+    lim: &AgentLimits,
+) -> (f64, f64, u32) {
+    if !(u_alpha.is_finite() && u_v.is_finite()) {
+        return (0.0, 0.0, limit_flags::NON_FINITE_COMMAND);
+    }
+    let (mut ua, mut uv, mut flags) = (u_alpha, u_v, 0);
+    let a = uv.hypot(speed_mps * ua);
+    if a > lim.max_accel_mps2 {
+        let k = lim.max_accel_mps2 / a;
+        ua *= k;
+        uv *= k;
+        flags |= limit_flags::ACCEL;
+    }
+    let v_next = speed_mps + uv * dt_s;
+    if v_next > lim.max_speed_mps {
+        uv = ((lim.max_speed_mps - speed_mps) / dt_s).min(uv);
+        flags |= limit_flags::MAX_SPEED;
+    } else if v_next < lim.min_speed_mps {
+        uv = ((lim.min_speed_mps - speed_mps) / dt_s).max(uv);
+        flags |= limit_flags::MIN_SPEED;
+    }
+    (ua, uv, flags)
+}
+
+/// d/dt of (x, y, V, α) with the controls held.
+fn deriv(s: [f64; 4], u_alpha: f64, u_v: f64) -> [f64; 4] {
+    let (sa, ca) = s[3].sin_cos();
+    [s[2] * ca, s[2] * sa, u_v, u_alpha]
+}
+
+fn axpy(s: [f64; 4], k: [f64; 4], h: f64) -> [f64; 4] {
+    [
+        s[0] + h * k[0],
+        s[1] + h * k[1],
+        s[2] + h * k[2],
+        s[3] + h * k[3],
+    ]
+}
+
+/// One step of agent `state` under `cmd` (whose agent id must match; a foreign command is
+/// ignored and zero is applied): limits, then RK4 over `dt_s`. The new state carries tick
+/// + 1, `stamp_ns`, the applied controls and the limit flags.
+pub fn step(
+    state: &AgentState,
+    cmd: &Command,
+    dt_s: f64,
+    lim: &AgentLimits,
+    stamp_ns: u64,
+) -> AgentState {
+    let (ua_raw, uv_raw) = if cmd.agent_id == state.agent_id() {
+        (cmd.u_alpha_radps, cmd.u_v_mps2)
+    } else {
+        (0.0, 0.0)
+    };
+    let (ua, uv, flags) = limit_command(state.speed_mps, ua_raw, uv_raw, dt_s, lim);
+    let s0 = [
+        state.position_m[0],
+        state.position_m[1],
+        state.speed_mps,
+        state.heading_rad,
+    ];
+    let k1 = deriv(s0, ua, uv);
+    let k2 = deriv(axpy(s0, k1, dt_s / 2.0), ua, uv);
+    let k3 = deriv(axpy(s0, k2, dt_s / 2.0), ua, uv);
+    let k4 = deriv(axpy(s0, k3, dt_s), ua, uv);
+    let mut s1 = [0.0; 4];
+    for i in 0..4 {
+        s1[i] = s0[i] + dt_s / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
+    }
+    AgentState {
+        header: Header::new(
+            state.agent_id(),
+            state.header.run_id,
+            state.header.tick + 1,
+            stamp_ns,
+        ),
+        position_m: [s1[0], s1[1]],
+        speed_mps: s1[2],
+        heading_rad: s1[3],
+        applied_u_alpha_radps: ua,
+        applied_u_v_mps2: uv,
+        limit_flags: flags,
+        reserved: 0,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const LOOSE: AgentLimits = AgentLimits {
+        min_speed_mps: 0.0,
+        max_speed_mps: 1e9,
+        max_accel_mps2: 1e9,
+    };
+
+    fn agent(speed: f64, heading: f64) -> AgentState {
+        AgentState {
+            header: Header::new(1, 7, 0, 0),
+            speed_mps: speed,
+            heading_rad: heading,
+            ..Default::default()
+        }
+    }
+
+    fn cmd(ua: f64, uv: f64) -> Command {
+        Command {
+            agent_id: 1,
+            u_alpha_radps: ua,
+            u_v_mps2: uv,
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn a_constant_turn_follows_the_exact_circular_arc() {
+        // V = 10, u_α = 0.5: a circle of radius 20 m; after 1 s the exact position is known.
+        let mut s = agent(10.0, 0.0);
+        for _ in 0..100 {
+            s = step(&s, &cmd(0.5, 0.0), 0.01, &LOOSE, 0);
+        }
+        let (x, y) = (20.0 * 0.5f64.sin(), 20.0 * (1.0 - 0.5f64.cos()));
+        assert!((s.position_m[0] - x).abs() < 1e-9 && (s.position_m[1] - y).abs() < 1e-9);
+        assert!((s.heading_rad - 0.5).abs() < 1e-12);
+        assert_eq!(s.header.tick, 100);
+    }
+
+    #[test]
+    fn acceleration_limit_scales_the_command_and_is_flagged() {
+        let lim = AgentLimits {
+            max_accel_mps2: 5.0,
+            ..LOOSE
+        };
+        let (ua, uv, f) = limit_command(10.0, 1.0, 0.0, 0.01, &lim);
+        assert!((uv.hypot(10.0 * ua) - 5.0).abs() < 1e-12);
+        assert_eq!(f, limit_flags::ACCEL);
+    }
+
+    #[test]
+    fn speed_stays_within_its_bounds() {
+        let lim = AgentLimits {
+            min_speed_mps: 2.0,
+            max_speed_mps: 12.0,
+            max_accel_mps2: 1e9,
+        };
+        let mut s = agent(10.0, 0.0);
+        for _ in 0..500 {
+            s = step(&s, &cmd(0.0, 50.0), 0.01, &lim, 0);
+            assert!(s.speed_mps <= 12.0 + 1e-12);
+        }
+        assert_ne!(s.limit_flags & limit_flags::MAX_SPEED, 0);
+        for _ in 0..500 {
+            s = step(&s, &cmd(0.0, -50.0), 0.01, &lim, 0);
+            assert!(s.speed_mps >= 2.0 - 1e-12);
+        }
+        assert_ne!(s.limit_flags & limit_flags::MIN_SPEED, 0);
+    }
+
+    #[test]
+    fn a_nan_command_is_replaced_by_zero_and_flagged() {
+        let s = step(&agent(10.0, 0.3), &cmd(f64::NAN, 1.0), 0.01, &LOOSE, 0);
+        assert_eq!(s.limit_flags, limit_flags::NON_FINITE_COMMAND);
+        assert!(s.position_m.iter().all(|v| v.is_finite()));
+        assert_eq!(s.speed_mps, 10.0);
+    }
+}

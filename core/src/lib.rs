@@ -1,0 +1,22 @@
+//! # lasso-core
+//!
+//! The contracts every lasso process shares, and the pure geometry they all need:
+//!
+//! - [`messages`]: the fixed-size `#[repr(C)]` wire messages, one file per direction;
+//! - [`scenario`]: the scenario file (TOML), its built-in thesis default, overrides and
+//!   validation;
+//! - [`geometry`], [`kinematics`], [`cone`]: 2-D vectors, relative kinematics of a pair
+//!   (SPEC §2), the collision-cone function and its partials (SPEC §3) and the virtual
+//!   point X (SPEC §4);
+//! - [`hash`]: the documented 64-bit trajectory hash (SPEC §12).
+//!
+//! Nothing here knows of clocks, files, threads or transports.
+
+pub mod cone;
+pub mod geometry;
+pub mod hash;
+pub mod kinematics;
+pub mod messages;
+pub mod scenario;
+
+pub use geometry::Vec2;

@@ -1,0 +1,16 @@
+//! Wire messages, one file per direction (STYLE §4).
+//!
+//! Every message is a fixed-size `#[repr(C)]` value type with no heap, pointer or `String`
+//! inside, so it can be loaned from iceoryx2 shared memory and written in place. Every one
+//! starts with a [`Header`]: protocol version, run id, sender id, tick and a monotonic
+//! timestamp. The in-process engine and the processes exchange exactly these structs.
+
+mod agent_to_fusion;
+mod fusion_to_agent;
+mod header;
+mod target_to_fusion;
+
+pub use agent_to_fusion::{AgentState, LidarScan, MAX_SCAN_POINTS, limit_flags};
+pub use fusion_to_agent::{Command, Phase, command_flags};
+pub use header::{FUSION_ID, Header, PROTOCOL_VERSION, SUPERVISOR_ID, TARGET_ID};
+pub use target_to_fusion::TargetTruth;

@@ -1,0 +1,816 @@
+//! The scenario file (TOML) and its built-in default, the thesis's chapter 4 (SPEC §10).
+//!
+//! Every key defaults to the thesis scenario's value; a file that lists `[[agents]]`
+//! replaces the whole list. Unknown keys are errors, so a typo is never silently ignored.
+//! Degrees appear only here, at the edge; [`Scenario`] accessors return radians.
+
+use crate::geometry::Vec2;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use thiserror::Error;
+
+/// The most agents a run may have (sizes fixed arrays on the wire).
+pub const MAX_AGENTS: usize = 64;
+
+/// What went wrong loading or checking a scenario. Every variant names the key or file.
+#[derive(Debug, Error)]
+pub enum ScenarioError {
+    /// The file could not be read.
+    #[error("cannot read scenario file {path}: {source}")]
+    Io {
+        /// The path given.
+        path: String,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// The file is not valid TOML or does not match the schema (unknown key, wrong type).
+    #[error("scenario {origin}: {message}")]
+    Parse {
+        /// The file name, or "built-in".
+        origin: String,
+        /// The parser's message, with line, column and the offending key.
+        message: String,
+    },
+    /// A `--set key=value` could not be applied.
+    #[error("--set {key}: {reason}")]
+    Override {
+        /// The key as given.
+        key: String,
+        /// Why it failed.
+        reason: String,
+    },
+    /// A value is out of its domain.
+    #[error("scenario key {key}: {reason}")]
+    Invalid {
+        /// Dotted key, agents 1-based: `agents.2.speed_mps`.
+        key: String,
+        /// Why it is rejected.
+        reason: String,
+    },
+}
+
+fn invalid(key: impl Into<String>, reason: impl Into<String>) -> ScenarioError {
+    ScenarioError::Invalid {
+        key: key.into(),
+        reason: reason.into(),
+    }
+}
+
+/// A whole scenario.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Scenario {
+    /// `[scenario]`: name, step, duration, seed.
+    pub scenario: Meta,
+    /// `[target]`: the target circle.
+    pub target: TargetSpec,
+    /// `[[agents]]`: one table per agent in chain order; first and last are the open end.
+    pub agents: Vec<AgentSpec>,
+    /// `[guidance]`: the caging and gripping laws' references and gains.
+    pub guidance: GuidanceSpec,
+    /// `[limits]`: the agents' speed and acceleration limits and the collision distance.
+    pub limits: LimitsSpec,
+    /// `[sensing]`: perfect state or lidar.
+    pub sensing: SensingSpec,
+    /// `[estimation]`: the EKF and whether its estimate drives the guidance.
+    pub estimation: EstimationSpec,
+}
+
+/// `[scenario]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Meta {
+    /// A name for reports.
+    pub name: String,
+    /// Integration step, s.
+    pub dt_s: f64,
+    /// The run ends in `timeout` after this, s.
+    pub t_max_s: f64,
+    /// Seed of every random draw (lidar noise), keyed per agent, tick and beam.
+    pub seed: u64,
+}
+
+/// `[target]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TargetSpec {
+    /// Initial centre, m.
+    pub position_m: [f64; 2],
+    /// Speed V_B, m/s (constant).
+    pub speed_mps: f64,
+    /// Initial heading β, degrees.
+    pub heading_deg: f64,
+    /// Lateral acceleration a_B, m/s²; positive turns left.
+    pub lateral_accel_mps2: f64,
+    /// Radius R, m.
+    pub radius_m: f64,
+}
+
+/// One `[[agents]]` table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AgentSpec {
+    /// Initial position, m (required).
+    pub position_m: [f64; 2],
+    /// Initial speed, m/s.
+    #[serde(default = "default_agent_speed")]
+    pub speed_mps: f64,
+    /// Initial heading, degrees.
+    #[serde(default = "default_agent_heading")]
+    pub heading_deg: f64,
+}
+
+fn default_agent_speed() -> f64 {
+    10.0
+}
+fn default_agent_heading() -> f64 {
+    65.0
+}
+
+/// The weights λ_i of the virtual point X (SPEC §4).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Lambda {
+    /// `"centroid"`: λ_i = 1/n.
+    Named(String),
+    /// Explicit weights, one per agent, positive, summing to 1.
+    Weights(Vec<f64>),
+}
+
+/// `[guidance]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GuidanceSpec {
+    /// Reference w for y_X, m², in (−R², 0).
+    pub w: f64,
+    /// Cone gain K: ė = −K e, 1/s.
+    pub k_cone: f64,
+    /// Open-end damping K₁, 1/s.
+    pub k1_open: f64,
+    /// Open-end stiffness K₂, 1/s².
+    pub k2_open: f64,
+    /// Desired open-end bearing θ_1n,d, degrees.
+    pub open_end_deg: f64,
+    /// Grip gain k_g: ẏ_k = −k_g y_k, 1/s.
+    pub k_grip: f64,
+    /// Time the gripping law starts, s.
+    pub t_grip_s: f64,
+    /// Gripper reach: contact when an agent is within R + reach of the centre, m.
+    pub reach_m: f64,
+    /// `"centroid"` or a list of weights.
+    pub lambda: Lambda,
+    /// Link stabiliser stiffness k_p while caging, 1/s² (0 switches it off).
+    pub link_kp: f64,
+    /// Link stabiliser damping k_d while caging, 1/s (0 switches it off).
+    pub link_kd: f64,
+}
+
+/// `[limits]` (SPEC §11). Generous by default so the thesis case is unchanged.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LimitsSpec {
+    /// Lowest speed an agent will slow to, m/s.
+    pub min_speed_mps: f64,
+    /// Highest speed, m/s.
+    pub max_speed_mps: f64,
+    /// Largest applied acceleration magnitude, m/s².
+    pub max_accel_mps2: f64,
+    /// Two agents closer than this have collided, m.
+    pub min_separation_m: f64,
+}
+
+/// How the guidance learns where the target is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SensingMode {
+    /// Fusion reads the target's true state.
+    Perfect,
+    /// Every agent scans with its lidar; fusion fits and filters.
+    Lidar,
+}
+
+/// `[sensing]` (SPEC §7).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SensingSpec {
+    /// `"perfect"` or `"lidar"`.
+    pub mode: SensingMode,
+    /// Scan rate, Hz.
+    pub rate_hz: f64,
+    /// Angle between beams, degrees.
+    pub azimuth_step_deg: f64,
+    /// Maximum range, m.
+    pub max_range_m: f64,
+    /// Standard deviation of the Gaussian range noise, m.
+    pub range_noise_m: f64,
+}
+
+/// What drives the guidance before the estimate does (SPEC §9).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum BeforeFeedback {
+    /// The true state, as the thesis did.
+    Truth,
+    /// No acceleration until feedback starts.
+    Hold,
+}
+
+/// `[estimation]` (SPEC §9).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct EstimationSpec {
+    /// Whether the estimate drives the guidance (closed loop).
+    pub feedback: bool,
+    /// Time from which the estimate drives the guidance, s.
+    pub feedback_from_s: f64,
+    /// `"truth"` or `"hold"` before then.
+    pub before_feedback: BeforeFeedback,
+    /// σ_a: white-noise acceleration of the target, m/s².
+    pub process_noise_mps2: f64,
+    /// σ of the fitted range, m.
+    pub meas_noise_range_m: f64,
+    /// σ of the fitted bearing, degrees.
+    pub meas_noise_bearing_deg: f64,
+    /// Put the true a_B into the filter and the laws, as the thesis does.
+    pub known_target_accel: bool,
+    /// Initial σ of the range, m.
+    pub init_sigma_range_m: f64,
+    /// Initial σ of the bearing, degrees.
+    pub init_sigma_bearing_deg: f64,
+    /// Initial σ of each relative-velocity component, m/s.
+    pub init_sigma_velocity_mps: f64,
+}
+
+impl Default for Meta {
+    fn default() -> Self {
+        Meta {
+            name: "thesis".into(),
+            dt_s: 0.01,
+            t_max_s: 40.0,
+            seed: 1,
+        }
+    }
+}
+
+impl Default for TargetSpec {
+    fn default() -> Self {
+        TargetSpec {
+            position_m: [150.0, 150.0],
+            speed_mps: 5.0,
+            heading_deg: 180.0,
+            lateral_accel_mps2: 0.5,
+            radius_m: 5.0,
+        }
+    }
+}
+
+impl Default for GuidanceSpec {
+    fn default() -> Self {
+        GuidanceSpec {
+            w: -24.0,
+            k_cone: 1.0,
+            k1_open: 1.0,
+            k2_open: 0.25,
+            open_end_deg: -10.0,
+            k_grip: 1.0,
+            t_grip_s: 6.0,
+            reach_m: 0.05,
+            lambda: Lambda::Named("centroid".into()),
+            link_kp: 1.0,
+            link_kd: 2.0,
+        }
+    }
+}
+
+impl Default for LimitsSpec {
+    fn default() -> Self {
+        LimitsSpec {
+            min_speed_mps: 0.1,
+            max_speed_mps: 100.0,
+            max_accel_mps2: 500.0,
+            min_separation_m: 1.0,
+        }
+    }
+}
+
+impl Default for SensingSpec {
+    fn default() -> Self {
+        SensingSpec {
+            mode: SensingMode::Perfect,
+            rate_hz: 20.0,
+            azimuth_step_deg: 0.3324099,
+            max_range_m: 210.0,
+            range_noise_m: 0.05,
+        }
+    }
+}
+
+impl Default for EstimationSpec {
+    fn default() -> Self {
+        EstimationSpec {
+            feedback: false,
+            feedback_from_s: 1.0,
+            before_feedback: BeforeFeedback::Truth,
+            process_noise_mps2: 0.5,
+            meas_noise_range_m: 0.05,
+            meas_noise_bearing_deg: 0.05,
+            known_target_accel: false,
+            init_sigma_range_m: 1.0,
+            init_sigma_bearing_deg: 1.0,
+            init_sigma_velocity_mps: 5.0,
+        }
+    }
+}
+
+/// The thesis's four agents (SPEC §10).
+fn thesis_agents() -> Vec<AgentSpec> {
+    [[13.6, 13.6], [5.0, 8.6], [5.0, -8.6], [13.6, -13.6]]
+        .into_iter()
+        .map(|p| AgentSpec {
+            position_m: p,
+            speed_mps: 10.0,
+            heading_deg: 65.0,
+        })
+        .collect()
+}
+
+impl Default for Scenario {
+    /// The thesis's chapter 4.1 (perfect state), SPEC §10.
+    fn default() -> Self {
+        Scenario {
+            scenario: Meta::default(),
+            target: TargetSpec::default(),
+            agents: thesis_agents(),
+            guidance: GuidanceSpec::default(),
+            limits: LimitsSpec::default(),
+            sensing: SensingSpec::default(),
+            estimation: EstimationSpec::default(),
+        }
+    }
+}
+
+impl Scenario {
+    /// Parses a scenario from TOML text (not yet validated).
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Scenario, ScenarioError> {
+        toml::from_str(text).map_err(|e| ScenarioError::Parse {
+            origin: origin.to_string(),
+            message: e.to_string(),
+        })
+    }
+
+    /// Loads `path` (or the built-in default when `None`), applies `key=value` overrides in
+    /// order, and validates the result.
+    pub fn load(path: Option<&Path>, overrides: &[String]) -> Result<Scenario, ScenarioError> {
+        let mut s = match path {
+            None => Scenario::default(),
+            Some(p) => {
+                let text = std::fs::read_to_string(p).map_err(|source| ScenarioError::Io {
+                    path: p.display().to_string(),
+                    source,
+                })?;
+                Scenario::from_toml_str(&text, &p.display().to_string())?
+            }
+        };
+        s.apply_overrides(overrides)?;
+        s.validate()?;
+        Ok(s)
+    }
+
+    /// Applies `key=value` overrides: `guidance.k_cone=2`, `agents.2.speed_mps=12`
+    /// (agents 1-based), `sensing.mode=lidar`. The value is read as a TOML value, or as a
+    /// string when it is not one. Unknown keys are errors.
+    pub fn apply_overrides(&mut self, overrides: &[String]) -> Result<(), ScenarioError> {
+        if overrides.is_empty() {
+            return Ok(());
+        }
+        let mut root = toml::Value::try_from(&*self).map_err(|e| ScenarioError::Override {
+            key: String::new(),
+            reason: format!("cannot serialise the scenario: {e}"),
+        })?;
+        for item in overrides {
+            let (key, raw) = item
+                .split_once('=')
+                .ok_or_else(|| ScenarioError::Override {
+                    key: item.clone(),
+                    reason: "expected key=value".into(),
+                })?;
+            let (key, raw) = (key.trim(), raw.trim());
+            let value = parse_override_value(raw);
+            let slot = lookup_mut(&mut root, key).map_err(|reason| ScenarioError::Override {
+                key: key.to_string(),
+                reason,
+            })?;
+            *slot = value;
+        }
+        *self = root
+            .try_into()
+            .map_err(|e: toml::de::Error| ScenarioError::Override {
+                key: overrides.join(" "),
+                reason: e.to_string(),
+            })?;
+        Ok(())
+    }
+
+    /// Number of agents.
+    pub fn n_agents(&self) -> usize {
+        self.agents.len()
+    }
+
+    /// Number of whole steps in `t_max_s`.
+    pub fn max_steps(&self) -> u64 {
+        (self.scenario.t_max_s / self.scenario.dt_s).round() as u64
+    }
+
+    /// The weights λ_i (SPEC §4).
+    pub fn lambda_weights(&self) -> Vec<f64> {
+        match &self.guidance.lambda {
+            Lambda::Named(_) => vec![1.0 / self.agents.len() as f64; self.agents.len()],
+            Lambda::Weights(w) => w.clone(),
+        }
+    }
+
+    /// Checks every value's domain and the thesis's geometric assumptions. The error names
+    /// the first offending key.
+    pub fn validate(&self) -> Result<(), ScenarioError> {
+        self.check_finite()?;
+        let m = &self.scenario;
+        positive("scenario.dt_s", m.dt_s)?;
+        positive("scenario.t_max_s", m.t_max_s)?;
+        if m.t_max_s / m.dt_s > 1e8 {
+            return Err(invalid("scenario.t_max_s", "more than 1e8 steps of dt_s"));
+        }
+        let t = &self.target;
+        positive("target.radius_m", t.radius_m)?;
+        if t.speed_mps < 0.0 {
+            return Err(invalid("target.speed_mps", "must be ≥ 0"));
+        }
+        if t.speed_mps == 0.0 && t.lateral_accel_mps2 != 0.0 {
+            return Err(invalid(
+                "target.lateral_accel_mps2",
+                "a target at rest cannot turn (β̇ = a_B / V_B)",
+            ));
+        }
+        let n = self.agents.len();
+        if n < 3 {
+            return Err(invalid(
+                "agents",
+                format!("need at least 3 agents, got {n}"),
+            ));
+        }
+        if n > MAX_AGENTS {
+            return Err(invalid(
+                "agents",
+                format!("at most {MAX_AGENTS} agents, got {n}"),
+            ));
+        }
+        let centre = Vec2::from(t.position_m);
+        for (i, a) in self.agents.iter().enumerate() {
+            let id = i + 1;
+            positive(&format!("agents.{id}.speed_mps"), a.speed_mps)?;
+            let d = (Vec2::from(a.position_m) - centre).norm();
+            if d <= t.radius_m {
+                return Err(invalid(
+                    format!("agents.{id}.position_m"),
+                    format!(
+                        "inside the target ({d:.3} m from its centre, radius {} m)",
+                        t.radius_m
+                    ),
+                ));
+            }
+        }
+        let l = &self.limits;
+        if l.min_speed_mps < 0.0 {
+            return Err(invalid("limits.min_speed_mps", "must be ≥ 0"));
+        }
+        if l.max_speed_mps <= l.min_speed_mps {
+            return Err(invalid(
+                "limits.max_speed_mps",
+                "must exceed limits.min_speed_mps",
+            ));
+        }
+        positive("limits.max_accel_mps2", l.max_accel_mps2)?;
+        if l.min_separation_m < 0.0 {
+            return Err(invalid("limits.min_separation_m", "must be ≥ 0"));
+        }
+        for i in 0..n {
+            for j in i + 1..n {
+                let d = (Vec2::from(self.agents[i].position_m)
+                    - Vec2::from(self.agents[j].position_m))
+                .norm();
+                if d < l.min_separation_m.max(1e-9) {
+                    return Err(invalid(
+                        format!("agents.{}.position_m", j + 1),
+                        format!(
+                            "{d:.3} m from agent {} (closer than limits.min_separation_m = {})",
+                            i + 1,
+                            l.min_separation_m
+                        ),
+                    ));
+                }
+            }
+        }
+        let g = &self.guidance;
+        let r2 = t.radius_m * t.radius_m;
+        if !(g.w > -r2 && g.w < 0.0) {
+            return Err(invalid(
+                "guidance.w",
+                format!("must lie in (−R², 0) = ({}, 0), got {}", -r2, g.w),
+            ));
+        }
+        for (k, v) in [
+            ("guidance.k_cone", g.k_cone),
+            ("guidance.k1_open", g.k1_open),
+            ("guidance.k2_open", g.k2_open),
+            ("guidance.k_grip", g.k_grip),
+        ] {
+            positive(k, v)?;
+        }
+        for (k, v) in [
+            ("guidance.t_grip_s", g.t_grip_s),
+            ("guidance.reach_m", g.reach_m),
+            ("guidance.link_kp", g.link_kp),
+            ("guidance.link_kd", g.link_kd),
+        ] {
+            if v < 0.0 {
+                return Err(invalid(k, format!("must be ≥ 0, got {v}")));
+            }
+        }
+        match &g.lambda {
+            Lambda::Named(name) if name != "centroid" => {
+                return Err(invalid(
+                    "guidance.lambda",
+                    format!("\"{name}\" is not known: use \"centroid\" or a list of weights"),
+                ));
+            }
+            Lambda::Named(_) => {}
+            Lambda::Weights(w) => {
+                if w.len() != n {
+                    return Err(invalid(
+                        "guidance.lambda",
+                        format!("{} weights for {n} agents", w.len()),
+                    ));
+                }
+                if let Some(i) = w.iter().position(|&x| x <= 0.0) {
+                    return Err(invalid(
+                        "guidance.lambda",
+                        format!("weight {} is not positive", i + 1),
+                    ));
+                }
+                let sum: f64 = w.iter().sum();
+                if (sum - 1.0).abs() > 1e-9 {
+                    return Err(invalid(
+                        "guidance.lambda",
+                        format!("weights sum to {sum}, not 1"),
+                    ));
+                }
+            }
+        }
+        // The thesis's two assumptions (its §2.1): the open edge must let the target through,
+        // and the closed polygon must be able to go round it.
+        let p = |i: usize| Vec2::from(self.agents[i].position_m);
+        let open = (p(n - 1) - p(0)).norm();
+        if open <= 2.0 * t.radius_m {
+            return Err(invalid(
+                "agents",
+                format!(
+                    "the open edge from agent 1 to agent {n} is {open:.3} m, not longer than the target's diameter {} m",
+                    2.0 * t.radius_m
+                ),
+            ));
+        }
+        let perimeter: f64 = (0..n).map(|i| (p((i + 1) % n) - p(i)).norm()).sum();
+        let circumference = std::f64::consts::TAU * t.radius_m;
+        if perimeter <= circumference {
+            return Err(invalid(
+                "agents",
+                format!(
+                    "the closed polygon's perimeter {perimeter:.3} m is not longer than the target's circumference {circumference:.3} m"
+                ),
+            ));
+        }
+        let s = &self.sensing;
+        positive("sensing.rate_hz", s.rate_hz)?;
+        positive("sensing.azimuth_step_deg", s.azimuth_step_deg)?;
+        if 360.0 / s.azimuth_step_deg > crate::messages::MAX_SCAN_POINTS as f64 + 1.0 {
+            return Err(invalid(
+                "sensing.azimuth_step_deg",
+                format!(
+                    "more than {} beams per revolution",
+                    crate::messages::MAX_SCAN_POINTS
+                ),
+            ));
+        }
+        positive("sensing.max_range_m", s.max_range_m)?;
+        if s.range_noise_m < 0.0 {
+            return Err(invalid("sensing.range_noise_m", "must be ≥ 0"));
+        }
+        let e = &self.estimation;
+        if e.feedback_from_s < 0.0 {
+            return Err(invalid("estimation.feedback_from_s", "must be ≥ 0"));
+        }
+        for (k, v) in [
+            ("estimation.process_noise_mps2", e.process_noise_mps2),
+            ("estimation.meas_noise_range_m", e.meas_noise_range_m),
+            (
+                "estimation.meas_noise_bearing_deg",
+                e.meas_noise_bearing_deg,
+            ),
+            ("estimation.init_sigma_range_m", e.init_sigma_range_m),
+            (
+                "estimation.init_sigma_bearing_deg",
+                e.init_sigma_bearing_deg,
+            ),
+            (
+                "estimation.init_sigma_velocity_mps",
+                e.init_sigma_velocity_mps,
+            ),
+        ] {
+            positive(k, v)?;
+        }
+        Ok(())
+    }
+
+    fn check_finite(&self) -> Result<(), ScenarioError> {
+        let m = &self.scenario;
+        let t = &self.target;
+        let g = &self.guidance;
+        let l = &self.limits;
+        let s = &self.sensing;
+        let e = &self.estimation;
+        let mut named: Vec<(String, f64)> = vec![
+            ("scenario.dt_s".into(), m.dt_s),
+            ("scenario.t_max_s".into(), m.t_max_s),
+            ("target.position_m".into(), t.position_m[0]),
+            ("target.position_m".into(), t.position_m[1]),
+            ("target.speed_mps".into(), t.speed_mps),
+            ("target.heading_deg".into(), t.heading_deg),
+            ("target.lateral_accel_mps2".into(), t.lateral_accel_mps2),
+            ("target.radius_m".into(), t.radius_m),
+            ("guidance.w".into(), g.w),
+            ("guidance.k_cone".into(), g.k_cone),
+            ("guidance.k1_open".into(), g.k1_open),
+            ("guidance.k2_open".into(), g.k2_open),
+            ("guidance.open_end_deg".into(), g.open_end_deg),
+            ("guidance.k_grip".into(), g.k_grip),
+            ("guidance.t_grip_s".into(), g.t_grip_s),
+            ("guidance.reach_m".into(), g.reach_m),
+            ("guidance.link_kp".into(), g.link_kp),
+            ("guidance.link_kd".into(), g.link_kd),
+            ("limits.min_speed_mps".into(), l.min_speed_mps),
+            ("limits.max_speed_mps".into(), l.max_speed_mps),
+            ("limits.max_accel_mps2".into(), l.max_accel_mps2),
+            ("limits.min_separation_m".into(), l.min_separation_m),
+            ("sensing.rate_hz".into(), s.rate_hz),
+            ("sensing.azimuth_step_deg".into(), s.azimuth_step_deg),
+            ("sensing.max_range_m".into(), s.max_range_m),
+            ("sensing.range_noise_m".into(), s.range_noise_m),
+            ("estimation.feedback_from_s".into(), e.feedback_from_s),
+            ("estimation.process_noise_mps2".into(), e.process_noise_mps2),
+            ("estimation.meas_noise_range_m".into(), e.meas_noise_range_m),
+            (
+                "estimation.meas_noise_bearing_deg".into(),
+                e.meas_noise_bearing_deg,
+            ),
+            ("estimation.init_sigma_range_m".into(), e.init_sigma_range_m),
+            (
+                "estimation.init_sigma_bearing_deg".into(),
+                e.init_sigma_bearing_deg,
+            ),
+            (
+                "estimation.init_sigma_velocity_mps".into(),
+                e.init_sigma_velocity_mps,
+            ),
+        ];
+        for (i, a) in self.agents.iter().enumerate() {
+            let id = i + 1;
+            named.push((format!("agents.{id}.position_m"), a.position_m[0]));
+            named.push((format!("agents.{id}.position_m"), a.position_m[1]));
+            named.push((format!("agents.{id}.speed_mps"), a.speed_mps));
+            named.push((format!("agents.{id}.heading_deg"), a.heading_deg));
+        }
+        if let Lambda::Weights(w) = &g.lambda {
+            named.extend(w.iter().map(|&x| ("guidance.lambda".to_string(), x)));
+        }
+        match named.into_iter().find(|(_, v)| !v.is_finite()) {
+            Some((k, v)) => Err(invalid(k, format!("must be finite, got {v}"))),
+            None => Ok(()),
+        }
+    }
+}
+
+fn positive(key: &str, v: f64) -> Result<(), ScenarioError> {
+    if v > 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(key, format!("must be > 0, got {v}")))
+    }
+}
+
+fn parse_override_value(raw: &str) -> toml::Value {
+    let doc = format!("v = {raw}");
+    match toml::from_str::<toml::Table>(&doc) {
+        Ok(mut t) => t
+            .remove("v")
+            .unwrap_or_else(|| toml::Value::String(raw.to_string())),
+        Err(_) => toml::Value::String(raw.to_string()),
+    }
+}
+
+/// Finds the value at a dotted key; array indices are 1-based (`agents.2.speed_mps`).
+fn lookup_mut<'a>(root: &'a mut toml::Value, key: &str) -> Result<&'a mut toml::Value, String> {
+    let mut cur = root;
+    let mut walked = String::new();
+    for part in key.split('.') {
+        cur = match cur {
+            toml::Value::Table(t) => t.get_mut(part).ok_or_else(|| {
+                format!(
+                    "unknown key `{part}` in `{}`",
+                    if walked.is_empty() {
+                        "the scenario"
+                    } else {
+                        &walked
+                    }
+                )
+            })?,
+            toml::Value::Array(a) => {
+                let len = a.len();
+                let idx: usize = part
+                    .parse()
+                    .map_err(|_| format!("`{part}` is not an index (1-based) into `{walked}`"))?;
+                if idx == 0 || idx > len {
+                    return Err(format!(
+                        "index {idx} out of range: `{walked}` has {len} entries (1-based)"
+                    ));
+                }
+                &mut a[idx - 1]
+            }
+            _ => return Err(format!("`{walked}` is not a table")),
+        };
+        if !walked.is_empty() {
+            walked.push('.');
+        }
+        walked.push_str(part);
+    }
+    Ok(cur)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn built_in_default_is_the_thesis_scenario_and_valid() {
+        let s = Scenario::default();
+        s.validate().unwrap();
+        assert_eq!(s.n_agents(), 4);
+        assert_eq!(s.guidance.w, -24.0);
+        assert_eq!(s.max_steps(), 4000);
+    }
+
+    #[test]
+    fn an_empty_file_is_the_built_in_default() {
+        assert_eq!(
+            Scenario::from_toml_str("", "empty").unwrap(),
+            Scenario::default()
+        );
+    }
+
+    #[test]
+    fn overrides_reach_scalars_agents_and_enums() {
+        let mut s = Scenario::default();
+        s.apply_overrides(&[
+            "guidance.k_cone=2".into(),
+            "agents.2.speed_mps=12".into(),
+            "sensing.mode=lidar".into(),
+            "scenario.name=x y".into(),
+        ])
+        .unwrap();
+        assert_eq!(s.guidance.k_cone, 2.0);
+        assert_eq!(s.agents[1].speed_mps, 12.0);
+        assert_eq!(s.sensing.mode, SensingMode::Lidar);
+        assert_eq!(s.scenario.name, "x y");
+    }
+
+    #[test]
+    fn an_unknown_override_key_is_named_in_the_error() {
+        let mut s = Scenario::default();
+        let e = s
+            .apply_overrides(&["guidance.k_con=2".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("k_con"), "{e}");
+        let e = s
+            .apply_overrides(&["agents.9.speed_mps=2".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("agents"), "{e}");
+    }
+
+    #[test]
+    fn unknown_keys_in_a_file_are_rejected() {
+        let e = Scenario::from_toml_str("[guidance]\nk_con = 1.0\n", "f")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("k_con"), "{e}");
+    }
+}

@@ -1,0 +1,68 @@
+//! One guidance step (assemble A U = Y, row-normalised SVD pseudoinverse, grip laws) for
+//! n = 4, 16 and 64 agents on an arc facing the thesis's target.
+
+use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use lasso_core::Vec2;
+use lasso_core::messages::{AgentState, Header};
+use lasso_core::scenario::{AgentSpec, Scenario};
+use lasso_fusion::guidance::TargetView;
+use lasso_fusion::{Fusion, FusionConfig};
+use std::hint::black_box;
+
+/// n agents on an arc (130° to 230°) round (20, 0) with ~7 m between neighbours.
+fn arc_scenario(n: usize) -> Scenario {
+    let span = 100f64.to_radians();
+    let radius = (7.0 * (n - 1) as f64 / span).max(16.0);
+    let mut s = Scenario::default();
+    s.agents = (0..n)
+        .map(|i| {
+            let a = 130f64.to_radians() + span * i as f64 / (n - 1) as f64;
+            AgentSpec {
+                position_m: [20.0 + radius * a.cos(), radius * a.sin()],
+                speed_mps: 10.0,
+                heading_deg: 65.0,
+            }
+        })
+        .collect();
+    s
+}
+
+fn guidance_step(c: &mut Criterion) {
+    let mut group = c.benchmark_group("guidance_step");
+    for n in [4usize, 16, 64] {
+        let s = arc_scenario(n);
+        let states: Vec<AgentState> = s
+            .agents
+            .iter()
+            .enumerate()
+            .map(|(i, a)| AgentState {
+                header: Header::new((i + 1) as u32, 0, 700, 0),
+                position_m: a.position_m,
+                speed_mps: a.speed_mps,
+                heading_rad: a.heading_deg.to_radians(),
+                ..AgentState::default()
+            })
+            .collect();
+        let view = TargetView {
+            position: Vec2::new(150.0, 150.0),
+            velocity: Vec2::new(-5.0, 0.0),
+            lateral_accel_mps2: 0.5,
+            radius_m: 5.0,
+        };
+        // Tick 700 is in the gripping phase: caging solve plus both grip laws.
+        let mut fusion = Fusion::new(FusionConfig::from_scenario(&s, 0));
+        group.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
+            b.iter(|| {
+                black_box(
+                    fusion
+                        .step(700, black_box(&states), Some(&view), 0)
+                        .unwrap(),
+                )
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group!(benches, guidance_step);
+criterion_main!(benches);

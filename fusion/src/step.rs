@@ -1,0 +1,241 @@
+//! The fusion step: every agent's state (and what is known of the target) in, every agent's
+//! command out. The in-process engine and the fusion process call exactly this.
+
+use crate::guidance::rows::OpenEndGains;
+use crate::guidance::{
+    AgentKin, CagingParams, CagingSystem, GripParams, GuidanceError, RigidGraph, TargetView,
+    grip_end_agent,
+};
+use lasso_core::messages::{
+    AgentState, Command, FUSION_ID, Header, Phase, TargetTruth, command_flags,
+};
+use lasso_core::scenario::Scenario;
+use thiserror::Error;
+
+/// Fusion's fixed configuration, derived from the scenario.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FusionConfig {
+    /// Number of agents.
+    pub n_agents: usize,
+    /// Run id stamped on every command.
+    pub run_id: u64,
+    /// The caging law.
+    pub caging: CagingParams,
+    /// The grip law.
+    pub grip: GripParams,
+    /// First tick of the gripping phase: ⌈t_grip / dt⌉.
+    pub grip_tick: u64,
+}
+
+impl FusionConfig {
+    /// The configuration of `scenario` (validated) for run `run_id`.
+    pub fn from_scenario(s: &Scenario, run_id: u64) -> FusionConfig {
+        let g = &s.guidance;
+        FusionConfig {
+            n_agents: s.n_agents(),
+            run_id,
+            caging: CagingParams {
+                lambda: s.lambda_weights(),
+                w: g.w,
+                k_cone: g.k_cone,
+                open_end: OpenEndGains {
+                    k1: g.k1_open,
+                    k2: g.k2_open,
+                    desired_rad: g.open_end_deg.to_radians(),
+                    desired_rate_radps: 0.0,
+                },
+                link_kp: g.link_kp,
+                link_kd: g.link_kd,
+            },
+            grip: GripParams { k_grip: g.k_grip },
+            grip_tick: (g.t_grip_s / s.scenario.dt_s - 1e-9).ceil().max(0.0) as u64,
+        }
+    }
+}
+
+/// A broken input contract (not a numerical difficulty, which is handled and flagged).
+#[derive(Debug, Clone, PartialEq, Error)]
+pub enum FusionError {
+    /// Not one state per agent, in agent-id order.
+    #[error("expected the states of agents 1..={expected} in order, got {got:?}")]
+    StatesOutOfOrder {
+        /// n.
+        expected: usize,
+        /// The ids received.
+        got: Vec<u32>,
+    },
+}
+
+/// What fusion produced for one tick.
+#[derive(Debug, Clone, PartialEq)]
+pub struct FusionOutput {
+    /// One command per agent, in agent-id order.
+    pub commands: Vec<Command>,
+    /// The phase of this tick.
+    pub phase: Phase,
+    /// Union of the commands' flags.
+    pub flags: u32,
+}
+
+/// The fusion process's state: the rigid graph, its rest lengths (from the first tick) and
+/// the last command of every agent (held when the guidance cannot produce a new one).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Fusion {
+    cfg: FusionConfig,
+    graph: RigidGraph,
+    rest_lengths: Option<Vec<f64>>,
+    last: Vec<[f64; 2]>,
+}
+
+impl Fusion {
+    /// A fusion process that has seen nothing yet.
+    pub fn new(cfg: FusionConfig) -> Fusion {
+        let n = cfg.n_agents;
+        Fusion {
+            graph: RigidGraph::chain_with_braces(n),
+            rest_lengths: None,
+            last: vec![[0.0; 2]; n],
+            cfg,
+        }
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &FusionConfig {
+        &self.cfg
+    }
+
+    /// The rigid graph.
+    pub fn graph(&self) -> &RigidGraph {
+        &self.graph
+    }
+
+    /// The phase at `tick`.
+    pub fn phase_at(&self, tick: u64) -> Phase {
+        if tick >= self.cfg.grip_tick {
+            Phase::Gripping
+        } else {
+            Phase::Caging
+        }
+    }
+
+    /// One fusion step at `tick` from the agents' states (in id order) and the target as the
+    /// guidance sees it (`None`: no estimate yet, every agent holds its course).
+    pub fn step(
+        &mut self,
+        tick: u64,
+        states: &[AgentState],
+        target: Option<&TargetView>,
+        stamp_ns: u64,
+    ) -> Result<FusionOutput, FusionError> {
+        let n = self.cfg.n_agents;
+        if states.len() != n
+            || states
+                .iter()
+                .enumerate()
+                .any(|(i, s)| s.agent_id() as usize != i + 1)
+        {
+            return Err(FusionError::StatesOutOfOrder {
+                expected: n,
+                got: states.iter().map(|s| s.agent_id()).collect(),
+            });
+        }
+        let agents: Vec<AgentKin> = states
+            .iter()
+            .map(|s| AgentKin {
+                position: s.position(),
+                speed_mps: s.speed_mps,
+                heading_rad: s.heading_rad,
+            })
+            .collect();
+        if self.rest_lengths.is_none() {
+            self.rest_lengths = Some(
+                self.graph
+                    .edges
+                    .iter()
+                    .map(|&(i, j)| (agents[j].position - agents[i].position).norm())
+                    .collect(),
+            );
+        }
+        let phase = self.phase_at(tick);
+        let mut flags = vec![0u32; n];
+        match target {
+            None => {
+                // SPEC §9: before the filter is initialised there is no estimate; hold course.
+                self.last.iter_mut().for_each(|u| *u = [0.0; 2]);
+                flags
+                    .iter_mut()
+                    .for_each(|f| *f |= command_flags::NO_ESTIMATE);
+            }
+            Some(view) => self.guide(&agents, view, phase, &mut flags),
+        }
+        let input_stamp_ns = states.iter().map(|s| s.header.stamp_ns).max().unwrap_or(0);
+        let commands = (0..n)
+            .map(|i| Command {
+                header: Header::new(FUSION_ID, self.cfg.run_id, tick, stamp_ns),
+                agent_id: (i + 1) as u32,
+                phase: phase as u32,
+                flags: flags[i],
+                reserved: 0,
+                input_stamp_ns,
+                u_alpha_radps: self.last[i][0],
+                u_v_mps2: self.last[i][1],
+            })
+            .collect();
+        Ok(FusionOutput {
+            commands,
+            phase,
+            flags: flags.iter().fold(0, |a, f| a | f),
+        })
+    }
+
+    /// Updates `self.last` with the new commands where the guidance can produce them, and
+    /// flags the agents that hold their last command instead (SPEC §11).
+    fn guide(&mut self, agents: &[AgentKin], view: &TargetView, phase: Phase, flags: &mut [u32]) {
+        let n = agents.len();
+        let rest = self.rest_lengths.as_deref().unwrap_or(&[]);
+        let caging = CagingSystem::assemble(
+            agents,
+            view,
+            &self.graph,
+            rest,
+            &self.cfg.caging,
+            phase == Phase::Caging,
+        )
+        .and_then(|sys| sys.solve());
+        let u = match caging {
+            Ok(u) => u,
+            Err(e) => {
+                let flag = match e {
+                    GuidanceError::Cone(_) => command_flags::CONE_UNDEFINED,
+                    _ => command_flags::CAGING_SINGULAR,
+                };
+                flags.iter_mut().for_each(|f| *f |= flag);
+                return;
+            }
+        };
+        let caged: Vec<[f64; 2]> = (0..n).map(|i| [u[2 * i], u[2 * i + 1]]).collect();
+        let mut next = caged.clone();
+        if phase == Phase::Gripping {
+            for (k, m) in [(0, 1), (n - 1, n - 2)] {
+                match grip_end_agent(agents, view, k, m, caged[m], &self.cfg.grip) {
+                    Ok(uk) => next[k] = uk,
+                    Err(_) => {
+                        next[k] = self.last[k];
+                        flags[k] |= command_flags::GRIP_SINGULAR;
+                    }
+                }
+            }
+        }
+        self.last = next;
+    }
+}
+
+/// The target as the guidance sees it in perfect-state mode: the truth, with its a_B.
+pub fn view_from_truth(truth: &TargetTruth) -> TargetView {
+    TargetView {
+        position: truth.position(),
+        velocity: truth.velocity(),
+        lateral_accel_mps2: truth.lateral_accel_mps2,
+        radius_m: truth.radius_m,
+    }
+}

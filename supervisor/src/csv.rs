@@ -1,0 +1,108 @@
+//! The project's one CSV schema: the time histories the thesis plots (its figures 9–17).
+//! One row per tick; later exports extend it with more columns at the end.
+
+use crate::engine::TickRecord;
+use std::io::{self, Write};
+
+/// The header row for `n` agents.
+pub fn header(n: usize) -> String {
+    let mut cols: Vec<String> = vec!["t_s".into(), "tick".into(), "phase".into()];
+    for i in 1..=n {
+        for c in [
+            "x_m",
+            "y_m",
+            "heading_deg",
+            "speed_mps",
+            "u_alpha_radps",
+            "u_v_mps2",
+            "accel_lat_mps2",
+            "accel_lon_mps2",
+        ] {
+            cols.push(format!("agent{i}_{c}"));
+        }
+    }
+    for c in [
+        "target_x_m",
+        "target_y_m",
+        "target_heading_deg",
+        "x_x_m",
+        "x_y_m",
+        "r_x_m",
+        "theta_x_deg",
+        "v_r_x_mps",
+        "v_theta_x_mps",
+        "y_x_m2",
+    ] {
+        cols.push(c.into());
+    }
+    for i in 1..n {
+        cols.push(format!("r_{i}_{}_m", i + 1));
+    }
+    cols.push(format!("r_1_{n}_m"));
+    cols.push(format!("theta_1_{n}_deg"));
+    cols.join(",")
+}
+
+/// Writes the CSV rows of a run.
+pub struct CsvWriter<W: Write> {
+    out: W,
+}
+
+impl<W: Write> CsvWriter<W> {
+    /// Writes the header for `n` agents.
+    pub fn new(mut out: W, n: usize) -> io::Result<Self> {
+        writeln!(out, "{}", header(n))?;
+        Ok(CsvWriter { out })
+    }
+
+    /// Writes one tick. u_α and u_V are the controls the agents applied over the step (after
+    /// their local limits); the accelerations are V u_α (lateral) and u_V (longitudinal).
+    pub fn row(&mut self, r: &TickRecord<'_>) -> io::Result<()> {
+        let mut v: Vec<String> = vec![
+            format!("{}", r.t_s),
+            r.tick.to_string(),
+            r.phase.name().into(),
+        ];
+        for (s, nx) in r.states.iter().zip(r.next_states) {
+            let (ua, uv) = (nx.applied_u_alpha_radps, nx.applied_u_v_mps2);
+            for x in [
+                s.position_m[0],
+                s.position_m[1],
+                s.heading_rad.to_degrees(),
+                s.speed_mps,
+                ua,
+                uv,
+                s.speed_mps * ua,
+                uv,
+            ] {
+                v.push(format!("{x}"));
+            }
+        }
+        let d = &r.diag;
+        let y = d.y_x_m2.map_or(String::new(), |y| format!("{y}"));
+        for x in [
+            r.truth.position_m[0],
+            r.truth.position_m[1],
+            r.truth.heading_rad.to_degrees(),
+            d.x.x,
+            d.x.y,
+            d.rel_x.r_m,
+            d.rel_x.theta_rad.to_degrees(),
+            d.rel_x.v_r_mps,
+            d.rel_x.v_theta_mps,
+        ] {
+            v.push(format!("{x}"));
+        }
+        v.push(y);
+        v.extend(d.chain_m.iter().map(|x| format!("{x}")));
+        v.push(format!("{}", d.r_1n_m));
+        v.push(format!("{}", d.theta_1n_rad.to_degrees()));
+        writeln!(self.out, "{}", v.join(","))
+    }
+
+    /// Flushes and returns the writer.
+    pub fn finish(mut self) -> io::Result<W> {
+        self.out.flush()?;
+        Ok(self.out)
+    }
+}

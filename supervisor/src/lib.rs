@@ -1,0 +1,16 @@
+//! # lasso-supervisor
+//!
+//! The supervisor's side of a run: the in-process [`engine`] that wires the agent, target and
+//! fusion step functions with plain calls; the world checks that end a run ([`outcome`]);
+//! the diagnostics the thesis plots ([`diagnostics`]); the run [`summary`] and its [`csv`]
+//! time histories.
+
+pub mod csv;
+pub mod diagnostics;
+pub mod engine;
+pub mod outcome;
+pub mod summary;
+
+pub use engine::{Engine, TickRecord};
+pub use outcome::Outcome;
+pub use summary::{RunSummary, SummaryBuilder};

@@ -1,0 +1,128 @@
+//! How a run ends (SPEC §11), and the checks of the world that decide it.
+
+use lasso_core::geometry::point_in_polygon;
+use lasso_core::messages::{AgentState, Command, TargetTruth};
+use serde::Serialize;
+
+/// A commanded acceleration beyond this is divergence, m/s² (SPEC §11).
+pub const DIVERGENCE_ACCEL_MPS2: f64 = 1e3;
+
+/// The end of a run. All are results; none is a crash.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub enum Outcome {
+    /// An agent came within R + reach of the target centre.
+    Contact {
+        /// 1-based agent id (lowest wins a tie).
+        agent: u32,
+        /// Agent 1 or n (a gripper) made it.
+        by_end_agent: bool,
+        /// The target centre was inside the agents' polygon.
+        caged: bool,
+    },
+    /// `t_max_s` passed without contact.
+    Timeout,
+    /// Two agents came closer than `min_separation_m`.
+    AgentCollision {
+        /// 1-based ids.
+        agents: [u32; 2],
+        /// Their distance, m.
+        distance_m: f64,
+    },
+    /// A non-finite value, a speed at or below zero, or an acceleration beyond 1e3 m/s².
+    Diverged {
+        /// What diverged.
+        reason: String,
+    },
+}
+
+impl Outcome {
+    /// The JSON name: `contact`, `timeout`, `agent_collision`, `diverged`.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Outcome::Contact { .. } => "contact",
+            Outcome::Timeout => "timeout",
+            Outcome::AgentCollision { .. } => "agent_collision",
+            Outcome::Diverged { .. } => "diverged",
+        }
+    }
+}
+
+/// Checks the commands of one tick against the states they act on: non-finite values and
+/// accelerations beyond [`DIVERGENCE_ACCEL_MPS2`].
+pub fn check_commands(states: &[AgentState], commands: &[Command]) -> Option<Outcome> {
+    for (s, c) in states.iter().zip(commands) {
+        let a = c.u_v_mps2.hypot(s.speed_mps * c.u_alpha_radps);
+        if !a.is_finite() {
+            return Some(Outcome::Diverged {
+                reason: format!("agent {}: non-finite command", c.agent_id),
+            });
+        }
+        if a > DIVERGENCE_ACCEL_MPS2 {
+            return Some(Outcome::Diverged {
+                reason: format!(
+                    "agent {}: commanded acceleration {a:.3e} m/s² beyond {DIVERGENCE_ACCEL_MPS2:e}",
+                    c.agent_id
+                ),
+            });
+        }
+    }
+    None
+}
+
+/// Checks the world at the end of a step, in this order: divergence of a state, a collision
+/// between agents, contact with the target (SPEC §6, §11). No interpolation within the step.
+pub fn check_world(
+    states: &[AgentState],
+    truth: &TargetTruth,
+    reach_m: f64,
+    min_separation_m: f64,
+) -> Option<Outcome> {
+    for s in states {
+        let finite = s.position_m.iter().all(|v| v.is_finite())
+            && s.speed_mps.is_finite()
+            && s.heading_rad.is_finite();
+        if !finite {
+            return Some(Outcome::Diverged {
+                reason: format!("agent {}: non-finite state", s.agent_id()),
+            });
+        }
+        if s.speed_mps <= 0.0 {
+            return Some(Outcome::Diverged {
+                reason: format!(
+                    "agent {}: speed {} m/s at or below zero",
+                    s.agent_id(),
+                    s.speed_mps
+                ),
+            });
+        }
+    }
+    if !truth.position_m.iter().all(|v| v.is_finite()) {
+        return Some(Outcome::Diverged {
+            reason: "target: non-finite state".into(),
+        });
+    }
+    for (i, a) in states.iter().enumerate() {
+        for b in &states[i + 1..] {
+            let d = (b.position() - a.position()).norm();
+            if d < min_separation_m {
+                return Some(Outcome::AgentCollision {
+                    agents: [a.agent_id(), b.agent_id()],
+                    distance_m: d,
+                });
+            }
+        }
+    }
+    let centre = truth.position();
+    let n = states.len() as u32;
+    states
+        .iter()
+        .find(|s| (s.position() - centre).norm() <= truth.radius_m + reach_m)
+        .map(|s| {
+            let poly: Vec<_> = states.iter().map(|s| s.position()).collect();
+            Outcome::Contact {
+                agent: s.agent_id(),
+                by_end_agent: s.agent_id() == 1 || s.agent_id() == n,
+                caged: point_in_polygon(centre, &poly),
+            }
+        })
+}

@@ -1,0 +1,193 @@
+//! The run summary (the `--json` object) and the accumulator that builds it tick by tick.
+
+use crate::diagnostics::Diagnostics;
+use crate::engine::TickRecord;
+use crate::outcome::Outcome;
+use lasso_core::hash::TrajectoryHash;
+use lasso_core::messages::Phase;
+use serde::Serialize;
+
+/// Everything a run reports. Units are in the field names; angles in degrees.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct RunSummary {
+    /// Scenario name.
+    pub scenario: String,
+    /// Scenario seed.
+    pub seed: u64,
+    /// `contact`, `timeout`, `diverged`, `agent_collision`.
+    pub outcome: String,
+    /// Why it diverged, which agents collided; `null` otherwise.
+    pub outcome_detail: Option<String>,
+    /// Time of contact, s.
+    pub t_contact_s: Option<f64>,
+    /// Agent that touched, 1-based.
+    pub contact_agent: Option<u32>,
+    /// The toucher was agent 1 or n.
+    pub contact_by_end_agent: Option<bool>,
+    /// The target centre was inside the agents' polygon at contact.
+    pub target_caged_at_contact: Option<bool>,
+    /// n.
+    pub n_agents: usize,
+    /// Integration steps taken.
+    pub steps: u64,
+    /// Simulated time at the end, s.
+    pub t_end_s: f64,
+    /// y_X at t = 0, m².
+    pub y_x_initial: Option<f64>,
+    /// y_X at the end, m².
+    pub y_x_final: Option<f64>,
+    /// r_X at t = 0, m.
+    pub r_x_initial_m: f64,
+    /// V_r,X at t = 0, m/s.
+    pub v_r_x_initial_mps: f64,
+    /// V_θ,X at t = 0, m/s.
+    pub v_theta_x_initial_mps: f64,
+    /// θ_1n at the end, degrees.
+    pub open_end_final_deg: f64,
+    /// Largest |r_ij − r_ij(0)| over the chain edges while caging, m.
+    pub max_link_drift_m: f64,
+    /// Largest applied acceleration magnitude, m/s².
+    pub max_accel_mps2: f64,
+    /// Agent-steps on which a local limit acted.
+    pub limit_hits: u64,
+    /// Ticks on which the guidance held a command (degenerate geometry).
+    pub degenerate_steps: u64,
+    /// FNV-1a 64 over every state, truth and command (SPEC §12), 16 hex digits.
+    pub trajectory_hash: String,
+    /// Wall-clock duration of the run, s.
+    pub wall_s: f64,
+}
+
+/// Accumulates a [`RunSummary`] from the tick records of a run, whichever transport ran it.
+#[derive(Debug, Clone)]
+pub struct SummaryBuilder {
+    scenario: String,
+    seed: u64,
+    n: usize,
+    hash: TrajectoryHash,
+    initial: Option<Diagnostics>,
+    last: Option<Diagnostics>,
+    chain0: Vec<f64>,
+    max_drift: f64,
+    max_accel: f64,
+    limit_hits: u64,
+    degenerate: u64,
+    steps: u64,
+}
+
+impl SummaryBuilder {
+    /// An empty builder.
+    pub fn new(scenario: &str, seed: u64, n: usize) -> Self {
+        SummaryBuilder {
+            scenario: scenario.to_string(),
+            seed,
+            n,
+            hash: TrajectoryHash::new(),
+            initial: None,
+            last: None,
+            chain0: Vec::new(),
+            max_drift: 0.0,
+            max_accel: 0.0,
+            limit_hits: 0,
+            degenerate: 0,
+            steps: 0,
+        }
+    }
+
+    /// Takes one tick: hashes it (SPEC §12 order: agent states in id order, target truth,
+    /// commands in id order) and updates the statistics.
+    pub fn add(&mut self, rec: &TickRecord<'_>) {
+        for s in rec.states {
+            self.hash.f64s(&s.hash_fields());
+        }
+        self.hash.f64s(&rec.truth.hash_fields());
+        for c in rec.commands {
+            self.hash.f64s(&c.hash_fields());
+        }
+        if self.initial.is_none() {
+            self.chain0 = rec.diag.chain_m.clone();
+            self.initial = Some(rec.diag.clone());
+        }
+        if rec.phase == Phase::Caging {
+            for (r, r0) in rec.diag.chain_m.iter().zip(&self.chain0) {
+                self.max_drift = self.max_drift.max((r - r0).abs());
+            }
+        }
+        for s in rec.next_states {
+            self.max_accel = self.max_accel.max(s.applied_accel().norm());
+            if s.limit_flags != 0 {
+                self.limit_hits += 1;
+            }
+        }
+        if rec.commands.iter().any(|c| c.flags != 0) {
+            self.degenerate += 1;
+        }
+        self.steps += 1;
+    }
+
+    /// Takes the final world state (after the last step), hashed like a tick without commands.
+    pub fn finish_world(
+        &mut self,
+        diag: Diagnostics,
+        states: &[lasso_core::messages::AgentState],
+        truth: &lasso_core::messages::TargetTruth,
+    ) {
+        for s in states {
+            self.hash.f64s(&s.hash_fields());
+        }
+        self.hash.f64s(&truth.hash_fields());
+        self.last = Some(diag);
+    }
+
+    /// The summary for `outcome` at `t_end_s`.
+    pub fn build(&self, outcome: &Outcome, t_end_s: f64, wall_s: f64) -> RunSummary {
+        let init = self.initial.as_ref();
+        let last = self.last.as_ref().or(init);
+        let (t_contact_s, contact_agent, by_end, caged) = match outcome {
+            Outcome::Contact {
+                agent,
+                by_end_agent,
+                caged,
+            } => (
+                Some(t_end_s),
+                Some(*agent),
+                Some(*by_end_agent),
+                Some(*caged),
+            ),
+            _ => (None, None, None, None),
+        };
+        let detail = match outcome {
+            Outcome::Diverged { reason } => Some(reason.clone()),
+            Outcome::AgentCollision { agents, distance_m } => Some(format!(
+                "agents {} and {} at {distance_m:.3} m",
+                agents[0], agents[1]
+            )),
+            _ => None,
+        };
+        RunSummary {
+            scenario: self.scenario.clone(),
+            seed: self.seed,
+            outcome: outcome.name().to_string(),
+            outcome_detail: detail,
+            t_contact_s,
+            contact_agent,
+            contact_by_end_agent: by_end,
+            target_caged_at_contact: caged,
+            n_agents: self.n,
+            steps: self.steps,
+            t_end_s,
+            y_x_initial: init.and_then(|d| d.y_x_m2),
+            y_x_final: last.and_then(|d| d.y_x_m2),
+            r_x_initial_m: init.map_or(f64::NAN, |d| d.rel_x.r_m),
+            v_r_x_initial_mps: init.map_or(f64::NAN, |d| d.rel_x.v_r_mps),
+            v_theta_x_initial_mps: init.map_or(f64::NAN, |d| d.rel_x.v_theta_mps),
+            open_end_final_deg: last.map_or(f64::NAN, |d| d.theta_1n_rad.to_degrees()),
+            max_link_drift_m: self.max_drift,
+            max_accel_mps2: self.max_accel,
+            limit_hits: self.limit_hits,
+            degenerate_steps: self.degenerate,
+            trajectory_hash: self.hash.hex(),
+            wall_s,
+        }
+    }
+}

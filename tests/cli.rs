@@ -1,0 +1,161 @@
+//! The `lasso` binary: JSON output, CSV, exit codes, and malformed scenario files.
+
+use std::path::PathBuf;
+use std::process::{Command, Output};
+
+fn lasso(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_lasso"))
+        .args(args)
+        .output()
+        .expect("lasso runs")
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("lasso-test-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+#[test]
+fn sim_json_prints_exactly_one_object_with_every_documented_field() {
+    let out = lasso(&["sim", "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = String::from_utf8(out.stdout).unwrap();
+    assert_eq!(text.trim().lines().count(), 1, "stdout: {text}");
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    for key in [
+        "outcome",
+        "t_contact_s",
+        "contact_agent",
+        "contact_by_end_agent",
+        "target_caged_at_contact",
+        "n_agents",
+        "steps",
+        "y_x_initial",
+        "y_x_final",
+        "r_x_initial_m",
+        "v_r_x_initial_mps",
+        "v_theta_x_initial_mps",
+        "open_end_final_deg",
+        "max_link_drift_m",
+        "max_accel_mps2",
+        "limit_hits",
+        "degenerate_steps",
+        "trajectory_hash",
+        "wall_s",
+    ] {
+        assert!(v.get(key).is_some(), "missing {key} in {v}");
+    }
+    assert_eq!(v["outcome"], "contact");
+    assert_eq!(v["trajectory_hash"].as_str().unwrap().len(), 16);
+}
+
+#[test]
+fn sim_csv_writes_one_row_per_step_with_the_documented_header() {
+    let dir = temp_dir("csv");
+    let out = lasso(&["sim", "--json", "--csv", dir.to_str().unwrap()]);
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let csv = std::fs::read_to_string(dir.join("timeseries.csv")).unwrap();
+    let mut lines = csv.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    for col in [
+        "t_s",
+        "phase",
+        "agent4_accel_lat_mps2",
+        "y_x_m2",
+        "r_1_2_m",
+        "r_3_4_m",
+        "r_1_4_m",
+        "theta_1_4_deg",
+        "target_heading_deg",
+    ] {
+        assert!(header.contains(&col), "missing column {col}");
+    }
+    let rows: Vec<&str> = lines.collect();
+    assert_eq!(rows.len() as u64, v["steps"].as_u64().unwrap());
+    assert!(rows.iter().all(|r| r.split(',').count() == header.len()));
+    std::fs::remove_dir_all(dir).ok();
+}
+
+#[test]
+fn set_overrides_change_the_run() {
+    let base: serde_json::Value =
+        serde_json::from_slice(&lasso(&["sim", "--json"]).stdout).unwrap();
+    let out = lasso(&["sim", "--json", "--set", "agents.2.speed_mps=10.5"]);
+    let moved: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_ne!(base["trajectory_hash"], moved["trajectory_hash"]);
+}
+
+/// Twenty-odd malformed scenarios; each must exit 2 naming the offending key, never panic.
+#[test]
+fn malformed_scenario_files_exit_2_with_a_message_naming_the_key() {
+    let thesis_agents = "[[agents]]\nposition_m = [13.6, 13.6]\n[[agents]]\nposition_m = [5.0, 8.6]\n[[agents]]\nposition_m = [5.0, -8.6]\n[[agents]]\nposition_m = [13.6, -13.6]\n";
+    let cases: Vec<(&str, String, &str)> = vec![
+        ("unknown-section", "[guidanse]\nw = -24.0\n".into(), "guidanse"),
+        ("unknown-key", "[guidance]\nk_con = 1.0\n".into(), "k_con"),
+        ("wrong-type", "[target]\nradius_m = \"five\"\n".into(), "radius_m"),
+        ("negative-radius", "[target]\nradius_m = -5.0\n".into(), "target.radius_m"),
+        ("zero-radius", "[target]\nradius_m = 0.0\n".into(), "target.radius_m"),
+        ("zero-dt", "[scenario]\ndt_s = 0.0\n".into(), "scenario.dt_s"),
+        ("nan-dt", "[scenario]\ndt_s = nan\n".into(), "scenario.dt_s"),
+        ("negative-duration", "[scenario]\nt_max_s = -1.0\n".into(), "scenario.t_max_s"),
+        ("two-agents", "[[agents]]\nposition_m = [0.0, 0.0]\n[[agents]]\nposition_m = [0.0, 20.0]\n".into(), "agents"),
+        ("agent-inside-target", thesis_agents.replace("[5.0, 8.6]", "[150.0, 148.0]"), "agents.2.position_m"),
+        ("zero-agent-speed", "[[agents]]\nposition_m = [13.6, 13.6]\nspeed_mps = 0.0\n[[agents]]\nposition_m = [5.0, 8.6]\n[[agents]]\nposition_m = [13.6, -13.6]\n".into(), "agents.1.speed_mps"),
+        ("agent-without-position", "[[agents]]\nspeed_mps = 10.0\n".into(), "position_m"),
+        ("nan-heading", thesis_agents.replace("[13.6, 13.6]\n", "[13.6, 13.6]\nheading_deg = nan\n"), "agents.1.heading_deg"),
+        ("lambda-sum", "[guidance]\nlambda = [0.25, 0.25, 0.25, 0.3]\n".into(), "guidance.lambda"),
+        ("lambda-negative", "[guidance]\nlambda = [0.5, 0.5, 0.25, -0.25]\n".into(), "guidance.lambda"),
+        ("lambda-count", "[guidance]\nlambda = [0.5, 0.5]\n".into(), "guidance.lambda"),
+        ("lambda-name", "[guidance]\nlambda = \"median\"\n".into(), "guidance.lambda"),
+        ("w-positive", "[guidance]\nw = 3.0\n".into(), "guidance.w"),
+        ("open-edge-too-short", thesis_agents.replace("[13.6, -13.6]", "[13.6, 5.0]").replace("[5.0, -8.6]", "[2.0, 0.0]"), "open edge"),
+        ("perimeter-too-short", "[[agents]]\nposition_m = [0.0, 0.0]\n[[agents]]\nposition_m = [0.0, 3.0]\n[[agents]]\nposition_m = [11.0, 0.0]\n".into(), "perimeter"),
+        ("missing-value", "[target]\nradius_m = \n".into(), "radius_m"),
+        ("duplicate-key", "[target]\nradius_m = 5.0\nradius_m = 6.0\n".into(), "radius_m"),
+        ("unknown-mode", "[sensing]\nmode = \"sonar\"\n".into(), "mode"),
+        ("speed-bounds", "[limits]\nmin_speed_mps = 5.0\nmax_speed_mps = 4.0\n".into(), "limits.max_speed_mps"),
+    ];
+    assert!(cases.len() >= 20);
+    let dir = temp_dir("malformed");
+    for (name, body, key) in &cases {
+        let path = dir.join(format!("{name}.toml"));
+        std::fs::write(&path, body).unwrap();
+        let out = lasso(&["sim", "--scenario", path.to_str().unwrap()]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(
+            out.status.code(),
+            Some(2),
+            "{name}: exit {:?}, stderr {err}",
+            out.status.code()
+        );
+        assert!(
+            err.contains(key),
+            "{name}: message does not name `{key}`: {err}"
+        );
+        assert!(!err.contains("panicked"), "{name}: {err}");
+        assert!(out.stdout.is_empty(), "{name}: printed a result");
+    }
+    std::fs::remove_dir_all(dir).ok();
+}
+
+#[test]
+fn bad_overrides_and_missing_files_exit_2() {
+    for args in [
+        vec!["sim", "--set", "guidance.k_con=2"],
+        vec!["sim", "--set", "agents.9.speed_mps=2"],
+        vec!["sim", "--set", "guidance.k_cone"],
+        vec!["sim", "--set", "guidance.k_cone=fast"],
+        vec!["sim", "--scenario", "/nonexistent/lasso.toml"],
+    ] {
+        let out = lasso(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(!err.contains("panicked"));
+    }
+}
