@@ -13,8 +13,7 @@ use std::hint::black_box;
 fn arc_scenario(n: usize) -> Scenario {
     let span = 100f64.to_radians();
     let radius = (7.0 * (n - 1) as f64 / span).max(16.0);
-    let mut s = Scenario::default();
-    s.agents = (0..n)
+    let agents = (0..n)
         .map(|i| {
             let a = 130f64.to_radians() + span * i as f64 / (n - 1) as f64;
             AgentSpec {
@@ -24,7 +23,10 @@ fn arc_scenario(n: usize) -> Scenario {
             }
         })
         .collect();
-    s
+    Scenario {
+        agents,
+        ..Scenario::default()
+    }
 }
 
 fn guidance_step(c: &mut Criterion) {
