@@ -20,3 +20,6 @@ pub mod messages;
 pub mod scenario;
 
 pub use geometry::Vec2;
+
+/// A commanded acceleration beyond this is divergence, m/s² (SPEC §11).
+pub const DIVERGENCE_ACCEL_MPS2: f64 = 1e3;

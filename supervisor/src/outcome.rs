@@ -4,8 +4,7 @@ use lasso_core::geometry::point_in_polygon;
 use lasso_core::messages::{AgentState, Command, TargetTruth};
 use serde::Serialize;
 
-/// A commanded acceleration beyond this is divergence, m/s² (SPEC §11).
-pub const DIVERGENCE_ACCEL_MPS2: f64 = 1e3;
+pub use lasso_core::DIVERGENCE_ACCEL_MPS2;
 
 /// The end of a run. All are results; none is a crash.
 #[derive(Debug, Clone, PartialEq, Serialize)]

@@ -194,9 +194,20 @@ proptest! {
         let graph = RigidGraph::chain_with_braces(w.agents.len());
         let rest = vec![1.0; graph.edges.len()];
         let sys = CagingSystem::assemble(&w.agents, &w.target, &graph, &rest, &params(&w), true).unwrap();
+        // Conditioning of the row-normalised A, as the solver sees it.
+        let mut an = sys.a.clone();
+        for r in 0..an.nrows() {
+            let norm = an.row(r).norm();
+            an.row_mut(r).scale_mut(1.0 / norm);
+        }
+        let sv = an.svd(false, false).singular_values;
+        let well_conditioned = sv.min() > 1e-6 * sv.max();
         match sys.solve() {
             Ok(u) => prop_assert!((&sys.a * &u - &sys.y).norm() <= 1e-9 * sys.y.norm() + 1e-12),
-            Err(GuidanceError::Solve(SolveError::RankDeficient { .. })) => {}
+            // Near-singular geometries must be reported, never returned as a wrong solution.
+            Err(GuidanceError::Solve(SolveError::RankDeficient { .. } | SolveError::Residual { .. })) => {
+                prop_assert!(!well_conditioned, "a well-conditioned A (σ ratio {}) was not solved", sv.min() / sv.max());
+            }
             Err(e) => prop_assert!(false, "unexpected error {}", e),
         }
     }
@@ -209,6 +220,10 @@ proptest! {
         let (k, m) = if end == 0 { (0, 1) } else { (3, 2) };
         let g = GripParams { k_grip: 1.3 };
         let Ok(uk) = grip_end_agent(&w.agents, &w.target, k, m, w.u[m], &g) else { return Ok(()) };
+        // Beyond 1e3 m/s² the engine declares divergence (SPEC §11) and never applies the law;
+        // there the 2 × 2 system is near-singular and a finite difference says nothing.
+        let a_k = uk[1].hypot(w.agents[k].speed_mps * uk[0]);
+        prop_assume!(a_k < lasso_core::DIVERGENCE_ACCEL_MPS2);
         let mut w2 = w.clone();
         w2.u[k] = uk;
         let radius = w.target.radius_m;
