@@ -4,10 +4,16 @@
 //!
 //! - [`guidance`]: the caging law A U = Y solved with the pseudoinverse (SPEC §5) and the
 //!   gripping law of the end agents (SPEC §6);
+//! - [`merge`], [`circle_fit`], [`ekf`]: the translated point-cloud merge (SPEC §7), the
+//!   known-radius circle fit by Levenberg–Marquardt (SPEC §8) and the continuous–discrete
+//!   EKF of the target relative to X (SPEC §9);
 //! - [`step`]: the fusion step, which turns the agents' states (and the target's truth, or
 //!   later its estimate) into every agent's [`lasso_core::messages::Command`].
 
+pub mod circle_fit;
+pub mod ekf;
 pub mod guidance;
+pub mod merge;
 pub mod step;
 
 pub use step::{Fusion, FusionConfig};

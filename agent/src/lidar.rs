@@ -1,0 +1,573 @@
+//! The agent's planar lidar (SPEC §7): beams at azimuths −π + kΔ in the global frame, a
+//! circle (the target) as the only obstacle, keyed Gaussian range noise.
+//!
+//! [`scan`] casts only the beams inside the tangent window ±asin(R/ρ) of the line of sight,
+//! so it costs what it hits; [`scan_all_beams`] casts all N beams. Both run every beam
+//! through the same function with the same keyed noise, so they give bit-identical points.
+
+use crate::noise::keyed_standard_normal;
+use lasso_core::Vec2;
+use lasso_core::messages::{LidarScan, MAX_SCAN_POINTS};
+use std::f64::consts::{PI, TAU};
+
+/// The thesis lidar's azimuth step, degrees (SPEC §7: 1083 beams per revolution).
+pub const THESIS_AZIMUTH_STEP_DEG: f64 = 0.332_409_9;
+/// The thesis lidar's maximum range, m (SPEC §7).
+pub const THESIS_MAX_RANGE_M: f64 = 210.0;
+/// The default range noise σ for the lidar cases, m (SPEC §10).
+pub const DEFAULT_RANGE_NOISE_M: f64 = 0.05;
+
+/// Lidar parameters (SPEC §7). Radians inside; [`LidarConfig::from_degrees`] is the edge.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LidarConfig {
+    /// Angle between neighbouring beams Δ, rad (> 0).
+    pub azimuth_step_rad: f64,
+    /// Longest range that returns a hit, m (> 0).
+    pub max_range_m: f64,
+    /// Standard deviation σ of the Gaussian range noise, m (≥ 0; 0 gives exact ranges).
+    pub range_noise_m: f64,
+    /// The scenario seed that keys every noise draw (SPEC §7, §12).
+    pub seed: u64,
+}
+
+/// Why a [`LidarConfig`] is unusable.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum LidarConfigError {
+    /// The azimuth step is not a finite angle in (0, 2π].
+    #[error("azimuth step {step_rad} rad is not in (0, 2π]")]
+    BadAzimuthStep {
+        /// The offending step, rad.
+        step_rad: f64,
+    },
+    /// The step gives more beams than a [`LidarScan`] can hold.
+    #[error("{n_beams} beams exceed the scan message's {MAX_SCAN_POINTS}")]
+    TooManyBeams {
+        /// floor(2π/Δ).
+        n_beams: usize,
+    },
+    /// The maximum range is not finite and positive.
+    #[error("maximum range {max_range_m} m is not finite and positive")]
+    BadMaxRange {
+        /// The offending range, m.
+        max_range_m: f64,
+    },
+    /// The range noise σ is not finite and non-negative.
+    #[error("range noise {range_noise_m} m is not finite and non-negative")]
+    BadRangeNoise {
+        /// The offending σ, m.
+        range_noise_m: f64,
+    },
+}
+
+impl LidarConfig {
+    /// A validated configuration from an azimuth step in degrees (the unit of scenario
+    /// files), the maximum range (m), the range noise σ (m) and the scenario seed.
+    pub fn from_degrees(
+        azimuth_step_deg: f64,
+        max_range_m: f64,
+        range_noise_m: f64,
+        seed: u64,
+    ) -> Result<Self, LidarConfigError> {
+        let cfg = LidarConfig {
+            azimuth_step_rad: azimuth_step_deg.to_radians(),
+            max_range_m,
+            range_noise_m,
+            seed,
+        };
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// The thesis lidar (SPEC §7, §10): Δ = 0.3324099°, 210 m, σ = 0.05 m.
+    pub fn thesis(seed: u64) -> Self {
+        LidarConfig {
+            azimuth_step_rad: THESIS_AZIMUTH_STEP_DEG.to_radians(),
+            max_range_m: THESIS_MAX_RANGE_M,
+            range_noise_m: DEFAULT_RANGE_NOISE_M,
+            seed,
+        }
+    }
+
+    /// Checks every field and returns the number of beams N = floor(2π/Δ).
+    ///
+    /// A relative slack of 1e-9 in the floor lets a step that divides 360° exactly give
+    /// the intended count despite rounding of Δ in radians.
+    pub fn validate(&self) -> Result<usize, LidarConfigError> {
+        let step = self.azimuth_step_rad;
+        if !(step.is_finite() && step > 0.0 && step <= TAU) {
+            return Err(LidarConfigError::BadAzimuthStep { step_rad: step });
+        }
+        let n_beams = ((TAU / step) * (1.0 + 1e-9)).floor() as usize;
+        if n_beams > MAX_SCAN_POINTS {
+            return Err(LidarConfigError::TooManyBeams { n_beams });
+        }
+        if !(self.max_range_m.is_finite() && self.max_range_m > 0.0) {
+            return Err(LidarConfigError::BadMaxRange {
+                max_range_m: self.max_range_m,
+            });
+        }
+        if !(self.range_noise_m.is_finite() && self.range_noise_m >= 0.0) {
+            return Err(LidarConfigError::BadRangeNoise {
+                range_noise_m: self.range_noise_m,
+            });
+        }
+        Ok(n_beams)
+    }
+
+    /// The global-frame azimuth of beam k, −π + kΔ, rad.
+    pub fn azimuth_rad(&self, beam: u32) -> f64 {
+        -PI + f64::from(beam) * self.azimuth_step_rad
+    }
+}
+
+/// What one scan did, for the caller's counters.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct ScanStats {
+    /// Points written to the scan (= its `n_points`).
+    pub n_points: usize,
+    /// Beams that hit but whose noisy range left (0, max_range] and were dropped.
+    pub n_dropped_by_noise: usize,
+    /// Beams cast (the window, or all N for [`scan_all_beams`]).
+    pub n_beams_cast: usize,
+}
+
+/// Why a scan is empty for a reason other than "nothing in view". The scan is still
+/// written: `n_points` = 0.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum ScanError {
+    /// The configuration is invalid.
+    #[error("invalid lidar configuration: {0}")]
+    Config(#[from] LidarConfigError),
+    /// A position or the radius is NaN or infinite.
+    #[error("non-finite agent position, target centre or radius")]
+    NonFiniteInput,
+    /// The radius is not positive.
+    #[error("target radius {radius_m} m is not positive")]
+    BadRadius {
+        /// The offending radius, m.
+        radius_m: f64,
+    },
+    /// The agent is on or inside the target circle: no beam starts outside it.
+    #[error("agent is {distance_m} m from the centre, inside the {radius_m} m target")]
+    AgentInsideTarget {
+        /// |p_B − p|, m.
+        distance_m: f64,
+        /// R, m.
+        radius_m: f64,
+    },
+}
+
+/// Scans the target circle (centre `target_centre`, radius `radius_m`, m) from
+/// `agent_pos` (m, global frame) at `tick`, casting only the beams in the tangent window
+/// (SPEC §7). Writes, in ascending beam index, the noisy hit points relative to the agent
+/// (s̃·d, m), `n_points` and `agent_position_m`; leaves `out.header` alone and zeroes the
+/// entries the previous contents used beyond the new `n_points`.
+///
+/// Noise: s̃ = s + σ·[`keyed_standard_normal`]`(seed, agent_id, tick, k)` for beam k. A hit
+/// is a root 0 < s ≤ max_range of the true range; a noisy range outside (0, max_range] is
+/// dropped (a real lidar reports nothing there) and counted in [`ScanStats`].
+pub fn scan(
+    cfg: &LidarConfig,
+    agent_id: u32,
+    tick: u64,
+    agent_pos: Vec2,
+    target_centre: Vec2,
+    radius_m: f64,
+    out: &mut LidarScan,
+) -> Result<ScanStats, ScanError> {
+    let old_n = begin(out, agent_pos);
+    let result = prepare(cfg, agent_pos, target_centre, radius_m).map(|geo| {
+        let mut acc = Accumulator::default();
+        if geo.distance_m - radius_m <= cfg.max_range_m {
+            for (lo, hi) in window(&geo, radius_m, cfg.azimuth_step_rad, geo.n_beams) {
+                for k in lo..=hi {
+                    acc.cast(cfg, agent_id, tick, k, &geo, out);
+                }
+            }
+        }
+        acc.stats
+    });
+    finish(out, old_n, result)
+}
+
+/// As [`scan`], but casts every one of the N beams: the reference the windowed scan is
+/// tested against, and the cost it saves (see the benches).
+pub fn scan_all_beams(
+    cfg: &LidarConfig,
+    agent_id: u32,
+    tick: u64,
+    agent_pos: Vec2,
+    target_centre: Vec2,
+    radius_m: f64,
+    out: &mut LidarScan,
+) -> Result<ScanStats, ScanError> {
+    let old_n = begin(out, agent_pos);
+    let result = prepare(cfg, agent_pos, target_centre, radius_m).map(|geo| {
+        let mut acc = Accumulator::default();
+        for k in 0..geo.n_beams as u32 {
+            acc.cast(cfg, agent_id, tick, k, &geo, out);
+        }
+        acc.stats
+    });
+    finish(out, old_n, result)
+}
+
+/// The per-scan geometry every beam shares.
+struct Geometry {
+    /// w = p − p_B, m.
+    agent_from_centre: Vec2,
+    /// |w|² − R², m² (> 0: the agent is outside).
+    c: f64,
+    /// |w|, m.
+    distance_m: f64,
+    n_beams: usize,
+}
+
+fn begin(out: &mut LidarScan, agent_pos: Vec2) -> usize {
+    let old_n = (out.n_points as usize).min(MAX_SCAN_POINTS);
+    out.n_points = 0;
+    if agent_pos.is_finite() {
+        out.agent_position_m = agent_pos.to_array();
+    }
+    old_n
+}
+
+fn finish(
+    out: &mut LidarScan,
+    old_n: usize,
+    result: Result<ScanStats, ScanError>,
+) -> Result<ScanStats, ScanError> {
+    let n = out.n_points as usize;
+    if n < old_n {
+        out.points_m[n..old_n].fill([0.0; 2]);
+    }
+    result
+}
+
+fn prepare(
+    cfg: &LidarConfig,
+    agent_pos: Vec2,
+    target_centre: Vec2,
+    radius_m: f64,
+) -> Result<Geometry, ScanError> {
+    let n_beams = cfg.validate()?;
+    if !(agent_pos.is_finite() && target_centre.is_finite() && radius_m.is_finite()) {
+        return Err(ScanError::NonFiniteInput);
+    }
+    if radius_m <= 0.0 {
+        return Err(ScanError::BadRadius { radius_m });
+    }
+    let w = agent_pos - target_centre;
+    let distance_m = w.norm();
+    let c = w.norm_sq() - radius_m * radius_m;
+    if !(c > 0.0 && distance_m.is_finite()) {
+        return Err(ScanError::AgentInsideTarget {
+            distance_m,
+            radius_m,
+        });
+    }
+    Ok(Geometry {
+        agent_from_centre: w,
+        c,
+        distance_m,
+        n_beams,
+    })
+}
+
+/// The beam index ranges (inclusive, ascending, disjoint) that can hit: azimuths within
+/// asin(R/ρ) of the line of sight ψ, widened by one beam on each side against rounding.
+///
+/// Beam k covers the azimuth −π + kΔ; the window [ψ − α, ψ + α] may cross ±π, so it is
+/// tried shifted by −2π, 0 and +2π (in that order, which is ascending k). The ranges are
+/// at least N − π/Δ − 4 beams apart, so they never overlap.
+fn window(geo: &Geometry, radius_m: f64, step: f64, n_beams: usize) -> [(u32, u32); 3] {
+    let los = (-geo.agent_from_centre).angle();
+    let half = (radius_m / geo.distance_m).min(1.0).asin();
+    let last = n_beams as f64 - 1.0;
+    let mut ranges = [(1, 0); 3]; // (1, 0) is an empty range
+    for (slot, shift) in ranges.iter_mut().zip([-TAU, 0.0, TAU]) {
+        let lo = ((los - half + PI + shift) / step).floor() - 1.0;
+        let hi = ((los + half + PI + shift) / step).ceil() + 1.0;
+        let (lo, hi) = (lo.max(0.0), hi.min(last));
+        if lo <= hi {
+            *slot = (lo as u32, hi as u32);
+        }
+    }
+    ranges
+}
+
+#[derive(Default)]
+struct Accumulator {
+    stats: ScanStats,
+}
+
+impl Accumulator {
+    /// Casts beam k and appends its point if it hits. The root of
+    /// s² + 2s d·w + |w|² − R² = 0 nearest the agent is taken in the cancellation-free form
+    /// s = c / (−b + √(b² − c)), b = d·w, c = |w|² − R² > 0 (both roots share a sign, and
+    /// are positive only when b < 0).
+    fn cast(
+        &mut self,
+        cfg: &LidarConfig,
+        agent_id: u32,
+        tick: u64,
+        k: u32,
+        geo: &Geometry,
+        out: &mut LidarScan,
+    ) {
+        self.stats.n_beams_cast += 1;
+        let d = Vec2::from_angle(cfg.azimuth_rad(k));
+        let b = d.dot(geo.agent_from_centre);
+        let disc = b * b - geo.c;
+        if b >= 0.0 || disc < 0.0 {
+            return;
+        }
+        let s = geo.c / (disc.sqrt() - b);
+        if s > cfg.max_range_m {
+            return;
+        }
+        let noisy = s + cfg.range_noise_m * keyed_standard_normal(cfg.seed, agent_id, tick, k);
+        let n = self.stats.n_points;
+        if !(noisy > 0.0 && noisy <= cfg.max_range_m) {
+            self.stats.n_dropped_by_noise += 1;
+        } else if n < MAX_SCAN_POINTS {
+            out.points_m[n] = (d * noisy).to_array();
+            self.stats.n_points = n + 1;
+            out.n_points = (n + 1) as u32;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    const R: f64 = 5.0;
+
+    fn exact() -> LidarConfig {
+        LidarConfig {
+            range_noise_m: 0.0,
+            ..LidarConfig::thesis(7)
+        }
+    }
+
+    /// The beam index a point relative to the agent lies on.
+    fn beam_of(cfg: &LidarConfig, p: [f64; 2]) -> u32 {
+        let k = ((Vec2::from(p).angle() + PI) / cfg.azimuth_step_rad).round() as u32;
+        k % cfg.validate().unwrap() as u32
+    }
+
+    fn both(cfg: &LidarConfig, agent: Vec2, centre: Vec2, r: f64) -> (LidarScan, LidarScan) {
+        let (mut a, mut b) = (LidarScan::default(), LidarScan::default());
+        let sa = scan(cfg, 2, 17, agent, centre, r, &mut a).unwrap();
+        let sb = scan_all_beams(cfg, 2, 17, agent, centre, r, &mut b).unwrap();
+        assert_eq!(sa.n_points, sb.n_points);
+        assert_eq!(sa.n_dropped_by_noise, sb.n_dropped_by_noise);
+        // The windowed scan casts the tangent window 2α/Δ, plus rounding out and one beam
+        // of margin on each side (at most 5 beams), not all N.
+        let half = (r / (centre - agent).norm()).asin();
+        let in_view = (centre - agent).norm() - r <= cfg.max_range_m;
+        let window = if in_view {
+            (2.0 * half / cfg.azimuth_step_rad) as usize + 6
+        } else {
+            0
+        };
+        assert!(sa.n_beams_cast <= window, "{sa:?} vs window {window}");
+        assert_eq!(sb.n_beams_cast, 1083);
+        (a, b)
+    }
+
+    fn assert_bit_identical(a: &LidarScan, b: &LidarScan) {
+        assert_eq!(a.n_points, b.n_points);
+        assert_eq!(a.agent_position_m, b.agent_position_m);
+        for (p, q) in a.points().iter().zip(b.points()) {
+            assert_eq!(p[0].to_bits(), q[0].to_bits());
+            assert_eq!(p[1].to_bits(), q[1].to_bits());
+        }
+    }
+
+    #[test]
+    fn the_thesis_step_gives_1083_beams() {
+        assert_eq!(LidarConfig::thesis(0).validate(), Ok(1083));
+        let cfg = LidarConfig::from_degrees(1.0, 210.0, 0.0, 0).unwrap();
+        assert_eq!(cfg.validate(), Ok(360));
+        assert!(LidarConfig::from_degrees(0.1, 210.0, 0.0, 0).is_err());
+        assert!(LidarConfig::from_degrees(1.0, 210.0, -0.1, 0).is_err());
+    }
+
+    proptest! {
+        #[test]
+        fn windowed_and_brute_force_scans_give_bit_identical_points(
+            ax in -300.0..300.0f64, ay in -300.0..300.0f64,
+            // Half the cases put the line of sight within 0.2 rad of the ±π seam.
+            los in prop_oneof![-PI..PI, (PI - 0.2)..(PI + 0.2)],
+            gap in 0.001..230.0f64, r in 1.0..10.0f64,
+            sigma in prop_oneof![Just(0.0), 0.0..0.3f64],
+            seed in any::<u64>(),
+        ) {
+            let cfg = LidarConfig { range_noise_m: sigma, ..LidarConfig::thesis(seed) };
+            let agent = Vec2::new(ax, ay);
+            let centre = agent + Vec2::from_angle(los) * (r + gap);
+            let (a, b) = both(&cfg, agent, centre, r);
+            assert_bit_identical(&a, &b);
+        }
+
+        #[test]
+        fn with_zero_noise_every_point_lies_on_the_circle(
+            los in -PI..PI, gap in 0.001..205.0f64, r in 1.0..10.0f64,
+        ) {
+            let agent = Vec2::new(13.6, 13.6);
+            let centre = agent + Vec2::from_angle(los) * (r + gap);
+            let mut out = LidarScan::default();
+            let stats = scan(&exact(), 1, 0, agent, centre, r, &mut out).unwrap();
+            prop_assert_eq!(stats.n_points, out.n_points as usize);
+            prop_assert!(out.n_points > 0 || 2.0 * (r / (r + gap)).asin() < 2.0 * exact().azimuth_step_rad);
+            for p in out.points() {
+                let on_circle = (agent + Vec2::from(*p) - centre).norm();
+                prop_assert!((on_circle - r).abs() < 1e-9, "{} vs {}", on_circle, r);
+            }
+        }
+    }
+
+    #[test]
+    fn a_window_across_the_seam_gives_ascending_beams_from_both_ends() {
+        let cfg = LidarConfig::thesis(3);
+        // The target straight along −x: the window straddles azimuth ±π.
+        let (a, b) = both(&cfg, Vec2::ZERO, Vec2::new(-20.0, 0.0), R);
+        assert_bit_identical(&a, &b);
+        let beams: Vec<u32> = a.points().iter().map(|p| beam_of(&cfg, *p)).collect();
+        assert!(beams.windows(2).all(|w| w[0] < w[1]), "{beams:?}");
+        assert!(beams[0] < 50 && beams[beams.len() - 1] > 1030, "{beams:?}");
+    }
+
+    #[test]
+    fn the_noise_on_each_point_is_the_keyed_draw_of_its_beam() {
+        let cfg = LidarConfig {
+            range_noise_m: 0.2,
+            ..LidarConfig::thesis(99)
+        };
+        let (agent, centre) = (Vec2::new(1.0, -2.0), Vec2::new(40.0, 25.0));
+        let (mut noisy, mut clean) = (LidarScan::default(), LidarScan::default());
+        scan(&cfg, 4, 123, agent, centre, R, &mut noisy).unwrap();
+        scan(&exact(), 4, 123, agent, centre, R, &mut clean).unwrap();
+        assert_eq!(noisy.n_points, clean.n_points);
+        for (p, q) in noisy.points().iter().zip(clean.points()) {
+            let k = beam_of(&cfg, *q);
+            let expected = 0.2 * keyed_standard_normal(99, 4, 123, k);
+            let got = Vec2::from(*p).norm() - Vec2::from(*q).norm();
+            assert!(
+                (got - expected).abs() < 1e-9,
+                "beam {k}: {got} vs {expected}"
+            );
+        }
+    }
+
+    #[test]
+    fn a_target_beyond_max_range_gives_zero_points() {
+        let mut out = LidarScan::default();
+        let far = Vec2::new(THESIS_MAX_RANGE_M + R + 0.5, 0.0);
+        let stats = scan(&exact(), 1, 0, Vec2::ZERO, far, R, &mut out).unwrap();
+        assert_eq!((stats.n_points, out.n_points), (0, 0));
+        let stats = scan_all_beams(&exact(), 1, 0, Vec2::ZERO, far, R, &mut out).unwrap();
+        assert_eq!(stats.n_points, 0);
+        // Just inside max range the nearest beam still returns.
+        let near = Vec2::new(THESIS_MAX_RANGE_M + R - 0.5, 0.0);
+        assert!(
+            scan(&exact(), 1, 0, Vec2::ZERO, near, R, &mut out)
+                .unwrap()
+                .n_points
+                > 0
+        );
+    }
+
+    #[test]
+    fn points_near_contact_approach_half_of_the_beams() {
+        let mut out = LidarScan::default();
+        let mut previous = 0;
+        for gap in [1.0, 0.1, 1e-3, 1e-6] {
+            let centre = Vec2::new(R + gap, 0.3);
+            let stats = scan(&exact(), 1, 0, Vec2::new(0.0, 0.3), centre, R, &mut out).unwrap();
+            // A window narrower than π holds at most floor(π/Δ) + 1 = 542 beams.
+            assert!(
+                stats.n_points >= previous && stats.n_points <= 542,
+                "{stats:?}"
+            );
+            previous = stats.n_points;
+        }
+        assert!(previous >= 535, "{previous}");
+    }
+
+    #[test]
+    fn an_agent_inside_the_target_or_a_non_finite_input_gives_an_empty_scan() {
+        let mut out = LidarScan::default();
+        scan(
+            &exact(),
+            1,
+            0,
+            Vec2::ZERO,
+            Vec2::new(20.0, 0.0),
+            R,
+            &mut out,
+        )
+        .unwrap();
+        assert!(out.n_points > 0);
+        let inside = scan(&exact(), 1, 0, Vec2::ZERO, Vec2::new(3.0, 0.0), R, &mut out);
+        assert!(matches!(inside, Err(ScanError::AgentInsideTarget { .. })));
+        assert_eq!(out.n_points, 0);
+        assert!(
+            out.points_m.iter().all(|p| *p == [0.0; 2]),
+            "stale points zeroed"
+        );
+        let nan = Vec2::new(f64::NAN, 0.0);
+        let r = scan_all_beams(&exact(), 1, 0, nan, Vec2::new(20.0, 0.0), R, &mut out);
+        assert_eq!(r, Err(ScanError::NonFiniteInput));
+        let bad = LidarConfig {
+            azimuth_step_rad: 0.0,
+            ..exact()
+        };
+        let r = scan(&bad, 1, 0, Vec2::ZERO, Vec2::new(20.0, 0.0), R, &mut out);
+        assert!(matches!(r, Err(ScanError::Config(_))));
+        assert_eq!(out.n_points, 0);
+    }
+
+    #[test]
+    fn the_same_inputs_give_the_same_bits() {
+        let cfg = LidarConfig::thesis(5);
+        let (mut a, mut b) = (LidarScan::default(), LidarScan::default());
+        scan(
+            &cfg,
+            3,
+            400,
+            Vec2::new(13.6, 13.6),
+            Vec2::new(150.0, 150.0),
+            R,
+            &mut a,
+        )
+        .unwrap();
+        scan(
+            &cfg,
+            3,
+            400,
+            Vec2::new(13.6, 13.6),
+            Vec2::new(150.0, 150.0),
+            R,
+            &mut b,
+        )
+        .unwrap();
+        assert!(a.n_points > 0);
+        assert_bit_identical(&a, &b);
+        // A different tick draws different noise.
+        scan(
+            &cfg,
+            3,
+            401,
+            Vec2::new(13.6, 13.6),
+            Vec2::new(150.0, 150.0),
+            R,
+            &mut b,
+        )
+        .unwrap();
+        assert_ne!(a.points()[0], b.points()[0]);
+    }
+}

@@ -1,0 +1,445 @@
+//! Known-radius circle fit to the merged cloud (SPEC §8): minimise Σ (|q_k − c| − R)² over
+//! the centre c by Levenberg–Marquardt, then turn c into the EKF's measurement
+//! z = (r_X, θ_X) = (|c|, atan2 c) with its covariance.
+//!
+//! The cloud is relative to the virtual point X (see [`crate::merge`]), so X is the origin
+//! here. Two unknowns only: the 2 × 2 normal equations are solved by Cholesky on nalgebra
+//! (no LM crate supports nalgebra 0.35, NOTES.md).
+
+use crate::ekf::RangeBearing;
+use lasso_core::Vec2;
+use nalgebra::{Matrix2, Vector2};
+
+/// Why no centre came out of a cloud. SPEC §8: no fit means no measurement this scan.
+#[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
+pub enum FitError {
+    /// Fewer than 3 points: two points and a radius leave the centre ambiguous.
+    #[error("{got} points, at least 3 are needed")]
+    TooFewPoints {
+        /// Points in the cloud.
+        got: usize,
+    },
+    /// The points have no spread, lie on a line (a known-radius fit then has two mirror
+    /// solutions), the cloud's mean is at X, or the normal matrix is singular at the
+    /// solution.
+    #[error("degenerate point cloud")]
+    Degenerate,
+    /// The iteration limit was reached before the step fell below the tolerance.
+    #[error("no convergence after {iterations} iterations")]
+    NoConvergence {
+        /// Iterations done.
+        iterations: usize,
+    },
+    /// A point is NaN or infinite.
+    #[error("non-finite point in the cloud")]
+    NonFiniteInput,
+    /// The radius is not finite and positive, or the noise σ not finite and non-negative.
+    #[error("invalid {name} = {value}")]
+    InvalidParameter {
+        /// Which parameter.
+        name: &'static str,
+        /// Its value.
+        value: f64,
+    },
+}
+
+/// Tuning of the Levenberg–Marquardt iteration.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FitOptions {
+    /// Iteration limit (each tried step counts, accepted or not).
+    pub max_iterations: usize,
+    /// Converged once a step is shorter than this, m.
+    pub step_tolerance_m: f64,
+    /// Initial damping λ, relative to the mean curvature tr(JᵀJ)/2.
+    pub initial_damping: f64,
+}
+
+impl Default for FitOptions {
+    fn default() -> Self {
+        FitOptions {
+            max_iterations: 100,
+            step_tolerance_m: 1e-10,
+            initial_damping: 1e-3,
+        }
+    }
+}
+
+/// A fitted centre.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CircleFit {
+    /// The centre relative to X, m.
+    pub centre: Vec2,
+    /// σ²(JᵀJ)⁻¹ at the solution, m²: the centre's covariance for range noise σ, to first
+    /// order (it treats the noise as radial, so it errs on the large side for grazing
+    /// beams, whose range noise is mostly tangential to the circle).
+    pub covariance: [[f64; 2]; 2],
+    /// Iterations used.
+    pub iterations: usize,
+    /// √(Σ residual² / n) at the solution, m.
+    pub rms_residual_m: f64,
+    /// Points fitted.
+    pub n_points: usize,
+}
+
+impl CircleFit {
+    /// The EKF measurement z = (|c|, atan2 c) (SPEC §8) with covariance J C Jᵀ, where J is
+    /// the Jacobian of the polar map at c. `None` when the centre is at X (r = 0).
+    pub fn range_bearing(&self) -> Option<RangeBearing> {
+        let c = self.centre;
+        let r = c.norm();
+        if !(r > 0.0 && r.is_finite()) {
+            return None;
+        }
+        let j = Matrix2::new(c.x / r, c.y / r, -c.y / (r * r), c.x / (r * r));
+        let cov = j * to_matrix(self.covariance) * j.transpose();
+        Some(RangeBearing {
+            r_m: r,
+            theta_rad: c.angle(),
+            covariance: from_matrix(cov),
+        })
+    }
+}
+
+/// Fits a circle of known `radius_m` to `points` (relative to X, m) with default
+/// [`FitOptions`]; `range_sigma_m` is the lidar range noise σ that scales the covariance.
+pub fn fit_circle(
+    points: &[Vec2],
+    radius_m: f64,
+    range_sigma_m: f64,
+) -> Result<CircleFit, FitError> {
+    fit_circle_with(points, radius_m, range_sigma_m, &FitOptions::default())
+}
+
+/// As [`fit_circle`], with explicit options.
+pub fn fit_circle_with(
+    points: &[Vec2],
+    radius_m: f64,
+    range_sigma_m: f64,
+    opts: &FitOptions,
+) -> Result<CircleFit, FitError> {
+    if !(radius_m.is_finite() && radius_m > 0.0) {
+        return Err(FitError::InvalidParameter {
+            name: "radius_m",
+            value: radius_m,
+        });
+    }
+    if !(range_sigma_m.is_finite() && range_sigma_m >= 0.0) {
+        return Err(FitError::InvalidParameter {
+            name: "range_sigma_m",
+            value: range_sigma_m,
+        });
+    }
+    if points.len() < 3 {
+        return Err(FitError::TooFewPoints { got: points.len() });
+    }
+    if !points.iter().all(|p| p.is_finite()) {
+        return Err(FitError::NonFiniteInput);
+    }
+    let mut c = initial_centre(points, radius_m)?;
+    let mut cost = cost_of(points, c, radius_m);
+    let mut lambda = opts.initial_damping;
+    for iteration in 1..=opts.max_iterations {
+        let (jtj, jtr) = normal_equations(points, c, radius_m);
+        let mu = lambda * 0.5 * jtj.trace();
+        let step = (jtj + Matrix2::identity() * mu)
+            .cholesky()
+            .map(|ch| ch.solve(&-jtr));
+        let Some(step) = step.filter(|s| s.iter().all(|v| v.is_finite())) else {
+            return Err(FitError::Degenerate);
+        };
+        let trial = c + Vec2::new(step.x, step.y);
+        let trial_cost = cost_of(points, trial, radius_m);
+        let small = step.norm() <= opts.step_tolerance_m.max(4.0 * f64::EPSILON * c.norm());
+        if trial_cost < cost {
+            (c, cost) = (trial, trial_cost);
+            lambda = (lambda * 0.1).max(1e-12);
+        } else {
+            // No decrease even for a short step means the gradient is zero to rounding.
+            lambda *= 10.0;
+        }
+        if small {
+            return finish(points, c, cost, radius_m, range_sigma_m, iteration);
+        }
+    }
+    Err(FitError::NoConvergence {
+        iterations: opts.max_iterations,
+    })
+}
+
+/// SPEC §8: the cloud's mean pushed outward by R along the line of sight from X (the
+/// visible arc faces X, so the centre lies beyond it).
+fn initial_centre(points: &[Vec2], radius_m: f64) -> Result<Vec2, FitError> {
+    let n = points.len() as f64;
+    let mean = points.iter().fold(Vec2::ZERO, |a, p| a + *p) * (1.0 / n);
+    // The scatter matrix's eigenvalue ratio measures collinearity (λ_min = det / λ_max).
+    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+    for p in points {
+        let d = *p - mean;
+        (sxx, sxy, syy) = (sxx + d.x * d.x, sxy + d.x * d.y, syy + d.y * d.y);
+    }
+    let half_trace = 0.5 * (sxx + syy);
+    let lambda_max = half_trace + (0.25 * (sxx - syy).powi(2) + sxy * sxy).sqrt();
+    let lambda_min = (sxx * syy - sxy * sxy) / lambda_max;
+    let distance = mean.norm();
+    if !(lambda_max > 0.0 && lambda_min > 1e-12 * lambda_max && distance > 0.0) {
+        return Err(FitError::Degenerate);
+    }
+    Ok(mean + mean * (radius_m / distance))
+}
+
+/// Σ (|q_k − c| − R)², m².
+fn cost_of(points: &[Vec2], c: Vec2, radius_m: f64) -> f64 {
+    points
+        .iter()
+        .map(|q| ((*q - c).norm() - radius_m).powi(2))
+        .sum()
+}
+
+/// JᵀJ and Jᵀr for r_k = |q_k − c| − R, whose gradient in c is the unit vector from q_k to
+/// c. A point at c contributes no gradient (the residual is not differentiable there).
+fn normal_equations(points: &[Vec2], c: Vec2, radius_m: f64) -> (Matrix2<f64>, Vector2<f64>) {
+    let mut jtj = Matrix2::zeros();
+    let mut jtr = Vector2::zeros();
+    for q in points {
+        let d = c - *q;
+        let dist = d.norm();
+        if dist > 0.0 {
+            let u = Vector2::new(d.x / dist, d.y / dist);
+            jtj += u * u.transpose();
+            jtr += u * (dist - radius_m);
+        }
+    }
+    (jtj, jtr)
+}
+
+fn finish(
+    points: &[Vec2],
+    c: Vec2,
+    cost: f64,
+    radius_m: f64,
+    sigma: f64,
+    iterations: usize,
+) -> Result<CircleFit, FitError> {
+    let (jtj, _) = normal_equations(points, c, radius_m);
+    // Reject a normal matrix too ill-conditioned to invert meaningfully.
+    let det = jtj.determinant();
+    let inverse = (det > 1e-12 * jtj.trace().powi(2))
+        .then(|| jtj.try_inverse())
+        .flatten()
+        .ok_or(FitError::Degenerate)?;
+    let covariance = from_matrix(inverse * (sigma * sigma));
+    if !(c.is_finite() && covariance.iter().flatten().all(|v| v.is_finite())) {
+        return Err(FitError::Degenerate);
+    }
+    let n_points = points.len();
+    let rms_residual_m = (cost / n_points as f64).sqrt();
+    Ok(CircleFit {
+        centre: c,
+        covariance,
+        iterations,
+        rms_residual_m,
+        n_points,
+    })
+}
+
+fn to_matrix(a: [[f64; 2]; 2]) -> Matrix2<f64> {
+    Matrix2::new(a[0][0], a[0][1], a[1][0], a[1][1])
+}
+
+fn from_matrix(m: Matrix2<f64>) -> [[f64; 2]; 2] {
+    [[m[(0, 0)], m[(0, 1)]], [m[(1, 0)], m[(1, 1)]]]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+    use rand::SeedableRng;
+    use rand::rngs::Xoshiro256PlusPlus;
+    use rand_distr::{Distribution, StandardNormal};
+
+    /// The thesis lidar's step, rad (SPEC §7).
+    const STEP: f64 = 0.332_409_9 * std::f64::consts::PI / 180.0;
+    /// χ²(2) quantile at a false-alarm rate of 1e-6: −2 ln 1e-6.
+    const CHI2_2_1E6: f64 = 27.63;
+
+    /// The near-side arc a lidar at X (the origin) sees: one point per beam −π + kΔ that
+    /// hits within 210 m, with Gaussian range noise σ along the beam.
+    fn visible_arc(centre: Vec2, r: f64, sigma: f64, rng: &mut Xoshiro256PlusPlus) -> Vec<Vec2> {
+        let c = centre.norm_sq() - r * r;
+        let mut out = Vec::new();
+        for k in 0..1083 {
+            let d = Vec2::from_angle(-std::f64::consts::PI + f64::from(k) * STEP);
+            let b = -d.dot(centre);
+            let disc = b * b - c;
+            if b < 0.0 && disc >= 0.0 {
+                let s = c / (disc.sqrt() - b);
+                if s <= 210.0 {
+                    let n: f64 = StandardNormal.sample(rng);
+                    out.push(d * (s + sigma * n));
+                }
+            }
+        }
+        out
+    }
+
+    fn nees(fit: &CircleFit, truth: Vec2) -> f64 {
+        let e = Vector2::new(fit.centre.x - truth.x, fit.centre.y - truth.y);
+        let inv = to_matrix(fit.covariance).try_inverse().unwrap();
+        (e.transpose() * inv * e)[(0, 0)]
+    }
+
+    #[test]
+    fn exact_points_recover_the_centre_to_1e_9() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(1);
+        for (centre, r) in [(Vec2::new(150.0, 140.0), 5.0), (Vec2::new(-4.0, -3.0), 1.0)] {
+            let fit = fit_circle(&visible_arc(centre, r, 0.0, &mut rng), r, 0.05).unwrap();
+            assert!((fit.centre - centre).norm() < 1e-9, "{fit:?}");
+            assert!(fit.rms_residual_m < 1e-9);
+        }
+    }
+
+    proptest! {
+        #[test]
+        fn noisy_arcs_recover_the_centre_within_the_reported_covariance(
+            range in 5.0..210.0f64, bearing in -3.2..3.2f64, radius_frac in 0.0..1.0f64,
+            sigma in 0.001..0.2f64, seed in any::<u64>(),
+        ) {
+            let r = 1.0 + radius_frac * (10.0f64.min(0.9 * range) - 1.0);
+            let centre = Vec2::from_angle(bearing) * range;
+            let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
+            let cloud = visible_arc(centre, r, sigma, &mut rng);
+            match fit_circle(&cloud, r, sigma) {
+                Err(FitError::TooFewPoints { got }) => prop_assert!(got < 3 && got == cloud.len()),
+                Err(e) => prop_assert!(false, "{} points: {:?}", cloud.len(), e),
+                Ok(fit) => {
+                    prop_assert!(cloud.len() >= 3);
+                    let q = nees(&fit, centre);
+                    prop_assert!(q < CHI2_2_1E6, "NEES {} with {} points: {:?}", q, cloud.len(), fit);
+                }
+            }
+        }
+    }
+
+    /// Mean NEES of `runs` fits of arcs around `centre` (radius 5 m, σ 0.05 m), the noise
+    /// moved off the beam onto the circle's normal when `radial`.
+    fn mean_nees(centre: Vec2, radial: bool, runs: u32, rng: &mut Xoshiro256PlusPlus) -> f64 {
+        let (r, sigma) = (5.0, 0.05);
+        let total: f64 = (0..runs)
+            .map(|_| {
+                let mut cloud = visible_arc(centre, r, 0.0, rng);
+                for q in cloud.iter_mut() {
+                    let n: f64 = StandardNormal.sample(rng);
+                    let along = if radial { *q - centre } else { *q };
+                    *q += along * (sigma * n / along.norm());
+                }
+                nees(&fit_circle(&cloud, r, sigma).unwrap(), centre)
+            })
+            .sum();
+        total / f64::from(runs)
+    }
+
+    #[test]
+    fn the_reported_covariance_matches_the_scatter_of_fits_under_radial_noise() {
+        // With noise along the circle's normal, σ²(JᵀJ)⁻¹ is the first-order covariance, so
+        // the mean NEES is 2 (χ²(2)); its standard error over 1000 fits is about 0.06.
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(7);
+        for centre in [Vec2::new(30.0, 40.0), Vec2::new(-120.0, 90.0)] {
+            let mean = mean_nees(centre, true, 1000, &mut rng);
+            assert!(
+                (1.75..2.25).contains(&mean),
+                "mean NEES {mean} at {centre:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn under_lidar_range_noise_the_reported_covariance_errs_on_the_large_side() {
+        // Range noise on grazing beams is mostly tangential to the circle, so the radial
+        // model overstates the noise: the mean NEES falls below 2, never above.
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(8);
+        let mean = mean_nees(Vec2::new(30.0, 40.0), false, 1000, &mut rng);
+        assert!((0.8..1.9).contains(&mean), "mean NEES {mean}");
+    }
+
+    #[test]
+    fn fewer_than_three_points_return_too_few_points() {
+        let two = [Vec2::new(10.0, 0.0), Vec2::new(10.0, 1.0)];
+        assert_eq!(
+            fit_circle(&two, 5.0, 0.05),
+            Err(FitError::TooFewPoints { got: 2 })
+        );
+        assert_eq!(
+            fit_circle(&[], 5.0, 0.05),
+            Err(FitError::TooFewPoints { got: 0 })
+        );
+    }
+
+    #[test]
+    fn collinear_or_coincident_points_return_degenerate() {
+        let line: Vec<Vec2> = (0..20)
+            .map(|k| Vec2::new(30.0 + 0.1 * f64::from(k), 7.0 - 0.3 * f64::from(k)))
+            .collect();
+        assert_eq!(fit_circle(&line, 5.0, 0.05), Err(FitError::Degenerate));
+        let same = [Vec2::new(30.0, 7.0); 5];
+        assert_eq!(fit_circle(&same, 5.0, 0.05), Err(FitError::Degenerate));
+    }
+
+    #[test]
+    fn non_finite_input_and_bad_parameters_are_rejected() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(2);
+        let mut cloud = visible_arc(Vec2::new(40.0, 0.0), 5.0, 0.05, &mut rng);
+        assert!(matches!(
+            fit_circle(&cloud, 0.0, 0.05),
+            Err(FitError::InvalidParameter { .. })
+        ));
+        assert!(matches!(
+            fit_circle(&cloud, 5.0, f64::NAN),
+            Err(FitError::InvalidParameter { .. })
+        ));
+        cloud[3].y = f64::INFINITY;
+        assert_eq!(fit_circle(&cloud, 5.0, 0.05), Err(FitError::NonFiniteInput));
+    }
+
+    #[test]
+    fn an_iteration_limit_too_small_returns_no_convergence() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(3);
+        let cloud = visible_arc(Vec2::new(100.0, -20.0), 8.0, 0.1, &mut rng);
+        let opts = FitOptions {
+            max_iterations: 1,
+            ..FitOptions::default()
+        };
+        assert_eq!(
+            fit_circle_with(&cloud, 8.0, 0.1, &opts),
+            Err(FitError::NoConvergence { iterations: 1 })
+        );
+        assert!(fit_circle(&cloud, 8.0, 0.1).is_ok());
+    }
+
+    #[test]
+    fn range_bearing_carries_the_covariance_through_the_polar_jacobian() {
+        let fit = CircleFit {
+            centre: Vec2::new(0.0, 20.0),
+            covariance: [[0.04, 0.01], [0.01, 0.09]],
+            iterations: 1,
+            rms_residual_m: 0.0,
+            n_points: 10,
+        };
+        let z = fit.range_bearing().unwrap();
+        assert!((z.r_m - 20.0).abs() < 1e-12);
+        assert!((z.theta_rad - std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+        // At θ = π/2: r varies with y, θ with −x / r.
+        let expected = [[0.09, -0.01 / 20.0], [-0.01 / 20.0, 0.04 / 400.0]];
+        for (got, want) in z.covariance.iter().flatten().zip(expected.iter().flatten()) {
+            assert!((got - want).abs() < 1e-15, "{z:?}");
+        }
+        assert!(
+            CircleFit {
+                centre: Vec2::ZERO,
+                ..fit
+            }
+            .range_bearing()
+            .is_none()
+        );
+    }
+}
