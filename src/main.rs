@@ -45,6 +45,27 @@ enum Command {
         #[arg(long, value_name = "DIR")]
         csv: Option<PathBuf>,
     },
+    /// Run one scenario over many seeds in parallel (in-process) and report the contact rate,
+    /// the contact-time spread and, with lidar, the EKF's NEES consistency (SPEC §9).
+    Campaign {
+        #[command(flatten)]
+        scenario: ScenarioArgs,
+        /// Number of runs.
+        #[arg(long, default_value_t = 50)]
+        runs: usize,
+        /// Campaign seed; run i gets a seed derived from it and i.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Worker threads (default: the number of cores).
+        #[arg(long)]
+        jobs: Option<usize>,
+        /// Print the report as one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+        /// Write the across-run average NEES per tick (t_s, nees_avg) to FILE as CSV.
+        #[arg(long, value_name = "FILE")]
+        nees_csv: Option<PathBuf>,
+    },
     /// Print a scenario (the built-in one by default) as TOML, all keys with their values.
     Scenario {
         #[command(flatten)]
@@ -61,42 +82,32 @@ fn print_human(s: &RunSummary) {
     match (s.t_contact_s, s.contact_agent) {
         (Some(t), Some(a)) => println!(
             "outcome         contact at {t:.2} s by agent {a} ({}; target {})",
-            if s.contact_by_end_agent == Some(true) {
-                "an end agent"
-            } else {
-                "not an end agent"
-            },
-            if s.target_caged_at_contact == Some(true) {
-                "caged"
-            } else {
-                "not caged"
-            }
+            if s.contact_by_end_agent == Some(true) { "an end agent" } else { "not an end agent" },
+            if s.target_caged_at_contact == Some(true) { "caged" } else { "not caged" }
         ),
         _ => println!(
             "outcome         {} at {:.2} s{}",
             s.outcome,
             s.t_end_s,
-            s.outcome_detail
-                .as_deref()
-                .map(|d| format!(" ({d})"))
-                .unwrap_or_default()
+            s.outcome_detail.as_deref().map(|d| format!(" ({d})")).unwrap_or_default()
         ),
     }
     let fmt_y = |y: Option<f64>| y.map_or("undefined".to_string(), |y| format!("{y:.3} m²"));
-    println!(
-        "y_X             {} → {}",
-        fmt_y(s.y_x_initial),
-        fmt_y(s.y_x_final)
-    );
+    println!("y_X             {} → {}", fmt_y(s.y_x_initial), fmt_y(s.y_x_final));
     println!("open end        {:.2}° at the end", s.open_end_final_deg);
-    println!(
-        "link drift      {:.4} m (largest, chain, while caging)",
-        s.max_link_drift_m
-    );
+    println!("link drift      {:.4} m (largest, chain, while caging)", s.max_link_drift_m);
     println!(
         "max accel       {:.3} m/s²; limit hits {}; degenerate steps {}",
         s.max_accel_mps2, s.limit_hits, s.degenerate_steps
     );
+    if let (Some(f), Some(m)) = (s.fixes, s.missed_fixes) {
+        println!("lidar           {f} fixes, {m} missed; holding course {} steps", s.hold_course_steps);
+    }
+    if let (Some(r), Some(b), Some(vr), Some(vt), Some(n)) =
+        (s.rmse_range_m, s.rmse_bearing_deg, s.rmse_v_r_mps, s.rmse_v_theta_mps, s.nees_mean)
+    {
+        println!("estimate RMSE   r {r:.4} m, θ {b:.4}°, V_r {vr:.4} m/s, V_θ {vt:.4} m/s; mean NEES {n:.2}");
+    }
     println!("steps           {} in {:.3} s wall", s.steps, s.wall_s);
     println!("trajectory hash {}", s.trajectory_hash);
 }
@@ -107,11 +118,10 @@ fn sim(args: &ScenarioArgs, json: bool, csv: Option<&PathBuf>) -> anyhow::Result
     let summary = match csv {
         None => engine.run(|_| {}),
         Some(dir) => {
-            std::fs::create_dir_all(dir)
-                .with_context(|| format!("cannot create {}", dir.display()))?;
+            std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
             let path = dir.join("timeseries.csv");
-            let file = std::fs::File::create(&path)
-                .with_context(|| format!("cannot create {}", path.display()))?;
+            let file =
+                std::fs::File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
             let mut w = CsvWriter::new(std::io::BufWriter::new(file), scenario.n_agents())?;
             let mut err = None;
             let summary = engine.run(|r| {
@@ -135,30 +145,95 @@ fn sim(args: &ScenarioArgs, json: bool, csv: Option<&PathBuf>) -> anyhow::Result
     Ok(())
 }
 
+fn campaign(
+    args: &ScenarioArgs,
+    runs: usize,
+    seed: u64,
+    jobs: Option<usize>,
+    json: bool,
+    nees_csv: Option<&PathBuf>,
+) -> anyhow::Result<()> {
+    use lasso_supervisor::campaign::{report, run_campaign};
+    use std::io::IsTerminal;
+    let scenario = load(args)?;
+    let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let tty = std::io::stderr().is_terminal();
+    let started = std::time::Instant::now();
+    let results = run_campaign(&scenario, seed, runs, jobs, &|done| {
+        if tty {
+            eprint!("\r{done}/{runs} runs");
+        }
+    });
+    if tty {
+        eprintln!();
+    }
+    let rep = report(&scenario, seed, &results);
+    if let Some(path) = nees_csv {
+        let mut text = String::from("t_s,nees_avg\n");
+        for (t, v) in lasso_supervisor::campaign::nees_series(&scenario, &results) {
+            text.push_str(&format!("{t},{v}\n"));
+        }
+        std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    if json {
+        println!("{}", serde_json::to_string(&rep)?);
+        return Ok(());
+    }
+    println!(
+        "scenario        {} ({} runs, campaign seed {}, {:.1} s)",
+        rep.scenario,
+        rep.runs,
+        seed,
+        started.elapsed().as_secs_f64()
+    );
+    println!(
+        "contact rate    {:.1} % ({} of {}; {} by an end agent)",
+        100.0 * rep.contact_rate,
+        rep.contacts,
+        rep.runs,
+        rep.contacts_by_end_agent
+    );
+    if let (Some(m), Some(p)) = (rep.t_contact_mean_s, rep.t_contact_p5_p50_p95_s) {
+        println!(
+            "contact time    mean {m:.3} s, std {:.3} s, p5 {:.2} / p50 {:.2} / p95 {:.2} s",
+            rep.t_contact_std_s.unwrap_or(0.0),
+            p[0],
+            p[1],
+            p[2]
+        );
+    }
+    let outcomes: Vec<String> = rep.outcomes.iter().map(|(k, v)| format!("{k} {v}")).collect();
+    println!("outcomes        {}", outcomes.join(", "));
+    if let (Some(f), Some(b), Some(t), Some(a)) =
+        (rep.nees_in_band_fraction, rep.nees_band, rep.nees_ticks, rep.nees_average)
+    {
+        println!(
+            "NEES            {:.1} % of {t} ticks in [{:.2}, {:.2}]; average {a:.3} (4 is consistent)",
+            100.0 * f,
+            b[0],
+            b[1]
+        );
+    }
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
-        Command::Sim {
-            scenario,
-            json,
-            csv,
-        } => sim(scenario, *json, csv.as_ref()),
-        Command::Scenario { scenario } => {
-            load(scenario).map_err(anyhow::Error::from).and_then(|s| {
-                print!("{}", toml::to_string(&s)?);
-                Ok(())
-            })
+        Command::Sim { scenario, json, csv } => sim(scenario, *json, csv.as_ref()),
+        Command::Campaign { scenario, runs, seed, jobs, json, nees_csv } => {
+            campaign(scenario, *runs, *seed, *jobs, *json, nees_csv.as_ref())
         }
+        Command::Scenario { scenario } => load(scenario).map_err(anyhow::Error::from).and_then(|s| {
+            print!("{}", toml::to_string(&s)?);
+            Ok(())
+        }),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
-            if e.downcast_ref::<ScenarioError>().is_some() {
-                ExitCode::from(2)
-            } else {
-                ExitCode::FAILURE
-            }
+            if e.downcast_ref::<ScenarioError>().is_some() { ExitCode::from(2) } else { ExitCode::FAILURE }
         }
     }
 }

@@ -4,10 +4,7 @@ use std::path::PathBuf;
 use std::process::{Command, Output};
 
 fn lasso(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_lasso"))
-        .args(args)
-        .output()
-        .expect("lasso runs")
+    Command::new(env!("CARGO_BIN_EXE_lasso")).args(args).output().expect("lasso runs")
 }
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -19,11 +16,7 @@ fn temp_dir(name: &str) -> PathBuf {
 #[test]
 fn sim_json_prints_exactly_one_object_with_every_documented_field() {
     let out = lasso(&["sim", "--json"]);
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     let text = String::from_utf8(out.stdout).unwrap();
     assert_eq!(text.trim().lines().count(), 1, "stdout: {text}");
     let v: serde_json::Value = serde_json::from_str(&text).unwrap();
@@ -84,8 +77,7 @@ fn sim_csv_writes_one_row_per_step_with_the_documented_header() {
 
 #[test]
 fn set_overrides_change_the_run() {
-    let base: serde_json::Value =
-        serde_json::from_slice(&lasso(&["sim", "--json"]).stdout).unwrap();
+    let base: serde_json::Value = serde_json::from_slice(&lasso(&["sim", "--json"]).stdout).unwrap();
     let out = lasso(&["sim", "--json", "--set", "agents.2.speed_mps=10.5"]);
     let moved: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_ne!(base["trajectory_hash"], moved["trajectory_hash"]);
@@ -128,16 +120,8 @@ fn malformed_scenario_files_exit_2_with_a_message_naming_the_key() {
         std::fs::write(&path, body).unwrap();
         let out = lasso(&["sim", "--scenario", path.to_str().unwrap()]);
         let err = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(
-            out.status.code(),
-            Some(2),
-            "{name}: exit {:?}, stderr {err}",
-            out.status.code()
-        );
-        assert!(
-            err.contains(key),
-            "{name}: message does not name `{key}`: {err}"
-        );
+        assert_eq!(out.status.code(), Some(2), "{name}: exit {:?}, stderr {err}", out.status.code());
+        assert!(err.contains(key), "{name}: message does not name `{key}`: {err}");
         assert!(!err.contains("panicked"), "{name}: {err}");
         assert!(out.stdout.is_empty(), "{name}: printed a result");
     }

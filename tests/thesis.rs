@@ -10,25 +10,15 @@ fn run(s: &Scenario) -> RunSummary {
 }
 
 fn scenario_file(name: &str) -> Scenario {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("scenarios")
-        .join(name);
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios").join(name);
     Scenario::load(Some(&path), &[]).unwrap_or_else(|e| panic!("{name}: {e}"))
 }
 
 #[test]
 fn thesis_initial_state_matches_the_geometry_reported_by_the_thesis() {
     let s = run(&Scenario::default());
-    assert!(
-        (s.r_x_initial_m - 205.66).abs() < 0.01,
-        "r_X(0) = {}",
-        s.r_x_initial_m
-    );
-    assert!(
-        (s.v_r_x_initial_mps + 12.922).abs() < 0.002,
-        "V_r,X(0) = {}",
-        s.v_r_x_initial_mps
-    );
+    assert!((s.r_x_initial_m - 205.66).abs() < 0.01, "r_X(0) = {}", s.r_x_initial_m);
+    assert!((s.v_r_x_initial_mps + 12.922).abs() < 0.002, "V_r,X(0) = {}", s.v_r_x_initial_mps);
     assert!(s.y_x_initial.unwrap() > 0.0);
 }
 
@@ -50,40 +40,22 @@ fn thesis_engagement_grips_near_the_reported_time_with_the_open_end_turned_and_l
     assert_eq!(summary.contact_by_end_agent, Some(true));
     let t = summary.t_contact_s.unwrap();
     assert!((t - 13.83).abs() <= 0.5, "contact at {t} s");
-    assert!(
-        worst_after_10s < 0.5,
-        "|y_X − w| reached {worst_after_10s} after 10 s"
-    );
-    assert!(
-        (open_end_deg + 10.0).abs() < 1.0,
-        "open end {open_end_deg}° at contact"
-    );
+    assert!(worst_after_10s < 0.5, "|y_X − w| reached {worst_after_10s} after 10 s");
+    assert!((open_end_deg + 10.0).abs() < 1.0, "open end {open_end_deg}° at contact");
     assert!((summary.open_end_final_deg + 10.0).abs() < 1.0);
-    assert!(
-        summary.max_link_drift_m < 0.01,
-        "drift {} m",
-        summary.max_link_drift_m
-    );
+    assert!(summary.max_link_drift_m < 0.01, "drift {} m", summary.max_link_drift_m);
     assert_eq!(summary.degenerate_steps, 0);
-    assert_eq!(
-        summary.limit_hits, 0,
-        "the default limits must leave the thesis case unchanged"
-    );
+    assert_eq!(summary.limit_hits, 0, "the default limits must leave the thesis case unchanged");
 }
 
 #[test]
 fn without_the_link_stabiliser_the_links_drift_more() {
     let mut s = Scenario::default();
     let with = run(&s).max_link_drift_m;
-    s.apply_overrides(&["guidance.link_kp=0".into(), "guidance.link_kd=0".into()])
-        .unwrap();
+    s.apply_overrides(&["guidance.link_kp=0".into(), "guidance.link_kd=0".into()]).unwrap();
     let without = run(&s);
     assert_eq!(without.outcome, "contact");
-    assert!(
-        without.max_link_drift_m > 3.0 * with,
-        "with {with} m, without {} m",
-        without.max_link_drift_m
-    );
+    assert!(without.max_link_drift_m > 3.0 * with, "with {with} m, without {} m", without.max_link_drift_m);
 }
 
 #[test]
@@ -93,12 +65,7 @@ fn shipped_thesis_file_is_the_built_in_default() {
 
 #[test]
 fn formations_of_three_five_six_and_eight_agents_reach_contact_without_collisions() {
-    for (file, n) in [
-        ("n3.toml", 3),
-        ("n5.toml", 5),
-        ("n6.toml", 6),
-        ("n8.toml", 8),
-    ] {
+    for (file, n) in [("n3.toml", 3), ("n5.toml", 5), ("n6.toml", 6), ("n8.toml", 8)] {
         let s = run(&scenario_file(file));
         assert_eq!(s.n_agents, n);
         assert_eq!(s.outcome, "contact", "{file}: {s:?}");
@@ -132,9 +99,6 @@ fn a_target_running_away_ends_in_timeout_not_a_crash() {
     .unwrap();
     s.validate().unwrap();
     let r = run(&s);
-    assert!(
-        matches!(r.outcome.as_str(), "timeout" | "diverged"),
-        "{r:?}"
-    );
+    assert!(matches!(r.outcome.as_str(), "timeout" | "diverged"), "{r:?}");
     assert_eq!(r.t_contact_s, None);
 }

@@ -16,37 +16,17 @@ fn lidar(c: &mut Criterion) {
     // Near contact: the centre 6 m away (1 m from the surface), ~340 beams hit.
     let near_centre = agent + Vec2::from_angle(0.7) * 6.0;
     let mut out = LidarScan::default();
-    let cases = [
-        ("start_193m", start_centre),
-        ("near_contact_6m", near_centre),
-    ];
+    let cases = [("start_193m", start_centre), ("near_contact_6m", near_centre)];
     for (name, centre) in cases {
         c.bench_function(&format!("scan_windowed_{name}"), |b| {
             b.iter(|| {
-                scan(
-                    &cfg,
-                    1,
-                    black_box(100),
-                    agent,
-                    black_box(centre),
-                    R,
-                    &mut out,
-                )
-                .map(|s| s.n_points)
+                scan(&cfg, 1, black_box(100), agent, black_box(centre), R, &mut out).map(|s| s.n_points)
             })
         });
         c.bench_function(&format!("scan_all_beams_{name}"), |b| {
             b.iter(|| {
-                scan_all_beams(
-                    &cfg,
-                    1,
-                    black_box(100),
-                    agent,
-                    black_box(centre),
-                    R,
-                    &mut out,
-                )
-                .map(|s| s.n_points)
+                scan_all_beams(&cfg, 1, black_box(100), agent, black_box(centre), R, &mut out)
+                    .map(|s| s.n_points)
             })
         });
     }

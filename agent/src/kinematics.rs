@@ -75,36 +75,17 @@ fn deriv(s: [f64; 4], u_alpha: f64, u_v: f64) -> [f64; 4] {
 }
 
 fn axpy(s: [f64; 4], k: [f64; 4], h: f64) -> [f64; 4] {
-    [
-        s[0] + h * k[0],
-        s[1] + h * k[1],
-        s[2] + h * k[2],
-        s[3] + h * k[3],
-    ]
+    [s[0] + h * k[0], s[1] + h * k[1], s[2] + h * k[2], s[3] + h * k[3]]
 }
 
 /// One step of agent `state` under `cmd` (whose agent id must match; a foreign command is
 /// ignored and zero is applied): limits, then RK4 over `dt_s`. The new state carries tick
 /// + 1, `stamp_ns`, the applied controls and the limit flags.
-pub fn step(
-    state: &AgentState,
-    cmd: &Command,
-    dt_s: f64,
-    lim: &AgentLimits,
-    stamp_ns: u64,
-) -> AgentState {
-    let (ua_raw, uv_raw) = if cmd.agent_id == state.agent_id() {
-        (cmd.u_alpha_radps, cmd.u_v_mps2)
-    } else {
-        (0.0, 0.0)
-    };
+pub fn step(state: &AgentState, cmd: &Command, dt_s: f64, lim: &AgentLimits, stamp_ns: u64) -> AgentState {
+    let (ua_raw, uv_raw) =
+        if cmd.agent_id == state.agent_id() { (cmd.u_alpha_radps, cmd.u_v_mps2) } else { (0.0, 0.0) };
     let (ua, uv, flags) = limit_command(state.speed_mps, ua_raw, uv_raw, dt_s, lim);
-    let s0 = [
-        state.position_m[0],
-        state.position_m[1],
-        state.speed_mps,
-        state.heading_rad,
-    ];
+    let s0 = [state.position_m[0], state.position_m[1], state.speed_mps, state.heading_rad];
     let k1 = deriv(s0, ua, uv);
     let k2 = deriv(axpy(s0, k1, dt_s / 2.0), ua, uv);
     let k3 = deriv(axpy(s0, k2, dt_s / 2.0), ua, uv);
@@ -114,12 +95,7 @@ pub fn step(
         s1[i] = s0[i] + dt_s / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
     }
     AgentState {
-        header: Header::new(
-            state.agent_id(),
-            state.header.run_id,
-            state.header.tick + 1,
-            stamp_ns,
-        ),
+        header: Header::new(state.agent_id(), state.header.run_id, state.header.tick + 1, stamp_ns),
         position_m: [s1[0], s1[1]],
         speed_mps: s1[2],
         heading_rad: s1[3],
@@ -134,11 +110,7 @@ pub fn step(
 mod tests {
     use super::*;
 
-    const LOOSE: AgentLimits = AgentLimits {
-        min_speed_mps: 0.0,
-        max_speed_mps: 1e9,
-        max_accel_mps2: 1e9,
-    };
+    const LOOSE: AgentLimits = AgentLimits { min_speed_mps: 0.0, max_speed_mps: 1e9, max_accel_mps2: 1e9 };
 
     fn agent(speed: f64, heading: f64) -> AgentState {
         AgentState {
@@ -150,12 +122,7 @@ mod tests {
     }
 
     fn cmd(ua: f64, uv: f64) -> Command {
-        Command {
-            agent_id: 1,
-            u_alpha_radps: ua,
-            u_v_mps2: uv,
-            ..Default::default()
-        }
+        Command { agent_id: 1, u_alpha_radps: ua, u_v_mps2: uv, ..Default::default() }
     }
 
     #[test]
@@ -173,10 +140,7 @@ mod tests {
 
     #[test]
     fn acceleration_limit_scales_the_command_and_is_flagged() {
-        let lim = AgentLimits {
-            max_accel_mps2: 5.0,
-            ..LOOSE
-        };
+        let lim = AgentLimits { max_accel_mps2: 5.0, ..LOOSE };
         let (ua, uv, f) = limit_command(10.0, 1.0, 0.0, 0.01, &lim);
         assert!((uv.hypot(10.0 * ua) - 5.0).abs() < 1e-12);
         assert_eq!(f, limit_flags::ACCEL);
@@ -184,11 +148,7 @@ mod tests {
 
     #[test]
     fn speed_stays_within_its_bounds() {
-        let lim = AgentLimits {
-            min_speed_mps: 2.0,
-            max_speed_mps: 12.0,
-            max_accel_mps2: 1e9,
-        };
+        let lim = AgentLimits { min_speed_mps: 2.0, max_speed_mps: 12.0, max_accel_mps2: 1e9 };
         let mut s = agent(10.0, 0.0);
         for _ in 0..500 {
             s = step(&s, &cmd(0.0, 50.0), 0.01, &lim, 0);

@@ -68,12 +68,8 @@ impl LidarConfig {
         range_noise_m: f64,
         seed: u64,
     ) -> Result<Self, LidarConfigError> {
-        let cfg = LidarConfig {
-            azimuth_step_rad: azimuth_step_deg.to_radians(),
-            max_range_m,
-            range_noise_m,
-            seed,
-        };
+        let cfg =
+            LidarConfig { azimuth_step_rad: azimuth_step_deg.to_radians(), max_range_m, range_noise_m, seed };
         cfg.validate()?;
         Ok(cfg)
     }
@@ -102,14 +98,10 @@ impl LidarConfig {
             return Err(LidarConfigError::TooManyBeams { n_beams });
         }
         if !(self.max_range_m.is_finite() && self.max_range_m > 0.0) {
-            return Err(LidarConfigError::BadMaxRange {
-                max_range_m: self.max_range_m,
-            });
+            return Err(LidarConfigError::BadMaxRange { max_range_m: self.max_range_m });
         }
         if !(self.range_noise_m.is_finite() && self.range_noise_m >= 0.0) {
-            return Err(LidarConfigError::BadRangeNoise {
-                range_noise_m: self.range_noise_m,
-            });
+            return Err(LidarConfigError::BadRangeNoise { range_noise_m: self.range_noise_m });
         }
         Ok(n_beams)
     }
@@ -261,17 +253,9 @@ fn prepare(
     let distance_m = w.norm();
     let c = w.norm_sq() - radius_m * radius_m;
     if !(c > 0.0 && distance_m.is_finite()) {
-        return Err(ScanError::AgentInsideTarget {
-            distance_m,
-            radius_m,
-        });
+        return Err(ScanError::AgentInsideTarget { distance_m, radius_m });
     }
-    Ok(Geometry {
-        agent_from_centre: w,
-        c,
-        distance_m,
-        n_beams,
-    })
+    Ok(Geometry { agent_from_centre: w, c, distance_m, n_beams })
 }
 
 /// The beam index ranges (inclusive, ascending, disjoint) that can hit: azimuths within
@@ -346,10 +330,7 @@ mod tests {
     const R: f64 = 5.0;
 
     fn exact() -> LidarConfig {
-        LidarConfig {
-            range_noise_m: 0.0,
-            ..LidarConfig::thesis(7)
-        }
+        LidarConfig { range_noise_m: 0.0, ..LidarConfig::thesis(7) }
     }
 
     /// The beam index a point relative to the agent lies on.
@@ -368,11 +349,7 @@ mod tests {
         // of margin on each side (at most 5 beams), not all N.
         let half = (r / (centre - agent).norm()).asin();
         let in_view = (centre - agent).norm() - r <= cfg.max_range_m;
-        let window = if in_view {
-            (2.0 * half / cfg.azimuth_step_rad) as usize + 6
-        } else {
-            0
-        };
+        let window = if in_view { (2.0 * half / cfg.azimuth_step_rad) as usize + 6 } else { 0 };
         assert!(sa.n_beams_cast <= window, "{sa:?} vs window {window}");
         assert_eq!(sb.n_beams_cast, 1083);
         (a, b)
@@ -443,10 +420,7 @@ mod tests {
 
     #[test]
     fn the_noise_on_each_point_is_the_keyed_draw_of_its_beam() {
-        let cfg = LidarConfig {
-            range_noise_m: 0.2,
-            ..LidarConfig::thesis(99)
-        };
+        let cfg = LidarConfig { range_noise_m: 0.2, ..LidarConfig::thesis(99) };
         let (agent, centre) = (Vec2::new(1.0, -2.0), Vec2::new(40.0, 25.0));
         let (mut noisy, mut clean) = (LidarScan::default(), LidarScan::default());
         scan(&cfg, 4, 123, agent, centre, R, &mut noisy).unwrap();
@@ -456,10 +430,7 @@ mod tests {
             let k = beam_of(&cfg, *q);
             let expected = 0.2 * keyed_standard_normal(99, 4, 123, k);
             let got = Vec2::from(*p).norm() - Vec2::from(*q).norm();
-            assert!(
-                (got - expected).abs() < 1e-9,
-                "beam {k}: {got} vs {expected}"
-            );
+            assert!((got - expected).abs() < 1e-9, "beam {k}: {got} vs {expected}");
         }
     }
 
@@ -473,12 +444,7 @@ mod tests {
         assert_eq!(stats.n_points, 0);
         // Just inside max range the nearest beam still returns.
         let near = Vec2::new(THESIS_MAX_RANGE_M + R - 0.5, 0.0);
-        assert!(
-            scan(&exact(), 1, 0, Vec2::ZERO, near, R, &mut out)
-                .unwrap()
-                .n_points
-                > 0
-        );
+        assert!(scan(&exact(), 1, 0, Vec2::ZERO, near, R, &mut out).unwrap().n_points > 0);
     }
 
     #[test]
@@ -489,10 +455,7 @@ mod tests {
             let centre = Vec2::new(R + gap, 0.3);
             let stats = scan(&exact(), 1, 0, Vec2::new(0.0, 0.3), centre, R, &mut out).unwrap();
             // A window narrower than π holds at most floor(π/Δ) + 1 = 542 beams.
-            assert!(
-                stats.n_points >= previous && stats.n_points <= 542,
-                "{stats:?}"
-            );
+            assert!(stats.n_points >= previous && stats.n_points <= 542, "{stats:?}");
             previous = stats.n_points;
         }
         assert!(previous >= 535, "{previous}");
@@ -501,31 +464,16 @@ mod tests {
     #[test]
     fn an_agent_inside_the_target_or_a_non_finite_input_gives_an_empty_scan() {
         let mut out = LidarScan::default();
-        scan(
-            &exact(),
-            1,
-            0,
-            Vec2::ZERO,
-            Vec2::new(20.0, 0.0),
-            R,
-            &mut out,
-        )
-        .unwrap();
+        scan(&exact(), 1, 0, Vec2::ZERO, Vec2::new(20.0, 0.0), R, &mut out).unwrap();
         assert!(out.n_points > 0);
         let inside = scan(&exact(), 1, 0, Vec2::ZERO, Vec2::new(3.0, 0.0), R, &mut out);
         assert!(matches!(inside, Err(ScanError::AgentInsideTarget { .. })));
         assert_eq!(out.n_points, 0);
-        assert!(
-            out.points_m.iter().all(|p| *p == [0.0; 2]),
-            "stale points zeroed"
-        );
+        assert!(out.points_m.iter().all(|p| *p == [0.0; 2]), "stale points zeroed");
         let nan = Vec2::new(f64::NAN, 0.0);
         let r = scan_all_beams(&exact(), 1, 0, nan, Vec2::new(20.0, 0.0), R, &mut out);
         assert_eq!(r, Err(ScanError::NonFiniteInput));
-        let bad = LidarConfig {
-            azimuth_step_rad: 0.0,
-            ..exact()
-        };
+        let bad = LidarConfig { azimuth_step_rad: 0.0, ..exact() };
         let r = scan(&bad, 1, 0, Vec2::ZERO, Vec2::new(20.0, 0.0), R, &mut out);
         assert!(matches!(r, Err(ScanError::Config(_))));
         assert_eq!(out.n_points, 0);
@@ -535,39 +483,12 @@ mod tests {
     fn the_same_inputs_give_the_same_bits() {
         let cfg = LidarConfig::thesis(5);
         let (mut a, mut b) = (LidarScan::default(), LidarScan::default());
-        scan(
-            &cfg,
-            3,
-            400,
-            Vec2::new(13.6, 13.6),
-            Vec2::new(150.0, 150.0),
-            R,
-            &mut a,
-        )
-        .unwrap();
-        scan(
-            &cfg,
-            3,
-            400,
-            Vec2::new(13.6, 13.6),
-            Vec2::new(150.0, 150.0),
-            R,
-            &mut b,
-        )
-        .unwrap();
+        scan(&cfg, 3, 400, Vec2::new(13.6, 13.6), Vec2::new(150.0, 150.0), R, &mut a).unwrap();
+        scan(&cfg, 3, 400, Vec2::new(13.6, 13.6), Vec2::new(150.0, 150.0), R, &mut b).unwrap();
         assert!(a.n_points > 0);
         assert_bit_identical(&a, &b);
         // A different tick draws different noise.
-        scan(
-            &cfg,
-            3,
-            401,
-            Vec2::new(13.6, 13.6),
-            Vec2::new(150.0, 150.0),
-            R,
-            &mut b,
-        )
-        .unwrap();
+        scan(&cfg, 3, 401, Vec2::new(13.6, 13.6), Vec2::new(150.0, 150.0), R, &mut b).unwrap();
         assert_ne!(a.points()[0], b.points()[0]);
     }
 }

@@ -197,12 +197,7 @@ mod tests {
     #[test]
     fn a_change_in_any_key_field_changes_the_value() {
         for k in 0..2000u64 {
-            let (seed, agent, tick, beam) = (
-                k.wrapping_mul(7919),
-                (k % 5) as u32,
-                k / 3,
-                (k % 1083) as u32,
-            );
+            let (seed, agent, tick, beam) = (k.wrapping_mul(7919), (k % 5) as u32, k / 3, (k % 1083) as u32);
             let base = keyed_standard_normal(seed, agent, tick, beam);
             assert_ne!(base, keyed_standard_normal(seed ^ 1, agent, tick, beam));
             assert_ne!(base, keyed_standard_normal(seed, agent + 1, tick, beam));
@@ -230,15 +225,8 @@ mod tests {
         // s.e. √(96/n) = 0.031; P(|z| > 2) = 0.0455 with s.e. 0.00066. Bounds at ~5 s.e.
         assert!(mean.abs() < 0.016, "mean {mean}");
         assert!((var - 1.0).abs() < 0.023, "variance {var}");
-        assert!(
-            (sum_4 / nf - 3.0).abs() < 0.16,
-            "fourth moment {}",
-            sum_4 / nf
-        );
-        assert!(
-            (beyond_2 as f64 / nf - 0.0455).abs() < 0.0033,
-            "tail {beyond_2}"
-        );
+        assert!((sum_4 / nf - 3.0).abs() < 0.16, "fourth moment {}", sum_4 / nf);
+        assert!((beyond_2 as f64 / nf - 0.0455).abs() < 0.0033, "tail {beyond_2}");
     }
 
     #[test]
@@ -266,10 +254,7 @@ mod tests {
         let mut x = 2f64.powi(-54);
         while x < 1.0 {
             let (ours, std) = (portable_ln(x), x.ln());
-            assert!(
-                (ours - std).abs() <= 4.0 * f64::EPSILON * std.abs().max(1.0),
-                "x {x}"
-            );
+            assert!((ours - std).abs() <= 4.0 * f64::EPSILON * std.abs().max(1.0), "x {x}");
             x *= 1.013_7;
         }
     }
@@ -283,10 +268,7 @@ mod tests {
         // The extreme hashes map to the extreme odd multiples of 2⁻⁵³, not to 0 or 1.
         assert_eq!(open_uniform(u64::MAX), 1.0 - 2f64.powi(-53));
         assert_eq!(open_uniform(0), 2f64.powi(-53));
-        let (lo, hi) = (
-            inverse_normal_cdf(open_uniform(0)),
-            inverse_normal_cdf(open_uniform(u64::MAX)),
-        );
+        let (lo, hi) = (inverse_normal_cdf(open_uniform(0)), inverse_normal_cdf(open_uniform(u64::MAX)));
         assert!(lo < -8.0 && lo > -8.5 && hi == -lo, "{lo} {hi}");
     }
 }

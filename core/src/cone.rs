@@ -44,9 +44,7 @@ impl Cone {
         let (r, vr, vt) = (rel.r_m, rel.v_r_mps, rel.v_theta_mps);
         let v2 = vt * vt + vr * vr;
         if v2.sqrt() < MIN_RELATIVE_SPEED_MPS {
-            return Err(ConeError::NoRelativeVelocity {
-                speed_mps: v2.sqrt(),
-            });
+            return Err(ConeError::NoRelativeVelocity { speed_mps: v2.sqrt() });
         }
         let r2 = r * r;
         let v4 = v2 * v2;
@@ -79,12 +77,7 @@ mod tests {
     use proptest::prelude::*;
 
     fn rel(r: f64, vr: f64, vt: f64) -> RelativeState {
-        RelativeState {
-            r_m: r,
-            theta_rad: 0.3,
-            v_r_mps: vr,
-            v_theta_mps: vt,
-        }
+        RelativeState { r_m: r, theta_rad: 0.3, v_r_mps: vr, v_theta_mps: vt }
     }
 
     proptest! {
@@ -126,9 +119,6 @@ mod tests {
             Cone::evaluate(&rel(10.0, 0.0, 0.0), 5.0),
             Err(ConeError::NoRelativeVelocity { .. })
         ));
-        assert_eq!(
-            Cone::evaluate(&rel(f64::NAN, 1.0, 0.0), 5.0),
-            Err(ConeError::NonFinite)
-        );
+        assert_eq!(Cone::evaluate(&rel(f64::NAN, 1.0, 0.0), 5.0), Err(ConeError::NonFinite));
     }
 }

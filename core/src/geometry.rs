@@ -159,12 +159,7 @@ mod tests {
 
     #[test]
     fn point_in_polygon_distinguishes_inside_and_outside_of_a_square() {
-        let sq = [
-            Vec2::new(0.0, 0.0),
-            Vec2::new(2.0, 0.0),
-            Vec2::new(2.0, 2.0),
-            Vec2::new(0.0, 2.0),
-        ];
+        let sq = [Vec2::new(0.0, 0.0), Vec2::new(2.0, 0.0), Vec2::new(2.0, 2.0), Vec2::new(0.0, 2.0)];
         assert!(point_in_polygon(Vec2::new(1.0, 1.0), &sq));
         assert!(!point_in_polygon(Vec2::new(3.0, 1.0), &sq));
         assert!(!point_in_polygon(Vec2::new(1.0, -0.1), &sq));

@@ -24,12 +24,7 @@ impl RelativeState {
         let theta = d.angle();
         let dv = v_t - v_o;
         let (e_r, e_t) = los_frame(theta);
-        RelativeState {
-            r_m: d.norm(),
-            theta_rad: theta,
-            v_r_mps: dv.dot(e_r),
-            v_theta_mps: dv.dot(e_t),
-        }
+        RelativeState { r_m: d.norm(), theta_rad: theta, v_r_mps: dv.dot(e_r), v_theta_mps: dv.dot(e_t) }
     }
 
     /// The unit vectors (e_r, e_θ) of this line of sight.
@@ -46,10 +41,7 @@ impl RelativeState {
     pub fn velocity_rates(&self, rel_accel: Vec2) -> (f64, f64) {
         let (e_r, e_t) = self.frame();
         let (r, vr, vt) = (self.r_m, self.v_r_mps, self.v_theta_mps);
-        (
-            vt * vt / r + rel_accel.dot(e_r),
-            -vt * vr / r + rel_accel.dot(e_t),
-        )
+        (vt * vt / r + rel_accel.dot(e_r), -vt * vr / r + rel_accel.dot(e_t))
     }
 
     /// All four fields finite.
@@ -97,12 +89,7 @@ mod tests {
     fn thesis_initial_geometry_gives_the_reported_range_and_closing_speed() {
         // SPEC §10: agents at (13.6, ±13.6), (5, ±8.6), all 10 m/s at 65°; B at (150, 150),
         // 5 m/s at 180°.
-        let ps = [
-            Vec2::new(13.6, 13.6),
-            Vec2::new(5.0, 8.6),
-            Vec2::new(5.0, -8.6),
-            Vec2::new(13.6, -13.6),
-        ];
+        let ps = [Vec2::new(13.6, 13.6), Vec2::new(5.0, 8.6), Vec2::new(5.0, -8.6), Vec2::new(13.6, -13.6)];
         let w = [0.25; 4];
         let v = unicycle_velocity(10.0, 65f64.to_radians());
         let x = weighted_sum(&w, ps);
@@ -113,30 +100,14 @@ mod tests {
             unicycle_velocity(5.0, std::f64::consts::PI),
         );
         assert!((rel.r_m - 205.66).abs() < 0.01, "r = {}", rel.r_m);
-        assert!(
-            (rel.v_r_mps + 12.922).abs() < 0.002,
-            "V_r = {}",
-            rel.v_r_mps
-        );
-        assert!(
-            (rel.v_theta_mps - 0.529).abs() < 0.01,
-            "V_θ = {}",
-            rel.v_theta_mps
-        );
+        assert!((rel.v_r_mps + 12.922).abs() < 0.002, "V_r = {}", rel.v_r_mps);
+        assert!((rel.v_theta_mps - 0.529).abs() < 0.01, "V_θ = {}", rel.v_theta_mps);
     }
 
     #[test]
     fn velocity_rates_match_a_finite_difference_of_the_motion() {
-        let (po, vo, ao) = (
-            Vec2::new(1.0, 2.0),
-            Vec2::new(3.0, -1.0),
-            Vec2::new(0.3, 0.7),
-        );
-        let (pt, vt, at) = (
-            Vec2::new(20.0, 9.0),
-            Vec2::new(-2.0, 1.5),
-            Vec2::new(-0.4, 0.1),
-        );
+        let (po, vo, ao) = (Vec2::new(1.0, 2.0), Vec2::new(3.0, -1.0), Vec2::new(0.3, 0.7));
+        let (pt, vt, at) = (Vec2::new(20.0, 9.0), Vec2::new(-2.0, 1.5), Vec2::new(-0.4, 0.1));
         let h = 1e-5;
         let at_time = |t: f64| {
             RelativeState::between(

@@ -17,6 +17,7 @@ pub mod geometry;
 pub mod hash;
 pub mod kinematics;
 pub mod messages;
+pub mod nees;
 pub mod scenario;
 
 pub use geometry::Vec2;

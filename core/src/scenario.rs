@@ -50,10 +50,7 @@ pub enum ScenarioError {
 }
 
 fn invalid(key: impl Into<String>, reason: impl Into<String>) -> ScenarioError {
-    ScenarioError::Invalid {
-        key: key.into(),
-        reason: reason.into(),
-    }
+    ScenarioError::Invalid { key: key.into(), reason: reason.into() }
 }
 
 /// A whole scenario.
@@ -227,28 +224,21 @@ pub struct EstimationSpec {
     pub before_feedback: BeforeFeedback,
     /// σ_a: white-noise acceleration of the target, m/s².
     pub process_noise_mps2: f64,
-    /// σ of the fitted range, m.
+    /// σ of range noise added to each fix's own covariance (the fit's, from the lidar noise
+    /// along every beam), m.
     pub meas_noise_range_m: f64,
-    /// σ of the fitted bearing, degrees.
+    /// σ of bearing noise added likewise, degrees.
     pub meas_noise_bearing_deg: f64,
     /// Put the true a_B into the filter and the laws, as the thesis does.
     pub known_target_accel: bool,
-    /// Initial σ of the range, m.
-    pub init_sigma_range_m: f64,
-    /// Initial σ of the bearing, degrees.
-    pub init_sigma_bearing_deg: f64,
-    /// Initial σ of each relative-velocity component, m/s.
+    /// Initial σ of each relative-velocity component, m/s (range and bearing start with
+    /// the first fix's own covariance).
     pub init_sigma_velocity_mps: f64,
 }
 
 impl Default for Meta {
     fn default() -> Self {
-        Meta {
-            name: "thesis".into(),
-            dt_s: 0.01,
-            t_max_s: 40.0,
-            seed: 1,
-        }
+        Meta { name: "thesis".into(), dt_s: 0.01, t_max_s: 40.0, seed: 1 }
     }
 }
 
@@ -284,12 +274,7 @@ impl Default for GuidanceSpec {
 
 impl Default for LimitsSpec {
     fn default() -> Self {
-        LimitsSpec {
-            min_speed_mps: 0.1,
-            max_speed_mps: 100.0,
-            max_accel_mps2: 500.0,
-            min_separation_m: 1.0,
-        }
+        LimitsSpec { min_speed_mps: 0.1, max_speed_mps: 100.0, max_accel_mps2: 500.0, min_separation_m: 1.0 }
     }
 }
 
@@ -311,13 +296,13 @@ impl Default for EstimationSpec {
             feedback: false,
             feedback_from_s: 1.0,
             before_feedback: BeforeFeedback::Truth,
-            process_noise_mps2: 0.5,
-            meas_noise_range_m: 0.05,
-            meas_noise_bearing_deg: 0.05,
+            // Tuned once for consistency on thesis-lidar-open-loop (50 runs: average NEES in
+            // the 95 % band at 91.5 % of ticks) and used for every other check.
+            process_noise_mps2: 0.135,
+            meas_noise_range_m: 0.001,
+            meas_noise_bearing_deg: 0.001,
             known_target_accel: false,
-            init_sigma_range_m: 1.0,
-            init_sigma_bearing_deg: 1.0,
-            init_sigma_velocity_mps: 5.0,
+            init_sigma_velocity_mps: 10.0,
         }
     }
 }
@@ -326,11 +311,7 @@ impl Default for EstimationSpec {
 fn thesis_agents() -> Vec<AgentSpec> {
     [[13.6, 13.6], [5.0, 8.6], [5.0, -8.6], [13.6, -13.6]]
         .into_iter()
-        .map(|p| AgentSpec {
-            position_m: p,
-            speed_mps: 10.0,
-            heading_deg: 65.0,
-        })
+        .map(|p| AgentSpec { position_m: p, speed_mps: 10.0, heading_deg: 65.0 })
         .collect()
 }
 
@@ -352,10 +333,8 @@ impl Default for Scenario {
 impl Scenario {
     /// Parses a scenario from TOML text (not yet validated).
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Scenario, ScenarioError> {
-        toml::from_str(text).map_err(|e| ScenarioError::Parse {
-            origin: origin.to_string(),
-            message: e.to_string(),
-        })
+        toml::from_str(text)
+            .map_err(|e| ScenarioError::Parse { origin: origin.to_string(), message: e.to_string() })
     }
 
     /// Loads `path` (or the built-in default when `None`), applies `key=value` overrides in
@@ -364,10 +343,8 @@ impl Scenario {
         let mut s = match path {
             None => Scenario::default(),
             Some(p) => {
-                let text = std::fs::read_to_string(p).map_err(|source| ScenarioError::Io {
-                    path: p.display().to_string(),
-                    source,
-                })?;
+                let text = std::fs::read_to_string(p)
+                    .map_err(|source| ScenarioError::Io { path: p.display().to_string(), source })?;
                 Scenario::from_toml_str(&text, &p.display().to_string())?
             }
         };
@@ -388,32 +365,31 @@ impl Scenario {
             reason: format!("cannot serialise the scenario: {e}"),
         })?;
         for item in overrides {
-            let (key, raw) = item
-                .split_once('=')
-                .ok_or_else(|| ScenarioError::Override {
-                    key: item.clone(),
-                    reason: "expected key=value".into(),
-                })?;
+            let (key, raw) = item.split_once('=').ok_or_else(|| ScenarioError::Override {
+                key: item.clone(),
+                reason: "expected key=value".into(),
+            })?;
             let (key, raw) = (key.trim(), raw.trim());
             let value = parse_override_value(raw);
-            let slot = lookup_mut(&mut root, key).map_err(|reason| ScenarioError::Override {
-                key: key.to_string(),
-                reason,
-            })?;
+            let slot = lookup_mut(&mut root, key)
+                .map_err(|reason| ScenarioError::Override { key: key.to_string(), reason })?;
             *slot = value;
         }
-        *self = root
-            .try_into()
-            .map_err(|e: toml::de::Error| ScenarioError::Override {
-                key: overrides.join(" "),
-                reason: e.to_string(),
-            })?;
+        *self = root.try_into().map_err(|e: toml::de::Error| ScenarioError::Override {
+            key: overrides.join(" "),
+            reason: e.to_string(),
+        })?;
         Ok(())
     }
 
     /// Number of agents.
     pub fn n_agents(&self) -> usize {
         self.agents.len()
+    }
+
+    /// Ticks between lidar scans: 1 / (rate · dt), validated to be whole.
+    pub fn scan_period_ticks(&self) -> u64 {
+        (1.0 / (self.sensing.rate_hz * self.scenario.dt_s)).round().max(1.0) as u64
     }
 
     /// Number of whole steps in `t_max_s`.
@@ -445,23 +421,14 @@ impl Scenario {
             return Err(invalid("target.speed_mps", "must be ≥ 0"));
         }
         if t.speed_mps == 0.0 && t.lateral_accel_mps2 != 0.0 {
-            return Err(invalid(
-                "target.lateral_accel_mps2",
-                "a target at rest cannot turn (β̇ = a_B / V_B)",
-            ));
+            return Err(invalid("target.lateral_accel_mps2", "a target at rest cannot turn (β̇ = a_B / V_B)"));
         }
         let n = self.agents.len();
         if n < 3 {
-            return Err(invalid(
-                "agents",
-                format!("need at least 3 agents, got {n}"),
-            ));
+            return Err(invalid("agents", format!("need at least 3 agents, got {n}")));
         }
         if n > MAX_AGENTS {
-            return Err(invalid(
-                "agents",
-                format!("at most {MAX_AGENTS} agents, got {n}"),
-            ));
+            return Err(invalid("agents", format!("at most {MAX_AGENTS} agents, got {n}")));
         }
         let centre = Vec2::from(t.position_m);
         for (i, a) in self.agents.iter().enumerate() {
@@ -471,10 +438,7 @@ impl Scenario {
             if d <= t.radius_m {
                 return Err(invalid(
                     format!("agents.{id}.position_m"),
-                    format!(
-                        "inside the target ({d:.3} m from its centre, radius {} m)",
-                        t.radius_m
-                    ),
+                    format!("inside the target ({d:.3} m from its centre, radius {} m)", t.radius_m),
                 ));
             }
         }
@@ -483,10 +447,7 @@ impl Scenario {
             return Err(invalid("limits.min_speed_mps", "must be ≥ 0"));
         }
         if l.max_speed_mps <= l.min_speed_mps {
-            return Err(invalid(
-                "limits.max_speed_mps",
-                "must exceed limits.min_speed_mps",
-            ));
+            return Err(invalid("limits.max_speed_mps", "must exceed limits.min_speed_mps"));
         }
         positive("limits.max_accel_mps2", l.max_accel_mps2)?;
         if l.min_separation_m < 0.0 {
@@ -494,9 +455,8 @@ impl Scenario {
         }
         for i in 0..n {
             for j in i + 1..n {
-                let d = (Vec2::from(self.agents[i].position_m)
-                    - Vec2::from(self.agents[j].position_m))
-                .norm();
+                let d =
+                    (Vec2::from(self.agents[i].position_m) - Vec2::from(self.agents[j].position_m)).norm();
                 if d < l.min_separation_m.max(1e-9) {
                     return Err(invalid(
                         format!("agents.{}.position_m", j + 1),
@@ -512,10 +472,7 @@ impl Scenario {
         let g = &self.guidance;
         let r2 = t.radius_m * t.radius_m;
         if !(g.w > -r2 && g.w < 0.0) {
-            return Err(invalid(
-                "guidance.w",
-                format!("must lie in (−R², 0) = ({}, 0), got {}", -r2, g.w),
-            ));
+            return Err(invalid("guidance.w", format!("must lie in (−R², 0) = ({}, 0), got {}", -r2, g.w)));
         }
         for (k, v) in [
             ("guidance.k_cone", g.k_cone),
@@ -545,23 +502,14 @@ impl Scenario {
             Lambda::Named(_) => {}
             Lambda::Weights(w) => {
                 if w.len() != n {
-                    return Err(invalid(
-                        "guidance.lambda",
-                        format!("{} weights for {n} agents", w.len()),
-                    ));
+                    return Err(invalid("guidance.lambda", format!("{} weights for {n} agents", w.len())));
                 }
                 if let Some(i) = w.iter().position(|&x| x <= 0.0) {
-                    return Err(invalid(
-                        "guidance.lambda",
-                        format!("weight {} is not positive", i + 1),
-                    ));
+                    return Err(invalid("guidance.lambda", format!("weight {} is not positive", i + 1)));
                 }
                 let sum: f64 = w.iter().sum();
                 if (sum - 1.0).abs() > 1e-9 {
-                    return Err(invalid(
-                        "guidance.lambda",
-                        format!("weights sum to {sum}, not 1"),
-                    ));
+                    return Err(invalid("guidance.lambda", format!("weights sum to {sum}, not 1")));
                 }
             }
         }
@@ -590,14 +538,21 @@ impl Scenario {
         }
         let s = &self.sensing;
         positive("sensing.rate_hz", s.rate_hz)?;
+        let period = 1.0 / (s.rate_hz * m.dt_s);
+        if period < 1.0 - 1e-9 || (period - period.round()).abs() > 1e-6 * period {
+            return Err(invalid(
+                "sensing.rate_hz",
+                format!(
+                    "{} Hz is not a whole number of steps of dt_s = {} s (1 / (rate · dt) = {period})",
+                    s.rate_hz, m.dt_s
+                ),
+            ));
+        }
         positive("sensing.azimuth_step_deg", s.azimuth_step_deg)?;
         if 360.0 / s.azimuth_step_deg > crate::messages::MAX_SCAN_POINTS as f64 + 1.0 {
             return Err(invalid(
                 "sensing.azimuth_step_deg",
-                format!(
-                    "more than {} beams per revolution",
-                    crate::messages::MAX_SCAN_POINTS
-                ),
+                format!("more than {} beams per revolution", crate::messages::MAX_SCAN_POINTS),
             ));
         }
         positive("sensing.max_range_m", s.max_range_m)?;
@@ -611,19 +566,8 @@ impl Scenario {
         for (k, v) in [
             ("estimation.process_noise_mps2", e.process_noise_mps2),
             ("estimation.meas_noise_range_m", e.meas_noise_range_m),
-            (
-                "estimation.meas_noise_bearing_deg",
-                e.meas_noise_bearing_deg,
-            ),
-            ("estimation.init_sigma_range_m", e.init_sigma_range_m),
-            (
-                "estimation.init_sigma_bearing_deg",
-                e.init_sigma_bearing_deg,
-            ),
-            (
-                "estimation.init_sigma_velocity_mps",
-                e.init_sigma_velocity_mps,
-            ),
+            ("estimation.meas_noise_bearing_deg", e.meas_noise_bearing_deg),
+            ("estimation.init_sigma_velocity_mps", e.init_sigma_velocity_mps),
         ] {
             positive(k, v)?;
         }
@@ -667,19 +611,8 @@ impl Scenario {
             ("estimation.feedback_from_s".into(), e.feedback_from_s),
             ("estimation.process_noise_mps2".into(), e.process_noise_mps2),
             ("estimation.meas_noise_range_m".into(), e.meas_noise_range_m),
-            (
-                "estimation.meas_noise_bearing_deg".into(),
-                e.meas_noise_bearing_deg,
-            ),
-            ("estimation.init_sigma_range_m".into(), e.init_sigma_range_m),
-            (
-                "estimation.init_sigma_bearing_deg".into(),
-                e.init_sigma_bearing_deg,
-            ),
-            (
-                "estimation.init_sigma_velocity_mps".into(),
-                e.init_sigma_velocity_mps,
-            ),
+            ("estimation.meas_noise_bearing_deg".into(), e.meas_noise_bearing_deg),
+            ("estimation.init_sigma_velocity_mps".into(), e.init_sigma_velocity_mps),
         ];
         for (i, a) in self.agents.iter().enumerate() {
             let id = i + 1;
@@ -699,19 +632,13 @@ impl Scenario {
 }
 
 fn positive(key: &str, v: f64) -> Result<(), ScenarioError> {
-    if v > 0.0 {
-        Ok(())
-    } else {
-        Err(invalid(key, format!("must be > 0, got {v}")))
-    }
+    if v > 0.0 { Ok(()) } else { Err(invalid(key, format!("must be > 0, got {v}"))) }
 }
 
 fn parse_override_value(raw: &str) -> toml::Value {
     let doc = format!("v = {raw}");
     match toml::from_str::<toml::Table>(&doc) {
-        Ok(mut t) => t
-            .remove("v")
-            .unwrap_or_else(|| toml::Value::String(raw.to_string())),
+        Ok(mut t) => t.remove("v").unwrap_or_else(|| toml::Value::String(raw.to_string())),
         Err(_) => toml::Value::String(raw.to_string()),
     }
 }
@@ -725,11 +652,7 @@ fn lookup_mut<'a>(root: &'a mut toml::Value, key: &str) -> Result<&'a mut toml::
             toml::Value::Table(t) => t.get_mut(part).ok_or_else(|| {
                 format!(
                     "unknown key `{part}` in `{}`",
-                    if walked.is_empty() {
-                        "the scenario"
-                    } else {
-                        &walked
-                    }
+                    if walked.is_empty() { "the scenario" } else { &walked }
                 )
             })?,
             toml::Value::Array(a) => {
@@ -738,9 +661,7 @@ fn lookup_mut<'a>(root: &'a mut toml::Value, key: &str) -> Result<&'a mut toml::
                     .parse()
                     .map_err(|_| format!("`{part}` is not an index (1-based) into `{walked}`"))?;
                 if idx == 0 || idx > len {
-                    return Err(format!(
-                        "index {idx} out of range: `{walked}` has {len} entries (1-based)"
-                    ));
+                    return Err(format!("index {idx} out of range: `{walked}` has {len} entries (1-based)"));
                 }
                 &mut a[idx - 1]
             }
@@ -769,10 +690,7 @@ mod tests {
 
     #[test]
     fn an_empty_file_is_the_built_in_default() {
-        assert_eq!(
-            Scenario::from_toml_str("", "empty").unwrap(),
-            Scenario::default()
-        );
+        assert_eq!(Scenario::from_toml_str("", "empty").unwrap(), Scenario::default());
     }
 
     #[test]
@@ -794,23 +712,15 @@ mod tests {
     #[test]
     fn an_unknown_override_key_is_named_in_the_error() {
         let mut s = Scenario::default();
-        let e = s
-            .apply_overrides(&["guidance.k_con=2".into()])
-            .unwrap_err()
-            .to_string();
+        let e = s.apply_overrides(&["guidance.k_con=2".into()]).unwrap_err().to_string();
         assert!(e.contains("k_con"), "{e}");
-        let e = s
-            .apply_overrides(&["agents.9.speed_mps=2".into()])
-            .unwrap_err()
-            .to_string();
+        let e = s.apply_overrides(&["agents.9.speed_mps=2".into()]).unwrap_err().to_string();
         assert!(e.contains("agents"), "{e}");
     }
 
     #[test]
     fn unknown_keys_in_a_file_are_rejected() {
-        let e = Scenario::from_toml_str("[guidance]\nk_con = 1.0\n", "f")
-            .unwrap_err()
-            .to_string();
+        let e = Scenario::from_toml_str("[guidance]\nk_con = 1.0\n", "f").unwrap_err().to_string();
         assert!(e.contains("k_con"), "{e}");
     }
 }

@@ -16,8 +16,7 @@ const SIGMA: f64 = 0.05;
 /// The merged cloud (relative to X) of the four thesis agents (SPEC §10) looking at a
 /// target centre `centre`.
 fn merged_cloud(centre: Vec2) -> Vec<Vec2> {
-    let agents =
-        [(13.6, 13.6), (5.0, 8.6), (5.0, -8.6), (13.6, -13.6)].map(|(x, y)| Vec2::new(x, y));
+    let agents = [(13.6, 13.6), (5.0, 8.6), (5.0, -8.6), (13.6, -13.6)].map(|(x, y)| Vec2::new(x, y));
     let x = agents.iter().fold(Vec2::ZERO, |a, p| a + *p) * 0.25;
     let cfg = LidarConfig::thesis(2026);
     let mut scans = [LidarScan::default(); 4];
@@ -31,10 +30,7 @@ fn merged_cloud(centre: Vec2) -> Vec<Vec2> {
 }
 
 fn estimation(c: &mut Criterion) {
-    for (name, centre) in [
-        ("start_205m", Vec2::new(150.0, 150.0)),
-        ("mid_40m", Vec2::new(40.0, 30.0)),
-    ] {
+    for (name, centre) in [("start_205m", Vec2::new(150.0, 150.0)), ("mid_40m", Vec2::new(40.0, 30.0))] {
         let cloud = merged_cloud(centre);
         c.bench_function(&format!("circle_fit_{name}_{}pts", cloud.len()), |b| {
             b.iter(|| fit_circle(black_box(&cloud), R, SIGMA).map(|f| f.centre))

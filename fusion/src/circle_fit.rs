@@ -56,11 +56,7 @@ pub struct FitOptions {
 
 impl Default for FitOptions {
     fn default() -> Self {
-        FitOptions {
-            max_iterations: 100,
-            step_tolerance_m: 1e-10,
-            initial_damping: 1e-3,
-        }
+        FitOptions { max_iterations: 100, step_tolerance_m: 1e-10, initial_damping: 1e-3 }
     }
 }
 
@@ -92,21 +88,13 @@ impl CircleFit {
         }
         let j = Matrix2::new(c.x / r, c.y / r, -c.y / (r * r), c.x / (r * r));
         let cov = j * to_matrix(self.covariance) * j.transpose();
-        Some(RangeBearing {
-            r_m: r,
-            theta_rad: c.angle(),
-            covariance: from_matrix(cov),
-        })
+        Some(RangeBearing { r_m: r, theta_rad: c.angle(), covariance: from_matrix(cov) })
     }
 }
 
 /// Fits a circle of known `radius_m` to `points` (relative to X, m) with default
 /// [`FitOptions`]; `range_sigma_m` is the lidar range noise σ that scales the covariance.
-pub fn fit_circle(
-    points: &[Vec2],
-    radius_m: f64,
-    range_sigma_m: f64,
-) -> Result<CircleFit, FitError> {
+pub fn fit_circle(points: &[Vec2], radius_m: f64, range_sigma_m: f64) -> Result<CircleFit, FitError> {
     fit_circle_with(points, radius_m, range_sigma_m, &FitOptions::default())
 }
 
@@ -118,16 +106,10 @@ pub fn fit_circle_with(
     opts: &FitOptions,
 ) -> Result<CircleFit, FitError> {
     if !(radius_m.is_finite() && radius_m > 0.0) {
-        return Err(FitError::InvalidParameter {
-            name: "radius_m",
-            value: radius_m,
-        });
+        return Err(FitError::InvalidParameter { name: "radius_m", value: radius_m });
     }
     if !(range_sigma_m.is_finite() && range_sigma_m >= 0.0) {
-        return Err(FitError::InvalidParameter {
-            name: "range_sigma_m",
-            value: range_sigma_m,
-        });
+        return Err(FitError::InvalidParameter { name: "range_sigma_m", value: range_sigma_m });
     }
     if points.len() < 3 {
         return Err(FitError::TooFewPoints { got: points.len() });
@@ -141,9 +123,7 @@ pub fn fit_circle_with(
     for iteration in 1..=opts.max_iterations {
         let (jtj, jtr) = normal_equations(points, c, radius_m);
         let mu = lambda * 0.5 * jtj.trace();
-        let step = (jtj + Matrix2::identity() * mu)
-            .cholesky()
-            .map(|ch| ch.solve(&-jtr));
+        let step = (jtj + Matrix2::identity() * mu).cholesky().map(|ch| ch.solve(&-jtr));
         let Some(step) = step.filter(|s| s.iter().all(|v| v.is_finite())) else {
             return Err(FitError::Degenerate);
         };
@@ -161,9 +141,7 @@ pub fn fit_circle_with(
             return finish(points, c, cost, radius_m, range_sigma_m, iteration);
         }
     }
-    Err(FitError::NoConvergence {
-        iterations: opts.max_iterations,
-    })
+    Err(FitError::NoConvergence { iterations: opts.max_iterations })
 }
 
 /// SPEC §8: the cloud's mean pushed outward by R along the line of sight from X (the
@@ -189,10 +167,7 @@ fn initial_centre(points: &[Vec2], radius_m: f64) -> Result<Vec2, FitError> {
 
 /// Σ (|q_k − c| − R)², m².
 fn cost_of(points: &[Vec2], c: Vec2, radius_m: f64) -> f64 {
-    points
-        .iter()
-        .map(|q| ((*q - c).norm() - radius_m).powi(2))
-        .sum()
+    points.iter().map(|q| ((*q - c).norm() - radius_m).powi(2)).sum()
 }
 
 /// JᵀJ and Jᵀr for r_k = |q_k − c| − R, whose gradient in c is the unit vector from q_k to
@@ -233,13 +208,7 @@ fn finish(
     }
     let n_points = points.len();
     let rms_residual_m = (cost / n_points as f64).sqrt();
-    Ok(CircleFit {
-        centre: c,
-        covariance,
-        iterations,
-        rms_residual_m,
-        n_points,
-    })
+    Ok(CircleFit { centre: c, covariance, iterations, rms_residual_m, n_points })
 }
 
 fn to_matrix(a: [[f64; 2]; 2]) -> Matrix2<f64> {
@@ -346,10 +315,7 @@ mod tests {
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(7);
         for centre in [Vec2::new(30.0, 40.0), Vec2::new(-120.0, 90.0)] {
             let mean = mean_nees(centre, true, 1000, &mut rng);
-            assert!(
-                (1.75..2.25).contains(&mean),
-                "mean NEES {mean} at {centre:?}"
-            );
+            assert!((1.75..2.25).contains(&mean), "mean NEES {mean} at {centre:?}");
         }
     }
 
@@ -365,21 +331,14 @@ mod tests {
     #[test]
     fn fewer_than_three_points_return_too_few_points() {
         let two = [Vec2::new(10.0, 0.0), Vec2::new(10.0, 1.0)];
-        assert_eq!(
-            fit_circle(&two, 5.0, 0.05),
-            Err(FitError::TooFewPoints { got: 2 })
-        );
-        assert_eq!(
-            fit_circle(&[], 5.0, 0.05),
-            Err(FitError::TooFewPoints { got: 0 })
-        );
+        assert_eq!(fit_circle(&two, 5.0, 0.05), Err(FitError::TooFewPoints { got: 2 }));
+        assert_eq!(fit_circle(&[], 5.0, 0.05), Err(FitError::TooFewPoints { got: 0 }));
     }
 
     #[test]
     fn collinear_or_coincident_points_return_degenerate() {
-        let line: Vec<Vec2> = (0..20)
-            .map(|k| Vec2::new(30.0 + 0.1 * f64::from(k), 7.0 - 0.3 * f64::from(k)))
-            .collect();
+        let line: Vec<Vec2> =
+            (0..20).map(|k| Vec2::new(30.0 + 0.1 * f64::from(k), 7.0 - 0.3 * f64::from(k))).collect();
         assert_eq!(fit_circle(&line, 5.0, 0.05), Err(FitError::Degenerate));
         let same = [Vec2::new(30.0, 7.0); 5];
         assert_eq!(fit_circle(&same, 5.0, 0.05), Err(FitError::Degenerate));
@@ -389,14 +348,8 @@ mod tests {
     fn non_finite_input_and_bad_parameters_are_rejected() {
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(2);
         let mut cloud = visible_arc(Vec2::new(40.0, 0.0), 5.0, 0.05, &mut rng);
-        assert!(matches!(
-            fit_circle(&cloud, 0.0, 0.05),
-            Err(FitError::InvalidParameter { .. })
-        ));
-        assert!(matches!(
-            fit_circle(&cloud, 5.0, f64::NAN),
-            Err(FitError::InvalidParameter { .. })
-        ));
+        assert!(matches!(fit_circle(&cloud, 0.0, 0.05), Err(FitError::InvalidParameter { .. })));
+        assert!(matches!(fit_circle(&cloud, 5.0, f64::NAN), Err(FitError::InvalidParameter { .. })));
         cloud[3].y = f64::INFINITY;
         assert_eq!(fit_circle(&cloud, 5.0, 0.05), Err(FitError::NonFiniteInput));
     }
@@ -405,14 +358,8 @@ mod tests {
     fn an_iteration_limit_too_small_returns_no_convergence() {
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(3);
         let cloud = visible_arc(Vec2::new(100.0, -20.0), 8.0, 0.1, &mut rng);
-        let opts = FitOptions {
-            max_iterations: 1,
-            ..FitOptions::default()
-        };
-        assert_eq!(
-            fit_circle_with(&cloud, 8.0, 0.1, &opts),
-            Err(FitError::NoConvergence { iterations: 1 })
-        );
+        let opts = FitOptions { max_iterations: 1, ..FitOptions::default() };
+        assert_eq!(fit_circle_with(&cloud, 8.0, 0.1, &opts), Err(FitError::NoConvergence { iterations: 1 }));
         assert!(fit_circle(&cloud, 8.0, 0.1).is_ok());
     }
 
@@ -433,13 +380,6 @@ mod tests {
         for (got, want) in z.covariance.iter().flatten().zip(expected.iter().flatten()) {
             assert!((got - want).abs() < 1e-15, "{z:?}");
         }
-        assert!(
-            CircleFit {
-                centre: Vec2::ZERO,
-                ..fit
-            }
-            .range_bearing()
-            .is_none()
-        );
+        assert!(CircleFit { centre: Vec2::ZERO, ..fit }.range_bearing().is_none());
     }
 }

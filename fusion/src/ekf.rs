@@ -48,10 +48,7 @@ pub struct EkfConfig {
 
 impl Default for EkfConfig {
     fn default() -> Self {
-        EkfConfig {
-            process_noise_mps2: 0.5,
-            max_substep_s: 0.01,
-        }
+        EkfConfig { process_noise_mps2: 0.5, max_substep_s: 0.01 }
     }
 }
 
@@ -67,10 +64,7 @@ pub struct InitSigmas {
 impl Default for InitSigmas {
     /// 10 m/s each: the target's speed is unknown, and the initial guess is "at rest".
     fn default() -> Self {
-        InitSigmas {
-            v_r_mps: 10.0,
-            v_theta_mps: 10.0,
-        }
+        InitSigmas { v_r_mps: 10.0, v_theta_mps: 10.0 }
     }
 }
 
@@ -175,11 +169,7 @@ impl Ekf {
         if !(x.iter().chain(p.iter()).all(|v| v.is_finite())) {
             return Err(EkfError::NonFiniteInput);
         }
-        let mut ekf = Ekf {
-            x: Vector4::zeros(),
-            p: Matrix4::identity(),
-            config,
-        };
+        let mut ekf = Ekf { x: Vector4::zeros(), p: Matrix4::identity(), config };
         ekf.commit(x, symmetrise(&p))?;
         Ok(ekf)
     }
@@ -188,14 +178,8 @@ impl Ekf {
     /// `a_x` (m/s², global frame) and optionally a known target acceleration, both held
     /// constant. RK4 on (x, P) jointly, Ṗ = FP + PFᵀ + GQGᵀ, in n = ⌈dt/max_substep⌉ equal
     /// substeps (deterministic for a given dt); P is re-symmetrised after every substep.
-    pub fn predict(
-        &mut self,
-        dt_s: f64,
-        a_x: Vec2,
-        known: Option<KnownTargetAccel>,
-    ) -> Result<(), EkfError> {
-        let known_finite =
-            known.is_none_or(|k| k.accel_mps2.is_finite() && k.heading_rad.is_finite());
+    pub fn predict(&mut self, dt_s: f64, a_x: Vec2, known: Option<KnownTargetAccel>) -> Result<(), EkfError> {
+        let known_finite = known.is_none_or(|k| k.accel_mps2.is_finite() && k.heading_rad.is_finite());
         if !(dt_s.is_finite() && a_x.is_finite() && known_finite) {
             return Err(EkfError::NonFiniteInput);
         }
@@ -225,27 +209,18 @@ impl Ekf {
         let rz = measurement_cov(fix)?;
         let nu = Vector2::new(fix.r_m - self.x[0], wrap_angle(fix.theta_rad - self.x[1]));
         let s = symmetrise2(&(self.p.fixed_view::<2, 2>(0, 0) + rz));
-        let s_inv = s
-            .cholesky()
-            .map(|c| c.inverse())
-            .ok_or(EkfError::NotPositiveDefinite {
-                which: "innovation",
-            })?;
+        let s_inv =
+            s.cholesky().map(|c| c.inverse()).ok_or(EkfError::NotPositiveDefinite { which: "innovation" })?;
         let k: Matrix4x2<f64> = self.p.fixed_view::<4, 2>(0, 0) * s_inv;
         let mut i_kh = Matrix4::identity();
-        i_kh.fixed_view_mut::<4, 2>(0, 0)
-            .copy_from(&(Matrix4x2::identity() - k));
+        i_kh.fixed_view_mut::<4, 2>(0, 0).copy_from(&(Matrix4x2::identity() - k));
         let p = symmetrise(&(i_kh * self.p * i_kh.transpose() + k * rz * k.transpose()));
         let nis = (nu.transpose() * s_inv * nu)[(0, 0)];
         if !nis.is_finite() {
             return Err(EkfError::NonFiniteResult);
         }
         self.commit(self.x + k * nu, p)?;
-        Ok(Innovation {
-            residual: [nu.x, nu.y],
-            covariance: from_m2(&s),
-            nis,
-        })
+        Ok(Innovation { residual: [nu.x, nu.y], covariance: from_m2(&s), nis })
     }
 
     /// The normalised estimation error squared eᵀP⁻¹e against `truth` (same layout as
@@ -256,10 +231,7 @@ impl Ekf {
         }
         let mut e = Vector4::from(truth) - self.x;
         e[1] = wrap_angle(e[1]);
-        let chol = self
-            .p
-            .cholesky()
-            .ok_or(EkfError::NotPositiveDefinite { which: "state" })?;
+        let chol = self.p.cholesky().ok_or(EkfError::NotPositiveDefinite { which: "state" })?;
         Ok(e.dot(&chol.solve(&e)))
     }
 
@@ -280,12 +252,7 @@ impl Ekf {
 
     /// The mean as a [`RelativeState`] of the target from X.
     pub fn relative_state(&self) -> RelativeState {
-        RelativeState {
-            r_m: self.x[0],
-            theta_rad: self.x[1],
-            v_r_mps: self.x[2],
-            v_theta_mps: self.x[3],
-        }
+        RelativeState { r_m: self.x[0], theta_rad: self.x[1], v_r_mps: self.x[2], v_theta_mps: self.x[3] }
     }
 
     /// The tuning in use.
@@ -332,10 +299,7 @@ pub fn jacobian(x: &[f64; 4], a_x: Vec2, known: Option<KnownTargetAccel>) -> [[f
     let (mut d_vr_dtheta, mut d_vt_dtheta) = (-a_x.dot(e_t), a_x.dot(e_r));
     if let Some(k) = known {
         let (s, c) = (k.heading_rad - theta).sin_cos();
-        (d_vr_dtheta, d_vt_dtheta) = (
-            d_vr_dtheta + k.accel_mps2 * c,
-            d_vt_dtheta + k.accel_mps2 * s,
-        );
+        (d_vr_dtheta, d_vt_dtheta) = (d_vr_dtheta + k.accel_mps2 * c, d_vt_dtheta + k.accel_mps2 * s);
     }
     let r2 = r * r;
     [
@@ -379,16 +343,10 @@ impl Model {
 fn validate_config(c: &EkfConfig) -> Result<(), EkfError> {
     if !(c.process_noise_mps2.is_finite() && c.process_noise_mps2 >= 0.0) {
         let value = c.process_noise_mps2;
-        return Err(EkfError::InvalidParameter {
-            name: "process_noise_mps2",
-            value,
-        });
+        return Err(EkfError::InvalidParameter { name: "process_noise_mps2", value });
     }
     if !(c.max_substep_s.is_finite() && c.max_substep_s > 0.0) {
-        return Err(EkfError::InvalidParameter {
-            name: "max_substep_s",
-            value: c.max_substep_s,
-        });
+        return Err(EkfError::InvalidParameter { name: "max_substep_s", value: c.max_substep_s });
     }
     Ok(())
 }
@@ -402,9 +360,7 @@ fn measurement_cov(fix: &RangeBearing) -> Result<Matrix2<f64>, EkfError> {
     }
     match rz.cholesky() {
         Some(_) => Ok(rz),
-        None => Err(EkfError::NotPositiveDefinite {
-            which: "measurement",
-        }),
+        None => Err(EkfError::NotPositiveDefinite { which: "measurement" }),
     }
 }
 
@@ -433,11 +389,7 @@ mod tests {
     use rand_distr::{Distribution, StandardNormal};
 
     fn fix(r_m: f64, theta_rad: f64, sr: f64, st: f64) -> RangeBearing {
-        RangeBearing {
-            r_m,
-            theta_rad,
-            covariance: [[sr * sr, 0.0], [0.0, st * st]],
-        }
+        RangeBearing { r_m, theta_rad, covariance: [[sr * sr, 0.0], [0.0, st * st]] }
     }
 
     /// The exact polar state of a relative position/velocity (SPEC §2).
@@ -456,10 +408,8 @@ mod tests {
     fn known_strategy() -> impl Strategy<Value = Option<KnownTargetAccel>> {
         prop_oneof![
             Just(None),
-            (-3.0..3.0f64, -3.2..3.2f64).prop_map(|(a, b)| Some(KnownTargetAccel {
-                accel_mps2: a,
-                heading_rad: b
-            })),
+            (-3.0..3.0f64, -3.2..3.2f64)
+                .prop_map(|(a, b)| Some(KnownTargetAccel { accel_mps2: a, heading_rad: b })),
         ]
     }
 
@@ -514,16 +464,10 @@ mod tests {
 
     #[test]
     fn with_zero_process_noise_the_prediction_follows_exactly_known_relative_motion() {
-        let cfg = EkfConfig {
-            process_noise_mps2: 0.0,
-            max_substep_s: 0.01,
-        };
+        let cfg = EkfConfig { process_noise_mps2: 0.0, max_substep_s: 0.01 };
         let (p0, v0) = (Vec2::new(150.0, 150.0), Vec2::new(-9.2, -6.3));
         let a_x = Vec2::new(0.4, -0.7);
-        let known = KnownTargetAccel {
-            accel_mps2: 0.5,
-            heading_rad: 2.0,
-        };
+        let known = KnownTargetAccel { accel_mps2: 0.5, heading_rad: 2.0 };
         let a_b = Vec2::new(-known.heading_rad.sin(), known.heading_rad.cos()) * known.accel_mps2;
         let cases = [(Vec2::ZERO, None), (a_x, None), (a_x, Some(known))];
         for (a_x, known) in cases {
@@ -541,10 +485,7 @@ mod tests {
             for ekf in [&one, &many] {
                 let got = ekf.mean();
                 assert!((got[0] - want[0]).abs() < 1e-6, "{got:?} vs {want:?}");
-                assert!(
-                    wrap_angle(got[1] - want[1]).abs() < 1e-8,
-                    "{got:?} vs {want:?}"
-                );
+                assert!(wrap_angle(got[1] - want[1]).abs() < 1e-8, "{got:?} vs {want:?}");
                 assert!((got[2] - want[2]).abs() < 1e-6 && (got[3] - want[3]).abs() < 1e-6);
             }
         }
@@ -563,41 +504,22 @@ mod tests {
         let innovation = ekf.update(&fix(90.0, 0.5, 1e6, 1e4)).unwrap();
         let after = ekf.mean();
         assert!((innovation.residual[0] - 10.0).abs() < 1e-12);
-        assert!(
-            before.iter().zip(after).all(|(b, a)| (a - b).abs() < 1e-9),
-            "{before:?} {after:?}"
-        );
+        assert!(before.iter().zip(after).all(|(b, a)| (a - b).abs() < 1e-9), "{before:?} {after:?}");
         let tight = ekf.update(&fix(90.0, 0.5, 0.01, 0.001)).unwrap();
-        assert!(
-            (ekf.mean()[0] - 90.0).abs() < 0.1,
-            "a tight fix does move it: {tight:?}"
-        );
+        assert!((ekf.mean()[0] - 90.0).abs() < 0.1, "a tight fix does move it: {tight:?}");
     }
 
     #[test]
     fn a_bearing_just_across_the_seam_gives_a_small_innovation() {
         let eps = 1e-3;
         let x0 = [50.0, -std::f64::consts::PI + eps, -5.0, 1.0];
-        let p = [
-            [0.01, 0.0, 0.0, 0.0],
-            [0.0, 1e-4, 0.0, 0.0],
-            [0.0, 0.0, 1.0, 0.0],
-            [0.0, 0.0, 0.0, 1.0],
-        ];
+        let p = [[0.01, 0.0, 0.0, 0.0], [0.0, 1e-4, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
         let mut ekf = Ekf::from_parts(x0, p, EkfConfig::default()).unwrap();
-        let innovation = ekf
-            .update(&fix(50.0, std::f64::consts::PI - eps, 0.1, 0.01))
-            .unwrap();
-        assert!(
-            (innovation.residual[1] + 2.0 * eps).abs() < 1e-12,
-            "{innovation:?}"
-        );
+        let innovation = ekf.update(&fix(50.0, std::f64::consts::PI - eps, 0.1, 0.01)).unwrap();
+        assert!((innovation.residual[1] + 2.0 * eps).abs() < 1e-12, "{innovation:?}");
         assert!(innovation.nis < 1.0);
         let theta = ekf.mean()[1];
-        assert!(
-            theta.abs() > std::f64::consts::PI - 2.0 * eps && theta > -std::f64::consts::PI,
-            "{theta}"
-        );
+        assert!(theta.abs() > std::f64::consts::PI - 2.0 * eps && theta > -std::f64::consts::PI, "{theta}");
     }
 
     #[test]
@@ -610,33 +532,12 @@ mod tests {
         )
         .unwrap();
         let saved = ekf.clone();
-        assert_eq!(
-            ekf.predict(f64::NAN, Vec2::ZERO, None),
-            Err(EkfError::NonFiniteInput)
-        );
-        assert_eq!(
-            ekf.predict(-0.1, Vec2::ZERO, None),
-            Err(EkfError::BadInterval { dt_s: -0.1 })
-        );
-        assert_eq!(
-            ekf.predict(1e5, Vec2::ZERO, None),
-            Err(EkfError::BadInterval { dt_s: 1e5 })
-        );
-        assert_eq!(
-            ekf.update(&fix(80.0, f64::INFINITY, 0.1, 0.01)),
-            Err(EkfError::NonFiniteInput)
-        );
-        let not_pd = RangeBearing {
-            r_m: 80.0,
-            theta_rad: 0.3,
-            covariance: [[1.0, 2.0], [2.0, 1.0]],
-        };
-        assert_eq!(
-            ekf.update(&not_pd),
-            Err(EkfError::NotPositiveDefinite {
-                which: "measurement"
-            })
-        );
+        assert_eq!(ekf.predict(f64::NAN, Vec2::ZERO, None), Err(EkfError::NonFiniteInput));
+        assert_eq!(ekf.predict(-0.1, Vec2::ZERO, None), Err(EkfError::BadInterval { dt_s: -0.1 }));
+        assert_eq!(ekf.predict(1e5, Vec2::ZERO, None), Err(EkfError::BadInterval { dt_s: 1e5 }));
+        assert_eq!(ekf.update(&fix(80.0, f64::INFINITY, 0.1, 0.01)), Err(EkfError::NonFiniteInput));
+        let not_pd = RangeBearing { r_m: 80.0, theta_rad: 0.3, covariance: [[1.0, 2.0], [2.0, 1.0]] };
+        assert_eq!(ekf.update(&not_pd), Err(EkfError::NotPositiveDefinite { which: "measurement" }));
         assert_eq!(ekf, saved);
         // Head-on into X (V_θ = 0): the range would go negative, which the polar model cannot
         // hold.
@@ -649,17 +550,9 @@ mod tests {
         )
         .unwrap();
         let saved = ekf.clone();
-        assert!(matches!(
-            ekf.predict(30.0, Vec2::ZERO, None),
-            Err(EkfError::RangeNotPositive { .. })
-        ));
+        assert!(matches!(ekf.predict(30.0, Vec2::ZERO, None), Err(EkfError::RangeNotPositive { .. })));
         assert_eq!(ekf, saved);
-        let p = [
-            [1.0, 0.0, 0.0, 0.0],
-            [0.0, -1.0, 0.0, 0.0],
-            [0.0, 0.0, 1.0, 0.0],
-            [0.0, 0.0, 0.0, 1.0],
-        ];
+        let p = [[1.0, 0.0, 0.0, 0.0], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
         let r = Ekf::from_parts([10.0, 0.0, 0.0, 0.0], p, EkfConfig::default());
         assert_eq!(r, Err(EkfError::NotPositiveDefinite { which: "state" }));
         assert!(ekf.nees([f64::NAN; 4]).is_err());
@@ -677,10 +570,7 @@ mod tests {
         .unwrap();
         let want = polar(Vec2::from_angle(0.785) * 205.66, -v_x);
         let got = ekf.mean();
-        assert!(
-            got.iter().zip(want).all(|(g, w)| (g - w).abs() < 1e-12),
-            "{got:?} vs {want:?}"
-        );
+        assert!(got.iter().zip(want).all(|(g, w)| (g - w).abs() < 1e-12), "{got:?} vs {want:?}");
         let s = ekf.sigmas();
         assert!((s[0] - 0.1).abs() < 1e-15 && (s[2] - 10.0).abs() < 1e-15);
     }
@@ -698,14 +588,8 @@ mod tests {
         let v_x = Vec2::from_angle(65f64.to_radians()) * 10.0;
         let p0 = Vec2::new(150.0, 150.0);
         // One RK4 step per 50 ms: its error is far below the noise at r > 20 m.
-        let cfg = EkfConfig {
-            process_noise_mps2: 0.0,
-            max_substep_s: dt,
-        };
-        let init = InitSigmas {
-            v_r_mps: 5.0,
-            v_theta_mps: 5.0,
-        };
+        let cfg = EkfConfig { process_noise_mps2: 0.0, max_substep_s: dt };
+        let init = InitSigmas { v_r_mps: 5.0, v_theta_mps: 5.0 };
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(2026);
         let mut n = || -> f64 { StandardNormal.sample(&mut rng) };
         let (mut inside, mut grand) = (0, 0.0);
@@ -733,21 +617,11 @@ mod tests {
                 }
             }
             // SPEC §9: the two-sided 95 % band of χ²(4N)/N for N = 50.
-            inside += sum
-                .iter()
-                .filter(|s| (3.25..=4.82).contains(&(**s / runs as f64)))
-                .count();
+            inside += sum.iter().filter(|s| (3.25..=4.82).contains(&(**s / runs as f64))).count();
             grand += sum.iter().sum::<f64>() / (runs * (steps + 1)) as f64;
         }
-        let (fraction, grand) = (
-            inside as f64 / (sets * (steps + 1)) as f64,
-            grand / sets as f64,
-        );
-        assert!(
-            fraction >= 0.8,
-            "{:.0} % of (set, step) averages in band",
-            100.0 * fraction
-        );
+        let (fraction, grand) = (inside as f64 / (sets * (steps + 1)) as f64, grand / sets as f64);
+        assert!(fraction >= 0.8, "{:.0} % of (set, step) averages in band", 100.0 * fraction);
         // 500 runs: the grand mean's standard error is about √(8/500) ≈ 0.13.
         assert!((3.65..4.35).contains(&grand), "grand mean NEES {grand}");
     }

@@ -12,8 +12,9 @@
 
 pub mod circle_fit;
 pub mod ekf;
+pub mod estimator;
 pub mod guidance;
 pub mod merge;
 pub mod step;
 
-pub use step::{Fusion, FusionConfig};
+pub use step::{Fusion, FusionConfig, FusionInput, FusionOutput};

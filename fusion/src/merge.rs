@@ -27,10 +27,7 @@ mod tests {
     use super::*;
 
     fn scan_with(agent: [f64; 2], points: &[[f64; 2]]) -> LidarScan {
-        let mut s = LidarScan {
-            agent_position_m: agent,
-            ..LidarScan::default()
-        };
+        let mut s = LidarScan { agent_position_m: agent, ..LidarScan::default() };
         s.points_m[..points.len()].copy_from_slice(points);
         s.n_points = points.len() as u32;
         s
@@ -43,11 +40,7 @@ mod tests {
         let x = Vec2::new(2.0, 1.0);
         let mut out = vec![Vec2::new(99.0, 99.0)]; // stale content is cleared
         merge_into(&[&a, &b], x, &mut out);
-        let expected = [
-            Vec2::new(9.0, 1.0),
-            Vec2::new(11.0, 3.0),
-            Vec2::new(-6.5, 3.5),
-        ];
+        let expected = [Vec2::new(9.0, 1.0), Vec2::new(11.0, 3.0), Vec2::new(-6.5, 3.5)];
         assert_eq!(out, expected);
         merge_into(&[&b, &a], x, &mut out);
         assert_eq!(out[0], Vec2::new(-6.5, 3.5));

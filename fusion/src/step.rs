@@ -1,15 +1,17 @@
 //! The fusion step: every agent's state (and what is known of the target) in, every agent's
 //! command out. The in-process engine and the fusion process call exactly this.
 
+use crate::ekf::KnownTargetAccel;
+use crate::estimator::{Estimator, EstimatorConfig, Observation};
 use crate::guidance::rows::OpenEndGains;
 use crate::guidance::{
-    AgentKin, CagingParams, CagingSystem, GripParams, GuidanceError, RigidGraph, TargetView,
-    grip_end_agent,
+    AgentKin, CagingParams, CagingSystem, GripParams, GuidanceError, RigidGraph, TargetView, grip_end_agent,
 };
+use lasso_core::kinematics::{unicycle_accel, weighted_sum};
 use lasso_core::messages::{
-    AgentState, Command, FUSION_ID, Header, Phase, TargetTruth, command_flags,
+    AgentState, Command, Estimate, FUSION_ID, Header, LidarScan, Phase, TargetTruth, command_flags,
 };
-use lasso_core::scenario::Scenario;
+use lasso_core::scenario::{BeforeFeedback, Scenario, SensingMode};
 use thiserror::Error;
 
 /// Fusion's fixed configuration, derived from the scenario.
@@ -25,6 +27,20 @@ pub struct FusionConfig {
     pub grip: GripParams,
     /// First tick of the gripping phase: ⌈t_grip / dt⌉.
     pub grip_tick: u64,
+    /// Integration step, s.
+    pub dt_s: f64,
+    /// Perfect state or lidar.
+    pub mode: SensingMode,
+    /// Whether the estimate drives the guidance (lidar mode).
+    pub feedback: bool,
+    /// First tick the estimate drives the guidance: ⌈feedback_from_s / dt⌉.
+    pub feedback_tick: u64,
+    /// What drives the guidance before then.
+    pub before_feedback: BeforeFeedback,
+    /// Put the true a_B into the filter and the laws (the thesis's choice; off by default).
+    pub known_target_accel: bool,
+    /// The estimator's configuration.
+    pub estimator: EstimatorConfig,
 }
 
 impl FusionConfig {
@@ -48,9 +64,21 @@ impl FusionConfig {
                 link_kd: g.link_kd,
             },
             grip: GripParams { k_grip: g.k_grip },
-            grip_tick: (g.t_grip_s / s.scenario.dt_s - 1e-9).ceil().max(0.0) as u64,
+            grip_tick: ticks_at(g.t_grip_s, s.scenario.dt_s),
+            dt_s: s.scenario.dt_s,
+            mode: s.sensing.mode,
+            feedback: s.estimation.feedback,
+            feedback_tick: ticks_at(s.estimation.feedback_from_s, s.scenario.dt_s),
+            before_feedback: s.estimation.before_feedback,
+            known_target_accel: s.estimation.known_target_accel,
+            estimator: EstimatorConfig::from_scenario(s),
         }
     }
+}
+
+/// The first tick at or after `t_s`: ⌈t / dt⌉ (with a little slack for rounding).
+fn ticks_at(t_s: f64, dt_s: f64) -> u64 {
+    (t_s / dt_s - 1e-9).ceil().max(0.0) as u64
 }
 
 /// A broken input contract (not a numerical difficulty, which is handled and flagged).
@@ -64,6 +92,30 @@ pub enum FusionError {
         /// The ids received.
         got: Vec<u32>,
     },
+    /// A scan set that is not one scan per agent, in id order, of this tick.
+    #[error("expected the scans of agents 1..={expected} for tick {tick}")]
+    ScansOutOfOrder {
+        /// n.
+        expected: usize,
+        /// The tick.
+        tick: u64,
+    },
+}
+
+/// Everything fusion consumes at one tick.
+#[derive(Debug, Clone, Copy)]
+pub struct FusionInput<'a> {
+    /// k.
+    pub tick: u64,
+    /// Every agent's state at k, in id order.
+    pub states: &'a [AgentState],
+    /// The target's truth at k: the guidance input in perfect mode (and before feedback
+    /// with `before_feedback = "truth"`); a_B when `known_target_accel`.
+    pub truth: &'a TargetTruth,
+    /// Lidar mode, scan ticks: every agent's scan at k, in id order; otherwise empty.
+    pub scans: &'a [&'a LidarScan],
+    /// Fusion's timestamp for the commands, ns.
+    pub stamp_ns: u64,
 }
 
 /// What fusion produced for one tick.
@@ -75,6 +127,8 @@ pub struct FusionOutput {
     pub phase: Phase,
     /// Union of the commands' flags.
     pub flags: u32,
+    /// The estimate after this tick (lidar mode).
+    pub estimate: Option<Estimate>,
 }
 
 /// The fusion process's state: the rigid graph, its rest lengths (from the first tick) and
@@ -85,6 +139,8 @@ pub struct Fusion {
     graph: RigidGraph,
     rest_lengths: Option<Vec<f64>>,
     last: Vec<[f64; 2]>,
+    estimator: Estimator,
+    prev_states: Option<Vec<AgentState>>,
 }
 
 impl Fusion {
@@ -95,6 +151,8 @@ impl Fusion {
             graph: RigidGraph::chain_with_braces(n),
             rest_lengths: None,
             last: vec![[0.0; 2]; n],
+            estimator: Estimator::new(cfg.estimator),
+            prev_states: None,
             cfg,
         }
     }
@@ -111,16 +169,82 @@ impl Fusion {
 
     /// The phase at `tick`.
     pub fn phase_at(&self, tick: u64) -> Phase {
-        if tick >= self.cfg.grip_tick {
-            Phase::Gripping
-        } else {
-            Phase::Caging
-        }
+        if tick >= self.cfg.grip_tick { Phase::Gripping } else { Phase::Caging }
     }
 
-    /// One fusion step at `tick` from the agents' states (in id order) and the target as the
-    /// guidance sees it (`None`: no estimate yet, every agent holds its course).
-    pub fn step(
+    /// One fusion step: estimation (lidar mode), then guidance from the truth or the
+    /// estimate as the scenario says (SPEC §9), then every agent's command.
+    pub fn step(&mut self, input: &FusionInput<'_>) -> Result<FusionOutput, FusionError> {
+        let (tick, states) = (input.tick, input.states);
+        check_states(self.cfg.n_agents, states)?;
+        let truth_view = view_from_truth(input.truth);
+        if self.cfg.mode == SensingMode::Perfect {
+            return self.step_with_view(tick, states, Some(&truth_view), input.stamp_ns);
+        }
+        let n = self.cfg.n_agents;
+        if !input.scans.is_empty()
+            && (input.scans.len() != n
+                || input
+                    .scans
+                    .iter()
+                    .enumerate()
+                    .any(|(i, sc)| sc.header.sender_id as usize != i + 1 || sc.header.tick != tick))
+        {
+            return Err(FusionError::ScansOutOfOrder { expected: n, tick });
+        }
+        let lambda = &self.cfg.caging.lambda;
+        let x = weighted_sum(lambda, states.iter().map(|s| s.position()));
+        let v_x = weighted_sum(lambda, states.iter().map(|s| s.velocity()));
+        let known = self.cfg.known_target_accel.then_some(KnownTargetAccel {
+            accel_mps2: input.truth.lateral_accel_mps2,
+            heading_rad: input.truth.heading_rad,
+        });
+        // Propagate over the step just taken with the acceleration X actually had: each
+        // agent's applied controls (reported in its new state) at its previous state.
+        if let Some(prev) = &self.prev_states {
+            let a_x = weighted_sum(
+                lambda,
+                prev.iter().zip(states).map(|(p, s)| {
+                    unicycle_accel(p.speed_mps, p.heading_rad, s.applied_u_alpha_radps, s.applied_u_v_mps2)
+                }),
+            );
+            self.estimator.predict(self.cfg.dt_s, a_x, known);
+        }
+        self.prev_states = Some(states.to_vec());
+        let fix =
+            if input.scans.is_empty() { None } else { Some(self.estimator.observe(input.scans, x, v_x)) };
+        let a_b = if self.cfg.known_target_accel { input.truth.lateral_accel_mps2 } else { 0.0 };
+        let estimate_view = self.estimator.view(x, v_x, a_b);
+        let driving = self.cfg.feedback && tick >= self.cfg.feedback_tick;
+        let view = match (driving, self.cfg.before_feedback) {
+            (true, _) => estimate_view,
+            (false, BeforeFeedback::Truth) => Some(truth_view),
+            (false, BeforeFeedback::Hold) => None,
+        };
+        let mut out = self.step_with_view(tick, states, view.as_ref(), input.stamp_ns)?;
+        let ekf = self.estimator.ekf();
+        let (fix_valid, fix) = match fix {
+            Some(Observation::Fix(z)) => (1, [z.r_m, z.theta_rad]),
+            _ => (0, [0.0; 2]),
+        };
+        out.estimate = Some(Estimate {
+            header: Header::new(FUSION_ID, self.cfg.run_id, tick, input.stamp_ns),
+            valid: u32::from(ekf.is_some()),
+            fix_valid,
+            driving: u32::from(driving && ekf.is_some()),
+            reserved: 0,
+            fix,
+            mean: ekf.map_or([0.0; 4], |e| e.mean()),
+            covariance: ekf.map_or([[0.0; 4]; 4], |e| e.covariance()),
+            fixes: self.estimator.fixes,
+            missed_fixes: self.estimator.missed_fixes,
+        });
+        Ok(out)
+    }
+
+    /// The guidance alone: commands for `tick` from the agents' states (id order) and the
+    /// target as the guidance sees it (`None`: no estimate, every agent holds its course).
+    pub fn step_with_view(
         &mut self,
         tick: u64,
         states: &[AgentState],
@@ -128,24 +252,10 @@ impl Fusion {
         stamp_ns: u64,
     ) -> Result<FusionOutput, FusionError> {
         let n = self.cfg.n_agents;
-        if states.len() != n
-            || states
-                .iter()
-                .enumerate()
-                .any(|(i, s)| s.agent_id() as usize != i + 1)
-        {
-            return Err(FusionError::StatesOutOfOrder {
-                expected: n,
-                got: states.iter().map(|s| s.agent_id()).collect(),
-            });
-        }
+        check_states(n, states)?;
         let agents: Vec<AgentKin> = states
             .iter()
-            .map(|s| AgentKin {
-                position: s.position(),
-                speed_mps: s.speed_mps,
-                heading_rad: s.heading_rad,
-            })
+            .map(|s| AgentKin { position: s.position(), speed_mps: s.speed_mps, heading_rad: s.heading_rad })
             .collect();
         if self.rest_lengths.is_none() {
             self.rest_lengths = Some(
@@ -162,9 +272,7 @@ impl Fusion {
             None => {
                 // SPEC §9: before the filter is initialised there is no estimate; hold course.
                 self.last.iter_mut().for_each(|u| *u = [0.0; 2]);
-                flags
-                    .iter_mut()
-                    .for_each(|f| *f |= command_flags::NO_ESTIMATE);
+                flags.iter_mut().for_each(|f| *f |= command_flags::NO_ESTIMATE);
             }
             Some(view) => self.guide(&agents, view, phase, &mut flags),
         }
@@ -181,11 +289,7 @@ impl Fusion {
                 u_v_mps2: self.last[i][1],
             })
             .collect();
-        Ok(FusionOutput {
-            commands,
-            phase,
-            flags: flags.iter().fold(0, |a, f| a | f),
-        })
+        Ok(FusionOutput { commands, phase, flags: flags.iter().fold(0, |a, f| a | f), estimate: None })
     }
 
     /// Updates `self.last` with the new commands where the guidance can produce them, and
@@ -193,15 +297,9 @@ impl Fusion {
     fn guide(&mut self, agents: &[AgentKin], view: &TargetView, phase: Phase, flags: &mut [u32]) {
         let n = agents.len();
         let rest = self.rest_lengths.as_deref().unwrap_or(&[]);
-        let caging = CagingSystem::assemble(
-            agents,
-            view,
-            &self.graph,
-            rest,
-            &self.cfg.caging,
-            phase == Phase::Caging,
-        )
-        .and_then(|sys| sys.solve());
+        let caging =
+            CagingSystem::assemble(agents, view, &self.graph, rest, &self.cfg.caging, phase == Phase::Caging)
+                .and_then(|sys| sys.solve());
         let u = match caging {
             Ok(u) => u,
             Err(e) => {
@@ -228,6 +326,16 @@ impl Fusion {
         }
         self.last = next;
     }
+}
+
+fn check_states(n: usize, states: &[AgentState]) -> Result<(), FusionError> {
+    if states.len() != n || states.iter().enumerate().any(|(i, s)| s.agent_id() as usize != i + 1) {
+        return Err(FusionError::StatesOutOfOrder {
+            expected: n,
+            got: states.iter().map(|s| s.agent_id()).collect(),
+        });
+    }
+    Ok(())
 }
 
 /// The target as the guidance sees it in perfect-state mode: the truth, with its a_B.

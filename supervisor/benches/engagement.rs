@@ -10,9 +10,7 @@ fn engagement(c: &mut Criterion) {
     let s = Scenario::default();
     let mut group = c.benchmark_group("engagement");
     group.sample_size(30);
-    group.bench_function("thesis_perfect", |b| {
-        b.iter(|| black_box(Engine::new(&s, 0).run(|_| {})))
-    });
+    group.bench_function("thesis_perfect", |b| b.iter(|| black_box(Engine::new(&s, 0).run(|_| {}))));
     group.finish();
 }
 

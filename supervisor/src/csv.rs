@@ -40,6 +40,22 @@ pub fn header(n: usize) -> String {
     }
     cols.push(format!("r_1_{n}_m"));
     cols.push(format!("theta_1_{n}_deg"));
+    // Lidar mode (blank otherwise): the fix, the estimate and its 3σ, the NEES (SPEC §9).
+    for c in [
+        "fix_r_m",
+        "fix_theta_deg",
+        "est_r_m",
+        "est_theta_deg",
+        "est_v_r_mps",
+        "est_v_theta_mps",
+        "est_r_3sigma_m",
+        "est_theta_3sigma_deg",
+        "est_v_r_3sigma_mps",
+        "est_v_theta_3sigma_mps",
+        "nees",
+    ] {
+        cols.push(c.into());
+    }
     cols.join(",")
 }
 
@@ -58,11 +74,7 @@ impl<W: Write> CsvWriter<W> {
     /// Writes one tick. u_α and u_V are the controls the agents applied over the step (after
     /// their local limits); the accelerations are V u_α (lateral) and u_V (longitudinal).
     pub fn row(&mut self, r: &TickRecord<'_>) -> io::Result<()> {
-        let mut v: Vec<String> = vec![
-            format!("{}", r.t_s),
-            r.tick.to_string(),
-            r.phase.name().into(),
-        ];
+        let mut v: Vec<String> = vec![format!("{}", r.t_s), r.tick.to_string(), r.phase.name().into()];
         for (s, nx) in r.states.iter().zip(r.next_states) {
             let (ua, uv) = (nx.applied_u_alpha_radps, nx.applied_u_v_mps2);
             for x in [
@@ -97,6 +109,28 @@ impl<W: Write> CsvWriter<W> {
         v.extend(d.chain_m.iter().map(|x| format!("{x}")));
         v.push(format!("{}", d.r_1n_m));
         v.push(format!("{}", d.theta_1n_rad.to_degrees()));
+        let deg = 1f64.to_degrees();
+        match r.estimate {
+            Some(e) => {
+                if e.fix_valid == 1 {
+                    v.push(format!("{}", e.fix[0]));
+                    v.push(format!("{}", e.fix[1].to_degrees()));
+                } else {
+                    v.extend([String::new(), String::new()]);
+                }
+                if e.valid == 1 {
+                    let sd = e.sigmas();
+                    let scale = [1.0, deg, 1.0, 1.0];
+                    v.extend((0..4).map(|i| format!("{}", e.mean[i] * scale[i])));
+                    v.extend((0..4).map(|i| format!("{}", 3.0 * sd[i] * scale[i])));
+                    let nees = lasso_core::nees::nees(&e.mean, &e.covariance, &d.rel_x);
+                    v.push(nees.map_or(String::new(), |x| format!("{x}")));
+                } else {
+                    v.extend(std::iter::repeat_n(String::new(), 9));
+                }
+            }
+            None => v.extend(std::iter::repeat_n(String::new(), 11)),
+        }
         writeln!(self.out, "{}", v.join(","))
     }
 

@@ -29,19 +29,9 @@ impl Diagnostics {
         let v_x = weighted_sum(lambda, states.iter().map(|s| s.velocity()));
         let rel_x = RelativeState::between(x, v_x, truth.position(), truth.velocity());
         let y_x_m2 = Cone::evaluate(&rel_x, truth.radius_m).ok().map(|c| c.y_m2);
-        let chain_m = states
-            .windows(2)
-            .map(|w| (w[1].position() - w[0].position()).norm())
-            .collect();
+        let chain_m = states.windows(2).map(|w| (w[1].position() - w[0].position()).norm()).collect();
         let (first, last) = (states[0].position(), states[states.len() - 1].position());
         let open = last - first;
-        Diagnostics {
-            x,
-            rel_x,
-            y_x_m2,
-            chain_m,
-            r_1n_m: open.norm(),
-            theta_1n_rad: open.angle(),
-        }
+        Diagnostics { x, rel_x, y_x_m2, chain_m, r_1n_m: open.norm(), theta_1n_rad: open.angle() }
     }
 }

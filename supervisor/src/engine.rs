@@ -5,10 +5,10 @@ use crate::diagnostics::Diagnostics;
 use crate::outcome::{Outcome, check_commands, check_world};
 use crate::summary::{RunSummary, SummaryBuilder};
 use lasso_agent::AgentLimits;
-use lasso_core::messages::{AgentState, Command, Phase, TargetTruth};
-use lasso_core::scenario::Scenario;
-use lasso_fusion::step::{FusionError, view_from_truth};
-use lasso_fusion::{Fusion, FusionConfig};
+use lasso_agent::lidar::LidarConfig;
+use lasso_core::messages::{AgentState, Command, Estimate, LidarScan, Phase, TargetTruth};
+use lasso_core::scenario::{Scenario, SensingMode};
+use lasso_fusion::{Fusion, FusionConfig, FusionInput};
 use std::time::Instant;
 
 /// One tick as it happened: the world at tick k, the commands fusion issued for it, and
@@ -29,6 +29,8 @@ pub struct TickRecord<'a> {
     pub commands: &'a [Command],
     /// Agent states at k + 1.
     pub next_states: &'a [AgentState],
+    /// Fusion's estimate after tick k (lidar mode).
+    pub estimate: Option<&'a Estimate>,
     /// Diagnostics of the world at k.
     pub diag: Diagnostics,
 }
@@ -44,11 +46,20 @@ pub struct Engine {
     states: Vec<AgentState>,
     truth: TargetTruth,
     tick: u64,
+    lidar: Option<LidarConfig>,
+    scans: Vec<LidarScan>,
 }
 
 impl Engine {
     /// An engine at tick 0 of `scenario` (already validated).
     pub fn new(scenario: &Scenario, run_id: u64) -> Engine {
+        let lidar = match scenario.sensing.mode {
+            SensingMode::Perfect => None,
+            // The scenario was validated, so the configuration is too; an invalid one would
+            // give empty scans, which fusion counts as missed fixes.
+            SensingMode::Lidar => lasso_agent::lidar_config(scenario).ok(),
+        };
+        let n = scenario.n_agents();
         let states = scenario
             .agents
             .iter()
@@ -64,6 +75,8 @@ impl Engine {
             run_id,
             states,
             tick: 0,
+            scans: if lidar.is_some() { vec![LidarScan::default(); n] } else { Vec::new() },
+            lidar,
         }
     }
 
@@ -72,10 +85,15 @@ impl Engine {
         let started = Instant::now();
         let dt = self.scenario.scenario.dt_s;
         let max_steps = self.scenario.max_steps();
+        let sensing = match self.scenario.sensing.mode {
+            SensingMode::Perfect => "perfect",
+            SensingMode::Lidar => "lidar",
+        };
         let mut summary = SummaryBuilder::new(
             &self.scenario.scenario.name,
             self.scenario.scenario.seed,
             self.states.len(),
+            sensing,
         );
         let outcome = loop {
             if let Some(o) = check_world(
@@ -89,18 +107,24 @@ impl Engine {
             if self.tick >= max_steps {
                 break Outcome::Timeout;
             }
-            let out = match self.fusion.step(
-                self.tick,
-                &self.states,
-                Some(&view_from_truth(&self.truth)),
-                0,
-            ) {
-                Ok(o) => o,
-                Err(FusionError::StatesOutOfOrder { .. }) => {
-                    break Outcome::Diverged {
-                        reason: "fusion: states out of order".into(),
-                    };
+            let scanning = self.lidar.is_some() && self.tick % self.scenario.scan_period_ticks() == 0;
+            if let (true, Some(cfg)) = (scanning, self.lidar.as_ref()) {
+                for (s, out) in self.states.iter().zip(self.scans.iter_mut()) {
+                    // An error leaves an empty scan, which fusion counts as a missed fix.
+                    let _ = lasso_agent::scan_target(cfg, s, &self.truth, 0, out);
                 }
+            }
+            let scan_refs: Vec<&LidarScan> = if scanning { self.scans.iter().collect() } else { Vec::new() };
+            let input = FusionInput {
+                tick: self.tick,
+                states: &self.states,
+                truth: &self.truth,
+                scans: &scan_refs,
+                stamp_ns: 0,
+            };
+            let out = match self.fusion.step(&input) {
+                Ok(o) => o,
+                Err(e) => break Outcome::Diverged { reason: format!("fusion: {e}") },
             };
             let next: Vec<AgentState> = self
                 .states
@@ -116,6 +140,7 @@ impl Engine {
                 truth: &self.truth,
                 commands: &out.commands,
                 next_states: &next,
+                estimate: out.estimate.as_ref(),
                 diag: Diagnostics::of(&self.states, &self.truth, &self.lambda),
             };
             summary.add(&rec);
@@ -133,10 +158,6 @@ impl Engine {
             &self.truth,
         );
         let _ = self.run_id;
-        summary.build(
-            &outcome,
-            self.tick as f64 * dt,
-            started.elapsed().as_secs_f64(),
-        )
+        summary.build(&outcome, self.tick as f64 * dt, started.elapsed().as_secs_f64())
     }
 }

@@ -52,9 +52,7 @@ pub fn check_commands(states: &[AgentState], commands: &[Command]) -> Option<Out
     for (s, c) in states.iter().zip(commands) {
         let a = c.u_v_mps2.hypot(s.speed_mps * c.u_alpha_radps);
         if !a.is_finite() {
-            return Some(Outcome::Diverged {
-                reason: format!("agent {}: non-finite command", c.agent_id),
-            });
+            return Some(Outcome::Diverged { reason: format!("agent {}: non-finite command", c.agent_id) });
         }
         if a > DIVERGENCE_ACCEL_MPS2 {
             return Some(Outcome::Diverged {
@@ -81,47 +79,33 @@ pub fn check_world(
             && s.speed_mps.is_finite()
             && s.heading_rad.is_finite();
         if !finite {
-            return Some(Outcome::Diverged {
-                reason: format!("agent {}: non-finite state", s.agent_id()),
-            });
+            return Some(Outcome::Diverged { reason: format!("agent {}: non-finite state", s.agent_id()) });
         }
         if s.speed_mps <= 0.0 {
             return Some(Outcome::Diverged {
-                reason: format!(
-                    "agent {}: speed {} m/s at or below zero",
-                    s.agent_id(),
-                    s.speed_mps
-                ),
+                reason: format!("agent {}: speed {} m/s at or below zero", s.agent_id(), s.speed_mps),
             });
         }
     }
     if !truth.position_m.iter().all(|v| v.is_finite()) {
-        return Some(Outcome::Diverged {
-            reason: "target: non-finite state".into(),
-        });
+        return Some(Outcome::Diverged { reason: "target: non-finite state".into() });
     }
     for (i, a) in states.iter().enumerate() {
         for b in &states[i + 1..] {
             let d = (b.position() - a.position()).norm();
             if d < min_separation_m {
-                return Some(Outcome::AgentCollision {
-                    agents: [a.agent_id(), b.agent_id()],
-                    distance_m: d,
-                });
+                return Some(Outcome::AgentCollision { agents: [a.agent_id(), b.agent_id()], distance_m: d });
             }
         }
     }
     let centre = truth.position();
     let n = states.len() as u32;
-    states
-        .iter()
-        .find(|s| (s.position() - centre).norm() <= truth.radius_m + reach_m)
-        .map(|s| {
-            let poly: Vec<_> = states.iter().map(|s| s.position()).collect();
-            Outcome::Contact {
-                agent: s.agent_id(),
-                by_end_agent: s.agent_id() == 1 || s.agent_id() == n,
-                caged: point_in_polygon(centre, &poly),
-            }
-        })
+    states.iter().find(|s| (s.position() - centre).norm() <= truth.radius_m + reach_m).map(|s| {
+        let poly: Vec<_> = states.iter().map(|s| s.position()).collect();
+        Outcome::Contact {
+            agent: s.agent_id(),
+            by_end_agent: s.agent_id() == 1 || s.agent_id() == n,
+            caged: point_in_polygon(centre, &poly),
+        }
+    })
 }

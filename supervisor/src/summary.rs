@@ -4,7 +4,7 @@ use crate::diagnostics::Diagnostics;
 use crate::engine::TickRecord;
 use crate::outcome::Outcome;
 use lasso_core::hash::TrajectoryHash;
-use lasso_core::messages::Phase;
+use lasso_core::messages::{Phase, command_flags};
 use serde::Serialize;
 
 /// Everything a run reports. Units are in the field names; angles in degrees.
@@ -52,6 +52,24 @@ pub struct RunSummary {
     pub limit_hits: u64,
     /// Ticks on which the guidance held a command (degenerate geometry).
     pub degenerate_steps: u64,
+    /// Ticks on which the swarm held its course for want of an estimate.
+    pub hold_course_steps: u64,
+    /// `perfect` or `lidar`.
+    pub sensing: String,
+    /// RMS range error of the estimate after the filter's first second, m (lidar mode).
+    pub rmse_range_m: Option<f64>,
+    /// RMS bearing error, degrees.
+    pub rmse_bearing_deg: Option<f64>,
+    /// RMS V_r error, m/s.
+    pub rmse_v_r_mps: Option<f64>,
+    /// RMS V_θ error, m/s.
+    pub rmse_v_theta_mps: Option<f64>,
+    /// Mean NEES over the same ticks (4 for a consistent filter).
+    pub nees_mean: Option<f64>,
+    /// Scan ticks that gave a fix.
+    pub fixes: Option<u64>,
+    /// Scan ticks that gave none (target out of range, too few points, refused).
+    pub missed_fixes: Option<u64>,
     /// FNV-1a 64 over every state, truth and command (SPEC §12), 16 hex digits.
     pub trajectory_hash: String,
     /// Wall-clock duration of the run, s.
@@ -72,12 +90,31 @@ pub struct SummaryBuilder {
     max_accel: f64,
     limit_hits: u64,
     degenerate: u64,
+    hold_course: u64,
     steps: u64,
+    sensing: String,
+    est: EstimationStats,
 }
+
+/// Accumulated estimation errors, from the filter's first second on (SPEC §9 outputs).
+#[derive(Debug, Clone, Default)]
+struct EstimationStats {
+    first_valid_s: Option<f64>,
+    sq: [f64; 4],
+    nees_sum: f64,
+    nees_count: u64,
+    count: u64,
+    fixes: u64,
+    missed: u64,
+    seen: bool,
+}
+
+/// The estimation statistics skip the filter's first second.
+pub const ESTIMATION_SETTLE_S: f64 = 1.0;
 
 impl SummaryBuilder {
     /// An empty builder.
-    pub fn new(scenario: &str, seed: u64, n: usize) -> Self {
+    pub fn new(scenario: &str, seed: u64, n: usize, sensing: &str) -> Self {
         SummaryBuilder {
             scenario: scenario.to_string(),
             seed,
@@ -90,7 +127,10 @@ impl SummaryBuilder {
             max_accel: 0.0,
             limit_hits: 0,
             degenerate: 0,
+            hold_course: 0,
             steps: 0,
+            sensing: sensing.to_string(),
+            est: EstimationStats::default(),
         }
     }
 
@@ -101,8 +141,14 @@ impl SummaryBuilder {
             self.hash.f64s(&s.hash_fields());
         }
         self.hash.f64s(&rec.truth.hash_fields());
+        if let Some(e) = rec.estimate.filter(|e| e.valid == 1) {
+            self.hash.f64s(&e.mean);
+        }
         for c in rec.commands {
             self.hash.f64s(&c.hash_fields());
+        }
+        if let Some(e) = rec.estimate {
+            self.add_estimate(rec, e);
         }
         if self.initial.is_none() {
             self.chain0 = rec.diag.chain_m.clone();
@@ -119,10 +165,36 @@ impl SummaryBuilder {
                 self.limit_hits += 1;
             }
         }
-        if rec.commands.iter().any(|c| c.flags != 0) {
+        if rec.commands.iter().any(|c| c.flags & command_flags::DEGENERATE != 0) {
             self.degenerate += 1;
         }
+        if rec.commands.iter().any(|c| c.flags & command_flags::NO_ESTIMATE != 0) {
+            self.hold_course += 1;
+        }
         self.steps += 1;
+    }
+
+    fn add_estimate(&mut self, rec: &TickRecord<'_>, e: &lasso_core::messages::Estimate) {
+        let st = &mut self.est;
+        st.seen = true;
+        st.fixes = e.fixes;
+        st.missed = e.missed_fixes;
+        if e.valid != 1 {
+            return;
+        }
+        let t0 = *st.first_valid_s.get_or_insert(rec.t_s);
+        if rec.t_s < t0 + ESTIMATION_SETTLE_S {
+            return;
+        }
+        let err = lasso_core::nees::error(&e.mean, &rec.diag.rel_x);
+        for (acc, v) in st.sq.iter_mut().zip(err) {
+            *acc += v * v;
+        }
+        st.count += 1;
+        if let Some(n) = lasso_core::nees::nees(&e.mean, &e.covariance, &rec.diag.rel_x) {
+            st.nees_sum += n;
+            st.nees_count += 1;
+        }
     }
 
     /// Takes the final world state (after the last step), hashed like a tick without commands.
@@ -144,24 +216,16 @@ impl SummaryBuilder {
         let init = self.initial.as_ref();
         let last = self.last.as_ref().or(init);
         let (t_contact_s, contact_agent, by_end, caged) = match outcome {
-            Outcome::Contact {
-                agent,
-                by_end_agent,
-                caged,
-            } => (
-                Some(t_end_s),
-                Some(*agent),
-                Some(*by_end_agent),
-                Some(*caged),
-            ),
+            Outcome::Contact { agent, by_end_agent, caged } => {
+                (Some(t_end_s), Some(*agent), Some(*by_end_agent), Some(*caged))
+            }
             _ => (None, None, None, None),
         };
         let detail = match outcome {
             Outcome::Diverged { reason } => Some(reason.clone()),
-            Outcome::AgentCollision { agents, distance_m } => Some(format!(
-                "agents {} and {} at {distance_m:.3} m",
-                agents[0], agents[1]
-            )),
+            Outcome::AgentCollision { agents, distance_m } => {
+                Some(format!("agents {} and {} at {distance_m:.3} m", agents[0], agents[1]))
+            }
             _ => None,
         };
         RunSummary {
@@ -186,8 +250,21 @@ impl SummaryBuilder {
             max_accel_mps2: self.max_accel,
             limit_hits: self.limit_hits,
             degenerate_steps: self.degenerate,
+            hold_course_steps: self.hold_course,
+            sensing: self.sensing.clone(),
+            rmse_range_m: rmse(&self.est, 0, 1.0),
+            rmse_bearing_deg: rmse(&self.est, 1, 1f64.to_degrees()),
+            rmse_v_r_mps: rmse(&self.est, 2, 1.0),
+            rmse_v_theta_mps: rmse(&self.est, 3, 1.0),
+            nees_mean: (self.est.nees_count > 0).then(|| self.est.nees_sum / self.est.nees_count as f64),
+            fixes: self.est.seen.then_some(self.est.fixes),
+            missed_fixes: self.est.seen.then_some(self.est.missed),
             trajectory_hash: self.hash.hex(),
             wall_s,
         }
     }
+}
+
+fn rmse(st: &EstimationStats, i: usize, scale: f64) -> Option<f64> {
+    (st.count > 0).then(|| (st.sq[i] / st.count as f64).sqrt() * scale)
 }

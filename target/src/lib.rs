@@ -27,14 +27,9 @@ fn deriv(s: [f64; 3], speed: f64, turn_rate: f64) -> [f64; 3] {
 /// The truth one step of `dt_s` later, stamped tick + 1 and `stamp_ns`.
 pub fn step(truth: &TargetTruth, dt_s: f64, stamp_ns: u64) -> TargetTruth {
     let v = truth.speed_mps;
-    let turn = if v > 0.0 {
-        truth.lateral_accel_mps2 / v
-    } else {
-        0.0
-    };
+    let turn = if v > 0.0 { truth.lateral_accel_mps2 / v } else { 0.0 };
     let s0 = [truth.position_m[0], truth.position_m[1], truth.heading_rad];
-    let add =
-        |s: [f64; 3], k: [f64; 3], h: f64| [s[0] + h * k[0], s[1] + h * k[1], s[2] + h * k[2]];
+    let add = |s: [f64; 3], k: [f64; 3], h: f64| [s[0] + h * k[0], s[1] + h * k[1], s[2] + h * k[2]];
     let k1 = deriv(s0, v, turn);
     let k2 = deriv(add(s0, k1, dt_s / 2.0), v, turn);
     let k3 = deriv(add(s0, k2, dt_s / 2.0), v, turn);
@@ -44,12 +39,7 @@ pub fn step(truth: &TargetTruth, dt_s: f64, stamp_ns: u64) -> TargetTruth {
         s1[i] = s0[i] + dt_s / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
     }
     TargetTruth {
-        header: Header::new(
-            TARGET_ID,
-            truth.header.run_id,
-            truth.header.tick + 1,
-            stamp_ns,
-        ),
+        header: Header::new(TARGET_ID, truth.header.run_id, truth.header.tick + 1, stamp_ns),
         position_m: [s1[0], s1[1]],
         heading_rad: s1[2],
         ..*truth
@@ -63,11 +53,7 @@ mod tests {
     #[test]
     fn a_turning_target_follows_its_circle_and_turns_left_for_positive_accel() {
         // V_B = 5, a_B = 0.5: turn radius 50 m, β̇ = 0.1 rad/s, counter-clockwise.
-        let spec = TargetSpec {
-            position_m: [0.0, 0.0],
-            heading_deg: 0.0,
-            ..TargetSpec::default()
-        };
+        let spec = TargetSpec { position_m: [0.0, 0.0], heading_deg: 0.0, ..TargetSpec::default() };
         let mut t = initial_truth(&spec, 1);
         for _ in 0..1000 {
             t = step(&t, 0.01, 0);
@@ -80,11 +66,7 @@ mod tests {
 
     #[test]
     fn a_target_at_rest_stays_put() {
-        let spec = TargetSpec {
-            speed_mps: 0.0,
-            lateral_accel_mps2: 0.0,
-            ..TargetSpec::default()
-        };
+        let spec = TargetSpec { speed_mps: 0.0, lateral_accel_mps2: 0.0, ..TargetSpec::default() };
         let t0 = initial_truth(&spec, 1);
         let t1 = step(&t0, 0.01, 0);
         assert_eq!(t0.position_m, t1.position_m);

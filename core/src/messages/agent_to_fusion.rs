@@ -58,12 +58,7 @@ impl AgentState {
 
     /// The acceleration the applied controls produce at this state, m/s².
     pub fn applied_accel(&self) -> Vec2 {
-        unicycle_accel(
-            self.speed_mps,
-            self.heading_rad,
-            self.applied_u_alpha_radps,
-            self.applied_u_v_mps2,
-        )
+        unicycle_accel(self.speed_mps, self.heading_rad, self.applied_u_alpha_radps, self.applied_u_v_mps2)
     }
 
     /// The f64 fields in the hash order of SPEC §12.

@@ -39,8 +39,11 @@ pub mod command_flags {
     pub const GRIP_SINGULAR: u32 = 2;
     /// The cone function was undefined (no relative velocity); the last command is held.
     pub const CONE_UNDEFINED: u32 = 4;
-    /// No estimate of the target exists yet; the agent holds its course (zero command).
+    /// No estimate of the target exists yet (or `before_feedback = "hold"`); the agent holds
+    /// its course (zero command).
     pub const NO_ESTIMATE: u32 = 8;
+    /// The flags that mean degenerate geometry (counted as `degenerate_steps`).
+    pub const DEGENERATE: u32 = CAGING_SINGULAR | GRIP_SINGULAR | CONE_UNDEFINED;
 }
 
 /// The controls fusion commands to one agent for the step from `header.tick` to the next.

@@ -29,12 +29,6 @@ pub struct Header {
 impl Header {
     /// A header of the current protocol version.
     pub fn new(sender_id: u32, run_id: u64, tick: u64, stamp_ns: u64) -> Self {
-        Header {
-            protocol_version: PROTOCOL_VERSION,
-            sender_id,
-            run_id,
-            tick,
-            stamp_ns,
-        }
+        Header { protocol_version: PROTOCOL_VERSION, sender_id, run_id, tick, stamp_ns }
     }
 }

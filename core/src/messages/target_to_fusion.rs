@@ -37,11 +37,6 @@ impl TargetTruth {
 
     /// The f64 fields in the hash order of SPEC §12.
     pub fn hash_fields(&self) -> [f64; 4] {
-        [
-            self.position_m[0],
-            self.position_m[1],
-            self.speed_mps,
-            self.heading_rad,
-        ]
+        [self.position_m[0], self.position_m[1], self.speed_mps, self.heading_rad]
     }
 }

@@ -73,8 +73,7 @@ impl CagingSystem {
             a[(0, 2 * i)] = c[0];
             a[(0, 2 * i + 1)] = c[1];
         }
-        y[0] = params.k_cone * (cone_x.y_m2 - params.w)
-            + cone_target_term(&cone_x, target, rel_x.theta_rad);
+        y[0] = params.k_cone * (cone_x.y_m2 - params.w) + cone_target_term(&cone_x, target, rel_x.theta_rad);
         // Rows 1..=2n−3: the rigid links (SPEC §5.2).
         for (e, &(i, j)) in graph.edges.iter().enumerate() {
             let stab = stabilise.then(|| LinkStabiliser {
@@ -85,18 +84,8 @@ impl CagingSystem {
             put_pair(&mut a, &mut y, 1 + e, &link_row(agents, i, j, stab));
         }
         // Last row: the open end (SPEC §5.3).
-        put_pair(
-            &mut a,
-            &mut y,
-            rows - 1,
-            &open_end_row(agents, &params.open_end),
-        );
-        Ok(CagingSystem {
-            a,
-            y,
-            rel_x,
-            cone_x,
-        })
+        put_pair(&mut a, &mut y, rows - 1, &open_end_row(agents, &params.open_end));
+        Ok(CagingSystem { a, y, rel_x, cone_x })
     }
 
     /// The minimum-norm controls U (SPEC §5).

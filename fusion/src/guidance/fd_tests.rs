@@ -27,19 +27,13 @@ impl World {
             .zip(&self.u)
             .map(|(a, u)| {
                 let acc = unicycle_accel(a.speed_mps, a.heading_rad, u[0], u[1]);
-                (
-                    a.position + a.velocity() * t + acc * (0.5 * t * t),
-                    a.velocity() + acc * t,
-                )
+                (a.position + a.velocity() * t + acc * (0.5 * t * t), a.velocity() + acc * t)
             })
             .collect();
         let tv = self.target.velocity;
         let normal = Vec2::new(-tv.y, tv.x) * (1.0 / tv.norm());
         let acc = normal * self.target.lateral_accel_mps2;
-        let tg = (
-            self.target.position + tv * t + acc * (0.5 * t * t),
-            tv + acc * t,
-        );
+        let tg = (self.target.position + tv * t + acc * (0.5 * t * t), tv + acc * t);
         (ag, tg)
     }
 
@@ -82,15 +76,8 @@ fn caging_checks(w: &World, a: &nalgebra::DMatrix<f64>, graph: &RigidGraph) -> V
     let rel = w.rel_x(0.0);
     let cone = lasso_core::cone::Cone::evaluate(&rel, w.target.radius_m).unwrap();
     let radius = w.target.radius_m;
-    let y_dot = fd(|t| {
-        lasso_core::cone::Cone::evaluate(&w.rel_x(t), radius)
-            .unwrap()
-            .y_m2
-    });
-    out.push((
-        cone_target_term(&cone, &w.target, rel.theta_rad) - au[0],
-        y_dot,
-    ));
+    let y_dot = fd(|t| lasso_core::cone::Cone::evaluate(&w.rel_x(t), radius).unwrap().y_m2);
+    out.push((cone_target_term(&cone, &w.target, rel.theta_rad) - au[0], y_dot));
     for (e, &(i, j)) in graph.edges.iter().enumerate() {
         let r = w.rel_pair(i, j, 0.0);
         let vr_dot = fd(|t| w.rel_pair(i, j, t).v_r_mps);
@@ -99,10 +86,7 @@ fn caging_checks(w: &World, a: &nalgebra::DMatrix<f64>, graph: &RigidGraph) -> V
     let n = w.agents.len();
     let r = w.rel_pair(0, n - 1, 0.0);
     let theta_ddot = fd(|t| w.rel_pair(0, n - 1, t).theta_rate());
-    out.push((
-        (au[a.nrows() - 1] - 2.0 * r.v_theta_mps * r.v_r_mps / r.r_m) / r.r_m,
-        theta_ddot,
-    ));
+    out.push(((au[a.nrows() - 1] - 2.0 * r.v_theta_mps * r.v_r_mps / r.r_m) / r.r_m, theta_ddot));
     out
 }
 
@@ -113,24 +97,10 @@ fn close(pred: f64, fd: f64) -> bool {
 fn world_strategy(n: usize) -> impl Strategy<Value = World> {
     (
         proptest::collection::vec(
-            (
-                -30.0f64..30.0,
-                -30.0f64..30.0,
-                3.0f64..15.0,
-                -3.2f64..3.2,
-                -1.0f64..1.0,
-                -1.0f64..1.0,
-            ),
+            (-30.0f64..30.0, -30.0f64..30.0, 3.0f64..15.0, -3.2f64..3.2, -1.0f64..1.0, -1.0f64..1.0),
             n,
         ),
-        (
-            40.0f64..200.0,
-            -3.2f64..3.2,
-            1.0f64..8.0,
-            -3.2f64..3.2,
-            -1.0f64..1.0,
-            1.0f64..8.0,
-        ),
+        (40.0f64..200.0, -3.2f64..3.2, 1.0f64..8.0, -3.2f64..3.2, -1.0f64..1.0, 1.0f64..8.0),
     )
         .prop_map(move |(ags, (range, bearing, vb, beta, ab, radius))| World {
             agents: ags
@@ -157,12 +127,7 @@ fn params(w: &World) -> CagingParams {
         lambda: w.lambda.clone(),
         w: -0.5 * w.target.radius_m * w.target.radius_m,
         k_cone: 1.0,
-        open_end: rows::OpenEndGains {
-            k1: 1.0,
-            k2: 0.25,
-            desired_rad: -0.2,
-            desired_rate_radps: 0.0,
-        },
+        open_end: rows::OpenEndGains { k1: 1.0, k2: 0.25, desired_rad: -0.2, desired_rate_radps: 0.0 },
         link_kp: 1.0,
         link_kd: 2.0,
     }
@@ -237,19 +202,11 @@ proptest! {
 
 /// A fixed, generic geometry for the wrong-sign checks.
 fn generic_world() -> World {
-    let agents = [
-        (13.6, 13.6, 10.0, 1.1),
-        (5.0, 8.6, 9.0, 1.2),
-        (5.0, -8.6, 11.0, 1.0),
-        (13.6, -13.6, 10.5, 1.3),
-    ]
-    .iter()
-    .map(|&(x, y, v, h)| AgentKin {
-        position: Vec2::new(x, y),
-        speed_mps: v,
-        heading_rad: h,
-    })
-    .collect();
+    let agents =
+        [(13.6, 13.6, 10.0, 1.1), (5.0, 8.6, 9.0, 1.2), (5.0, -8.6, 11.0, 1.0), (13.6, -13.6, 10.5, 1.3)]
+            .iter()
+            .map(|&(x, y, v, h)| AgentKin { position: Vec2::new(x, y), speed_mps: v, heading_rad: h })
+            .collect();
     World {
         agents,
         u: vec![[0.3, -0.7], [-0.2, 0.5], [0.4, 0.9], [-0.5, -0.3]],
@@ -267,8 +224,7 @@ fn generic_world() -> World {
 fn the_finite_difference_check_passes_on_the_generic_geometry() {
     let w = generic_world();
     let graph = RigidGraph::chain_with_braces(4);
-    let sys =
-        CagingSystem::assemble(&w.agents, &w.target, &graph, &[1.0; 5], &params(&w), true).unwrap();
+    let sys = CagingSystem::assemble(&w.agents, &w.target, &graph, &[1.0; 5], &params(&w), true).unwrap();
     for (row, (pred, fdv)) in caging_checks(&w, &sys.a, &graph).into_iter().enumerate() {
         assert!(close(pred, fdv), "row {row}: {pred} vs {fdv}");
     }
@@ -278,8 +234,7 @@ fn the_finite_difference_check_passes_on_the_generic_geometry() {
 fn a_deliberately_wrong_sign_in_any_row_fails_the_same_check() {
     let w = generic_world();
     let graph = RigidGraph::chain_with_braces(4);
-    let sys =
-        CagingSystem::assemble(&w.agents, &w.target, &graph, &[1.0; 5], &params(&w), true).unwrap();
+    let sys = CagingSystem::assemble(&w.agents, &w.target, &graph, &[1.0; 5], &params(&w), true).unwrap();
     // Cone row: flip the sign of the ∂y/∂V_r term (the garbled thesis form's kind of error).
     let rel = w.rel_x(0.0);
     let mut cone = lasso_core::cone::Cone::evaluate(&rel, 5.0).unwrap();
@@ -296,10 +251,7 @@ fn a_deliberately_wrong_sign_in_any_row_fails_the_same_check() {
         wrong[(r, col)] = -wrong[(r, col)];
     }
     for (row, (pred, fdv)) in caging_checks(&w, &wrong, &graph).into_iter().enumerate() {
-        assert!(
-            !close(pred, fdv),
-            "row {row} with a wrong sign still passed: {pred} vs {fdv}"
-        );
+        assert!(!close(pred, fdv), "row {row} with a wrong sign still passed: {pred} vs {fdv}");
     }
 }
 
@@ -313,16 +265,6 @@ fn heading_straight_at_a_resting_target_makes_the_grip_system_singular() {
         radius_m: 5.0,
     };
     w.agents[0].heading_rad = std::f64::consts::FRAC_PI_2;
-    let r = grip_end_agent(
-        &w.agents,
-        &w.target,
-        0,
-        1,
-        [0.0; 2],
-        &GripParams { k_grip: 1.0 },
-    );
-    assert!(
-        matches!(r, Err(GuidanceError::GripSingular { agent: 1, .. })),
-        "{r:?}"
-    );
+    let r = grip_end_agent(&w.agents, &w.target, 0, 1, [0.0; 2], &GripParams { k_grip: 1.0 });
+    assert!(matches!(r, Err(GuidanceError::GripSingular { agent: 1, .. })), "{r:?}");
 }

@@ -40,11 +40,7 @@ mod tests {
             assert_eq!(g.edges.len(), 2 * n - 3, "n = {n}");
             assert_eq!(g.chain().len(), n - 1);
             let has_open_end = g.edges.contains(&(0, n - 1));
-            assert_eq!(
-                has_open_end,
-                n == 3,
-                "open end is an edge only for n = 3 (n = {n})"
-            );
+            assert_eq!(has_open_end, n == 3, "open end is an edge only for n = 3 (n = {n})");
         }
     }
 }

@@ -38,10 +38,7 @@ pub fn grip_end_agent(
     // right side stays near −k_g R²: the controls would grow like 1/V_θ.
     let v_rel = rel.v_r_mps.hypot(rel.v_theta_mps);
     if rel.v_theta_mps.abs() <= GRIP_SINGULAR_RATIO * v_rel {
-        return Err(GuidanceError::GripSingular {
-            agent: k + 1,
-            ratio: rel.v_theta_mps.abs() / v_rel,
-        });
+        return Err(GuidanceError::GripSingular { agent: k + 1, ratio: rel.v_theta_mps.abs() / v_rel });
     }
     // Row 1: graze, w = 0.
     let c1 = cone_coef(&cone, ag, rel.theta_rad, 1.0);
@@ -54,20 +51,12 @@ pub fn grip_end_agent(
     let scale = (c1[0].hypot(c1[1])) * (c2[0].hypot(c2[1]));
     let ratio = if scale > 0.0 { det.abs() / scale } else { 0.0 };
     if ratio.is_nan() || ratio <= GRIP_SINGULAR_RATIO {
-        return Err(GuidanceError::GripSingular {
-            agent: k + 1,
-            ratio,
-        });
+        return Err(GuidanceError::GripSingular { agent: k + 1, ratio });
     }
-    let u = [
-        (y1 * c2[1] - c1[1] * y2) / det,
-        (c1[0] * y2 - c2[0] * y1) / det,
-    ];
+    let u = [(y1 * c2[1] - c1[1] * y2) / det, (c1[0] * y2 - c2[0] * y1) / det];
     if u.iter().all(|v| v.is_finite()) {
         Ok(u)
     } else {
-        Err(GuidanceError::NonFinite {
-            what: "grip solution",
-        })
+        Err(GuidanceError::NonFinite { what: "grip solution" })
     }
 }

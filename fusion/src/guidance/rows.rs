@@ -28,10 +28,7 @@ pub fn tangential_coef(a: &AgentKin, theta_rad: f64) -> [f64; 2] {
 /// weight · (∂y/∂V_θ a·e_θ + ∂y/∂V_r a·e_r). ẏ = target term − this · u.
 pub fn cone_coef(cone: &Cone, a: &AgentKin, theta_rad: f64, weight: f64) -> [f64; 2] {
     let phi = a.heading_rad - theta_rad;
-    [
-        weight * a.speed_mps * cone.lateral_gain(phi),
-        weight * cone.longitudinal_gain(phi),
-    ]
+    [weight * a.speed_mps * cone.lateral_gain(phi), weight * cone.longitudinal_gain(phi)]
 }
 
 /// The target's known lateral acceleration in ẏ: a_B [∂y/∂V_θ cos(β−θ) − ∂y/∂V_r sin(β−θ)].
@@ -85,13 +82,7 @@ pub fn link_row(agents: &[AgentKin], i: usize, j: usize, stab: Option<LinkStabil
     if let Some(s) = stab {
         rhs += -s.kd * rel.v_r_mps - s.kp * (rel.r_m - s.rest_length_m);
     }
-    PairRow {
-        i,
-        j,
-        coef_i: [-ri[0], -ri[1]],
-        coef_j: rj,
-        rhs,
-    }
+    PairRow { i, j, coef_i: [-ri[0], -ri[1]], coef_j: rj, rhs }
 }
 
 /// Gains of the open-end row.
@@ -120,11 +111,5 @@ pub fn open_end_row(agents: &[AgentKin], gains: &OpenEndGains) -> PairRow {
     let (r, vr, vt) = (rel.r_m, rel.v_r_mps, rel.v_theta_mps);
     let rhs = vt * (2.0 * vr / r - gains.k1) - r * gains.k2 * wrap_angle(theta - gains.desired_rad)
         + r * gains.k1 * gains.desired_rate_radps;
-    PairRow {
-        i,
-        j,
-        coef_i: [-ti[0], -ti[1]],
-        coef_j: tj,
-        rhs,
-    }
+    PairRow { i, j, coef_i: [-ti[0], -ti[1]], coef_j: tj, rhs }
 }

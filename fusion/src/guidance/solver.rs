@@ -68,18 +68,14 @@ pub fn solve_min_norm(a: &DMatrix<f64>, y: &DVector<f64>) -> Result<DVector<f64>
         an.row_mut(r).scale_mut(1.0 / norm);
         yn[r] /= norm;
     }
-    let svd = nalgebra::linalg::SVD::try_new(an.clone(), true, true, f64::EPSILON, 0)
-        .ok_or(SolveError::Svd)?;
+    let svd =
+        nalgebra::linalg::SVD::try_new(an.clone(), true, true, f64::EPSILON, 0).ok_or(SolveError::Svd)?;
     let s_max = svd.singular_values.max();
     let s_min = svd.singular_values.min();
     let cutoff = RELATIVE_CUTOFF * s_max;
     let rank = svd.singular_values.iter().filter(|&&s| s > cutoff).count();
     if rank < rows {
-        return Err(SolveError::RankDeficient {
-            rank,
-            rows,
-            sigma_ratio: s_min / s_max,
-        });
+        return Err(SolveError::RankDeficient { rank, rows, sigma_ratio: s_min / s_max });
     }
     // nalgebra 0.35's SVD reproduces a well-conditioned 7 × 8 system only to ~5e-10
     // (measured over 20 000 random row-normalised matrices); one step of iterative
@@ -92,9 +88,7 @@ pub fn solve_min_norm(a: &DMatrix<f64>, y: &DVector<f64>) -> Result<DVector<f64>
     let residual = (a * &u - y).norm();
     let scale = y.norm();
     if residual.is_nan() || (residual > RESIDUAL_TOLERANCE * scale && residual > 1e-12) {
-        return Err(SolveError::Residual {
-            relative: residual / scale.max(f64::MIN_POSITIVE),
-        });
+        return Err(SolveError::Residual { relative: residual / scale.max(f64::MIN_POSITIVE) });
     }
     if u.iter().any(|v| !v.is_finite()) {
         return Err(SolveError::NonFinite);
@@ -142,20 +136,9 @@ mod tests {
 
     #[test]
     fn a_repeated_row_is_reported_as_rank_deficient() {
-        let a = matrix(
-            3,
-            4,
-            &[1.0, 2.0, 3.0, 4.0, 0.0, 1.0, 0.0, 1.0, 2.0, 4.0, 6.0, 8.0],
-        );
+        let a = matrix(3, 4, &[1.0, 2.0, 3.0, 4.0, 0.0, 1.0, 0.0, 1.0, 2.0, 4.0, 6.0, 8.0]);
         let y = DVector::from_column_slice(&[1.0, 2.0, 2.0]);
-        assert!(matches!(
-            solve_min_norm(&a, &y),
-            Err(SolveError::RankDeficient {
-                rank: 2,
-                rows: 3,
-                ..
-            })
-        ));
+        assert!(matches!(solve_min_norm(&a, &y), Err(SolveError::RankDeficient { rank: 2, rows: 3, .. })));
     }
 
     #[test]
