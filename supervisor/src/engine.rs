@@ -107,7 +107,8 @@ impl Engine {
             if self.tick >= max_steps {
                 break Outcome::Timeout;
             }
-            let scanning = self.lidar.is_some() && self.tick % self.scenario.scan_period_ticks() == 0;
+            let scanning =
+                self.lidar.is_some() && self.tick.is_multiple_of(self.scenario.scan_period_ticks());
             if let (true, Some(cfg)) = (scanning, self.lidar.as_ref()) {
                 for (s, out) in self.states.iter().zip(self.scans.iter_mut()) {
                     // An error leaves an empty scan, which fusion counts as a missed fix.
