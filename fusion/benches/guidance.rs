@@ -51,7 +51,7 @@ fn guidance_step(c: &mut Criterion) {
         // Tick 700 is in the gripping phase: caging solve plus both grip laws.
         let mut fusion = Fusion::new(FusionConfig::from_scenario(&s, 0));
         group.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
-            b.iter(|| black_box(fusion.step(700, black_box(&states), Some(&view), 0).unwrap()))
+            b.iter(|| black_box(fusion.step_with_view(700, black_box(&states), Some(&view), 0).unwrap()))
         });
     }
     group.finish();
