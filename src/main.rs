@@ -31,8 +31,65 @@ struct ScenarioArgs {
     set: Vec<String>,
 }
 
+/// Where a role process finds its run (internal; the supervisor passes these).
+#[derive(clap::Args, Debug, Clone)]
+struct RoleArgs {
+    /// The run's directory (holds scenario.toml and the iceoryx2 root).
+    #[arg(long, value_name = "DIR")]
+    run_dir: PathBuf,
+    /// The run id, 16 hex digits.
+    #[arg(long, value_name = "HEX")]
+    run_id: String,
+    /// Spin budget of the hybrid wait, µs.
+    #[arg(long, default_value_t = 50)]
+    spin_us: u64,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum RunMode {
+    /// Deterministic tick protocol; bit-identical to `lasso sim`.
+    Lockstep,
+}
+
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// Launch the swarm as processes over iceoryx2 shared memory — one per agent, one for
+    /// the target, one for fusion — run the engagement, and print its summary.
+    Run {
+        #[command(flatten)]
+        scenario: ScenarioArgs,
+        /// How the processes keep time.
+        #[arg(long, value_enum, default_value_t = RunMode::Lockstep)]
+        mode: RunMode,
+        /// Print exactly one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+        /// Spin budget of the hybrid wait before blocking on an event, µs (0: block at once).
+        #[arg(long, default_value_t = 50)]
+        spin_us: u64,
+    },
+    /// Internal: run agent ID of a run (the supervisor launches these; documented for people
+    /// who launch roles by hand).
+    Agent {
+        #[command(flatten)]
+        role: RoleArgs,
+        /// Agent id, 1-based.
+        #[arg(long)]
+        id: u32,
+    },
+    /// Internal: run the target process of a run.
+    Target {
+        #[command(flatten)]
+        role: RoleArgs,
+    },
+    /// Internal: run the fusion process of a run.
+    Fusion {
+        #[command(flatten)]
+        role: RoleArgs,
+    },
+    /// Remove what crashed runs left behind: run directories whose supervisor is gone, and
+    /// their shared-memory files.
+    Clean,
     /// Run one engagement in this process (the agent, target and fusion step functions
     /// wired with plain calls) and print its summary.
     Sim {
@@ -217,9 +274,78 @@ fn campaign(
     Ok(())
 }
 
+fn role_context(role: &RoleArgs) -> anyhow::Result<(lasso_core::transport::RunContext, Scenario)> {
+    let run_id = u64::from_str_radix(&role.run_id, 16).with_context(|| format!("run id {}", role.run_id))?;
+    let scenario = Scenario::load(Some(&role.run_dir.join("scenario.toml")), &[])?;
+    let ctx = lasso_core::transport::RunContext::new(run_id, &role.run_dir)?;
+    Ok((ctx, scenario))
+}
+
+fn run(args: &ScenarioArgs, json: bool, spin_us: u64) -> anyhow::Result<()> {
+    use lasso_supervisor::launch::{LaunchOptions, Mode, install_interrupt_handler, run_swarm};
+    let scenario = load(args)?;
+    install_interrupt_handler();
+    let opts = LaunchOptions {
+        mode: Mode::Lockstep,
+        spin: std::time::Duration::from_micros(spin_us),
+        exe: std::env::current_exe().context("locating the lasso binary")?,
+        patience: std::time::Duration::from_secs(20),
+    };
+    let report = run_swarm(&scenario, &opts, &mut |_| {})?;
+    if json {
+        let mut v = serde_json::to_value(&report.summary)?;
+        v["mode"] = "lockstep".into();
+        v["run_id"] = format!("{:016x}", report.run_id).into();
+        v["child_pids"] = report.child_pids.clone().into();
+        if let Some([p50, p99]) = report.tick_us_p50_p99 {
+            v["tick_us"] = serde_json::json!({"p50": p50, "p99": p99});
+        }
+        println!("{v}");
+    } else {
+        print_human(&report.summary);
+        println!("processes       {} agents + target + fusion (pids {:?})", scenario.n_agents(), report.child_pids);
+        if let Some([p50, p99]) = report.tick_us_p50_p99 {
+            println!("lockstep tick   median {p50:.1} µs, p99 {p99:.1} µs");
+        }
+    }
+    Ok(())
+}
+
+fn clean() -> anyhow::Result<()> {
+    let mut removed = 0;
+    for e in std::fs::read_dir(std::env::temp_dir())?.flatten() {
+        let name = e.file_name().to_string_lossy().to_string();
+        let Some(hex) = name.strip_prefix("lasso-") else { continue };
+        let Ok(run_id) = u64::from_str_radix(hex, 16) else { continue };
+        let pid = std::fs::read_to_string(e.path().join("supervisor.pid")).ok().and_then(|p| p.trim().parse::<i32>().ok());
+        let alive = pid.is_some_and(|p| nix::sys::signal::kill(nix::unistd::Pid::from_raw(p), None).is_ok());
+        if !alive {
+            lasso_supervisor::launch::remove_run_files(run_id, &e.path());
+            removed += 1;
+        }
+    }
+    eprintln!("removed {removed} stale run(s)");
+    Ok(())
+}
+
 fn main() -> ExitCode {
+    lasso_core::transport::quiet_logs();
     let cli = Cli::parse();
     let result = match &cli.command {
+        Command::Run { scenario, mode: RunMode::Lockstep, json, spin_us } => run(scenario, *json, *spin_us),
+        Command::Agent { role, id } => role_context(role).and_then(|(ctx, s)| {
+            lasso_agent::process::run_lockstep(&ctx, &s, *id, std::time::Duration::from_micros(role.spin_us))?;
+            Ok(())
+        }),
+        Command::Target { role } => role_context(role).and_then(|(ctx, s)| {
+            lasso_target::process::run_lockstep(&ctx, &s, std::time::Duration::from_micros(role.spin_us))?;
+            Ok(())
+        }),
+        Command::Fusion { role } => role_context(role).and_then(|(ctx, s)| {
+            lasso_fusion::process::run_lockstep(&ctx, &s, std::time::Duration::from_micros(role.spin_us))?;
+            Ok(())
+        }),
+        Command::Clean => clean(),
         Command::Sim { scenario, json, csv } => sim(scenario, *json, csv.as_ref()),
         Command::Campaign { scenario, runs, seed, jobs, json, nees_csv } => {
             campaign(scenario, *runs, *seed, *jobs, *json, nees_csv.as_ref())

@@ -8,6 +8,7 @@
 pub mod kinematics;
 pub mod lidar;
 pub mod noise;
+pub mod process;
 
 pub use kinematics::{AgentLimits, initial_state, step};
 

@@ -19,6 +19,7 @@ pub mod kinematics;
 pub mod messages;
 pub mod nees;
 pub mod scenario;
+pub mod transport;
 
 pub use geometry::Vec2;
 

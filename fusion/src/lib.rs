@@ -15,6 +15,7 @@ pub mod ekf;
 pub mod estimator;
 pub mod guidance;
 pub mod merge;
+pub mod process;
 pub mod step;
 
 pub use step::{Fusion, FusionConfig, FusionInput, FusionOutput};

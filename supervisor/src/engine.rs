@@ -2,14 +2,14 @@
 //! calls, one tick at a time, exchanging the same wire messages the processes do.
 
 use crate::diagnostics::Diagnostics;
-use crate::outcome::{Outcome, check_commands, check_world};
-use crate::summary::{RunSummary, SummaryBuilder};
+use crate::outcome::Outcome;
+use crate::referee::Referee;
+use crate::summary::RunSummary;
 use lasso_agent::AgentLimits;
 use lasso_agent::lidar::LidarConfig;
 use lasso_core::messages::{AgentState, Command, Estimate, LidarScan, Phase, TargetTruth};
 use lasso_core::scenario::{Scenario, SensingMode};
 use lasso_fusion::{Fusion, FusionConfig, FusionInput};
-use std::time::Instant;
 
 /// One tick as it happened: the world at tick k, the commands fusion issued for it, and
 /// the agents' states at k + 1 (which carry the controls actually applied).
@@ -39,9 +39,7 @@ pub struct TickRecord<'a> {
 #[derive(Debug, Clone)]
 pub struct Engine {
     scenario: Scenario,
-    run_id: u64,
     fusion: Fusion,
-    lambda: Vec<f64>,
     limits: AgentLimits,
     states: Vec<AgentState>,
     truth: TargetTruth,
@@ -68,11 +66,9 @@ impl Engine {
             .collect();
         Engine {
             fusion: Fusion::new(FusionConfig::from_scenario(scenario, run_id)),
-            lambda: scenario.lambda_weights(),
             limits: AgentLimits::from(&scenario.limits),
             truth: lasso_target::initial_truth(&scenario.target, run_id),
             scenario: scenario.clone(),
-            run_id,
             states,
             tick: 0,
             scans: if lidar.is_some() { vec![LidarScan::default(); n] } else { Vec::new() },
@@ -82,30 +78,11 @@ impl Engine {
 
     /// Runs to the end, calling `observe` after every tick, and returns the summary.
     pub fn run(mut self, mut observe: impl FnMut(&TickRecord<'_>)) -> RunSummary {
-        let started = Instant::now();
         let dt = self.scenario.scenario.dt_s;
-        let max_steps = self.scenario.max_steps();
-        let sensing = match self.scenario.sensing.mode {
-            SensingMode::Perfect => "perfect",
-            SensingMode::Lidar => "lidar",
-        };
-        let mut summary = SummaryBuilder::new(
-            &self.scenario.scenario.name,
-            self.scenario.scenario.seed,
-            self.states.len(),
-            sensing,
-        );
+        let mut referee = Referee::new(&self.scenario);
         let outcome = loop {
-            if let Some(o) = check_world(
-                &self.states,
-                &self.truth,
-                self.scenario.guidance.reach_m,
-                self.scenario.limits.min_separation_m,
-            ) {
+            if let Some(o) = referee.before_tick(self.tick, &self.states, &self.truth) {
                 break o;
-            }
-            if self.tick >= max_steps {
-                break Outcome::Timeout;
             }
             let scanning =
                 self.lidar.is_some() && self.tick.is_multiple_of(self.scenario.scan_period_ticks());
@@ -133,32 +110,22 @@ impl Engine {
                 .zip(&out.commands)
                 .map(|(s, c)| lasso_agent::step(s, c, dt, &self.limits, 0))
                 .collect();
-            let rec = TickRecord {
-                tick: self.tick,
-                t_s: self.tick as f64 * dt,
-                phase: out.phase,
-                states: &self.states,
-                truth: &self.truth,
-                commands: &out.commands,
-                next_states: &next,
-                estimate: out.estimate.as_ref(),
-                diag: Diagnostics::of(&self.states, &self.truth, &self.lambda),
-            };
-            summary.add(&rec);
-            observe(&rec);
-            if let Some(o) = check_commands(&self.states, &out.commands) {
+            let ended = referee.tick(
+                self.tick,
+                &self.states,
+                &self.truth,
+                &out.commands,
+                &next,
+                out.estimate.as_ref(),
+                &mut observe,
+            );
+            if let Some(o) = ended {
                 break o;
             }
             self.truth = lasso_target::step(&self.truth, dt, 0);
             self.states = next;
             self.tick += 1;
         };
-        summary.finish_world(
-            Diagnostics::of(&self.states, &self.truth, &self.lambda),
-            &self.states,
-            &self.truth,
-        );
-        let _ = self.run_id;
-        summary.build(&outcome, self.tick as f64 * dt, started.elapsed().as_secs_f64())
+        referee.finish(&outcome, self.tick, &self.states, &self.truth)
     }
 }

@@ -9,7 +9,9 @@ pub mod campaign;
 pub mod csv;
 pub mod diagnostics;
 pub mod engine;
+pub mod launch;
 pub mod outcome;
+pub mod referee;
 pub mod summary;
 
 pub use engine::{Engine, TickRecord};

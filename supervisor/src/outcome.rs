@@ -32,6 +32,13 @@ pub enum Outcome {
         /// What diverged.
         reason: String,
     },
+    /// A process died or stopped answering and the policy was to abort.
+    Aborted {
+        /// What happened.
+        reason: String,
+    },
+    /// Ctrl-C.
+    Interrupted,
 }
 
 impl Outcome {
@@ -42,6 +49,8 @@ impl Outcome {
             Outcome::Timeout => "timeout",
             Outcome::AgentCollision { .. } => "agent_collision",
             Outcome::Diverged { .. } => "diverged",
+            Outcome::Aborted { .. } => "aborted",
+            Outcome::Interrupted => "interrupted",
         }
     }
 }

@@ -4,6 +4,8 @@
 //! acceleration a_B, β̇ = a_B / V_B (SPEC §1), integrated with RK4 (SPEC §10). The target
 //! process and the in-process engine both call [`step`].
 
+pub mod process;
+
 use lasso_core::messages::{Header, TARGET_ID, TargetTruth};
 use lasso_core::scenario::TargetSpec;
 

@@ -1,5 +1,6 @@
 //! Agent → fusion: the agent's state, and (in lidar mode) its scan.
 
+use iceoryx2::prelude::ZeroCopySend;
 use super::Header;
 use crate::geometry::Vec2;
 use crate::kinematics::{unicycle_accel, unicycle_velocity};
@@ -19,7 +20,8 @@ pub mod limit_flags {
 
 /// One agent's unicycle state at the start of `header.tick` (SPEC §1), and the controls it
 /// applied over the step that led here (zero at tick 0).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("lasso::AgentState")]
 #[repr(C)]
 pub struct AgentState {
     /// Sender is the agent id (1-based).
@@ -80,7 +82,8 @@ pub const MAX_SCAN_POINTS: usize = 1083;
 /// One lidar scan of one agent (SPEC §7). Points are the hits relative to the agent, in the
 /// global frame's axes (every lidar is aligned with them), m. Only the first `n_points`
 /// entries are meaningful; the rest are zero.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("lasso::LidarScan")]
 #[repr(C)]
 pub struct LidarScan {
     /// Sender is the agent id; tick is the scan's tick.

@@ -1,5 +1,6 @@
 //! Fusion → agent: the commanded controls for one agent.
 
+use iceoryx2::prelude::ZeroCopySend;
 use super::Header;
 
 /// The guidance phase (SPEC §5–6).
@@ -47,7 +48,8 @@ pub mod command_flags {
 }
 
 /// The controls fusion commands to one agent for the step from `header.tick` to the next.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("lasso::Command")]
 #[repr(C)]
 pub struct Command {
     /// Sender is [`super::FUSION_ID`]; tick is the tick the command applies from.

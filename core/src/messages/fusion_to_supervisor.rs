@@ -1,9 +1,11 @@
 //! Fusion → supervisor: what fusion believes about the target (lidar mode).
 
+use iceoryx2::prelude::ZeroCopySend;
 use super::Header;
 
 /// The EKF's view of the target relative to X after tick `header.tick` (SPEC §9).
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("lasso::Estimate")]
 #[repr(C)]
 pub struct Estimate {
     /// Sender is [`super::FUSION_ID`].

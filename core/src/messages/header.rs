@@ -1,5 +1,7 @@
 //! The header every wire message starts with.
 
+use iceoryx2::prelude::ZeroCopySend;
+
 /// The wire protocol version; bump on any change of a message layout or meaning.
 pub const PROTOCOL_VERSION: u32 = 1;
 
@@ -11,7 +13,8 @@ pub const FUSION_ID: u32 = 1001;
 pub const SUPERVISOR_ID: u32 = 1002;
 
 /// Common header: who sent it, for which run and tick, and when.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("lasso::Header")]
 #[repr(C)]
 pub struct Header {
     /// [`PROTOCOL_VERSION`] of the sender.

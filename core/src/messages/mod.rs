@@ -8,11 +8,15 @@
 mod agent_to_fusion;
 mod fusion_to_agent;
 mod fusion_to_supervisor;
+mod fusion_to_target;
 mod header;
+mod supervisor_to_all;
 mod target_to_fusion;
 
 pub use agent_to_fusion::{AgentState, LidarScan, MAX_SCAN_POINTS, limit_flags};
 pub use fusion_to_agent::{Command, Phase, command_flags};
 pub use fusion_to_supervisor::Estimate;
+pub use fusion_to_target::TickDone;
 pub use header::{FUSION_ID, Header, PROTOCOL_VERSION, SUPERVISOR_ID, TARGET_ID};
+pub use supervisor_to_all::{Control, ControlKind};
 pub use target_to_fusion::TargetTruth;

@@ -1,5 +1,6 @@
 //! Target → fusion (and the supervisor): the target's true state.
 
+use iceoryx2::prelude::ZeroCopySend;
 use super::Header;
 use crate::geometry::Vec2;
 use crate::kinematics::unicycle_velocity;
@@ -7,7 +8,8 @@ use crate::kinematics::unicycle_velocity;
 /// The target circle's true state at the start of `header.tick` (SPEC §1). Fusion reads it
 /// only in perfect-state mode (and for the truth before feedback starts); the supervisor
 /// reads it to detect contact.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("lasso::TargetTruth")]
 #[repr(C)]
 pub struct TargetTruth {
     /// Sender is [`super::TARGET_ID`].

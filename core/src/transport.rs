@@ -1,0 +1,352 @@
+//! iceoryx2 plumbing shared by every lasso process: per-run isolation (its own root, file
+//! prefix and service names), the one set of settings every service is opened with, and
+//! the hybrid wait (spin with `yield`, then block on an event).
+//!
+//! Nothing here knows the mathematics; the processes are thin loops around the same step
+//! functions the in-process engine calls.
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use std::fmt::Debug;
+use std::path::{Path as StdPath, PathBuf};
+use std::time::{Duration, Instant};
+
+/// The iceoryx2 service variant: inter-process, shared memory.
+pub type Ipc = ipc::Service;
+
+/// An iceoryx2 operation failed; `what` says which, `detail` is iceoryx2's own error.
+#[derive(Debug, thiserror::Error)]
+#[error("{what}: {detail}")]
+pub struct TransportError {
+    /// What was attempted.
+    pub what: String,
+    /// iceoryx2's error, debug-printed.
+    pub detail: String,
+}
+
+fn fail(what: impl Into<String>) -> impl FnOnce(&dyn Debug) -> TransportError {
+    let what = what.into();
+    move |e| TransportError { what, detail: format!("{e:?}") }
+}
+
+macro_rules! io {
+    ($e:expr, $what:expr) => {
+        $e.map_err(|e| fail($what)(&e))
+    };
+}
+
+/// Subscriber buffer of every service: lockstep never loses a sample (publishers wait
+/// when it is full), and a slow reader may lag this many ticks.
+pub const SUBSCRIBER_BUFFER: usize = 256;
+/// Publishers per service: the owner, its restarted replacement, and one rogue for the
+/// bad-input tests.
+pub const MAX_PUBLISHERS: usize = 4;
+/// Subscribers per service.
+pub const MAX_SUBSCRIBERS: usize = 8;
+/// Nodes per service: every role plus spares.
+pub const MAX_NODES: usize = crate::scenario::MAX_AGENTS + 8;
+
+/// CLOCK_MONOTONIC now, ns: the one clock every process on this machine shares, so a
+/// stamp from one process can be subtracted from a reading in another.
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc_timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes one timespec into the pointer it is given.
+    unsafe { clock_gettime(1, &mut ts) };
+    (ts.tv_sec as u64).wrapping_mul(1_000_000_000).wrapping_add(ts.tv_nsec as u64)
+}
+
+#[repr(C)]
+struct libc_timespec {
+    tv_sec: i64,
+    tv_nsec: i64,
+}
+
+unsafe extern "C" {
+    fn clock_gettime(clock_id: i32, tp: *mut libc_timespec) -> i32;
+}
+
+/// Silences iceoryx2's own log below errors (it warns, for instance, when it runs without
+/// a config file, which lasso never uses: every setting is made in code).
+pub fn quiet_logs() {
+    set_log_level(LogLevel::Error);
+}
+
+/// The file prefix of run `run_id` in `/dev/shm` and under its root.
+pub fn file_prefix(run_id: u64) -> String {
+    format!("lasso{run_id:016x}_")
+}
+
+/// One run's isolation: its id, its directory (scenario, iceoryx2 root) and the iceoryx2
+/// configuration with the run's own root and file prefix.
+pub struct RunContext {
+    /// The run id.
+    pub run_id: u64,
+    /// The run's directory.
+    pub run_dir: PathBuf,
+    config: Config,
+}
+
+impl RunContext {
+    /// The context of run `run_id` whose directory is `run_dir` (created if missing).
+    pub fn new(run_id: u64, run_dir: &StdPath) -> Result<RunContext, TransportError> {
+        let root = run_dir.join("iox2");
+        io!(std::fs::create_dir_all(&root), format!("creating {}", root.display()))?;
+        let mut config = Config::default();
+        let root_str = format!("{}/", root.display());
+        config.global.set_root_path(&io!(Path::new(root_str.as_bytes()), format!("root path {root_str}"))?);
+        config.global.prefix = io!(FileName::new(file_prefix(run_id).as_bytes()), "file prefix")?;
+        Ok(RunContext { run_id, run_dir: run_dir.to_path_buf(), config })
+    }
+
+    /// The iceoryx2 configuration of this run.
+    pub fn config(&self) -> &Config {
+        &self.config
+    }
+
+    /// A node named `name` (e.g. `agent-3`). Signal handling is off: the supervisor stops
+    /// children with a Stop message, and they die with it (parent-death signal).
+    pub fn node(&self, name: &str) -> Result<Node<Ipc>, TransportError> {
+        let node_name = io!(NodeName::new(name), format!("node name {name}"))?;
+        io!(
+            NodeBuilder::new()
+                .name(&node_name)
+                .config(&self.config)
+                .signal_handling_mode(SignalHandlingMode::Disabled)
+                .create::<Ipc>(),
+            format!("creating node {name}")
+        )
+    }
+
+    /// The service name `lasso/<run id>/<path>`.
+    pub fn service_name(&self, path: &str) -> Result<ServiceName, TransportError> {
+        let name = format!("lasso/{:016x}/{path}", self.run_id);
+        io!(ServiceName::new(&name), format!("service name {name}"))
+    }
+}
+
+/// Service paths, one place for all of them.
+pub mod names {
+    /// Agent i's state.
+    pub fn state(id: u32) -> String {
+        format!("agent/{id}/state")
+    }
+    /// Agent i's scans.
+    pub fn scan(id: u32) -> String {
+        format!("agent/{id}/scan")
+    }
+    /// Agent i's commands.
+    pub fn command(id: u32) -> String {
+        format!("agent/{id}/command")
+    }
+    /// The target's truth.
+    pub const TRUTH: &str = "target/truth";
+    /// Fusion's estimate.
+    pub const ESTIMATE: &str = "fusion/estimate";
+    /// Fusion's tick-done.
+    pub const TICK: &str = "fusion/tick";
+    /// The supervisor's control.
+    pub const CONTROL: &str = "supervisor/control";
+    /// The wake-up event of a receiving role: `fusion`, `target`, `supervisor`, `agent/3`.
+    pub fn wake(role: &str) -> String {
+        format!("wake/{role}")
+    }
+}
+
+fn pubsub<T: Debug + ZeroCopySend>(
+    node: &Node<Ipc>,
+    ctx: &RunContext,
+    path: &str,
+) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>, TransportError> {
+    let name = ctx.service_name(path)?;
+    io!(
+        node.service_builder(&name)
+            .publish_subscribe::<T>()
+            .max_publishers(MAX_PUBLISHERS)
+            .max_subscribers(MAX_SUBSCRIBERS)
+            .max_nodes(MAX_NODES)
+            .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
+            .history_size(if path == names::CONTROL { 1 } else { 0 })
+            .enable_safe_overflow(false)
+            .open_or_create(),
+        format!("opening service {path}")
+    )
+}
+
+/// A publisher on `path`; when a subscriber's buffer is full it waits (lockstep loses
+/// nothing).
+pub fn publisher<T: Debug + ZeroCopySend>(
+    node: &Node<Ipc>,
+    ctx: &RunContext,
+    path: &str,
+) -> Result<Publisher<Ipc, T, ()>, TransportError> {
+    let svc = pubsub::<T>(node, ctx, path)?;
+    io!(
+        svc.publisher_builder().backpressure_strategy(BackpressureStrategy::RetryUntilDelivered).create(),
+        format!("publisher on {path}")
+    )
+}
+
+/// A subscriber on `path`.
+pub fn subscriber<T: Debug + ZeroCopySend>(
+    node: &Node<Ipc>,
+    ctx: &RunContext,
+    path: &str,
+) -> Result<Subscriber<Ipc, T, ()>, TransportError> {
+    let svc = pubsub::<T>(node, ctx, path)?;
+    io!(svc.subscriber_builder().buffer_size(SUBSCRIBER_BUFFER).create(), format!("subscriber on {path}"))
+}
+
+/// (publishers, subscribers) connected to `path` right now.
+pub fn connections<T: Debug + ZeroCopySend>(
+    node: &Node<Ipc>,
+    ctx: &RunContext,
+    path: &str,
+) -> Result<(usize, usize), TransportError> {
+    let svc = pubsub::<T>(node, ctx, path)?;
+    let d = svc.dynamic_config();
+    Ok((d.number_of_publishers(), d.number_of_subscribers()))
+}
+
+fn event(
+    node: &Node<Ipc>,
+    ctx: &RunContext,
+    role: &str,
+) -> Result<iceoryx2::service::port_factory::event::PortFactory<Ipc>, TransportError> {
+    let name = ctx.service_name(&names::wake(role))?;
+    io!(
+        node.service_builder(&name)
+            .event()
+            .max_notifiers(crate::scenario::MAX_AGENTS + 8)
+            .max_listeners(2)
+            .max_nodes(MAX_NODES)
+            .open_or_create(),
+        format!("opening event wake/{role}")
+    )
+}
+
+/// Listeners on the wake-up event of `role` right now.
+pub fn event_listeners(node: &Node<Ipc>, ctx: &RunContext, role: &str) -> Result<usize, TransportError> {
+    Ok(event(node, ctx, role)?.dynamic_config().number_of_listeners())
+}
+
+/// Sends `value` on `publisher`.
+pub fn send<T: Debug + ZeroCopySend>(publisher: &Publisher<Ipc, T, ()>, value: T) -> Result<(), TransportError> {
+    let sample = io!(publisher.loan_uninit(), "loaning a sample")?;
+    io!(sample.write_payload(value).send(), "sending a sample").map(|_| ())
+}
+
+/// Loans a sample, zeroes it, lets `fill` write it in place in shared memory, and sends
+/// it: for the 17 KiB scan, nothing is copied or serialised. `T` must be valid when
+/// all-zero (true of every lasso message: numbers only).
+pub fn send_in_place<T: Debug + ZeroCopySend, R>(
+    publisher: &Publisher<Ipc, T, ()>,
+    fill: impl FnOnce(&mut T) -> R,
+) -> Result<R, TransportError> {
+    let mut sample = io!(publisher.loan_uninit(), "loaning a sample")?;
+    // SAFETY: lasso's messages are #[repr(C)] structs of integers and floats, for which the
+    // all-zero bit pattern is a valid value; after write_bytes the payload is initialised.
+    let (result, sample) = unsafe {
+        let ptr = sample.payload_mut().as_mut_ptr();
+        ptr.write_bytes(0, 1);
+        let r = fill(&mut *ptr);
+        (r, sample.assume_init())
+    };
+    io!(sample.send(), "sending a sample")?;
+    Ok(result)
+}
+
+/// Notifies the roles' wake-up events (best effort: a role that is gone is not an error).
+pub struct Wakers {
+    notifiers: Vec<Notifier<Ipc>>,
+}
+
+impl Wakers {
+    /// Notifiers for each of `roles`.
+    pub fn new(node: &Node<Ipc>, ctx: &RunContext, roles: &[String]) -> Result<Wakers, TransportError> {
+        let notifiers = roles
+            .iter()
+            .map(|r| io!(event(node, ctx, r)?.notifier_builder().create(), format!("notifier for {r}")))
+            .collect::<Result<_, _>>()?;
+        Ok(Wakers { notifiers })
+    }
+
+    /// Wakes every role.
+    pub fn wake(&self) {
+        for n in &self.notifiers {
+            let _ = n.notify();
+        }
+    }
+}
+
+/// The hybrid wait of a receiving role: check, spin with `yield` for up to `spin`, then
+/// block on the role's event until notified or a time-out (SPEC: NOTES.md measured 24 µs
+/// per lockstep tick this way on 2 cores, against 72–97 µs blocking only).
+pub struct Waiter {
+    listener: Listener<Ipc>,
+    spin: Duration,
+}
+
+/// The longest single block; the waiter re-checks its condition at least this often.
+const MAX_BLOCK: Duration = Duration::from_millis(20);
+
+impl Waiter {
+    /// The waiter of `role` with a spin budget of `spin`.
+    pub fn new(node: &Node<Ipc>, ctx: &RunContext, role: &str, spin: Duration) -> Result<Waiter, TransportError> {
+        let listener = io!(event(node, ctx, role)?.listener_builder().create(), format!("listener of {role}"))?;
+        Ok(Waiter { listener, spin })
+    }
+
+    /// Waits until `ready()` returns `Some`, or `timeout` passes (`None`).
+    pub fn wait<R>(&self, timeout: Duration, mut ready: impl FnMut() -> Option<R>) -> Option<R> {
+        if let Some(r) = ready() {
+            return Some(r);
+        }
+        let start = Instant::now();
+        while start.elapsed() < self.spin {
+            std::thread::yield_now();
+            if let Some(r) = ready() {
+                return Some(r);
+            }
+        }
+        loop {
+            let _ = self.listener.try_wait(|_| {});
+            if let Some(r) = ready() {
+                return Some(r);
+            }
+            let left = timeout.saturating_sub(start.elapsed());
+            if left.is_zero() {
+                return None;
+            }
+            let _ = self.listener.timed_wait(|_| {}, left.min(MAX_BLOCK));
+        }
+    }
+}
+
+/// Removes the stale resources of every dead node of this run (the pattern of iceoryx2's
+/// `health_monitoring` example); returns how many dead nodes were found.
+pub fn clean_dead_nodes(ctx: &RunContext) -> usize {
+    let mut dead = 0;
+    let _ = Node::<Ipc>::list(ctx.config(), |state| {
+        if let NodeState::Dead(view) = state {
+            dead += 1;
+            let _ = view.try_remove_stale_resources();
+        }
+        CallbackProgression::Continue
+    });
+    dead
+}
+
+/// Nodes of this run that are alive.
+pub fn alive_nodes(ctx: &RunContext) -> usize {
+    let mut alive = 0;
+    let _ = Node::<Ipc>::list(ctx.config(), |state| {
+        if let NodeState::Alive(_) = state {
+            alive += 1;
+        }
+        CallbackProgression::Continue
+    });
+    alive
+}

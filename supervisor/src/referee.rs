@@ -1,0 +1,91 @@
+//! The referee: the checks that end a run and the summary, fed tick by tick. The in-process
+//! engine and the multi-process supervisor both drive one, in the same order, on the same
+//! messages, so their summaries (and trajectory hashes) agree bit for bit.
+
+use crate::diagnostics::Diagnostics;
+use crate::engine::TickRecord;
+use crate::outcome::{Outcome, check_commands, check_world};
+use crate::summary::{RunSummary, SummaryBuilder};
+use lasso_core::messages::{AgentState, Command, Estimate, Phase, TargetTruth};
+use lasso_core::scenario::{Scenario, SensingMode};
+use std::time::Instant;
+
+/// Judges a run from its messages.
+#[derive(Debug, Clone)]
+pub struct Referee {
+    dt_s: f64,
+    max_steps: u64,
+    reach_m: f64,
+    min_separation_m: f64,
+    lambda: Vec<f64>,
+    summary: SummaryBuilder,
+    started: Instant,
+}
+
+impl Referee {
+    /// A referee for `scenario` (validated); its wall clock starts now.
+    pub fn new(scenario: &Scenario) -> Referee {
+        let sensing = match scenario.sensing.mode {
+            SensingMode::Perfect => "perfect",
+            SensingMode::Lidar => "lidar",
+        };
+        Referee {
+            dt_s: scenario.scenario.dt_s,
+            max_steps: scenario.max_steps(),
+            reach_m: scenario.guidance.reach_m,
+            min_separation_m: scenario.limits.min_separation_m,
+            lambda: scenario.lambda_weights(),
+            summary: SummaryBuilder::new(
+                &scenario.scenario.name,
+                scenario.scenario.seed,
+                scenario.n_agents(),
+                sensing,
+            ),
+            started: Instant::now(),
+        }
+    }
+
+    /// The world at tick k, before fusion acts on it: contact, collision, divergence of a
+    /// state, or the end of `t_max_s`.
+    pub fn before_tick(&self, tick: u64, states: &[AgentState], truth: &TargetTruth) -> Option<Outcome> {
+        check_world(states, truth, self.reach_m, self.min_separation_m)
+            .or_else(|| (tick >= self.max_steps).then_some(Outcome::Timeout))
+    }
+
+    /// Tick k as it happened; `observe` sees its record. Returns the outcome if the commands
+    /// themselves diverged.
+    #[allow(clippy::too_many_arguments)]
+    pub fn tick(
+        &mut self,
+        tick: u64,
+        states: &[AgentState],
+        truth: &TargetTruth,
+        commands: &[Command],
+        next_states: &[AgentState],
+        estimate: Option<&Estimate>,
+        observe: &mut dyn FnMut(&TickRecord<'_>),
+    ) -> Option<Outcome> {
+        let phase = commands.first().and_then(|c| Phase::from_wire(c.phase)).unwrap_or(Phase::Caging);
+        let rec = TickRecord {
+            tick,
+            t_s: tick as f64 * self.dt_s,
+            phase,
+            states,
+            truth,
+            commands,
+            next_states,
+            estimate,
+            diag: Diagnostics::of(states, truth, &self.lambda),
+        };
+        self.summary.add(&rec);
+        observe(&rec);
+        check_commands(states, commands)
+    }
+
+    /// The summary of a run that ended with `outcome` at tick `tick` in world `states`,
+    /// `truth`.
+    pub fn finish(mut self, outcome: &Outcome, tick: u64, states: &[AgentState], truth: &TargetTruth) -> RunSummary {
+        self.summary.finish_world(Diagnostics::of(states, truth, &self.lambda), states, truth);
+        self.summary.build(outcome, tick as f64 * self.dt_s, self.started.elapsed().as_secs_f64())
+    }
+}

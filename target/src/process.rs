@@ -1,0 +1,66 @@
+//! The target process (lockstep): publishes its truth, waits until fusion has finished
+//! the tick, steps ([`crate::step`]), and publishes again.
+
+use lasso_core::messages::{Control, ControlKind, TargetTruth, TickDone};
+use lasso_core::scenario::{Scenario, SensingMode};
+use lasso_core::transport::{
+    RunContext, TransportError, Waiter, Wakers, monotonic_ns, names, publisher, send, subscriber,
+};
+use std::time::Duration;
+
+/// How long the target waits for fusion's tick-done before it gives up.
+pub const PATIENCE: Duration = Duration::from_secs(30);
+
+/// Runs the target of `scenario` in run `ctx` until the supervisor says Stop.
+pub fn run_lockstep(ctx: &RunContext, scenario: &Scenario, spin: Duration) -> Result<(), TransportError> {
+    let node = ctx.node("target")?;
+    let truth_pub = publisher::<TargetTruth>(&node, ctx, names::TRUTH)?;
+    let tick_sub = subscriber::<TickDone>(&node, ctx, names::TICK)?;
+    let control = subscriber::<Control>(&node, ctx, names::CONTROL)?;
+    let waiter = Waiter::new(&node, ctx, "target", spin)?;
+    let mut roles = vec!["fusion".to_string(), "supervisor".to_string()];
+    if scenario.sensing.mode == SensingMode::Lidar {
+        roles.extend((1..=scenario.n_agents()).map(|i| format!("agent/{i}")));
+    }
+    let wakers = Wakers::new(&node, ctx, &roles)?;
+    let control_kind = || {
+        let mut kind = None;
+        while let Ok(Some(c)) = control.receive() {
+            if c.header.run_id == ctx.run_id {
+                kind = c.kind();
+            }
+        }
+        kind
+    };
+    if waiter.wait(PATIENCE, control_kind) != Some(ControlKind::Start) {
+        return Ok(());
+    }
+    let dt = scenario.scenario.dt_s;
+    let mut truth = crate::initial_truth(&scenario.target, ctx.run_id);
+    loop {
+        send(&truth_pub, truth)?;
+        wakers.wake();
+        let want = truth.header.tick;
+        let got = waiter.wait(PATIENCE, || {
+            if control_kind() == Some(ControlKind::Stop) {
+                return Some(false);
+            }
+            while let Ok(Some(t)) = tick_sub.receive() {
+                if t.header.run_id == ctx.run_id && t.header.tick == want {
+                    return Some(true);
+                }
+            }
+            None
+        });
+        match got {
+            Some(true) => truth = crate::step(&truth, dt, monotonic_ns()),
+            Some(false) => return Ok(()),
+            None => {
+                return Err(TransportError {
+                    what: format!("target: no tick-done for tick {want}"),
+                    detail: "timed out".into(),
+                });
+            }
+        }
+    }
+}
