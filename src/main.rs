@@ -43,12 +43,24 @@ struct RoleArgs {
     /// Spin budget of the hybrid wait, µs.
     #[arg(long, default_value_t = 50)]
     spin_us: u64,
+    /// Real-time mode instead of lockstep.
+    #[arg(long)]
+    realtime: bool,
+    /// Real time: hold the last command this long when commands stop, then fly straight, ms.
+    #[arg(long, default_value_t = 500)]
+    hold_ms: u64,
+    /// Real time: spin window around an expected message, µs.
+    #[arg(long, default_value_t = 1000)]
+    rt_spin_us: u64,
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
 enum RunMode {
     /// Deterministic tick protocol; bit-identical to `lasso sim`.
     Lockstep,
+    /// Each process on its own period of the monotonic clock (physics at dt, lidar at its
+    /// rate, fusion on arrival); reports per-agent latency.
+    Realtime,
 }
 
 #[derive(Subcommand, Debug)]
@@ -67,6 +79,14 @@ enum Command {
         /// Spin budget of the hybrid wait before blocking on an event, µs (0: block at once).
         #[arg(long, default_value_t = 50)]
         spin_us: u64,
+        /// Real time: an agent whose commands stop holds the last one this long, then flies
+        /// straight, ms.
+        #[arg(long, default_value_t = 500)]
+        hold_ms: u64,
+        /// Real time: spin window around an expected message, µs (agents after sending their
+        /// state, fusion around each period boundary). 0 blocks at once.
+        #[arg(long, default_value_t = 1000)]
+        rt_spin_us: u64,
     },
     /// Internal: run agent ID of a run (the supervisor launches these; documented for people
     /// who launch roles by hand).
@@ -281,12 +301,22 @@ fn role_context(role: &RoleArgs) -> anyhow::Result<(lasso_core::transport::RunCo
     Ok((ctx, scenario))
 }
 
-fn run(args: &ScenarioArgs, json: bool, spin_us: u64) -> anyhow::Result<()> {
+fn run(
+    args: &ScenarioArgs,
+    mode: RunMode,
+    json: bool,
+    spin_us: u64,
+    hold_ms: u64,
+    rt_spin_us: u64,
+) -> anyhow::Result<()> {
     use lasso_supervisor::launch::{LaunchOptions, Mode, install_interrupt_handler, run_swarm};
     let scenario = load(args)?;
     install_interrupt_handler();
     let opts = LaunchOptions {
-        mode: Mode::Lockstep,
+        mode: match mode {
+            RunMode::Lockstep => Mode::Lockstep,
+            RunMode::Realtime => Mode::RealTime { hold_ms, spin_us: rt_spin_us },
+        },
         spin: std::time::Duration::from_micros(spin_us),
         exe: std::env::current_exe().context("locating the lasso binary")?,
         patience: std::time::Duration::from_secs(20),
@@ -294,7 +324,25 @@ fn run(args: &ScenarioArgs, json: bool, spin_us: u64) -> anyhow::Result<()> {
     let report = run_swarm(&scenario, &opts, &mut |_| {})?;
     if json {
         let mut v = serde_json::to_value(&report.summary)?;
-        v["mode"] = "lockstep".into();
+        v["mode"] = match mode {
+            RunMode::Lockstep => "lockstep",
+            RunMode::Realtime => "realtime",
+        }
+        .into();
+        if !report.latency.is_empty() {
+            let mut lat = serde_json::Map::new();
+            for r in &report.latency {
+                lat.insert(
+                    r.header.sender_id.to_string(),
+                    serde_json::json!({"p50": r.p50_us, "p90": r.p90_us, "p99": r.p99_us, "max": r.max_us,
+                        "count": r.count, "hop_p50": r.hop_p50_us, "hop_p99": r.hop_p99_us,
+                        "deadline_misses": r.deadline_misses, "held_ticks": r.held_ticks,
+                        "straight_ticks": r.straight_ticks}),
+                );
+            }
+            v["latency_us"] = lat.into();
+            v["deadline_misses"] = report.latency.iter().map(|r| r.deadline_misses).sum::<u64>().into();
+        }
         v["run_id"] = format!("{:016x}", report.run_id).into();
         v["child_pids"] = report.child_pids.clone().into();
         if let Some([p50, p99]) = report.tick_us_p50_p99 {
@@ -303,9 +351,31 @@ fn run(args: &ScenarioArgs, json: bool, spin_us: u64) -> anyhow::Result<()> {
         println!("{v}");
     } else {
         print_human(&report.summary);
-        println!("processes       {} agents + target + fusion (pids {:?})", scenario.n_agents(), report.child_pids);
+        println!(
+            "processes       {} agents + target + fusion (pids {:?})",
+            scenario.n_agents(),
+            report.child_pids
+        );
         if let Some([p50, p99]) = report.tick_us_p50_p99 {
             println!("lockstep tick   median {p50:.1} µs, p99 {p99:.1} µs");
+        }
+        if !report.latency.is_empty() {
+            println!("latency, µs     (input stamp → command at the agent; hop = fusion → agent)");
+            println!("  agent      p50      p90      p99      max   count  hop p50  hop p99  misses");
+            for r in &report.latency {
+                println!(
+                    "  {:>5} {:>8.0} {:>8.0} {:>8.0} {:>8.0} {:>7} {:>8.0} {:>8.0} {:>7}",
+                    r.header.sender_id,
+                    r.p50_us,
+                    r.p90_us,
+                    r.p99_us,
+                    r.max_us,
+                    r.count,
+                    r.hop_p50_us,
+                    r.hop_p99_us,
+                    r.deadline_misses
+                );
+            }
         }
     }
     Ok(())
@@ -317,7 +387,9 @@ fn clean() -> anyhow::Result<()> {
         let name = e.file_name().to_string_lossy().to_string();
         let Some(hex) = name.strip_prefix("lasso-") else { continue };
         let Ok(run_id) = u64::from_str_radix(hex, 16) else { continue };
-        let pid = std::fs::read_to_string(e.path().join("supervisor.pid")).ok().and_then(|p| p.trim().parse::<i32>().ok());
+        let pid = std::fs::read_to_string(e.path().join("supervisor.pid"))
+            .ok()
+            .and_then(|p| p.trim().parse::<i32>().ok());
         let alive = pid.is_some_and(|p| nix::sys::signal::kill(nix::unistd::Pid::from_raw(p), None).is_ok());
         if !alive {
             lasso_supervisor::launch::remove_run_files(run_id, &e.path());
@@ -332,17 +404,43 @@ fn main() -> ExitCode {
     lasso_core::transport::quiet_logs();
     let cli = Cli::parse();
     let result = match &cli.command {
-        Command::Run { scenario, mode: RunMode::Lockstep, json, spin_us } => run(scenario, *json, *spin_us),
+        Command::Run { scenario, mode, json, spin_us, hold_ms, rt_spin_us } => {
+            run(scenario, *mode, *json, *spin_us, *hold_ms, *rt_spin_us)
+        }
         Command::Agent { role, id } => role_context(role).and_then(|(ctx, s)| {
-            lasso_agent::process::run_lockstep(&ctx, &s, *id, std::time::Duration::from_micros(role.spin_us))?;
+            let spin = std::time::Duration::from_micros(role.spin_us);
+            if role.realtime {
+                let rt = lasso_agent::process::RealTime {
+                    hold_s: role.hold_ms as f64 / 1000.0,
+                    spin_after_send: std::time::Duration::from_micros(role.rt_spin_us),
+                };
+                lasso_agent::process::run_realtime(&ctx, &s, *id, spin, rt)?;
+            } else {
+                lasso_agent::process::run_lockstep(&ctx, &s, *id, spin)?;
+            }
             Ok(())
         }),
         Command::Target { role } => role_context(role).and_then(|(ctx, s)| {
-            lasso_target::process::run_lockstep(&ctx, &s, std::time::Duration::from_micros(role.spin_us))?;
+            let spin = std::time::Duration::from_micros(role.spin_us);
+            if role.realtime {
+                lasso_target::process::run_realtime(&ctx, &s, spin)?;
+            } else {
+                lasso_target::process::run_lockstep(&ctx, &s, spin)?;
+            }
             Ok(())
         }),
         Command::Fusion { role } => role_context(role).and_then(|(ctx, s)| {
-            lasso_fusion::process::run_lockstep(&ctx, &s, std::time::Duration::from_micros(role.spin_us))?;
+            let spin = std::time::Duration::from_micros(role.spin_us);
+            if role.realtime {
+                lasso_fusion::process::run_realtime(
+                    &ctx,
+                    &s,
+                    spin,
+                    std::time::Duration::from_micros(role.rt_spin_us),
+                )?;
+            } else {
+                lasso_fusion::process::run_lockstep(&ctx, &s, spin)?;
+            }
             Ok(())
         }),
         Command::Clean => clean(),

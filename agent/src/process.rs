@@ -3,10 +3,13 @@
 //! scan, written in place in shared memory), then waits for its command of that tick.
 
 use crate::{AgentLimits, initial_state, lidar_config, scan_target, step};
-use lasso_core::messages::{AgentState, Command, Control, ControlKind, LidarScan, PROTOCOL_VERSION, TargetTruth};
+use lasso_core::messages::{
+    AgentState, Command, Control, ControlKind, LidarScan, PROTOCOL_VERSION, TargetTruth,
+};
 use lasso_core::scenario::{Scenario, SensingMode};
 use lasso_core::transport::{
-    RunContext, TransportError, Waiter, Wakers, monotonic_ns, names, publisher, send, send_in_place, subscriber,
+    Delivery, RunContext, TransportError, Waiter, Wakers, monotonic_ns, names, publisher, publisher_with,
+    send, send_in_place, subscriber,
 };
 use std::time::Duration;
 
@@ -25,7 +28,12 @@ fn error(what: String) -> TransportError {
 }
 
 /// Runs agent `id` of `scenario` in run `ctx` until the supervisor says Stop.
-pub fn run_lockstep(ctx: &RunContext, scenario: &Scenario, id: u32, spin: Duration) -> Result<AgentExit, TransportError> {
+pub fn run_lockstep(
+    ctx: &RunContext,
+    scenario: &Scenario,
+    id: u32,
+    spin: Duration,
+) -> Result<AgentExit, TransportError> {
     let node = ctx.node(&format!("agent-{id}"))?;
     let lidar = scenario.sensing.mode == SensingMode::Lidar;
     let state_pub = publisher::<AgentState>(&node, ctx, &names::state(id))?;
@@ -110,4 +118,146 @@ pub fn run_lockstep(ctx: &RunContext, scenario: &Scenario, id: u32, spin: Durati
             None => return Err(error(format!("agent {id}: no command for tick {want}"))),
         }
     }
+}
+
+/// Real-time settings of an agent.
+#[derive(Debug, Clone, Copy)]
+pub struct RealTime {
+    /// Hold the last command this long after it stopped coming, then fly straight, s.
+    pub hold_s: f64,
+    /// After sending its state the agent spins this long for its command before blocking.
+    pub spin_after_send: Duration,
+}
+
+/// Runs agent `id` in real time: physics every dt on the monotonic clock from the Start's
+/// `start_mono_ns`, the newest command applied (held for `hold_s`, then zero: fly
+/// straight), scans at the lidar rate; latency of every command recorded; on Stop, a
+/// [`lasso_core::messages::LatencyReport`] to the supervisor.
+pub fn run_realtime(
+    ctx: &RunContext,
+    scenario: &Scenario,
+    id: u32,
+    spin: Duration,
+    rt: RealTime,
+) -> Result<AgentExit, TransportError> {
+    use hdrhistogram::Histogram;
+    use lasso_core::messages::{Header, LatencyReport};
+    let node = ctx.node(&format!("agent-{id}"))?;
+    let lidar = scenario.sensing.mode == SensingMode::Lidar;
+    let state_pub = publisher_with::<AgentState>(&node, ctx, &names::state(id), Delivery::NeverBlock)?;
+    let scan_pub = if lidar {
+        Some(publisher_with::<LidarScan>(&node, ctx, &names::scan(id), Delivery::NeverBlock)?)
+    } else {
+        None
+    };
+    let report_pub = publisher_with::<LatencyReport>(&node, ctx, names::REPORT, Delivery::NeverBlock)?;
+    let cmd_sub = subscriber::<Command>(&node, ctx, &names::command(id))?;
+    let truth_sub = if lidar { Some(subscriber::<TargetTruth>(&node, ctx, names::TRUTH)?) } else { None };
+    let control = subscriber::<Control>(&node, ctx, names::CONTROL)?;
+    let waiter = Waiter::new(&node, ctx, &format!("agent/{id}"), spin)?;
+    let wakers = Wakers::new(&node, ctx, &["fusion".to_string(), "supervisor".to_string()])?;
+    let start_ns = waiter.wait(PATIENCE, || {
+        while let Ok(Some(c)) = control.receive() {
+            if c.header.run_id == ctx.run_id {
+                return Some((c.kind() == Some(ControlKind::Start)).then_some(c.start_mono_ns));
+            }
+        }
+        None
+    });
+    let Some(Some(t0)) = start_ns else { return Ok(AgentExit::Stopped) };
+    let spec = &scenario.agents[(id - 1) as usize];
+    let limits = AgentLimits::from(&scenario.limits);
+    let lidar_cfg = lidar_config(scenario).ok();
+    let period = scenario.scan_period_ticks();
+    let dt = scenario.scenario.dt_s;
+    let dt_ns = (dt * 1e9).round() as u64;
+    let hold_ns = (rt.hold_s * 1e9) as u64;
+    let mut latency =
+        Histogram::<u64>::new_with_bounds(1, 60_000_000, 3).map_err(|e| error(format!("histogram: {e}")))?;
+    let mut hop = latency.clone();
+    let mut report = LatencyReport::default();
+    let mut state = initial_state(id, spec, ctx.run_id);
+    let mut truth: Option<TargetTruth> = None;
+    let mut command: Option<(Command, u64)> = None;
+    let mut stopped = false;
+    loop {
+        let deadline = t0 + state.header.tick * dt_ns;
+        // Between physics ticks: take commands (and the newest truth) as they come; spin at
+        // first, when the command computed from the state just sent is due.
+        let left = Duration::from_nanos(deadline.saturating_sub(monotonic_ns()));
+        let got_stop = waiter.wait_with_spin(left, rt.spin_after_send, || {
+            while let Ok(Some(c)) = control.receive() {
+                if c.header.run_id == ctx.run_id && c.kind() == Some(ControlKind::Stop) {
+                    return Some(());
+                }
+            }
+            while let Ok(Some(c)) = cmd_sub.receive() {
+                if c.header.run_id == ctx.run_id && c.agent_id == id {
+                    let now = monotonic_ns();
+                    let _ = latency.record((now.saturating_sub(c.input_stamp_ns) / 1000).max(1));
+                    let _ = hop.record((now.saturating_sub(c.header.stamp_ns) / 1000).max(1));
+                    command = Some((*c, now));
+                }
+            }
+            None
+        });
+        if got_stop.is_some() {
+            stopped = true;
+        }
+        if stopped {
+            break;
+        }
+        let now = monotonic_ns();
+        if now > deadline + dt_ns {
+            report.deadline_misses += 1;
+        }
+        if let (Some(pubr), Some(sub), Some(cfg)) = (&scan_pub, &truth_sub, &lidar_cfg) {
+            while let Ok(Some(t)) = sub.receive() {
+                if t.header.run_id == ctx.run_id {
+                    truth = Some(*t);
+                }
+            }
+            if let Some(t) = truth
+                && state.header.tick.is_multiple_of(period)
+            {
+                send_in_place(pubr, |scan: &mut LidarScan| {
+                    let _ = scan_target(cfg, &state, &t, monotonic_ns(), scan);
+                })?;
+            }
+        }
+        state.header.stamp_ns = monotonic_ns();
+        send(&state_pub, state)?;
+        wakers.wake();
+        let applied = match command {
+            Some((c, at)) if now.saturating_sub(at) <= hold_ns => {
+                if now.saturating_sub(at) > 2 * dt_ns {
+                    report.held_ticks += 1;
+                }
+                c
+            }
+            Some(_) | None => {
+                report.straight_ticks += u64::from(command.is_some());
+                Command { agent_id: id, ..Command::default() }
+            }
+        };
+        state = step(&state, &Command { agent_id: id, ..applied }, dt, &limits, monotonic_ns());
+    }
+    let q = |h: &Histogram<u64>, p: f64| if h.is_empty() { 0.0 } else { h.value_at_quantile(p) as f64 };
+    report.header = Header::new(id, ctx.run_id, state.header.tick, monotonic_ns());
+    report.count = latency.len();
+    report.p50_us = q(&latency, 0.5);
+    report.p90_us = q(&latency, 0.9);
+    report.p99_us = q(&latency, 0.99);
+    report.max_us = if latency.is_empty() { 0.0 } else { latency.max() as f64 };
+    report.hop_p50_us = q(&hop, 0.5);
+    report.hop_p99_us = q(&hop, 0.99);
+    send(&report_pub, report)?;
+    Wakers::new(&node, ctx, &["supervisor".to_string()])?.wake();
+    // A sample of a publisher that is gone cannot be received: stay until the supervisor
+    // has read the report and closed its subscriber (or 5 s).
+    waiter.wait(Duration::from_secs(5), || {
+        let subscribers = lasso_core::transport::connections::<LatencyReport>(&node, ctx, names::REPORT);
+        subscribers.map_or(Some(()), |(_, subs)| (subs == 0).then_some(()))
+    });
+    Ok(AgentExit::Stopped)
 }

@@ -149,6 +149,8 @@ pub mod names {
     pub const TICK: &str = "fusion/tick";
     /// The supervisor's control.
     pub const CONTROL: &str = "supervisor/control";
+    /// The agents' latency reports (real time).
+    pub const REPORT: &str = "agents/report";
     /// The wake-up event of a receiving role: `fusion`, `target`, `supervisor`, `agent/3`.
     pub fn wake(role: &str) -> String {
         format!("wake/{role}")
@@ -175,18 +177,37 @@ fn pubsub<T: Debug + ZeroCopySend>(
     )
 }
 
-/// A publisher on `path`; when a subscriber's buffer is full it waits (lockstep loses
-/// nothing).
+/// What a publisher does when a subscriber's buffer is full.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Delivery {
+    /// Wait until there is room: lockstep loses nothing.
+    Lossless,
+    /// Drop the sample for that subscriber: a real-time loop never blocks on a slow reader.
+    NeverBlock,
+}
+
+/// A lossless publisher on `path` (see [`Delivery::Lossless`]).
 pub fn publisher<T: Debug + ZeroCopySend>(
     node: &Node<Ipc>,
     ctx: &RunContext,
     path: &str,
 ) -> Result<Publisher<Ipc, T, ()>, TransportError> {
+    publisher_with(node, ctx, path, Delivery::Lossless)
+}
+
+/// A publisher on `path` with the given [`Delivery`].
+pub fn publisher_with<T: Debug + ZeroCopySend>(
+    node: &Node<Ipc>,
+    ctx: &RunContext,
+    path: &str,
+    delivery: Delivery,
+) -> Result<Publisher<Ipc, T, ()>, TransportError> {
     let svc = pubsub::<T>(node, ctx, path)?;
-    io!(
-        svc.publisher_builder().backpressure_strategy(BackpressureStrategy::RetryUntilDelivered).create(),
-        format!("publisher on {path}")
-    )
+    let strategy = match delivery {
+        Delivery::Lossless => BackpressureStrategy::RetryUntilDelivered,
+        Delivery::NeverBlock => BackpressureStrategy::DiscardData,
+    };
+    io!(svc.publisher_builder().backpressure_strategy(strategy).create(), format!("publisher on {path}"))
 }
 
 /// A subscriber on `path`.
@@ -233,7 +254,10 @@ pub fn event_listeners(node: &Node<Ipc>, ctx: &RunContext, role: &str) -> Result
 }
 
 /// Sends `value` on `publisher`.
-pub fn send<T: Debug + ZeroCopySend>(publisher: &Publisher<Ipc, T, ()>, value: T) -> Result<(), TransportError> {
+pub fn send<T: Debug + ZeroCopySend>(
+    publisher: &Publisher<Ipc, T, ()>,
+    value: T,
+) -> Result<(), TransportError> {
     let sample = io!(publisher.loan_uninit(), "loaning a sample")?;
     io!(sample.write_payload(value).send(), "sending a sample").map(|_| ())
 }
@@ -294,18 +318,43 @@ const MAX_BLOCK: Duration = Duration::from_millis(20);
 
 impl Waiter {
     /// The waiter of `role` with a spin budget of `spin`.
-    pub fn new(node: &Node<Ipc>, ctx: &RunContext, role: &str, spin: Duration) -> Result<Waiter, TransportError> {
-        let listener = io!(event(node, ctx, role)?.listener_builder().create(), format!("listener of {role}"))?;
+    pub fn new(
+        node: &Node<Ipc>,
+        ctx: &RunContext,
+        role: &str,
+        spin: Duration,
+    ) -> Result<Waiter, TransportError> {
+        let listener =
+            io!(event(node, ctx, role)?.listener_builder().create(), format!("listener of {role}"))?;
         Ok(Waiter { listener, spin })
     }
 
+    /// Waits until `ready()` returns `Some` or the monotonic clock reaches `deadline_ns`.
+    pub fn wait_until<R>(&self, deadline_ns: u64, ready: impl FnMut() -> Option<R>) -> Option<R> {
+        let now = monotonic_ns();
+        self.wait(Duration::from_nanos(deadline_ns.saturating_sub(now)), ready)
+    }
+
     /// Waits until `ready()` returns `Some`, or `timeout` passes (`None`).
-    pub fn wait<R>(&self, timeout: Duration, mut ready: impl FnMut() -> Option<R>) -> Option<R> {
+    pub fn wait<R>(&self, timeout: Duration, ready: impl FnMut() -> Option<R>) -> Option<R> {
+        self.wait_with_spin(timeout, self.spin, ready)
+    }
+
+    /// As [`Waiter::wait`] with a spin budget of `spin` for this call: real time spins where
+    /// it expects a message soon (an agent right after it sent its state), since a blocked
+    /// process on an idle vCPU takes 70–90 µs to wake here.
+    pub fn wait_with_spin<R>(
+        &self,
+        timeout: Duration,
+        spin: Duration,
+        mut ready: impl FnMut() -> Option<R>,
+    ) -> Option<R> {
         if let Some(r) = ready() {
             return Some(r);
         }
         let start = Instant::now();
-        while start.elapsed() < self.spin {
+        let spin = spin.min(timeout);
+        while start.elapsed() < spin {
             std::thread::yield_now();
             if let Some(r) = ready() {
                 return Some(r);

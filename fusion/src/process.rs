@@ -9,7 +9,8 @@ use lasso_core::messages::{
 };
 use lasso_core::scenario::{Scenario, SensingMode};
 use lasso_core::transport::{
-    Ipc, RunContext, TransportError, Waiter, Wakers, monotonic_ns, names, publisher, send, subscriber,
+    Delivery, Ipc, RunContext, TransportError, Waiter, Wakers, monotonic_ns, names, publisher,
+    publisher_with, send, subscriber,
 };
 use std::time::Duration;
 
@@ -24,17 +25,23 @@ pub fn run_lockstep(ctx: &RunContext, scenario: &Scenario, spin: Duration) -> Re
     let n = scenario.n_agents();
     let ids: Vec<u32> = (1..=n as u32).collect();
     let lidar = scenario.sensing.mode == SensingMode::Lidar;
-    let state_subs =
-        ids.iter().map(|&i| subscriber::<AgentState>(&node, ctx, &names::state(i))).collect::<Result<Vec<_>, _>>()?;
+    let state_subs = ids
+        .iter()
+        .map(|&i| subscriber::<AgentState>(&node, ctx, &names::state(i)))
+        .collect::<Result<Vec<_>, _>>()?;
     let scan_subs = if lidar {
-        ids.iter().map(|&i| subscriber::<LidarScan>(&node, ctx, &names::scan(i))).collect::<Result<Vec<_>, _>>()?
+        ids.iter()
+            .map(|&i| subscriber::<LidarScan>(&node, ctx, &names::scan(i)))
+            .collect::<Result<Vec<_>, _>>()?
     } else {
         Vec::new()
     };
     let truth_sub = subscriber::<TargetTruth>(&node, ctx, names::TRUTH)?;
     let control = subscriber::<Control>(&node, ctx, names::CONTROL)?;
-    let cmd_pubs =
-        ids.iter().map(|&i| publisher::<Command>(&node, ctx, &names::command(i))).collect::<Result<Vec<_>, _>>()?;
+    let cmd_pubs = ids
+        .iter()
+        .map(|&i| publisher::<Command>(&node, ctx, &names::command(i)))
+        .collect::<Result<Vec<_>, _>>()?;
     let est_pub = if lidar { Some(publisher::<Estimate>(&node, ctx, names::ESTIMATE)?) } else { None };
     let tick_pub = publisher::<TickDone>(&node, ctx, names::TICK)?;
     let waiter = Waiter::new(&node, ctx, "fusion", spin)?;
@@ -89,7 +96,8 @@ pub fn run_lockstep(ctx: &RunContext, scenario: &Scenario, spin: Duration) -> Re
                 }
             }
             let have_states = states.iter().all(|s| s.is_some_and(|s| s.header.tick == tick));
-            let have_scans = !scanning || scans.iter().all(|s| s.as_ref().is_some_and(|s| s.header.tick == tick));
+            let have_scans =
+                !scanning || scans.iter().all(|s| s.as_ref().is_some_and(|s| s.header.tick == tick));
             let have_truth = truth.is_some_and(|t| t.header.tick == tick);
             (have_states && have_scans && have_truth).then_some(true)
         });
@@ -104,10 +112,13 @@ pub fn run_lockstep(ctx: &RunContext, scenario: &Scenario, spin: Duration) -> Re
             }
         }
         let st: Vec<AgentState> = states.iter().flatten().copied().collect();
-        let sc: Vec<&LidarScan> = if scanning { scans.iter().flatten().map(|s| &**s).collect() } else { Vec::new() };
+        let sc: Vec<&LidarScan> =
+            if scanning { scans.iter().flatten().map(|s| &**s).collect() } else { Vec::new() };
         let Some(t) = truth else { continue };
         let input = FusionInput { tick, states: &st, truth: &t, scans: &sc, stamp_ns: monotonic_ns() };
-        let out = fusion.step(&input).map_err(|e| TransportError { what: "fusion step".into(), detail: e.to_string() })?;
+        let out = fusion
+            .step(&input)
+            .map_err(|e| TransportError { what: "fusion step".into(), detail: e.to_string() })?;
         for (p, c) in cmd_pubs.iter().zip(&out.commands) {
             send(p, *c)?;
         }
@@ -122,4 +133,143 @@ pub fn run_lockstep(ctx: &RunContext, scenario: &Scenario, spin: Duration) -> Re
     // t_max reached: wait for Stop.
     waiter.wait(PATIENCE, || (control_kind() == Some(ControlKind::Stop)).then_some(()));
     Ok(())
+}
+
+/// Runs fusion in real time, on arrival: as soon as every agent has published a state
+/// newer than the last one used, it computes and publishes every command, stamped with the
+/// newest input it used (a complete scan set in lidar mode, else the newest state).
+pub fn run_realtime(
+    ctx: &RunContext,
+    scenario: &Scenario,
+    spin: Duration,
+    spin_window: Duration,
+) -> Result<(), TransportError> {
+    let node = ctx.node("fusion")?;
+    let n = scenario.n_agents();
+    let ids: Vec<u32> = (1..=n as u32).collect();
+    let lidar = scenario.sensing.mode == SensingMode::Lidar;
+    let state_subs = ids
+        .iter()
+        .map(|&i| subscriber::<AgentState>(&node, ctx, &names::state(i)))
+        .collect::<Result<Vec<_>, _>>()?;
+    let scan_subs = if lidar {
+        ids.iter()
+            .map(|&i| subscriber::<LidarScan>(&node, ctx, &names::scan(i)))
+            .collect::<Result<Vec<_>, _>>()?
+    } else {
+        Vec::new()
+    };
+    let truth_sub = subscriber::<TargetTruth>(&node, ctx, names::TRUTH)?;
+    let control = subscriber::<Control>(&node, ctx, names::CONTROL)?;
+    let cmd_pubs = ids
+        .iter()
+        .map(|&i| publisher_with::<Command>(&node, ctx, &names::command(i), Delivery::NeverBlock))
+        .collect::<Result<Vec<_>, _>>()?;
+    let est_pub = if lidar {
+        Some(publisher_with::<Estimate>(&node, ctx, names::ESTIMATE, Delivery::NeverBlock)?)
+    } else {
+        None
+    };
+    let waiter = Waiter::new(&node, ctx, "fusion", spin)?;
+    let mut roles: Vec<String> = ids.iter().map(|i| format!("agent/{i}")).collect();
+    roles.push("supervisor".to_string());
+    let wakers = Wakers::new(&node, ctx, &roles)?;
+    let kind = || {
+        let mut kind = None;
+        while let Ok(Some(c)) = control.receive() {
+            if c.header.run_id == ctx.run_id {
+                kind = c.kind();
+            }
+        }
+        kind
+    };
+    let start = waiter.wait(PATIENCE, || {
+        while let Ok(Some(c)) = control.receive() {
+            if c.header.run_id == ctx.run_id {
+                return Some((c.kind() == Some(ControlKind::Start)).then_some(c.start_mono_ns));
+            }
+        }
+        None
+    });
+    let Some(Some(t0)) = start else { return Ok(()) };
+    let dt_ns = (scenario.scenario.dt_s * 1e9).round() as u64;
+    let mut fusion = Fusion::new(FusionConfig::from_scenario(scenario, ctx.run_id));
+    let mut states: Vec<Option<AgentState>> = vec![None; n];
+    let mut truth: Option<TargetTruth> = None;
+    let mut scans: Vec<Option<ScanSample>> = (0..n).map(|_| None).collect();
+    let mut last_tick: Option<u64> = None;
+    let mut last_scan_tick: Option<u64> = None;
+    let ours =
+        |h: &lasso_core::messages::Header| h.run_id == ctx.run_id && h.protocol_version == PROTOCOL_VERSION;
+    loop {
+        // The agents publish right after each period boundary: block until just before the
+        // next one, then spin (`spin_window`) so the states are taken the moment they land.
+        let next = t0 + last_tick.map_or(0, |l| l + 1) * dt_ns;
+        let wake_at = next.saturating_sub(spin_window.as_nanos() as u64 / 2);
+        let stop = waiter.wait_until(wake_at, || (kind() == Some(ControlKind::Stop)).then_some(()));
+        if stop.is_some() {
+            return Ok(());
+        }
+        let go = waiter.wait_with_spin(Duration::from_secs(3600), spin_window.max(spin), || {
+            if kind() == Some(ControlKind::Stop) {
+                return Some(false);
+            }
+            for (i, sub) in state_subs.iter().enumerate() {
+                while let Ok(Some(s)) = sub.receive() {
+                    if ours(&s.header) && s.header.sender_id as usize == i + 1 {
+                        states[i] = Some(*s);
+                    }
+                }
+            }
+            for (i, sub) in scan_subs.iter().enumerate() {
+                while let Ok(Some(s)) = sub.receive() {
+                    if ours(&s.header) && s.header.sender_id as usize == i + 1 {
+                        scans[i] = Some(s);
+                    }
+                }
+            }
+            while let Ok(Some(t)) = truth_sub.receive() {
+                if ours(&t.header) {
+                    truth = Some(*t);
+                }
+            }
+            let fresh = states.iter().all(|s| s.is_some_and(|s| last_tick.is_none_or(|l| s.header.tick > l)));
+            (fresh && truth.is_some()).then_some(true)
+        });
+        if go != Some(true) {
+            return Ok(());
+        }
+        let st: Vec<AgentState> = states.iter().flatten().copied().collect();
+        let tick = st.iter().map(|s| s.header.tick).min().unwrap_or(0);
+        // A complete scan set of one tick, not used before.
+        let scan_tick = scans.first().and_then(|s| s.as_ref().map(|s| s.header.tick));
+        let complete = scan_tick.is_some_and(|k| {
+            last_scan_tick.is_none_or(|l| k > l)
+                && scans.iter().all(|s| s.as_ref().is_some_and(|s| s.header.tick == k))
+        });
+        let sc: Vec<&LidarScan> =
+            if complete { scans.iter().flatten().map(|s| &**s).collect() } else { Vec::new() };
+        let input_tick = if complete { scan_tick.unwrap_or(tick) } else { tick };
+        let input_stamp = if complete {
+            sc.iter().map(|s| s.header.stamp_ns).max().unwrap_or(0)
+        } else {
+            st.iter().map(|s| s.header.stamp_ns).max().unwrap_or(0)
+        };
+        let Some(t) = truth else { continue };
+        let input =
+            FusionInput { tick: input_tick, states: &st, truth: &t, scans: &sc, stamp_ns: monotonic_ns() };
+        if let Ok(out) = fusion.step(&input) {
+            for (p, c) in cmd_pubs.iter().zip(&out.commands) {
+                send(p, Command { input_stamp_ns: input_stamp, ..*c })?;
+            }
+            if let (Some(p), Some(e)) = (&est_pub, out.estimate) {
+                send(p, e)?;
+            }
+            wakers.wake();
+        }
+        if complete {
+            last_scan_tick = scan_tick;
+        }
+        last_tick = st.iter().map(|s| s.header.tick).max();
+    }
 }

@@ -10,14 +10,15 @@ use crate::outcome::Outcome;
 use crate::referee::Referee;
 use crate::summary::RunSummary;
 use lasso_core::messages::{
-    AgentState, Command, Control, ControlKind, Estimate, Header, PROTOCOL_VERSION, SUPERVISOR_ID, TargetTruth,
-    TickDone,
+    AgentState, Command, Control, ControlKind, Estimate, Header, LatencyReport, PROTOCOL_VERSION,
+    SUPERVISOR_ID, TargetTruth, TickDone,
 };
 use lasso_core::scenario::{Scenario, SensingMode};
 use lasso_core::transport::{
     self, RunContext, TransportError, Waiter, connections, event_listeners, file_prefix, monotonic_ns, names,
     publisher, send, subscriber,
 };
+use std::cell::RefCell;
 use std::collections::BTreeMap;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
@@ -30,6 +31,13 @@ use std::time::{Duration, Instant};
 pub enum Mode {
     /// Deterministic tick protocol driven by the data; bit-identical to `lasso sim`.
     Lockstep,
+    /// Every process on its own period of the monotonic clock; fusion on arrival.
+    RealTime {
+        /// An agent whose commands stop holds the last one this long, then flies straight, ms.
+        hold_ms: u64,
+        /// Spin window around an expected message, µs.
+        spin_us: u64,
+    },
 }
 
 /// Options of a multi-process run.
@@ -56,6 +64,8 @@ pub struct SwarmReport {
     pub child_pids: Vec<u32>,
     /// Lockstep: median and 99th percentile of the wall time per tick, µs.
     pub tick_us_p50_p99: Option<[f64; 2]>,
+    /// Real time: every agent's latency report, id order.
+    pub latency: Vec<LatencyReport>,
 }
 
 /// Why a multi-process run could not be carried out (as opposed to a run that ended in
@@ -115,7 +125,8 @@ fn spawn(exe: &Path, args: &[String]) -> Result<Child, LaunchError> {
     unsafe {
         let parent = std::process::id();
         cmd.pre_exec(move || {
-            nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGKILL).map_err(std::io::Error::from)?;
+            nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGKILL)
+                .map_err(std::io::Error::from)?;
             // The parent may have died between fork and prctl.
             if nix::unistd::getppid().as_raw() as u32 != parent {
                 return Err(std::io::Error::other("parent died before the child started"));
@@ -186,7 +197,7 @@ fn run_in(
     let ctx = RunContext::new(run_id, dir)?;
     let n = scenario.n_agents();
     let common = |role: &str| -> Vec<String> {
-        vec![
+        let mut v = vec![
             role.to_string(),
             "--run-dir".into(),
             dir.display().to_string(),
@@ -194,7 +205,17 @@ fn run_in(
             format!("{run_id:016x}"),
             "--spin-us".into(),
             opts.spin.as_micros().to_string(),
-        ]
+        ];
+        if let Mode::RealTime { hold_ms, spin_us } = opts.mode {
+            v.extend([
+                "--realtime".into(),
+                "--hold-ms".into(),
+                hold_ms.to_string(),
+                "--rt-spin-us".into(),
+                spin_us.to_string(),
+            ]);
+        }
+        v
     };
     let mut children: Vec<Child> = Vec::new();
     let outcome = (|| {
@@ -209,8 +230,8 @@ fn run_in(
     })();
     let child_pids: Vec<u32> = children.iter().map(|c| c.id()).collect();
     shutdown(&ctx, &mut children);
-    let (summary, tick_us) = outcome?;
-    Ok(SwarmReport { summary, run_id, child_pids, tick_us_p50_p99: tick_us })
+    let (summary, tick_us, latency) = outcome?;
+    Ok(SwarmReport { summary, run_id, child_pids, tick_us_p50_p99: tick_us, latency })
 }
 
 /// Sends Stop, waits for every child (5 s), kills what is left, reaps, cleans dead nodes.
@@ -236,6 +257,7 @@ fn shutdown(ctx: &RunContext, children: &mut [Child]) {
                 Ok(Some(_)) => break,
                 Ok(None) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(2)),
                 _ => {
+                    eprintln!("warning: child {} did not exit within 5 s of Stop; killed", c.id());
                     let _ = c.kill();
                     let _ = c.wait();
                     break;
@@ -252,7 +274,7 @@ fn wake_roles(n: usize) -> Vec<String> {
     roles
 }
 
-type Refereed = (RunSummary, Option<[f64; 2]>);
+type Refereed = (RunSummary, Option<[f64; 2]>, Vec<LatencyReport>);
 
 fn referee_run(
     scenario: &Scenario,
@@ -265,28 +287,40 @@ fn referee_run(
     let n = scenario.n_agents();
     let ids: Vec<u32> = (1..=n as u32).collect();
     let lidar = scenario.sensing.mode == SensingMode::Lidar;
-    let state_subs =
-        ids.iter().map(|&i| subscriber::<AgentState>(&node, ctx, &names::state(i))).collect::<Result<Vec<_>, _>>()?;
-    let cmd_subs =
-        ids.iter().map(|&i| subscriber::<Command>(&node, ctx, &names::command(i))).collect::<Result<Vec<_>, _>>()?;
+    let state_subs = ids
+        .iter()
+        .map(|&i| subscriber::<AgentState>(&node, ctx, &names::state(i)))
+        .collect::<Result<Vec<_>, _>>()?;
+    let cmd_subs = ids
+        .iter()
+        .map(|&i| subscriber::<Command>(&node, ctx, &names::command(i)))
+        .collect::<Result<Vec<_>, _>>()?;
     let truth_sub = subscriber::<TargetTruth>(&node, ctx, names::TRUTH)?;
     let est_sub = if lidar { Some(subscriber::<Estimate>(&node, ctx, names::ESTIMATE)?) } else { None };
-    let tick_sub = subscriber::<TickDone>(&node, ctx, names::TICK)?;
+    let realtime = opts.mode != Mode::Lockstep;
+    let tick_sub = if realtime { None } else { Some(subscriber::<TickDone>(&node, ctx, names::TICK)?) };
+    let report_sub =
+        if realtime { Some(subscriber::<LatencyReport>(&node, ctx, names::REPORT)?) } else { None };
     let control = publisher::<Control>(&node, ctx, names::CONTROL)?;
     let waiter = Waiter::new(&node, ctx, "supervisor", opts.spin)?;
-    handshake(scenario, ctx, &node, children, opts.patience)?;
+    handshake(scenario, ctx, &node, children, opts.patience, realtime)?;
+    // Real time: every process starts its clock at the same instant, a little ahead.
+    let start_mono_ns = if realtime { monotonic_ns() + 100_000_000 } else { 0 };
     send(
         &control,
         Control {
             header: Header::new(SUPERVISOR_ID, ctx.run_id, 0, monotonic_ns()),
             kind: ControlKind::Start as u32,
             reserved: 0,
-            start_mono_ns: 0,
+            start_mono_ns,
         },
     )?;
     transport::Wakers::new(&node, ctx, &wake_roles(n))?.wake();
 
     let mut ticks: BTreeMap<u64, TickData> = BTreeMap::new();
+    let latest_cmd: RefCell<Vec<Command>> =
+        RefCell::new(ids.iter().map(|&i| Command { agent_id: i, ..Command::default() }).collect());
+    let latest_est: RefCell<Option<Estimate>> = RefCell::new(None);
     let ours = |h: &Header| h.run_id == ctx.run_id && h.protocol_version == PROTOCOL_VERSION;
     let pump = |ticks: &mut BTreeMap<u64, TickData>| {
         for (i, sub) in state_subs.iter().enumerate() {
@@ -299,7 +333,10 @@ fn referee_run(
         for (i, sub) in cmd_subs.iter().enumerate() {
             while let Ok(Some(c)) = sub.receive() {
                 if ours(&c.header) && c.agent_id as usize == i + 1 {
-                    ticks.entry(c.header.tick).or_insert_with(|| TickData::new(n)).commands[i] = Some(*c);
+                    latest_cmd.borrow_mut()[i] = *c;
+                    if !realtime {
+                        ticks.entry(c.header.tick).or_insert_with(|| TickData::new(n)).commands[i] = Some(*c);
+                    }
                 }
             }
         }
@@ -311,11 +348,16 @@ fn referee_run(
         if let Some(sub) = &est_sub {
             while let Ok(Some(e)) = sub.receive() {
                 if ours(&e.header) {
-                    ticks.entry(e.header.tick).or_insert_with(|| TickData::new(n)).estimate = Some(*e);
+                    *latest_est.borrow_mut() = Some(*e);
+                    if !realtime {
+                        ticks.entry(e.header.tick).or_insert_with(|| TickData::new(n)).estimate = Some(*e);
+                    }
                 }
             }
         }
-        while let Ok(Some(_)) = tick_sub.receive() {}
+        if let Some(sub) = &tick_sub {
+            while let Ok(Some(_)) = sub.receive() {}
+        }
     };
 
     let mut referee = Referee::new(scenario);
@@ -324,9 +366,9 @@ fn referee_run(
     let mut last = Instant::now();
     // Wait for what `have` needs, pumping messages; watch the children and Ctrl-C.
     let wait_for = |ticks: &mut BTreeMap<u64, TickData>,
-                        children: &mut [Child],
-                        what: &str,
-                        have: &dyn Fn(&BTreeMap<u64, TickData>) -> bool|
+                    children: &mut [Child],
+                    what: &str,
+                    have: &dyn Fn(&BTreeMap<u64, TickData>) -> bool|
      -> Result<(), Outcome> {
         let start = Instant::now();
         loop {
@@ -342,7 +384,9 @@ fn referee_run(
             }
             for (i, c) in children.iter_mut().enumerate() {
                 if let Ok(Some(status)) = c.try_wait() {
-                    return Err(Outcome::Aborted { reason: format!("{} exited ({status}) while waiting for {what}", role_name(i, n)) });
+                    return Err(Outcome::Aborted {
+                        reason: format!("{} exited ({status}) while waiting for {what}", role_name(i, n)),
+                    });
                 }
             }
             if start.elapsed() > opts.patience {
@@ -350,7 +394,24 @@ fn referee_run(
             }
         }
     };
+    // Real time drops a sample for a reader that lags (it never blocks the physics), so the
+    // referee takes the next tick whose world and successor are both complete.
+    let complete = |d: &TickData| d.truth.is_some() && d.states.iter().all(Option::is_some);
+    let next_complete = |t: &BTreeMap<u64, TickData>, from: u64| {
+        t.range(from..)
+            .find(|(k, d)| complete(d) && t.get(&(**k + 1)).is_some_and(|d| d.states.iter().all(Option::is_some)))
+            .map(|(k, _)| *k)
+    };
     let outcome = loop {
+        if realtime {
+            let from = tick;
+            let have = |t: &BTreeMap<u64, TickData>| next_complete(t, from).is_some();
+            if let Err(o) = wait_for(&mut ticks, children, &format!("the world at tick {from} or later"), &have) {
+                break o;
+            }
+            tick = next_complete(&ticks, from).unwrap_or(from);
+            ticks.retain(|k, _| *k >= tick);
+        }
         let k = tick;
         let world = |t: &BTreeMap<u64, TickData>| {
             t.get(&k).is_some_and(|d| d.truth.is_some() && d.states.iter().all(Option::is_some))
@@ -365,16 +426,24 @@ fn referee_run(
             break o;
         }
         let acted = |t: &BTreeMap<u64, TickData>| {
-            t.get(&k).is_some_and(|d| d.commands.iter().all(Option::is_some) && (!lidar || d.estimate.is_some()))
+            (realtime
+                || t.get(&k).is_some_and(|d| {
+                    d.commands.iter().all(Option::is_some) && (!lidar || d.estimate.is_some())
+                }))
                 && t.get(&(k + 1)).is_some_and(|d| d.states.iter().all(Option::is_some))
         };
         if let Err(o) = wait_for(&mut ticks, children, &format!("the commands of tick {k}"), &acted) {
             break o;
         }
         let d = &ticks[&k];
-        let commands: Vec<Command> = d.commands.iter().flatten().copied().collect();
+        // Real time: the commands the agents had most recently (a command is not tied to a
+        // tick there), and the newest estimate.
+        let (commands, estimate) = if realtime {
+            (latest_cmd.borrow().clone(), *latest_est.borrow())
+        } else {
+            (d.commands.iter().flatten().copied().collect(), d.estimate)
+        };
         let next: Vec<AgentState> = ticks[&(k + 1)].states.iter().flatten().copied().collect();
-        let estimate = d.estimate;
         let ended = referee.tick(k, &states, &truth, &commands, &next, estimate.as_ref(), observe);
         let now = Instant::now();
         tick_times.push(now.duration_since(last).as_secs_f64() * 1e6);
@@ -394,13 +463,44 @@ fn referee_run(
     } else {
         // Aborted or interrupted before the world of this tick was complete: report the
         // initial geometry rather than nothing.
-        scenario.agents.iter().enumerate().map(|(i, a)| lasso_agent::initial_state((i + 1) as u32, a, ctx.run_id)).collect()
+        scenario
+            .agents
+            .iter()
+            .enumerate()
+            .map(|(i, a)| lasso_agent::initial_state((i + 1) as u32, a, ctx.run_id))
+            .collect()
     };
     let summary = referee.finish(&outcome, tick, &states, &truth);
     tick_times.sort_by(f64::total_cmp);
-    let pct = |p: f64| tick_times[((p * (tick_times.len() - 1) as f64).round() as usize).min(tick_times.len() - 1)];
-    let tick_us = (!tick_times.is_empty()).then(|| [pct(0.5), pct(0.99)]);
-    Ok((summary, tick_us))
+    let pct =
+        |p: f64| tick_times[((p * (tick_times.len() - 1) as f64).round() as usize).min(tick_times.len() - 1)];
+    let tick_us = (!tick_times.is_empty() && !realtime).then(|| [pct(0.5), pct(0.99)]);
+    let mut reports: Vec<Option<LatencyReport>> = vec![None; n];
+    if let Some(sub) = &report_sub {
+        // Stop, then collect every agent's report (they send it on the way out).
+        send(
+            &control,
+            Control {
+                header: Header::new(SUPERVISOR_ID, ctx.run_id, tick, monotonic_ns()),
+                kind: ControlKind::Stop as u32,
+                reserved: 0,
+                start_mono_ns: 0,
+            },
+        )?;
+        transport::Wakers::new(&node, ctx, &wake_roles(n))?.wake();
+        waiter.wait(Duration::from_secs(3), || {
+            // Keep draining: an agent blocked on a full buffer of ours would never see Stop.
+            pump(&mut ticks);
+            while let Ok(Some(r)) = sub.receive() {
+                let i = r.header.sender_id as usize;
+                if ours(&r.header) && (1..=n).contains(&i) {
+                    reports[i - 1] = Some(*r);
+                }
+            }
+            reports.iter().all(Option::is_some).then_some(())
+        });
+    }
+    Ok((summary, tick_us, reports.into_iter().flatten().collect()))
 }
 
 fn role_name(index: usize, n: usize) -> String {
@@ -419,6 +519,7 @@ fn handshake(
     node: &iceoryx2::node::Node<transport::Ipc>,
     children: &mut [Child],
     patience: Duration,
+    realtime: bool,
 ) -> Result<(), LaunchError> {
     let n = scenario.n_agents();
     let lidar = scenario.sensing.mode == SensingMode::Lidar;
@@ -427,7 +528,10 @@ fn handshake(
         let mut missing = Vec::new();
         let mut check = |what: String, got: (usize, usize), want: (usize, usize)| {
             if got.0 < want.0 || got.1 < want.1 {
-                missing.push(format!("{what} has {}/{} publishers, {}/{} subscribers", got.0, want.0, got.1, want.1));
+                missing.push(format!(
+                    "{what} has {}/{} publishers, {}/{} subscribers",
+                    got.0, want.0, got.1, want.1
+                ));
             }
         };
         for i in 1..=n as u32 {
@@ -441,8 +545,13 @@ fn handshake(
                 );
             }
         }
-        check(names::TRUTH.into(), connections::<TargetTruth>(node, ctx, names::TRUTH)?, (1, if lidar { 2 + n } else { 2 }));
-        check(names::TICK.into(), connections::<TickDone>(node, ctx, names::TICK)?, (1, 2));
+        let truth_subs = if lidar { 2 + n } else { 2 };
+        check(names::TRUTH.into(), connections::<TargetTruth>(node, ctx, names::TRUTH)?, (1, truth_subs));
+        if realtime {
+            check(names::REPORT.into(), connections::<LatencyReport>(node, ctx, names::REPORT)?, (n, 1));
+        } else {
+            check(names::TICK.into(), connections::<TickDone>(node, ctx, names::TICK)?, (1, 2));
+        }
         check(names::CONTROL.into(), connections::<Control>(node, ctx, names::CONTROL)?, (1, n + 2));
         if lidar {
             check(names::ESTIMATE.into(), connections::<Estimate>(node, ctx, names::ESTIMATE)?, (1, 1));

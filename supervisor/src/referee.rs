@@ -84,7 +84,13 @@ impl Referee {
 
     /// The summary of a run that ended with `outcome` at tick `tick` in world `states`,
     /// `truth`.
-    pub fn finish(mut self, outcome: &Outcome, tick: u64, states: &[AgentState], truth: &TargetTruth) -> RunSummary {
+    pub fn finish(
+        mut self,
+        outcome: &Outcome,
+        tick: u64,
+        states: &[AgentState],
+        truth: &TargetTruth,
+    ) -> RunSummary {
         self.summary.finish_world(Diagnostics::of(states, truth, &self.lambda), states, truth);
         self.summary.build(outcome, tick as f64 * self.dt_s, self.started.elapsed().as_secs_f64())
     }

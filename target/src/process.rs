@@ -4,7 +4,8 @@
 use lasso_core::messages::{Control, ControlKind, TargetTruth, TickDone};
 use lasso_core::scenario::{Scenario, SensingMode};
 use lasso_core::transport::{
-    RunContext, TransportError, Waiter, Wakers, monotonic_ns, names, publisher, send, subscriber,
+    Delivery, RunContext, TransportError, Waiter, Wakers, monotonic_ns, names, publisher, publisher_with,
+    send, subscriber,
 };
 use std::time::Duration;
 
@@ -62,5 +63,49 @@ pub fn run_lockstep(ctx: &RunContext, scenario: &Scenario, spin: Duration) -> Re
                 });
             }
         }
+    }
+}
+
+/// Runs the target in real time: one step every dt on the monotonic clock from the
+/// Start's `start_mono_ns`, its truth published after each.
+pub fn run_realtime(ctx: &RunContext, scenario: &Scenario, spin: Duration) -> Result<(), TransportError> {
+    let node = ctx.node("target")?;
+    let truth_pub = publisher_with::<TargetTruth>(&node, ctx, names::TRUTH, Delivery::NeverBlock)?;
+    let control = subscriber::<Control>(&node, ctx, names::CONTROL)?;
+    let waiter = Waiter::new(&node, ctx, "target", spin)?;
+    let mut roles = vec!["fusion".to_string(), "supervisor".to_string()];
+    if scenario.sensing.mode == SensingMode::Lidar {
+        roles.extend((1..=scenario.n_agents()).map(|i| format!("agent/{i}")));
+    }
+    let wakers = Wakers::new(&node, ctx, &roles)?;
+    let start = waiter.wait(PATIENCE, || {
+        while let Ok(Some(c)) = control.receive() {
+            if c.header.run_id == ctx.run_id {
+                return Some((c.kind() == Some(ControlKind::Start)).then_some(c.start_mono_ns));
+            }
+        }
+        None
+    });
+    let Some(Some(t0)) = start else { return Ok(()) };
+    let dt = scenario.scenario.dt_s;
+    let dt_ns = (dt * 1e9).round() as u64;
+    let mut truth = crate::initial_truth(&scenario.target, ctx.run_id);
+    loop {
+        let deadline = t0 + truth.header.tick * dt_ns;
+        let stop = waiter.wait_until(deadline, || {
+            while let Ok(Some(c)) = control.receive() {
+                if c.header.run_id == ctx.run_id && c.kind() == Some(ControlKind::Stop) {
+                    return Some(());
+                }
+            }
+            None
+        });
+        if stop.is_some() {
+            return Ok(());
+        }
+        truth.header.stamp_ns = monotonic_ns();
+        send(&truth_pub, truth)?;
+        wakers.wake();
+        truth = crate::step(&truth, dt, 0);
     }
 }

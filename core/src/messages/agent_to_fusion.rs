@@ -1,9 +1,9 @@
 //! Agent → fusion: the agent's state, and (in lidar mode) its scan.
 
-use iceoryx2::prelude::ZeroCopySend;
 use super::Header;
 use crate::geometry::Vec2;
 use crate::kinematics::{unicycle_accel, unicycle_velocity};
+use iceoryx2::prelude::ZeroCopySend;
 
 /// Bits of [`AgentState::limit_flags`]: which of the agent's local limits (SPEC §11) cut
 /// the command applied over the step that ended at this state.

@@ -1,7 +1,7 @@
 //! Fusion → agent: the commanded controls for one agent.
 
-use iceoryx2::prelude::ZeroCopySend;
 use super::Header;
+use iceoryx2::prelude::ZeroCopySend;
 
 /// The guidance phase (SPEC §5–6).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

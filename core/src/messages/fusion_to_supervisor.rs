@@ -1,7 +1,7 @@
 //! Fusion → supervisor: what fusion believes about the target (lidar mode).
 
-use iceoryx2::prelude::ZeroCopySend;
 use super::Header;
+use iceoryx2::prelude::ZeroCopySend;
 
 /// The EKF's view of the target relative to X after tick `header.tick` (SPEC §9).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]

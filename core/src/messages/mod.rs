@@ -6,6 +6,7 @@
 //! timestamp. The in-process engine and the processes exchange exactly these structs.
 
 mod agent_to_fusion;
+mod agent_to_supervisor;
 mod fusion_to_agent;
 mod fusion_to_supervisor;
 mod fusion_to_target;
@@ -14,6 +15,7 @@ mod supervisor_to_all;
 mod target_to_fusion;
 
 pub use agent_to_fusion::{AgentState, LidarScan, MAX_SCAN_POINTS, limit_flags};
+pub use agent_to_supervisor::LatencyReport;
 pub use fusion_to_agent::{Command, Phase, command_flags};
 pub use fusion_to_supervisor::Estimate;
 pub use fusion_to_target::TickDone;

@@ -1,9 +1,9 @@
 //! Target → fusion (and the supervisor): the target's true state.
 
-use iceoryx2::prelude::ZeroCopySend;
 use super::Header;
 use crate::geometry::Vec2;
 use crate::kinematics::unicycle_velocity;
+use iceoryx2::prelude::ZeroCopySend;
 
 /// The target circle's true state at the start of `header.tick` (SPEC §1). Fusion reads it
 /// only in perfect-state mode (and for the truth before feedback starts); the supervisor
