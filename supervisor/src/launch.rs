@@ -399,14 +399,18 @@ fn referee_run(
     let complete = |d: &TickData| d.truth.is_some() && d.states.iter().all(Option::is_some);
     let next_complete = |t: &BTreeMap<u64, TickData>, from: u64| {
         t.range(from..)
-            .find(|(k, d)| complete(d) && t.get(&(**k + 1)).is_some_and(|d| d.states.iter().all(Option::is_some)))
+            .find(|(k, d)| {
+                complete(d) && t.get(&(**k + 1)).is_some_and(|d| d.states.iter().all(Option::is_some))
+            })
             .map(|(k, _)| *k)
     };
     let outcome = loop {
         if realtime {
             let from = tick;
             let have = |t: &BTreeMap<u64, TickData>| next_complete(t, from).is_some();
-            if let Err(o) = wait_for(&mut ticks, children, &format!("the world at tick {from} or later"), &have) {
+            if let Err(o) =
+                wait_for(&mut ticks, children, &format!("the world at tick {from} or later"), &have)
+            {
                 break o;
             }
             tick = next_complete(&ticks, from).unwrap_or(from);

@@ -1,0 +1,210 @@
+//! The swarm as processes over iceoryx2 (lockstep and real time): bit-identity with the
+//! in-process engine, the process tree, clean-up, isolation, and death with the supervisor.
+//! No test asserts a timing; waits are bounded by watchdogs.
+
+use lasso_core::scenario::Scenario;
+use lasso_core::transport::file_prefix;
+use lasso_supervisor::Engine;
+use lasso_supervisor::launch::{LaunchOptions, Mode, SwarmReport, run_dir, run_swarm};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+fn exe() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_lasso"))
+}
+
+fn opts(mode: Mode) -> LaunchOptions {
+    LaunchOptions { mode, spin: Duration::from_micros(50), exe: exe(), patience: Duration::from_secs(30) }
+}
+
+fn scenario_file(name: &str) -> Scenario {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios").join(name);
+    Scenario::load(Some(&path), &[]).unwrap_or_else(|e| panic!("{name}: {e}"))
+}
+
+fn alive(pid: u32) -> bool {
+    // A reaped child has no /proc entry; a zombie would still show state Z.
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| !s.contains(") Z "))
+}
+
+/// Nothing of run `report` is left: no child process, no shared-memory file with its
+/// prefix, no run directory.
+fn assert_clean(report: &SwarmReport) {
+    for &pid in &report.child_pids {
+        assert!(!alive(pid), "child {pid} outlived the run");
+    }
+    let prefix = file_prefix(report.run_id);
+    let left: Vec<String> = std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.flatten()
+                .map(|e| e.file_name().to_string_lossy().to_string())
+                .filter(|n| n.starts_with(&prefix))
+                .collect()
+        })
+        .unwrap_or_default();
+    assert!(left.is_empty(), "shared memory left behind: {left:?}");
+    assert!(!run_dir(report.run_id).exists(), "run directory left behind");
+}
+
+fn lockstep_matches_sim(s: &Scenario) {
+    let sim = Engine::new(s, 0).run(|_| {});
+    let report = run_swarm(s, &opts(Mode::Lockstep), &mut |_| {}).expect("the swarm runs");
+    let run = &report.summary;
+    assert_eq!(
+        run.trajectory_hash, sim.trajectory_hash,
+        "{}: lockstep {run:?} vs sim {sim:?}",
+        s.scenario.name
+    );
+    assert_eq!(run.outcome, sim.outcome);
+    assert_eq!(run.t_contact_s, sim.t_contact_s);
+    assert_eq!(run.steps, sim.steps);
+    assert_clean(&report);
+}
+
+#[test]
+fn lockstep_run_reproduces_sim_bit_for_bit_with_perfect_state() {
+    lockstep_matches_sim(&Scenario::default());
+}
+
+#[test]
+fn lockstep_run_reproduces_sim_bit_for_bit_with_lidar_and_ekf() {
+    lockstep_matches_sim(&scenario_file("thesis-lidar.toml"));
+}
+
+#[test]
+fn lockstep_run_reproduces_sim_bit_for_bit_for_three_and_six_agents() {
+    lockstep_matches_sim(&scenario_file("n3.toml"));
+    lockstep_matches_sim(&scenario_file("n6.toml"));
+}
+
+/// The children of this process (every thread's), read from /proc.
+fn my_children() -> Vec<u32> {
+    let mut out = Vec::new();
+    if let Ok(tasks) = std::fs::read_dir("/proc/self/task") {
+        for t in tasks.flatten() {
+            if let Ok(c) = std::fs::read_to_string(t.path().join("children")) {
+                out.extend(c.split_whitespace().filter_map(|p| p.parse::<u32>().ok()));
+            }
+        }
+    }
+    out
+}
+
+fn cmdline(pid: u32) -> Vec<String> {
+    std::fs::read(format!("/proc/{pid}/cmdline"))
+        .map(|b| {
+            b.split(|&c| c == 0)
+                .filter(|a| !a.is_empty())
+                .map(|a| String::from_utf8_lossy(a).into_owned())
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+#[test]
+fn during_a_run_the_children_are_n_agents_a_target_and_a_fusion_process() {
+    let s = Scenario::default();
+    let mut seen: Option<Vec<(u32, Vec<String>)>> = None;
+    let before = my_children();
+    let report = run_swarm(&s, &opts(Mode::Lockstep), &mut |r| {
+        if r.tick == 100 {
+            seen = Some(
+                my_children().into_iter().filter(|p| !before.contains(p)).map(|p| (p, cmdline(p))).collect(),
+            );
+        }
+    })
+    .unwrap();
+    let seen = seen.expect("the run reached tick 100");
+    let run_id = format!("{:016x}", report.run_id);
+    let of_run: Vec<&(u32, Vec<String>)> = seen.iter().filter(|(_, c)| c.contains(&run_id)).collect();
+    let role = |name: &str| of_run.iter().filter(|(_, c)| c.get(1).is_some_and(|r| r == name)).count();
+    assert_eq!(role("agent"), 4, "{seen:?}");
+    assert_eq!(role("target"), 1, "{seen:?}");
+    assert_eq!(role("fusion"), 1, "{seen:?}");
+    let mut pids: Vec<u32> = of_run.iter().map(|(p, _)| *p).collect();
+    let mut reported = report.child_pids.clone();
+    pids.sort_unstable();
+    reported.sort_unstable();
+    assert_eq!(pids, reported);
+    assert_clean(&report);
+}
+
+#[test]
+fn two_runs_in_parallel_do_not_interfere() {
+    let a = Scenario::default();
+    let b = scenario_file("n5.toml");
+    let (ra, rb) = std::thread::scope(|sc| {
+        let ha = sc.spawn(|| run_swarm(&a, &opts(Mode::Lockstep), &mut |_| {}).unwrap());
+        let hb = sc.spawn(|| run_swarm(&b, &opts(Mode::Lockstep), &mut |_| {}).unwrap());
+        (ha.join().unwrap(), hb.join().unwrap())
+    });
+    assert_ne!(ra.run_id, rb.run_id);
+    assert_eq!(ra.summary.trajectory_hash, Engine::new(&a, 0).run(|_| {}).trajectory_hash);
+    assert_eq!(rb.summary.trajectory_hash, Engine::new(&b, 0).run(|_| {}).trajectory_hash);
+    assert_clean(&ra);
+    assert_clean(&rb);
+}
+
+fn wait_until(what: &str, limit: Duration, mut cond: impl FnMut() -> bool) {
+    let start = Instant::now();
+    while !cond() {
+        assert!(start.elapsed() < limit, "watchdog: {what}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[test]
+fn sigkilling_the_supervisor_takes_its_children_with_it_and_clean_removes_the_rest() {
+    // A real-time run lasts as long as the engagement: long enough to kill mid-run.
+    let mut sup = std::process::Command::new(exe())
+        .args(["run", "--mode", "realtime", "--json"])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let sup_pid = sup.id();
+    let children = |pid: u32| -> Vec<u32> {
+        std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children"))
+            .map(|c| c.split_whitespace().filter_map(|p| p.parse().ok()).collect())
+            .unwrap_or_default()
+    };
+    wait_until("the swarm starts", Duration::from_secs(30), || children(sup_pid).len() == 6);
+    let kids = children(sup_pid);
+    let run_id = cmdline(kids[0])
+        .iter()
+        .position(|a| a == "--run-id")
+        .and_then(|i| cmdline(kids[0]).get(i + 1).cloned());
+    sup.kill().unwrap();
+    sup.wait().unwrap();
+    wait_until("every child dies with the supervisor", Duration::from_secs(10), || {
+        kids.iter().all(|&p| !alive(p))
+    });
+    // The run's files stay behind after a SIGKILL; `lasso clean` removes them.
+    let out = std::process::Command::new(exe()).arg("clean").output().unwrap();
+    assert!(out.status.success());
+    if let Some(hex) = run_id {
+        let id = u64::from_str_radix(&hex, 16).unwrap();
+        assert!(!run_dir(id).exists(), "lasso clean left the run directory");
+        let prefix = file_prefix(id);
+        let left = std::fs::read_dir("/dev/shm")
+            .unwrap()
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+            .count();
+        assert_eq!(left, 0, "lasso clean left shared memory");
+    } else {
+        panic!("could not read the run id of the children");
+    }
+}
+
+#[test]
+fn real_time_runs_reach_contact_and_report_every_agents_latency() {
+    for s in [Scenario::default(), scenario_file("thesis-lidar.toml")] {
+        let report =
+            run_swarm(&s, &opts(Mode::RealTime { hold_ms: 500, spin_us: 1000 }), &mut |_| {}).unwrap();
+        assert_eq!(report.summary.outcome, "contact", "{}: {:?}", s.scenario.name, report.summary);
+        assert_eq!(report.latency.len(), s.n_agents());
+        assert!(report.latency.iter().all(|r| r.count > 100 && r.p50_us > 0.0 && r.p99_us >= r.p50_us));
+        assert_clean(&report);
+    }
+}
