@@ -63,6 +63,12 @@ enum RunMode {
     Realtime,
 }
 
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum BenchWhat {
+    /// iceoryx2 floor vs the pipeline: round trip, lockstep tick, real-time latency.
+    Ipc,
+}
+
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Launch the swarm as processes over iceoryx2 shared memory — one per agent, one for
@@ -106,6 +112,38 @@ enum Command {
     Fusion {
         #[command(flatten)]
         role: RoleArgs,
+    },
+    /// Benchmarks. `lasso bench ipc` measures the raw iceoryx2 floor on this machine and
+    /// the pipeline against it, in one run.
+    Bench {
+        /// What to benchmark: `ipc`.
+        what: BenchWhat,
+        /// Swarm sizes (repeatable).
+        #[arg(long = "agents", default_values_t = vec![4usize, 16])]
+        agents: Vec<usize>,
+        /// Samples of each raw measurement.
+        #[arg(long, default_value_t = 5000)]
+        samples: usize,
+        /// Spin budget of the hybrid wait, µs.
+        #[arg(long, default_value_t = 50)]
+        spin_us: u64,
+        /// Real time: spin window, µs.
+        #[arg(long, default_value_t = 1000)]
+        rt_spin_us: u64,
+        /// Print one JSON object on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Internal: a peer of `lasso bench ipc`.
+    BenchPeer {
+        #[command(flatten)]
+        role: RoleArgs,
+        /// `echo` or `worker`.
+        #[arg(long = "role")]
+        kind: String,
+        /// Worker id.
+        #[arg(long, default_value_t = 0)]
+        id: usize,
     },
     /// Remove what crashed runs left behind: run directories whose supervisor is gone, and
     /// their shared-memory files.
@@ -381,6 +419,45 @@ fn run(
     Ok(())
 }
 
+fn bench_ipc(
+    agents: &[usize],
+    samples: usize,
+    spin_us: u64,
+    rt_spin_us: u64,
+    json: bool,
+) -> anyhow::Result<()> {
+    let exe = std::env::current_exe()?;
+    let spin = std::time::Duration::from_micros(spin_us);
+    let mut all = Vec::new();
+    for &n in agents {
+        eprintln!("measuring n = {n} …");
+        let b = lasso_supervisor::bench_ipc::bench(&exe, n, samples, spin, rt_spin_us)
+            .map_err(anyhow::Error::msg)?;
+        if !json {
+            println!("n = {n} (spin {spin_us} µs, real-time spin window {rt_spin_us} µs)");
+            println!("  {:<44} {:>10} {:>10}   ratio to floor (median, p99)", "", "median µs", "p99 µs");
+            let row = |name: &str, p: &lasso_supervisor::bench_ipc::Percentiles, r: Option<[f64; 2]>| {
+                let ratio = r.map_or(String::new(), |r| format!("{:.2}×, {:.2}×", r[0], r[1]));
+                println!("  {name:<44} {:>10.1} {:>10.1}   {ratio}", p.p50_us, p.p99_us);
+            };
+            row("raw round trip, 2 processes", &b.raw_round_trip, None);
+            row(&format!("raw lockstep tick, 1 + {n}, 2 KiB replies (floor)"), &b.raw_lockstep_tick, None);
+            row("pipeline lockstep tick (lasso run)", &b.pipeline_lockstep_tick, Some(b.lockstep_ratio));
+            row(
+                "real-time latency (agents' median p50, worst p99)",
+                &b.realtime_latency,
+                Some(b.realtime_ratio),
+            );
+            println!("  (real-time ratio is to the raw round trip)");
+        }
+        all.push(b);
+    }
+    if json {
+        println!("{}", serde_json::to_string(&all)?);
+    }
+    Ok(())
+}
+
 fn clean() -> anyhow::Result<()> {
     let mut removed = 0;
     for e in std::fs::read_dir(std::env::temp_dir())?.flatten() {
@@ -444,6 +521,21 @@ fn main() -> ExitCode {
             Ok(())
         }),
         Command::Clean => clean(),
+        Command::Bench { what: BenchWhat::Ipc, agents, samples, spin_us, rt_spin_us, json } => {
+            bench_ipc(agents, *samples, *spin_us, *rt_spin_us, *json)
+        }
+        Command::BenchPeer { role, kind, id } => (|| {
+            let run_id =
+                u64::from_str_radix(&role.run_id, 16).with_context(|| format!("run id {}", role.run_id))?;
+            let ctx = lasso_core::transport::RunContext::new(run_id, &role.run_dir)?;
+            lasso_supervisor::bench_ipc::run_peer(
+                &ctx,
+                kind,
+                *id,
+                std::time::Duration::from_micros(role.spin_us),
+            )?;
+            Ok(())
+        })(),
         Command::Sim { scenario, json, csv } => sim(scenario, *json, csv.as_ref()),
         Command::Campaign { scenario, runs, seed, jobs, json, nees_csv } => {
             campaign(scenario, *runs, *seed, *jobs, *json, nees_csv.as_ref())

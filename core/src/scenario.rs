@@ -331,6 +331,28 @@ impl Default for Scenario {
 }
 
 impl Scenario {
+    /// The thesis scenario with `n` agents on an arc (130° to 230°) round (20, 0) with about
+    /// 7 m between neighbours (16 m radius at least): the benchmarks' formation of any size.
+    pub fn arc(n: usize) -> Scenario {
+        let span = 100f64.to_radians();
+        let radius = (7.0 * n.saturating_sub(1) as f64 / span).max(16.0);
+        let agents = (0..n)
+            .map(|i| {
+                let a = 130f64.to_radians() + span * i as f64 / (n.max(2) - 1) as f64;
+                AgentSpec {
+                    position_m: [20.0 + radius * a.cos(), radius * a.sin()],
+                    speed_mps: 10.0,
+                    heading_deg: 65.0,
+                }
+            })
+            .collect();
+        Scenario {
+            scenario: Meta { name: format!("arc-{n}"), ..Meta::default() },
+            agents,
+            ..Scenario::default()
+        }
+    }
+
     /// Parses a scenario from TOML text (not yet validated).
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Scenario, ScenarioError> {
         toml::from_str(text)

@@ -38,14 +38,20 @@ macro_rules! io {
     };
 }
 
-/// Subscriber buffer of every service: lockstep never loses a sample (publishers wait
-/// when it is full), and a slow reader may lag this many ticks.
+/// Subscriber buffer of every service but the scans: lockstep never loses a sample
+/// (publishers wait when it is full), and a slow reader may lag this many ticks.
 pub const SUBSCRIBER_BUFFER: usize = 256;
+/// Subscriber buffer of the scan services (17 KiB samples; fusion reads every one before
+/// the agent can scan again in lockstep).
+pub const SCAN_BUFFER: usize = 8;
 /// Publishers per service: the owner, its restarted replacement, and one rogue for the
 /// bad-input tests.
 pub const MAX_PUBLISHERS: usize = 4;
-/// Subscribers per service.
+/// Subscribers of a point-to-point service (a state, a scan, a command).
 pub const MAX_SUBSCRIBERS: usize = 8;
+/// Subscribers of a fan-out service (control, truth, tick), and publishers of the fan-in
+/// one (the agents' latency reports): every role.
+pub const MAX_FANOUT_SUBSCRIBERS: usize = crate::scenario::MAX_AGENTS + 8;
 /// Nodes per service: every role plus spares.
 pub const MAX_NODES: usize = crate::scenario::MAX_AGENTS + 8;
 
@@ -157,19 +163,24 @@ pub mod names {
     }
 }
 
+fn buffer_of(path: &str) -> usize {
+    if path.ends_with("/scan") { SCAN_BUFFER } else { SUBSCRIBER_BUFFER }
+}
+
 fn pubsub<T: Debug + ZeroCopySend>(
     node: &Node<Ipc>,
     ctx: &RunContext,
     path: &str,
 ) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Ipc, T, ()>, TransportError> {
     let name = ctx.service_name(path)?;
+    let fanout = [names::CONTROL, names::TRUTH, names::TICK, "bench/tick"].contains(&path);
     io!(
         node.service_builder(&name)
             .publish_subscribe::<T>()
-            .max_publishers(MAX_PUBLISHERS)
-            .max_subscribers(MAX_SUBSCRIBERS)
+            .max_publishers(if path == names::REPORT { MAX_FANOUT_SUBSCRIBERS } else { MAX_PUBLISHERS })
+            .max_subscribers(if fanout { MAX_FANOUT_SUBSCRIBERS } else { MAX_SUBSCRIBERS })
             .max_nodes(MAX_NODES)
-            .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
+            .subscriber_max_buffer_size(buffer_of(path))
             .history_size(if path == names::CONTROL { 1 } else { 0 })
             .enable_safe_overflow(false)
             .open_or_create(),
@@ -217,7 +228,7 @@ pub fn subscriber<T: Debug + ZeroCopySend>(
     path: &str,
 ) -> Result<Subscriber<Ipc, T, ()>, TransportError> {
     let svc = pubsub::<T>(node, ctx, path)?;
-    io!(svc.subscriber_builder().buffer_size(SUBSCRIBER_BUFFER).create(), format!("subscriber on {path}"))
+    io!(svc.subscriber_builder().buffer_size(buffer_of(path)).create(), format!("subscriber on {path}"))
 }
 
 /// (publishers, subscribers) connected to `path` right now.

@@ -4,26 +4,13 @@
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use lasso_core::Vec2;
 use lasso_core::messages::{AgentState, Header};
-use lasso_core::scenario::{AgentSpec, Scenario};
+use lasso_core::scenario::Scenario;
 use lasso_fusion::guidance::TargetView;
 use lasso_fusion::{Fusion, FusionConfig};
 use std::hint::black_box;
 
-/// n agents on an arc (130° to 230°) round (20, 0) with ~7 m between neighbours.
 fn arc_scenario(n: usize) -> Scenario {
-    let span = 100f64.to_radians();
-    let radius = (7.0 * (n - 1) as f64 / span).max(16.0);
-    let agents = (0..n)
-        .map(|i| {
-            let a = 130f64.to_radians() + span * i as f64 / (n - 1) as f64;
-            AgentSpec {
-                position_m: [20.0 + radius * a.cos(), radius * a.sin()],
-                speed_mps: 10.0,
-                heading_deg: 65.0,
-            }
-        })
-        .collect();
-    Scenario { agents, ..Scenario::default() }
+    Scenario::arc(n)
 }
 
 fn guidance_step(c: &mut Criterion) {

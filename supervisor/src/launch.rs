@@ -235,18 +235,20 @@ fn run_in(
 }
 
 /// Sends Stop, waits for every child (5 s), kills what is left, reaps, cleans dead nodes.
+/// The Stop publisher lives until the children are gone: a sample whose publisher has been
+/// dropped can no longer be received.
 fn shutdown(ctx: &RunContext, children: &mut [Child]) {
-    if let Ok(node) = ctx.node("supervisor-stop")
-        && let Ok(p) = publisher::<Control>(&node, ctx, names::CONTROL)
-    {
+    let stop_node = ctx.node("supervisor-stop").ok();
+    let stop_pub = stop_node.as_ref().and_then(|node| publisher::<Control>(node, ctx, names::CONTROL).ok());
+    if let (Some(node), Some(p)) = (&stop_node, &stop_pub) {
         let stop = Control {
             header: Header::new(SUPERVISOR_ID, ctx.run_id, 0, monotonic_ns()),
             kind: ControlKind::Stop as u32,
             reserved: 0,
             start_mono_ns: 0,
         };
-        let _ = send(&p, stop);
-        if let Ok(w) = transport::Wakers::new(&node, ctx, &wake_roles(children.len().saturating_sub(2))) {
+        let _ = send(p, stop);
+        if let Ok(w) = transport::Wakers::new(node, ctx, &wake_roles(children.len().saturating_sub(2))) {
             w.wake();
         }
     }
@@ -265,6 +267,8 @@ fn shutdown(ctx: &RunContext, children: &mut [Child]) {
             }
         }
     }
+    drop(stop_pub);
+    drop(stop_node);
     transport::clean_dead_nodes(ctx);
 }
 

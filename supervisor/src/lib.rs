@@ -5,6 +5,7 @@
 //! the diagnostics the thesis plots ([`diagnostics`]); the run [`summary`] and its [`csv`]
 //! time histories.
 
+pub mod bench_ipc;
 pub mod campaign;
 pub mod csv;
 pub mod diagnostics;

@@ -7,6 +7,7 @@
 
 mod agent_to_fusion;
 mod agent_to_supervisor;
+mod bench;
 mod fusion_to_agent;
 mod fusion_to_supervisor;
 mod fusion_to_target;
@@ -16,6 +17,7 @@ mod target_to_fusion;
 
 pub use agent_to_fusion::{AgentState, LidarScan, MAX_SCAN_POINTS, limit_flags};
 pub use agent_to_supervisor::LatencyReport;
+pub use bench::BenchReply;
 pub use fusion_to_agent::{Command, Phase, command_flags};
 pub use fusion_to_supervisor::Estimate;
 pub use fusion_to_target::TickDone;
