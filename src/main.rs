@@ -180,6 +180,10 @@ enum Command {
         /// Write the across-run average NEES per tick (t_s, nees_avg) to FILE as CSV.
         #[arg(long, value_name = "FILE")]
         nees_csv: Option<PathBuf>,
+        /// Vary a key per run: `target.lateral_accel_mps2=uniform(-1,1)`,
+        /// `target.heading_deg=normal(180,20)`. Repeatable.
+        #[arg(long = "vary", value_name = "KEY=DIST")]
+        vary: Vec<String>,
     },
     /// Print a scenario (the built-in one by default) as TOML, all keys with their values.
     Scenario {
@@ -267,14 +271,17 @@ fn campaign(
     jobs: Option<usize>,
     json: bool,
     nees_csv: Option<&PathBuf>,
+    vary: &[String],
 ) -> anyhow::Result<()> {
-    use lasso_supervisor::campaign::{report, run_campaign};
+    use lasso_supervisor::campaign::{report, run_campaign_varied};
+    let vars =
+        vary.iter().map(|v| lasso_supervisor::vary::Variation::parse(v)).collect::<Result<Vec<_>, _>>()?;
     use std::io::IsTerminal;
     let scenario = load(args)?;
     let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let tty = std::io::stderr().is_terminal();
     let started = std::time::Instant::now();
-    let results = run_campaign(&scenario, seed, runs, jobs, &|done| {
+    let results = run_campaign_varied(&scenario, &vars, seed, runs, jobs, &|done| {
         if tty {
             eprint!("\r{done}/{runs} runs");
         }
@@ -537,8 +544,8 @@ fn main() -> ExitCode {
             Ok(())
         })(),
         Command::Sim { scenario, json, csv } => sim(scenario, *json, csv.as_ref()),
-        Command::Campaign { scenario, runs, seed, jobs, json, nees_csv } => {
-            campaign(scenario, *runs, *seed, *jobs, *json, nees_csv.as_ref())
+        Command::Campaign { scenario, runs, seed, jobs, json, nees_csv, vary } => {
+            campaign(scenario, *runs, *seed, *jobs, *json, nees_csv.as_ref(), vary)
         }
         Command::Scenario { scenario } => load(scenario).map_err(anyhow::Error::from).and_then(|s| {
             print!("{}", toml::to_string(&s)?);

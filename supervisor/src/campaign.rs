@@ -11,8 +11,14 @@ use serde::Serialize;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 
-/// The seed of run `index` of a campaign seeded with `campaign_seed`.
+/// The seed of run `index` of a campaign seeded with `campaign_seed`: 63 bits, so that it
+/// can be written to a scenario file (TOML integers are signed 64-bit).
 pub fn run_seed(campaign_seed: u64, index: u64) -> u64 {
+    mix(campaign_seed, index) >> 1
+}
+
+/// SplitMix64 of the pair.
+fn mix(campaign_seed: u64, index: u64) -> u64 {
     let mut z = campaign_seed ^ index.wrapping_mul(0x9e37_79b9_7f4a_7c15).wrapping_add(0x632b_e59b_d9b4_e019);
     z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
@@ -40,6 +46,20 @@ pub fn run_campaign(
     jobs: usize,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Vec<RunResult> {
+    run_campaign_varied(scenario, &[], campaign_seed, runs, jobs, progress)
+}
+
+/// As [`run_campaign`], each run with the `vars` drawn for it (`--vary`). A draw that
+/// makes the scenario invalid is a run with outcome `invalid` (its reason in the detail),
+/// not an abort of the campaign.
+pub fn run_campaign_varied(
+    scenario: &Scenario,
+    vars: &[crate::vary::Variation],
+    campaign_seed: u64,
+    runs: usize,
+    jobs: usize,
+    progress: &(dyn Fn(usize) + Sync),
+) -> Vec<RunResult> {
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
     let results: Mutex<Vec<Option<RunResult>>> = Mutex::new(vec![None; runs]);
@@ -53,7 +73,10 @@ pub fn run_campaign(
                     }
                     let mut s = scenario.clone();
                     s.scenario.seed = run_seed(campaign_seed, i as u64);
-                    let r = run_one(&s);
+                    let r = match crate::vary::apply(&s, vars, s.scenario.seed) {
+                        Ok(varied) => run_one(&varied),
+                        Err(e) => invalid_run(&s, &e.to_string()),
+                    };
                     if let Ok(mut v) = results.lock() {
                         v[i] = Some(r);
                     }
@@ -63,6 +86,13 @@ pub fn run_campaign(
         }
     });
     results.into_inner().unwrap_or_default().into_iter().flatten().collect()
+}
+
+fn invalid_run(s: &Scenario, reason: &str) -> RunResult {
+    let mut summary = Engine::new(s, 0).unstarted_summary();
+    summary.outcome = "invalid".into();
+    summary.outcome_detail = Some(reason.to_string());
+    RunResult { summary, nees: Vec::new(), first_estimate_tick: None }
 }
 
 /// One run with its NEES series.
@@ -178,6 +208,7 @@ pub fn nees_series(scenario: &Scenario, results: &[RunResult]) -> Vec<(f64, f64)
 
 /// SPEC §9's consistency check over the runs' NEES series.
 fn nees_consistency(scenario: &Scenario, results: &[RunResult]) -> Consistency {
+    let results: Vec<&RunResult> = results.iter().filter(|r| r.summary.outcome != "invalid").collect();
     let Some(start) = results.iter().filter_map(|r| r.first_estimate_tick).max() else {
         return (None, None, None, None);
     };

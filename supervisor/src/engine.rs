@@ -76,6 +76,12 @@ impl Engine {
         }
     }
 
+    /// A summary of the world at tick 0 without running (for a run that could not start).
+    pub fn unstarted_summary(self) -> RunSummary {
+        let referee = Referee::new(&self.scenario);
+        referee.finish(&Outcome::Timeout, 0, &self.states, &self.truth)
+    }
+
     /// Runs to the end, calling `observe` after every tick, and returns the summary.
     pub fn run(mut self, mut observe: impl FnMut(&TickRecord<'_>)) -> RunSummary {
         let dt = self.scenario.scenario.dt_s;

@@ -109,7 +109,7 @@ pub fn install_interrupt_handler() {
 
 /// A fresh run id: the monotonic clock and the PID, mixed.
 pub fn new_run_id() -> u64 {
-    crate::campaign::run_seed(monotonic_ns(), u64::from(std::process::id()))
+    crate::campaign::run_seed(monotonic_ns(), u64::from(std::process::id())) << 1 | 1
 }
 
 /// The directory of run `run_id`.

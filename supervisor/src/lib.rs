@@ -14,6 +14,7 @@ pub mod launch;
 pub mod outcome;
 pub mod referee;
 pub mod summary;
+pub mod vary;
 
 pub use engine::{Engine, TickRecord};
 pub use outcome::Outcome;
