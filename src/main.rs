@@ -474,7 +474,17 @@ fn clean() -> anyhow::Result<()> {
         let pid = std::fs::read_to_string(e.path().join("supervisor.pid"))
             .ok()
             .and_then(|p| p.trim().parse::<i32>().ok());
-        let alive = pid.is_some_and(|p| nix::sys::signal::kill(nix::unistd::Pid::from_raw(p), None).is_ok());
+        // A directory without an owner yet may be a run that is starting: leave it a minute.
+        let young = e
+            .metadata()
+            .and_then(|m| m.modified())
+            .ok()
+            .and_then(|t| t.elapsed().ok())
+            .is_some_and(|age| age < std::time::Duration::from_secs(60));
+        let alive = match pid {
+            Some(p) => nix::sys::signal::kill(nix::unistd::Pid::from_raw(p), None).is_ok(),
+            None => young,
+        };
         if !alive {
             lasso_supervisor::launch::remove_run_files(run_id, &e.path());
             removed += 1;

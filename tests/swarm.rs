@@ -139,8 +139,9 @@ fn two_runs_in_parallel_do_not_interfere() {
         (ha.join().unwrap(), hb.join().unwrap())
     });
     assert_ne!(ra.run_id, rb.run_id);
-    assert_eq!(ra.summary.trajectory_hash, Engine::new(&a, 0).run(|_| {}).trajectory_hash);
-    assert_eq!(rb.summary.trajectory_hash, Engine::new(&b, 0).run(|_| {}).trajectory_hash);
+    let (sa, sb) = (Engine::new(&a, 0).run(|_| {}), Engine::new(&b, 0).run(|_| {}));
+    assert_eq!(ra.summary.trajectory_hash, sa.trajectory_hash, "{:?}\nvs sim {sa:?}", ra.summary);
+    assert_eq!(rb.summary.trajectory_hash, sb.trajectory_hash, "{:?}\nvs sim {sb:?}", rb.summary);
     assert_clean(&ra);
     assert_clean(&rb);
 }

@@ -161,7 +161,10 @@ pub fn run_swarm(
     let run_id = new_run_id();
     let dir = run_dir(run_id);
     std::fs::create_dir_all(&dir).map_err(io_err(format!("creating {}", dir.display())))?;
-    let result = run_in(scenario, opts, run_id, &dir, observe);
+    // First thing in the directory: who owns it (`lasso clean` leaves live owners' runs).
+    let pid_written = std::fs::write(dir.join("supervisor.pid"), std::process::id().to_string())
+        .map_err(io_err("writing supervisor.pid"));
+    let result = pid_written.and_then(|()| run_in(scenario, opts, run_id, &dir, observe));
     remove_run_files(run_id, &dir);
     result
 }
@@ -192,8 +195,6 @@ fn run_in(
     })?;
     let scenario_path = dir.join("scenario.toml");
     std::fs::write(&scenario_path, text).map_err(io_err(format!("writing {}", scenario_path.display())))?;
-    std::fs::write(dir.join("supervisor.pid"), std::process::id().to_string())
-        .map_err(io_err("writing supervisor.pid"))?;
     let ctx = RunContext::new(run_id, dir)?;
     let n = scenario.n_agents();
     let common = |role: &str| -> Vec<String> {
