@@ -121,12 +121,15 @@ pub fn run_dir(run_id: u64) -> PathBuf {
 fn spawn(exe: &Path, args: &[String]) -> Result<Child, LaunchError> {
     let mut cmd = Process::new(exe);
     cmd.args(args);
-    // SAFETY: only async-signal-safe calls between fork and exec: prctl and getppid.
+    // SAFETY: only async-signal-safe calls between fork and exec: prctl, sigaction, getppid.
     unsafe {
         let parent = std::process::id();
         cmd.pre_exec(move || {
-            nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGKILL)
-                .map_err(std::io::Error::from)?;
+            use nix::sys::signal::{SigHandler, Signal, signal};
+            nix::sys::prctl::set_pdeathsig(Signal::SIGKILL).map_err(std::io::Error::from)?;
+            // Ctrl-C reaches the whole process group: the supervisor handles it (outcome
+            // `interrupted`) and stops the children itself, so they ignore it.
+            signal(Signal::SIGINT, SigHandler::SigIgn).map_err(std::io::Error::from)?;
             // The parent may have died between fork and prctl.
             if nix::unistd::getppid().as_raw() as u32 != parent {
                 return Err(std::io::Error::other("parent died before the child started"));
