@@ -134,6 +134,11 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Internal (tests): a rogue that publishes every kind of bad message into a run.
+    Rogue {
+        #[command(flatten)]
+        role: RoleArgs,
+    },
     /// Internal: a peer of `lasso bench ipc`.
     BenchPeer {
         #[command(flatten)]
@@ -365,6 +370,7 @@ fn run(
         spin: std::time::Duration::from_micros(spin_us),
         exe: std::env::current_exe().context("locating the lasso binary")?,
         patience: std::time::Duration::from_secs(20),
+        rogue: false,
     };
     let report = run_swarm(&scenario, &opts, &mut |_| {})?;
     if json {
@@ -538,6 +544,11 @@ fn main() -> ExitCode {
             Ok(())
         }),
         Command::Clean => clean(),
+        Command::Rogue { role } => role_context(role).and_then(|(ctx, s)| {
+            let lidar = s.sensing.mode == lasso_core::scenario::SensingMode::Lidar;
+            lasso_supervisor::rogue::run_rogue(&ctx, s.n_agents(), lidar, 20)?;
+            Ok(())
+        }),
         Command::Bench { what: BenchWhat::Ipc, agents, samples, spin_us, rt_spin_us, json } => {
             bench_ipc(agents, *samples, *spin_us, *rt_spin_us, *json)
         }

@@ -14,7 +14,13 @@ fn exe() -> PathBuf {
 }
 
 fn opts(mode: Mode) -> LaunchOptions {
-    LaunchOptions { mode, spin: Duration::from_micros(50), exe: exe(), patience: Duration::from_secs(30) }
+    LaunchOptions {
+        mode,
+        spin: Duration::from_micros(50),
+        exe: exe(),
+        patience: Duration::from_secs(30),
+        rogue: false,
+    }
 }
 
 fn scenario_file(name: &str) -> Scenario {
@@ -208,4 +214,20 @@ fn real_time_runs_reach_contact_and_report_every_agents_latency() {
         assert!(report.latency.iter().all(|r| r.count > 100 && r.p50_us > 0.0 && r.p99_us >= r.p50_us));
         assert_clean(&report);
     }
+}
+
+#[test]
+fn a_rogue_publishing_every_kind_of_bad_message_is_rejected_and_changes_nothing() {
+    let s = scenario_file("thesis-lidar.toml");
+    let sim = Engine::new(&s, 0).run(|_| {});
+    let report = run_swarm(&s, &LaunchOptions { rogue: true, ..opts(Mode::Lockstep) }, &mut |_| {}).unwrap();
+    let r = &report.summary;
+    eprintln!("rejected_messages: {:?}", r.rejected_messages);
+    for (reason, count) in &r.rejected_messages {
+        assert!(*count > 0, "no {reason} rejection counted: {:?}", r.rejected_messages);
+    }
+    assert_eq!(r.rejected_messages.len(), 6);
+    assert_eq!(r.trajectory_hash, sim.trajectory_hash, "the rogue changed the run: {r:?}");
+    assert_eq!(r.t_contact_s, sim.t_contact_s);
+    assert_clean(&report);
 }

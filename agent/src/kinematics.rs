@@ -103,6 +103,7 @@ pub fn step(state: &AgentState, cmd: &Command, dt_s: f64, lim: &AgentLimits, sta
         applied_u_v_mps2: uv,
         limit_flags: flags,
         reserved: 0,
+        rejected: state.rejected,
     }
 }
 

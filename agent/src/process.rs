@@ -3,9 +3,9 @@
 //! scan, written in place in shared memory), then waits for its command of that tick.
 
 use crate::{AgentLimits, initial_state, lidar_config, scan_target, step};
-use lasso_core::messages::{
-    AgentState, Command, Control, ControlKind, LidarScan, PROTOCOL_VERSION, TargetTruth,
-};
+use lasso_core::messages::validate::{Reject, RejectCounts, check, count};
+use lasso_core::messages::{AgentState, Command, Control, ControlKind, LidarScan, TargetTruth};
+use lasso_core::messages::{FUSION_ID, TARGET_ID};
 use lasso_core::scenario::{Scenario, SensingMode};
 use lasso_core::transport::{
     Delivery, RunContext, TransportError, Waiter, Wakers, monotonic_ns, names, publisher, publisher_with,
@@ -70,6 +70,7 @@ pub fn run_lockstep(
     let dt = scenario.scenario.dt_s;
     let mut state = initial_state(id, spec, ctx.run_id);
     let mut truth: Option<TargetTruth> = None;
+    let mut rejected = RejectCounts::default();
     loop {
         if let (Some(pubr), Some(sub), Some(cfg)) = (&scan_pub, &truth_sub, &lidar_cfg)
             && state.header.tick.is_multiple_of(period)
@@ -77,8 +78,9 @@ pub fn run_lockstep(
             let want = state.header.tick;
             let got = waiter.wait(PATIENCE, || {
                 while let Ok(Some(t)) = sub.receive() {
-                    if t.header.run_id == ctx.run_id && t.header.protocol_version == PROTOCOL_VERSION {
-                        truth = Some(*t);
+                    match check(&*t, ctx.run_id, TARGET_ID, None) {
+                        Ok(()) => truth = Some(*t),
+                        Err(r) => count(&mut rejected, r),
                     }
                 }
                 if stop() {
@@ -98,6 +100,7 @@ pub fn run_lockstep(
                 let _ = scan_target(cfg, &state, &t, now, scan);
             })?;
         }
+        state.rejected = rejected;
         send(&state_pub, state)?;
         wakers.wake();
         let want = state.header.tick;
@@ -106,8 +109,11 @@ pub fn run_lockstep(
                 return Some(None);
             }
             while let Ok(Some(c)) = cmd_sub.receive() {
-                if c.header.run_id == ctx.run_id && c.agent_id == id && c.header.tick == want {
-                    return Some(Some(*c));
+                let verdict = check(&*c, ctx.run_id, FUSION_ID, Some(want))
+                    .and_then(|()| if c.agent_id == id { Ok(()) } else { Err(Reject::UnknownSender) });
+                match verdict {
+                    Ok(()) => return Some(Some(*c)),
+                    Err(r) => count(&mut rejected, r),
                 }
             }
             None

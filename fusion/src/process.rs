@@ -4,8 +4,10 @@
 
 use crate::{Fusion, FusionConfig, FusionInput};
 use iceoryx2::sample::Sample;
+use lasso_core::messages::TARGET_ID;
+use lasso_core::messages::validate::{RejectCounts, check, count};
 use lasso_core::messages::{
-    AgentState, Command, Control, ControlKind, Estimate, LidarScan, PROTOCOL_VERSION, TargetTruth, TickDone,
+    AgentState, Command, Control, ControlKind, Estimate, LidarScan, TargetTruth, TickDone,
 };
 use lasso_core::scenario::{Scenario, SensingMode};
 use lasso_core::transport::{
@@ -65,34 +67,35 @@ pub fn run_lockstep(ctx: &RunContext, scenario: &Scenario, spin: Duration) -> Re
     let mut states: Vec<Option<AgentState>> = vec![None; n];
     let mut scans: Vec<Option<ScanSample>> = (0..n).map(|_| None).collect();
     let mut truth: Option<TargetTruth> = None;
-    let ours = |h: &lasso_core::messages::Header, tick: u64| {
-        h.run_id == ctx.run_id && h.protocol_version == PROTOCOL_VERSION && h.tick == tick
-    };
+    let mut rejected = RejectCounts::default();
     for tick in 0..scenario.max_steps() {
         let scanning = lidar && tick.is_multiple_of(period);
         let ready = waiter.wait(PATIENCE, || {
             if control_kind() == Some(ControlKind::Stop) {
                 return Some(false);
             }
+            // Every message is checked before it is used; a rejected one is counted.
             for (i, sub) in state_subs.iter().enumerate() {
                 while let Ok(Some(s)) = sub.receive() {
-                    if ours(&s.header, tick) && s.header.sender_id as usize == i + 1 {
-                        states[i] = Some(*s);
+                    match check(&*s, ctx.run_id, i as u32 + 1, Some(tick)) {
+                        Ok(()) => states[i] = Some(*s),
+                        Err(r) => count(&mut rejected, r),
                     }
                 }
             }
-            if scanning {
-                for (i, sub) in scan_subs.iter().enumerate() {
-                    while let Ok(Some(s)) = sub.receive() {
-                        if ours(&s.header, tick) && s.header.sender_id as usize == i + 1 {
-                            scans[i] = Some(s);
-                        }
+            for (i, sub) in scan_subs.iter().enumerate() {
+                while let Ok(Some(s)) = sub.receive() {
+                    match check(&*s, ctx.run_id, i as u32 + 1, Some(tick)) {
+                        Ok(()) if scanning => scans[i] = Some(s),
+                        Ok(()) => count(&mut rejected, lasso_core::messages::validate::Reject::StaleTick),
+                        Err(r) => count(&mut rejected, r),
                     }
                 }
             }
             while let Ok(Some(t)) = truth_sub.receive() {
-                if ours(&t.header, tick) {
-                    truth = Some(*t);
+                match check(&*t, ctx.run_id, TARGET_ID, Some(tick)) {
+                    Ok(()) => truth = Some(*t),
+                    Err(r) => count(&mut rejected, r),
                 }
             }
             let have_states = states.iter().all(|s| s.is_some_and(|s| s.header.tick == tick));
@@ -125,7 +128,8 @@ pub fn run_lockstep(ctx: &RunContext, scenario: &Scenario, spin: Duration) -> Re
         if let (Some(p), Some(e)) = (&est_pub, out.estimate) {
             send(p, e)?;
         }
-        let done = TickDone { header: out.commands[0].header, phase: out.phase as u32, flags: out.flags };
+        let done =
+            TickDone { header: out.commands[0].header, phase: out.phase as u32, flags: out.flags, rejected };
         send(&tick_pub, done)?;
         wakers.wake();
         scans.iter_mut().for_each(|s| *s = None);
@@ -199,8 +203,7 @@ pub fn run_realtime(
     let mut scans: Vec<Option<ScanSample>> = (0..n).map(|_| None).collect();
     let mut last_tick: Option<u64> = None;
     let mut last_scan_tick: Option<u64> = None;
-    let ours =
-        |h: &lasso_core::messages::Header| h.run_id == ctx.run_id && h.protocol_version == PROTOCOL_VERSION;
+    let mut rejected = RejectCounts::default();
     loop {
         // The agents publish right after each period boundary: block until just before the
         // next one, then spin (`spin_window`) so the states are taken the moment they land.
@@ -216,21 +219,24 @@ pub fn run_realtime(
             }
             for (i, sub) in state_subs.iter().enumerate() {
                 while let Ok(Some(s)) = sub.receive() {
-                    if ours(&s.header) && s.header.sender_id as usize == i + 1 {
-                        states[i] = Some(*s);
+                    match check(&*s, ctx.run_id, i as u32 + 1, None) {
+                        Ok(()) => states[i] = Some(*s),
+                        Err(r) => count(&mut rejected, r),
                     }
                 }
             }
             for (i, sub) in scan_subs.iter().enumerate() {
                 while let Ok(Some(s)) = sub.receive() {
-                    if ours(&s.header) && s.header.sender_id as usize == i + 1 {
-                        scans[i] = Some(s);
+                    match check(&*s, ctx.run_id, i as u32 + 1, None) {
+                        Ok(()) => scans[i] = Some(s),
+                        Err(r) => count(&mut rejected, r),
                     }
                 }
             }
             while let Ok(Some(t)) = truth_sub.receive() {
-                if ours(&t.header) {
-                    truth = Some(*t);
+                match check(&*t, ctx.run_id, TARGET_ID, None) {
+                    Ok(()) => truth = Some(*t),
+                    Err(r) => count(&mut rejected, r),
                 }
             }
             let fresh = states.iter().all(|s| s.is_some_and(|s| last_tick.is_none_or(|l| s.header.tick > l)));

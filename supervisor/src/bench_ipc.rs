@@ -239,7 +239,13 @@ pub fn bench(
 ) -> Result<IpcBench, String> {
     let (rtt, floor) = raw(exe, n, samples, spin).map_err(|e| e.to_string())?;
     let scenario = if n == 4 { Scenario::default() } else { Scenario::arc(n) };
-    let opts = |mode| LaunchOptions { mode, spin, exe: exe.to_path_buf(), patience: Duration::from_secs(30) };
+    let opts = |mode| LaunchOptions {
+        mode,
+        spin,
+        exe: exe.to_path_buf(),
+        patience: Duration::from_secs(30),
+        rogue: false,
+    };
     let lock = run_swarm(&scenario, &opts(Mode::Lockstep), &mut |_| {}).map_err(|e| e.to_string())?;
     let [p50, p99] = lock.tick_us_p50_p99.unwrap_or([f64::NAN; 2]);
     let pipeline = Percentiles { p50_us: p50, p99_us: p99, count: lock.summary.steps as usize };

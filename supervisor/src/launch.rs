@@ -9,10 +9,12 @@ use crate::engine::TickRecord;
 use crate::outcome::Outcome;
 use crate::referee::Referee;
 use crate::summary::RunSummary;
+use lasso_core::messages::validate::{RejectCounts, check};
 use lasso_core::messages::{
     AgentState, Command, Control, ControlKind, Estimate, Header, LatencyReport, PROTOCOL_VERSION,
     SUPERVISOR_ID, TargetTruth, TickDone,
 };
+use lasso_core::messages::{FUSION_ID, TARGET_ID};
 use lasso_core::scenario::{Scenario, SensingMode};
 use lasso_core::transport::{
     self, RunContext, TransportError, Waiter, connections, event_listeners, file_prefix, monotonic_ns, names,
@@ -51,6 +53,8 @@ pub struct LaunchOptions {
     pub exe: PathBuf,
     /// How long to wait for the swarm before giving up on it.
     pub patience: Duration,
+    /// Also launch a rogue that publishes every kind of bad message (tests).
+    pub rogue: bool,
 }
 
 /// What a multi-process run reports besides the summary.
@@ -230,10 +234,13 @@ fn run_in(
         }
         children.push(spawn(&opts.exe, &common("target"))?);
         children.push(spawn(&opts.exe, &common("fusion"))?);
+        if opts.rogue {
+            children.push(spawn(&opts.exe, &common("rogue"))?);
+        }
         referee_run(scenario, opts, &ctx, &mut children, observe)
     })();
-    let child_pids: Vec<u32> = children.iter().map(|c| c.id()).collect();
-    shutdown(&ctx, &mut children);
+    let child_pids: Vec<u32> = children.iter().take(n + 2).map(|c| c.id()).collect();
+    shutdown(&ctx, &mut children, n);
     let (summary, tick_us, latency) = outcome?;
     Ok(SwarmReport { summary, run_id, child_pids, tick_us_p50_p99: tick_us, latency })
 }
@@ -241,7 +248,7 @@ fn run_in(
 /// Sends Stop, waits for every child (5 s), kills what is left, reaps, cleans dead nodes.
 /// The Stop publisher lives until the children are gone: a sample whose publisher has been
 /// dropped can no longer be received.
-fn shutdown(ctx: &RunContext, children: &mut [Child]) {
+fn shutdown(ctx: &RunContext, children: &mut [Child], n: usize) {
     let stop_node = ctx.node("supervisor-stop").ok();
     let stop_pub = stop_node.as_ref().and_then(|node| publisher::<Control>(node, ctx, names::CONTROL).ok());
     if let (Some(node), Some(p)) = (&stop_node, &stop_pub) {
@@ -252,7 +259,9 @@ fn shutdown(ctx: &RunContext, children: &mut [Child]) {
             start_mono_ns: 0,
         };
         let _ = send(p, stop);
-        if let Ok(w) = transport::Wakers::new(node, ctx, &wake_roles(children.len().saturating_sub(2))) {
+        let mut roles = wake_roles(n);
+        roles.push("rogue".into());
+        if let Ok(w) = transport::Wakers::new(node, ctx, &roles) {
             w.wake();
         }
     }
@@ -330,41 +339,62 @@ fn referee_run(
         RefCell::new(ids.iter().map(|&i| Command { agent_id: i, ..Command::default() }).collect());
     let latest_est: RefCell<Option<Estimate>> = RefCell::new(None);
     let ours = |h: &Header| h.run_id == ctx.run_id && h.protocol_version == PROTOCOL_VERSION;
+    // The referee checks every message as the processes do (never applying a bad one), and
+    // ignores ticks it has already judged; the processes' own rejection counts arrive in
+    // fusion's tick-done and in every agent's state.
+    let floor = std::cell::Cell::new(0u64);
+    let fusion_rejected = std::cell::Cell::new(RejectCounts::default());
+    let agent_rejected: RefCell<Vec<RejectCounts>> = RefCell::new(vec![RejectCounts::default(); n]);
     let pump = |ticks: &mut BTreeMap<u64, TickData>| {
         for (i, sub) in state_subs.iter().enumerate() {
             while let Ok(Some(s)) = sub.receive() {
-                if ours(&s.header) && s.header.sender_id as usize == i + 1 {
-                    ticks.entry(s.header.tick).or_insert_with(|| TickData::new(n)).states[i] = Some(*s);
+                if check(&*s, ctx.run_id, i as u32 + 1, None).is_ok() && s.header.tick >= floor.get() {
+                    agent_rejected.borrow_mut()[i] = s.rejected;
+                    let slot = &mut ticks.entry(s.header.tick).or_insert_with(|| TickData::new(n)).states[i];
+                    slot.get_or_insert(*s);
                 }
             }
         }
         for (i, sub) in cmd_subs.iter().enumerate() {
             while let Ok(Some(c)) = sub.receive() {
-                if ours(&c.header) && c.agent_id as usize == i + 1 {
+                if check(&*c, ctx.run_id, FUSION_ID, None).is_ok() && c.agent_id as usize == i + 1 {
                     latest_cmd.borrow_mut()[i] = *c;
-                    if !realtime {
-                        ticks.entry(c.header.tick).or_insert_with(|| TickData::new(n)).commands[i] = Some(*c);
+                    if !realtime && c.header.tick >= floor.get() {
+                        let slot =
+                            &mut ticks.entry(c.header.tick).or_insert_with(|| TickData::new(n)).commands[i];
+                        slot.get_or_insert(*c);
                     }
                 }
             }
         }
         while let Ok(Some(t)) = truth_sub.receive() {
-            if ours(&t.header) {
-                ticks.entry(t.header.tick).or_insert_with(|| TickData::new(n)).truth = Some(*t);
+            if check(&*t, ctx.run_id, TARGET_ID, None).is_ok() && t.header.tick >= floor.get() {
+                ticks.entry(t.header.tick).or_insert_with(|| TickData::new(n)).truth.get_or_insert(*t);
             }
         }
         if let Some(sub) = &est_sub {
             while let Ok(Some(e)) = sub.receive() {
-                if ours(&e.header) {
+                let valid = ours(&e.header)
+                    && e.header.sender_id == FUSION_ID
+                    && e.mean.iter().chain(e.covariance.iter().flatten()).all(|v| v.is_finite());
+                if valid {
                     *latest_est.borrow_mut() = Some(*e);
-                    if !realtime {
-                        ticks.entry(e.header.tick).or_insert_with(|| TickData::new(n)).estimate = Some(*e);
+                    if !realtime && e.header.tick >= floor.get() {
+                        ticks
+                            .entry(e.header.tick)
+                            .or_insert_with(|| TickData::new(n))
+                            .estimate
+                            .get_or_insert(*e);
                     }
                 }
             }
         }
         if let Some(sub) = &tick_sub {
-            while let Ok(Some(_)) = sub.receive() {}
+            while let Ok(Some(t)) = sub.receive() {
+                if check(&*t, ctx.run_id, FUSION_ID, None).is_ok() {
+                    fusion_rejected.set(t.rejected);
+                }
+            }
         }
     };
 
@@ -422,6 +452,7 @@ fn referee_run(
                 break o;
             }
             tick = next_complete(&ticks, from).unwrap_or(from);
+            floor.set(tick);
             ticks.retain(|k, _| *k >= tick);
         }
         let k = tick;
@@ -465,6 +496,7 @@ fn referee_run(
         }
         ticks.remove(&k);
         tick += 1;
+        floor.set(tick);
     };
     let (states, truth) = ticks
         .get(&tick)
@@ -482,7 +514,14 @@ fn referee_run(
             .map(|(i, a)| lasso_agent::initial_state((i + 1) as u32, a, ctx.run_id))
             .collect()
     };
-    let summary = referee.finish(&outcome, tick, &states, &truth);
+    let mut summary = referee.finish(&outcome, tick, &states, &truth);
+    let mut totals = fusion_rejected.get();
+    for a in agent_rejected.borrow().iter() {
+        for (t, v) in totals.iter_mut().zip(a) {
+            *t += v;
+        }
+    }
+    summary.set_rejections(&totals);
     tick_times.sort_by(f64::total_cmp);
     let pct =
         |p: f64| tick_times[((p * (tick_times.len() - 1) as f64).round() as usize).min(tick_times.len() - 1)];
@@ -519,7 +558,8 @@ fn role_name(index: usize, n: usize) -> String {
     match index {
         i if i < n => format!("agent {}", i + 1),
         i if i == n => "target".into(),
-        _ => "fusion".into(),
+        i if i == n + 1 => "fusion".into(),
+        _ => "rogue".into(),
     }
 }
 

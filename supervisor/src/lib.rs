@@ -13,6 +13,7 @@ pub mod engine;
 pub mod launch;
 pub mod outcome;
 pub mod referee;
+pub mod rogue;
 pub mod summary;
 pub mod vary;
 

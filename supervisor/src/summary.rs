@@ -70,10 +70,21 @@ pub struct RunSummary {
     pub fixes: Option<u64>,
     /// Scan ticks that gave none (target out of range, too few points, refused).
     pub missed_fixes: Option<u64>,
+    /// Messages the processes rejected, by reason (multi-process runs; zeros in process).
+    pub rejected_messages: std::collections::BTreeMap<String, u64>,
     /// FNV-1a 64 over every state, truth and command (SPEC §12), 16 hex digits.
     pub trajectory_hash: String,
     /// Wall-clock duration of the run, s.
     pub wall_s: f64,
+}
+
+impl RunSummary {
+    /// Sets `rejected_messages` from counts in the wire order of the reasons.
+    pub fn set_rejections(&mut self, counts: &lasso_core::messages::validate::RejectCounts) {
+        for (r, c) in lasso_core::messages::validate::Reject::ALL.iter().zip(counts) {
+            self.rejected_messages.insert(r.name().to_string(), *c);
+        }
+    }
 }
 
 /// Accumulates a [`RunSummary`] from the tick records of a run, whichever transport ran it.
@@ -259,6 +270,10 @@ impl SummaryBuilder {
             nees_mean: (self.est.nees_count > 0).then(|| self.est.nees_sum / self.est.nees_count as f64),
             fixes: self.est.seen.then_some(self.est.fixes),
             missed_fixes: self.est.seen.then_some(self.est.missed),
+            rejected_messages: lasso_core::messages::validate::Reject::ALL
+                .iter()
+                .map(|r| (r.name().to_string(), 0))
+                .collect(),
             trajectory_hash: self.hash.hex(),
             wall_s,
         }

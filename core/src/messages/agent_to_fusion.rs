@@ -40,6 +40,9 @@ pub struct AgentState {
     pub limit_flags: u32,
     /// Padding, zero.
     pub reserved: u32,
+    /// Messages this agent has rejected so far, by reason (wire order of
+    /// [`super::validate::Reject`]); not part of the trajectory hash.
+    pub rejected: [u64; 6],
 }
 
 impl AgentState {

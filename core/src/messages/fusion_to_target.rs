@@ -15,4 +15,7 @@ pub struct TickDone {
     pub phase: u32,
     /// Union of the commands' flags.
     pub flags: u32,
+    /// Messages fusion has rejected so far, by reason (wire order of
+    /// [`super::validate::Reject`]).
+    pub rejected: [u64; 6],
 }

@@ -14,6 +14,7 @@ mod fusion_to_target;
 mod header;
 mod supervisor_to_all;
 mod target_to_fusion;
+pub mod validate;
 
 pub use agent_to_fusion::{AgentState, LidarScan, MAX_SCAN_POINTS, limit_flags};
 pub use agent_to_supervisor::LatencyReport;
