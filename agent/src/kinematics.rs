@@ -74,10 +74,6 @@ fn deriv(s: [f64; 4], u_alpha: f64, u_v: f64) -> [f64; 4] {
     [s[2] * ca, s[2] * sa, u_v, u_alpha]
 }
 
-fn axpy(s: [f64; 4], k: [f64; 4], h: f64) -> [f64; 4] {
-    [s[0] + h * k[0], s[1] + h * k[1], s[2] + h * k[2], s[3] + h * k[3]]
-}
-
 /// One step of agent `state` under `cmd` (whose agent id must match; a foreign command is
 /// ignored and zero is applied): limits, then RK4 over `dt_s`. The new state carries tick
 /// + 1, `stamp_ns`, the applied controls and the limit flags.
@@ -86,14 +82,7 @@ pub fn step(state: &AgentState, cmd: &Command, dt_s: f64, lim: &AgentLimits, sta
         if cmd.agent_id == state.agent_id() { (cmd.u_alpha_radps, cmd.u_v_mps2) } else { (0.0, 0.0) };
     let (ua, uv, flags) = limit_command(state.speed_mps, ua_raw, uv_raw, dt_s, lim);
     let s0 = [state.position_m[0], state.position_m[1], state.speed_mps, state.heading_rad];
-    let k1 = deriv(s0, ua, uv);
-    let k2 = deriv(axpy(s0, k1, dt_s / 2.0), ua, uv);
-    let k3 = deriv(axpy(s0, k2, dt_s / 2.0), ua, uv);
-    let k4 = deriv(axpy(s0, k3, dt_s), ua, uv);
-    let mut s1 = [0.0; 4];
-    for i in 0..4 {
-        s1[i] = s0[i] + dt_s / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
-    }
+    let s1 = lasso_core::integrate::rk4(s0, dt_s, |s| deriv(s, ua, uv));
     AgentState {
         header: Header::new(state.agent_id(), state.header.run_id, state.header.tick + 1, stamp_ns),
         position_m: [s1[0], s1[1]],

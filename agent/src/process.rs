@@ -4,12 +4,12 @@
 
 use crate::{AgentLimits, initial_state, lidar_config, scan_target, step};
 use lasso_core::messages::validate::{Reject, RejectCounts, check, count};
-use lasso_core::messages::{AgentState, Command, Control, ControlKind, LidarScan, TargetTruth};
+use lasso_core::messages::{AgentState, Command, LidarScan, TargetTruth};
 use lasso_core::messages::{FUSION_ID, TARGET_ID};
 use lasso_core::scenario::{Scenario, SensingMode};
 use lasso_core::transport::{
-    Delivery, RunContext, TransportError, Waiter, Wakers, monotonic_ns, names, publisher, publisher_with,
-    send, send_in_place, subscriber,
+    ControlInbox, Delivery, RunContext, TransportError, Waiter, Wakers, monotonic_ns, names, publisher,
+    publisher_with, send, send_in_place, subscriber,
 };
 use std::time::Duration;
 
@@ -40,27 +40,11 @@ pub fn run_lockstep(
     let scan_pub = if lidar { Some(publisher::<LidarScan>(&node, ctx, &names::scan(id))?) } else { None };
     let cmd_sub = subscriber::<Command>(&node, ctx, &names::command(id))?;
     let truth_sub = if lidar { Some(subscriber::<TargetTruth>(&node, ctx, names::TRUTH)?) } else { None };
-    let control = subscriber::<Control>(&node, ctx, names::CONTROL)?;
+    let control = ControlInbox::new(&node, ctx)?;
     let waiter = Waiter::new(&node, ctx, &format!("agent/{id}"), spin)?;
     let wakers = Wakers::new(&node, ctx, &["fusion".to_string(), "supervisor".to_string()])?;
-    let stop = || -> bool {
-        while let Ok(Some(c)) = control.receive() {
-            if c.header.run_id == ctx.run_id && c.kind() == Some(ControlKind::Stop) {
-                return true;
-            }
-        }
-        false
-    };
-    // Start (the control service keeps its last sample for late subscribers).
-    let started = waiter.wait(PATIENCE, || {
-        while let Ok(Some(c)) = control.receive() {
-            if c.header.run_id == ctx.run_id {
-                return Some(c.kind() == Some(ControlKind::Start));
-            }
-        }
-        None
-    });
-    if started != Some(true) {
+    let stop = || control.stopped();
+    if control.wait_start(&waiter, PATIENCE).is_none() {
         return Ok(AgentExit::Stopped);
     }
     let spec = &scenario.agents[(id - 1) as usize];
@@ -159,18 +143,10 @@ pub fn run_realtime(
     let report_pub = publisher_with::<LatencyReport>(&node, ctx, names::REPORT, Delivery::NeverBlock)?;
     let cmd_sub = subscriber::<Command>(&node, ctx, &names::command(id))?;
     let truth_sub = if lidar { Some(subscriber::<TargetTruth>(&node, ctx, names::TRUTH)?) } else { None };
-    let control = subscriber::<Control>(&node, ctx, names::CONTROL)?;
+    let control = ControlInbox::new(&node, ctx)?;
     let waiter = Waiter::new(&node, ctx, &format!("agent/{id}"), spin)?;
     let wakers = Wakers::new(&node, ctx, &["fusion".to_string(), "supervisor".to_string()])?;
-    let start_ns = waiter.wait(PATIENCE, || {
-        while let Ok(Some(c)) = control.receive() {
-            if c.header.run_id == ctx.run_id {
-                return Some((c.kind() == Some(ControlKind::Start)).then_some(c.start_mono_ns));
-            }
-        }
-        None
-    });
-    let Some(Some(t0)) = start_ns else { return Ok(AgentExit::Stopped) };
+    let Some(t0) = control.wait_start(&waiter, PATIENCE) else { return Ok(AgentExit::Stopped) };
     let spec = &scenario.agents[(id - 1) as usize];
     let limits = AgentLimits::from(&scenario.limits);
     let lidar_cfg = lidar_config(scenario).ok();
@@ -192,10 +168,8 @@ pub fn run_realtime(
         // first, when the command computed from the state just sent is due.
         let left = Duration::from_nanos(deadline.saturating_sub(monotonic_ns()));
         let got_stop = waiter.wait_with_spin(left, rt.spin_after_send, || {
-            while let Ok(Some(c)) = control.receive() {
-                if c.header.run_id == ctx.run_id && c.kind() == Some(ControlKind::Stop) {
-                    return Some(());
-                }
+            if control.stopped() {
+                return Some(());
             }
             while let Ok(Some(c)) = cmd_sub.receive() {
                 if c.header.run_id == ctx.run_id && c.agent_id == id {

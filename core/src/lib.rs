@@ -15,6 +15,7 @@
 pub mod cone;
 pub mod geometry;
 pub mod hash;
+pub mod integrate;
 pub mod kinematics;
 pub mod messages;
 pub mod nees;

@@ -385,6 +385,57 @@ impl Waiter {
     }
 }
 
+/// A process's view of the supervisor's control channel.
+pub struct ControlInbox {
+    sub: Subscriber<Ipc, crate::messages::Control, ()>,
+    run_id: u64,
+    stopped: std::cell::Cell<bool>,
+}
+
+impl ControlInbox {
+    /// Subscribes to the run's control channel (it keeps its last sample, so a process
+    /// that subscribes late still sees Start).
+    pub fn new(node: &Node<Ipc>, ctx: &RunContext) -> Result<ControlInbox, TransportError> {
+        Ok(ControlInbox {
+            sub: subscriber(node, ctx, names::CONTROL)?,
+            run_id: ctx.run_id,
+            stopped: std::cell::Cell::new(false),
+        })
+    }
+
+    /// Drains the channel; true once Stop has been seen.
+    pub fn stopped(&self) -> bool {
+        while let Ok(Some(c)) = self.sub.receive() {
+            if c.header.run_id == self.run_id && c.kind() == Some(crate::messages::ControlKind::Stop) {
+                self.stopped.set(true);
+            }
+        }
+        self.stopped.get()
+    }
+
+    /// Waits for Start: its `start_mono_ns`, or `None` on Stop or after `patience`.
+    pub fn wait_start(&self, waiter: &Waiter, patience: Duration) -> Option<u64> {
+        use crate::messages::ControlKind;
+        waiter
+            .wait(patience, || {
+                while let Ok(Some(c)) = self.sub.receive() {
+                    if c.header.run_id == self.run_id {
+                        match c.kind() {
+                            Some(ControlKind::Start) => return Some(Some(c.start_mono_ns)),
+                            Some(ControlKind::Stop) => {
+                                self.stopped.set(true);
+                                return Some(None);
+                            }
+                            None => {}
+                        }
+                    }
+                }
+                None
+            })
+            .flatten()
+    }
+}
+
 /// Removes the stale resources of every dead node of this run (the pattern of iceoryx2's
 /// `health_monitoring` example); returns how many dead nodes were found.
 pub fn clean_dead_nodes(ctx: &RunContext) -> usize {

@@ -3,15 +3,16 @@
 //! estimate and tick-done. Inputs are ordered by agent id, never by arrival (SPEC §12).
 
 use crate::{Fusion, FusionConfig, FusionInput};
+use iceoryx2::node::Node;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::sample::Sample;
 use lasso_core::messages::TARGET_ID;
 use lasso_core::messages::validate::{RejectCounts, check, count};
-use lasso_core::messages::{
-    AgentState, Command, Control, ControlKind, Estimate, LidarScan, TargetTruth, TickDone,
-};
+use lasso_core::messages::{AgentState, Command, Estimate, LidarScan, TargetTruth, TickDone};
 use lasso_core::scenario::{Scenario, SensingMode};
 use lasso_core::transport::{
-    Delivery, Ipc, RunContext, TransportError, Waiter, Wakers, monotonic_ns, names, publisher,
+    ControlInbox, Delivery, Ipc, RunContext, TransportError, Waiter, Wakers, monotonic_ns, names, publisher,
     publisher_with, send, subscriber,
 };
 use std::time::Duration;
@@ -21,45 +22,83 @@ pub const PATIENCE: Duration = Duration::from_secs(30);
 
 type ScanSample = Sample<Ipc, LidarScan, ()>;
 
+/// Fusion's ports, the same in both modes but for the delivery of what it publishes and
+/// tick-done (lockstep only).
+struct Ports {
+    state_subs: Vec<Subscriber<Ipc, AgentState, ()>>,
+    scan_subs: Vec<Subscriber<Ipc, LidarScan, ()>>,
+    truth_sub: Subscriber<Ipc, TargetTruth, ()>,
+    control: ControlInbox,
+    cmd_pubs: Vec<Publisher<Ipc, Command, ()>>,
+    est_pub: Option<Publisher<Ipc, Estimate, ()>>,
+    tick_pub: Option<Publisher<Ipc, TickDone, ()>>,
+    waiter: Waiter,
+    wakers: Wakers,
+    // Declared last: dropped after every port.
+    _node: Node<Ipc>,
+}
+
+impl Ports {
+    fn open(
+        ctx: &RunContext,
+        scenario: &Scenario,
+        spin: Duration,
+        lockstep: bool,
+    ) -> Result<Ports, TransportError> {
+        let node = ctx.node("fusion")?;
+        let ids: Vec<u32> = (1..=scenario.n_agents() as u32).collect();
+        let lidar = scenario.sensing.mode == SensingMode::Lidar;
+        let delivery = if lockstep { Delivery::Lossless } else { Delivery::NeverBlock };
+        let state_subs = ids
+            .iter()
+            .map(|&i| subscriber::<AgentState>(&node, ctx, &names::state(i)))
+            .collect::<Result<_, _>>()?;
+        let scan_subs = if lidar {
+            ids.iter()
+                .map(|&i| subscriber::<LidarScan>(&node, ctx, &names::scan(i)))
+                .collect::<Result<_, _>>()?
+        } else {
+            Vec::new()
+        };
+        let cmd_pubs = ids
+            .iter()
+            .map(|&i| publisher_with::<Command>(&node, ctx, &names::command(i), delivery))
+            .collect::<Result<_, _>>()?;
+        let est_pub = if lidar {
+            Some(publisher_with::<Estimate>(&node, ctx, names::ESTIMATE, delivery)?)
+        } else {
+            None
+        };
+        let tick_pub = if lockstep { Some(publisher::<TickDone>(&node, ctx, names::TICK)?) } else { None };
+        let mut roles: Vec<String> = ids.iter().map(|i| format!("agent/{i}")).collect();
+        if lockstep {
+            roles.push("target".to_string());
+        }
+        roles.push("supervisor".to_string());
+        Ok(Ports {
+            state_subs,
+            scan_subs,
+            truth_sub: subscriber::<TargetTruth>(&node, ctx, names::TRUTH)?,
+            control: ControlInbox::new(&node, ctx)?,
+            cmd_pubs,
+            est_pub,
+            tick_pub,
+            waiter: Waiter::new(&node, ctx, "fusion", spin)?,
+            wakers: Wakers::new(&node, ctx, &roles)?,
+            _node: node,
+        })
+    }
+}
+
 /// Runs fusion for `scenario` in run `ctx` until the supervisor says Stop.
 pub fn run_lockstep(ctx: &RunContext, scenario: &Scenario, spin: Duration) -> Result<(), TransportError> {
-    let node = ctx.node("fusion")?;
     let n = scenario.n_agents();
-    let ids: Vec<u32> = (1..=n as u32).collect();
     let lidar = scenario.sensing.mode == SensingMode::Lidar;
-    let state_subs = ids
-        .iter()
-        .map(|&i| subscriber::<AgentState>(&node, ctx, &names::state(i)))
-        .collect::<Result<Vec<_>, _>>()?;
-    let scan_subs = if lidar {
-        ids.iter()
-            .map(|&i| subscriber::<LidarScan>(&node, ctx, &names::scan(i)))
-            .collect::<Result<Vec<_>, _>>()?
-    } else {
-        Vec::new()
-    };
-    let truth_sub = subscriber::<TargetTruth>(&node, ctx, names::TRUTH)?;
-    let control = subscriber::<Control>(&node, ctx, names::CONTROL)?;
-    let cmd_pubs = ids
-        .iter()
-        .map(|&i| publisher::<Command>(&node, ctx, &names::command(i)))
-        .collect::<Result<Vec<_>, _>>()?;
-    let est_pub = if lidar { Some(publisher::<Estimate>(&node, ctx, names::ESTIMATE)?) } else { None };
-    let tick_pub = publisher::<TickDone>(&node, ctx, names::TICK)?;
-    let waiter = Waiter::new(&node, ctx, "fusion", spin)?;
-    let mut roles: Vec<String> = ids.iter().map(|i| format!("agent/{i}")).collect();
-    roles.extend(["target".to_string(), "supervisor".to_string()]);
-    let wakers = Wakers::new(&node, ctx, &roles)?;
-    let control_kind = || {
-        let mut kind = None;
-        while let Ok(Some(c)) = control.receive() {
-            if c.header.run_id == ctx.run_id {
-                kind = c.kind();
-            }
-        }
-        kind
-    };
-    if waiter.wait(PATIENCE, control_kind) != Some(ControlKind::Start) {
+    let ports = Ports::open(ctx, scenario, spin, true)?;
+    let Ports {
+        state_subs, scan_subs, truth_sub, control, cmd_pubs, est_pub, tick_pub, waiter, wakers, ..
+    } = &ports;
+    if control.wait_start(waiter, PATIENCE).is_none() {
         return Ok(());
     }
     let mut fusion = Fusion::new(FusionConfig::from_scenario(scenario, ctx.run_id));
@@ -71,7 +110,7 @@ pub fn run_lockstep(ctx: &RunContext, scenario: &Scenario, spin: Duration) -> Re
     for tick in 0..scenario.max_steps() {
         let scanning = lidar && tick.is_multiple_of(period);
         let ready = waiter.wait(PATIENCE, || {
-            if control_kind() == Some(ControlKind::Stop) {
+            if control.stopped() {
                 return Some(false);
             }
             // Every message is checked before it is used; a rejected one is counted.
@@ -125,17 +164,19 @@ pub fn run_lockstep(ctx: &RunContext, scenario: &Scenario, spin: Duration) -> Re
         for (p, c) in cmd_pubs.iter().zip(&out.commands) {
             send(p, *c)?;
         }
-        if let (Some(p), Some(e)) = (&est_pub, out.estimate) {
+        if let (Some(p), Some(e)) = (est_pub, out.estimate) {
             send(p, e)?;
         }
         let done =
             TickDone { header: out.commands[0].header, phase: out.phase as u32, flags: out.flags, rejected };
-        send(&tick_pub, done)?;
+        if let Some(p) = tick_pub {
+            send(p, done)?;
+        }
         wakers.wake();
         scans.iter_mut().for_each(|s| *s = None);
     }
     // t_max reached: wait for Stop.
-    waiter.wait(PATIENCE, || (control_kind() == Some(ControlKind::Stop)).then_some(()));
+    waiter.wait(PATIENCE, || control.stopped().then_some(()));
     Ok(())
 }
 
@@ -148,54 +189,10 @@ pub fn run_realtime(
     spin: Duration,
     spin_window: Duration,
 ) -> Result<(), TransportError> {
-    let node = ctx.node("fusion")?;
     let n = scenario.n_agents();
-    let ids: Vec<u32> = (1..=n as u32).collect();
-    let lidar = scenario.sensing.mode == SensingMode::Lidar;
-    let state_subs = ids
-        .iter()
-        .map(|&i| subscriber::<AgentState>(&node, ctx, &names::state(i)))
-        .collect::<Result<Vec<_>, _>>()?;
-    let scan_subs = if lidar {
-        ids.iter()
-            .map(|&i| subscriber::<LidarScan>(&node, ctx, &names::scan(i)))
-            .collect::<Result<Vec<_>, _>>()?
-    } else {
-        Vec::new()
-    };
-    let truth_sub = subscriber::<TargetTruth>(&node, ctx, names::TRUTH)?;
-    let control = subscriber::<Control>(&node, ctx, names::CONTROL)?;
-    let cmd_pubs = ids
-        .iter()
-        .map(|&i| publisher_with::<Command>(&node, ctx, &names::command(i), Delivery::NeverBlock))
-        .collect::<Result<Vec<_>, _>>()?;
-    let est_pub = if lidar {
-        Some(publisher_with::<Estimate>(&node, ctx, names::ESTIMATE, Delivery::NeverBlock)?)
-    } else {
-        None
-    };
-    let waiter = Waiter::new(&node, ctx, "fusion", spin)?;
-    let mut roles: Vec<String> = ids.iter().map(|i| format!("agent/{i}")).collect();
-    roles.push("supervisor".to_string());
-    let wakers = Wakers::new(&node, ctx, &roles)?;
-    let kind = || {
-        let mut kind = None;
-        while let Ok(Some(c)) = control.receive() {
-            if c.header.run_id == ctx.run_id {
-                kind = c.kind();
-            }
-        }
-        kind
-    };
-    let start = waiter.wait(PATIENCE, || {
-        while let Ok(Some(c)) = control.receive() {
-            if c.header.run_id == ctx.run_id {
-                return Some((c.kind() == Some(ControlKind::Start)).then_some(c.start_mono_ns));
-            }
-        }
-        None
-    });
-    let Some(Some(t0)) = start else { return Ok(()) };
+    let ports = Ports::open(ctx, scenario, spin, false)?;
+    let Ports { state_subs, scan_subs, truth_sub, control, cmd_pubs, est_pub, waiter, wakers, .. } = &ports;
+    let Some(t0) = control.wait_start(waiter, PATIENCE) else { return Ok(()) };
     let dt_ns = (scenario.scenario.dt_s * 1e9).round() as u64;
     let mut fusion = Fusion::new(FusionConfig::from_scenario(scenario, ctx.run_id));
     let mut states: Vec<Option<AgentState>> = vec![None; n];
@@ -209,12 +206,12 @@ pub fn run_realtime(
         // next one, then spin (`spin_window`) so the states are taken the moment they land.
         let next = t0 + last_tick.map_or(0, |l| l + 1) * dt_ns;
         let wake_at = next.saturating_sub(spin_window.as_nanos() as u64 / 2);
-        let stop = waiter.wait_until(wake_at, || (kind() == Some(ControlKind::Stop)).then_some(()));
+        let stop = waiter.wait_until(wake_at, || control.stopped().then_some(()));
         if stop.is_some() {
             return Ok(());
         }
         let go = waiter.wait_with_spin(Duration::from_secs(3600), spin_window.max(spin), || {
-            if kind() == Some(ControlKind::Stop) {
+            if control.stopped() {
                 return Some(false);
             }
             for (i, sub) in state_subs.iter().enumerate() {
@@ -268,7 +265,7 @@ pub fn run_realtime(
             for (p, c) in cmd_pubs.iter().zip(&out.commands) {
                 send(p, Command { input_stamp_ns: input_stamp, ..*c })?;
             }
-            if let (Some(p), Some(e)) = (&est_pub, out.estimate) {
+            if let (Some(p), Some(e)) = (est_pub, out.estimate) {
                 send(p, e)?;
             }
             wakers.wake();

@@ -4,8 +4,7 @@
 //! one must be rejected and counted, and the trajectory must not change.
 
 use lasso_core::messages::{
-    AgentState, Command, Control, ControlKind, FUSION_ID, Header, LidarScan, MAX_SCAN_POINTS, TARGET_ID,
-    TargetTruth, TickDone,
+    AgentState, Command, FUSION_ID, Header, LidarScan, MAX_SCAN_POINTS, TARGET_ID, TargetTruth, TickDone,
 };
 use lasso_core::transport::{
     RunContext, TransportError, Waiter, Wakers, names, publisher, send, send_in_place, subscriber,
@@ -21,7 +20,7 @@ pub fn run_rogue(ctx: &RunContext, n: usize, lidar: bool, rounds: usize) -> Resu
     let truth_pub = publisher::<TargetTruth>(&node, ctx, names::TRUTH)?;
     let scan_pub = if lidar { Some(publisher::<LidarScan>(&node, ctx, &names::scan(1))?) } else { None };
     let tick_sub = subscriber::<TickDone>(&node, ctx, names::TICK)?;
-    let control = subscriber::<Control>(&node, ctx, names::CONTROL)?;
+    let control = lasso_core::transport::ControlInbox::new(&node, ctx)?;
     let waiter = Waiter::new(&node, ctx, "rogue", Duration::ZERO)?;
     let mut roles = vec!["fusion".to_string()];
     roles.extend((1..=n).map(|i| format!("agent/{i}")));
@@ -32,11 +31,7 @@ pub fn run_rogue(ctx: &RunContext, n: usize, lidar: bool, rounds: usize) -> Resu
         while let Ok(Some(t)) = tick_sub.receive() {
             *latest = (*latest).max(t.header.tick);
         }
-        while let Ok(Some(c)) = control.receive() {
-            if c.header.run_id == ctx.run_id && c.kind() == Some(ControlKind::Stop) {
-                *stopped = true;
-            }
-        }
+        *stopped |= control.stopped();
     };
     while latest < 20 && !stopped {
         std::thread::sleep(Duration::from_millis(1));

@@ -31,15 +31,7 @@ pub fn step(truth: &TargetTruth, dt_s: f64, stamp_ns: u64) -> TargetTruth {
     let v = truth.speed_mps;
     let turn = if v > 0.0 { truth.lateral_accel_mps2 / v } else { 0.0 };
     let s0 = [truth.position_m[0], truth.position_m[1], truth.heading_rad];
-    let add = |s: [f64; 3], k: [f64; 3], h: f64| [s[0] + h * k[0], s[1] + h * k[1], s[2] + h * k[2]];
-    let k1 = deriv(s0, v, turn);
-    let k2 = deriv(add(s0, k1, dt_s / 2.0), v, turn);
-    let k3 = deriv(add(s0, k2, dt_s / 2.0), v, turn);
-    let k4 = deriv(add(s0, k3, dt_s), v, turn);
-    let mut s1 = [0.0; 3];
-    for i in 0..3 {
-        s1[i] = s0[i] + dt_s / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]);
-    }
+    let s1 = lasso_core::integrate::rk4(s0, dt_s, |s| deriv(s, v, turn));
     TargetTruth {
         header: Header::new(TARGET_ID, truth.header.run_id, truth.header.tick + 1, stamp_ns),
         position_m: [s1[0], s1[1]],

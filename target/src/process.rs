@@ -1,39 +1,35 @@
 //! The target process (lockstep): publishes its truth, waits until fusion has finished
 //! the tick, steps ([`crate::step`]), and publishes again.
 
-use lasso_core::messages::{Control, ControlKind, TargetTruth, TickDone};
+use lasso_core::messages::{TargetTruth, TickDone};
 use lasso_core::scenario::{Scenario, SensingMode};
 use lasso_core::transport::{
-    Delivery, RunContext, TransportError, Waiter, Wakers, monotonic_ns, names, publisher, publisher_with,
-    send, subscriber,
+    ControlInbox, Delivery, RunContext, TransportError, Waiter, Wakers, monotonic_ns, names, publisher,
+    publisher_with, send, subscriber,
 };
 use std::time::Duration;
 
 /// How long the target waits for fusion's tick-done before it gives up.
 pub const PATIENCE: Duration = Duration::from_secs(30);
 
+/// The roles that read the truth and are woken when it is published.
+fn truth_readers(scenario: &Scenario) -> Vec<String> {
+    let mut roles = vec!["fusion".to_string(), "supervisor".to_string()];
+    if scenario.sensing.mode == SensingMode::Lidar {
+        roles.extend((1..=scenario.n_agents()).map(|i| format!("agent/{i}")));
+    }
+    roles
+}
+
 /// Runs the target of `scenario` in run `ctx` until the supervisor says Stop.
 pub fn run_lockstep(ctx: &RunContext, scenario: &Scenario, spin: Duration) -> Result<(), TransportError> {
     let node = ctx.node("target")?;
     let truth_pub = publisher::<TargetTruth>(&node, ctx, names::TRUTH)?;
     let tick_sub = subscriber::<TickDone>(&node, ctx, names::TICK)?;
-    let control = subscriber::<Control>(&node, ctx, names::CONTROL)?;
+    let control = ControlInbox::new(&node, ctx)?;
     let waiter = Waiter::new(&node, ctx, "target", spin)?;
-    let mut roles = vec!["fusion".to_string(), "supervisor".to_string()];
-    if scenario.sensing.mode == SensingMode::Lidar {
-        roles.extend((1..=scenario.n_agents()).map(|i| format!("agent/{i}")));
-    }
-    let wakers = Wakers::new(&node, ctx, &roles)?;
-    let control_kind = || {
-        let mut kind = None;
-        while let Ok(Some(c)) = control.receive() {
-            if c.header.run_id == ctx.run_id {
-                kind = c.kind();
-            }
-        }
-        kind
-    };
-    if waiter.wait(PATIENCE, control_kind) != Some(ControlKind::Start) {
+    let wakers = Wakers::new(&node, ctx, &truth_readers(scenario))?;
+    if control.wait_start(&waiter, PATIENCE).is_none() {
         return Ok(());
     }
     let dt = scenario.scenario.dt_s;
@@ -43,7 +39,7 @@ pub fn run_lockstep(ctx: &RunContext, scenario: &Scenario, spin: Duration) -> Re
         wakers.wake();
         let want = truth.header.tick;
         let got = waiter.wait(PATIENCE, || {
-            if control_kind() == Some(ControlKind::Stop) {
+            if control.stopped() {
                 return Some(false);
             }
             while let Ok(Some(t)) = tick_sub.receive() {
@@ -71,35 +67,16 @@ pub fn run_lockstep(ctx: &RunContext, scenario: &Scenario, spin: Duration) -> Re
 pub fn run_realtime(ctx: &RunContext, scenario: &Scenario, spin: Duration) -> Result<(), TransportError> {
     let node = ctx.node("target")?;
     let truth_pub = publisher_with::<TargetTruth>(&node, ctx, names::TRUTH, Delivery::NeverBlock)?;
-    let control = subscriber::<Control>(&node, ctx, names::CONTROL)?;
+    let control = ControlInbox::new(&node, ctx)?;
     let waiter = Waiter::new(&node, ctx, "target", spin)?;
-    let mut roles = vec!["fusion".to_string(), "supervisor".to_string()];
-    if scenario.sensing.mode == SensingMode::Lidar {
-        roles.extend((1..=scenario.n_agents()).map(|i| format!("agent/{i}")));
-    }
-    let wakers = Wakers::new(&node, ctx, &roles)?;
-    let start = waiter.wait(PATIENCE, || {
-        while let Ok(Some(c)) = control.receive() {
-            if c.header.run_id == ctx.run_id {
-                return Some((c.kind() == Some(ControlKind::Start)).then_some(c.start_mono_ns));
-            }
-        }
-        None
-    });
-    let Some(Some(t0)) = start else { return Ok(()) };
+    let wakers = Wakers::new(&node, ctx, &truth_readers(scenario))?;
+    let Some(t0) = control.wait_start(&waiter, PATIENCE) else { return Ok(()) };
     let dt = scenario.scenario.dt_s;
     let dt_ns = (dt * 1e9).round() as u64;
     let mut truth = crate::initial_truth(&scenario.target, ctx.run_id);
     loop {
         let deadline = t0 + truth.header.tick * dt_ns;
-        let stop = waiter.wait_until(deadline, || {
-            while let Ok(Some(c)) = control.receive() {
-                if c.header.run_id == ctx.run_id && c.kind() == Some(ControlKind::Stop) {
-                    return Some(());
-                }
-            }
-            None
-        });
+        let stop = waiter.wait_until(deadline, || control.stopped().then_some(()));
         if stop.is_some() {
             return Ok(());
         }
