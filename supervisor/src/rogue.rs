@@ -53,8 +53,9 @@ pub fn run_rogue(ctx: &RunContext, n: usize, lidar: bool, rounds: usize) -> Resu
         foreign.header.run_id = run ^ 1;
         let mut sender = good_state;
         sender.header.sender_id = 99;
+        // Tick 0 is long judged by every reader when the rogue starts (after tick 20).
         let mut stale = good_state;
-        stale.header.tick = 1;
+        stale.header.tick = 0;
         for m in [nan, version, foreign, sender, stale] {
             send(&state_pub, m)?;
         }
@@ -73,7 +74,7 @@ pub fn run_rogue(ctx: &RunContext, n: usize, lidar: bool, rounds: usize) -> Resu
             ..Command::default()
         };
         send(&cmd_pub, cmd)?;
-        send(&cmd_pub, Command { header: Header::new(FUSION_ID, run, 1, 0), u_alpha_radps: 0.1, ..cmd })?;
+        send(&cmd_pub, Command { header: Header::new(FUSION_ID, run, 0, 0), u_alpha_radps: 0.1, ..cmd })?;
         if let Some(p) = &scan_pub {
             send_in_place(p, |s: &mut LidarScan| {
                 s.header = Header::new(1, run, tick, 0);
@@ -81,7 +82,6 @@ pub fn run_rogue(ctx: &RunContext, n: usize, lidar: bool, rounds: usize) -> Resu
             })?;
         }
         wakers.wake();
-        std::thread::sleep(Duration::from_millis(2));
         poll(&mut latest, &mut stopped);
     }
     // Stay until Stop: a sample whose publisher is gone cannot be received.
