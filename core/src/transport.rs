@@ -58,20 +58,11 @@ pub const MAX_NODES: usize = crate::scenario::MAX_AGENTS + 8;
 /// CLOCK_MONOTONIC now, ns: the one clock every process on this machine shares, so a
 /// stamp from one process can be subtracted from a reading in another.
 pub fn monotonic_ns() -> u64 {
-    let mut ts = libc_timespec { tv_sec: 0, tv_nsec: 0 };
-    // SAFETY: clock_gettime writes one timespec into the pointer it is given.
-    unsafe { clock_gettime(1, &mut ts) };
-    (ts.tv_sec as u64).wrapping_mul(1_000_000_000).wrapping_add(ts.tv_nsec as u64)
-}
-
-#[repr(C)]
-struct libc_timespec {
-    tv_sec: i64,
-    tv_nsec: i64,
-}
-
-unsafe extern "C" {
-    fn clock_gettime(clock_id: i32, tp: *mut libc_timespec) -> i32;
+    use nix::time::{ClockId, clock_gettime};
+    // CLOCK_MONOTONIC cannot fail on Linux; a zero stamp would only make a latency look long.
+    clock_gettime(ClockId::CLOCK_MONOTONIC)
+        .map(|t| (t.tv_sec() as u64).wrapping_mul(1_000_000_000).wrapping_add(t.tv_nsec() as u64))
+        .unwrap_or(0)
 }
 
 /// Silences iceoryx2's own log below errors (it warns, for instance, when it runs without
