@@ -284,16 +284,21 @@ fn campaign(
     use std::io::IsTerminal;
     let scenario = load(args)?;
     let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    let tty = std::io::stderr().is_terminal();
-    let started = std::time::Instant::now();
-    let results = run_campaign_varied(&scenario, &vars, seed, runs, jobs, &|done| {
-        if tty {
-            eprint!("\r{done}/{runs} runs");
-        }
-    });
-    if tty {
-        eprintln!();
+    // A progress bar on a terminal; nothing when stderr is a pipe or a file.
+    let bar = if std::io::stderr().is_terminal() {
+        indicatif::ProgressBar::new(runs as u64)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    if let Ok(style) =
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} runs, {elapsed} elapsed, eta {eta}")
+    {
+        bar.set_style(style);
     }
+    let started = std::time::Instant::now();
+    let results =
+        run_campaign_varied(&scenario, &vars, seed, runs, jobs, &|done| bar.set_position(done as u64));
+    bar.finish_and_clear();
     let rep = report(&scenario, seed, &results);
     if let Some(path) = nees_csv {
         let mut text = String::from("t_s,nees_avg\n");
