@@ -23,10 +23,6 @@ pub enum AgentExit {
     Stopped,
 }
 
-fn error(what: String) -> TransportError {
-    TransportError { what, detail: "timed out".into() }
-}
-
 /// Runs agent `id` of `scenario` in run `ctx` until the supervisor says Stop.
 pub fn run_lockstep(
     ctx: &RunContext,
@@ -75,7 +71,9 @@ pub fn run_lockstep(
             let Some(Some(t)) = got else {
                 return match got {
                     Some(None) => Ok(AgentExit::Stopped),
-                    _ => Err(error(format!("agent {id}: no target truth for tick {want}"))),
+                    _ => {
+                        Err(TransportError::timed_out(format!("agent {id}: no target truth for tick {want}")))
+                    }
                 };
             };
             let now = monotonic_ns();
@@ -105,7 +103,7 @@ pub fn run_lockstep(
         match got {
             Some(Some(cmd)) => state = step(&state, &cmd, dt, &limits, monotonic_ns()),
             Some(None) => return Ok(AgentExit::Stopped),
-            None => return Err(error(format!("agent {id}: no command for tick {want}"))),
+            None => return Err(TransportError::timed_out(format!("agent {id}: no command for tick {want}"))),
         }
     }
 }
@@ -154,8 +152,8 @@ pub fn run_realtime(
     let dt = scenario.scenario.dt_s;
     let dt_ns = (dt * 1e9).round() as u64;
     let hold_ns = (rt.hold_s * 1e9) as u64;
-    let mut latency =
-        Histogram::<u64>::new_with_bounds(1, 60_000_000, 3).map_err(|e| error(format!("histogram: {e}")))?;
+    let mut latency = Histogram::<u64>::new_with_bounds(1, 60_000_000, 3)
+        .map_err(|e| TransportError { what: "histogram".into(), detail: e.to_string() })?;
     let mut hop = latency.clone();
     let mut report = LatencyReport::default();
     let mut state = initial_state(id, spec, ctx.run_id);

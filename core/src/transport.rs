@@ -27,6 +27,13 @@ pub struct TransportError {
     pub detail: String,
 }
 
+impl TransportError {
+    /// A wait for `what` that ran out of patience.
+    pub fn timed_out(what: impl Into<String>) -> TransportError {
+        TransportError { what: what.into(), detail: "timed out".into() }
+    }
+}
+
 fn fail(what: impl Into<String>) -> impl FnOnce(&dyn Debug) -> TransportError {
     let what = what.into();
     move |e| TransportError { what, detail: format!("{e:?}") }

@@ -9,14 +9,10 @@ use lasso_fusion::guidance::TargetView;
 use lasso_fusion::{Fusion, FusionConfig};
 use std::hint::black_box;
 
-fn arc_scenario(n: usize) -> Scenario {
-    Scenario::arc(n)
-}
-
 fn guidance_step(c: &mut Criterion) {
     let mut group = c.benchmark_group("guidance_step");
     for n in [4usize, 16, 64] {
-        let s = arc_scenario(n);
+        let s = Scenario::arc(n);
         let states: Vec<AgentState> = s
             .agents
             .iter()

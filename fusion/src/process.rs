@@ -147,10 +147,7 @@ pub fn run_lockstep(ctx: &RunContext, scenario: &Scenario, spin: Duration) -> Re
             Some(true) => {}
             Some(false) => return Ok(()),
             None => {
-                return Err(TransportError {
-                    what: format!("fusion: inputs of tick {tick} incomplete"),
-                    detail: "timed out".into(),
-                });
+                return Err(TransportError::timed_out(format!("fusion: inputs of tick {tick} incomplete")));
             }
         }
         let st: Vec<AgentState> = states.iter().flatten().copied().collect();

@@ -7,13 +7,12 @@ use crate::launch::{LaunchOptions, Mode, new_run_id, remove_run_files, run_dir, 
 use lasso_core::messages::{BenchReply, Header, SUPERVISOR_ID};
 use lasso_core::scenario::Scenario;
 use lasso_core::transport::{
-    RunContext, TransportError, Waiter, Wakers, connections, event_listeners, monotonic_ns, names, publisher,
-    send, subscriber,
+    RunContext, TransportError, Waiter, Wakers, connections, event_listeners, monotonic_ns, publisher, send,
+    subscriber,
 };
 use serde::Serialize;
-use std::os::unix::process::CommandExt;
 use std::path::Path;
-use std::process::{Child, Command};
+use std::process::Child;
 use std::time::Duration;
 
 /// A tick value that tells a benchmark peer to exit.
@@ -63,32 +62,28 @@ pub struct IpcBench {
     pub realtime_ratio: [f64; 2],
 }
 
-fn spawn_peer(exe: &Path, ctx: &RunContext, spin: Duration, role: &str, id: usize) -> std::io::Result<Child> {
-    let mut cmd = Command::new(exe);
-    cmd.args([
-        "bench-peer",
-        "--run-dir",
-        &ctx.run_dir.display().to_string(),
-        "--run-id",
-        &format!("{:016x}", ctx.run_id),
-        "--spin-us",
-        &spin.as_micros().to_string(),
-        "--role",
-        role,
-        "--id",
-        &id.to_string(),
-    ]);
-    // SAFETY: prctl only, between fork and exec.
-    unsafe {
-        cmd.pre_exec(|| {
-            nix::sys::prctl::set_pdeathsig(nix::sys::signal::Signal::SIGKILL).map_err(std::io::Error::from)
-        });
-    }
-    cmd.spawn()
-}
-
-fn terr(what: &str) -> TransportError {
-    TransportError { what: what.into(), detail: "timed out".into() }
+fn spawn_peer(
+    exe: &Path,
+    ctx: &RunContext,
+    spin: Duration,
+    role: &str,
+    id: usize,
+) -> Result<Child, TransportError> {
+    let args = [
+        "bench-peer".to_string(),
+        "--run-dir".into(),
+        ctx.run_dir.display().to_string(),
+        "--run-id".into(),
+        format!("{:016x}", ctx.run_id),
+        "--spin-us".into(),
+        spin.as_micros().to_string(),
+        "--role".into(),
+        role.into(),
+        "--id".into(),
+        id.to_string(),
+    ];
+    crate::launch::spawn(exe, &args)
+        .map_err(|e| TransportError { what: "spawning a bench peer".into(), detail: e.to_string() })
 }
 
 /// A benchmark peer: `echo` answers every ping on `bench/ping` with the same header on
@@ -107,7 +102,7 @@ pub fn run_peer(ctx: &RunContext, role: &str, id: usize, spin: Duration) -> Resu
     loop {
         let h = waiter
             .wait(Duration::from_secs(30), || sub.receive().ok().flatten().map(|s| *s))
-            .ok_or_else(|| terr("peer"))?;
+            .ok_or_else(|| TransportError::timed_out("peer"))?;
         if h.tick == BENCH_STOP {
             return Ok(());
         }
@@ -138,13 +133,9 @@ fn raw(
     let ctx = RunContext::new(run_id, &dir)?;
     let mut children = Vec::new();
     let result = (|| {
-        let io = |e: std::io::Error| TransportError {
-            what: "spawning a bench peer".into(),
-            detail: e.to_string(),
-        };
-        children.push(spawn_peer(exe, &ctx, spin, "echo", 0).map_err(io)?);
+        children.push(spawn_peer(exe, &ctx, spin, "echo", 0)?);
         for i in 1..=n {
-            children.push(spawn_peer(exe, &ctx, spin, "worker", i).map_err(io)?);
+            children.push(spawn_peer(exe, &ctx, spin, "worker", i)?);
         }
         let node = ctx.node("bench-coordinator")?;
         let ping = publisher::<Header>(&node, &ctx, "bench/ping")?;
@@ -173,7 +164,7 @@ fn raw(
             }
             ok.then_some(())
         });
-        ready.ok_or_else(|| terr("bench peers did not connect"))?;
+        ready.ok_or_else(|| TransportError::timed_out("bench peers did not connect"))?;
         let mut rtt = Vec::with_capacity(samples);
         for k in 0..samples as u64 {
             let t0 = monotonic_ns();
@@ -183,7 +174,7 @@ fn raw(
                 .wait(Duration::from_secs(5), || {
                     pong.receive().ok().flatten().filter(|h| h.tick == k).map(|_| ())
                 })
-                .ok_or_else(|| terr("pong"))?;
+                .ok_or_else(|| TransportError::timed_out("pong"))?;
             rtt.push((monotonic_ns() - t0) as f64 / 1e3);
         }
         let mut ticks = Vec::with_capacity(samples);
@@ -204,7 +195,7 @@ fn raw(
                     }
                     got.iter().all(|g| *g).then_some(())
                 })
-                .ok_or_else(|| terr("replies"))?;
+                .ok_or_else(|| TransportError::timed_out("replies"))?;
             ticks.push((monotonic_ns() - t0) as f64 / 1e3);
         }
         let stop = Header::new(SUPERVISOR_ID, run_id, BENCH_STOP, 0);
@@ -225,7 +216,6 @@ fn raw(
     lasso_core::transport::clean_dead_nodes(&ctx);
     drop(ctx);
     remove_run_files(run_id, &dir);
-    let _ = names::CONTROL;
     result
 }
 

@@ -121,8 +121,9 @@ pub fn run_dir(run_id: u64) -> PathBuf {
     std::env::temp_dir().join(format!("lasso-{run_id:016x}"))
 }
 
-/// Spawns one child role; it dies with the supervisor (parent-death signal).
-fn spawn(exe: &Path, args: &[String]) -> Result<Child, LaunchError> {
+/// Spawns one child process (a role, a benchmark peer); it dies with the supervisor
+/// (parent-death signal) and leaves Ctrl-C to it.
+pub(crate) fn spawn(exe: &Path, args: &[String]) -> Result<Child, LaunchError> {
     let mut cmd = Process::new(exe);
     cmd.args(args);
     // SAFETY: only async-signal-safe calls between fork and exec: prctl, sigaction, getppid.

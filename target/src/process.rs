@@ -52,12 +52,7 @@ pub fn run_lockstep(ctx: &RunContext, scenario: &Scenario, spin: Duration) -> Re
         match got {
             Some(true) => truth = crate::step(&truth, dt, monotonic_ns()),
             Some(false) => return Ok(()),
-            None => {
-                return Err(TransportError {
-                    what: format!("target: no tick-done for tick {want}"),
-                    detail: "timed out".into(),
-                });
-            }
+            None => return Err(TransportError::timed_out(format!("target: no tick-done for tick {want}"))),
         }
     }
 }
