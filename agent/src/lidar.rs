@@ -167,19 +167,13 @@ pub fn scan(
     radius_m: f64,
     out: &mut LidarScan,
 ) -> Result<ScanStats, ScanError> {
-    let old_n = begin(out, agent_pos);
-    let result = prepare(cfg, agent_pos, target_centre, radius_m).map(|geo| {
-        let mut acc = Accumulator::default();
+    cast_ranges(cfg, agent_id, tick, agent_pos, target_centre, radius_m, out, |geo| {
         if geo.distance_m - radius_m <= cfg.max_range_m {
-            for (lo, hi) in window(&geo, radius_m, cfg.azimuth_step_rad, geo.n_beams) {
-                for k in lo..=hi {
-                    acc.cast(cfg, agent_id, tick, k, &geo, out);
-                }
-            }
+            window(geo, radius_m, cfg.azimuth_step_rad, geo.n_beams)
+        } else {
+            [(1, 0); 3]
         }
-        acc.stats
-    });
-    finish(out, old_n, result)
+    })
 }
 
 /// As [`scan`], but casts every one of the N beams: the reference the windowed scan is
@@ -193,11 +187,31 @@ pub fn scan_all_beams(
     radius_m: f64,
     out: &mut LidarScan,
 ) -> Result<ScanStats, ScanError> {
+    cast_ranges(cfg, agent_id, tick, agent_pos, target_centre, radius_m, out, |geo| {
+        [(0, geo.n_beams as u32 - 1)]
+    })
+}
+
+/// Casts the beams of the inclusive index ranges `ranges` returns (an empty range has
+/// lo > hi), in order, through the one per-beam function both scans share.
+#[allow(clippy::too_many_arguments)]
+fn cast_ranges<R: IntoIterator<Item = (u32, u32)>>(
+    cfg: &LidarConfig,
+    agent_id: u32,
+    tick: u64,
+    agent_pos: Vec2,
+    target_centre: Vec2,
+    radius_m: f64,
+    out: &mut LidarScan,
+    ranges: impl FnOnce(&Geometry) -> R,
+) -> Result<ScanStats, ScanError> {
     let old_n = begin(out, agent_pos);
     let result = prepare(cfg, agent_pos, target_centre, radius_m).map(|geo| {
         let mut acc = Accumulator::default();
-        for k in 0..geo.n_beams as u32 {
-            acc.cast(cfg, agent_id, tick, k, &geo, out);
+        for (lo, hi) in ranges(&geo) {
+            for k in lo..=hi {
+                acc.cast(cfg, agent_id, tick, k, &geo, out);
+            }
         }
         acc.stats
     });
