@@ -179,7 +179,7 @@ impl Fusion {
         check_states(self.cfg.n_agents, states)?;
         let truth_view = view_from_truth(input.truth);
         if self.cfg.mode == SensingMode::Perfect {
-            return self.step_with_view(tick, states, Some(&truth_view), input.stamp_ns);
+            return Ok(self.commands(tick, states, Some(&truth_view), input.stamp_ns));
         }
         let n = self.cfg.n_agents;
         if !input.scans.is_empty()
@@ -221,7 +221,7 @@ impl Fusion {
             (false, BeforeFeedback::Truth) => Some(truth_view),
             (false, BeforeFeedback::Hold) => None,
         };
-        let mut out = self.step_with_view(tick, states, view.as_ref(), input.stamp_ns)?;
+        let mut out = self.commands(tick, states, view.as_ref(), input.stamp_ns);
         let ekf = self.estimator.ekf();
         let (fix_valid, fix) = match fix {
             Some(Observation::Fix(z)) => (1, [z.r_m, z.theta_rad]),
@@ -251,8 +251,19 @@ impl Fusion {
         target: Option<&TargetView>,
         stamp_ns: u64,
     ) -> Result<FusionOutput, FusionError> {
+        check_states(self.cfg.n_agents, states)?;
+        Ok(self.commands(tick, states, target, stamp_ns))
+    }
+
+    /// [`Fusion::step_with_view`] on states already checked.
+    fn commands(
+        &mut self,
+        tick: u64,
+        states: &[AgentState],
+        target: Option<&TargetView>,
+        stamp_ns: u64,
+    ) -> FusionOutput {
         let n = self.cfg.n_agents;
-        check_states(n, states)?;
         let agents: Vec<AgentKin> = states
             .iter()
             .map(|s| AgentKin { position: s.position(), speed_mps: s.speed_mps, heading_rad: s.heading_rad })
@@ -289,7 +300,7 @@ impl Fusion {
                 u_v_mps2: self.last[i][1],
             })
             .collect();
-        Ok(FusionOutput { commands, phase, flags: flags.iter().fold(0, |a, f| a | f), estimate: None })
+        FusionOutput { commands, phase, flags: flags.iter().fold(0, |a, f| a | f), estimate: None }
     }
 
     /// Updates `self.last` with the new commands where the guidance can produce them, and

@@ -89,9 +89,8 @@ pub fn run_campaign_varied(
 }
 
 fn invalid_run(s: &Scenario, reason: &str) -> RunResult {
-    let mut summary = Engine::new(s, 0).unstarted_summary();
-    summary.outcome = "invalid".into();
-    summary.outcome_detail = Some(reason.to_string());
+    let summary = Engine::new(s, 0)
+        .summary_without_running(&crate::outcome::Outcome::Invalid { reason: reason.to_string() });
     RunResult { summary, nees: Vec::new(), first_estimate_tick: None }
 }
 

@@ -76,10 +76,10 @@ impl Engine {
         }
     }
 
-    /// A summary of the world at tick 0 without running (for a run that could not start).
-    pub fn unstarted_summary(self) -> RunSummary {
-        let referee = Referee::new(&self.scenario);
-        referee.finish(&Outcome::Timeout, 0, &self.states, &self.truth)
+    /// The summary of a run that ends with `outcome` before its first tick (one that could
+    /// not start), describing the world at tick 0.
+    pub fn summary_without_running(self, outcome: &Outcome) -> RunSummary {
+        Referee::new(&self.scenario).finish(outcome, 0, &self.states, &self.truth)
     }
 
     /// Runs to the end, calling `observe` after every tick, and returns the summary.

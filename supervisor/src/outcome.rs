@@ -39,6 +39,11 @@ pub enum Outcome {
     },
     /// Ctrl-C.
     Interrupted,
+    /// The run could not start: its scenario is invalid (a campaign draw, say).
+    Invalid {
+        /// Why.
+        reason: String,
+    },
 }
 
 impl Outcome {
@@ -51,6 +56,7 @@ impl Outcome {
             Outcome::Diverged { .. } => "diverged",
             Outcome::Aborted { .. } => "aborted",
             Outcome::Interrupted => "interrupted",
+            Outcome::Invalid { .. } => "invalid",
         }
     }
 }

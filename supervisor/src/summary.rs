@@ -233,7 +233,9 @@ impl SummaryBuilder {
             _ => (None, None, None, None),
         };
         let detail = match outcome {
-            Outcome::Diverged { reason } | Outcome::Aborted { reason } => Some(reason.clone()),
+            Outcome::Diverged { reason } | Outcome::Aborted { reason } | Outcome::Invalid { reason } => {
+                Some(reason.clone())
+            }
             Outcome::AgentCollision { agents, distance_m } => {
                 Some(format!("agents {} and {} at {distance_m:.3} m", agents[0], agents[1]))
             }
