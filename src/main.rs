@@ -52,6 +52,97 @@ struct RoleArgs {
     /// Real time: spin window around an expected message, µs.
     #[arg(long, default_value_t = 1000)]
     rt_spin_us: u64,
+    /// A replacement for a killed process: take the resume point from the supervisor
+    /// instead of starting at tick 0.
+    #[arg(long)]
+    resume: bool,
+}
+
+/// Fault injection of `lasso run` (issue 5).
+#[derive(clap::Args, Debug, Clone)]
+struct FaultArgs {
+    /// Kill a process with SIGKILL at simulated time T: `agent:3@5.2`, `fusion@8`,
+    /// `target@8`. Repeatable. Lockstep: in the tick T falls in (see --kill-phase).
+    #[arg(long = "kill", value_name = "PROC@T")]
+    kill: Vec<String>,
+    /// Also kill N processes drawn at random (agents, target, fusion) at random times
+    /// before t_grip.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    kill_random: usize,
+    /// Seed of --kill-random.
+    #[arg(long, default_value_t = 1)]
+    kill_seed: u64,
+    /// Lockstep: `boundary` kills once the tick's world is complete (the victim waits for
+    /// input); `mid` as soon as the tick's first message arrives (it may be computing or
+    /// half-way through publishing).
+    #[arg(long, value_enum, default_value_t = KillPhaseArg::Boundary)]
+    kill_phase: KillPhaseArg,
+    /// When a process dies: `restart` it from its last published state (lockstep:
+    /// bit-identical trajectory), `degrade` (agents leave the formation; fusion and target
+    /// are restarted), or `abort` the run (outcome `aborted`, still fully reported).
+    #[arg(long, value_enum, default_value_t = OnDeathArg::Restart)]
+    on_death: OnDeathArg,
+    /// Restarts allowed per process before the run is aborted.
+    #[arg(long, default_value_t = 3)]
+    max_restarts: u32,
+    /// Wait before the first restart of a process, ms; doubled for each further one.
+    #[arg(long, default_value_t = 10)]
+    backoff_ms: u64,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum KillPhaseArg {
+    /// When the tick's world is complete.
+    Boundary,
+    /// At the tick's first message.
+    Mid,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum OnDeathArg {
+    /// Respawn; resume from the last published state.
+    Restart,
+    /// Drop a dead agent and re-plan with the survivors.
+    Degrade,
+    /// End the run with outcome `aborted`.
+    Abort,
+}
+
+impl FaultArgs {
+    /// The fault plan for `scenario`; a malformed or impossible kill is an error naming it.
+    fn plan(
+        &self,
+        scenario: &Scenario,
+    ) -> Result<lasso_supervisor::faults::FaultPlan, lasso_supervisor::faults::KillSpecError> {
+        use lasso_supervisor::faults::{
+            FaultPlan, KillPhase, OnDeath, check_kills, parse_kill, random_kills,
+        };
+        let mut kills = self.kill.iter().map(|k| parse_kill(k)).collect::<Result<Vec<_>, _>>()?;
+        let dt = scenario.scenario.dt_s;
+        kills.extend(random_kills(
+            self.kill_random,
+            self.kill_seed,
+            scenario.n_agents(),
+            false,
+            dt,
+            scenario.guidance.t_grip_s.max(2.0 * dt),
+        ));
+        check_kills(&kills, scenario)?;
+        Ok(FaultPlan {
+            kills,
+            phase: match self.kill_phase {
+                KillPhaseArg::Boundary => KillPhase::Boundary,
+                KillPhaseArg::Mid => KillPhase::Mid,
+            },
+            on_death: match self.on_death {
+                OnDeathArg::Restart => OnDeath::Restart,
+                OnDeathArg::Degrade => OnDeath::Degrade,
+                OnDeathArg::Abort => OnDeath::Abort,
+            },
+            max_restarts: self.max_restarts,
+            backoff: std::time::Duration::from_millis(self.backoff_ms),
+        })
+    }
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -93,6 +184,8 @@ enum Command {
         /// state, fusion around each period boundary). 0 blocks at once.
         #[arg(long, default_value_t = 1000)]
         rt_spin_us: u64,
+        #[command(flatten)]
+        faults: FaultArgs,
     },
     /// Internal: run agent ID of a run (the supervisor launches these; documented for people
     /// who launch roles by hand).
@@ -363,9 +456,11 @@ fn run(
     spin_us: u64,
     hold_ms: u64,
     rt_spin_us: u64,
+    faults: &FaultArgs,
 ) -> anyhow::Result<()> {
     use lasso_supervisor::launch::{LaunchOptions, Mode, install_interrupt_handler, run_swarm};
     let scenario = load(args)?;
+    let plan = faults.plan(&scenario)?;
     install_interrupt_handler();
     let opts = LaunchOptions {
         mode: match mode {
@@ -376,6 +471,7 @@ fn run(
         exe: std::env::current_exe().context("locating the lasso binary")?,
         patience: std::time::Duration::from_secs(20),
         rogue: false,
+        faults: plan,
     };
     let report = run_swarm(&scenario, &opts, &mut |_| {})?;
     if json {
@@ -509,8 +605,8 @@ fn main() -> ExitCode {
     lasso_core::transport::quiet_logs();
     let cli = Cli::parse();
     let result = match &cli.command {
-        Command::Run { scenario, mode, json, spin_us, hold_ms, rt_spin_us } => {
-            run(scenario, *mode, *json, *spin_us, *hold_ms, *rt_spin_us)
+        Command::Run { scenario, mode, json, spin_us, hold_ms, rt_spin_us, faults } => {
+            run(scenario, *mode, *json, *spin_us, *hold_ms, *rt_spin_us, faults)
         }
         Command::Agent { role, id } => role_context(role).and_then(|(ctx, s)| {
             let spin = std::time::Duration::from_micros(role.spin_us);
@@ -521,7 +617,7 @@ fn main() -> ExitCode {
                 };
                 lasso_agent::process::run_realtime(&ctx, &s, *id, spin, rt)?;
             } else {
-                lasso_agent::process::run_lockstep(&ctx, &s, *id, spin)?;
+                lasso_agent::process::run_lockstep(&ctx, &s, *id, spin, role.resume)?;
             }
             Ok(())
         }),
@@ -530,7 +626,7 @@ fn main() -> ExitCode {
             if role.realtime {
                 lasso_target::process::run_realtime(&ctx, &s, spin)?;
             } else {
-                lasso_target::process::run_lockstep(&ctx, &s, spin)?;
+                lasso_target::process::run_lockstep(&ctx, &s, spin, role.resume)?;
             }
             Ok(())
         }),
@@ -544,7 +640,7 @@ fn main() -> ExitCode {
                     std::time::Duration::from_micros(role.rt_spin_us),
                 )?;
             } else {
-                lasso_fusion::process::run_lockstep(&ctx, &s, spin)?;
+                lasso_fusion::process::run_lockstep(&ctx, &s, spin, role.resume)?;
             }
             Ok(())
         }),
@@ -582,7 +678,9 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
-            if e.downcast_ref::<ScenarioError>().is_some() { ExitCode::from(2) } else { ExitCode::FAILURE }
+            let bad_input = e.downcast_ref::<ScenarioError>().is_some()
+                || e.downcast_ref::<lasso_supervisor::faults::KillSpecError>().is_some();
+            if bad_input { ExitCode::from(2) } else { ExitCode::FAILURE }
         }
     }
 }

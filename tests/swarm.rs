@@ -30,6 +30,7 @@ fn opts(mode: Mode) -> LaunchOptions {
         exe: exe(),
         patience: Duration::from_secs(30),
         rogue: false,
+        faults: Default::default(),
     }
 }
 

@@ -5,7 +5,7 @@
 use crate::{AgentLimits, initial_state, lidar_config, scan_target, step};
 use lasso_core::messages::validate::{Reject, RejectCounts, check, count};
 use lasso_core::messages::{AgentState, Command, LidarScan, TargetTruth};
-use lasso_core::messages::{FUSION_ID, TARGET_ID};
+use lasso_core::messages::{FUSION_ID, Resume, ResumeRole, SUPERVISOR_ID, TARGET_ID, resume_flags};
 use lasso_core::scenario::{Scenario, SensingMode};
 use lasso_core::transport::{
     ControlInbox, Delivery, RunContext, TransportError, Waiter, Wakers, monotonic_ns, names, publisher,
@@ -23,12 +23,44 @@ pub enum AgentExit {
     Stopped,
 }
 
-/// Runs agent `id` of `scenario` in run `ctx` until the supervisor says Stop.
+/// A replacement agent waits for the supervisor's [`Resume`] (`None` on Stop).
+fn wait_resume(
+    node: &lasso_core::transport::IpcNode,
+    ctx: &RunContext,
+    id: u32,
+    waiter: &Waiter,
+    control: &ControlInbox,
+) -> Result<Option<Resume>, TransportError> {
+    let sub = subscriber::<Resume>(node, ctx, &names::resume(&format!("agent/{id}")))?;
+    // Tell the supervisor this port exists, then wait.
+    Wakers::new(node, ctx, &["supervisor".to_string()])?.wake();
+    let got = waiter.wait(PATIENCE, || {
+        if control.stopped() {
+            return Some(None);
+        }
+        while let Ok(Some(r)) = sub.receive() {
+            if r.header.run_id == ctx.run_id
+                && r.header.sender_id == SUPERVISOR_ID
+                && r.role == ResumeRole::Agent as u32
+                && r.agent_state.agent_id() == id
+            {
+                return Some(Some(*r));
+            }
+        }
+        None
+    });
+    got.ok_or_else(|| TransportError::timed_out(format!("agent {id}: no resume point from the supervisor")))
+}
+
+/// Runs agent `id` of `scenario` in run `ctx` until the supervisor says Stop. A replacement
+/// (`resume`) continues from the last state its predecessor published, with the command for
+/// it if that was already sent: it publishes exactly what the killed agent would have.
 pub fn run_lockstep(
     ctx: &RunContext,
     scenario: &Scenario,
     id: u32,
     spin: Duration,
+    resume: bool,
 ) -> Result<AgentExit, TransportError> {
     let node = ctx.node(&format!("agent-{id}"))?;
     let lidar = scenario.sensing.mode == SensingMode::Lidar;
@@ -40,9 +72,6 @@ pub fn run_lockstep(
     let waiter = Waiter::new(&node, ctx, &format!("agent/{id}"), spin)?;
     let wakers = Wakers::new(&node, ctx, &["fusion".to_string(), "supervisor".to_string()])?;
     let stop = || control.stopped();
-    if control.wait_start(&waiter, PATIENCE).is_none() {
-        return Ok(AgentExit::Stopped);
-    }
     let spec = &scenario.agents[(id - 1) as usize];
     let limits = AgentLimits::from(&scenario.limits);
     let lidar_cfg = lidar_config(scenario).ok();
@@ -51,8 +80,33 @@ pub fn run_lockstep(
     let mut state = initial_state(id, spec, ctx.run_id);
     let mut truth: Option<TargetTruth> = None;
     let mut rejected = RejectCounts::default();
+    // A replacement: the commands the supervisor handed it (fusion sent them before the
+    // replacement existed), and whether its first state is already published.
+    let mut handed: Vec<Command> = Vec::new();
+    let mut published = false;
+    if resume {
+        let Some(r) = wait_resume(&node, ctx, id, &waiter, &control)? else { return Ok(AgentExit::Stopped) };
+        state = r.agent_state;
+        rejected = state.rejected;
+        if r.has(resume_flags::HAS_TRUTH) {
+            truth = Some(r.truth);
+        }
+        if r.has(resume_flags::HAS_COMMAND) {
+            handed.push(r.command);
+        }
+        if r.has(resume_flags::HAS_NEXT_COMMAND) {
+            handed.push(r.next_command);
+        }
+        published = true;
+    } else if control.wait_start(&waiter, PATIENCE).is_none() {
+        return Ok(AgentExit::Stopped);
+    }
+    // The last command applied: a duplicate of it (a restarted fusion re-sends what it
+    // cannot know was delivered) is dropped silently.
+    let mut last_cmd: Option<Command> = None;
     loop {
-        if let (Some(pubr), Some(sub), Some(cfg)) = (&scan_pub, &truth_sub, &lidar_cfg)
+        if !published
+            && let (Some(pubr), Some(sub), Some(cfg)) = (&scan_pub, &truth_sub, &lidar_cfg)
             && state.header.tick.is_multiple_of(period)
         {
             let want = state.header.tick;
@@ -82,15 +136,28 @@ pub fn run_lockstep(
                 let _ = scan_target(cfg, &state, &t, now, scan);
             })?;
         }
-        state.rejected = rejected;
-        send(&state_pub, state)?;
-        wakers.wake();
+        if !std::mem::take(&mut published) {
+            state.rejected = rejected;
+            send(&state_pub, state)?;
+            wakers.wake();
+        }
         let want = state.header.tick;
+        let given = handed.iter().find(|c| c.header.tick == want).copied();
         let got = waiter.wait(PATIENCE, || {
+            if let Some(c) = given {
+                return Some(Some(c));
+            }
             if stop() {
                 return Some(None);
             }
             while let Ok(Some(c)) = cmd_sub.receive() {
+                let duplicate =
+                    |l: &Command| l.header.tick == c.header.tick && l.hash_fields() == c.hash_fields();
+                if c.header.tick < want
+                    && (last_cmd.as_ref().is_some_and(duplicate) || handed.iter().any(duplicate))
+                {
+                    continue;
+                }
                 let verdict = check(&*c, ctx.run_id, FUSION_ID, Some(want))
                     .and_then(|()| if c.agent_id == id { Ok(()) } else { Err(Reject::UnknownSender) });
                 match verdict {
@@ -101,7 +168,10 @@ pub fn run_lockstep(
             None
         });
         match got {
-            Some(Some(cmd)) => state = step(&state, &cmd, dt, &limits, monotonic_ns()),
+            Some(Some(cmd)) => {
+                last_cmd = Some(cmd);
+                state = step(&state, &cmd, dt, &limits, monotonic_ns());
+            }
             Some(None) => return Ok(AgentExit::Stopped),
             None => return Err(TransportError::timed_out(format!("agent {id}: no command for tick {want}"))),
         }

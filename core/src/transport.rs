@@ -16,6 +16,8 @@ use std::time::{Duration, Instant};
 
 /// The iceoryx2 service variant: inter-process, shared memory.
 pub type Ipc = ipc::Service;
+/// A node of the run.
+pub type IpcNode = Node<Ipc>;
 
 /// An iceoryx2 operation failed; `what` says which, `detail` is iceoryx2's own error.
 #[derive(Debug, thiserror::Error)]
@@ -155,6 +157,16 @@ pub mod names {
     pub const CONTROL: &str = "supervisor/control";
     /// The agents' latency reports (real time).
     pub const REPORT: &str = "agents/report";
+    /// The newest tick the supervisor has judged (lockstep; to the target).
+    pub const JUDGED: &str = "supervisor/judged";
+    /// Fusion's checkpoint of every tick (to the supervisor).
+    pub const CHECKPOINT: &str = "fusion/checkpoint";
+    /// Supervisor → a replacement process (`agent/3`, `target`, `fusion`): its resume point.
+    pub fn resume(role: &str) -> String {
+        format!("resume/{role}")
+    }
+    /// Supervisor → a replacement fusion: the scans of the tick it resumes at.
+    pub const RESUME_SCAN: &str = "resume/fusion/scans";
     /// The wake-up event of a receiving role: `fusion`, `target`, `supervisor`, `agent/3`.
     pub fn wake(role: &str) -> String {
         format!("wake/{role}")
@@ -162,7 +174,15 @@ pub mod names {
 }
 
 fn buffer_of(path: &str) -> usize {
-    if path.ends_with("/scan") { SCAN_BUFFER } else { SUBSCRIBER_BUFFER }
+    if path.ends_with("/scan") {
+        SCAN_BUFFER
+    } else if path == names::RESUME_SCAN {
+        crate::scenario::MAX_AGENTS
+    } else if path.starts_with("resume/") {
+        2
+    } else {
+        SUBSCRIBER_BUFFER
+    }
 }
 
 fn pubsub<T: Debug + ZeroCopySend>(
@@ -179,12 +199,24 @@ fn pubsub<T: Debug + ZeroCopySend>(
             .max_subscribers(if fanout { MAX_FANOUT_SUBSCRIBERS } else { MAX_SUBSCRIBERS })
             .max_nodes(MAX_NODES)
             .subscriber_max_buffer_size(buffer_of(path))
+            // A replacement fusion holds every relayed scan of its tick at once.
+            .subscriber_max_borrowed_samples(if path == names::RESUME_SCAN {
+                crate::scenario::MAX_AGENTS
+            } else {
+                2
+            })
             .history_size(if path == names::CONTROL { 1 } else { 0 })
             .enable_safe_overflow(false)
             .open_or_create(),
         format!("opening service {path}")
     )
 }
+
+/// Lockstep: the target publishes the truth of tick k only once the supervisor has judged
+/// tick k − LOCKSTEP_WINDOW, so the swarm never runs more than this many ticks ahead of the
+/// supervisor: no lossless publisher ever waits on the supervisor's full buffers, and a kill
+/// "at tick k" lands while the swarm is at tick k.
+pub const LOCKSTEP_WINDOW: u64 = 4;
 
 /// What a publisher does when a subscriber's buffer is full.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -388,6 +420,8 @@ pub struct ControlInbox {
     sub: Subscriber<Ipc, crate::messages::Control, ()>,
     run_id: u64,
     stopped: std::cell::Cell<bool>,
+    started: std::cell::Cell<Option<u64>>,
+    lost: std::cell::RefCell<Vec<(u32, u64)>>,
 }
 
 impl ControlInbox {
@@ -398,37 +432,53 @@ impl ControlInbox {
             sub: subscriber(node, ctx, names::CONTROL)?,
             run_id: ctx.run_id,
             stopped: std::cell::Cell::new(false),
+            started: std::cell::Cell::new(None),
+            lost: std::cell::RefCell::new(Vec::new()),
         })
+    }
+
+    fn drain(&self) {
+        use crate::messages::ControlKind;
+        while let Ok(Some(c)) = self.sub.receive() {
+            if c.header.run_id != self.run_id || c.header.sender_id != crate::messages::SUPERVISOR_ID {
+                continue;
+            }
+            match c.kind() {
+                Some(ControlKind::Start) => self.started.set(Some(c.start_mono_ns)),
+                Some(ControlKind::Stop) => self.stopped.set(true),
+                Some(ControlKind::AgentLost) => {
+                    let entry = (c.agent_id, c.header.tick);
+                    let mut lost = self.lost.borrow_mut();
+                    if !lost.contains(&entry) {
+                        lost.push(entry);
+                    }
+                }
+                None => {}
+            }
+        }
     }
 
     /// Drains the channel; true once Stop has been seen.
     pub fn stopped(&self) -> bool {
-        while let Ok(Some(c)) = self.sub.receive() {
-            if c.header.run_id == self.run_id && c.kind() == Some(crate::messages::ControlKind::Stop) {
-                self.stopped.set(true);
-            }
-        }
+        self.drain();
         self.stopped.get()
+    }
+
+    /// Degrade mode: the agents reported lost so far, with the first tick without each.
+    pub fn lost_agents(&self) -> Vec<(u32, u64)> {
+        self.drain();
+        self.lost.borrow().clone()
     }
 
     /// Waits for Start: its `start_mono_ns`, or `None` on Stop or after `patience`.
     pub fn wait_start(&self, waiter: &Waiter, patience: Duration) -> Option<u64> {
-        use crate::messages::ControlKind;
         waiter
             .wait(patience, || {
-                while let Ok(Some(c)) = self.sub.receive() {
-                    if c.header.run_id == self.run_id {
-                        match c.kind() {
-                            Some(ControlKind::Start) => return Some(Some(c.start_mono_ns)),
-                            Some(ControlKind::Stop) => {
-                                self.stopped.set(true);
-                                return Some(None);
-                            }
-                            None => {}
-                        }
-                    }
+                self.drain();
+                if self.stopped.get() {
+                    return Some(None);
                 }
-                None
+                self.started.get().map(Some)
             })
             .flatten()
     }

@@ -80,6 +80,30 @@ impl Estimator {
         }
     }
 
+    /// An estimator restored from a checkpoint: its filter (if any) and its counters
+    /// (fixes, missed fixes, filter errors).
+    pub fn from_parts(cfg: EstimatorConfig, ekf: Option<Ekf>, counters: [u64; 3]) -> Estimator {
+        let mut e = Estimator::new(cfg);
+        e.ekf = ekf;
+        [e.fixes, e.missed_fixes, e.filter_errors] = counters;
+        e
+    }
+
+    /// The counters (fixes, missed fixes, filter errors).
+    pub fn counters(&self) -> [u64; 3] {
+        [self.fixes, self.missed_fixes, self.filter_errors]
+    }
+
+    /// Replaces the filter (degrade mode moves it to a new X).
+    pub fn set_ekf(&mut self, ekf: Option<Ekf>) {
+        self.ekf = ekf;
+    }
+
+    /// The configuration.
+    pub fn config(&self) -> &EstimatorConfig {
+        &self.cfg
+    }
+
     /// The filter, once initialised.
     pub fn ekf(&self) -> Option<&Ekf> {
         self.ekf.as_ref()

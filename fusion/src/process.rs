@@ -7,13 +7,13 @@ use iceoryx2::node::Node;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::sample::Sample;
-use lasso_core::messages::TARGET_ID;
-use lasso_core::messages::validate::{RejectCounts, check, count};
+use lasso_core::messages::validate::{Reject, RejectCounts, check, count};
 use lasso_core::messages::{AgentState, Command, Estimate, LidarScan, TargetTruth, TickDone};
+use lasso_core::messages::{FusionCheckpoint, Resume, ResumeRole, SUPERVISOR_ID, TARGET_ID, resume_flags};
 use lasso_core::scenario::{Scenario, SensingMode};
 use lasso_core::transport::{
     ControlInbox, Delivery, Ipc, RunContext, TransportError, Waiter, Wakers, monotonic_ns, names, publisher,
-    publisher_with, send, subscriber,
+    publisher_with, send, send_in_place, subscriber,
 };
 use std::time::Duration;
 
@@ -21,6 +21,9 @@ use std::time::Duration;
 pub const PATIENCE: Duration = Duration::from_secs(30);
 
 type ScanSample = Sample<Ipc, LidarScan, ()>;
+
+/// A replacement's subscriptions: its resume point, and the scans relayed to it.
+type ResumePorts = (Subscriber<Ipc, Resume, ()>, Subscriber<Ipc, LidarScan, ()>);
 
 /// Fusion's ports, the same in both modes but for the delivery of what it publishes and
 /// tick-done (lockstep only).
@@ -32,6 +35,9 @@ struct Ports {
     cmd_pubs: Vec<Publisher<Ipc, Command, ()>>,
     est_pub: Option<Publisher<Ipc, Estimate, ()>>,
     tick_pub: Option<Publisher<Ipc, TickDone, ()>>,
+    checkpoint_pub: Publisher<Ipc, FusionCheckpoint, ()>,
+    /// A replacement's resume point and the scans it missed.
+    resume: Option<ResumePorts>,
     waiter: Waiter,
     wakers: Wakers,
     // Declared last: dropped after every port.
@@ -44,6 +50,7 @@ impl Ports {
         scenario: &Scenario,
         spin: Duration,
         lockstep: bool,
+        resume: bool,
     ) -> Result<Ports, TransportError> {
         let node = ctx.node("fusion")?;
         let ids: Vec<u32> = (1..=scenario.n_agents() as u32).collect();
@@ -70,6 +77,14 @@ impl Ports {
             None
         };
         let tick_pub = if lockstep { Some(publisher::<TickDone>(&node, ctx, names::TICK)?) } else { None };
+        let resume = if resume {
+            Some((
+                subscriber::<Resume>(&node, ctx, &names::resume("fusion"))?,
+                subscriber::<LidarScan>(&node, ctx, names::RESUME_SCAN)?,
+            ))
+        } else {
+            None
+        };
         let mut roles: Vec<String> = ids.iter().map(|i| format!("agent/{i}")).collect();
         if lockstep {
             roles.push("target".to_string());
@@ -83,50 +98,180 @@ impl Ports {
             cmd_pubs,
             est_pub,
             tick_pub,
+            checkpoint_pub: publisher_with::<FusionCheckpoint>(&node, ctx, names::CHECKPOINT, delivery)?,
+            resume,
             waiter: Waiter::new(&node, ctx, "fusion", spin)?,
             wakers: Wakers::new(&node, ctx, &roles)?,
             _node: node,
         })
     }
+
+    /// A replacement: waits for the supervisor's [`Resume`] (`None` on Stop).
+    fn wait_resume(&self, ctx: &RunContext) -> Result<Option<Resume>, TransportError> {
+        let Some((sub, _)) = &self.resume else { return Ok(None) };
+        let got = self.waiter.wait(PATIENCE, || {
+            if self.control.stopped() {
+                return Some(None);
+            }
+            while let Ok(Some(r)) = sub.receive() {
+                if r.header.run_id == ctx.run_id
+                    && r.header.sender_id == SUPERVISOR_ID
+                    && r.role == ResumeRole::Fusion as u32
+                {
+                    return Some(Some(*r));
+                }
+            }
+            None
+        });
+        got.ok_or_else(|| TransportError::timed_out("fusion: no resume point from the supervisor"))
+    }
+
+    /// Checkpoints `fusion` after `tick` with that tick's outputs, written in place.
+    fn checkpoint(
+        &self,
+        fusion: &Fusion,
+        out: &crate::FusionOutput,
+        done: &TickDone,
+        rejected: RejectCounts,
+    ) -> Result<(), TransportError> {
+        send_in_place(&self.checkpoint_pub, |cp: &mut FusionCheckpoint| {
+            fusion.save(cp);
+            cp.header = done.header;
+            cp.rejected = rejected;
+            cp.commands[..out.commands.len()].copy_from_slice(&out.commands);
+            if let Some(e) = out.estimate {
+                cp.has_estimate = 1;
+                cp.estimate = e;
+            }
+            cp.tick_done = *done;
+        })
+    }
 }
 
-/// Runs fusion for `scenario` in run `ctx` until the supervisor says Stop.
-pub fn run_lockstep(ctx: &RunContext, scenario: &Scenario, spin: Duration) -> Result<(), TransportError> {
+/// The same state apart from its timestamp (a replacement's re-send of a half-sent one).
+fn same_state(a: &AgentState, b: &AgentState) -> bool {
+    a.header.tick == b.header.tick && a.hash_fields() == b.hash_fields()
+}
+
+/// Publishes `command` to its agent.
+fn send_command(cmd_pubs: &[Publisher<Ipc, Command, ()>], c: &Command) -> Result<(), TransportError> {
+    match cmd_pubs.get((c.agent_id as usize).wrapping_sub(1)) {
+        Some(p) => send(p, *c),
+        None => Err(TransportError { what: "fusion".into(), detail: format!("no agent {}", c.agent_id) }),
+    }
+}
+
+/// Degrade mode: drops every agent the supervisor reported lost from `tick` on.
+fn apply_losses(fusion: &mut Fusion, control: &ControlInbox, tick: u64) -> Result<(), TransportError> {
+    for (id, from) in control.lost_agents() {
+        if from <= tick && fusion.ids().contains(&id) {
+            fusion
+                .drop_agent(id)
+                .map_err(|e| TransportError { what: "fusion: degrade".into(), detail: e.to_string() })?;
+        }
+    }
+    Ok(())
+}
+
+/// Runs fusion for `scenario` in run `ctx` until the supervisor says Stop. A replacement
+/// (`resume`) takes its resume point from the supervisor instead of waiting for Start.
+pub fn run_lockstep(
+    ctx: &RunContext,
+    scenario: &Scenario,
+    spin: Duration,
+    resume: bool,
+) -> Result<(), TransportError> {
     let n = scenario.n_agents();
     let lidar = scenario.sensing.mode == SensingMode::Lidar;
-    let ports = Ports::open(ctx, scenario, spin, true)?;
+    let ports = Ports::open(ctx, scenario, spin, true, resume)?;
     let Ports {
         state_subs, scan_subs, truth_sub, control, cmd_pubs, est_pub, tick_pub, waiter, wakers, ..
     } = &ports;
-    if control.wait_start(waiter, PATIENCE).is_none() {
-        return Ok(());
-    }
-    let mut fusion = Fusion::new(FusionConfig::from_scenario(scenario, ctx.run_id));
-    let period = scenario.scan_period_ticks();
+    let cfg = FusionConfig::from_scenario(scenario, ctx.run_id);
     let mut states: Vec<Option<AgentState>> = vec![None; n];
     let mut scans: Vec<Option<ScanSample>> = (0..n).map(|_| None).collect();
     let mut truth: Option<TargetTruth> = None;
     let mut rejected = RejectCounts::default();
-    for tick in 0..scenario.max_steps() {
+    let (mut fusion, first_tick) = if resume {
+        let Some(r) = ports.wait_resume(ctx)? else { return Ok(()) };
+        let fusion = if r.has(resume_flags::HAS_CHECKPOINT) {
+            let cp = &r.checkpoint;
+            let f = Fusion::restore(cfg, cp)
+                .map_err(|e| TransportError { what: "fusion: resume".into(), detail: e.to_string() })?;
+            rejected = cp.rejected;
+            // The outputs of the checkpoint's tick that the killed fusion had not delivered.
+            for (c, id) in cp.commands.iter().zip(f.ids()) {
+                if r.commands_delivered & (1 << (id - 1)) == 0 {
+                    send_command(cmd_pubs, c)?;
+                }
+            }
+            if let (Some(p), 1, false) = (est_pub, cp.has_estimate, r.has(resume_flags::ESTIMATE_DELIVERED)) {
+                send(p, cp.estimate)?;
+            }
+            if let (Some(p), false) = (tick_pub, r.has(resume_flags::TICK_DONE_DELIVERED)) {
+                send(p, cp.tick_done)?;
+            }
+            wakers.wake();
+            f
+        } else {
+            Fusion::new(cfg)
+        };
+        // What the killed fusion had received of the resume tick (and the replacement missed).
+        for (i, slot) in states.iter_mut().enumerate() {
+            if r.inbox_mask & (1 << i) != 0 {
+                *slot = Some(r.inbox_states[i]);
+            }
+        }
+        if r.has(resume_flags::HAS_TRUTH) {
+            truth = Some(r.truth);
+        }
+        (fusion, r.header.tick)
+    } else {
+        if control.wait_start(waiter, PATIENCE).is_none() {
+            return Ok(());
+        }
+        (Fusion::new(cfg), 0)
+    };
+    let relayed_scans = ports.resume.as_ref().map(|(_, s)| s);
+    let mut scan_used: Vec<Option<u64>> = vec![None; n];
+    let period = scenario.scan_period_ticks();
+    for tick in first_tick..scenario.max_steps() {
         let scanning = lidar && tick.is_multiple_of(period);
+        let mut failed: Option<TransportError> = None;
         let ready = waiter.wait(PATIENCE, || {
             if control.stopped() {
                 return Some(false);
             }
-            // Every message is checked before it is used; a rejected one is counted.
+            if let Err(e) = apply_losses(&mut fusion, control, tick) {
+                failed = Some(e);
+                return Some(false);
+            }
+            // Every message is checked before it is used; a rejected one is counted. A
+            // replacement process re-sends the message its predecessor may have half-sent:
+            // an exact duplicate of what was used is dropped silently.
             for (i, sub) in state_subs.iter().enumerate() {
                 while let Ok(Some(s)) = sub.receive() {
                     match check(&*s, ctx.run_id, i as u32 + 1, Some(tick)) {
                         Ok(()) => states[i] = Some(*s),
+                        Err(Reject::StaleTick) if states[i].is_some_and(|u| same_state(&u, &s)) => {}
                         Err(r) => count(&mut rejected, r),
                     }
                 }
             }
-            for (i, sub) in scan_subs.iter().enumerate() {
+            for (i, sub) in
+                scan_subs.iter().enumerate().chain(relayed_scans.into_iter().map(|s| (usize::MAX, s)))
+            {
                 while let Ok(Some(s)) = sub.receive() {
+                    // Relayed scans (a replacement's) go to their sender's slot.
+                    let i = if i == usize::MAX { (s.header.sender_id as usize).wrapping_sub(1) } else { i };
+                    if i >= n {
+                        count(&mut rejected, Reject::UnknownSender);
+                        continue;
+                    }
                     match check(&*s, ctx.run_id, i as u32 + 1, Some(tick)) {
                         Ok(()) if scanning => scans[i] = Some(s),
-                        Ok(()) => count(&mut rejected, lasso_core::messages::validate::Reject::StaleTick),
+                        Ok(()) => count(&mut rejected, Reject::StaleTick),
+                        Err(Reject::StaleTick) if scan_used[i] == Some(s.header.tick) => {}
                         Err(r) => count(&mut rejected, r),
                     }
                 }
@@ -134,43 +279,81 @@ pub fn run_lockstep(ctx: &RunContext, scenario: &Scenario, spin: Duration) -> Re
             while let Ok(Some(t)) = truth_sub.receive() {
                 match check(&*t, ctx.run_id, TARGET_ID, Some(tick)) {
                     Ok(()) => truth = Some(*t),
+                    Err(Reject::StaleTick)
+                        if truth.is_some_and(|u| {
+                            u.header.tick == t.header.tick && u.hash_fields() == t.hash_fields()
+                        }) => {}
                     Err(r) => count(&mut rejected, r),
                 }
             }
-            let have_states = states.iter().all(|s| s.is_some_and(|s| s.header.tick == tick));
-            let have_scans =
-                !scanning || scans.iter().all(|s| s.as_ref().is_some_and(|s| s.header.tick == tick));
+            let live = fusion.ids();
+            let slot = |id: &u32| (*id as usize) - 1;
+            let have_states = live.iter().all(|id| states[slot(id)].is_some_and(|s| s.header.tick == tick));
+            let have_scans = !scanning
+                || live.iter().all(|id| scans[slot(id)].as_ref().is_some_and(|s| s.header.tick == tick));
             let have_truth = truth.is_some_and(|t| t.header.tick == tick);
             (have_states && have_scans && have_truth).then_some(true)
         });
+        if let Some(e) = failed {
+            return Err(e);
+        }
         match ready {
             Some(true) => {}
             Some(false) => return Ok(()),
             None => {
-                return Err(TransportError::timed_out(format!("fusion: inputs of tick {tick} incomplete")));
+                let missing: Vec<String> = fusion
+                    .ids()
+                    .iter()
+                    .map(|&id| id as usize - 1)
+                    .flat_map(|i| {
+                        let st = states[i]
+                            .is_none_or(|s| s.header.tick != tick)
+                            .then(|| format!("state of agent {}", i + 1));
+                        let sc = (scanning && scans[i].as_ref().is_none_or(|s| s.header.tick != tick))
+                            .then(|| format!("scan of agent {}", i + 1));
+                        [st, sc]
+                    })
+                    .flatten()
+                    .chain(truth.is_none_or(|t| t.header.tick != tick).then(|| "truth".to_string()))
+                    .collect();
+                return Err(TransportError::timed_out(format!(
+                    "fusion: inputs of tick {tick} incomplete (missing {})",
+                    missing.join(", ")
+                )));
             }
         }
-        let st: Vec<AgentState> = states.iter().flatten().copied().collect();
-        let sc: Vec<&LidarScan> =
-            if scanning { scans.iter().flatten().map(|s| &**s).collect() } else { Vec::new() };
+        let live = fusion.ids().to_vec();
+        let st: Vec<AgentState> = live.iter().filter_map(|&id| states[id as usize - 1]).collect();
+        let sc: Vec<&LidarScan> = if scanning {
+            live.iter().filter_map(|&id| scans[id as usize - 1].as_deref()).collect()
+        } else {
+            Vec::new()
+        };
         let Some(t) = truth else { continue };
         let input = FusionInput { tick, states: &st, truth: &t, scans: &sc, stamp_ns: monotonic_ns() };
         let out = fusion
             .step(&input)
             .map_err(|e| TransportError { what: "fusion step".into(), detail: e.to_string() })?;
-        for (p, c) in cmd_pubs.iter().zip(&out.commands) {
-            send(p, *c)?;
+        let done =
+            TickDone { header: out.commands[0].header, phase: out.phase as u32, flags: out.flags, rejected };
+        // Checkpoint first: whatever of this tick's outputs a kill cuts off, the replacement
+        // can publish from the checkpoint.
+        ports.checkpoint(&fusion, &out, &done, rejected)?;
+        for c in &out.commands {
+            send_command(cmd_pubs, c)?;
         }
         if let (Some(p), Some(e)) = (est_pub, out.estimate) {
             send(p, e)?;
         }
-        let done =
-            TickDone { header: out.commands[0].header, phase: out.phase as u32, flags: out.flags, rejected };
         if let Some(p) = tick_pub {
             send(p, done)?;
         }
         wakers.wake();
-        scans.iter_mut().for_each(|s| *s = None);
+        for (used, s) in scan_used.iter_mut().zip(scans.iter_mut()) {
+            if let Some(s) = s.take() {
+                *used = Some(s.header.tick);
+            }
+        }
     }
     // t_max reached: wait for Stop.
     waiter.wait(PATIENCE, || control.stopped().then_some(()));
@@ -187,7 +370,7 @@ pub fn run_realtime(
     spin_window: Duration,
 ) -> Result<(), TransportError> {
     let n = scenario.n_agents();
-    let ports = Ports::open(ctx, scenario, spin, false)?;
+    let ports = Ports::open(ctx, scenario, spin, false, false)?;
     let Ports { state_subs, scan_subs, truth_sub, control, cmd_pubs, est_pub, waiter, wakers, .. } = &ports;
     let Some(t0) = control.wait_start(waiter, PATIENCE) else { return Ok(()) };
     let dt_ns = (scenario.scenario.dt_s * 1e9).round() as u64;

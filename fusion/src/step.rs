@@ -14,6 +14,9 @@ use lasso_core::messages::{
 use lasso_core::scenario::{BeforeFeedback, Scenario, SensingMode};
 use thiserror::Error;
 
+mod recovery;
+pub use recovery::RecoveryError;
+
 /// Fusion's fixed configuration, derived from the scenario.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FusionConfig {
@@ -84,16 +87,16 @@ fn ticks_at(t_s: f64, dt_s: f64) -> u64 {
 /// A broken input contract (not a numerical difficulty, which is handled and flagged).
 #[derive(Debug, Clone, PartialEq, Error)]
 pub enum FusionError {
-    /// Not one state per agent, in agent-id order.
-    #[error("expected the states of agents 1..={expected} in order, got {got:?}")]
+    /// Not one state per agent of the formation, in agent-id order.
+    #[error("expected the states of agents {expected:?} in order, got {got:?}")]
     StatesOutOfOrder {
-        /// n.
-        expected: usize,
+        /// The formation's ids.
+        expected: Vec<u32>,
         /// The ids received.
         got: Vec<u32>,
     },
     /// A scan set that is not one scan per agent, in id order, of this tick.
-    #[error("expected the scans of agents 1..={expected} for tick {tick}")]
+    #[error("expected the scans of all {expected} agents of the formation for tick {tick}")]
     ScansOutOfOrder {
         /// n.
         expected: usize,
@@ -136,6 +139,11 @@ pub struct FusionOutput {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Fusion {
     cfg: FusionConfig,
+    /// The ids of the agents in the formation, in chain order (all of 1..=n unless degrade
+    /// mode dropped some).
+    ids: Vec<u32>,
+    /// λ of every agent of the scenario (the survivors' are renormalised from these).
+    base_lambda: Vec<f64>,
     graph: RigidGraph,
     rest_lengths: Option<Vec<f64>>,
     last: Vec<[f64; 2]>,
@@ -148,6 +156,8 @@ impl Fusion {
     pub fn new(cfg: FusionConfig) -> Fusion {
         let n = cfg.n_agents;
         Fusion {
+            ids: (1..=n as u32).collect(),
+            base_lambda: cfg.caging.lambda.clone(),
             graph: RigidGraph::chain_with_braces(n),
             rest_lengths: None,
             last: vec![[0.0; 2]; n],
@@ -155,6 +165,11 @@ impl Fusion {
             prev_states: None,
             cfg,
         }
+    }
+
+    /// The ids of the agents in the formation, chain order.
+    pub fn ids(&self) -> &[u32] {
+        &self.ids
     }
 
     /// The configuration.
@@ -176,19 +191,19 @@ impl Fusion {
     /// estimate as the scenario says (SPEC §9), then every agent's command.
     pub fn step(&mut self, input: &FusionInput<'_>) -> Result<FusionOutput, FusionError> {
         let (tick, states) = (input.tick, input.states);
-        check_states(self.cfg.n_agents, states)?;
+        check_states(&self.ids, states)?;
         let truth_view = view_from_truth(input.truth);
         if self.cfg.mode == SensingMode::Perfect {
             return Ok(self.commands(tick, states, Some(&truth_view), input.stamp_ns));
         }
-        let n = self.cfg.n_agents;
+        let n = self.ids.len();
         if !input.scans.is_empty()
             && (input.scans.len() != n
                 || input
                     .scans
                     .iter()
-                    .enumerate()
-                    .any(|(i, sc)| sc.header.sender_id as usize != i + 1 || sc.header.tick != tick))
+                    .zip(&self.ids)
+                    .any(|(sc, &id)| sc.header.sender_id != id || sc.header.tick != tick))
         {
             return Err(FusionError::ScansOutOfOrder { expected: n, tick });
         }
@@ -251,7 +266,7 @@ impl Fusion {
         target: Option<&TargetView>,
         stamp_ns: u64,
     ) -> Result<FusionOutput, FusionError> {
-        check_states(self.cfg.n_agents, states)?;
+        check_states(&self.ids, states)?;
         Ok(self.commands(tick, states, target, stamp_ns))
     }
 
@@ -263,7 +278,7 @@ impl Fusion {
         target: Option<&TargetView>,
         stamp_ns: u64,
     ) -> FusionOutput {
-        let n = self.cfg.n_agents;
+        let n = self.ids.len();
         let agents: Vec<AgentKin> = states
             .iter()
             .map(|s| AgentKin { position: s.position(), speed_mps: s.speed_mps, heading_rad: s.heading_rad })
@@ -291,7 +306,7 @@ impl Fusion {
         let commands = (0..n)
             .map(|i| Command {
                 header: Header::new(FUSION_ID, self.cfg.run_id, tick, stamp_ns),
-                agent_id: (i + 1) as u32,
+                agent_id: self.ids[i],
                 phase: phase as u32,
                 flags: flags[i],
                 reserved: 0,
@@ -339,10 +354,10 @@ impl Fusion {
     }
 }
 
-fn check_states(n: usize, states: &[AgentState]) -> Result<(), FusionError> {
-    if states.len() != n || states.iter().enumerate().any(|(i, s)| s.agent_id() as usize != i + 1) {
+fn check_states(ids: &[u32], states: &[AgentState]) -> Result<(), FusionError> {
+    if states.len() != ids.len() || states.iter().zip(ids).any(|(s, &id)| s.agent_id() != id) {
         return Err(FusionError::StatesOutOfOrder {
-            expected: n,
+            expected: ids.to_vec(),
             got: states.iter().map(|s| s.agent_id()).collect(),
         });
     }

@@ -235,6 +235,7 @@ pub fn bench(
         exe: exe.to_path_buf(),
         patience: Duration::from_secs(30),
         rogue: false,
+        faults: Default::default(),
     };
     let lock = run_swarm(&scenario, &opts(Mode::Lockstep), &mut |_| {}).map_err(|e| e.to_string())?;
     let [p50, p99] = lock.tick_us_p50_p99.unwrap_or([f64::NAN; 2]);

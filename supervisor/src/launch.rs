@@ -6,22 +6,15 @@
 //! directory and every shared-memory file with the run's prefix.
 
 use crate::engine::TickRecord;
-use crate::outcome::Outcome;
-use crate::referee::Referee;
 use crate::summary::RunSummary;
-use lasso_core::messages::validate::{RejectCounts, check};
 use lasso_core::messages::{
-    AgentState, Command, Control, ControlKind, Estimate, Header, LatencyReport, PROTOCOL_VERSION,
-    SUPERVISOR_ID, TargetTruth, TickDone,
+    AgentState, Command, Control, ControlKind, Estimate, LatencyReport, TargetTruth, TickDone,
 };
-use lasso_core::messages::{FUSION_ID, TARGET_ID};
 use lasso_core::scenario::{Scenario, SensingMode};
 use lasso_core::transport::{
-    self, RunContext, TransportError, Waiter, connections, event_listeners, file_prefix, monotonic_ns, names,
-    publisher, send, subscriber,
+    self, RunContext, TransportError, connections, event_listeners, file_prefix, monotonic_ns, names,
+    publisher, send,
 };
-use std::cell::RefCell;
-use std::collections::BTreeMap;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command as Process};
@@ -55,6 +48,8 @@ pub struct LaunchOptions {
     pub patience: Duration,
     /// Also launch a rogue that publishes every kind of bad message (tests).
     pub rogue: bool,
+    /// Kills to deliver and what to do when a process dies.
+    pub faults: crate::faults::FaultPlan,
 }
 
 /// What a multi-process run reports besides the summary.
@@ -98,6 +93,11 @@ fn io_err(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> LaunchError
 }
 
 static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+
+/// Ctrl-C was pressed.
+pub(crate) fn interrupted() -> bool {
+    INTERRUPTED.load(Ordering::SeqCst)
+}
 
 extern "C" fn on_sigint(_: i32) {
     INTERRUPTED.store(true, Ordering::SeqCst);
@@ -143,21 +143,6 @@ pub(crate) fn spawn(exe: &Path, args: &[String]) -> Result<Child, LaunchError> {
         });
     }
     cmd.spawn().map_err(io_err(format!("spawning {} {}", exe.display(), args.join(" "))))
-}
-
-/// Everything received for one tick.
-#[derive(Debug, Clone, Default)]
-struct TickData {
-    states: Vec<Option<AgentState>>,
-    truth: Option<TargetTruth>,
-    commands: Vec<Option<Command>>,
-    estimate: Option<Estimate>,
-}
-
-impl TickData {
-    fn new(n: usize) -> Self {
-        TickData { states: vec![None; n], truth: None, commands: vec![None; n], estimate: None }
-    }
 }
 
 /// Runs `scenario` as a swarm of processes; `observe` sees every tick as the engine's does.
@@ -227,18 +212,25 @@ fn run_in(
         v
     };
     let mut children: Vec<Child> = Vec::new();
+    // Agents 1..=n, target, fusion (and the rogue): the arguments a replacement gets too.
+    let mut args: Vec<Vec<String>> = (1..=n)
+        .map(|i| {
+            let mut a = common("agent");
+            a.extend(["--id".into(), i.to_string()]);
+            a
+        })
+        .collect();
+    args.push(common("target"));
+    args.push(common("fusion"));
+    if opts.rogue {
+        args.push(common("rogue"));
+    }
     let outcome = (|| {
-        for i in 1..=n {
-            let mut args = common("agent");
-            args.extend(["--id".into(), i.to_string()]);
-            children.push(spawn(&opts.exe, &args)?);
+        for a in &args {
+            children.push(spawn(&opts.exe, a)?);
         }
-        children.push(spawn(&opts.exe, &common("target"))?);
-        children.push(spawn(&opts.exe, &common("fusion"))?);
-        if opts.rogue {
-            children.push(spawn(&opts.exe, &common("rogue"))?);
-        }
-        referee_run(scenario, opts, &ctx, &mut children, observe)
+        let node = ctx.node("supervisor")?;
+        crate::supervise::referee_run(scenario, opts, &ctx, &node, &mut children, args.clone(), observe)
     })();
     let child_pids: Vec<u32> = children.iter().take(n + 2).map(|c| c.id()).collect();
     shutdown(&ctx, &mut children, n);
@@ -253,12 +245,7 @@ fn shutdown(ctx: &RunContext, children: &mut [Child], n: usize) {
     let stop_node = ctx.node("supervisor-stop").ok();
     let stop_pub = stop_node.as_ref().and_then(|node| publisher::<Control>(node, ctx, names::CONTROL).ok());
     if let (Some(node), Some(p)) = (&stop_node, &stop_pub) {
-        let stop = Control {
-            header: Header::new(SUPERVISOR_ID, ctx.run_id, 0, monotonic_ns()),
-            kind: ControlKind::Stop as u32,
-            reserved: 0,
-            start_mono_ns: 0,
-        };
+        let stop = Control::new(ControlKind::Stop, ctx.run_id, 0, monotonic_ns());
         let _ = send(p, stop);
         let mut roles = wake_roles(n);
         roles.push("rogue".into());
@@ -286,273 +273,10 @@ fn shutdown(ctx: &RunContext, children: &mut [Child], n: usize) {
     transport::clean_dead_nodes(ctx);
 }
 
-fn wake_roles(n: usize) -> Vec<String> {
+pub(crate) fn wake_roles(n: usize) -> Vec<String> {
     let mut roles: Vec<String> = (1..=n).map(|i| format!("agent/{i}")).collect();
     roles.extend(["target".to_string(), "fusion".to_string()]);
     roles
-}
-
-type Refereed = (RunSummary, Option<[f64; 2]>, Vec<LatencyReport>);
-
-fn referee_run(
-    scenario: &Scenario,
-    opts: &LaunchOptions,
-    ctx: &RunContext,
-    children: &mut [Child],
-    observe: &mut dyn FnMut(&TickRecord<'_>),
-) -> Result<Refereed, LaunchError> {
-    let node = ctx.node("supervisor")?;
-    let n = scenario.n_agents();
-    let ids: Vec<u32> = (1..=n as u32).collect();
-    let lidar = scenario.sensing.mode == SensingMode::Lidar;
-    let state_subs = ids
-        .iter()
-        .map(|&i| subscriber::<AgentState>(&node, ctx, &names::state(i)))
-        .collect::<Result<Vec<_>, _>>()?;
-    let cmd_subs = ids
-        .iter()
-        .map(|&i| subscriber::<Command>(&node, ctx, &names::command(i)))
-        .collect::<Result<Vec<_>, _>>()?;
-    let truth_sub = subscriber::<TargetTruth>(&node, ctx, names::TRUTH)?;
-    let est_sub = if lidar { Some(subscriber::<Estimate>(&node, ctx, names::ESTIMATE)?) } else { None };
-    let realtime = opts.mode != Mode::Lockstep;
-    let tick_sub = if realtime { None } else { Some(subscriber::<TickDone>(&node, ctx, names::TICK)?) };
-    let report_sub =
-        if realtime { Some(subscriber::<LatencyReport>(&node, ctx, names::REPORT)?) } else { None };
-    let control = publisher::<Control>(&node, ctx, names::CONTROL)?;
-    let waiter = Waiter::new(&node, ctx, "supervisor", opts.spin)?;
-    handshake(scenario, ctx, &node, children, opts.patience, realtime)?;
-    // Real time: every process starts its clock at the same instant, a little ahead.
-    let start_mono_ns = if realtime { monotonic_ns() + 100_000_000 } else { 0 };
-    send(
-        &control,
-        Control {
-            header: Header::new(SUPERVISOR_ID, ctx.run_id, 0, monotonic_ns()),
-            kind: ControlKind::Start as u32,
-            reserved: 0,
-            start_mono_ns,
-        },
-    )?;
-    transport::Wakers::new(&node, ctx, &wake_roles(n))?.wake();
-
-    let mut ticks: BTreeMap<u64, TickData> = BTreeMap::new();
-    let latest_cmd: RefCell<Vec<Command>> =
-        RefCell::new(ids.iter().map(|&i| Command { agent_id: i, ..Command::default() }).collect());
-    let latest_est: RefCell<Option<Estimate>> = RefCell::new(None);
-    let ours = |h: &Header| h.run_id == ctx.run_id && h.protocol_version == PROTOCOL_VERSION;
-    // The referee checks every message as the processes do (never applying a bad one), and
-    // ignores ticks it has already judged; the processes' own rejection counts arrive in
-    // fusion's tick-done and in every agent's state.
-    let floor = std::cell::Cell::new(0u64);
-    let fusion_rejected = std::cell::Cell::new(RejectCounts::default());
-    let agent_rejected: RefCell<Vec<RejectCounts>> = RefCell::new(vec![RejectCounts::default(); n]);
-    let pump = |ticks: &mut BTreeMap<u64, TickData>| {
-        for (i, sub) in state_subs.iter().enumerate() {
-            while let Ok(Some(s)) = sub.receive() {
-                if check(&*s, ctx.run_id, i as u32 + 1, None).is_ok() && s.header.tick >= floor.get() {
-                    agent_rejected.borrow_mut()[i] = s.rejected;
-                    let slot = &mut ticks.entry(s.header.tick).or_insert_with(|| TickData::new(n)).states[i];
-                    slot.get_or_insert(*s);
-                }
-            }
-        }
-        for (i, sub) in cmd_subs.iter().enumerate() {
-            while let Ok(Some(c)) = sub.receive() {
-                if check(&*c, ctx.run_id, FUSION_ID, None).is_ok() && c.agent_id as usize == i + 1 {
-                    latest_cmd.borrow_mut()[i] = *c;
-                    if !realtime && c.header.tick >= floor.get() {
-                        let slot =
-                            &mut ticks.entry(c.header.tick).or_insert_with(|| TickData::new(n)).commands[i];
-                        slot.get_or_insert(*c);
-                    }
-                }
-            }
-        }
-        while let Ok(Some(t)) = truth_sub.receive() {
-            if check(&*t, ctx.run_id, TARGET_ID, None).is_ok() && t.header.tick >= floor.get() {
-                ticks.entry(t.header.tick).or_insert_with(|| TickData::new(n)).truth.get_or_insert(*t);
-            }
-        }
-        if let Some(sub) = &est_sub {
-            while let Ok(Some(e)) = sub.receive() {
-                let valid = ours(&e.header)
-                    && e.header.sender_id == FUSION_ID
-                    && e.mean.iter().chain(e.covariance.iter().flatten()).all(|v| v.is_finite());
-                if valid {
-                    *latest_est.borrow_mut() = Some(*e);
-                    if !realtime && e.header.tick >= floor.get() {
-                        ticks
-                            .entry(e.header.tick)
-                            .or_insert_with(|| TickData::new(n))
-                            .estimate
-                            .get_or_insert(*e);
-                    }
-                }
-            }
-        }
-        if let Some(sub) = &tick_sub {
-            while let Ok(Some(t)) = sub.receive() {
-                if check(&*t, ctx.run_id, FUSION_ID, None).is_ok() {
-                    fusion_rejected.set(t.rejected);
-                }
-            }
-        }
-    };
-
-    let mut referee = Referee::new(scenario);
-    let mut tick: u64 = 0;
-    let mut tick_times: Vec<f64> = Vec::new();
-    let mut last = Instant::now();
-    // Wait for what `have` needs, pumping messages; watch the children and Ctrl-C.
-    let wait_for = |ticks: &mut BTreeMap<u64, TickData>,
-                    children: &mut [Child],
-                    what: &str,
-                    have: &dyn Fn(&BTreeMap<u64, TickData>) -> bool|
-     -> Result<(), Outcome> {
-        let start = Instant::now();
-        loop {
-            let got = waiter.wait(Duration::from_millis(200), || {
-                pump(ticks);
-                (have(ticks) || INTERRUPTED.load(Ordering::SeqCst)).then_some(())
-            });
-            if INTERRUPTED.load(Ordering::SeqCst) {
-                return Err(Outcome::Interrupted);
-            }
-            if got.is_some() {
-                return Ok(());
-            }
-            for (i, c) in children.iter_mut().enumerate() {
-                if let Ok(Some(status)) = c.try_wait() {
-                    return Err(Outcome::Aborted {
-                        reason: format!("{} exited ({status}) while waiting for {what}", role_name(i, n)),
-                    });
-                }
-            }
-            if start.elapsed() > opts.patience {
-                return Err(Outcome::Aborted { reason: format!("no {what} within {:?}", opts.patience) });
-            }
-        }
-    };
-    // Real time drops a sample for a reader that lags (it never blocks the physics), so the
-    // referee takes the next tick whose world and successor are both complete.
-    let complete = |d: &TickData| d.truth.is_some() && d.states.iter().all(Option::is_some);
-    let next_complete = |t: &BTreeMap<u64, TickData>, from: u64| {
-        t.range(from..)
-            .find(|(k, d)| {
-                complete(d) && t.get(&(**k + 1)).is_some_and(|d| d.states.iter().all(Option::is_some))
-            })
-            .map(|(k, _)| *k)
-    };
-    let outcome = loop {
-        if realtime {
-            let from = tick;
-            let have = |t: &BTreeMap<u64, TickData>| next_complete(t, from).is_some();
-            if let Err(o) =
-                wait_for(&mut ticks, children, &format!("the world at tick {from} or later"), &have)
-            {
-                break o;
-            }
-            tick = next_complete(&ticks, from).unwrap_or(from);
-            floor.set(tick);
-            ticks.retain(|k, _| *k >= tick);
-        }
-        let k = tick;
-        let world = |t: &BTreeMap<u64, TickData>| {
-            t.get(&k).is_some_and(|d| d.truth.is_some() && d.states.iter().all(Option::is_some))
-        };
-        if let Err(o) = wait_for(&mut ticks, children, &format!("the world at tick {k}"), &world) {
-            break o;
-        }
-        let d = &ticks[&k];
-        let states: Vec<AgentState> = d.states.iter().flatten().copied().collect();
-        let truth = d.truth.unwrap_or_default();
-        if let Some(o) = referee.before_tick(k, &states, &truth) {
-            break o;
-        }
-        let acted = |t: &BTreeMap<u64, TickData>| {
-            (realtime
-                || t.get(&k).is_some_and(|d| {
-                    d.commands.iter().all(Option::is_some) && (!lidar || d.estimate.is_some())
-                }))
-                && t.get(&(k + 1)).is_some_and(|d| d.states.iter().all(Option::is_some))
-        };
-        if let Err(o) = wait_for(&mut ticks, children, &format!("the commands of tick {k}"), &acted) {
-            break o;
-        }
-        let d = &ticks[&k];
-        // Real time: the commands the agents had most recently (a command is not tied to a
-        // tick there), and the newest estimate.
-        let (commands, estimate) = if realtime {
-            (latest_cmd.borrow().clone(), *latest_est.borrow())
-        } else {
-            (d.commands.iter().flatten().copied().collect(), d.estimate)
-        };
-        let next: Vec<AgentState> = ticks[&(k + 1)].states.iter().flatten().copied().collect();
-        let ended = referee.tick(k, &states, &truth, &commands, &next, estimate.as_ref(), observe);
-        let now = Instant::now();
-        tick_times.push(now.duration_since(last).as_secs_f64() * 1e6);
-        last = now;
-        if let Some(o) = ended {
-            break o;
-        }
-        ticks.remove(&k);
-        tick += 1;
-        floor.set(tick);
-    };
-    let (states, truth) = ticks
-        .get(&tick)
-        .map(|d| (d.states.iter().flatten().copied().collect::<Vec<_>>(), d.truth.unwrap_or_default()))
-        .unwrap_or_default();
-    let states = if states.len() == n {
-        states
-    } else {
-        // Aborted or interrupted before the world of this tick was complete: report the
-        // initial geometry rather than nothing.
-        scenario
-            .agents
-            .iter()
-            .enumerate()
-            .map(|(i, a)| lasso_agent::initial_state((i + 1) as u32, a, ctx.run_id))
-            .collect()
-    };
-    let mut summary = referee.finish(&outcome, tick, &states, &truth);
-    let mut totals = fusion_rejected.get();
-    for a in agent_rejected.borrow().iter() {
-        for (t, v) in totals.iter_mut().zip(a) {
-            *t += v;
-        }
-    }
-    summary.set_rejections(&totals);
-    tick_times.sort_by(f64::total_cmp);
-    let pct =
-        |p: f64| tick_times[((p * (tick_times.len() - 1) as f64).round() as usize).min(tick_times.len() - 1)];
-    let tick_us = (!tick_times.is_empty() && !realtime).then(|| [pct(0.5), pct(0.99)]);
-    let mut reports: Vec<Option<LatencyReport>> = vec![None; n];
-    if let Some(sub) = &report_sub {
-        // Stop, then collect every agent's report (they send it on the way out).
-        send(
-            &control,
-            Control {
-                header: Header::new(SUPERVISOR_ID, ctx.run_id, tick, monotonic_ns()),
-                kind: ControlKind::Stop as u32,
-                reserved: 0,
-                start_mono_ns: 0,
-            },
-        )?;
-        transport::Wakers::new(&node, ctx, &wake_roles(n))?.wake();
-        waiter.wait(Duration::from_secs(3), || {
-            // Keep draining: an agent blocked on a full buffer of ours would never see Stop.
-            pump(&mut ticks);
-            while let Ok(Some(r)) = sub.receive() {
-                let i = r.header.sender_id as usize;
-                if ours(&r.header) && (1..=n).contains(&i) {
-                    reports[i - 1] = Some(*r);
-                }
-            }
-            reports.iter().all(Option::is_some).then_some(())
-        });
-    }
-    Ok((summary, tick_us, reports.into_iter().flatten().collect()))
 }
 
 fn role_name(index: usize, n: usize) -> String {
@@ -566,7 +290,7 @@ fn role_name(index: usize, n: usize) -> String {
 
 /// Waits until every port of the run is connected (iceoryx2 connects lazily; with no
 /// history, a sample sent before its subscriber exists is lost).
-fn handshake(
+pub(crate) fn handshake(
     scenario: &Scenario,
     ctx: &RunContext,
     node: &iceoryx2::node::Node<transport::Ipc>,
@@ -606,6 +330,14 @@ fn handshake(
             check(names::TICK.into(), connections::<TickDone>(node, ctx, names::TICK)?, (1, 2));
         }
         check(names::CONTROL.into(), connections::<Control>(node, ctx, names::CONTROL)?, (1, n + 2));
+        check(
+            names::CHECKPOINT.into(),
+            connections::<lasso_core::messages::FusionCheckpoint>(node, ctx, names::CHECKPOINT)?,
+            (1, 1),
+        );
+        if !realtime {
+            check(names::JUDGED.into(), connections::<TickDone>(node, ctx, names::JUDGED)?, (1, 1));
+        }
         if lidar {
             check(names::ESTIMATE.into(), connections::<Estimate>(node, ctx, names::ESTIMATE)?, (1, 1));
         }

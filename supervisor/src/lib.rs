@@ -10,11 +10,14 @@ pub mod campaign;
 pub mod csv;
 pub mod diagnostics;
 pub mod engine;
+pub mod fault_campaign;
+pub mod faults;
 pub mod launch;
 pub mod outcome;
 pub mod referee;
 pub mod rogue;
 pub mod summary;
+mod supervise;
 pub mod vary;
 
 pub use engine::{Engine, TickRecord};

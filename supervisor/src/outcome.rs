@@ -114,12 +114,13 @@ pub fn check_world(
         }
     }
     let centre = truth.position();
-    let n = states.len() as u32;
+    // The formation's ends: agents 1 and n, or the first and last survivor (degrade mode).
+    let ends = [states.first(), states.last()].map(|s| s.map(|s| s.agent_id()));
     states.iter().find(|s| (s.position() - centre).norm() <= truth.radius_m + reach_m).map(|s| {
         let poly: Vec<_> = states.iter().map(|s| s.position()).collect();
         Outcome::Contact {
             agent: s.agent_id(),
-            by_end_agent: s.agent_id() == 1 || s.agent_id() == n,
+            by_end_agent: ends.contains(&Some(s.agent_id())),
             caged: point_in_polygon(centre, &poly),
         }
     })

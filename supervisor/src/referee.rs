@@ -18,6 +18,7 @@ pub struct Referee {
     reach_m: f64,
     min_separation_m: f64,
     lambda: Vec<f64>,
+    base_lambda: Vec<f64>,
     summary: SummaryBuilder,
     started: Instant,
 }
@@ -35,6 +36,7 @@ impl Referee {
             reach_m: scenario.guidance.reach_m,
             min_separation_m: scenario.limits.min_separation_m,
             lambda: scenario.lambda_weights(),
+            base_lambda: scenario.lambda_weights(),
             summary: SummaryBuilder::new(
                 &scenario.scenario.name,
                 scenario.scenario.seed,
@@ -43,6 +45,14 @@ impl Referee {
             ),
             started: Instant::now(),
         }
+    }
+
+    /// Degrade mode: from now on the world is the agents `ids` (chain order); the
+    /// diagnostics weigh them with λ renormalised over them, as fusion does.
+    pub fn set_formation(&mut self, ids: &[u32]) {
+        let w: Vec<f64> = ids.iter().map(|&id| self.base_lambda[(id - 1) as usize]).collect();
+        let total: f64 = w.iter().sum();
+        self.lambda = w.iter().map(|x| x / total).collect();
     }
 
     /// The world at tick k, before fusion acts on it: contact, collision, divergence of a

@@ -72,6 +72,8 @@ pub struct RunSummary {
     pub missed_fixes: Option<u64>,
     /// Messages the processes rejected, by reason (multi-process runs; zeros in process).
     pub rejected_messages: std::collections::BTreeMap<String, u64>,
+    /// Every fault of the run (multi-process runs with `--kill`, or a process that died).
+    pub faults: Vec<crate::faults::FaultReport>,
     /// FNV-1a 64 over every state, truth and command (SPEC §12), 16 hex digits.
     pub trajectory_hash: String,
     /// Wall-clock duration of the run, s.
@@ -164,6 +166,10 @@ impl SummaryBuilder {
         if self.initial.is_none() {
             self.chain0 = rec.diag.chain_m.clone();
             self.initial = Some(rec.diag.clone());
+        }
+        // Degrade mode: the survivors' chain is a new formation; its drift counts from now.
+        if rec.diag.chain_m.len() != self.chain0.len() {
+            self.chain0 = rec.diag.chain_m.clone();
         }
         if rec.phase == Phase::Caging {
             for (r, r0) in rec.diag.chain_m.iter().zip(&self.chain0) {
@@ -276,6 +282,7 @@ impl SummaryBuilder {
                 .iter()
                 .map(|r| (r.name().to_string(), 0))
                 .collect(),
+            faults: Vec::new(),
             trajectory_hash: self.hash.hex(),
             wall_s,
         }

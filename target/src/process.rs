@@ -1,11 +1,12 @@
 //! The target process (lockstep): publishes its truth, waits until fusion has finished
 //! the tick, steps ([`crate::step`]), and publishes again.
 
-use lasso_core::messages::{TargetTruth, TickDone};
+use lasso_core::messages::validate::check;
+use lasso_core::messages::{FUSION_ID, Resume, ResumeRole, SUPERVISOR_ID, TargetTruth, TickDone};
 use lasso_core::scenario::{Scenario, SensingMode};
 use lasso_core::transport::{
-    ControlInbox, Delivery, RunContext, TransportError, Waiter, Wakers, monotonic_ns, names, publisher,
-    publisher_with, send, subscriber,
+    ControlInbox, Delivery, LOCKSTEP_WINDOW, RunContext, TransportError, Waiter, Wakers, monotonic_ns, names,
+    publisher, publisher_with, send, subscriber,
 };
 use std::time::Duration;
 
@@ -21,38 +22,106 @@ fn truth_readers(scenario: &Scenario) -> Vec<String> {
     roles
 }
 
-/// Runs the target of `scenario` in run `ctx` until the supervisor says Stop.
-pub fn run_lockstep(ctx: &RunContext, scenario: &Scenario, spin: Duration) -> Result<(), TransportError> {
+/// Runs the target of `scenario` in run `ctx` until the supervisor says Stop. A replacement
+/// (`resume`) continues from the last truth its predecessor published.
+pub fn run_lockstep(
+    ctx: &RunContext,
+    scenario: &Scenario,
+    spin: Duration,
+    resume: bool,
+) -> Result<(), TransportError> {
     let node = ctx.node("target")?;
     let truth_pub = publisher::<TargetTruth>(&node, ctx, names::TRUTH)?;
     let tick_sub = subscriber::<TickDone>(&node, ctx, names::TICK)?;
     let control = ControlInbox::new(&node, ctx)?;
     let waiter = Waiter::new(&node, ctx, "target", spin)?;
     let wakers = Wakers::new(&node, ctx, &truth_readers(scenario))?;
-    if control.wait_start(&waiter, PATIENCE).is_none() {
-        return Ok(());
-    }
+    let judged_sub = subscriber::<TickDone>(&node, ctx, names::JUDGED)?;
     let dt = scenario.scenario.dt_s;
     let mut truth = crate::initial_truth(&scenario.target, ctx.run_id);
-    loop {
-        send(&truth_pub, truth)?;
-        wakers.wake();
-        let want = truth.header.tick;
+    // The newest tick-done of fusion, and the newest tick the supervisor has judged.
+    let mut done_upto: Option<u64> = None;
+    let mut judged: Option<u64> = None;
+    // A replacement: the truth its predecessor published last (not published again).
+    let mut resumed_at: Option<u64> = None;
+    if resume {
+        let sub = subscriber::<Resume>(&node, ctx, &names::resume("target"))?;
         let got = waiter.wait(PATIENCE, || {
             if control.stopped() {
-                return Some(false);
+                return Some(None);
             }
-            while let Ok(Some(t)) = tick_sub.receive() {
-                if t.header.run_id == ctx.run_id && t.header.tick == want {
-                    return Some(true);
+            while let Ok(Some(r)) = sub.receive() {
+                if r.header.run_id == ctx.run_id
+                    && r.header.sender_id == SUPERVISOR_ID
+                    && r.role == ResumeRole::Target as u32
+                {
+                    return Some(Some(*r));
                 }
             }
             None
         });
         match got {
+            Some(Some(r)) => {
+                truth = r.truth;
+                done_upto = (r.tick_done_upto != u64::MAX).then_some(r.tick_done_upto);
+                judged = (r.judged_tick != u64::MAX).then_some(r.judged_tick);
+                resumed_at = Some(truth.header.tick);
+            }
+            Some(None) => return Ok(()),
+            None => return Err(TransportError::timed_out("target: no resume point from the supervisor")),
+        }
+    } else if control.wait_start(&waiter, PATIENCE).is_none() {
+        return Ok(());
+    }
+    let drain = |done_upto: &mut Option<u64>, judged: &mut Option<u64>| {
+        while let Ok(Some(t)) = tick_sub.receive() {
+            if check(&*t, ctx.run_id, FUSION_ID, None).is_ok() {
+                *done_upto = Some(done_upto.map_or(t.header.tick, |d| d.max(t.header.tick)));
+            }
+        }
+        while let Ok(Some(j)) = judged_sub.receive() {
+            if check(&*j, ctx.run_id, SUPERVISOR_ID, None).is_ok() {
+                *judged = Some(judged.map_or(j.header.tick, |d| d.max(j.header.tick)));
+            }
+        }
+    };
+    loop {
+        let k = truth.header.tick;
+        if resumed_at != Some(k) {
+            // Stay within LOCKSTEP_WINDOW ticks of the supervisor.
+            if k >= LOCKSTEP_WINDOW {
+                let got = waiter.wait(PATIENCE, || {
+                    if control.stopped() {
+                        return Some(false);
+                    }
+                    drain(&mut done_upto, &mut judged);
+                    judged.is_some_and(|j| j + LOCKSTEP_WINDOW >= k).then_some(true)
+                });
+                match got {
+                    Some(true) => {}
+                    Some(false) => return Ok(()),
+                    None => {
+                        return Err(TransportError::timed_out(format!(
+                            "target: the supervisor did not judge tick {}",
+                            k - LOCKSTEP_WINDOW
+                        )));
+                    }
+                }
+            }
+            send(&truth_pub, truth)?;
+            wakers.wake();
+        }
+        let got = waiter.wait(PATIENCE, || {
+            if control.stopped() {
+                return Some(false);
+            }
+            drain(&mut done_upto, &mut judged);
+            done_upto.is_some_and(|d| d >= k).then_some(true)
+        });
+        match got {
             Some(true) => truth = crate::step(&truth, dt, monotonic_ns()),
             Some(false) => return Ok(()),
-            None => return Err(TransportError::timed_out(format!("target: no tick-done for tick {want}"))),
+            None => return Err(TransportError::timed_out(format!("target: no tick-done for tick {k}"))),
         }
     }
 }

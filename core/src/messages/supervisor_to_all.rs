@@ -11,6 +11,9 @@ pub enum ControlKind {
     Start = 1,
     /// The run is over: exit cleanly.
     Stop = 2,
+    /// Degrade mode: agent `agent_id` is dead; from `header.tick` on the formation is the
+    /// survivors (issue 5).
+    AgentLost = 3,
 }
 
 /// A control message. Sender is [`super::SUPERVISOR_ID`].
@@ -18,22 +21,34 @@ pub enum ControlKind {
 #[type_name("lasso::Control")]
 #[repr(C)]
 pub struct Control {
-    /// Header; tick is the last tick the run needs (Stop) or 0 (Start).
+    /// Header; tick is the last tick the run needs (Stop), 0 (Start) or the first tick without
+    /// the lost agent (AgentLost).
     pub header: Header,
     /// [`ControlKind`] as its wire value.
     pub kind: u32,
-    /// Padding, zero.
-    pub reserved: u32,
+    /// AgentLost: the lost agent's id; otherwise zero.
+    pub agent_id: u32,
     /// Real-time mode: CLOCK_MONOTONIC time of tick 0, ns.
     pub start_mono_ns: u64,
 }
 
 impl Control {
+    /// A control message of `kind` from the supervisor.
+    pub fn new(kind: ControlKind, run_id: u64, tick: u64, stamp_ns: u64) -> Control {
+        Control {
+            header: Header::new(super::SUPERVISOR_ID, run_id, tick, stamp_ns),
+            kind: kind as u32,
+            agent_id: 0,
+            start_mono_ns: 0,
+        }
+    }
+
     /// The kind, if known.
     pub fn kind(&self) -> Option<ControlKind> {
         match self.kind {
             1 => Some(ControlKind::Start),
             2 => Some(ControlKind::Stop),
+            3 => Some(ControlKind::AgentLost),
             _ => None,
         }
     }
