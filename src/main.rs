@@ -54,6 +54,17 @@ struct RoleArgs {
     rt_spin_us: u64,
 }
 
+/// The flight recorder of `lasso run`.
+#[derive(clap::Args, Debug, Clone)]
+struct RunRecordArgs {
+    /// Do not record the run (by default it is recorded to DIR/<run id>/recording.lasso).
+    #[arg(long)]
+    no_record: bool,
+    /// Where recordings go.
+    #[arg(long, value_name = "DIR", default_value = "runs")]
+    record_dir: PathBuf,
+}
+
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
 enum RunMode {
     /// Deterministic tick protocol; bit-identical to `lasso sim`.
@@ -61,6 +72,23 @@ enum RunMode {
     /// Each process on its own period of the monotonic clock (physics at dt, lidar at its
     /// rate, fusion on arrival); reports per-agent latency.
     Realtime,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum PlotFormat {
+    /// Raster images.
+    Png,
+    /// Vector images.
+    Svg,
+}
+
+impl From<PlotFormat> for lasso_supervisor::report::Format {
+    fn from(f: PlotFormat) -> Self {
+        match f {
+            PlotFormat::Png => Self::Png,
+            PlotFormat::Svg => Self::Svg,
+        }
+    }
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -93,6 +121,8 @@ enum Command {
         /// state, fusion around each period boundary). 0 blocks at once.
         #[arg(long, default_value_t = 1000)]
         rt_spin_us: u64,
+        #[command(flatten)]
+        record: RunRecordArgs,
     },
     /// Internal: run agent ID of a run (the supervisor launches these; documented for people
     /// who launch roles by hand).
@@ -164,6 +194,9 @@ enum Command {
         /// Write the time histories (the thesis's figures 9–17) to DIR/timeseries.csv.
         #[arg(long, value_name = "DIR")]
         csv: Option<PathBuf>,
+        /// Record the run (flight recorder) to FILE; read it with `lasso report`/`export`.
+        #[arg(long, value_name = "FILE")]
+        record: Option<PathBuf>,
     },
     /// Run one scenario over many seeds in parallel (in-process) and report the contact rate,
     /// the contact-time spread and, with lidar, the EKF's NEES consistency (SPEC §9).
@@ -189,6 +222,39 @@ enum Command {
         /// `target.heading_deg=normal(180,20)`. Repeatable.
         #[arg(long = "vary", value_name = "KEY=DIST")]
         vary: Vec<String>,
+        /// Write DIR/campaign.json (the report and every run: seed, draws, outcome, contact
+        /// time) and DIR/campaign.png (outcomes, contact-time histogram with p5/p50/p95,
+        /// outcome against the first varied key). Without it the campaign writes nothing.
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+        /// Format of the campaign plot.
+        #[arg(long, value_enum, default_value_t = PlotFormat::Png)]
+        format: PlotFormat,
+    },
+    /// Draw the thesis's figures from a recording (`sim --record`, `run`): trajectories,
+    /// y_X, headings, speeds, accelerations, links, open end, r/θ/V_r/V_θ of X, lidar and
+    /// estimate vs truth (lidar runs), latency histograms (real-time runs).
+    Report {
+        /// The recording.
+        file: PathBuf,
+        /// Where the figures go (default: `<recording without extension>-report/`).
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+        /// Image format.
+        #[arg(long, value_enum, default_value_t = PlotFormat::Png)]
+        format: PlotFormat,
+    },
+    /// Export a recording: `--csv DIR` writes DIR/timeseries.csv (the `sim --csv` columns,
+    /// then more); `--mcap FILE` writes JSON channels with JSON schemas (Foxglove reads it).
+    Export {
+        /// The recording.
+        file: PathBuf,
+        /// Directory for timeseries.csv.
+        #[arg(long, value_name = "DIR")]
+        csv: Option<PathBuf>,
+        /// MCAP file to write.
+        #[arg(long, value_name = "FILE")]
+        mcap: Option<PathBuf>,
     },
     /// Print a scenario (the built-in one by default) as TOML, all keys with their values.
     Scenario {
@@ -236,11 +302,29 @@ fn print_human(s: &RunSummary) {
     println!("trajectory hash {}", s.trajectory_hash);
 }
 
-fn sim(args: &ScenarioArgs, json: bool, csv: Option<&PathBuf>) -> anyhow::Result<()> {
+fn sim(
+    args: &ScenarioArgs,
+    json: bool,
+    csv: Option<&PathBuf>,
+    record: Option<&PathBuf>,
+) -> anyhow::Result<()> {
+    use lasso_supervisor::record::Recorder;
     let scenario = load(args)?;
     let engine = Engine::new(&scenario, 0);
+    let mut recorder = match record {
+        Some(p) => Some(
+            Recorder::create(p, &scenario, "sim", 0)
+                .with_context(|| format!("recording to {}", p.display()))?,
+        ),
+        None => None,
+    };
+    let mut rec_tick = |r: &lasso_supervisor::TickRecord<'_>| {
+        if let Some(rec) = &mut recorder {
+            rec.tick(r);
+        }
+    };
     let summary = match csv {
-        None => engine.run(|_| {}),
+        None => engine.run(&mut rec_tick),
         Some(dir) => {
             std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
             let path = dir.join("timeseries.csv");
@@ -249,6 +333,7 @@ fn sim(args: &ScenarioArgs, json: bool, csv: Option<&PathBuf>) -> anyhow::Result
             let mut w = CsvWriter::new(std::io::BufWriter::new(file), scenario.n_agents())?;
             let mut err = None;
             let summary = engine.run(|r| {
+                rec_tick(r);
                 if err.is_none() {
                     err = w.row(r).err();
                 }
@@ -261,6 +346,12 @@ fn sim(args: &ScenarioArgs, json: bool, csv: Option<&PathBuf>) -> anyhow::Result
             summary
         }
     };
+    if let Some(mut rec) = recorder {
+        rec.summary(&summary)?;
+        let path = rec.path().to_path_buf();
+        let (frames, bytes) = rec.finish().with_context(|| format!("recording to {}", path.display()))?;
+        eprintln!("recorded {} ({frames} frames, {bytes} bytes)", path.display());
+    }
     if json {
         println!("{}", serde_json::to_string(&summary)?);
     } else {
@@ -269,6 +360,7 @@ fn sim(args: &ScenarioArgs, json: bool, csv: Option<&PathBuf>) -> anyhow::Result
     Ok(())
 }
 
+#[allow(clippy::too_many_arguments)]
 fn campaign(
     args: &ScenarioArgs,
     runs: usize,
@@ -277,6 +369,7 @@ fn campaign(
     json: bool,
     nees_csv: Option<&PathBuf>,
     vary: &[String],
+    out: Option<(&PathBuf, PlotFormat)>,
 ) -> anyhow::Result<()> {
     use lasso_supervisor::campaign::{report, run_campaign_varied};
     let vars =
@@ -306,6 +399,13 @@ fn campaign(
             text.push_str(&format!("{t},{v}\n"));
         }
         std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    if let Some((dir, format)) = out {
+        let files =
+            lasso_supervisor::report::campaign::write(dir, format.into(), &rep, &results, &vars, vary)?;
+        for f in files {
+            eprintln!("wrote {}", f.display());
+        }
     }
     if json {
         println!("{}", serde_json::to_string(&rep)?);
@@ -349,6 +449,55 @@ fn campaign(
     Ok(())
 }
 
+/// Reads a recording; a torn tail or an unfinished run is said on stderr.
+fn open_recording(file: &std::path::Path) -> anyhow::Result<lasso_supervisor::record::Recording> {
+    let rec = lasso_supervisor::record::read(file).with_context(|| format!("reading {}", file.display()))?;
+    if let Some(note) = rec.note() {
+        eprintln!("note: {}: {note}", file.display());
+    }
+    Ok(rec)
+}
+
+fn report(file: &std::path::Path, out: Option<&PathBuf>, format: PlotFormat) -> anyhow::Result<()> {
+    let rec = open_recording(file)?;
+    let dir = out.cloned().unwrap_or_else(|| {
+        let stem = file.file_stem().map_or("recording".into(), |s| s.to_string_lossy().to_string());
+        file.with_file_name(format!("{stem}-report"))
+    });
+    let w = lasso_supervisor::report::write_report(&rec, &dir, format.into())?;
+    println!(
+        "{} ticks, {} frames, {} bytes; figures in {}",
+        rec.ticks.len(),
+        rec.frames,
+        rec.bytes,
+        dir.display()
+    );
+    for (path, what) in &w.figures {
+        println!(
+            "  {:<24} {what}",
+            path.file_name().map_or(String::new(), |n| n.to_string_lossy().to_string())
+        );
+    }
+    for (name, why) in &w.omitted {
+        println!("  {name:<24} {why}");
+    }
+    Ok(())
+}
+
+fn export(file: &std::path::Path, csv: Option<&PathBuf>, mcap: Option<&PathBuf>) -> anyhow::Result<()> {
+    anyhow::ensure!(csv.is_some() || mcap.is_some(), "nothing to do: give --csv DIR and/or --mcap FILE");
+    let rec = open_recording(file)?;
+    if let Some(dir) = csv {
+        let path = lasso_supervisor::export::write_csv(&rec, dir)?;
+        eprintln!("wrote {}", path.display());
+    }
+    if let Some(path) = mcap {
+        lasso_supervisor::export::write_mcap(&rec, path)?;
+        eprintln!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
 fn role_context(role: &RoleArgs) -> anyhow::Result<(lasso_core::transport::RunContext, Scenario)> {
     let run_id = u64::from_str_radix(&role.run_id, 16).with_context(|| format!("run id {}", role.run_id))?;
     let scenario = Scenario::load(Some(&role.run_dir.join("scenario.toml")), &[])?;
@@ -363,6 +512,7 @@ fn run(
     spin_us: u64,
     hold_ms: u64,
     rt_spin_us: u64,
+    record: &RunRecordArgs,
 ) -> anyhow::Result<()> {
     use lasso_supervisor::launch::{LaunchOptions, Mode, install_interrupt_handler, run_swarm};
     let scenario = load(args)?;
@@ -377,7 +527,13 @@ fn run(
         patience: std::time::Duration::from_secs(20),
         rogue: false,
     };
-    let report = run_swarm(&scenario, &opts, &mut |_| {})?;
+    let source = if matches!(mode, RunMode::Lockstep) { "run lockstep" } else { "run realtime" };
+    let mut recorder = (!record.no_record)
+        .then(|| lasso_supervisor::record::RunRecorder::new(&record.record_dir, &scenario, source));
+    let report = run_swarm(&scenario, &opts, &mut |r| recorder.iter_mut().for_each(|rec| rec.tick(r)))?;
+    if let Some(path) = recorder.map(|r| r.finish(&report.summary, &report.latency)).transpose()?.flatten() {
+        eprintln!("recorded {}", path.display());
+    }
     if json {
         let mut v = serde_json::to_value(&report.summary)?;
         v["mode"] = match mode {
@@ -509,8 +665,8 @@ fn main() -> ExitCode {
     lasso_core::transport::quiet_logs();
     let cli = Cli::parse();
     let result = match &cli.command {
-        Command::Run { scenario, mode, json, spin_us, hold_ms, rt_spin_us } => {
-            run(scenario, *mode, *json, *spin_us, *hold_ms, *rt_spin_us)
+        Command::Run { scenario, mode, json, spin_us, hold_ms, rt_spin_us, record } => {
+            run(scenario, *mode, *json, *spin_us, *hold_ms, *rt_spin_us, record)
         }
         Command::Agent { role, id } => role_context(role).and_then(|(ctx, s)| {
             let spin = std::time::Duration::from_micros(role.spin_us);
@@ -569,10 +725,19 @@ fn main() -> ExitCode {
             )?;
             Ok(())
         })(),
-        Command::Sim { scenario, json, csv } => sim(scenario, *json, csv.as_ref()),
-        Command::Campaign { scenario, runs, seed, jobs, json, nees_csv, vary } => {
-            campaign(scenario, *runs, *seed, *jobs, *json, nees_csv.as_ref(), vary)
-        }
+        Command::Sim { scenario, json, csv, record } => sim(scenario, *json, csv.as_ref(), record.as_ref()),
+        Command::Campaign { scenario, runs, seed, jobs, json, nees_csv, vary, out, format } => campaign(
+            scenario,
+            *runs,
+            *seed,
+            *jobs,
+            *json,
+            nees_csv.as_ref(),
+            vary,
+            out.as_ref().map(|d| (d, *format)),
+        ),
+        Command::Report { file, out, format } => report(file, out.as_ref(), *format),
+        Command::Export { file, csv, mcap } => export(file, csv.as_ref(), mcap.as_ref()),
         Command::Scenario { scenario } => load(scenario).map_err(anyhow::Error::from).and_then(|s| {
             print!("{}", toml::to_string(&s)?);
             Ok(())

@@ -1,0 +1,497 @@
+//! The thesis's figures, built from a run's [`Histories`] (its chapter 4: figures 9–17 with
+//! perfect state, 21–23 for the lidar and the filter, 24–33 in closed loop).
+
+use super::histories::Histories;
+use super::plot::{Figure, GREY, INK, Note, PALETTE, Panel, Series, agent_color};
+use crate::record::LatencyRecord;
+use crate::summary::ESTIMATION_SETTLE_S;
+
+/// What the figures need besides the histories.
+#[derive(Debug, Clone)]
+pub struct Context {
+    /// Scenario name.
+    pub scenario: String,
+    /// `sim`, `run lockstep`, `run realtime`.
+    pub source: String,
+    /// Commanded open-end bearing, degrees.
+    pub open_end_deg: f64,
+    /// Integration step, s.
+    pub dt_s: f64,
+}
+
+const T_LABEL: &str = "time t (s)";
+const TARGET_CIRCLE: plotters::style::RGBColor = plotters::style::RGBColor(140, 86, 75);
+const WIDE: (u32, u32) = (1200, 720);
+const GRID: (u32, u32) = (1500, 1050);
+
+/// The thesis figure number: perfect state (ch. 4.1) or lidar closed loop (ch. 4.3).
+fn fig(h: &Histories, perfect: u32, lidar: u32) -> String {
+    format!("thesis fig. {}", if h.has_estimates() { lidar } else { perfect })
+}
+
+fn title(ctx: &Context, what: &str, figno: &str) -> String {
+    format!("{what} — {} ({}; cf. {figno})", ctx.scenario, ctx.source)
+}
+
+/// A vertical dashed line at the start of gripping, spanning `series`' values.
+fn grip_marker(h: &Histories, series: &[Series]) -> Option<Series> {
+    let t = h.grip_start_s?;
+    let ys = series.iter().flat_map(|s| s.points.iter().map(|p| p.1)).filter(|y| y.is_finite());
+    let (lo, hi) = ys.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), y| (a.min(y), b.max(y)));
+    lo.is_finite()
+        .then(|| Series::dashed(format!("gripping from {t:.2} s"), GREY, vec![(t, lo), (t, hi)]).width(1))
+}
+
+fn time_panel(h: &Histories, title: &str, y_label: &str, mut series: Vec<Series>) -> Panel {
+    if let Some(g) = grip_marker(h, &series) {
+        series.push(g);
+    }
+    Panel {
+        title: title.into(),
+        x_label: T_LABEL.into(),
+        y_label: y_label.into(),
+        series,
+        ..Panel::default()
+    }
+}
+
+fn per_agent(h: &Histories, values: &[Vec<f64>]) -> Vec<Series> {
+    values
+        .iter()
+        .enumerate()
+        .map(|(i, v)| Series::line(format!("agent {}", i + 1), agent_color(i + 1), h.against_t(v)))
+        .collect()
+}
+
+fn single(name: &str, fig_title: String, panel: Panel) -> Figure {
+    Figure { name: name.into(), title: fig_title, panels: vec![panel], columns: 1, size: WIDE }
+}
+
+/// Every figure of a run. Figures that need what the run does not have (estimates with
+/// perfect state, latency in lockstep) are left out; [`omitted`] says which.
+pub fn all(h: &Histories, ctx: &Context, latency: &[LatencyRecord]) -> Vec<(Figure, String)> {
+    let mut out = vec![
+        (
+            trajectories(h, ctx),
+            format!("{}: trajectories, formation snapshots every 2 s, open end dashed", fig(h, 9, 24)),
+        ),
+        (y_x(h, ctx), format!("{}: the cone function y_X", fig(h, 10, 25))),
+        (headings(h, ctx), format!("{}: headings", fig(h, 11, 26))),
+        (speeds(h, ctx), format!("{}: speeds", fig(h, 12, 27))),
+        (accel(h, ctx, true), format!("{}: longitudinal accelerations", fig(h, 13, 28))),
+        (accel(h, ctx, false), format!("{}: lateral accelerations", fig(h, 14, 29))),
+        (links(h, ctx), format!("{}: chain link lengths", fig(h, 15, 30))),
+        (open_end(h, ctx), format!("{}: the open-end angle θ_1n", fig(h, 16, 31))),
+        (states_x(h, ctx), format!("{}: r_X, θ_X, V_r,X, V_θ,X", fig(h, 17, 32))),
+    ];
+    if h.has_estimates() {
+        out.push((lidar(h, ctx, true), "thesis fig. 21: lidar range measurement vs truth".into()));
+        out.push((lidar(h, ctx, false), "thesis fig. 22: lidar bearing measurement vs truth".into()));
+        out.push((estimate(h, ctx), "thesis figs. 23, 33: EKF estimate vs truth".into()));
+        out.push((estimate_error(h, ctx), "thesis figs. 23, 33: estimate error with ±3σ bounds".into()));
+    }
+    if !latency.is_empty() {
+        out.push((latency_histograms(ctx, latency), "per-agent real-time latency histograms".into()));
+    }
+    out
+}
+
+/// The figures [`all`] leaves out for this run, and why.
+pub fn omitted(h: &Histories, latency: &[LatencyRecord]) -> Vec<(&'static str, &'static str)> {
+    let mut v = Vec::new();
+    if !h.has_estimates() {
+        for name in ["lidar_range", "lidar_bearing", "estimate", "estimate_error"] {
+            v.push((name, "n/a: perfect-state run (no lidar, no estimate)"));
+        }
+    }
+    if latency.is_empty() {
+        v.push(("latency", "n/a: not a real-time run"));
+    }
+    v
+}
+
+fn circle(c: (f64, f64), r: f64) -> Vec<(f64, f64)> {
+    (0..=72)
+        .map(|i| {
+            let a = i as f64 * std::f64::consts::TAU / 72.0;
+            (c.0 + r * a.cos(), c.1 + r * a.sin())
+        })
+        .collect()
+}
+
+/// Figures 9, 24: trajectories with formation snapshots every 2 s.
+pub fn trajectories(h: &Histories, ctx: &Context) -> Figure {
+    let mut series: Vec<Series> = (0..h.n)
+        .map(|i| Series::line(format!("agent {}", i + 1), agent_color(i + 1), h.agent_xy[i].clone()))
+        .collect();
+    series.push(Series::line("target centre", INK, h.target_xy.clone()));
+    let mut notes = Vec::new();
+    let step = ((2.0 / ctx.dt_s).round() as usize).max(1);
+    let mut snaps: Vec<usize> = (0..h.len()).step_by(step).collect();
+    if let Some(last) = h.len().checked_sub(1).filter(|l| snaps.last() != Some(l)) {
+        // The last snapshot is the end; drop a 2-s one too close before it.
+        if snaps.last().is_some_and(|&s| last - s < step / 2) {
+            snaps.pop();
+        }
+        snaps.push(last);
+    }
+    for (j, &k) in snaps.iter().enumerate() {
+        let first = j == 0;
+        let pos: Vec<(f64, f64)> = (0..h.n).map(|i| h.agent_xy[i][k]).collect();
+        let chain = Series::line("formation (chain)", GREY, pos.clone()).width(1);
+        series.push(if first { chain } else { chain.unlabeled() });
+        if let (Some(&a), Some(&b)) = (pos.first(), pos.last()) {
+            let open = Series::dashed("open end (agent 1 – agent n)", GREY, vec![a, b]).width(1);
+            series.push(if first { open } else { open.unlabeled() });
+        }
+        let tc = Series::line(
+            "target circle at the snapshot",
+            TARGET_CIRCLE,
+            circle(h.target_xy[k], h.target_radius_m[k]),
+        )
+        .width(1);
+        series.push(if first { tc } else { tc.unlabeled() });
+        for (i, p) in pos.iter().enumerate() {
+            series.push(Series::markers("", agent_color(i + 1), vec![*p]).width(3).unlabeled());
+        }
+        let c = h.target_xy[k];
+        let t = h.t_s[k];
+        let text = if (t - t.round()).abs() < 1e-9 { format!("{t:.0} s") } else { format!("{t:.2} s") };
+        notes.push(Note { x: c.0 + h.target_radius_m[k] + 1.5, y: c.1, text });
+    }
+    let panel = Panel {
+        title: "snapshots every 2 s and at the end; times by the target".into(),
+        x_label: "x (m)".into(),
+        y_label: "y (m)".into(),
+        series,
+        notes,
+        equal_aspect: true,
+        ..Panel::default()
+    };
+    Figure {
+        name: "trajectories".into(),
+        title: title(ctx, "Trajectories", &fig(h, 9, 24)),
+        panels: vec![panel],
+        columns: 1,
+        size: (1300, 1050),
+    }
+}
+
+/// Figures 10, 25.
+pub fn y_x(h: &Histories, ctx: &Context) -> Figure {
+    let t_end = h.t_s.last().copied().unwrap_or(0.0);
+    let series = vec![
+        Series::line("y_X", PALETTE[0], h.against_t(&h.y_x_m2)),
+        Series::dashed("y_X = 0", GREY, vec![(0.0, 0.0), (t_end, 0.0)]).width(1),
+    ];
+    single(
+        "y_x",
+        title(ctx, "Cone function y_X of the virtual point", &fig(h, 10, 25)),
+        time_panel(h, "y_X < 0: X is on a collision course with the target", "y_X (m²)", series),
+    )
+}
+
+/// Figures 11, 26.
+pub fn headings(h: &Histories, ctx: &Context) -> Figure {
+    let mut series = per_agent(h, &h.heading_deg);
+    series.push(Series::dashed("target", INK, h.against_t(&h.target_heading_deg)));
+    single(
+        "headings",
+        title(ctx, "Headings", &fig(h, 11, 26)),
+        time_panel(h, "heading α of each agent, β of the target", "heading (°)", series),
+    )
+}
+
+/// Figures 12, 27.
+pub fn speeds(h: &Histories, ctx: &Context) -> Figure {
+    let mut series = per_agent(h, &h.speed_mps);
+    series.push(Series::dashed("target", INK, h.against_t(&h.target_speed_mps)));
+    single(
+        "speeds",
+        title(ctx, "Speeds", &fig(h, 12, 27)),
+        time_panel(h, "speed V of each agent and of the target", "speed (m/s)", series),
+    )
+}
+
+/// Figures 13–14, 28–29.
+pub fn accel(h: &Histories, ctx: &Context, longitudinal: bool) -> Figure {
+    let (name, what, sub, vals, figno) = if longitudinal {
+        (
+            "accel_longitudinal",
+            "Longitudinal accelerations",
+            "u_V applied (after the local limits)",
+            &h.accel_lon_mps2,
+            fig(h, 13, 28),
+        )
+    } else {
+        (
+            "accel_lateral",
+            "Lateral accelerations",
+            "V·u_α applied (after the local limits)",
+            &h.accel_lat_mps2,
+            fig(h, 14, 29),
+        )
+    };
+    single(name, title(ctx, what, &figno), time_panel(h, sub, "acceleration (m/s²)", per_agent(h, vals)))
+}
+
+/// Figures 15, 30.
+pub fn links(h: &Histories, ctx: &Context) -> Figure {
+    let series = h
+        .chain_m
+        .iter()
+        .enumerate()
+        .map(|(i, v)| Series::line(format!("r_{}{}", i + 1, i + 2), agent_color(i + 1), h.against_t(v)))
+        .collect();
+    single(
+        "link_lengths",
+        title(ctx, "Chain link lengths", &fig(h, 15, 30)),
+        time_panel(h, "distance between neighbours in the chain (rope links)", "link length (m)", series),
+    )
+}
+
+/// Figures 16, 31.
+pub fn open_end(h: &Histories, ctx: &Context) -> Figure {
+    let t_end = h.t_s.last().copied().unwrap_or(0.0);
+    let series = vec![
+        Series::line("θ_1n", PALETTE[0], h.against_t(&h.theta_1n_deg)),
+        Series::dashed(
+            format!("commanded {:.1}°", ctx.open_end_deg),
+            GREY,
+            vec![(0.0, ctx.open_end_deg), (t_end, ctx.open_end_deg)],
+        )
+        .width(1),
+    ];
+    single(
+        "open_end",
+        title(ctx, "Open-end angle", &fig(h, 16, 31)),
+        time_panel(h, "bearing θ_1n from agent 1 to agent n", "θ_1n (°)", series),
+    )
+}
+
+fn rel(h: &Histories, f: impl Fn(&lasso_core::kinematics::RelativeState) -> f64) -> Vec<f64> {
+    h.rel_x.iter().map(f).collect()
+}
+
+const STATE_NAMES: [(&str, &str); 4] =
+    [("r_X", "r_X (m)"), ("θ_X", "θ_X (°)"), ("V_r,X", "V_r,X (m/s)"), ("V_θ,X", "V_θ,X (m/s)")];
+
+fn truth_state(h: &Histories, i: usize) -> Vec<f64> {
+    match i {
+        0 => rel(h, |r| r.r_m),
+        1 => rel(h, |r| r.theta_rad.to_degrees()),
+        2 => rel(h, |r| r.v_r_mps),
+        _ => rel(h, |r| r.v_theta_mps),
+    }
+}
+
+/// Figures 17, 32.
+pub fn states_x(h: &Histories, ctx: &Context) -> Figure {
+    let panels = (0..4)
+        .map(|i| {
+            let (name, label) = STATE_NAMES[i];
+            time_panel(
+                h,
+                &format!("{name} (truth)"),
+                label,
+                vec![Series::line(name, PALETTE[i], h.against_t(&truth_state(h, i)))],
+            )
+        })
+        .collect();
+    Figure {
+        name: "states_x".into(),
+        title: title(ctx, "The target seen from the virtual point X", &fig(h, 17, 32)),
+        panels,
+        columns: 2,
+        size: GRID,
+    }
+}
+
+/// Wraps an angle difference into (−180°, 180°].
+fn wrap_deg(d: f64) -> f64 {
+    let w = d.rem_euclid(360.0);
+    if w > 180.0 { w - 360.0 } else { w }
+}
+
+/// Figures 21 (range) and 22 (bearing): the lidar fix against the truth.
+pub fn lidar(h: &Histories, ctx: &Context, range: bool) -> Figure {
+    let (mut fix, mut err) = (Vec::new(), Vec::new());
+    for (k, e) in h.estimate.iter().enumerate() {
+        let Some(e) = e.filter(|e| e.fix_valid) else { continue };
+        let t = h.t_s[k];
+        let truth = &h.rel_x[k];
+        if range {
+            fix.push((t, e.fix[0]));
+            err.push((t, e.fix[0] - truth.r_m));
+        } else {
+            fix.push((t, e.fix[1].to_degrees()));
+            err.push((t, wrap_deg(e.fix[1].to_degrees() - truth.theta_rad.to_degrees())));
+        }
+    }
+    let (name, what, unit, truth) = if range {
+        ("lidar_range", "Lidar range measurement vs truth", "m", truth_state(h, 0))
+    } else {
+        ("lidar_bearing", "Lidar bearing measurement vs truth", "°", truth_state(h, 1))
+    };
+    let q = if range { "r_X" } else { "θ_X" };
+    let top = time_panel(
+        h,
+        &format!("circle-fit {q} (measurement, at each scan) and truth"),
+        &format!("{q} ({unit})"),
+        vec![
+            Series::line("truth", INK, h.against_t(&truth)),
+            Series::markers("measurement (fit)", PALETTE[3], fix).width(2),
+        ],
+    );
+    let bottom = time_panel(
+        h,
+        &format!("measurement − truth ({} scans)", err.len()),
+        &format!("error ({unit})"),
+        vec![Series::markers("measurement − truth", PALETTE[3], err).width(2)],
+    );
+    let figno = if range { "thesis fig. 21" } else { "thesis fig. 22" };
+    Figure {
+        name: name.into(),
+        title: title(ctx, what, figno),
+        panels: vec![top, bottom],
+        columns: 1,
+        size: (1200, 1000),
+    }
+}
+
+fn estimate_component(e: &crate::record::EstimateRecord, i: usize) -> (f64, f64) {
+    let s = e.sigmas()[i];
+    if i == 1 { (e.mean[1].to_degrees(), s.to_degrees()) } else { (e.mean[i], s) }
+}
+
+/// Figures 23, 33: the estimate against the truth.
+pub fn estimate(h: &Histories, ctx: &Context) -> Figure {
+    let panels = (0..4)
+        .map(|i| {
+            let (name, label) = STATE_NAMES[i];
+            let est: Vec<(f64, f64)> = h
+                .estimate
+                .iter()
+                .zip(&h.t_s)
+                .filter_map(|(e, &t)| e.filter(|e| e.valid).map(|e| (t, estimate_component(&e, i).0)))
+                .collect();
+            time_panel(
+                h,
+                &format!("{name}: EKF estimate and truth"),
+                label,
+                vec![
+                    Series::line("truth", INK, h.against_t(&truth_state(h, i))).width(3),
+                    Series::line("estimate", if i == 3 { PALETTE[0] } else { PALETTE[i] }, est).width(1),
+                ],
+            )
+        })
+        .collect();
+    Figure {
+        name: "estimate".into(),
+        title: title(ctx, "Estimate vs truth", "thesis figs. 23, 33"),
+        panels,
+        columns: 2,
+        size: GRID,
+    }
+}
+
+/// Figures 23, 33: the estimate's error with its ±3σ bounds, from the filter's first second on.
+pub fn estimate_error(h: &Histories, ctx: &Context) -> Figure {
+    let first = h.estimate.iter().zip(&h.t_s).find(|(e, _)| e.is_some_and(|e| e.valid)).map(|(_, &t)| t);
+    let from = first.map_or(0.0, |t| t + ESTIMATION_SETTLE_S);
+    let panels = (0..4)
+        .map(|i| {
+            let (name, label) = STATE_NAMES[i];
+            let truth = truth_state(h, i);
+            let (mut err, mut up, mut down) = (Vec::new(), Vec::new(), Vec::new());
+            for (k, e) in h.estimate.iter().enumerate() {
+                let Some(e) = e.filter(|e| e.valid) else { continue };
+                let t = h.t_s[k];
+                if t < from {
+                    continue;
+                }
+                let (m, s) = estimate_component(&e, i);
+                let d = if i == 1 { wrap_deg(m - truth[k]) } else { m - truth[k] };
+                err.push((t, d));
+                // σ grows between scans and shrinks at each update: the bound drawn is the
+                // one after each update (the tick's fix).
+                if e.fix_valid {
+                    up.push((t, 3.0 * s));
+                    down.push((t, -3.0 * s));
+                }
+            }
+            let color = if i == 3 { PALETTE[0] } else { PALETTE[i] };
+            time_panel(
+                h,
+                &format!("{name}: estimate − truth"),
+                &format!("error in {label}"),
+                vec![
+                    Series::line("estimate − truth", color, err).width(1),
+                    Series::line("±3σ after each update", PALETTE[3], up),
+                    Series::line("", PALETTE[3], down).unlabeled(),
+                ],
+            )
+        })
+        .collect();
+    let t = title(ctx, &format!("Estimate error with ±3σ bounds (from {from:.1} s)"), "thesis figs. 23, 33");
+    Figure { name: "estimate_error".into(), title: t, panels, columns: 2, size: GRID }
+}
+
+/// Per-agent latency, as cumulative histograms. The agents report their HdrHistogram's
+/// p50, p90, p99 and maximum (the wire report carries no buckets), so each curve has those
+/// four steps: the share of commands at or below each latency.
+pub fn latency_histograms(ctx: &Context, reports: &[LatencyRecord]) -> Figure {
+    let panels = reports
+        .iter()
+        .map(|r| {
+            let cdf = vec![(r.p50_us, 50.0), (r.p90_us, 90.0), (r.p99_us, 99.0), (r.max_us, 100.0)];
+            let notes = [
+                ("p50", r.p50_us, 50.0),
+                ("p90", r.p90_us, 90.0),
+                ("p99", r.p99_us, 99.0),
+                ("max", r.max_us, 100.0),
+            ]
+            .iter()
+            // The maximum's label goes left of its point, so that it stays inside.
+            .map(|(n, x, y)| {
+                let at = if *n == "max" { x / 2.9 } else { x * 1.08 };
+                Note { x: at, y: y - 4.0, text: format!("{n} {x:.0} µs") }
+            })
+            .collect();
+            let color = agent_color(r.agent_id as usize);
+            Panel {
+                title: format!(
+                    "agent {}: {} commands, {} deadline misses",
+                    r.agent_id, r.count, r.deadline_misses
+                ),
+                x_label: "latency, input stamp → command at the agent (µs, log scale)".into(),
+                y_label: "commands at or below (%)".into(),
+                series: vec![
+                    Series::line("end to end (input stamp → agent)", color, cdf.clone()),
+                    Series::markers("", color, cdf).width(5).unlabeled(),
+                    Series::dashed(
+                        "hop fusion → agent (p50, p99)",
+                        INK,
+                        vec![(r.hop_p50_us, 50.0), (r.hop_p99_us, 99.0)],
+                    ),
+                    Series::markers("", INK, vec![(r.hop_p50_us, 50.0), (r.hop_p99_us, 99.0)])
+                        .width(4)
+                        .unlabeled(),
+                ],
+                notes,
+                y_from_zero: true,
+                log_x: true,
+                ..Panel::default()
+            }
+        })
+        .collect::<Vec<_>>();
+    let columns = if panels.len() <= 4 { 2 } else { (panels.len() as f64).sqrt().ceil() as usize };
+    let rows = panels.len().div_ceil(columns).max(1) as u32;
+    Figure {
+        name: "latency".into(),
+        title: format!("Real-time latency per agent, cumulative — {} ({})", ctx.scenario, ctx.source),
+        panels,
+        columns,
+        size: (750 * columns as u32, 80 + 480 * rows),
+    }
+}
