@@ -152,7 +152,7 @@ fn two_runs_in_parallel_do_not_interfere() {
     let n5 = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios/n5.toml");
     let start = |extra: &[&std::ffi::OsStr]| {
         std::process::Command::new(exe())
-            .args(["run", "--json"])
+            .args(["run", "--json", "--no-record"])
             .args(extra)
             .stdout(std::process::Stdio::piped())
             .stderr(std::process::Stdio::piped())
@@ -199,7 +199,7 @@ fn wait_until(what: &str, limit: Duration, mut cond: impl FnMut() -> bool) {
 fn sigkilling_the_supervisor_takes_its_children_with_it_and_clean_removes_the_rest() {
     // A real-time run lasts as long as the engagement: long enough to kill mid-run.
     let mut sup = std::process::Command::new(exe())
-        .args(["run", "--mode", "realtime", "--json"])
+        .args(["run", "--mode", "realtime", "--json", "--no-record"])
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()
