@@ -235,19 +235,41 @@ pub fn accel(h: &Histories, ctx: &Context, longitudinal: bool) -> Figure {
     single(name, title(ctx, what, &figno), time_panel(h, sub, "acceleration (m/s²)", per_agent(h, vals)))
 }
 
-/// Figures 15, 30.
+/// Figures 15, 30: the link lengths, and their change since t = 0 (links of equal length
+/// overlap in the first panel; the second separates them and shows the drift).
 pub fn links(h: &Histories, ctx: &Context) -> Figure {
-    let series = h
+    let name = |i: usize| format!("r_{}{}", i + 1, i + 2);
+    let lengths = h
         .chain_m
         .iter()
         .enumerate()
-        .map(|(i, v)| Series::line(format!("r_{}{}", i + 1, i + 2), agent_color(i + 1), h.against_t(v)))
+        .map(|(i, v)| Series::line(name(i), agent_color(i + 1), h.against_t(v)))
         .collect();
-    single(
-        "link_lengths",
-        title(ctx, "Chain link lengths", &fig(h, 15, 30)),
-        time_panel(h, "distance between neighbours in the chain (rope links)", "link length (m)", series),
-    )
+    let changes = h
+        .chain_m
+        .iter()
+        .enumerate()
+        .map(|(i, v)| {
+            let v0 = v.first().copied().unwrap_or(0.0);
+            let mm: Vec<f64> = v.iter().map(|x| (x - v0) * 1000.0).collect();
+            Series::line(name(i), agent_color(i + 1), h.against_t(&mm))
+        })
+        .collect();
+    Figure {
+        name: "link_lengths".into(),
+        title: title(ctx, "Chain link lengths", &fig(h, 15, 30)),
+        panels: vec![
+            time_panel(
+                h,
+                "distance between neighbours in the chain (rope links)",
+                "link length (m)",
+                lengths,
+            ),
+            time_panel(h, "change since t = 0", "r_ij(t) − r_ij(0) (mm)", changes),
+        ],
+        columns: 1,
+        size: (1200, 1000),
+    }
 }
 
 /// Figures 16, 31.
