@@ -9,7 +9,10 @@ use lasso_core::scenario::Scenario;
 fn recorded(ticks: u64) -> (Vec<u8>, Vec<TickFrame>, crate::RunSummary) {
     let mut s = Scenario::load(None, &["sensing.mode=lidar".into()]).unwrap();
     s.scenario.t_max_s = ticks as f64 * s.scenario.dt_s;
-    let dir = std::env::temp_dir().join(format!("lasso-record-test-{}-{ticks}", std::process::id()));
+    // One directory per call: tests run in parallel.
+    static CALLS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let call = CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let dir = std::env::temp_dir().join(format!("lasso-record-test-{}-{call}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("r.lasso");
     let mut rec = Recorder::create(&path, &s, "sim", 0).unwrap();
