@@ -160,6 +160,13 @@ pub struct GuidanceSpec {
     pub link_kp: f64,
     /// Link stabiliser damping k_d while caging, 1/s (0 switches it off).
     pub link_kd: f64,
+    /// Extension of SPEC §6/§11 (singular grip system): the end agent's 2 × 2 grip system
+    /// is solved with variable damping λ² = grip_damping² (1 − (s / grip_damping_below)²)
+    /// once s, the sine of the angle between its two rows in acceleration space, falls
+    /// below `grip_damping_below`; an exact solve above. 0 switches it off (the bare 2 × 2).
+    pub grip_damping: f64,
+    /// The row-angle sine below which the grip system is damped, in (0, 1].
+    pub grip_damping_below: f64,
 }
 
 /// `[limits]` (SPEC §11). Generous by default so the thesis case is unchanged.
@@ -268,6 +275,8 @@ impl Default for GuidanceSpec {
             lambda: Lambda::Named("centroid".into()),
             link_kp: 1.0,
             link_kd: 2.0,
+            grip_damping: 0.3,
+            grip_damping_below: 0.3,
         }
     }
 }
@@ -509,10 +518,17 @@ impl Scenario {
             ("guidance.reach_m", g.reach_m),
             ("guidance.link_kp", g.link_kp),
             ("guidance.link_kd", g.link_kd),
+            ("guidance.grip_damping", g.grip_damping),
         ] {
             if v < 0.0 {
                 return Err(invalid(k, format!("must be ≥ 0, got {v}")));
             }
+        }
+        if !(g.grip_damping_below > 0.0 && g.grip_damping_below <= 1.0) {
+            return Err(invalid(
+                "guidance.grip_damping_below",
+                format!("must lie in (0, 1], got {}", g.grip_damping_below),
+            ));
         }
         match &g.lambda {
             Lambda::Named(name) if name != "centroid" => {
@@ -622,6 +638,8 @@ impl Scenario {
             ("guidance.reach_m".into(), g.reach_m),
             ("guidance.link_kp".into(), g.link_kp),
             ("guidance.link_kd".into(), g.link_kd),
+            ("guidance.grip_damping".into(), g.grip_damping),
+            ("guidance.grip_damping_below".into(), g.grip_damping_below),
             ("limits.min_speed_mps".into(), l.min_speed_mps),
             ("limits.max_speed_mps".into(), l.max_speed_mps),
             ("limits.max_accel_mps2".into(), l.max_accel_mps2),
@@ -744,5 +762,22 @@ mod tests {
     fn unknown_keys_in_a_file_are_rejected() {
         let e = Scenario::from_toml_str("[guidance]\nk_con = 1.0\n", "f").unwrap_err().to_string();
         assert!(e.contains("k_con"), "{e}");
+    }
+
+    #[test]
+    fn the_grip_damping_keys_are_validated_by_name() {
+        for (set, key) in [
+            ("guidance.grip_damping=-0.1", "guidance.grip_damping"),
+            ("guidance.grip_damping_below=0", "guidance.grip_damping_below"),
+            ("guidance.grip_damping_below=1.5", "guidance.grip_damping_below"),
+        ] {
+            let mut s = Scenario::default();
+            s.apply_overrides(&[set.into()]).unwrap();
+            let e = s.validate().unwrap_err().to_string();
+            assert!(e.contains(key), "{set}: {e}");
+        }
+        let mut s = Scenario::default();
+        s.apply_overrides(&["guidance.grip_damping=0".into()]).unwrap();
+        s.validate().unwrap();
     }
 }

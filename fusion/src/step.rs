@@ -63,7 +63,11 @@ impl FusionConfig {
                 link_kp: g.link_kp,
                 link_kd: g.link_kd,
             },
-            grip: GripParams { k_grip: g.k_grip },
+            grip: GripParams {
+                k_grip: g.k_grip,
+                damping: g.grip_damping,
+                damping_below: g.grip_damping_below,
+            },
             grip_tick: ticks_at(g.t_grip_s, s.scenario.dt_s),
             dt_s: s.scenario.dt_s,
             mode: s.sensing.mode,

@@ -183,7 +183,7 @@ proptest! {
     ) {
         prop_assume!(well_separated(&w));
         let (k, m) = if end == 0 { (0, 1) } else { (3, 2) };
-        let g = GripParams { k_grip: 1.3 };
+        let g = GripParams::exact(1.3);
         let Ok(uk) = grip_end_agent(&w.agents, &w.target, k, m, w.u[m], &g) else { return Ok(()) };
         // Beyond 1e3 m/s² the engine declares divergence (SPEC §11) and never applies the law;
         // there the 2 × 2 system is near-singular and a finite difference says nothing.
@@ -265,6 +265,6 @@ fn heading_straight_at_a_resting_target_makes_the_grip_system_singular() {
         radius_m: 5.0,
     };
     w.agents[0].heading_rad = std::f64::consts::FRAC_PI_2;
-    let r = grip_end_agent(&w.agents, &w.target, 0, 1, [0.0; 2], &GripParams { k_grip: 1.0 });
+    let r = grip_end_agent(&w.agents, &w.target, 0, 1, [0.0; 2], &GripParams::exact(1.0));
     assert!(matches!(r, Err(GuidanceError::GripSingular { agent: 1, .. })), "{r:?}");
 }

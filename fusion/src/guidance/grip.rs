@@ -11,11 +11,22 @@ use super::{AgentKin, GuidanceError, TargetView};
 use lasso_core::cone::Cone;
 use lasso_core::kinematics::RelativeState;
 
-/// The grip law's gain.
+/// The grip law's gain and its regularisation near a singular system.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GripParams {
     /// k_g, 1/s.
     pub k_grip: f64,
+    /// λ₀ of the damped solve (0: the bare 2 × 2, exactly as SPEC §6 prints it).
+    pub damping: f64,
+    /// s₀: the row-angle sine below which the system is damped, in (0, 1].
+    pub damping_below: f64,
+}
+
+impl GripParams {
+    /// The undamped law of SPEC §6.
+    pub fn exact(k_grip: f64) -> GripParams {
+        GripParams { k_grip, damping: 0.0, damping_below: 1.0 }
+    }
 }
 
 /// |det| of the 2 × 2 system below this fraction of the product of its row norms is singular.
@@ -47,16 +58,143 @@ pub fn grip_end_agent(
     let link = link_row(agents, k, m, None);
     let c2 = link.coef_i;
     let y2 = link.rhs - (link.coef_j[0] * u_m[0] + link.coef_j[1] * u_m[1]);
-    let det = c1[0] * c2[1] - c1[1] * c2[0];
-    let scale = (c1[0].hypot(c1[1])) * (c2[0].hypot(c2[1]));
-    let ratio = if scale > 0.0 { det.abs() / scale } else { 0.0 };
-    if ratio.is_nan() || ratio <= GRIP_SINGULAR_RATIO {
-        return Err(GuidanceError::GripSingular { agent: k + 1, ratio });
-    }
-    let u = [(y1 * c2[1] - c1[1] * y2) / det, (c1[0] * y2 - c2[0] * y1) / det];
+    let u = solve_grip_2x2(ag.speed_mps, [c1, c2], [y1, y2], params)
+        .map_err(|ratio| GuidanceError::GripSingular { agent: k + 1, ratio })?;
     if u.iter().all(|v| v.is_finite()) {
         Ok(u)
     } else {
         Err(GuidanceError::NonFinite { what: "grip solution" })
+    }
+}
+
+/// Solves the grip system rows `c` (coefficients of (u_α, u_V)) · u = `y` of an agent at
+/// speed `speed_mps`; `Err(ratio)` when it is singular.
+///
+/// Extension of SPEC §6 and §11 ("a singular 2 × 2 grip system … detected and handled").
+/// The graze row depends on the agent's acceleration only through its component normal to
+/// the relative velocity v_rel (y depends on v_rel's direction alone), the link row through
+/// its component along the link. When the link to the neighbour turns perpendicular to
+/// v_rel, both rows ask for the same acceleration component, generically with different
+/// values: no control satisfies both, and the exact solution grows like 1/sin of the angle
+/// between the rows. A target that turns away from the swarm (a_B < 0 in the thesis
+/// geometry) brings the end agents there some 16 s into the grip phase; the exact law then
+/// slows the agent to the target's speed, v_rel vanishes, the cone flips and the command
+/// exceeds the divergence limit.
+///
+/// So the rows are written in acceleration space (a_lat = V u_α, a_lon = u_V, both m/s²),
+/// normalised, and solved by damped least squares a = Âᵀ (Â Âᵀ + λ² I)⁻¹ b with the
+/// variable damping λ² = λ₀² (1 − (s / s₀)²) when s = |sin ψ| (ψ the angle between the
+/// rows, s = |det Â|) is below s₀, and exactly (λ = 0) above: the singularity-robust
+/// inverse of Nakamura & Hanafusa (1986). Away from the singular geometry the law is SPEC
+/// §6's to the bit; near it the command stays bounded (at most about |b| / (2λ)) and both
+/// rows are met in the least-squares sense.
+pub fn solve_grip_2x2(
+    speed_mps: f64,
+    c: [[f64; 2]; 2],
+    y: [f64; 2],
+    params: &GripParams,
+) -> Result<[f64; 2], f64> {
+    let det = c[0][0] * c[1][1] - c[0][1] * c[1][0];
+    let scale = (c[0][0].hypot(c[0][1])) * (c[1][0].hypot(c[1][1]));
+    let ratio = if scale > 0.0 { det.abs() / scale } else { 0.0 };
+    // Row-angle sine in acceleration space (the u_α column divided by V).
+    let accel = |row: [f64; 2]| [row[0] / speed_mps, row[1]];
+    let (a0, a1) = (accel(c[0]), accel(c[1]));
+    let (n0, n1) = (a0[0].hypot(a0[1]), a1[0].hypot(a1[1]));
+    let sine = if n0 > 0.0 && n1 > 0.0 { (a0[0] * a1[1] - a0[1] * a1[0]).abs() / (n0 * n1) } else { 0.0 };
+    let damped = params.damping > 0.0 && sine < params.damping_below && speed_mps > 0.0;
+    if damped && n0 > 0.0 && n1 > 0.0 && n0.is_finite() && n1.is_finite() {
+        let lambda2 = params.damping.powi(2) * (1.0 - (sine / params.damping_below).powi(2));
+        let (r0, r1) = ([a0[0] / n0, a0[1] / n0], [a1[0] / n1, a1[1] / n1]);
+        let (b0, b1) = (y[0] / n0, y[1] / n1);
+        let cross = r0[0] * r1[0] + r0[1] * r1[1];
+        // (Â Âᵀ + λ² I) w = b, then a = Âᵀ w.
+        let d = 1.0 + lambda2;
+        let m_det = d * d - cross * cross;
+        if m_det.is_nan() || m_det <= 0.0 {
+            return Err(ratio);
+        }
+        let w0 = (d * b0 - cross * b1) / m_det;
+        let w1 = (d * b1 - cross * b0) / m_det;
+        let a = [r0[0] * w0 + r1[0] * w1, r0[1] * w0 + r1[1] * w1];
+        return Ok([a[0] / speed_mps, a[1]]);
+    }
+    if ratio.is_nan() || ratio <= GRIP_SINGULAR_RATIO {
+        return Err(ratio);
+    }
+    Ok([(y[0] * c[1][1] - c[0][1] * y[1]) / det, (c[0][0] * y[1] - c[1][0] * y[0]) / det])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Two rows in (u_α, u_V) whose acceleration-space directions are at angles 0 and ψ, with
+    /// lengths like the grip system's (graze row ~ r²/|v|, link row ~ 1).
+    fn rows(speed: f64, psi: f64) -> [[f64; 2]; 2] {
+        let dir = |a: f64, n: f64| [n * a.cos() * speed, n * a.sin()];
+        [dir(0.4, 250.0), dir(0.4 + psi, 1.0)]
+    }
+
+    fn damped() -> GripParams {
+        GripParams { k_grip: 1.0, damping: 0.3, damping_below: 0.3 }
+    }
+
+    #[test]
+    fn away_from_the_singular_geometry_the_damped_solve_is_the_exact_one_to_the_bit() {
+        let y = [12.0, -0.7];
+        for psi in [0.31f64, 0.5, 1.0, 1.5, 2.0, -0.4, 2.8] {
+            let c = rows(9.0, psi);
+            assert!(psi.sin().abs() >= 0.3);
+            let exact = solve_grip_2x2(9.0, c, y, &GripParams::exact(1.0)).unwrap();
+            assert_eq!(solve_grip_2x2(9.0, c, y, &damped()).unwrap(), exact, "ψ = {psi}");
+            // And it solves both rows.
+            for (row, yi) in c.iter().zip(y) {
+                assert!((row[0] * exact[0] + row[1] * exact[1] - yi).abs() < 1e-9 * (1.0 + yi.abs()));
+            }
+        }
+    }
+
+    #[test]
+    fn near_the_singular_geometry_the_damped_command_stays_bounded_and_continuous() {
+        let (speed, y) = (7.0, [12.0, -0.7]);
+        let accel = |u: [f64; 2]| (speed * u[0]).hypot(u[1]);
+        let mut prev: Option<[f64; 2]> = None;
+        let mut worst_exact = 0.0f64;
+        // ψ sweeps through 0: the rows turn parallel and the exact solution blows up.
+        for i in -200..=200 {
+            let psi = i as f64 * 1e-3;
+            let c = rows(speed, psi);
+            if let Ok(u) = solve_grip_2x2(speed, c, y, &GripParams::exact(1.0)) {
+                worst_exact = worst_exact.max(accel(u));
+            }
+            let u = solve_grip_2x2(speed, c, y, &damped()).unwrap();
+            // |a| ≤ |b| / (2λ) at the worst, with b the normalised right side.
+            let b = (y[0] / 250.0).hypot(y[1]);
+            assert!(accel(u) <= b / (2.0 * 0.3) + 1e-9, "ψ = {psi}: |a| = {}", accel(u));
+            if let Some(p) = prev {
+                assert!(accel([u[0] - p[0], u[1] - p[1]]) < 0.05, "jump at ψ = {psi}: {p:?} → {u:?}");
+            }
+            prev = Some(u);
+        }
+        assert!(worst_exact > 100.0, "the exact law should blow up here: {worst_exact}");
+    }
+
+    #[test]
+    fn the_damping_fades_out_continuously_at_the_threshold() {
+        let (speed, y) = (10.0, [3.0, 0.4]);
+        let psi0 = 0.3f64.asin();
+        let c_in = rows(speed, psi0 - 1e-9);
+        let c_out = rows(speed, psi0 + 1e-9);
+        let u_in = solve_grip_2x2(speed, c_in, y, &damped()).unwrap();
+        let u_out = solve_grip_2x2(speed, c_out, y, &damped()).unwrap();
+        assert!((u_in[0] - u_out[0]).abs() < 1e-6 && (u_in[1] - u_out[1]).abs() < 1e-6, "{u_in:?} {u_out:?}");
+    }
+
+    #[test]
+    fn without_damping_an_exactly_singular_system_is_reported() {
+        let c = rows(10.0, 0.0);
+        assert!(solve_grip_2x2(10.0, c, [1.0, 1.0], &GripParams::exact(1.0)).is_err());
+        assert!(solve_grip_2x2(10.0, c, [1.0, 1.0], &damped()).is_ok());
     }
 }
