@@ -241,6 +241,13 @@ pub struct EstimationSpec {
     /// Initial σ of each relative-velocity component, m/s (range and bearing start with
     /// the first fix's own covariance).
     pub init_sigma_velocity_mps: f64,
+    /// Extension of SPEC §9: estimate a_B as a fifth EKF state (a random walk) and use the
+    /// estimate in the cone and grip right sides. Excludes `known_target_accel`.
+    pub estimate_target_accel: bool,
+    /// σ_j of the a_B random walk: spectral density σ_j² of ȧ_B, m/s³ (·√s).
+    pub target_accel_noise_mps3: f64,
+    /// Initial σ of the estimated a_B about 0, m/s².
+    pub init_sigma_target_accel_mps2: f64,
 }
 
 impl Default for Meta {
@@ -312,6 +319,9 @@ impl Default for EstimationSpec {
             meas_noise_bearing_deg: 0.001,
             known_target_accel: false,
             init_sigma_velocity_mps: 10.0,
+            estimate_target_accel: false,
+            target_accel_noise_mps3: 0.02,
+            init_sigma_target_accel_mps2: 1.0,
         }
     }
 }
@@ -524,6 +534,20 @@ impl Scenario {
                 return Err(invalid(k, format!("must be ≥ 0, got {v}")));
             }
         }
+        let e = &self.estimation;
+        if e.estimate_target_accel && e.known_target_accel {
+            return Err(invalid(
+                "estimation.estimate_target_accel",
+                "cannot be combined with estimation.known_target_accel (a_B is either known or estimated)",
+            ));
+        }
+        if e.target_accel_noise_mps3 < 0.0 {
+            return Err(invalid(
+                "estimation.target_accel_noise_mps3",
+                format!("must be ≥ 0, got {}", e.target_accel_noise_mps3),
+            ));
+        }
+        positive("estimation.init_sigma_target_accel_mps2", e.init_sigma_target_accel_mps2)?;
         if !(g.grip_damping_below > 0.0 && g.grip_damping_below <= 1.0) {
             return Err(invalid(
                 "guidance.grip_damping_below",
@@ -653,6 +677,8 @@ impl Scenario {
             ("estimation.meas_noise_range_m".into(), e.meas_noise_range_m),
             ("estimation.meas_noise_bearing_deg".into(), e.meas_noise_bearing_deg),
             ("estimation.init_sigma_velocity_mps".into(), e.init_sigma_velocity_mps),
+            ("estimation.target_accel_noise_mps3".into(), e.target_accel_noise_mps3),
+            ("estimation.init_sigma_target_accel_mps2".into(), e.init_sigma_target_accel_mps2),
         ];
         for (i, a) in self.agents.iter().enumerate() {
             let id = i + 1;
@@ -779,5 +805,22 @@ mod tests {
         let mut s = Scenario::default();
         s.apply_overrides(&["guidance.grip_damping=0".into()]).unwrap();
         s.validate().unwrap();
+    }
+
+    #[test]
+    fn the_target_accel_estimation_keys_are_validated_by_name() {
+        for (sets, key) in [
+            (
+                vec!["estimation.estimate_target_accel=true", "estimation.known_target_accel=true"],
+                "estimation.estimate_target_accel",
+            ),
+            (vec!["estimation.target_accel_noise_mps3=-1"], "estimation.target_accel_noise_mps3"),
+            (vec!["estimation.init_sigma_target_accel_mps2=0"], "estimation.init_sigma_target_accel_mps2"),
+        ] {
+            let mut s = Scenario::default();
+            s.apply_overrides(&sets.iter().map(|x| x.to_string()).collect::<Vec<_>>()).unwrap();
+            let e = s.validate().unwrap_err().to_string();
+            assert!(e.contains(key), "{sets:?}: {e}");
+        }
     }
 }

@@ -7,13 +7,23 @@
 //! both velocities (the target's unknown acceleration), or optionally a known a_B.
 //! Measurements are (r, θ) from the circle fit (SPEC §8), H = [I₂ 0].
 //!
+//! Extension (SPEC §9 leaves a_B unknown; §11's spirit: what a real system needs): the
+//! filter can estimate a_B itself as a fifth state, a random walk ȧ_B = w_j of spectral
+//! density σ_j² (`EkfConfig::target_accel_noise_mps3`). The target's acceleration is
+//! a_B n_B with n_B the unit normal (left) of its velocity v_B = v_X + V_r e_r + V_θ e_θ, so
+//! the model then needs X's velocity as well as its acceleration (see
+//! [`dynamics_augmented`]). The fifth state is always carried; when it is not estimated it
+//! is decoupled (zero in F's row and column, no noise, unit variance) and the first four
+//! states evolve exactly as in the four-state filter. [`Ekf::mean`], [`Ekf::covariance`]
+//! and [`Ekf::nees`] are the four states of SPEC §9 (the marginal of the augmented filter).
+//!
 //! Every operation computes into temporaries and commits only a finite state with a
 //! symmetric positive definite covariance; on error the filter is left as it was.
 
 use lasso_core::Vec2;
 use lasso_core::geometry::wrap_angle;
 use lasso_core::kinematics::{RelativeState, los_frame};
-use nalgebra::{Matrix2, Matrix4, Matrix4x2, Vector2, Vector4};
+use nalgebra::{Matrix2, Matrix4, Matrix5, Matrix5x2, Vector2, Vector4, Vector5};
 
 /// A range–bearing fix of the target centre from X with its covariance (SPEC §8, §9).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -44,11 +54,14 @@ pub struct EkfConfig {
     pub process_noise_mps2: f64,
     /// Longest RK4 substep of a prediction, s (> 0).
     pub max_substep_s: f64,
+    /// Extension: `Some(σ_j)` estimates a_B as a fifth state, a random walk whose rate has
+    /// spectral density σ_j² ((m/s³)²·s); `None`: a_B is unknown (SPEC §9's default).
+    pub target_accel_noise_mps3: Option<f64>,
 }
 
 impl Default for EkfConfig {
     fn default() -> Self {
-        EkfConfig { process_noise_mps2: 0.5, max_substep_s: 0.01 }
+        EkfConfig { process_noise_mps2: 0.5, max_substep_s: 0.01, target_accel_noise_mps3: None }
     }
 }
 
@@ -59,12 +72,15 @@ pub struct InitSigmas {
     pub v_r_mps: f64,
     /// σ of V_θ, m/s.
     pub v_theta_mps: f64,
+    /// σ of a_B about 0 when it is estimated, m/s².
+    pub target_accel_mps2: f64,
 }
 
 impl Default for InitSigmas {
-    /// 10 m/s each: the target's speed is unknown, and the initial guess is "at rest".
+    /// 10 m/s each: the target's speed is unknown, and the initial guess is "at rest";
+    /// 1 m/s² for a_B.
     fn default() -> Self {
-        InitSigmas { v_r_mps: 10.0, v_theta_mps: 10.0 }
+        InitSigmas { v_r_mps: 10.0, v_theta_mps: 10.0, target_accel_mps2: 1.0 }
     }
 }
 
@@ -114,23 +130,31 @@ pub enum EkfError {
     /// The result held a NaN or infinity.
     #[error("non-finite result")]
     NonFiniteResult,
+    /// A filter that estimates a_B was asked to predict without X's velocity.
+    #[error("estimating a_B needs X's velocity to predict")]
+    MissingObserverVelocity,
 }
 
 /// Most substeps one [`Ekf::predict`] will take.
 pub const MAX_SUBSTEPS: usize = 1_000_000;
 
+/// Below this target speed (m/s) the target's heading, hence the direction of a_B, is
+/// undefined: the a_B term is dropped (a target at rest cannot turn, SPEC §1).
+pub const MIN_TARGET_SPEED_MPS: f64 = 1e-3;
+
 /// The filter: mean, covariance and tuning.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Ekf {
-    x: Vector4<f64>,
-    p: Matrix4<f64>,
+    x: Vector5<f64>,
+    p: Matrix5<f64>,
     config: EkfConfig,
 }
 
 impl Ekf {
     /// Initialises from the first fix (SPEC §9): (r, θ) from `fix` with its covariance,
     /// the relative velocity as if the target were at rest, V_r = −v_X·e_r and
-    /// V_θ = −v_X·e_θ (`v_x` is X's velocity, m/s), with σ from `init`.
+    /// V_θ = −v_X·e_θ (`v_x` is X's velocity, m/s), with σ from `init`; a_B (if estimated)
+    /// from 0 with σ `init.target_accel_mps2`.
     pub fn from_first_fix(
         fix: &RangeBearing,
         v_x: Vec2,
@@ -141,61 +165,122 @@ impl Ekf {
         if !v_x.is_finite() {
             return Err(EkfError::NonFiniteInput);
         }
-        for (name, value) in [("v_r_mps", init.v_r_mps), ("v_theta_mps", init.v_theta_mps)] {
+        for (name, value) in [
+            ("v_r_mps", init.v_r_mps),
+            ("v_theta_mps", init.v_theta_mps),
+            ("target_accel_mps2", init.target_accel_mps2),
+        ] {
             if !(value.is_finite() && value > 0.0) {
                 return Err(EkfError::InvalidParameter { name, value });
             }
         }
         let theta = wrap_angle(fix.theta_rad);
         let (e_r, e_t) = los_frame(theta);
-        let mut p = Matrix4::zeros();
+        let mut p = Matrix5::zeros();
         p.fixed_view_mut::<2, 2>(0, 0).copy_from(&rz);
         p[(2, 2)] = init.v_r_mps * init.v_r_mps;
         p[(3, 3)] = init.v_theta_mps * init.v_theta_mps;
-        let x = [fix.r_m, theta, -v_x.dot(e_r), -v_x.dot(e_t)];
-        Ekf::from_parts(x, from_m4(&p), config)
+        p[(4, 4)] =
+            if config.target_accel_noise_mps3.is_some() { init.target_accel_mps2.powi(2) } else { 1.0 };
+        let x = [fix.r_m, theta, -v_x.dot(e_r), -v_x.dot(e_t), 0.0];
+        Ekf::from_parts_augmented(x, from_m5(&p), config)
     }
 
-    /// A filter from a saved mean and covariance (freeze and thaw): the inverse of
-    /// [`Ekf::mean`] and [`Ekf::covariance`].
+    /// A filter from a saved four-state mean and covariance (freeze and thaw): the inverse
+    /// of [`Ekf::mean`] and [`Ekf::covariance`]. An estimated a_B starts at 0 with unit
+    /// variance, uncorrelated.
     pub fn from_parts(
         mean: [f64; 4],
         covariance: [[f64; 4]; 4],
         config: EkfConfig,
     ) -> Result<Self, EkfError> {
+        let mut p = [[0.0; 5]; 5];
+        for i in 0..4 {
+            p[i][..4].copy_from_slice(&covariance[i]);
+        }
+        p[4][4] = 1.0;
+        Ekf::from_parts_augmented([mean[0], mean[1], mean[2], mean[3], 0.0], p, config)
+    }
+
+    /// A filter from a saved five-state mean (the four of SPEC §9, then a_B) and covariance.
+    pub fn from_parts_augmented(
+        mean: [f64; 5],
+        covariance: [[f64; 5]; 5],
+        config: EkfConfig,
+    ) -> Result<Self, EkfError> {
         validate_config(&config)?;
-        let x = Vector4::from(mean);
-        let p = Matrix4::from_fn(|i, j| covariance[i][j]);
+        let mut x = Vector5::from(mean);
+        let mut p = Matrix5::from_fn(|i, j| covariance[i][j]);
         if !(x.iter().chain(p.iter()).all(|v| v.is_finite())) {
             return Err(EkfError::NonFiniteInput);
         }
-        let mut ekf = Ekf { x: Vector4::zeros(), p: Matrix4::identity(), config };
+        if config.target_accel_noise_mps3.is_none() {
+            // Not estimated: the fifth state is the decoupled placeholder.
+            x[4] = 0.0;
+            for i in 0..4 {
+                p[(i, 4)] = 0.0;
+                p[(4, i)] = 0.0;
+            }
+            p[(4, 4)] = 1.0;
+        }
+        let mut ekf = Ekf { x: Vector5::zeros(), p: Matrix5::identity(), config };
         ekf.commit(x, symmetrise(&p))?;
         Ok(ekf)
+    }
+
+    /// Whether a_B is a state of this filter.
+    pub fn estimates_target_accel(&self) -> bool {
+        self.config.target_accel_noise_mps3.is_some()
     }
 
     /// Propagates mean and covariance over `dt_s` (s, ≥ 0) with X's commanded acceleration
     /// `a_x` (m/s², global frame) and optionally a known target acceleration, both held
     /// constant. RK4 on (x, P) jointly, Ṗ = FP + PFᵀ + GQGᵀ, in n = ⌈dt/max_substep⌉ equal
     /// substeps (deterministic for a given dt); P is re-symmetrised after every substep.
+    /// A filter that estimates a_B needs [`Ekf::predict_moving`].
     pub fn predict(&mut self, dt_s: f64, a_x: Vec2, known: Option<KnownTargetAccel>) -> Result<(), EkfError> {
+        self.predict_moving(dt_s, a_x, None, known)
+    }
+
+    /// [`Ekf::predict`] with X's velocity `v_x` at the start of the interval (m/s, global
+    /// frame; it then changes at `a_x`), which the estimated a_B needs to know the
+    /// direction of the target's velocity. A known a_B takes the estimate's place.
+    pub fn predict_moving(
+        &mut self,
+        dt_s: f64,
+        a_x: Vec2,
+        v_x: Option<Vec2>,
+        known: Option<KnownTargetAccel>,
+    ) -> Result<(), EkfError> {
         let known_finite = known.is_none_or(|k| k.accel_mps2.is_finite() && k.heading_rad.is_finite());
-        if !(dt_s.is_finite() && a_x.is_finite() && known_finite) {
+        if !(dt_s.is_finite() && a_x.is_finite() && known_finite && v_x.is_none_or(|v| v.is_finite())) {
             return Err(EkfError::NonFiniteInput);
         }
         let substeps = (dt_s / self.config.max_substep_s).ceil();
         if !(dt_s >= 0.0 && substeps <= MAX_SUBSTEPS as f64) {
             return Err(EkfError::BadInterval { dt_s });
         }
+        let estimated = match (self.config.target_accel_noise_mps3, known) {
+            (Some(sigma_j), None) => match v_x {
+                Some(v) => Some((v, sigma_j * sigma_j)),
+                None => return Err(EkfError::MissingObserverVelocity),
+            },
+            _ => None,
+        };
         let q = self.config.process_noise_mps2.powi(2);
-        let model = Model { a_x, known, q };
         let h = dt_s / substeps.max(1.0);
         let (mut x, mut p) = (self.x, self.p);
-        for _ in 0..substeps as usize {
-            let (k1x, k1p) = model.derivative(&x, &p)?;
-            let (k2x, k2p) = model.derivative(&(x + k1x * (h / 2.0)), &(p + k1p * (h / 2.0)))?;
-            let (k3x, k3p) = model.derivative(&(x + k2x * (h / 2.0)), &(p + k2p * (h / 2.0)))?;
-            let (k4x, k4p) = model.derivative(&(x + k3x * h), &(p + k3p * h))?;
+        for n in 0..substeps as usize {
+            let t0 = n as f64 * h;
+            // X's velocity at time τ of the interval (for the estimated a_B only).
+            let model =
+                |tau: f64| Model { a_x, known, q, estimated: estimated.map(|(v, qj)| (v + a_x * tau, qj)) };
+            let (k1x, k1p) = model(t0).derivative(&x, &p)?;
+            let (k2x, k2p) =
+                model(t0 + h / 2.0).derivative(&(x + k1x * (h / 2.0)), &(p + k1p * (h / 2.0)))?;
+            let (k3x, k3p) =
+                model(t0 + h / 2.0).derivative(&(x + k2x * (h / 2.0)), &(p + k2p * (h / 2.0)))?;
+            let (k4x, k4p) = model(t0 + h).derivative(&(x + k3x * h), &(p + k3p * h))?;
             x += (k1x + k2x * 2.0 + k3x * 2.0 + k4x) * (h / 6.0);
             p = symmetrise(&(p + (k1p + k2p * 2.0 + k3p * 2.0 + k4p) * (h / 6.0)));
         }
@@ -211,9 +296,9 @@ impl Ekf {
         let s = symmetrise2(&(self.p.fixed_view::<2, 2>(0, 0) + rz));
         let s_inv =
             s.cholesky().map(|c| c.inverse()).ok_or(EkfError::NotPositiveDefinite { which: "innovation" })?;
-        let k: Matrix4x2<f64> = self.p.fixed_view::<4, 2>(0, 0) * s_inv;
-        let mut i_kh = Matrix4::identity();
-        i_kh.fixed_view_mut::<4, 2>(0, 0).copy_from(&(Matrix4x2::identity() - k));
+        let k: Matrix5x2<f64> = self.p.fixed_view::<5, 2>(0, 0) * s_inv;
+        let mut i_kh = Matrix5::identity();
+        i_kh.fixed_view_mut::<5, 2>(0, 0).copy_from(&(Matrix5x2::identity() - k));
         let p = symmetrise(&(i_kh * self.p * i_kh.transpose() + k * rz * k.transpose()));
         let nis = (nu.transpose() * s_inv * nu)[(0, 0)];
         if !nis.is_finite() {
@@ -223,26 +308,33 @@ impl Ekf {
         Ok(Innovation { residual: [nu.x, nu.y], covariance: from_m2(&s), nis })
     }
 
-    /// The normalised estimation error squared eᵀP⁻¹e against `truth` (same layout as
-    /// [`Ekf::mean`]), bearing error wrapped; χ²(4) when the filter is consistent.
+    /// The normalised estimation error squared eᵀP⁻¹e of the four states of SPEC §9 against
+    /// `truth` (same layout as [`Ekf::mean`]), bearing error wrapped; χ²(4) when the filter
+    /// is consistent.
     pub fn nees(&self, truth: [f64; 4]) -> Result<f64, EkfError> {
         if !truth.iter().all(|v| v.is_finite()) {
             return Err(EkfError::NonFiniteInput);
         }
-        let mut e = Vector4::from(truth) - self.x;
+        let mut e = Vector4::from(truth) - self.x.fixed_rows::<4>(0);
         e[1] = wrap_angle(e[1]);
-        let chol = self.p.cholesky().ok_or(EkfError::NotPositiveDefinite { which: "state" })?;
+        let p4: Matrix4<f64> = self.p.fixed_view::<4, 4>(0, 0).into_owned();
+        let chol = p4.cholesky().ok_or(EkfError::NotPositiveDefinite { which: "state" })?;
         Ok(e.dot(&chol.solve(&e)))
     }
 
     /// The mean (r m, θ rad, V_r m/s, V_θ m/s).
     pub fn mean(&self) -> [f64; 4] {
-        self.x.into()
+        [self.x[0], self.x[1], self.x[2], self.x[3]]
     }
 
-    /// The covariance, row-major, in the units of [`Ekf::mean`] squared.
+    /// The covariance of [`Ekf::mean`], row-major, in its units squared.
     pub fn covariance(&self) -> [[f64; 4]; 4] {
-        from_m4(&self.p)
+        [0, 1, 2, 3].map(|i| [0, 1, 2, 3].map(|j| self.p[(i, j)]))
+    }
+
+    /// The estimated a_B (m/s²) and its σ, when the filter estimates it.
+    pub fn target_accel(&self) -> Option<(f64, f64)> {
+        self.estimates_target_accel().then(|| (self.x[4], self.p[(4, 4)].sqrt()))
     }
 
     /// Standard deviation of each component (m, rad, m/s, m/s).
@@ -261,7 +353,7 @@ impl Ekf {
     }
 
     /// Stores (x, P) only if x is finite with r > 0 and P is positive definite.
-    fn commit(&mut self, mut x: Vector4<f64>, p: Matrix4<f64>) -> Result<(), EkfError> {
+    fn commit(&mut self, mut x: Vector5<f64>, p: Matrix5<f64>) -> Result<(), EkfError> {
         if !x.iter().chain(p.iter()).all(|v| v.is_finite()) {
             return Err(EkfError::NonFiniteResult);
         }
@@ -310,33 +402,104 @@ pub fn jacobian(x: &[f64; 4], a_x: Vec2, known: Option<KnownTargetAccel>) -> [[f
     ]
 }
 
-/// The inputs held over one prediction.
+/// The target's velocity in the line-of-sight frame, (v_B·e_r, v_B·e_θ) = (p + V_r, q + V_θ)
+/// with (p, q) = (v_X·e_r, v_X·e_θ), and its partial derivatives with respect to
+/// (r, θ, V_r, V_θ): ∂p/∂θ = q, ∂q/∂θ = −p.
+fn target_velocity_los(x: &[f64; 5], v_x: Vec2) -> ([f64; 2], [[f64; 4]; 2]) {
+    let (e_r, e_t) = los_frame(x[1]);
+    let (p, q) = (v_x.dot(e_r), v_x.dot(e_t));
+    ([p + x[2], q + x[3]], [[0.0, q, 1.0, 0.0], [0.0, -p, 0.0, 1.0]])
+}
+
+/// Extension (module docs): f of the five-state model, (r, θ, V_r, V_θ, a_B). With
+/// `v_x = Some(X's velocity)` the target's acceleration a_B n_B enters the velocity rows,
+/// n_B the left normal of v_B: in the line-of-sight frame n_B = (−v_Bθ, v_Br) / |v_B|, so
+/// a_B·e_r = −a_B v_Bθ/|v_B| and a_B·e_θ = a_B v_Br/|v_B| (SPEC §2's −a_B sin(β−θ) and
+/// a_B cos(β−θ) with β the heading of v_B); ȧ_B = 0. With `None` the first four rows are
+/// [`dynamics`] and the fifth state is inert.
+pub fn dynamics_augmented(
+    x: &[f64; 5],
+    a_x: Vec2,
+    v_x: Option<Vec2>,
+    known: Option<KnownTargetAccel>,
+) -> [f64; 5] {
+    let [r, theta, vr, vt, a_b] = *x;
+    let f = dynamics(&[r, theta, vr, vt], a_x, known);
+    let mut out = [f[0], f[1], f[2], f[3], 0.0];
+    if let Some(v_x) = v_x {
+        let ([vbr, vbt], _) = target_velocity_los(x, v_x);
+        let speed = vbr.hypot(vbt);
+        if speed >= MIN_TARGET_SPEED_MPS {
+            out[2] -= a_b * vbt / speed;
+            out[3] += a_b * vbr / speed;
+        }
+    }
+    out
+}
+
+/// ∂f/∂x of [`dynamics_augmented`], row-major, 5 × 5.
+pub fn jacobian_augmented(
+    x: &[f64; 5],
+    a_x: Vec2,
+    v_x: Option<Vec2>,
+    known: Option<KnownTargetAccel>,
+) -> [[f64; 5]; 5] {
+    let [r, theta, vr, vt, a_b] = *x;
+    let f4 = jacobian(&[r, theta, vr, vt], a_x, known);
+    let mut f = [[0.0; 5]; 5];
+    for i in 0..4 {
+        f[i][..4].copy_from_slice(&f4[i]);
+    }
+    if let Some(v_x) = v_x {
+        let ([vbr, vbt], [dvbr, dvbt]) = target_velocity_los(x, v_x);
+        let s = vbr.hypot(vbt);
+        if s >= MIN_TARGET_SPEED_MPS {
+            for j in 0..4 {
+                let ds = (vbr * dvbr[j] + vbt * dvbt[j]) / s;
+                // ∂(−a v_Bθ / s) and ∂(a v_Br / s).
+                f[2][j] -= a_b * (dvbt[j] * s - vbt * ds) / (s * s);
+                f[3][j] += a_b * (dvbr[j] * s - vbr * ds) / (s * s);
+            }
+            f[2][4] = -vbt / s;
+            f[3][4] = vbr / s;
+        }
+    }
+    f
+}
+
+/// The inputs held over one RK4 stage.
 struct Model {
     a_x: Vec2,
     known: Option<KnownTargetAccel>,
-    /// σ_a², the spectral density on V_r and V_θ (GQGᵀ = diag(0, 0, q, q)).
+    /// σ_a², the spectral density on V_r and V_θ (GQGᵀ = diag(0, 0, q, q, q_j)).
     q: f64,
+    /// When a_B is estimated: X's velocity at the stage and σ_j², the density on a_B.
+    estimated: Option<(Vec2, f64)>,
 }
 
 impl Model {
     /// (ẋ, Ṗ) at (x, P); refuses r ≤ 0 (also at intermediate RK4 stages).
     fn derivative(
         &self,
-        x: &Vector4<f64>,
-        p: &Matrix4<f64>,
-    ) -> Result<(Vector4<f64>, Matrix4<f64>), EkfError> {
+        x: &Vector5<f64>,
+        p: &Matrix5<f64>,
+    ) -> Result<(Vector5<f64>, Matrix5<f64>), EkfError> {
         if x[0].is_nan() || x[0] <= 0.0 {
             return Err(EkfError::RangeNotPositive { r_m: x[0] });
         }
-        let xs: [f64; 4] = (*x).into();
-        let jac = jacobian(&xs, self.a_x, self.known);
-        let f = Matrix4::from_fn(|i, j| jac[i][j]);
+        let xs: [f64; 5] = (*x).into();
+        let v_x = self.estimated.map(|(v, _)| v);
+        let jac = jacobian_augmented(&xs, self.a_x, v_x, self.known);
+        let f = Matrix5::from_fn(|i, j| jac[i][j]);
         // P is symmetric at every stage, so PFᵀ = (FP)ᵀ: one product, and Ṗ exactly symmetric.
         let fp = f * p;
         let mut p_dot = fp + fp.transpose();
         p_dot[(2, 2)] += self.q;
         p_dot[(3, 3)] += self.q;
-        Ok((Vector4::from(dynamics(&xs, self.a_x, self.known)), p_dot))
+        if let Some((_, qj)) = self.estimated {
+            p_dot[(4, 4)] += qj;
+        }
+        Ok((Vector5::from(dynamics_augmented(&xs, self.a_x, v_x, self.known)), p_dot))
     }
 }
 
@@ -347,6 +510,11 @@ fn validate_config(c: &EkfConfig) -> Result<(), EkfError> {
     }
     if !(c.max_substep_s.is_finite() && c.max_substep_s > 0.0) {
         return Err(EkfError::InvalidParameter { name: "max_substep_s", value: c.max_substep_s });
+    }
+    if let Some(value) = c.target_accel_noise_mps3
+        && !(value.is_finite() && value >= 0.0)
+    {
+        return Err(EkfError::InvalidParameter { name: "target_accel_noise_mps3", value });
     }
     Ok(())
 }
@@ -364,7 +532,7 @@ fn measurement_cov(fix: &RangeBearing) -> Result<Matrix2<f64>, EkfError> {
     }
 }
 
-fn symmetrise(p: &Matrix4<f64>) -> Matrix4<f64> {
+fn symmetrise(p: &Matrix5<f64>) -> Matrix5<f64> {
     (p + p.transpose()) * 0.5
 }
 
@@ -372,6 +540,11 @@ fn symmetrise2(p: &Matrix2<f64>) -> Matrix2<f64> {
     (p + p.transpose()) * 0.5
 }
 
+fn from_m5(p: &Matrix5<f64>) -> [[f64; 5]; 5] {
+    [0, 1, 2, 3, 4].map(|i| [0, 1, 2, 3, 4].map(|j| p[(i, j)]))
+}
+
+#[cfg(test)]
 fn from_m4(p: &Matrix4<f64>) -> [[f64; 4]; 4] {
     [0, 1, 2, 3].map(|i| [0, 1, 2, 3].map(|j| p[(i, j)]))
 }
@@ -437,12 +610,38 @@ mod tests {
         }
 
         #[test]
+        fn the_augmented_jacobian_matches_a_central_finite_difference_of_the_augmented_dynamics(
+            r in 1.0..300.0f64, theta in -3.2..3.2f64, vr in -30.0..30.0f64, vt in -30.0..30.0f64,
+            a_b in -2.0..2.0f64, ax in -5.0..5.0f64, ay in -5.0..5.0f64,
+            vx in -12.0..12.0f64, vy in -12.0..12.0f64,
+        ) {
+            let x = [r, theta, vr, vt, a_b];
+            let (a, v) = (Vec2::new(ax, ay), Some(Vec2::new(vx, vy)));
+            // Away from a target at rest, where the direction of a_B is undefined.
+            let (e_r, e_t) = los_frame(theta);
+            prop_assume!((vx * e_r.x + vy * e_r.y + vr).hypot(vx * e_t.x + vy * e_t.y + vt) > 0.5);
+            let f = jacobian_augmented(&x, a, v, None);
+            for j in 0..5 {
+                let h = 1e-6 * x[j].abs().max(1.0);
+                let (mut xp, mut xm) = (x, x);
+                xp[j] += h;
+                xm[j] -= h;
+                let (fp, fm) = (dynamics_augmented(&xp, a, v, None), dynamics_augmented(&xm, a, v, None));
+                for i in 0..5 {
+                    let fd = (fp[i] - fm[i]) / (2.0 * h);
+                    prop_assert!((fd - f[i][j]).abs() <= 1e-5 * (1.0 + f[i][j].abs()),
+                        "F[{}][{}] = {} vs {}", i, j, f[i][j], fd);
+                }
+            }
+        }
+
+        #[test]
         fn the_covariance_stays_symmetric_positive_definite_over_random_predicts_and_updates(
             ops in prop::collection::vec(
                 (0.0..0.3f64, -3.0..3.0f64, -3.0..3.0f64, any::<bool>(), -4.0..1.0f64, any::<u64>()), 1..60),
             q in 0.0..2.0f64,
         ) {
-            let cfg = EkfConfig { process_noise_mps2: q, max_substep_s: 0.02 };
+            let cfg = EkfConfig { process_noise_mps2: q, max_substep_s: 0.02, target_accel_noise_mps3: None };
             let first = fix(120.0, 2.9, 0.1, 0.002);
             let mut ekf = Ekf::from_first_fix(&first, Vec2::new(4.2, 9.1), &InitSigmas::default(), cfg).unwrap();
             for (dt, ax, ay, do_update, log_sigma, seed) in ops {
@@ -464,7 +663,7 @@ mod tests {
 
     #[test]
     fn with_zero_process_noise_the_prediction_follows_exactly_known_relative_motion() {
-        let cfg = EkfConfig { process_noise_mps2: 0.0, max_substep_s: 0.01 };
+        let cfg = EkfConfig { process_noise_mps2: 0.0, max_substep_s: 0.01, target_accel_noise_mps3: None };
         let (p0, v0) = (Vec2::new(150.0, 150.0), Vec2::new(-9.2, -6.3));
         let a_x = Vec2::new(0.4, -0.7);
         let known = KnownTargetAccel { accel_mps2: 0.5, heading_rad: 2.0 };
@@ -588,8 +787,8 @@ mod tests {
         let v_x = Vec2::from_angle(65f64.to_radians()) * 10.0;
         let p0 = Vec2::new(150.0, 150.0);
         // One RK4 step per 50 ms: its error is far below the noise at r > 20 m.
-        let cfg = EkfConfig { process_noise_mps2: 0.0, max_substep_s: dt };
-        let init = InitSigmas { v_r_mps: 5.0, v_theta_mps: 5.0 };
+        let cfg = EkfConfig { process_noise_mps2: 0.0, max_substep_s: dt, target_accel_noise_mps3: None };
+        let init = InitSigmas { v_r_mps: 5.0, v_theta_mps: 5.0, ..InitSigmas::default() };
         let mut rng = Xoshiro256PlusPlus::seed_from_u64(2026);
         let mut n = || -> f64 { StandardNormal.sample(&mut rng) };
         let (mut inside, mut grand) = (0, 0.0);
@@ -624,5 +823,109 @@ mod tests {
         assert!(fraction >= 0.8, "{:.0} % of (set, step) averages in band", 100.0 * fraction);
         // 500 runs: the grand mean's standard error is about √(8/500) ≈ 0.13.
         assert!((3.65..4.35).contains(&grand), "grand mean NEES {grand}");
+    }
+
+    /// A target on a circular arc (constant speed, constant a_B) relative to an observer at
+    /// the origin moving at `v_x`: its exact five-state truth at `t`.
+    fn turning_truth(p0: Vec2, speed: f64, beta0: f64, a_b: f64, v_x: Vec2, t: f64) -> [f64; 5] {
+        let omega = a_b / speed;
+        let (p, beta) = if omega.abs() < 1e-12 {
+            (p0 + Vec2::from_angle(beta0) * (speed * t), beta0)
+        } else {
+            let rho = speed / omega;
+            let b = beta0 + omega * t;
+            (p0 + Vec2::new(b.sin() - beta0.sin(), beta0.cos() - b.cos()) * rho, b)
+        };
+        let [r, th, vr, vt] = polar(p - v_x * t, Vec2::from_angle(beta) * speed - v_x);
+        [r, th, vr, vt, a_b]
+    }
+
+    fn augmented(q_j: f64) -> EkfConfig {
+        EkfConfig { process_noise_mps2: 0.0, max_substep_s: 0.05, target_accel_noise_mps3: Some(q_j) }
+    }
+
+    #[test]
+    fn the_augmented_filter_learns_a_constant_target_acceleration_and_follows_the_turn() {
+        let v_x = Vec2::new(4.2, 9.1);
+        let (p0, speed, beta0, a_b) = (Vec2::new(150.0, 150.0), 5.0, std::f64::consts::PI, -0.7);
+        let truth = |t: f64| turning_truth(p0, speed, beta0, a_b, v_x, t);
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(7);
+        let mut n = || -> f64 { StandardNormal.sample(&mut rng) };
+        let (sr, st) = (0.01, 1e-4);
+        let x0 = truth(0.0);
+        let mut ekf = Ekf::from_first_fix(
+            &fix(x0[0] + sr * n(), x0[1] + st * n(), sr, st),
+            v_x,
+            &InitSigmas::default(),
+            augmented(0.0),
+        )
+        .unwrap();
+        let blind = EkfConfig { target_accel_noise_mps3: None, ..augmented(0.0) };
+        let mut four =
+            Ekf::from_first_fix(&fix(x0[0], x0[1], sr, st), v_x, &InitSigmas::default(), blind).unwrap();
+        assert_eq!(four.target_accel(), None);
+        assert_eq!(ekf.predict(0.05, Vec2::ZERO, None), Err(EkfError::MissingObserverVelocity));
+        for k in 1..=400 {
+            let t = k as f64 * 0.05;
+            ekf.predict_moving(0.05, Vec2::ZERO, Some(v_x), None).unwrap();
+            four.predict(0.05, Vec2::ZERO, None).unwrap();
+            let x = truth(t);
+            let z = fix(x[0] + sr * n(), x[1] + st * n(), sr, st);
+            ekf.update(&z).unwrap();
+            four.update(&z).unwrap();
+        }
+        let (a_hat, sigma) = ekf.target_accel().unwrap();
+        assert!((a_hat - a_b).abs() < 3.0 * sigma && sigma < 0.05, "â_B = {a_hat} ± {sigma}");
+        // The four-state filter, blind to the turn, lags it: its NEES is far above χ²(4)'s.
+        let t_end = truth(20.0);
+        let truth4 = [t_end[0], t_end[1], t_end[2], t_end[3]];
+        assert!(ekf.nees(truth4).unwrap() < 20.0, "augmented NEES {}", ekf.nees(truth4).unwrap());
+        assert!(four.nees(truth4).unwrap() > 100.0, "four-state NEES {}", four.nees(truth4).unwrap());
+    }
+
+    #[test]
+    fn the_augmented_filter_is_consistent_on_turning_targets_over_sets_of_50_runs() {
+        // Each run starts from the truth plus a draw from the initial covariance, so the
+        // prior is exact; a_B ~ U(−1, 1), heading uniform, 5 m/s; polar fixes at 20 Hz, 10 s.
+        let (sets, runs, steps, dt) = (6, 50, 200, 0.05);
+        let (sr, st) = (0.05, 5e-4);
+        let v_x = Vec2::from_angle(65f64.to_radians()) * 10.0;
+        let p0_sigma = [sr, st, 1.0, 1.0, 0.3];
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(2027);
+        let mut n = || -> f64 { StandardNormal.sample(&mut rng) };
+        let mut u = Xoshiro256PlusPlus::seed_from_u64(99);
+        let (mut inside, mut grand) = (0, 0.0);
+        for _ in 0..sets {
+            let mut sum = vec![0.0; steps + 1];
+            for _ in 0..runs {
+                let a_b = rand_distr::Uniform::new(-1.0, 1.0).unwrap().sample(&mut u);
+                let beta0 = rand_distr::Uniform::new(-std::f64::consts::PI, std::f64::consts::PI)
+                    .unwrap()
+                    .sample(&mut u);
+                let truth = |t: f64| turning_truth(Vec2::new(150.0, 150.0), 5.0, beta0, a_b, v_x, t);
+                let x0 = truth(0.0);
+                let mean: [f64; 5] = std::array::from_fn(|i| x0[i] + p0_sigma[i] * n());
+                let mut cov = [[0.0; 5]; 5];
+                for i in 0..5 {
+                    cov[i][i] = p0_sigma[i] * p0_sigma[i];
+                }
+                let mut ekf = Ekf::from_parts_augmented(mean, cov, augmented(0.0)).unwrap();
+                let four = |x: [f64; 5]| [x[0], x[1], x[2], x[3]];
+                sum[0] += ekf.nees(four(x0)).unwrap();
+                for (k, s) in sum.iter_mut().enumerate().skip(1) {
+                    let t = k as f64 * dt;
+                    ekf.predict_moving(dt, Vec2::ZERO, Some(v_x), None).unwrap();
+                    let x = truth(t);
+                    ekf.update(&fix(x[0] + sr * n(), x[1] + st * n(), sr, st)).unwrap();
+                    *s += ekf.nees(four(x)).unwrap();
+                }
+            }
+            inside += sum.iter().filter(|s| (3.25..=4.82).contains(&(**s / runs as f64))).count();
+            grand += sum.iter().sum::<f64>() / (runs * (steps + 1)) as f64;
+        }
+        let (fraction, grand) = (inside as f64 / (sets * (steps + 1)) as f64, grand / sets as f64);
+        eprintln!("augmented: {:.1} % in band, grand mean NEES {grand:.3}", 100.0 * fraction);
+        assert!(fraction >= 0.8, "{:.0} % of (set, step) averages in band", 100.0 * fraction);
+        assert!((3.6..4.4).contains(&grand), "grand mean NEES {grand}");
     }
 }

@@ -33,8 +33,13 @@ impl EstimatorConfig {
             ekf: EkfConfig {
                 process_noise_mps2: e.process_noise_mps2,
                 max_substep_s: s.scenario.dt_s.min(0.01),
+                target_accel_noise_mps3: e.estimate_target_accel.then_some(e.target_accel_noise_mps3),
             },
-            init: InitSigmas { v_r_mps: e.init_sigma_velocity_mps, v_theta_mps: e.init_sigma_velocity_mps },
+            init: InitSigmas {
+                v_r_mps: e.init_sigma_velocity_mps,
+                v_theta_mps: e.init_sigma_velocity_mps,
+                target_accel_mps2: e.init_sigma_target_accel_mps2,
+            },
             meas_floor: [e.meas_noise_range_m, e.meas_noise_bearing_deg.to_radians()],
             range_noise_m: s.sensing.range_noise_m,
             radius_m: s.target.radius_m,
@@ -85,10 +90,11 @@ impl Estimator {
         self.ekf.as_ref()
     }
 
-    /// Propagates the filter (if any) over `dt_s` with X's acceleration `a_x`.
-    pub fn predict(&mut self, dt_s: f64, a_x: Vec2, known: Option<KnownTargetAccel>) {
+    /// Propagates the filter (if any) over `dt_s` with X's acceleration `a_x` and its
+    /// velocity `v_x` at the start of the interval.
+    pub fn predict(&mut self, dt_s: f64, a_x: Vec2, v_x: Vec2, known: Option<KnownTargetAccel>) {
         if let Some(ekf) = self.ekf.as_mut()
-            && ekf.predict(dt_s, a_x, known).is_err()
+            && ekf.predict_moving(dt_s, a_x, Some(v_x), known).is_err()
         {
             self.filter_errors += 1;
         }
@@ -140,6 +146,12 @@ impl Estimator {
                 Observation::Missed
             }
         }
+    }
+
+    /// The estimated a_B, m/s² (extension of SPEC §9), once the filter exists and when it
+    /// estimates a_B.
+    pub fn target_accel(&self) -> Option<f64> {
+        self.ekf.as_ref()?.target_accel().map(|(a, _)| a)
     }
 
     /// The target as the guidance sees it from the estimate (SPEC §9): p̂_B = X + r̂ e_r,

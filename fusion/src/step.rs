@@ -206,18 +206,24 @@ impl Fusion {
         // Propagate over the step just taken with the acceleration X actually had: each
         // agent's applied controls (reported in its new state) at its previous state.
         if let Some(prev) = &self.prev_states {
+            let v_x_prev = weighted_sum(lambda, prev.iter().map(|p| p.velocity()));
             let a_x = weighted_sum(
                 lambda,
                 prev.iter().zip(states).map(|(p, s)| {
                     unicycle_accel(p.speed_mps, p.heading_rad, s.applied_u_alpha_radps, s.applied_u_v_mps2)
                 }),
             );
-            self.estimator.predict(self.cfg.dt_s, a_x, known);
+            self.estimator.predict(self.cfg.dt_s, a_x, v_x_prev, known);
         }
         self.prev_states = Some(states.to_vec());
         let fix =
             if input.scans.is_empty() { None } else { Some(self.estimator.observe(input.scans, x, v_x)) };
-        let a_b = if self.cfg.known_target_accel { input.truth.lateral_accel_mps2 } else { 0.0 };
+        // SPEC §9: the guidance gets a_B only when it is known — or, extension, estimated.
+        let a_b = if self.cfg.known_target_accel {
+            input.truth.lateral_accel_mps2
+        } else {
+            self.estimator.target_accel().unwrap_or(0.0)
+        };
         let estimate_view = self.estimator.view(x, v_x, a_b);
         let driving = self.cfg.feedback && tick >= self.cfg.feedback_tick;
         let view = match (driving, self.cfg.before_feedback) {
