@@ -167,6 +167,10 @@ pub struct GuidanceSpec {
     pub grip_damping: f64,
     /// The row-angle sine below which the grip system is damped, in (0, 1].
     pub grip_damping_below: f64,
+    /// Extension of SPEC §6/§11 (heading straight at the centre, V_θ,k → 0): the largest
+    /// acceleration the graze row alone may demand, m/s² (> 0; a large value switches it
+    /// off).
+    pub grip_max_graze_accel_mps2: f64,
 }
 
 /// `[limits]` (SPEC §11). Generous by default so the thesis case is unchanged.
@@ -284,6 +288,7 @@ impl Default for GuidanceSpec {
             link_kd: 2.0,
             grip_damping: 0.3,
             grip_damping_below: 0.3,
+            grip_max_graze_accel_mps2: 50.0,
         }
     }
 }
@@ -520,6 +525,7 @@ impl Scenario {
             ("guidance.k1_open", g.k1_open),
             ("guidance.k2_open", g.k2_open),
             ("guidance.k_grip", g.k_grip),
+            ("guidance.grip_max_graze_accel_mps2", g.grip_max_graze_accel_mps2),
         ] {
             positive(k, v)?;
         }
@@ -664,6 +670,7 @@ impl Scenario {
             ("guidance.link_kd".into(), g.link_kd),
             ("guidance.grip_damping".into(), g.grip_damping),
             ("guidance.grip_damping_below".into(), g.grip_damping_below),
+            ("guidance.grip_max_graze_accel_mps2".into(), g.grip_max_graze_accel_mps2),
             ("limits.min_speed_mps".into(), l.min_speed_mps),
             ("limits.max_speed_mps".into(), l.max_speed_mps),
             ("limits.max_accel_mps2".into(), l.max_accel_mps2),
@@ -796,6 +803,7 @@ mod tests {
             ("guidance.grip_damping=-0.1", "guidance.grip_damping"),
             ("guidance.grip_damping_below=0", "guidance.grip_damping_below"),
             ("guidance.grip_damping_below=1.5", "guidance.grip_damping_below"),
+            ("guidance.grip_max_graze_accel_mps2=0", "guidance.grip_max_graze_accel_mps2"),
         ] {
             let mut s = Scenario::default();
             s.apply_overrides(&[set.into()]).unwrap();

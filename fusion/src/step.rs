@@ -67,6 +67,7 @@ impl FusionConfig {
                 k_grip: g.k_grip,
                 damping: g.grip_damping,
                 damping_below: g.grip_damping_below,
+                max_graze_accel_mps2: g.grip_max_graze_accel_mps2,
             },
             grip_tick: ticks_at(g.t_grip_s, s.scenario.dt_s),
             dt_s: s.scenario.dt_s,

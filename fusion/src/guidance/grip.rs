@@ -20,12 +20,14 @@ pub struct GripParams {
     pub damping: f64,
     /// s₀: the row-angle sine below which the system is damped, in (0, 1].
     pub damping_below: f64,
+    /// Largest acceleration the graze row alone may ask for, m/s² (∞: unsaturated).
+    pub max_graze_accel_mps2: f64,
 }
 
 impl GripParams {
     /// The undamped law of SPEC §6.
     pub fn exact(k_grip: f64) -> GripParams {
-        GripParams { k_grip, damping: 0.0, damping_below: 1.0 }
+        GripParams { k_grip, damping: 0.0, damping_below: 1.0, max_graze_accel_mps2: f64::INFINITY }
     }
 }
 
@@ -53,7 +55,12 @@ pub fn grip_end_agent(
     }
     // Row 1: graze, w = 0.
     let c1 = cone_coef(&cone, ag, rel.theta_rad, 1.0);
-    let y1 = params.k_grip * cone.y_m2 + cone_target_term(&cone, target, rel.theta_rad);
+    let y1 = saturate_graze(
+        c1,
+        params.k_grip * cone.y_m2 + cone_target_term(&cone, target, rel.theta_rad),
+        ag.speed_mps,
+        params.max_graze_accel_mps2,
+    );
     // Row 2: keep r_km, no stabiliser in the gripping phase.
     let link = link_row(agents, k, m, None);
     let c2 = link.coef_i;
@@ -65,6 +72,25 @@ pub fn grip_end_agent(
     } else {
         Err(GuidanceError::NonFinite { what: "grip solution" })
     }
+}
+
+/// Saturates the graze row's right side `y` so that the row, on its own, asks for at most
+/// `max_accel` (m/s²) of acceleration from an agent at `speed_mps`.
+///
+/// Extension of SPEC §6 and §11 (the singular case SPEC §6 names: V_θ,k → 0, heading
+/// straight at the centre). There y_k = −R² is the minimum of y over the direction of
+/// v_rel, so ∂y/∂(direction) and with it the graze row vanish like V_θ while its right side
+/// stays near −k_g R²: the demanded turn grows like 1/V_θ (a command of 346 m/s² at the first
+/// grip tick of the thesis case with a_B = −0.7294, where agent 4 was caged onto the centre,
+/// V_θ,4 ≈ 0). Capping the demand turns the agent off the centre line at a bounded rate;
+/// within a tick or two the row is well scaled and the law is SPEC §6's again. The minimum
+/// acceleration meeting the row alone is |y| / |c| with c the row in acceleration space
+/// (u_α column over V), so the cap is |y| ≤ max_accel |c|; the nominal grip asks for a few
+/// m/s² and is untouched.
+pub fn saturate_graze(c: [f64; 2], y: f64, speed_mps: f64, max_accel: f64) -> f64 {
+    let norm = (c[0] / speed_mps).hypot(c[1]);
+    let cap = max_accel * norm;
+    if norm.is_finite() && y.abs() > cap { cap.copysign(y) } else { y }
 }
 
 /// Solves the grip system rows `c` (coefficients of (u_α, u_V)) · u = `y` of an agent at
@@ -137,7 +163,23 @@ mod tests {
     }
 
     fn damped() -> GripParams {
-        GripParams { k_grip: 1.0, damping: 0.3, damping_below: 0.3 }
+        GripParams { k_grip: 1.0, damping: 0.3, damping_below: 0.3, max_graze_accel_mps2: f64::INFINITY }
+    }
+
+    #[test]
+    fn the_graze_demand_is_capped_only_where_it_exceeds_the_limit() {
+        // A well-scaled row asking for 1 m/s²: untouched, to the bit.
+        let c = [250.0 * 9.0, 40.0];
+        let norm = (c[0] / 9.0f64).hypot(c[1]);
+        assert_eq!(saturate_graze(c, norm, 9.0, 50.0), norm);
+        assert_eq!(saturate_graze(c, -norm, 9.0, 50.0), -norm);
+        // Heading nearly at the centre: the row is tiny, the demand huge; capped at 50 m/s²
+        // with its sign kept.
+        let tiny = [1e-3 * 9.0, 2e-4];
+        let n = (tiny[0] / 9.0f64).hypot(tiny[1]);
+        let y = saturate_graze(tiny, -25.0, 9.0, 50.0);
+        assert!((y + 50.0 * n).abs() < 1e-15, "{y}");
+        assert_eq!(saturate_graze(tiny, -25.0, 9.0, f64::INFINITY), -25.0);
     }
 
     #[test]
