@@ -160,6 +160,17 @@ pub struct GuidanceSpec {
     pub link_kp: f64,
     /// Link stabiliser damping k_d while caging, 1/s (0 switches it off).
     pub link_kd: f64,
+    /// Extension of SPEC §6/§11 (singular grip system): the end agent's 2 × 2 grip system
+    /// is solved with variable damping λ² = grip_damping² (1 − (s / grip_damping_below)²)
+    /// once s, the sine of the angle between its two rows in acceleration space, falls
+    /// below `grip_damping_below`; an exact solve above. 0 switches it off (the bare 2 × 2).
+    pub grip_damping: f64,
+    /// The row-angle sine below which the grip system is damped, in (0, 1].
+    pub grip_damping_below: f64,
+    /// Extension of SPEC §6/§11 (heading straight at the centre, V_θ,k → 0): the largest
+    /// acceleration the graze row alone may demand, m/s² (> 0; a large value switches it
+    /// off).
+    pub grip_max_graze_accel_mps2: f64,
 }
 
 /// `[limits]` (SPEC §11). Generous by default so the thesis case is unchanged.
@@ -234,6 +245,13 @@ pub struct EstimationSpec {
     /// Initial σ of each relative-velocity component, m/s (range and bearing start with
     /// the first fix's own covariance).
     pub init_sigma_velocity_mps: f64,
+    /// Extension of SPEC §9: estimate a_B as a fifth EKF state (a random walk) and use the
+    /// estimate in the cone and grip right sides. Excludes `known_target_accel`.
+    pub estimate_target_accel: bool,
+    /// σ_j of the a_B random walk: spectral density σ_j² of ȧ_B, m/s³ (·√s).
+    pub target_accel_noise_mps3: f64,
+    /// Initial σ of the estimated a_B about 0, m/s².
+    pub init_sigma_target_accel_mps2: f64,
 }
 
 impl Default for Meta {
@@ -268,6 +286,9 @@ impl Default for GuidanceSpec {
             lambda: Lambda::Named("centroid".into()),
             link_kp: 1.0,
             link_kd: 2.0,
+            grip_damping: 0.3,
+            grip_damping_below: 0.3,
+            grip_max_graze_accel_mps2: 50.0,
         }
     }
 }
@@ -303,6 +324,9 @@ impl Default for EstimationSpec {
             meas_noise_bearing_deg: 0.001,
             known_target_accel: false,
             init_sigma_velocity_mps: 10.0,
+            estimate_target_accel: false,
+            target_accel_noise_mps3: 0.02,
+            init_sigma_target_accel_mps2: 1.0,
         }
     }
 }
@@ -501,6 +525,7 @@ impl Scenario {
             ("guidance.k1_open", g.k1_open),
             ("guidance.k2_open", g.k2_open),
             ("guidance.k_grip", g.k_grip),
+            ("guidance.grip_max_graze_accel_mps2", g.grip_max_graze_accel_mps2),
         ] {
             positive(k, v)?;
         }
@@ -509,10 +534,31 @@ impl Scenario {
             ("guidance.reach_m", g.reach_m),
             ("guidance.link_kp", g.link_kp),
             ("guidance.link_kd", g.link_kd),
+            ("guidance.grip_damping", g.grip_damping),
         ] {
             if v < 0.0 {
                 return Err(invalid(k, format!("must be ≥ 0, got {v}")));
             }
+        }
+        let e = &self.estimation;
+        if e.estimate_target_accel && e.known_target_accel {
+            return Err(invalid(
+                "estimation.estimate_target_accel",
+                "cannot be combined with estimation.known_target_accel (a_B is either known or estimated)",
+            ));
+        }
+        if e.target_accel_noise_mps3 < 0.0 {
+            return Err(invalid(
+                "estimation.target_accel_noise_mps3",
+                format!("must be ≥ 0, got {}", e.target_accel_noise_mps3),
+            ));
+        }
+        positive("estimation.init_sigma_target_accel_mps2", e.init_sigma_target_accel_mps2)?;
+        if !(g.grip_damping_below > 0.0 && g.grip_damping_below <= 1.0) {
+            return Err(invalid(
+                "guidance.grip_damping_below",
+                format!("must lie in (0, 1], got {}", g.grip_damping_below),
+            ));
         }
         match &g.lambda {
             Lambda::Named(name) if name != "centroid" => {
@@ -622,6 +668,9 @@ impl Scenario {
             ("guidance.reach_m".into(), g.reach_m),
             ("guidance.link_kp".into(), g.link_kp),
             ("guidance.link_kd".into(), g.link_kd),
+            ("guidance.grip_damping".into(), g.grip_damping),
+            ("guidance.grip_damping_below".into(), g.grip_damping_below),
+            ("guidance.grip_max_graze_accel_mps2".into(), g.grip_max_graze_accel_mps2),
             ("limits.min_speed_mps".into(), l.min_speed_mps),
             ("limits.max_speed_mps".into(), l.max_speed_mps),
             ("limits.max_accel_mps2".into(), l.max_accel_mps2),
@@ -635,6 +684,8 @@ impl Scenario {
             ("estimation.meas_noise_range_m".into(), e.meas_noise_range_m),
             ("estimation.meas_noise_bearing_deg".into(), e.meas_noise_bearing_deg),
             ("estimation.init_sigma_velocity_mps".into(), e.init_sigma_velocity_mps),
+            ("estimation.target_accel_noise_mps3".into(), e.target_accel_noise_mps3),
+            ("estimation.init_sigma_target_accel_mps2".into(), e.init_sigma_target_accel_mps2),
         ];
         for (i, a) in self.agents.iter().enumerate() {
             let id = i + 1;
@@ -744,5 +795,40 @@ mod tests {
     fn unknown_keys_in_a_file_are_rejected() {
         let e = Scenario::from_toml_str("[guidance]\nk_con = 1.0\n", "f").unwrap_err().to_string();
         assert!(e.contains("k_con"), "{e}");
+    }
+
+    #[test]
+    fn the_grip_damping_keys_are_validated_by_name() {
+        for (set, key) in [
+            ("guidance.grip_damping=-0.1", "guidance.grip_damping"),
+            ("guidance.grip_damping_below=0", "guidance.grip_damping_below"),
+            ("guidance.grip_damping_below=1.5", "guidance.grip_damping_below"),
+            ("guidance.grip_max_graze_accel_mps2=0", "guidance.grip_max_graze_accel_mps2"),
+        ] {
+            let mut s = Scenario::default();
+            s.apply_overrides(&[set.into()]).unwrap();
+            let e = s.validate().unwrap_err().to_string();
+            assert!(e.contains(key), "{set}: {e}");
+        }
+        let mut s = Scenario::default();
+        s.apply_overrides(&["guidance.grip_damping=0".into()]).unwrap();
+        s.validate().unwrap();
+    }
+
+    #[test]
+    fn the_target_accel_estimation_keys_are_validated_by_name() {
+        for (sets, key) in [
+            (
+                vec!["estimation.estimate_target_accel=true", "estimation.known_target_accel=true"],
+                "estimation.estimate_target_accel",
+            ),
+            (vec!["estimation.target_accel_noise_mps3=-1"], "estimation.target_accel_noise_mps3"),
+            (vec!["estimation.init_sigma_target_accel_mps2=0"], "estimation.init_sigma_target_accel_mps2"),
+        ] {
+            let mut s = Scenario::default();
+            s.apply_overrides(&sets.iter().map(|x| x.to_string()).collect::<Vec<_>>()).unwrap();
+            let e = s.validate().unwrap_err().to_string();
+            assert!(e.contains(key), "{sets:?}: {e}");
+        }
     }
 }
