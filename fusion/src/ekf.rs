@@ -332,6 +332,17 @@ impl Ekf {
         [0, 1, 2, 3].map(|i| [0, 1, 2, 3].map(|j| self.p[(i, j)]))
     }
 
+    /// The full mean, a_B (or its placeholder) fifth: the inverse of
+    /// [`Ekf::from_parts_augmented`] (checkpoints).
+    pub fn mean_augmented(&self) -> [f64; 5] {
+        [0, 1, 2, 3, 4].map(|i| self.x[i])
+    }
+
+    /// The full covariance, row-major (checkpoints).
+    pub fn covariance_augmented(&self) -> [[f64; 5]; 5] {
+        [0, 1, 2, 3, 4].map(|i| [0, 1, 2, 3, 4].map(|j| self.p[(i, j)]))
+    }
+
     /// The estimated a_B (m/s²) and its σ, when the filter estimates it.
     pub fn target_accel(&self) -> Option<(f64, f64)> {
         self.estimates_target_accel().then(|| (self.x[4], self.p[(4, 4)].sqrt()))

@@ -33,10 +33,10 @@ pub struct FusionCheckpoint {
     pub n_rest: u32,
     /// 1 when `estimate` is an output of this tick (lidar mode).
     pub has_estimate: u32,
-    /// EKF mean and covariance.
-    pub ekf_mean: [f64; 4],
-    /// EKF covariance.
-    pub ekf_covariance: [[f64; 4]; 4],
+    /// EKF mean: (r, θ, V_r, V_θ) of SPEC §9, then a_B (or its placeholder).
+    pub ekf_mean: [f64; 5],
+    /// EKF covariance of the five.
+    pub ekf_covariance: [[f64; 5]; 5],
     /// The estimator's counters: fixes, missed fixes, filter errors.
     pub counters: [u64; 3],
     /// Messages fusion has rejected so far, by reason.
@@ -66,8 +66,8 @@ impl Default for FusionCheckpoint {
             n_live: 0,
             n_rest: 0,
             has_estimate: 0,
-            ekf_mean: [0.0; 4],
-            ekf_covariance: [[0.0; 4]; 4],
+            ekf_mean: [0.0; 5],
+            ekf_covariance: [[0.0; 5]; 5],
             counters: [0; 3],
             rejected: [0; 6],
             rest_lengths: [0.0; MAX_EDGES],

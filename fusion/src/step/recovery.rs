@@ -38,8 +38,8 @@ impl Fusion {
         match self.estimator.ekf() {
             Some(e) => {
                 cp.ekf_valid = 1;
-                cp.ekf_mean = e.mean();
-                cp.ekf_covariance = e.covariance();
+                cp.ekf_mean = e.mean_augmented();
+                cp.ekf_covariance = e.covariance_augmented();
             }
             None => cp.ekf_valid = 0,
         }
@@ -93,7 +93,7 @@ impl Fusion {
         let ekf = if cp.ekf_valid == 1 {
             let cfg = f.estimator.config().ekf;
             Some(
-                Ekf::from_parts(cp.ekf_mean, cp.ekf_covariance, cfg)
+                Ekf::from_parts_augmented(cp.ekf_mean, cp.ekf_covariance, cfg)
                     .map_err(|e| RecoveryError::Filter(e.to_string()))?,
             )
         } else {
@@ -143,10 +143,15 @@ impl Fusion {
             prev.remove(idx);
             let (x_new, v_new) = x_of(&self.cfg.caging.lambda, prev);
             if let Some(e) = self.estimator.ekf() {
-                let moved = move_relative_state(e.mean(), e.covariance(), x_old - x_new, v_old - v_new);
+                let (mean, cov) = move_relative_state(
+                    e.mean_augmented(),
+                    e.covariance_augmented(),
+                    x_old - x_new,
+                    v_old - v_new,
+                );
                 let cfg = *e.config();
-                let ekf =
-                    Ekf::from_parts(moved.0, moved.1, cfg).map_err(|e| RecoveryError::Filter(e.to_string()));
+                let ekf = Ekf::from_parts_augmented(mean, cov, cfg)
+                    .map_err(|e| RecoveryError::Filter(e.to_string()));
                 self.estimator.set_ekf(Some(ekf?));
             }
         }
@@ -154,42 +159,43 @@ impl Fusion {
     }
 }
 
-/// The target's state relative to X, (r, θ, V_r, V_θ), re-expressed relative to a point
-/// displaced by −`dx` with velocity −`dv` from X (dx = X_old − X_new, dv likewise), and its
-/// covariance mapped through the Jacobian of that map (central differences).
+/// The target's state relative to X, (r, θ, V_r, V_θ, a_B), re-expressed relative to a point
+/// displaced by −`dx` with velocity −`dv` from X (dx = X_old − X_new, dv likewise; a_B is the
+/// target's own and does not change), and its covariance mapped through the Jacobian of that
+/// map (central differences).
 pub fn move_relative_state(
-    mean: [f64; 4],
-    cov: [[f64; 4]; 4],
+    mean: [f64; 5],
+    cov: [[f64; 5]; 5],
     dx: Vec2,
     dv: Vec2,
-) -> ([f64; 4], [[f64; 4]; 4]) {
-    let map = |x: [f64; 4]| -> [f64; 4] {
+) -> ([f64; 5], [[f64; 5]; 5]) {
+    let map = |x: [f64; 5]| -> [f64; 5] {
         let (e_r, e_t) = los_frame(x[1]);
         let d = dx + e_r * x[0];
         let w = dv + e_r * x[2] + e_t * x[3];
         let theta = d.y.atan2(d.x);
         let (n_r, n_t) = los_frame(theta);
-        [d.norm(), theta, w.dot(n_r), w.dot(n_t)]
+        [d.norm(), theta, w.dot(n_r), w.dot(n_t), x[4]]
     };
     let y = map(mean);
-    let mut j = [[0.0f64; 4]; 4];
-    for k in 0..4 {
+    let mut j = [[0.0f64; 5]; 5];
+    for k in 0..5 {
         let h = 1e-6 * mean[k].abs().max(1.0);
         let (mut lo, mut hi) = (mean, mean);
         lo[k] -= h;
         hi[k] += h;
         let (a, b) = (map(lo), map(hi));
-        for i in 0..4 {
+        for i in 0..5 {
             let diff = if i == 1 { wrap_angle(b[i] - a[i]) } else { b[i] - a[i] };
             j[i][k] = diff / (2.0 * h);
         }
     }
     // J P Jᵀ, symmetrised.
     let jp = |r: usize, c: usize| {
-        (0..4).map(|a| (0..4).map(|b| j[r][a] * cov[a][b] * j[c][b]).sum::<f64>()).sum::<f64>()
+        (0..5).map(|a| (0..5).map(|b| j[r][a] * cov[a][b] * j[c][b]).sum::<f64>()).sum::<f64>()
     };
-    let full: [[f64; 4]; 4] = std::array::from_fn(|r| std::array::from_fn(|c| jp(r, c)));
-    let out: [[f64; 4]; 4] =
+    let full: [[f64; 5]; 5] = std::array::from_fn(|r| std::array::from_fn(|c| jp(r, c)));
+    let out: [[f64; 5]; 5] =
         std::array::from_fn(|r| std::array::from_fn(|c| 0.5 * (full[r][c] + full[c][r])));
     (y, out)
 }
@@ -200,12 +206,18 @@ mod tests {
 
     #[test]
     fn moving_by_nothing_changes_nothing() {
-        let mean = [200.0, 0.8, -12.0, 0.5];
-        let cov = [[0.01, 0.0, 0.0, 0.0], [0.0, 1e-6, 0.0, 0.0], [0.0, 0.0, 4.0, 0.1], [0.0, 0.0, 0.1, 4.0]];
+        let mean = [200.0, 0.8, -12.0, 0.5, -0.3];
+        let cov = [
+            [0.01, 0.0, 0.0, 0.0, 0.0],
+            [0.0, 1e-6, 0.0, 0.0, 0.0],
+            [0.0, 0.0, 4.0, 0.1, 0.0],
+            [0.0, 0.0, 0.1, 4.0, 0.01],
+            [0.0, 0.0, 0.0, 0.01, 0.25],
+        ];
         let (m, c) = move_relative_state(mean, cov, Vec2::ZERO, Vec2::ZERO);
-        for i in 0..4 {
+        for i in 0..5 {
             assert!((m[i] - mean[i]).abs() < 1e-9, "{m:?}");
-            for k in 0..4 {
+            for k in 0..5 {
                 assert!((c[i][k] - cov[i][k]).abs() < 1e-6 * (1.0 + cov[i][k].abs()), "{c:?}");
             }
         }
@@ -214,10 +226,11 @@ mod tests {
     #[test]
     fn moving_keeps_the_target_where_it_is() {
         // The target is at X_old + r e_r; after the move, X_new + r' e_r' is the same point.
-        let mean = [50.0, 0.3, -3.0, 1.0];
+        let mean = [50.0, 0.3, -3.0, 1.0, 0.2];
         let x_old = Vec2::new(10.0, -4.0);
         let x_new = Vec2::new(12.5, -1.0);
-        let (m, _) = move_relative_state(mean, [[0.0; 4]; 4], x_old - x_new, Vec2::ZERO);
+        let (m, _) = move_relative_state(mean, [[0.0; 5]; 5], x_old - x_new, Vec2::ZERO);
+        assert_eq!(m[4], mean[4], "a_B belongs to the target");
         let p_old = x_old + los_frame(mean[1]).0 * mean[0];
         let p_new = x_new + los_frame(m[1]).0 * m[0];
         assert!((p_old - p_new).norm() < 1e-9, "{p_old:?} vs {p_new:?}");
