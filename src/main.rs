@@ -157,6 +157,12 @@ struct RunRecordArgs {
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
+enum CampaignKind {
+    /// One random kill per run against the unkilled run.
+    Faults,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
 enum RunMode {
     /// Deterministic tick protocol; bit-identical to `lasso sim`.
     Lockstep,
@@ -294,6 +300,13 @@ enum Command {
     /// Run one scenario over many seeds in parallel (in-process) and report the contact rate,
     /// the contact-time spread and, with lidar, the EKF's NEES consistency (SPEC §9).
     Campaign {
+        /// `faults`: multi-process lockstep runs, each with one random kill, compared with
+        /// the run without it (restart: same trajectory hash; degrade: contact rate).
+        /// Without it: Monte Carlo in-process runs.
+        kind: Option<CampaignKind>,
+        /// `campaign faults`: the policy under test (`restart` or `degrade`).
+        #[arg(long, value_enum, default_value_t = OnDeathArg::Restart)]
+        on_death: OnDeathArg,
         #[command(flatten)]
         scenario: ScenarioArgs,
         /// Number of runs.
@@ -745,6 +758,96 @@ fn bench_ipc(
     Ok(())
 }
 
+/// `lasso campaign faults`: one random kill per multi-process lockstep run (issue 5).
+fn fault_campaign(
+    args: &ScenarioArgs,
+    on_death: OnDeathArg,
+    runs: usize,
+    seed: u64,
+    json: bool,
+    out: Option<&PathBuf>,
+) -> anyhow::Result<()> {
+    use lasso_supervisor::faults::OnDeath;
+    use lasso_supervisor::launch::{LaunchOptions, Mode, install_interrupt_handler};
+    let scenario = load(args)?;
+    let policy = match on_death {
+        OnDeathArg::Restart => OnDeath::Restart,
+        OnDeathArg::Degrade => OnDeath::Degrade,
+        OnDeathArg::Abort => anyhow::bail!("campaign faults tests restart or degrade, not abort"),
+    };
+    install_interrupt_handler();
+    let opts = LaunchOptions {
+        mode: Mode::Lockstep,
+        spin: std::time::Duration::from_micros(50),
+        exe: std::env::current_exe().context("locating the lasso binary")?,
+        patience: std::time::Duration::from_secs(20),
+        rogue: false,
+        faults: Default::default(),
+    };
+    use std::io::IsTerminal;
+    let bar = if std::io::stderr().is_terminal() {
+        indicatif::ProgressBar::new(runs as u64)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    if let Ok(style) =
+        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} runs, {elapsed}, eta {eta} {msg}")
+    {
+        bar.set_style(style);
+    }
+    let started = std::time::Instant::now();
+    let rep = lasso_supervisor::fault_campaign::run_fault_campaign(
+        &scenario,
+        &opts,
+        policy,
+        runs,
+        seed,
+        &mut |i, r| {
+            bar.set_position(i as u64 + 1);
+            bar.set_message(format!("{} {} → {}", r.kill, r.phase, r.outcome));
+        },
+    )?;
+    bar.finish_and_clear();
+    if let Some(dir) = out {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        let path = dir.join("faults.json");
+        std::fs::write(&path, serde_json::to_string_pretty(&rep)?)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        eprintln!("wrote {}", path.display());
+    }
+    if json {
+        println!("{}", serde_json::to_string(&rep)?);
+        return Ok(());
+    }
+    println!(
+        "scenario        {} ({} runs, one kill each, policy {}, seed {seed}, {:.1} s)",
+        rep.scenario,
+        rep.runs,
+        rep.policy,
+        started.elapsed().as_secs_f64()
+    );
+    println!("reference       hash {}, contact at {:?} s", rep.reference_hash, rep.reference_t_contact_s);
+    println!("identical       {} of {} runs end with the reference hash", rep.identical, rep.runs);
+    println!(
+        "contact         {} of {} runs ({:.1} %)",
+        rep.contacts,
+        rep.runs,
+        100.0 * rep.contacts as f64 / rep.runs.max(1) as f64
+    );
+    let outcomes: Vec<String> = rep.outcomes.iter().map(|(k, v)| format!("{k} {v}")).collect();
+    println!("outcomes        {}", outcomes.join(", "));
+    let [d50, dmax] = rep.detected_ms_p50_max;
+    let [r50, rmax] = rep.recovered_ms_p50_max;
+    println!("detected after  median {d50:.1} ms, max {dmax:.1} ms");
+    println!("recovered after median {r50:.0} ms, max {rmax:.0} ms");
+    for r in
+        rep.results.iter().filter(|r| policy == OnDeath::Restart && !r.identical || r.outcome != "contact")
+    {
+        println!("  run {:3}  {:16} {:8} → {} ({})", r.run, r.kill, r.phase, r.outcome, r.trajectory_hash);
+    }
+    Ok(())
+}
+
 fn clean() -> anyhow::Result<()> {
     let mut removed = 0;
     for e in std::fs::read_dir(std::env::temp_dir())?.flatten() {
@@ -788,7 +891,7 @@ fn main() -> ExitCode {
                     hold_s: role.hold_ms as f64 / 1000.0,
                     spin_after_send: std::time::Duration::from_micros(role.rt_spin_us),
                 };
-                lasso_agent::process::run_realtime(&ctx, &s, *id, spin, rt)?;
+                lasso_agent::process::run_realtime(&ctx, &s, *id, spin, rt, role.resume)?;
             } else {
                 lasso_agent::process::run_lockstep(&ctx, &s, *id, spin, role.resume)?;
             }
@@ -797,7 +900,7 @@ fn main() -> ExitCode {
         Command::Target { role } => role_context(role).and_then(|(ctx, s)| {
             let spin = std::time::Duration::from_micros(role.spin_us);
             if role.realtime {
-                lasso_target::process::run_realtime(&ctx, &s, spin)?;
+                lasso_target::process::run_realtime(&ctx, &s, spin, role.resume)?;
             } else {
                 lasso_target::process::run_lockstep(&ctx, &s, spin, role.resume)?;
             }
@@ -811,6 +914,7 @@ fn main() -> ExitCode {
                     &s,
                     spin,
                     std::time::Duration::from_micros(role.rt_spin_us),
+                    role.resume,
                 )?;
             } else {
                 lasso_fusion::process::run_lockstep(&ctx, &s, spin, role.resume)?;
@@ -839,7 +943,29 @@ fn main() -> ExitCode {
             Ok(())
         })(),
         Command::Sim { scenario, json, csv, record } => sim(scenario, *json, csv.as_ref(), record.as_ref()),
-        Command::Campaign { scenario, runs, seed, jobs, json, nees_csv, vary, out, format } => campaign(
+        Command::Campaign {
+            kind: Some(CampaignKind::Faults),
+            on_death,
+            scenario,
+            runs,
+            seed,
+            json,
+            out,
+            ..
+        } => fault_campaign(scenario, *on_death, *runs, *seed, *json, out.as_ref()),
+        Command::Campaign {
+            kind: None,
+            scenario,
+            runs,
+            seed,
+            jobs,
+            json,
+            nees_csv,
+            vary,
+            out,
+            format,
+            ..
+        } => campaign(
             scenario,
             *runs,
             *seed,

@@ -143,3 +143,25 @@ fn bad_overrides_and_missing_files_exit_2() {
         assert!(!err.contains("panicked"));
     }
 }
+
+#[test]
+fn malformed_or_impossible_kills_exit_2_naming_the_problem() {
+    for (kill, needle) in [
+        ("agent:3", "PROCESS@SECONDS"),
+        ("agent:9@2", "agents 1..=4"),
+        ("agent:0@2", "agents 1..=4"),
+        ("agent:two@2", "agent id"),
+        ("robot@2", "unknown process"),
+        ("fusion@soon", "not a number"),
+        ("fusion@-1", "≥ 0"),
+        ("target@NaN", "finite"),
+        ("fusion@1e9", "t_max_s"),
+    ] {
+        let out = lasso(&["run", "--no-record", "--kill", kill]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "--kill {kill}: exit {:?}, stderr {err}", out.status.code());
+        let process = kill.split('@').next().unwrap_or(kill);
+        assert!(err.contains(needle) && err.contains(&format!("--kill {process}")), "--kill {kill}: {err}");
+        assert!(!err.contains("panicked"));
+    }
+}

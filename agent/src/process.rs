@@ -190,13 +190,15 @@ pub struct RealTime {
 /// Runs agent `id` in real time: physics every dt on the monotonic clock from the Start's
 /// `start_mono_ns`, the newest command applied (held for `hold_s`, then zero: fly
 /// straight), scans at the lidar rate; latency of every command recorded; on Stop, a
-/// [`lasso_core::messages::LatencyReport`] to the supervisor.
+/// [`lasso_core::messages::LatencyReport`] to the supervisor. A replacement (`resume`)
+/// starts from its predecessor's last state, coasted over the outage.
 pub fn run_realtime(
     ctx: &RunContext,
     scenario: &Scenario,
     id: u32,
     spin: Duration,
     rt: RealTime,
+    resume: bool,
 ) -> Result<AgentExit, TransportError> {
     use hdrhistogram::Histogram;
     use lasso_core::messages::{Header, LatencyReport};
@@ -214,7 +216,6 @@ pub fn run_realtime(
     let control = ControlInbox::new(&node, ctx)?;
     let waiter = Waiter::new(&node, ctx, &format!("agent/{id}"), spin)?;
     let wakers = Wakers::new(&node, ctx, &["fusion".to_string(), "supervisor".to_string()])?;
-    let Some(t0) = control.wait_start(&waiter, PATIENCE) else { return Ok(AgentExit::Stopped) };
     let spec = &scenario.agents[(id - 1) as usize];
     let limits = AgentLimits::from(&scenario.limits);
     let lidar_cfg = lidar_config(scenario).ok();
@@ -222,11 +223,27 @@ pub fn run_realtime(
     let dt = scenario.scenario.dt_s;
     let dt_ns = (dt * 1e9).round() as u64;
     let hold_ns = (rt.hold_s * 1e9) as u64;
+    let mut state = initial_state(id, spec, ctx.run_id);
+    let t0 = if resume {
+        // A replacement: the robot kept coasting while its computer was down. Its last
+        // published state, propagated at constant velocity (zero controls) to the current
+        // period, is where it is now.
+        let Some(r) = wait_resume(&node, ctx, id, &waiter, &control)? else { return Ok(AgentExit::Stopped) };
+        state = r.agent_state;
+        let now_tick = monotonic_ns().saturating_sub(r.start_mono_ns) / dt_ns.max(1) + 1;
+        let coast = Command { agent_id: id, ..Command::default() };
+        while state.header.tick < now_tick {
+            state = step(&state, &coast, dt, &limits, monotonic_ns());
+        }
+        r.start_mono_ns
+    } else {
+        let Some(t0) = control.wait_start(&waiter, PATIENCE) else { return Ok(AgentExit::Stopped) };
+        t0
+    };
     let mut latency = Histogram::<u64>::new_with_bounds(1, 60_000_000, 3)
         .map_err(|e| TransportError { what: "histogram".into(), detail: e.to_string() })?;
     let mut hop = latency.clone();
     let mut report = LatencyReport::default();
-    let mut state = initial_state(id, spec, ctx.run_id);
     let mut truth: Option<TargetTruth> = None;
     let mut command: Option<(Command, u64)> = None;
     let mut stopped = false;

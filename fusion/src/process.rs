@@ -148,6 +148,20 @@ impl Ports {
     }
 }
 
+/// Real time: an agent this many ticks behind the newest is down; fusion plans without
+/// waiting for it.
+pub const STALE_TICKS: u64 = 3;
+
+/// `s` propagated at constant velocity to `tick` (a down agent coasts).
+fn coast(s: &AgentState, tick: u64, dt_s: f64) -> AgentState {
+    let t = (tick - s.header.tick) as f64 * dt_s;
+    let p = s.position() + s.velocity() * t;
+    let mut out = *s;
+    out.position_m = [p.x, p.y];
+    out.header.tick = tick;
+    out
+}
+
 /// The same state apart from its timestamp (a replacement's re-send of a half-sent one).
 fn same_state(a: &AgentState, b: &AgentState) -> bool {
     a.header.tick == b.header.tick && a.hash_fields() == b.hash_fields()
@@ -368,13 +382,28 @@ pub fn run_realtime(
     scenario: &Scenario,
     spin: Duration,
     spin_window: Duration,
+    resume: bool,
 ) -> Result<(), TransportError> {
     let n = scenario.n_agents();
-    let ports = Ports::open(ctx, scenario, spin, false, false)?;
+    let ports = Ports::open(ctx, scenario, spin, false, resume)?;
     let Ports { state_subs, scan_subs, truth_sub, control, cmd_pubs, est_pub, waiter, wakers, .. } = &ports;
-    let Some(t0) = control.wait_start(waiter, PATIENCE) else { return Ok(()) };
-    let dt_ns = (scenario.scenario.dt_s * 1e9).round() as u64;
-    let mut fusion = Fusion::new(FusionConfig::from_scenario(scenario, ctx.run_id));
+    let cfg = FusionConfig::from_scenario(scenario, ctx.run_id);
+    let (t0, mut fusion) = if resume {
+        // A replacement: its predecessor's last checkpoint, then on arrival as before.
+        let Some(r) = ports.wait_resume(ctx)? else { return Ok(()) };
+        let fusion = if r.has(resume_flags::HAS_CHECKPOINT) {
+            Fusion::restore(cfg, &r.checkpoint)
+                .map_err(|e| TransportError { what: "fusion: resume".into(), detail: e.to_string() })?
+        } else {
+            Fusion::new(cfg)
+        };
+        (r.start_mono_ns, fusion)
+    } else {
+        let Some(t0) = control.wait_start(waiter, PATIENCE) else { return Ok(()) };
+        (t0, Fusion::new(cfg))
+    };
+    let dt_s = scenario.scenario.dt_s;
+    let dt_ns = (dt_s * 1e9).round() as u64;
     let mut states: Vec<Option<AgentState>> = vec![None; n];
     let mut truth: Option<TargetTruth> = None;
     let mut scans: Vec<Option<ScanSample>> = (0..n).map(|_| None).collect();
@@ -416,13 +445,31 @@ pub fn run_realtime(
                     Err(r) => count(&mut rejected, r),
                 }
             }
-            let fresh = states.iter().all(|s| s.is_some_and(|s| last_tick.is_none_or(|l| s.header.tick > l)));
+            if apply_losses(&mut fusion, control, last_tick.unwrap_or(0)).is_err() {
+                return Some(false);
+            }
+            // An agent whose state is STALE_TICKS behind the newest is down (killed, say):
+            // fusion does not wait for it.
+            let newest = states.iter().flatten().map(|s| s.header.tick).max().unwrap_or(0);
+            let fresh = fusion.ids().iter().all(|&id| {
+                states[id as usize - 1].is_some_and(|s| {
+                    last_tick.is_none_or(|l| s.header.tick > l) || s.header.tick + STALE_TICKS < newest
+                })
+            });
             (fresh && truth.is_some()).then_some(true)
         });
         if go != Some(true) {
             return Ok(());
         }
-        let st: Vec<AgentState> = states.iter().flatten().copied().collect();
+        // A down agent keeps coasting (its controls gone, a robot rolls on): fusion plans with
+        // its last state propagated at constant velocity to the newest tick.
+        let newest = states.iter().flatten().map(|s| s.header.tick).max().unwrap_or(0);
+        let st: Vec<AgentState> = fusion
+            .ids()
+            .iter()
+            .filter_map(|&id| states[id as usize - 1])
+            .map(|s| if s.header.tick < newest { coast(&s, newest, dt_s) } else { s })
+            .collect();
         let tick = st.iter().map(|s| s.header.tick).min().unwrap_or(0);
         // A complete scan set of one tick, not used before.
         let scan_tick = scans.first().and_then(|s| s.as_ref().map(|s| s.header.tick));
@@ -442,8 +489,15 @@ pub fn run_realtime(
         let input =
             FusionInput { tick: input_tick, states: &st, truth: &t, scans: &sc, stamp_ns: monotonic_ns() };
         if let Ok(out) = fusion.step(&input) {
-            for (p, c) in cmd_pubs.iter().zip(&out.commands) {
-                send(p, Command { input_stamp_ns: input_stamp, ..*c })?;
+            let done = TickDone {
+                header: out.commands[0].header,
+                phase: out.phase as u32,
+                flags: out.flags,
+                rejected,
+            };
+            ports.checkpoint(&fusion, &out, &done, rejected)?;
+            for c in &out.commands {
+                send_command(cmd_pubs, &Command { input_stamp_ns: input_stamp, ..*c })?;
             }
             if let (Some(p), Some(e)) = (est_pub, out.estimate) {
                 send(p, e)?;

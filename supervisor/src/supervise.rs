@@ -242,6 +242,8 @@ struct Procs<'a> {
     /// Victim index → (when SIGKILL was sent, its report's index), until detected.
     in_flight: BTreeMap<usize, (Instant, usize)>,
     restarts: Vec<u32>,
+    /// Children that died for good (degrade mode): not watched any more.
+    gone: Vec<bool>,
     faults: Vec<FaultReport>,
     /// Reports waiting for the swarm's first completed tick after their recovery.
     recovering: Vec<(usize, Instant)>,
@@ -354,6 +356,9 @@ impl Procs<'_> {
     fn find_dead(&mut self, env: &Env<'_>) -> Vec<(usize, &'static str)> {
         let mut dead = Vec::new();
         for (i, c) in self.children.iter_mut().enumerate() {
+            if self.gone.get(i).copied().unwrap_or(false) {
+                continue;
+            }
             if let Ok(Some(_)) = c.try_wait() {
                 dead.push((i, "exit"));
             }
@@ -368,6 +373,7 @@ impl Procs<'_> {
                 if let NodeState::Dead(view) = state
                     && let Some(name) = view.details().as_ref().map(|d| d.name().as_str().to_string())
                     && let Some(i) = names.iter().position(|n| *n == name)
+                    && !self.gone[i]
                     && !dead.iter().any(|(d, _)| *d == i)
                 {
                     dead.push((i, "node_list"));
@@ -473,7 +479,7 @@ impl Loop<'_, '_> {
                 self.procs.faults[report].action = "run aborted".into();
                 Err(Outcome::Aborted { reason: format!("{name} died; policy abort") })
             }
-            OnDeath::Degrade => self.degrade(idx, report),
+            OnDeath::Degrade => self.degrade(idx, report, killed_at),
             OnDeath::Restart => {
                 self.procs.restarts[idx] += 1;
                 let attempt = self.procs.restarts[idx];
@@ -494,7 +500,7 @@ impl Loop<'_, '_> {
     }
 
     /// Degrade mode: agent `idx` leaves the formation from the first tick it did not publish.
-    fn degrade(&mut self, idx: usize, report: usize) -> Waited {
+    fn degrade(&mut self, idx: usize, report: usize, killed_at: Instant) -> Waited {
         let n = self.book.n;
         self.book.pump(&self.ports);
         let from = self.book.last_state[idx].map_or(0, |s| s.header.tick + 1);
@@ -509,6 +515,7 @@ impl Loop<'_, '_> {
             });
         }
         self.book.lost[idx] = Some(from);
+        self.procs.gone[idx] = true;
         // What the dead agent would have published from `from` on never comes; forget it.
         for (&k, d) in self.book.ticks.iter_mut() {
             if k >= from {
@@ -525,7 +532,7 @@ impl Loop<'_, '_> {
             "dropped from the formation from tick {from} (t = {:.2} s); {survivors} agents re-plan",
             from as f64 * self.env.dt_s
         );
-        self.procs.recovering.push((report, Instant::now()));
+        self.procs.recovering.push((report, killed_at));
         Ok(())
     }
 
@@ -762,6 +769,7 @@ pub(crate) fn referee_run(
             pending,
             in_flight: BTreeMap::new(),
             restarts: vec![0; n + 2],
+            gone: vec![false; n + 3],
             faults: Vec::new(),
             recovering: Vec::new(),
             last_node_scan: Instant::now(),

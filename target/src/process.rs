@@ -22,6 +22,31 @@ fn truth_readers(scenario: &Scenario) -> Vec<String> {
     roles
 }
 
+/// A replacement waits for the supervisor's [`Resume`] (`None` on Stop).
+fn wait_resume(
+    node: &lasso_core::transport::IpcNode,
+    ctx: &RunContext,
+    waiter: &Waiter,
+    control: &ControlInbox,
+) -> Result<Option<Resume>, TransportError> {
+    let sub = subscriber::<Resume>(node, ctx, &names::resume("target"))?;
+    let got = waiter.wait(PATIENCE, || {
+        if control.stopped() {
+            return Some(None);
+        }
+        while let Ok(Some(r)) = sub.receive() {
+            if r.header.run_id == ctx.run_id
+                && r.header.sender_id == SUPERVISOR_ID
+                && r.role == ResumeRole::Target as u32
+            {
+                return Some(Some(*r));
+            }
+        }
+        None
+    });
+    got.ok_or_else(|| TransportError::timed_out("target: no resume point from the supervisor"))
+}
+
 /// Runs the target of `scenario` in run `ctx` until the supervisor says Stop. A replacement
 /// (`resume`) continues from the last truth its predecessor published.
 pub fn run_lockstep(
@@ -45,31 +70,11 @@ pub fn run_lockstep(
     // A replacement: the truth its predecessor published last (not published again).
     let mut resumed_at: Option<u64> = None;
     if resume {
-        let sub = subscriber::<Resume>(&node, ctx, &names::resume("target"))?;
-        let got = waiter.wait(PATIENCE, || {
-            if control.stopped() {
-                return Some(None);
-            }
-            while let Ok(Some(r)) = sub.receive() {
-                if r.header.run_id == ctx.run_id
-                    && r.header.sender_id == SUPERVISOR_ID
-                    && r.role == ResumeRole::Target as u32
-                {
-                    return Some(Some(*r));
-                }
-            }
-            None
-        });
-        match got {
-            Some(Some(r)) => {
-                truth = r.truth;
-                done_upto = (r.tick_done_upto != u64::MAX).then_some(r.tick_done_upto);
-                judged = (r.judged_tick != u64::MAX).then_some(r.judged_tick);
-                resumed_at = Some(truth.header.tick);
-            }
-            Some(None) => return Ok(()),
-            None => return Err(TransportError::timed_out("target: no resume point from the supervisor")),
-        }
+        let Some(r) = wait_resume(&node, ctx, &waiter, &control)? else { return Ok(()) };
+        truth = r.truth;
+        done_upto = (r.tick_done_upto != u64::MAX).then_some(r.tick_done_upto);
+        judged = (r.judged_tick != u64::MAX).then_some(r.judged_tick);
+        resumed_at = Some(truth.header.tick);
     } else if control.wait_start(&waiter, PATIENCE).is_none() {
         return Ok(());
     }
@@ -127,17 +132,34 @@ pub fn run_lockstep(
 }
 
 /// Runs the target in real time: one step every dt on the monotonic clock from the
-/// Start's `start_mono_ns`, its truth published after each.
-pub fn run_realtime(ctx: &RunContext, scenario: &Scenario, spin: Duration) -> Result<(), TransportError> {
+/// Start's `start_mono_ns`, its truth published after each. A replacement (`resume`) steps
+/// its predecessor's last truth on to the current period (the target kept moving).
+pub fn run_realtime(
+    ctx: &RunContext,
+    scenario: &Scenario,
+    spin: Duration,
+    resume: bool,
+) -> Result<(), TransportError> {
     let node = ctx.node("target")?;
     let truth_pub = publisher_with::<TargetTruth>(&node, ctx, names::TRUTH, Delivery::NeverBlock)?;
     let control = ControlInbox::new(&node, ctx)?;
     let waiter = Waiter::new(&node, ctx, "target", spin)?;
     let wakers = Wakers::new(&node, ctx, &truth_readers(scenario))?;
-    let Some(t0) = control.wait_start(&waiter, PATIENCE) else { return Ok(()) };
     let dt = scenario.scenario.dt_s;
     let dt_ns = (dt * 1e9).round() as u64;
     let mut truth = crate::initial_truth(&scenario.target, ctx.run_id);
+    let t0 = if resume {
+        let Some(r) = wait_resume(&node, ctx, &waiter, &control)? else { return Ok(()) };
+        truth = r.truth;
+        let now_tick = monotonic_ns().saturating_sub(r.start_mono_ns) / dt_ns.max(1) + 1;
+        while truth.header.tick < now_tick {
+            truth = crate::step(&truth, dt, 0);
+        }
+        r.start_mono_ns
+    } else {
+        let Some(t0) = control.wait_start(&waiter, PATIENCE) else { return Ok(()) };
+        t0
+    };
     loop {
         let deadline = t0 + truth.header.tick * dt_ns;
         let stop = waiter.wait_until(deadline, || control.stopped().then_some(()));

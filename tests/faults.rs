@@ -1,0 +1,198 @@
+//! Fault injection (issue 5): processes killed mid-run with SIGKILL by the supervisor, and
+//! what the swarm does about it. Every test checks that nothing is left behind.
+
+use lasso_core::scenario::Scenario;
+use lasso_core::transport::file_prefix;
+use lasso_supervisor::Engine;
+use lasso_supervisor::faults::{FaultPlan, Kill, KillPhase, OnDeath, Victim, random_kills};
+use lasso_supervisor::launch::{LaunchOptions, Mode, SwarmReport, run_dir, run_swarm};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+/// The in-process supervisors of this file run one at a time (see tests/swarm.rs).
+static IN_PROCESS: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    IN_PROCESS.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn exe() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_lasso"))
+}
+
+fn opts(mode: Mode, faults: FaultPlan) -> LaunchOptions {
+    LaunchOptions {
+        mode,
+        spin: Duration::from_micros(50),
+        exe: exe(),
+        patience: Duration::from_secs(30),
+        rogue: false,
+        faults,
+    }
+}
+
+fn scenario_file(name: &str) -> Scenario {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios").join(name);
+    Scenario::load(Some(&path), &[]).expect("shipped scenario loads")
+}
+
+fn alive(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .map(|s| s.rsplit(')').next().is_some_and(|r| !r.trim_start().starts_with('Z')))
+        .unwrap_or(false)
+}
+
+/// No process, shared-memory file or run directory of the run is left.
+fn assert_clean(report: &SwarmReport) {
+    for &pid in &report.child_pids {
+        assert!(!alive(pid), "child {pid} still alive");
+    }
+    for f in &report.summary.faults {
+        if f.pid != 0 {
+            assert!(!alive(f.pid), "killed process {} still alive", f.pid);
+        }
+    }
+    let prefix = file_prefix(report.run_id);
+    let left: Vec<String> = std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.flatten()
+                .map(|e| e.file_name().to_string_lossy().to_string())
+                .filter(|n| n.starts_with(&prefix))
+                .collect()
+        })
+        .unwrap_or_default();
+    assert!(left.is_empty(), "shared memory left behind: {left:?}");
+    assert!(!run_dir(report.run_id).exists(), "run directory left behind");
+}
+
+fn kill(victim: Victim, at_s: f64, phase: KillPhase, on_death: OnDeath) -> FaultPlan {
+    FaultPlan { kills: vec![Kill { victim, at_s }], phase, on_death, ..FaultPlan::default() }
+}
+
+/// Kills each agent, the target and fusion at a random tick (seeded, printed) and checks
+/// the run ends bit-identical to the in-process engine's run without the kill.
+fn restart_is_bit_identical(s: &Scenario, seed: u64) {
+    let _one = serial();
+    let reference = Engine::new(s, 0).run(|_| {});
+    let end = reference.t_contact_s.expect("the reference run makes contact");
+    let n = s.n_agents() as u32;
+    let victims: Vec<Victim> = (1..=n).map(Victim::Agent).chain([Victim::Target, Victim::Fusion]).collect();
+    // Random times (the seeded draws of --kill-random), one per victim.
+    let times = random_kills(victims.len(), seed, n as usize, false, s.scenario.dt_s, end);
+    for (i, (v, t)) in victims.into_iter().zip(times).enumerate() {
+        let at_s = t.at_s;
+        let phase = if i % 2 == 0 { KillPhase::Boundary } else { KillPhase::Mid };
+        let report = run_swarm(s, &opts(Mode::Lockstep, kill(v, at_s, phase, OnDeath::Restart)), &mut |_| {})
+            .expect("the swarm runs");
+        let run = &report.summary;
+        eprintln!(
+            "{}: kill {v}@{at_s:.2} ({phase:?}) → {} {}",
+            s.scenario.name, run.outcome, run.trajectory_hash
+        );
+        assert_eq!(run.faults.len(), 1, "{v}@{at_s}: {:?}", run.faults);
+        let f = &run.faults[0];
+        assert!(f.pid != 0 && f.action.starts_with("restarted"), "{v}@{at_s}: {f:?}");
+        assert!(f.recovered_after_ms.is_some(), "{v}@{at_s}: {f:?}");
+        assert_eq!(run.trajectory_hash, reference.trajectory_hash, "{v}@{at_s} ({phase:?}): {run:?}");
+        assert_eq!(run.t_contact_s, reference.t_contact_s);
+        assert_eq!(run.steps, reference.steps);
+        assert!(run.rejected_messages.values().all(|&c| c == 0), "{:?}", run.rejected_messages);
+        assert_clean(&report);
+    }
+}
+
+#[test]
+fn killing_any_process_with_restart_gives_the_unkilled_trajectory_perfect_state() {
+    restart_is_bit_identical(&Scenario::default(), 11);
+}
+
+#[test]
+fn killing_any_process_with_restart_gives_the_unkilled_trajectory_lidar_and_ekf() {
+    restart_is_bit_identical(&scenario_file("thesis-lidar.toml"), 12);
+}
+
+#[test]
+fn degrade_drops_a_killed_agent_and_the_survivors_still_grip() {
+    let _one = serial();
+    let s = scenario_file("n6.toml");
+    let report = run_swarm(
+        &s,
+        &opts(Mode::Lockstep, kill(Victim::Agent(3), 4.0, KillPhase::Boundary, OnDeath::Degrade)),
+        &mut |_| {},
+    )
+    .unwrap();
+    let run = &report.summary;
+    assert_eq!(run.outcome, "contact", "{run:?}");
+    assert_ne!(run.contact_agent, Some(3), "the dead agent left the world");
+    assert_eq!(run.contact_by_end_agent, Some(true), "{run:?}");
+    assert_eq!(run.faults.len(), 1, "{:?}", run.faults);
+    assert!(run.faults[0].action.contains("dropped from the formation"), "{:?}", run.faults);
+    assert_clean(&report);
+}
+
+#[test]
+fn abort_ends_the_run_as_aborted_and_still_reports_everything() {
+    let _one = serial();
+    let s = Scenario::default();
+    let report = run_swarm(
+        &s,
+        &opts(Mode::Lockstep, kill(Victim::Fusion, 3.0, KillPhase::Boundary, OnDeath::Abort)),
+        &mut |_| {},
+    )
+    .unwrap();
+    let run = &report.summary;
+    assert_eq!(run.outcome, "aborted", "{run:?}");
+    assert!(run.outcome_detail.as_deref().is_some_and(|d| d.contains("fusion")), "{run:?}");
+    // Everything up to the kill was refereed and reported.
+    assert!(run.steps >= 299 && run.steps <= 300 + 5, "{}", run.steps);
+    assert_eq!(run.faults.len(), 1);
+    assert_eq!(run.faults[0].action, "run aborted");
+    assert_clean(&report);
+}
+
+#[test]
+fn a_kill_after_the_end_is_reported_as_not_delivered() {
+    let _one = serial();
+    let s = Scenario::default();
+    let report = run_swarm(
+        &s,
+        &opts(Mode::Lockstep, kill(Victim::Agent(2), 30.0, KillPhase::Boundary, OnDeath::Restart)),
+        &mut |_| {},
+    )
+    .unwrap();
+    let run = &report.summary;
+    assert_eq!(run.outcome, "contact");
+    assert_eq!(run.faults.len(), 1);
+    assert!(run.faults[0].action.starts_with("not delivered"), "{:?}", run.faults);
+    assert_clean(&report);
+}
+
+#[test]
+fn real_time_kills_are_detected_and_the_run_completes() {
+    let _one = serial();
+    let s = Scenario::default();
+    let plan = FaultPlan {
+        kills: vec![
+            Kill { victim: Victim::Agent(2), at_s: 3.0 },
+            Kill { victim: Victim::Fusion, at_s: 6.0 },
+            Kill { victim: Victim::Target, at_s: 9.0 },
+        ],
+        ..FaultPlan::default()
+    };
+    let report =
+        run_swarm(&s, &opts(Mode::RealTime { hold_ms: 500, spin_us: 1000 }, plan), &mut |_| {}).unwrap();
+    let run = &report.summary;
+    assert!(["contact", "timeout"].contains(&run.outcome.as_str()), "{run:?}");
+    assert_eq!(run.faults.len(), 3, "{:?}", run.faults);
+    for f in &run.faults {
+        // Detection time is measured and printed, never asserted (the machine is noisy).
+        eprintln!(
+            "real time: {} detected after {:.1} ms, recovered after {:?} ms",
+            f.process, f.detected_after_ms, f.recovered_after_ms
+        );
+        assert!(f.action.starts_with("restarted"), "{f:?}");
+        assert!(f.detected_after_ms.is_finite());
+    }
+    assert_eq!(report.latency.len(), s.n_agents(), "every agent (replacements too) reports latency");
+    assert_clean(&report);
+}
