@@ -83,7 +83,8 @@ struct Book {
     last_state: Vec<Option<AgentState>>,
     last_truth: Option<TargetTruth>,
     last_tick_done: Option<u64>,
-    checkpoint: Option<Box<FusionCheckpoint>>,
+    /// Fusion's newest checkpoint, held in shared memory (not copied: it is 16 KiB a tick).
+    checkpoint: Option<Sample<Ipc, FusionCheckpoint, ()>>,
     scans: Vec<Option<ScanSample>>,
     latest_cmd: Vec<Command>,
     latest_est: Option<Estimate>,
@@ -194,10 +195,7 @@ impl Book {
                 && cp.header.sender_id == FUSION_ID
                 && cp.header.protocol_version == PROTOCOL_VERSION;
             if ours && self.checkpoint.as_ref().is_none_or(|c| cp.header.tick >= c.header.tick) {
-                match self.checkpoint.as_mut() {
-                    Some(c) => **c = *cp,
-                    None => self.checkpoint = Some(Box::new(*cp)),
-                }
+                self.checkpoint = Some(cp);
             }
         }
     }
@@ -365,7 +363,9 @@ impl Procs<'_> {
         }
         // iceoryx2's liveness: a SIGKILLed process leaves its node behind, seen dead by the
         // next listing (every 10 ms while a kill is in flight, else every 200 ms).
-        let every = if self.in_flight.is_empty() { 200 } else { 10 };
+        // Listing costs 0.2–0.5 ms of CPU: often only while a kill is in flight (the reaped
+        // child is the other, cheaper signal), else once a second.
+        let every = if self.in_flight.is_empty() { 1000 } else { 10 };
         if self.last_node_scan.elapsed() >= Duration::from_millis(every) {
             self.last_node_scan = Instant::now();
             let names: Vec<String> = (0..self.n + 2).map(|i| node_name(i, self.n)).collect();
