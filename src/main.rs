@@ -114,9 +114,7 @@ impl FaultArgs {
         &self,
         scenario: &Scenario,
     ) -> Result<lasso_supervisor::faults::FaultPlan, lasso_supervisor::faults::KillSpecError> {
-        use lasso_supervisor::faults::{
-            FaultPlan, KillPhase, OnDeath, check_kills, parse_kill, random_kills,
-        };
+        use lasso_supervisor::faults::{FaultPlan, KillPhase, check_kills, parse_kill, random_kills};
         let mut kills = self.kill.iter().map(|k| parse_kill(k)).collect::<Result<Vec<_>, _>>()?;
         let dt = scenario.scenario.dt_s;
         kills.extend(random_kills(
@@ -134,11 +132,7 @@ impl FaultArgs {
                 KillPhaseArg::Boundary => KillPhase::Boundary,
                 KillPhaseArg::Mid => KillPhase::Mid,
             },
-            on_death: match self.on_death {
-                OnDeathArg::Restart => OnDeath::Restart,
-                OnDeathArg::Degrade => OnDeath::Degrade,
-                OnDeathArg::Abort => OnDeath::Abort,
-            },
+            on_death: self.on_death.into(),
             max_restarts: self.max_restarts,
             backoff: std::time::Duration::from_millis(self.backoff_ms),
         })
@@ -154,6 +148,47 @@ struct RunRecordArgs {
     /// Where recordings go.
     #[arg(long, value_name = "DIR", default_value = "runs")]
     record_dir: PathBuf,
+}
+
+impl From<OnDeathArg> for lasso_supervisor::faults::OnDeath {
+    fn from(a: OnDeathArg) -> Self {
+        use lasso_supervisor::faults::OnDeath;
+        match a {
+            OnDeathArg::Restart => OnDeath::Restart,
+            OnDeathArg::Degrade => OnDeath::Degrade,
+            OnDeathArg::Abort => OnDeath::Abort,
+        }
+    }
+}
+
+/// The options of a multi-process run launched by this binary.
+fn launch_options(
+    mode: lasso_supervisor::launch::Mode,
+    spin_us: u64,
+    faults: lasso_supervisor::faults::FaultPlan,
+) -> anyhow::Result<lasso_supervisor::launch::LaunchOptions> {
+    Ok(lasso_supervisor::launch::LaunchOptions {
+        mode,
+        spin: std::time::Duration::from_micros(spin_us),
+        exe: std::env::current_exe().context("locating the lasso binary")?,
+        patience: std::time::Duration::from_secs(20),
+        rogue: false,
+        faults,
+    })
+}
+
+/// A progress bar of `len` runs on a terminal; hidden when stderr is a pipe or a file.
+fn progress_bar(len: usize, template: &str) -> indicatif::ProgressBar {
+    use std::io::IsTerminal;
+    let bar = if std::io::stderr().is_terminal() {
+        indicatif::ProgressBar::new(len as u64)
+    } else {
+        indicatif::ProgressBar::hidden()
+    };
+    if let Ok(style) = indicatif::ProgressStyle::with_template(template) {
+        bar.set_style(style);
+    }
+    bar
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -480,20 +515,9 @@ fn campaign(
     use lasso_supervisor::campaign::{report, run_campaign_varied};
     let vars =
         vary.iter().map(|v| lasso_supervisor::vary::Variation::parse(v)).collect::<Result<Vec<_>, _>>()?;
-    use std::io::IsTerminal;
     let scenario = load(args)?;
     let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    // A progress bar on a terminal; nothing when stderr is a pipe or a file.
-    let bar = if std::io::stderr().is_terminal() {
-        indicatif::ProgressBar::new(runs as u64)
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
-    if let Ok(style) =
-        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} runs, {elapsed} elapsed, eta {eta}")
-    {
-        bar.set_style(style);
-    }
+    let bar = progress_bar(runs, "{bar:40} {pos}/{len} runs, {elapsed} elapsed, eta {eta}");
     let started = std::time::Instant::now();
     let results =
         run_campaign_varied(&scenario, &vars, seed, runs, jobs, &|done| bar.set_position(done as u64));
@@ -622,21 +646,15 @@ fn run(
     faults: &FaultArgs,
     record: &RunRecordArgs,
 ) -> anyhow::Result<()> {
-    use lasso_supervisor::launch::{LaunchOptions, Mode, install_interrupt_handler, run_swarm};
+    use lasso_supervisor::launch::{Mode, install_interrupt_handler, run_swarm};
     let scenario = load(args)?;
     let plan = faults.plan(&scenario)?;
     install_interrupt_handler();
-    let opts = LaunchOptions {
-        mode: match mode {
-            RunMode::Lockstep => Mode::Lockstep,
-            RunMode::Realtime => Mode::RealTime { hold_ms, spin_us: rt_spin_us },
-        },
-        spin: std::time::Duration::from_micros(spin_us),
-        exe: std::env::current_exe().context("locating the lasso binary")?,
-        patience: std::time::Duration::from_secs(20),
-        rogue: false,
-        faults: plan,
+    let mode_opt = match mode {
+        RunMode::Lockstep => Mode::Lockstep,
+        RunMode::Realtime => Mode::RealTime { hold_ms, spin_us: rt_spin_us },
     };
+    let opts = launch_options(mode_opt, spin_us, plan)?;
     let source = if matches!(mode, RunMode::Lockstep) { "run lockstep" } else { "run realtime" };
     let mut recorder = (!record.no_record)
         .then(|| lasso_supervisor::record::RunRecorder::new(&record.record_dir, &scenario, source));
@@ -768,33 +786,15 @@ fn fault_campaign(
     out: Option<&PathBuf>,
 ) -> anyhow::Result<()> {
     use lasso_supervisor::faults::OnDeath;
-    use lasso_supervisor::launch::{LaunchOptions, Mode, install_interrupt_handler};
+    use lasso_supervisor::launch::{Mode, install_interrupt_handler};
     let scenario = load(args)?;
-    let policy = match on_death {
-        OnDeathArg::Restart => OnDeath::Restart,
-        OnDeathArg::Degrade => OnDeath::Degrade,
-        OnDeathArg::Abort => anyhow::bail!("campaign faults tests restart or degrade, not abort"),
-    };
-    install_interrupt_handler();
-    let opts = LaunchOptions {
-        mode: Mode::Lockstep,
-        spin: std::time::Duration::from_micros(50),
-        exe: std::env::current_exe().context("locating the lasso binary")?,
-        patience: std::time::Duration::from_secs(20),
-        rogue: false,
-        faults: Default::default(),
-    };
-    use std::io::IsTerminal;
-    let bar = if std::io::stderr().is_terminal() {
-        indicatif::ProgressBar::new(runs as u64)
-    } else {
-        indicatif::ProgressBar::hidden()
-    };
-    if let Ok(style) =
-        indicatif::ProgressStyle::with_template("{bar:40} {pos}/{len} runs, {elapsed}, eta {eta} {msg}")
-    {
-        bar.set_style(style);
+    let policy = OnDeath::from(on_death);
+    if policy == OnDeath::Abort {
+        anyhow::bail!("campaign faults tests restart or degrade, not abort");
     }
+    install_interrupt_handler();
+    let opts = launch_options(Mode::Lockstep, 50, Default::default())?;
+    let bar = progress_bar(runs, "{bar:40} {pos}/{len} runs, {elapsed}, eta {eta} {msg}");
     let started = std::time::Instant::now();
     let rep = lasso_supervisor::fault_campaign::run_fault_campaign(
         &scenario,

@@ -5,11 +5,11 @@
 use crate::{AgentLimits, initial_state, lidar_config, scan_target, step};
 use lasso_core::messages::validate::{Reject, RejectCounts, check, count};
 use lasso_core::messages::{AgentState, Command, LidarScan, TargetTruth};
-use lasso_core::messages::{FUSION_ID, Resume, ResumeRole, SUPERVISOR_ID, TARGET_ID, resume_flags};
+use lasso_core::messages::{FUSION_ID, Resume, ResumeRole, TARGET_ID, resume_flags};
 use lasso_core::scenario::{Scenario, SensingMode};
 use lasso_core::transport::{
     ControlInbox, Delivery, RunContext, TransportError, Waiter, Wakers, monotonic_ns, names, publisher,
-    publisher_with, send, send_in_place, subscriber,
+    publisher_with, send, send_in_place, subscriber, wait_resume,
 };
 use std::time::Duration;
 
@@ -21,35 +21,6 @@ pub const PATIENCE: Duration = Duration::from_secs(30);
 pub enum AgentExit {
     /// The supervisor said Stop.
     Stopped,
-}
-
-/// A replacement agent waits for the supervisor's [`Resume`] (`None` on Stop).
-fn wait_resume(
-    node: &lasso_core::transport::IpcNode,
-    ctx: &RunContext,
-    id: u32,
-    waiter: &Waiter,
-    control: &ControlInbox,
-) -> Result<Option<Resume>, TransportError> {
-    let sub = subscriber::<Resume>(node, ctx, &names::resume(&format!("agent/{id}")))?;
-    // Tell the supervisor this port exists, then wait.
-    Wakers::new(node, ctx, &["supervisor".to_string()])?.wake();
-    let got = waiter.wait(PATIENCE, || {
-        if control.stopped() {
-            return Some(None);
-        }
-        while let Ok(Some(r)) = sub.receive() {
-            if r.header.run_id == ctx.run_id
-                && r.header.sender_id == SUPERVISOR_ID
-                && r.role == ResumeRole::Agent as u32
-                && r.agent_state.agent_id() == id
-            {
-                return Some(Some(*r));
-            }
-        }
-        None
-    });
-    got.ok_or_else(|| TransportError::timed_out(format!("agent {id}: no resume point from the supervisor")))
 }
 
 /// Runs agent `id` of `scenario` in run `ctx` until the supervisor says Stop. A replacement
@@ -85,7 +56,10 @@ pub fn run_lockstep(
     let mut handed: Vec<Command> = Vec::new();
     let mut published = false;
     if resume {
-        let Some(r) = wait_resume(&node, ctx, id, &waiter, &control)? else { return Ok(AgentExit::Stopped) };
+        let sub = subscriber::<Resume>(&node, ctx, &names::resume(&format!("agent/{id}")))?;
+        let Some(r) = wait_resume(&sub, ctx, &waiter, &control, ResumeRole::Agent, Some(id))? else {
+            return Ok(AgentExit::Stopped);
+        };
         state = r.agent_state;
         rejected = state.rejected;
         if r.has(resume_flags::HAS_TRUTH) {
@@ -228,7 +202,10 @@ pub fn run_realtime(
         // A replacement: the robot kept coasting while its computer was down. Its last
         // published state, propagated at constant velocity (zero controls) to the current
         // period, is where it is now.
-        let Some(r) = wait_resume(&node, ctx, id, &waiter, &control)? else { return Ok(AgentExit::Stopped) };
+        let sub = subscriber::<Resume>(&node, ctx, &names::resume(&format!("agent/{id}")))?;
+        let Some(r) = wait_resume(&sub, ctx, &waiter, &control, ResumeRole::Agent, Some(id))? else {
+            return Ok(AgentExit::Stopped);
+        };
         state = r.agent_state;
         let now_tick = monotonic_ns().saturating_sub(r.start_mono_ns) / dt_ns.max(1) + 1;
         let coast = Command { agent_id: id, ..Command::default() };

@@ -81,9 +81,25 @@ pub fn weighted_sum(weights: &[f64], values: impl IntoIterator<Item = Vec2>) -> 
     acc
 }
 
+/// The weights λ of a formation that is only the agents `ids` (1-based) of one with
+/// weights `base`: theirs, renormalised to sum to 1 (SPEC §4; degrade mode).
+pub fn weights_of(base: &[f64], ids: &[u32]) -> Vec<f64> {
+    let w: Vec<f64> = ids.iter().map(|&id| base[(id - 1) as usize]).collect();
+    let total: f64 = w.iter().sum();
+    w.iter().map(|x| x / total).collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_weights_of_a_subset_are_renormalised() {
+        assert_eq!(weights_of(&[0.25; 4], &[1, 2, 4]), vec![1.0 / 3.0; 3]);
+        let w = weights_of(&[0.1, 0.2, 0.3, 0.4], &[2, 4]);
+        assert!((w[0] + w[1] - 1.0).abs() < 1e-15, "{w:?}");
+        assert!((w[1] / w[0] - 2.0).abs() < 1e-12, "{w:?}");
+    }
 
     #[test]
     fn thesis_initial_geometry_gives_the_reported_range_and_closing_speed() {

@@ -438,6 +438,12 @@ impl Scenario {
         (1.0 / (self.sensing.rate_hz * self.scenario.dt_s)).round().max(1.0) as u64
     }
 
+    /// The first tick at or after `t_s`: ⌈t / dt⌉, with a little slack for rounding (the
+    /// tick of t_grip, of the first feedback, of a scheduled kill).
+    pub fn tick_at(&self, t_s: f64) -> u64 {
+        (t_s / self.scenario.dt_s - 1e-9).ceil().max(0.0) as u64
+    }
+
     /// Number of whole steps in `t_max_s`.
     pub fn max_steps(&self) -> u64 {
         (self.scenario.t_max_s / self.scenario.dt_s).round() as u64

@@ -484,6 +484,37 @@ impl ControlInbox {
     }
 }
 
+/// A replacement process (`--resume`) waits on `sub` for the supervisor's
+/// [`crate::messages::Resume`] for `role` (and, for an agent, its id): `None` on Stop.
+pub fn wait_resume(
+    sub: &Subscriber<Ipc, crate::messages::Resume, ()>,
+    ctx: &RunContext,
+    waiter: &Waiter,
+    control: &ControlInbox,
+    role: crate::messages::ResumeRole,
+    agent_id: Option<u32>,
+) -> Result<Option<crate::messages::Resume>, TransportError> {
+    let got = waiter.wait(RESUME_PATIENCE, || {
+        if control.stopped() {
+            return Some(None);
+        }
+        while let Ok(Some(r)) = sub.receive() {
+            if r.header.run_id == ctx.run_id
+                && r.header.sender_id == crate::messages::SUPERVISOR_ID
+                && r.role == role as u32
+                && agent_id.is_none_or(|id| r.agent_state.agent_id() == id)
+            {
+                return Some(Some(*r));
+            }
+        }
+        None
+    });
+    got.ok_or_else(|| TransportError::timed_out(format!("{role:?}: no resume point from the supervisor")))
+}
+
+/// How long a replacement waits for its resume point.
+pub const RESUME_PATIENCE: Duration = Duration::from_secs(30);
+
 /// Removes the stale resources of every dead node of this run (the pattern of iceoryx2's
 /// `health_monitoring` example); returns how many dead nodes were found.
 pub fn clean_dead_nodes(ctx: &RunContext) -> usize {

@@ -9,11 +9,11 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::sample::Sample;
 use lasso_core::messages::validate::{Reject, RejectCounts, check, count};
 use lasso_core::messages::{AgentState, Command, Estimate, LidarScan, TargetTruth, TickDone};
-use lasso_core::messages::{FusionCheckpoint, Resume, ResumeRole, SUPERVISOR_ID, TARGET_ID, resume_flags};
+use lasso_core::messages::{FusionCheckpoint, Resume, ResumeRole, TARGET_ID, resume_flags};
 use lasso_core::scenario::{Scenario, SensingMode};
 use lasso_core::transport::{
     ControlInbox, Delivery, Ipc, RunContext, TransportError, Waiter, Wakers, monotonic_ns, names, publisher,
-    publisher_with, send, send_in_place, subscriber,
+    publisher_with, send, send_in_place, subscriber, wait_resume,
 };
 use std::time::Duration;
 
@@ -109,21 +109,7 @@ impl Ports {
     /// A replacement: waits for the supervisor's [`Resume`] (`None` on Stop).
     fn wait_resume(&self, ctx: &RunContext) -> Result<Option<Resume>, TransportError> {
         let Some((sub, _)) = &self.resume else { return Ok(None) };
-        let got = self.waiter.wait(PATIENCE, || {
-            if self.control.stopped() {
-                return Some(None);
-            }
-            while let Ok(Some(r)) = sub.receive() {
-                if r.header.run_id == ctx.run_id
-                    && r.header.sender_id == SUPERVISOR_ID
-                    && r.role == ResumeRole::Fusion as u32
-                {
-                    return Some(Some(*r));
-                }
-            }
-            None
-        });
-        got.ok_or_else(|| TransportError::timed_out("fusion: no resume point from the supervisor"))
+        wait_resume(sub, ctx, &self.waiter, &self.control, ResumeRole::Fusion, None)
     }
 
     /// Checkpoints `fusion` after `tick` with that tick's outputs, written in place.

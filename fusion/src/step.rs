@@ -72,21 +72,16 @@ impl FusionConfig {
                 damping_below: g.grip_damping_below,
                 max_graze_accel_mps2: g.grip_max_graze_accel_mps2,
             },
-            grip_tick: ticks_at(g.t_grip_s, s.scenario.dt_s),
+            grip_tick: s.tick_at(g.t_grip_s),
             dt_s: s.scenario.dt_s,
             mode: s.sensing.mode,
             feedback: s.estimation.feedback,
-            feedback_tick: ticks_at(s.estimation.feedback_from_s, s.scenario.dt_s),
+            feedback_tick: s.tick_at(s.estimation.feedback_from_s),
             before_feedback: s.estimation.before_feedback,
             known_target_accel: s.estimation.known_target_accel,
             estimator: EstimatorConfig::from_scenario(s),
         }
     }
-}
-
-/// The first tick at or after `t_s`: ⌈t / dt⌉ (with a little slack for rounding).
-fn ticks_at(t_s: f64, dt_s: f64) -> u64 {
-    (t_s / dt_s - 1e-9).ceil().max(0.0) as u64
 }
 
 /// A broken input contract (not a numerical difficulty, which is handled and flagged).

@@ -7,7 +7,7 @@
 //!   how often the survivors still make contact.
 
 use crate::engine::Engine;
-use crate::faults::{FaultPlan, FaultReport, Kill, KillPhase, OnDeath, Victim, random_kills};
+use crate::faults::{FaultPlan, FaultReport, Kill, KillPhase, OnDeath, random_kills};
 use crate::launch::{LaunchError, LaunchOptions, run_swarm};
 use crate::summary::RunSummary;
 use lasso_core::scenario::Scenario;
@@ -131,9 +131,4 @@ fn fault_run(i: usize, kill: &Kill, phase: KillPhase, s: &RunSummary, reference:
         identical: s.trajectory_hash == reference.trajectory_hash,
         fault: s.faults.iter().find(|f| f.cause == "scheduled" && f.pid != 0).cloned(),
     }
-}
-
-/// Whether `v` is an agent (degrade campaigns only kill agents).
-pub fn is_agent(v: Victim) -> bool {
-    matches!(v, Victim::Agent(_))
 }

@@ -13,7 +13,7 @@
 use lasso_core::scenario::Scenario;
 use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::time::Duration;
 
@@ -190,8 +190,9 @@ pub fn random_kills(
         .collect()
 }
 
-/// One fault as the run saw it (the `faults` entries of the summary).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+/// One fault as the run saw it (the `faults` entries of the summary, and the recording's
+/// fault frames).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FaultReport {
     /// `agent:3`, `target`, `fusion`.
     pub process: String,
@@ -215,6 +216,33 @@ pub struct FaultReport {
     pub policy: String,
     /// What happened, in words.
     pub action: String,
+}
+
+impl FaultReport {
+    /// A report of process `process` (pid 0: never started) at `at_s` / `tick`, not yet
+    /// detected or recovered.
+    pub fn new(
+        process: String,
+        pid: u32,
+        cause: &str,
+        at_s: f64,
+        tick: u64,
+        policy: OnDeath,
+        action: &str,
+    ) -> Self {
+        FaultReport {
+            process,
+            pid,
+            cause: cause.into(),
+            at_s,
+            tick,
+            detected_after_ms: 0.0,
+            detected_by: String::new(),
+            recovered_after_ms: None,
+            policy: policy.name().into(),
+            action: action.into(),
+        }
+    }
 }
 
 #[cfg(test)]

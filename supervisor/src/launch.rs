@@ -273,19 +273,33 @@ fn shutdown(ctx: &RunContext, children: &mut [Child], n: usize) {
     transport::clean_dead_nodes(ctx);
 }
 
-pub(crate) fn wake_roles(n: usize) -> Vec<String> {
-    let mut roles: Vec<String> = (1..=n).map(|i| format!("agent/{i}")).collect();
-    roles.extend(["target".to_string(), "fusion".to_string()]);
-    roles
-}
+// The children, by index: agents 1..=n at 0..n, then the target, fusion and (tests) the
+// rogue. Each has three names: the process's (`agent:3`, in reports and `--kill`), its role's
+// (`agent/3`: its wake-up event and resume service) and its iceoryx2 node's (`agent-3`).
 
-fn role_name(index: usize, n: usize) -> String {
+/// The process name of child `index`: `agent:3`, `target`, `fusion`, `rogue`.
+pub(crate) fn process_name(index: usize, n: usize) -> String {
     match index {
-        i if i < n => format!("agent {}", i + 1),
+        i if i < n => format!("agent:{}", i + 1),
         i if i == n => "target".into(),
         i if i == n + 1 => "fusion".into(),
         _ => "rogue".into(),
     }
+}
+
+/// The role of child `index` (< n + 2): `agent/3`, `target`, `fusion`.
+pub(crate) fn role_of(index: usize, n: usize) -> String {
+    if index < n { format!("agent/{}", index + 1) } else { process_name(index, n) }
+}
+
+/// The iceoryx2 node name of child `index` (< n + 2): `agent-3`, `target`, `fusion`.
+pub(crate) fn node_name(index: usize, n: usize) -> String {
+    if index < n { format!("agent-{}", index + 1) } else { process_name(index, n) }
+}
+
+/// The roles of the swarm's processes (everyone the supervisor wakes).
+pub(crate) fn wake_roles(n: usize) -> Vec<String> {
+    (0..n + 2).map(|i| role_of(i, n)).collect()
 }
 
 /// Waits until every port of the run is connected (iceoryx2 connects lazily; with no
@@ -353,7 +367,7 @@ pub(crate) fn handshake(
             if let Ok(Some(status)) = c.try_wait() {
                 return Err(LaunchError::Handshake(
                     start.elapsed(),
-                    format!("{} exited ({status}) before connecting", role_name(i, n)),
+                    format!("{} exited ({status}) before connecting", process_name(i, n)),
                 ));
             }
         }

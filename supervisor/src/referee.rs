@@ -50,9 +50,7 @@ impl Referee {
     /// Degrade mode: from now on the world is the agents `ids` (chain order); the
     /// diagnostics weigh them with λ renormalised over them, as fusion does.
     pub fn set_formation(&mut self, ids: &[u32]) {
-        let w: Vec<f64> = ids.iter().map(|&id| self.base_lambda[(id - 1) as usize]).collect();
-        let total: f64 = w.iter().sum();
-        self.lambda = w.iter().map(|x| x / total).collect();
+        self.lambda = lasso_core::kinematics::weights_of(&self.base_lambda, ids);
     }
 
     /// The world at tick k, before fusion acts on it: contact, collision, divergence of a

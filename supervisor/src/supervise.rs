@@ -16,7 +16,7 @@
 
 use crate::engine::TickRecord;
 use crate::faults::{FaultPlan, FaultReport, KillPhase, OnDeath, Victim};
-use crate::launch::{LaunchError, LaunchOptions, Mode, spawn};
+use crate::launch::{LaunchError, LaunchOptions, Mode, node_name, process_name, role_of, spawn};
 use crate::outcome::Outcome;
 use crate::referee::Referee;
 use crate::summary::RunSummary;
@@ -256,32 +256,6 @@ fn victim_index(v: Victim, n: usize) -> usize {
     }
 }
 
-fn role_of(index: usize, n: usize) -> String {
-    match index {
-        i if i < n => format!("agent/{}", i + 1),
-        i if i == n => "target".into(),
-        _ => "fusion".into(),
-    }
-}
-
-fn process_name(index: usize, n: usize) -> String {
-    match index {
-        i if i < n => format!("agent:{}", i + 1),
-        i if i == n => "target".into(),
-        i if i == n + 1 => "fusion".into(),
-        _ => "rogue".into(),
-    }
-}
-
-/// The iceoryx2 node name of a role's process.
-fn node_name(index: usize, n: usize) -> String {
-    match index {
-        i if i < n => format!("agent-{}", i + 1),
-        i if i == n => "target".into(),
-        _ => "fusion".into(),
-    }
-}
-
 /// Inputs of the supervisor loop that do not change.
 struct Env<'a> {
     opts: &'a LaunchOptions,
@@ -334,18 +308,15 @@ impl Procs<'_> {
         let _ =
             nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), nix::sys::signal::Signal::SIGKILL);
         let now = Instant::now();
-        self.faults.push(FaultReport {
-            process: process_name(idx, self.n),
+        self.faults.push(FaultReport::new(
+            process_name(idx, self.n),
             pid,
-            cause: "scheduled".into(),
+            "scheduled",
             at_s,
             tick,
-            detected_after_ms: f64::NAN,
-            detected_by: String::new(),
-            recovered_after_ms: None,
-            policy: policy.name().into(),
-            action: "not detected".into(),
-        });
+            policy,
+            "not detected",
+        ));
         self.in_flight.insert(idx, (now, self.faults.len() - 1));
     }
 
@@ -444,18 +415,17 @@ impl Loop<'_, '_> {
             None => {
                 let pid = self.procs.children[idx].id();
                 let tick = self.book.floor;
-                self.procs.faults.push(FaultReport {
-                    process: process_name(idx, n),
+                let at_s = tick as f64 * self.env.dt_s;
+                let policy = self.procs.plan.on_death;
+                self.procs.faults.push(FaultReport::new(
+                    process_name(idx, n),
                     pid,
-                    cause: "unexpected".into(),
-                    at_s: tick as f64 * self.env.dt_s,
+                    "unexpected",
+                    at_s,
                     tick,
-                    detected_after_ms: f64::NAN,
-                    detected_by: String::new(),
-                    recovered_after_ms: None,
-                    policy: self.procs.plan.on_death.name().into(),
-                    action: String::new(),
-                });
+                    policy,
+                    "",
+                ));
                 (Instant::now(), self.procs.faults.len() - 1)
             }
         };
@@ -652,10 +622,6 @@ impl Loop<'_, '_> {
                     if b.realtime || b.last_tick_done.is_some_and(|d| d >= c) {
                         r.flags |= resume_flags::TICK_DONE_DELIVERED;
                     }
-                    if b.realtime {
-                        r.commands_delivered = u64::MAX;
-                        r.flags |= resume_flags::ESTIMATE_DELIVERED;
-                    }
                     c + 1
                 }
                 None => 0,
@@ -755,7 +721,7 @@ pub(crate) fn referee_run(
         .faults
         .kills
         .iter()
-        .map(|k| (victim_index(k.victim, n), (k.at_s / dt_s - 1e-9).ceil().max(0.0) as u64, k.at_s))
+        .map(|k| (victim_index(k.victim, n), scenario.tick_at(k.at_s), k.at_s))
         .collect();
     let mut lp = Loop {
         env: Env { opts, ctx, node, waiter, dt_s, lidar, start_mono_ns },
@@ -884,25 +850,18 @@ pub(crate) fn referee_run(
     summary.set_rejections(&totals);
     // Kills scheduled after the end never happened; say so.
     for (idx, tick, at_s) in lp.procs.pending.drain(..) {
-        lp.procs.faults.push(FaultReport {
-            process: process_name(idx, n),
-            pid: 0,
-            cause: "scheduled".into(),
+        let action = "not delivered: the run ended first";
+        lp.procs.faults.push(FaultReport::new(
+            process_name(idx, n),
+            0,
+            "scheduled",
             at_s,
             tick,
-            detected_after_ms: 0.0,
-            detected_by: String::new(),
-            recovered_after_ms: None,
-            policy: opts.faults.on_death.name().into(),
-            action: "not delivered: the run ended first".into(),
-        });
+            opts.faults.on_death,
+            action,
+        ));
     }
     summary.faults = std::mem::take(&mut lp.procs.faults);
-    for f in &mut summary.faults {
-        if f.detected_after_ms.is_nan() {
-            f.detected_after_ms = 0.0;
-        }
-    }
     tick_times.sort_by(f64::total_cmp);
     let pct =
         |p: f64| tick_times[((p * (tick_times.len() - 1) as f64).round() as usize).min(tick_times.len() - 1)];

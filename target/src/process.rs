@@ -6,7 +6,7 @@ use lasso_core::messages::{FUSION_ID, Resume, ResumeRole, SUPERVISOR_ID, TargetT
 use lasso_core::scenario::{Scenario, SensingMode};
 use lasso_core::transport::{
     ControlInbox, Delivery, LOCKSTEP_WINDOW, RunContext, TransportError, Waiter, Wakers, monotonic_ns, names,
-    publisher, publisher_with, send, subscriber,
+    publisher, publisher_with, send, subscriber, wait_resume,
 };
 use std::time::Duration;
 
@@ -20,31 +20,6 @@ fn truth_readers(scenario: &Scenario) -> Vec<String> {
         roles.extend((1..=scenario.n_agents()).map(|i| format!("agent/{i}")));
     }
     roles
-}
-
-/// A replacement waits for the supervisor's [`Resume`] (`None` on Stop).
-fn wait_resume(
-    node: &lasso_core::transport::IpcNode,
-    ctx: &RunContext,
-    waiter: &Waiter,
-    control: &ControlInbox,
-) -> Result<Option<Resume>, TransportError> {
-    let sub = subscriber::<Resume>(node, ctx, &names::resume("target"))?;
-    let got = waiter.wait(PATIENCE, || {
-        if control.stopped() {
-            return Some(None);
-        }
-        while let Ok(Some(r)) = sub.receive() {
-            if r.header.run_id == ctx.run_id
-                && r.header.sender_id == SUPERVISOR_ID
-                && r.role == ResumeRole::Target as u32
-            {
-                return Some(Some(*r));
-            }
-        }
-        None
-    });
-    got.ok_or_else(|| TransportError::timed_out("target: no resume point from the supervisor"))
 }
 
 /// Runs the target of `scenario` in run `ctx` until the supervisor says Stop. A replacement
@@ -70,7 +45,10 @@ pub fn run_lockstep(
     // A replacement: the truth its predecessor published last (not published again).
     let mut resumed_at: Option<u64> = None;
     if resume {
-        let Some(r) = wait_resume(&node, ctx, &waiter, &control)? else { return Ok(()) };
+        let sub = subscriber::<Resume>(&node, ctx, &names::resume("target"))?;
+        let Some(r) = wait_resume(&sub, ctx, &waiter, &control, ResumeRole::Target, None)? else {
+            return Ok(());
+        };
         truth = r.truth;
         done_upto = (r.tick_done_upto != u64::MAX).then_some(r.tick_done_upto);
         judged = (r.judged_tick != u64::MAX).then_some(r.judged_tick);
@@ -149,7 +127,10 @@ pub fn run_realtime(
     let dt_ns = (dt * 1e9).round() as u64;
     let mut truth = crate::initial_truth(&scenario.target, ctx.run_id);
     let t0 = if resume {
-        let Some(r) = wait_resume(&node, ctx, &waiter, &control)? else { return Ok(()) };
+        let sub = subscriber::<Resume>(&node, ctx, &names::resume("target"))?;
+        let Some(r) = wait_resume(&sub, ctx, &waiter, &control, ResumeRole::Target, None)? else {
+            return Ok(());
+        };
         truth = r.truth;
         let now_tick = monotonic_ns().saturating_sub(r.start_mono_ns) / dt_ns.max(1) + 1;
         while truth.header.tick < now_tick {

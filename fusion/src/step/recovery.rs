@@ -8,7 +8,7 @@ use crate::estimator::Estimator;
 use crate::guidance::RigidGraph;
 use lasso_core::Vec2;
 use lasso_core::geometry::wrap_angle;
-use lasso_core::kinematics::{los_frame, weighted_sum};
+use lasso_core::kinematics::{los_frame, weighted_sum, weights_of};
 use lasso_core::messages::{AgentState, FusionCheckpoint, MAX_EDGES};
 use lasso_core::scenario::MAX_AGENTS;
 use thiserror::Error;
@@ -106,9 +106,7 @@ impl Fusion {
     /// The formation becomes `ids` (chain order): λ renormalised over them, the rigid graph
     /// rebuilt on their chain, the open end between the first and the last.
     fn set_formation(&mut self, ids: Vec<u32>) {
-        let w: Vec<f64> = ids.iter().map(|&id| self.base_lambda[(id - 1) as usize]).collect();
-        let total: f64 = w.iter().sum();
-        self.cfg.caging.lambda = w.iter().map(|x| x / total).collect();
+        self.cfg.caging.lambda = weights_of(&self.base_lambda, &ids);
         self.cfg.n_agents = ids.len();
         self.graph = RigidGraph::chain_with_braces(ids.len());
         self.ids = ids;

@@ -179,11 +179,15 @@ pub fn schemas() -> BTreeMap<&'static str, Value> {
         false,
         vec![
             ("process", string()),
-            ("t_s", num()),
-            ("detected_after_ms", nullable("number")),
+            ("pid", int()),
+            ("cause", string()),
+            ("at_s", num()),
+            ("tick", int()),
+            ("detected_after_ms", num()),
+            ("detected_by", string()),
             ("recovered_after_ms", nullable("number")),
             ("policy", string()),
-            ("what", string()),
+            ("action", string()),
         ],
     );
     // The summary grows fields over time: an open object.
@@ -319,7 +323,7 @@ pub fn write_mcap(rec: &Recording, path: &Path) -> Result<(), ExportError> {
         out.write("/run/latency", "lasso.LatencyReport", last_ns, l).map_err(merr)?;
     }
     for fault in &rec.faults {
-        out.write("/run/fault", "lasso.Fault", (fault.t_s * 1e9).round().max(0.0) as u64, fault)
+        out.write("/run/fault", "lasso.Fault", (fault.at_s * 1e9).round().max(0.0) as u64, fault)
             .map_err(merr)?;
     }
     if let Some(s) = &rec.summary {
@@ -422,14 +426,15 @@ mod tests {
             theta_1n_rad: 0.0,
         };
         check(&s["lasso.Diagnostics"], &serde_json::to_value(stamped(3, 0.03, &d)).unwrap());
-        let f = crate::record::FaultRecord {
-            process: "fusion".into(),
-            t_s: 1.0,
-            detected_after_ms: Some(3.0),
-            recovered_after_ms: None,
-            policy: "abort".into(),
-            what: "x".into(),
-        };
+        let f = crate::faults::FaultReport::new(
+            "fusion".into(),
+            4711,
+            "scheduled",
+            1.0,
+            100,
+            crate::faults::OnDeath::Abort,
+            "x",
+        );
         check(&s["lasso.Fault"], &serde_json::to_value(&f).unwrap());
         let l = crate::record::LatencyRecord::from(&lasso_core::messages::LatencyReport::default());
         check(&s["lasso.LatencyReport"], &serde_json::to_value(l).unwrap());

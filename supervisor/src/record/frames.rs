@@ -154,23 +154,6 @@ pub struct LatencyRecord {
     pub hop_p99_us: f64,
 }
 
-/// A fault of one process and what the supervisor did about it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct FaultRecord {
-    /// The process (`agent 2`, `fusion`, `target`).
-    pub process: String,
-    /// Simulated time of the fault, s.
-    pub t_s: f64,
-    /// How long until the supervisor noticed, ms.
-    pub detected_after_ms: Option<f64>,
-    /// How long until the run had recovered, ms (`None`: it did not).
-    pub recovered_after_ms: Option<f64>,
-    /// The policy applied (`abort`, `restart`, …).
-    pub policy: String,
-    /// What happened, in words.
-    pub what: String,
-}
-
 impl From<&AgentState> for AgentRecord {
     fn from(s: &AgentState) -> Self {
         AgentRecord {

@@ -1,8 +1,9 @@
 //! Reading a recording back, to its last complete frame.
 
 use super::codec;
-use super::frames::{FaultRecord, LatencyRecord, RecordingHeader, TickFrame};
+use super::frames::{LatencyRecord, RecordingHeader, TickFrame};
 use super::{FORMAT_VERSION, FRAME_HEAD_BYTES, Kind, MAGIC, PREAMBLE_BYTES, checksum};
+use crate::faults::FaultReport;
 use lasso_core::scenario::{Scenario, ScenarioError};
 use std::path::Path;
 
@@ -39,7 +40,7 @@ pub struct Recording {
     /// The agents' real-time latency reports (empty otherwise).
     pub latency: Vec<LatencyRecord>,
     /// Faults recorded.
-    pub faults: Vec<FaultRecord>,
+    pub faults: Vec<FaultReport>,
     /// The run summary (`None` when the run did not finish).
     pub summary: Option<serde_json::Value>,
     /// Complete frames read, the header included.

@@ -3,6 +3,7 @@
 
 use super::*;
 use crate::engine::Engine;
+use crate::faults::OnDeath;
 use lasso_core::scenario::Scenario;
 
 /// A short lidar run (so ticks carry estimates), recorded to a temp file and read back.
@@ -124,13 +125,17 @@ fn faults_and_latency_reports_are_recorded() {
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("f.lasso");
     let mut rec = Recorder::create(&path, &Scenario::default(), "run realtime", 7).unwrap();
-    let fault = FaultRecord {
-        process: "agent 2".into(),
-        t_s: 3.5,
-        detected_after_ms: Some(12.0),
-        recovered_after_ms: None,
-        policy: "abort".into(),
-        what: "killed".into(),
+    let fault = crate::faults::FaultReport {
+        detected_after_ms: 12.0,
+        ..crate::faults::FaultReport::new(
+            "agent:2".into(),
+            4711,
+            "scheduled",
+            3.5,
+            350,
+            OnDeath::Abort,
+            "killed",
+        )
     };
     rec.fault(&fault).unwrap();
     let mut lat = lasso_core::messages::LatencyReport::default();

@@ -2,9 +2,10 @@
 //! [`RunRecorder`] for `lasso run`, which learns the run id from the first tick.
 
 use super::codec;
-use super::frames::{FaultRecord, LatencyRecord, RecordingHeader, TickFrame};
+use super::frames::{LatencyRecord, RecordingHeader, TickFrame};
 use super::{FORMAT_VERSION, Kind, MAGIC, checksum};
 use crate::engine::TickRecord;
+use crate::faults::FaultReport;
 use crate::summary::RunSummary;
 use lasso_core::scenario::Scenario;
 use std::fs::File;
@@ -83,7 +84,7 @@ impl Recorder {
     }
 
     /// Records a fault of one process.
-    pub fn fault(&mut self, fault: &FaultRecord) -> io::Result<()> {
+    pub fn fault(&mut self, fault: &FaultReport) -> io::Result<()> {
         self.encoded(Kind::Fault, fault)
     }
 
@@ -194,14 +195,7 @@ impl RunRecorder {
             rec.latency(latency)?;
         }
         for f in &summary.faults {
-            rec.fault(&FaultRecord {
-                process: f.process.clone(),
-                t_s: f.at_s,
-                detected_after_ms: (f.pid != 0).then_some(f.detected_after_ms),
-                recovered_after_ms: f.recovered_after_ms,
-                policy: f.policy.clone(),
-                what: f.action.clone(),
-            })?;
+            rec.fault(f)?;
         }
         rec.summary(summary)?;
         let path = rec.path.clone();
