@@ -1,32 +1,13 @@
 //! `lasso export`: the CSV keeps `sim --csv`'s columns text for text and reads back to the
 //! recorded values; the MCAP, read with the `mcap` crate, reads back to them too.
 
+mod common;
+use common::{TempDir, exe};
 use lasso_supervisor::export::mcap::{CommandMsg, EstimateMsg, StateMsg, TruthMsg};
 use lasso_supervisor::record::{Recording, read};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
-
-fn exe() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_lasso"))
-}
-
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(name: &str) -> TempDir {
-        let p = std::env::temp_dir().join(format!("lasso-test-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&p);
-        std::fs::create_dir_all(&p).unwrap();
-        TempDir(p)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
 
 fn lasso(args: &[&std::ffi::OsStr]) {
     let out = Command::new(exe()).args(args).output().unwrap();

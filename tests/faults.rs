@@ -1,24 +1,13 @@
 //! Fault injection (issue 5): processes killed mid-run with SIGKILL by the supervisor, and
 //! what the swarm does about it. Every test checks that nothing is left behind.
 
+mod common;
+use common::{assert_clean, exe, scenario_file, serial};
 use lasso_core::scenario::Scenario;
-use lasso_core::transport::file_prefix;
 use lasso_supervisor::Engine;
 use lasso_supervisor::faults::{FaultPlan, Kill, KillPhase, OnDeath, Victim, random_kills};
-use lasso_supervisor::launch::{LaunchOptions, Mode, SwarmReport, run_dir, run_swarm};
-use std::path::{Path, PathBuf};
+use lasso_supervisor::launch::{LaunchOptions, Mode, run_swarm};
 use std::time::Duration;
-
-/// The in-process supervisors of this file run one at a time (see tests/swarm.rs).
-static IN_PROCESS: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    IN_PROCESS.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-fn exe() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_lasso"))
-}
 
 fn opts(mode: Mode, faults: FaultPlan) -> LaunchOptions {
     LaunchOptions {
@@ -29,40 +18,6 @@ fn opts(mode: Mode, faults: FaultPlan) -> LaunchOptions {
         rogue: false,
         faults,
     }
-}
-
-fn scenario_file(name: &str) -> Scenario {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios").join(name);
-    Scenario::load(Some(&path), &[]).expect("shipped scenario loads")
-}
-
-fn alive(pid: u32) -> bool {
-    std::fs::read_to_string(format!("/proc/{pid}/stat"))
-        .map(|s| s.rsplit(')').next().is_some_and(|r| !r.trim_start().starts_with('Z')))
-        .unwrap_or(false)
-}
-
-/// No process, shared-memory file or run directory of the run is left.
-fn assert_clean(report: &SwarmReport) {
-    for &pid in &report.child_pids {
-        assert!(!alive(pid), "child {pid} still alive");
-    }
-    for f in &report.summary.faults {
-        if f.pid != 0 {
-            assert!(!alive(f.pid), "killed process {} still alive", f.pid);
-        }
-    }
-    let prefix = file_prefix(report.run_id);
-    let left: Vec<String> = std::fs::read_dir("/dev/shm")
-        .map(|d| {
-            d.flatten()
-                .map(|e| e.file_name().to_string_lossy().to_string())
-                .filter(|n| n.starts_with(&prefix))
-                .collect()
-        })
-        .unwrap_or_default();
-    assert!(left.is_empty(), "shared memory left behind: {left:?}");
-    assert!(!run_dir(report.run_id).exists(), "run directory left behind");
 }
 
 fn kill(victim: Victim, at_s: f64, phase: KillPhase, on_death: OnDeath) -> FaultPlan {

@@ -1,15 +1,10 @@
 //! End-to-end: lidar, circle fit and EKF in the loop (the thesis's chapters 4.2 and 4.3,
 //! SPEC §7–9), run by the in-process engine.
 
-use lasso_core::scenario::Scenario;
+mod common;
+use common::scenario_file;
 use lasso_supervisor::Engine;
 use lasso_supervisor::campaign::{report, run_campaign};
-use std::path::Path;
-
-fn scenario_file(name: &str) -> Scenario {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios").join(name);
-    Scenario::load(Some(&path), &[]).unwrap_or_else(|e| panic!("{name}: {e}"))
-}
 
 #[test]
 fn closed_loop_thesis_grips_with_an_end_agent_near_the_reported_time() {

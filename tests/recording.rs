@@ -3,41 +3,13 @@
 //! the swarm leaves no process and, after `lasso clean`, no shared memory behind.
 //! No test asserts a timing; waits are bounded by watchdogs.
 
+mod common;
+use common::{TempDir, alive, children, exe, wait_until};
 use lasso_core::transport::file_prefix;
 use lasso_supervisor::record::{End, read};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn exe() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_lasso"))
-}
-
-/// A directory of this test's own, removed when dropped.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(name: &str) -> TempDir {
-        let p = std::env::temp_dir().join(format!("lasso-test-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&p);
-        std::fs::create_dir_all(&p).unwrap();
-        TempDir(p)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-fn wait_until(what: &str, limit: Duration, mut cond: impl FnMut() -> bool) {
-    let start = Instant::now();
-    while !cond() {
-        assert!(start.elapsed() < limit, "watchdog: {what}");
-        std::thread::sleep(Duration::from_millis(5));
-    }
-}
 
 /// A deterministic stream of "random" numbers in [0, 1) (SplitMix64), so a failure repeats.
 struct Draws(u64);
@@ -122,16 +94,6 @@ fn sim_record_killed_at_random_moments_reads_back_to_its_last_complete_frame() {
         }
     }
     eprintln!("{attempts} kills: {mid_run} mid-run ({torn} in the middle of a frame)");
-}
-
-fn alive(pid: u32) -> bool {
-    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| !s.contains(") Z "))
-}
-
-fn children(pid: u32) -> Vec<u32> {
-    std::fs::read_to_string(format!("/proc/{pid}/task/{pid}/children"))
-        .map(|c| c.split_whitespace().filter_map(|p| p.parse().ok()).collect())
-        .unwrap_or_default()
 }
 
 fn shm_files(prefix: &str) -> usize {

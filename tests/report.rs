@@ -1,33 +1,10 @@
 //! `lasso report` and the campaign's files: every figure listed for the thesis scenarios,
 //! each a valid PNG (signature, IHDR of a sensible size) or SVG, in a temp directory.
 
+mod common;
+use common::{TempDir, exe, scenario_path as scenario};
 use std::path::{Path, PathBuf};
 use std::process::Command;
-
-fn exe() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_lasso"))
-}
-
-fn scenario(name: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios").join(name)
-}
-
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(name: &str) -> TempDir {
-        let p = std::env::temp_dir().join(format!("lasso-test-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&p);
-        std::fs::create_dir_all(&p).unwrap();
-        TempDir(p)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
 
 fn lasso(args: &[&std::ffi::OsStr]) -> String {
     let out = Command::new(exe()).args(args).output().unwrap();

@@ -2,26 +2,14 @@
 //! in-process engine, the process tree, clean-up, isolation, and death with the supervisor.
 //! No test asserts a timing; waits are bounded by watchdogs.
 
+mod common;
+use common::{alive, assert_clean, exe, scenario_file, serial, wait_until};
 use lasso_core::scenario::Scenario;
 use lasso_core::transport::file_prefix;
 use lasso_supervisor::Engine;
 use lasso_supervisor::launch::{LaunchOptions, Mode, SwarmReport, run_dir, run_swarm};
-use std::path::{Path, PathBuf};
-use std::time::{Duration, Instant};
-
-/// One in-process supervisor at a time. Once, with every test of this file running at
-/// once, a run supervised from a test thread stalled at tick 256 (one subscriber buffer's
-/// worth); it has not been reproduced since (see the ignored test at the end). Parallel runs
-/// are tested as separate `lasso run` processes, which is how they are used.
-static IN_PROCESS: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    IN_PROCESS.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-fn exe() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_lasso"))
-}
+use std::path::Path;
+use std::time::Duration;
 
 fn opts(mode: Mode) -> LaunchOptions {
     LaunchOptions {
@@ -32,35 +20,6 @@ fn opts(mode: Mode) -> LaunchOptions {
         rogue: false,
         faults: Default::default(),
     }
-}
-
-fn scenario_file(name: &str) -> Scenario {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios").join(name);
-    Scenario::load(Some(&path), &[]).unwrap_or_else(|e| panic!("{name}: {e}"))
-}
-
-fn alive(pid: u32) -> bool {
-    // A reaped child has no /proc entry; a zombie would still show state Z.
-    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| !s.contains(") Z "))
-}
-
-/// Nothing of run `report` is left: no child process, no shared-memory file with its
-/// prefix, no run directory.
-fn assert_clean(report: &SwarmReport) {
-    for &pid in &report.child_pids {
-        assert!(!alive(pid), "child {pid} outlived the run");
-    }
-    let prefix = file_prefix(report.run_id);
-    let left: Vec<String> = std::fs::read_dir("/dev/shm")
-        .map(|d| {
-            d.flatten()
-                .map(|e| e.file_name().to_string_lossy().to_string())
-                .filter(|n| n.starts_with(&prefix))
-                .collect()
-        })
-        .unwrap_or_default();
-    assert!(left.is_empty(), "shared memory left behind: {left:?}");
-    assert!(!run_dir(report.run_id).exists(), "run directory left behind");
 }
 
 fn lockstep_matches_sim(s: &Scenario) {
@@ -188,14 +147,6 @@ fn two_runs_in_parallel_do_not_interfere() {
     }
 }
 
-fn wait_until(what: &str, limit: Duration, mut cond: impl FnMut() -> bool) {
-    let start = Instant::now();
-    while !cond() {
-        assert!(start.elapsed() < limit, "watchdog: {what}");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
 #[test]
 fn sigkilling_the_supervisor_takes_its_children_with_it_and_clean_removes_the_rest() {
     // A real-time run lasts as long as the engagement: long enough to kill mid-run.
@@ -273,7 +224,7 @@ fn a_rogue_publishing_every_kind_of_bad_message_is_rejected_and_changes_nothing(
 /// Known limitation, kept as a runnable check (`cargo test --release --test swarm -- --ignored`):
 /// two swarms supervised from two threads of one process.
 #[test]
-#[ignore = "slow; a check for the stall described above IN_PROCESS"]
+#[ignore = "slow; a check for the stall described at IN_PROCESS in tests/common"]
 fn two_in_process_supervisors_in_parallel() {
     let a = Scenario::default();
     let b = scenario_file("n5.toml");

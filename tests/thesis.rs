@@ -1,17 +1,13 @@
 //! End-to-end: the built-in thesis scenario (its chapter 4.1, SPEC §10) and the scenario
 //! files in `scenarios/`, run by the in-process engine.
 
+mod common;
+use common::scenario_file;
 use lasso_core::scenario::Scenario;
 use lasso_supervisor::{Engine, RunSummary};
-use std::path::Path;
 
 fn run(s: &Scenario) -> RunSummary {
     Engine::new(s, 0).run(|_| {})
-}
-
-fn scenario_file(name: &str) -> Scenario {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("scenarios").join(name);
-    Scenario::load(Some(&path), &[]).unwrap_or_else(|e| panic!("{name}: {e}"))
 }
 
 #[test]
