@@ -2,22 +2,14 @@
 //! what the swarm does about it. Every test checks that nothing is left behind.
 
 mod common;
-use common::{assert_clean, exe, scenario_file, serial};
+use common::{assert_clean, scenario_file, serial};
 use lasso_core::scenario::Scenario;
 use lasso_supervisor::Engine;
 use lasso_supervisor::faults::{FaultPlan, Kill, KillPhase, OnDeath, Victim, random_kills};
 use lasso_supervisor::launch::{LaunchOptions, Mode, run_swarm};
-use std::time::Duration;
 
 fn opts(mode: Mode, faults: FaultPlan) -> LaunchOptions {
-    LaunchOptions {
-        mode,
-        spin: Duration::from_micros(50),
-        exe: exe(),
-        patience: Duration::from_secs(30),
-        rogue: false,
-        faults,
-    }
+    LaunchOptions { faults, ..common::opts(mode) }
 }
 
 fn kill(victim: Victim, at_s: f64, phase: KillPhase, on_death: OnDeath) -> FaultPlan {

@@ -3,24 +3,13 @@
 //! No test asserts a timing; waits are bounded by watchdogs.
 
 mod common;
-use common::{alive, assert_clean, exe, scenario_file, serial, wait_until};
+use common::{alive, assert_clean, exe, opts, scenario_file, serial, wait_until};
 use lasso_core::scenario::Scenario;
 use lasso_core::transport::file_prefix;
 use lasso_supervisor::Engine;
 use lasso_supervisor::launch::{LaunchOptions, Mode, SwarmReport, run_dir, run_swarm};
 use std::path::Path;
 use std::time::Duration;
-
-fn opts(mode: Mode) -> LaunchOptions {
-    LaunchOptions {
-        mode,
-        spin: Duration::from_micros(50),
-        exe: exe(),
-        patience: Duration::from_secs(30),
-        rogue: false,
-        faults: Default::default(),
-    }
-}
 
 fn lockstep_matches_sim(s: &Scenario) {
     let _one = serial();

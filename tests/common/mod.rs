@@ -5,13 +5,25 @@
 
 use lasso_core::scenario::Scenario;
 use lasso_core::transport::file_prefix;
-use lasso_supervisor::launch::{SwarmReport, run_dir};
+use lasso_supervisor::launch::{LaunchOptions, Mode, SwarmReport, run_dir};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 /// The `lasso` binary under test.
 pub fn exe() -> PathBuf {
     PathBuf::from(env!("CARGO_BIN_EXE_lasso"))
+}
+
+/// Options of an in-process supervisor running the binary under test, no faults.
+pub fn opts(mode: Mode) -> LaunchOptions {
+    LaunchOptions {
+        mode,
+        spin: Duration::from_micros(50),
+        exe: exe(),
+        patience: Duration::from_secs(30),
+        rogue: false,
+        faults: Default::default(),
+    }
 }
 
 /// The path of a shipped scenario file.
