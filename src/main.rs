@@ -10,6 +10,14 @@ use lasso_supervisor::{Engine, RunSummary};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+mod cli;
+
+use cli::roles::RoleArgs;
+
+/// Counts heap allocations, so the control processes can report their periods' (issue 10).
+#[global_allocator]
+static ALLOCATOR: lasso_core::alloc_count::CountingAllocator = lasso_core::alloc_count::CountingAllocator;
+
 /// n mobile agents cage and then grip a moving circular target: collision-cone guidance
 /// solved with the pseudoinverse, for any number of agents.
 #[derive(Parser, Debug)]
@@ -21,7 +29,7 @@ struct Cli {
 
 /// Where the scenario comes from.
 #[derive(clap::Args, Debug, Clone)]
-struct ScenarioArgs {
+pub(crate) struct ScenarioArgs {
     /// Scenario file (TOML). Without it, the built-in thesis scenario (its chapter 4.1).
     #[arg(long, value_name = "FILE")]
     scenario: Option<PathBuf>,
@@ -31,36 +39,9 @@ struct ScenarioArgs {
     set: Vec<String>,
 }
 
-/// Where a role process finds its run (internal; the supervisor passes these).
-#[derive(clap::Args, Debug, Clone)]
-struct RoleArgs {
-    /// The run's directory (holds scenario.toml and the iceoryx2 root).
-    #[arg(long, value_name = "DIR")]
-    run_dir: PathBuf,
-    /// The run id, 16 hex digits.
-    #[arg(long, value_name = "HEX")]
-    run_id: String,
-    /// Spin budget of the hybrid wait, µs.
-    #[arg(long, default_value_t = 50)]
-    spin_us: u64,
-    /// Real-time mode instead of lockstep.
-    #[arg(long)]
-    realtime: bool,
-    /// Real time: hold the last command this long when commands stop, then fly straight, ms.
-    #[arg(long, default_value_t = 500)]
-    hold_ms: u64,
-    /// Real time: spin window around an expected message, µs.
-    #[arg(long, default_value_t = 1000)]
-    rt_spin_us: u64,
-    /// A replacement for a killed process: take the resume point from the supervisor
-    /// instead of starting at tick 0.
-    #[arg(long)]
-    resume: bool,
-}
-
 /// Fault injection of `lasso run` (issue 5).
 #[derive(clap::Args, Debug, Clone)]
-struct FaultArgs {
+pub(crate) struct FaultArgs {
     /// Kill a process with SIGKILL at simulated time T: `agent:3@5.2`, `fusion@8`,
     /// `target@8`. Repeatable. Lockstep: in the tick T falls in (see --kill-phase).
     #[arg(long = "kill", value_name = "PROC@T")]
@@ -110,7 +91,7 @@ enum OnDeathArg {
 
 impl FaultArgs {
     /// The fault plan for `scenario`; a malformed or impossible kill is an error naming it.
-    fn plan(
+    pub(crate) fn plan(
         &self,
         scenario: &Scenario,
     ) -> Result<lasso_supervisor::faults::FaultPlan, lasso_supervisor::faults::KillSpecError> {
@@ -141,13 +122,13 @@ impl FaultArgs {
 
 /// The flight recorder of `lasso run`.
 #[derive(clap::Args, Debug, Clone)]
-struct RunRecordArgs {
+pub(crate) struct RunRecordArgs {
     /// Do not record the run (by default it is recorded to DIR/<run id>/recording.lasso).
     #[arg(long)]
-    no_record: bool,
+    pub(crate) no_record: bool,
     /// Where recordings go.
     #[arg(long, value_name = "DIR", default_value = "runs")]
-    record_dir: PathBuf,
+    pub(crate) record_dir: PathBuf,
 }
 
 impl From<OnDeathArg> for lasso_supervisor::faults::OnDeath {
@@ -162,7 +143,7 @@ impl From<OnDeathArg> for lasso_supervisor::faults::OnDeath {
 }
 
 /// The options of a multi-process run launched by this binary.
-fn launch_options(
+pub(crate) fn launch_options(
     mode: lasso_supervisor::launch::Mode,
     spin_us: u64,
     faults: lasso_supervisor::faults::FaultPlan,
@@ -174,6 +155,7 @@ fn launch_options(
         patience: std::time::Duration::from_secs(20),
         rogue: false,
         faults,
+        sched: Default::default(),
     })
 }
 
@@ -198,7 +180,7 @@ enum CampaignKind {
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
-enum RunMode {
+pub(crate) enum RunMode {
     /// Deterministic tick protocol; bit-identical to `lasso sim`.
     Lockstep,
     /// Each process on its own period of the monotonic clock (physics at dt, lidar at its
@@ -257,6 +239,8 @@ enum Command {
         faults: FaultArgs,
         #[command(flatten)]
         record: RunRecordArgs,
+        #[command(flatten)]
+        sched: cli::roles::SchedArgs,
     },
     /// Internal: run agent ID of a run (the supervisor launches these; documented for people
     /// who launch roles by hand).
@@ -294,7 +278,18 @@ enum Command {
         /// Real time: spin window, µs.
         #[arg(long, default_value_t = 1000)]
         rt_spin_us: u64,
-        /// Print one JSON object on stdout.
+        /// Also run the real-time options table (n = 4 thesis, each of default,
+        /// --rt-priority 10, --cpu-affinity 1, --mlock and --rt-priority 10 --mlock), idle
+        /// and beside --load busy threads: p50, p99, max, misses per row.
+        #[arg(long)]
+        rt_options: bool,
+        /// Busy threads beside the swarm in the loaded half of the options table.
+        #[arg(long, default_value_t = 2)]
+        load: usize,
+        /// Length of each real-time run of the options table, s of the engagement.
+        #[arg(long, default_value_t = 5.0)]
+        rt_seconds: f64,
+        /// Print one JSON object on stdout: {"sizes": [...], "rt_options": [...] | null}.
         #[arg(long)]
         json: bool,
     },
@@ -404,11 +399,11 @@ enum Command {
     },
 }
 
-fn load(args: &ScenarioArgs) -> Result<Scenario, ScenarioError> {
+pub(crate) fn load(args: &ScenarioArgs) -> Result<Scenario, ScenarioError> {
     Scenario::load(args.scenario.as_deref(), &args.set)
 }
 
-fn print_human(s: &RunSummary) {
+pub(crate) fn print_human(s: &RunSummary) {
     println!("scenario        {} (seed {})", s.scenario, s.seed);
     match (s.t_contact_s, s.contact_agent) {
         (Some(t), Some(a)) => println!(
@@ -628,154 +623,6 @@ fn export(file: &std::path::Path, csv: Option<&PathBuf>, mcap: Option<&PathBuf>)
     Ok(())
 }
 
-fn role_context(role: &RoleArgs) -> anyhow::Result<(lasso_core::transport::RunContext, Scenario)> {
-    let run_id = u64::from_str_radix(&role.run_id, 16).with_context(|| format!("run id {}", role.run_id))?;
-    let scenario = Scenario::load(Some(&role.run_dir.join("scenario.toml")), &[])?;
-    let ctx = lasso_core::transport::RunContext::new(run_id, &role.run_dir)?;
-    Ok((ctx, scenario))
-}
-
-#[allow(clippy::too_many_arguments)] // the flags of `lasso run`, passed through
-fn run(
-    args: &ScenarioArgs,
-    mode: RunMode,
-    json: bool,
-    spin_us: u64,
-    hold_ms: u64,
-    rt_spin_us: u64,
-    faults: &FaultArgs,
-    record: &RunRecordArgs,
-) -> anyhow::Result<()> {
-    use lasso_supervisor::launch::{Mode, install_interrupt_handler, run_swarm};
-    let scenario = load(args)?;
-    let plan = faults.plan(&scenario)?;
-    install_interrupt_handler();
-    let mode_opt = match mode {
-        RunMode::Lockstep => Mode::Lockstep,
-        RunMode::Realtime => Mode::RealTime { hold_ms, spin_us: rt_spin_us },
-    };
-    let opts = launch_options(mode_opt, spin_us, plan)?;
-    let source = if matches!(mode, RunMode::Lockstep) { "run lockstep" } else { "run realtime" };
-    let mut recorder = (!record.no_record)
-        .then(|| lasso_supervisor::record::RunRecorder::new(&record.record_dir, &scenario, source));
-    let report = run_swarm(&scenario, &opts, &mut |r| recorder.iter_mut().for_each(|rec| rec.tick(r)))?;
-    if let Some(path) = recorder.map(|r| r.finish(&report.summary, &report.latency)).transpose()?.flatten() {
-        eprintln!("recorded {}", path.display());
-    }
-    if json {
-        let mut v = serde_json::to_value(&report.summary)?;
-        v["mode"] = match mode {
-            RunMode::Lockstep => "lockstep",
-            RunMode::Realtime => "realtime",
-        }
-        .into();
-        if !report.latency.is_empty() {
-            let mut lat = serde_json::Map::new();
-            for r in &report.latency {
-                lat.insert(
-                    r.header.sender_id.to_string(),
-                    serde_json::json!({"p50": r.p50_us, "p90": r.p90_us, "p99": r.p99_us, "max": r.max_us,
-                        "count": r.count, "hop_p50": r.hop_p50_us, "hop_p99": r.hop_p99_us,
-                        "deadline_misses": r.deadline_misses, "held_ticks": r.held_ticks,
-                        "straight_ticks": r.straight_ticks}),
-                );
-            }
-            v["latency_us"] = lat.into();
-            v["deadline_misses"] = report.latency.iter().map(|r| r.deadline_misses).sum::<u64>().into();
-        }
-        v["run_id"] = format!("{:016x}", report.run_id).into();
-        v["child_pids"] = report.child_pids.clone().into();
-        if let Some([p50, p99]) = report.tick_us_p50_p99 {
-            v["tick_us"] = serde_json::json!({"p50": p50, "p99": p99});
-        }
-        println!("{v}");
-    } else {
-        print_human(&report.summary);
-        for f in &report.summary.faults {
-            let timing = if f.pid == 0 {
-                String::new()
-            } else {
-                format!(
-                    ", detected after {:.1} ms ({}), recovered after {}",
-                    f.detected_after_ms,
-                    f.detected_by,
-                    f.recovered_after_ms.map_or("—".to_string(), |r| format!("{r:.0} ms"))
-                )
-            };
-            println!(
-                "fault           {} at {:.2} s (tick {}, {}){timing}: {}",
-                f.process, f.at_s, f.tick, f.cause, f.action
-            );
-        }
-        println!(
-            "processes       {} agents + target + fusion (pids {:?})",
-            scenario.n_agents(),
-            report.child_pids
-        );
-        if let Some([p50, p99]) = report.tick_us_p50_p99 {
-            println!("lockstep tick   median {p50:.1} µs, p99 {p99:.1} µs");
-        }
-        if !report.latency.is_empty() {
-            println!("latency, µs     (input stamp → command at the agent; hop = fusion → agent)");
-            println!("  agent      p50      p90      p99      max   count  hop p50  hop p99  misses");
-            for r in &report.latency {
-                println!(
-                    "  {:>5} {:>8.0} {:>8.0} {:>8.0} {:>8.0} {:>7} {:>8.0} {:>8.0} {:>7}",
-                    r.header.sender_id,
-                    r.p50_us,
-                    r.p90_us,
-                    r.p99_us,
-                    r.max_us,
-                    r.count,
-                    r.hop_p50_us,
-                    r.hop_p99_us,
-                    r.deadline_misses
-                );
-            }
-        }
-    }
-    Ok(())
-}
-
-fn bench_ipc(
-    agents: &[usize],
-    samples: usize,
-    spin_us: u64,
-    rt_spin_us: u64,
-    json: bool,
-) -> anyhow::Result<()> {
-    let exe = std::env::current_exe()?;
-    let spin = std::time::Duration::from_micros(spin_us);
-    let mut all = Vec::new();
-    for &n in agents {
-        eprintln!("measuring n = {n} …");
-        let b = lasso_supervisor::bench_ipc::bench(&exe, n, samples, spin, rt_spin_us)
-            .map_err(anyhow::Error::msg)?;
-        if !json {
-            println!("n = {n} (spin {spin_us} µs, real-time spin window {rt_spin_us} µs)");
-            println!("  {:<44} {:>10} {:>10}   ratio to floor (median, p99)", "", "median µs", "p99 µs");
-            let row = |name: &str, p: &lasso_supervisor::bench_ipc::Percentiles, r: Option<[f64; 2]>| {
-                let ratio = r.map_or(String::new(), |r| format!("{:.2}×, {:.2}×", r[0], r[1]));
-                println!("  {name:<44} {:>10.1} {:>10.1}   {ratio}", p.p50_us, p.p99_us);
-            };
-            row("raw round trip, 2 processes", &b.raw_round_trip, None);
-            row(&format!("raw lockstep tick, 1 + {n}, 2 KiB replies (floor)"), &b.raw_lockstep_tick, None);
-            row("pipeline lockstep tick (lasso run)", &b.pipeline_lockstep_tick, Some(b.lockstep_ratio));
-            row(
-                "real-time latency (agents' median p50, worst p99)",
-                &b.realtime_latency,
-                Some(b.realtime_ratio),
-            );
-            println!("  (real-time ratio is to the raw round trip)");
-        }
-        all.push(b);
-    }
-    if json {
-        println!("{}", serde_json::to_string(&all)?);
-    }
-    Ok(())
-}
-
 /// `lasso campaign faults`: one random kill per multi-process lockstep run (issue 5).
 fn fault_campaign(
     args: &ScenarioArgs,
@@ -881,54 +728,31 @@ fn main() -> ExitCode {
     lasso_core::transport::quiet_logs();
     let cli = Cli::parse();
     let result = match &cli.command {
-        Command::Run { scenario, mode, json, spin_us, hold_ms, rt_spin_us, faults, record } => {
-            run(scenario, *mode, *json, *spin_us, *hold_ms, *rt_spin_us, faults, record)
+        Command::Run { scenario, mode, json, spin_us, hold_ms, rt_spin_us, faults, record, sched } => {
+            cli::run::run(scenario, *mode, *json, *spin_us, *hold_ms, *rt_spin_us, faults, record, sched)
         }
-        Command::Agent { role, id } => role_context(role).and_then(|(ctx, s)| {
-            let spin = std::time::Duration::from_micros(role.spin_us);
-            if role.realtime {
-                let rt = lasso_agent::process::RealTime {
-                    hold_s: role.hold_ms as f64 / 1000.0,
-                    spin_after_send: std::time::Duration::from_micros(role.rt_spin_us),
-                };
-                lasso_agent::process::run_realtime(&ctx, &s, *id, spin, rt, role.resume)?;
-            } else {
-                lasso_agent::process::run_lockstep(&ctx, &s, *id, spin, role.resume)?;
-            }
-            Ok(())
-        }),
-        Command::Target { role } => role_context(role).and_then(|(ctx, s)| {
-            let spin = std::time::Duration::from_micros(role.spin_us);
-            if role.realtime {
-                lasso_target::process::run_realtime(&ctx, &s, spin, role.resume)?;
-            } else {
-                lasso_target::process::run_lockstep(&ctx, &s, spin, role.resume)?;
-            }
-            Ok(())
-        }),
-        Command::Fusion { role } => role_context(role).and_then(|(ctx, s)| {
-            let spin = std::time::Duration::from_micros(role.spin_us);
-            if role.realtime {
-                lasso_fusion::process::run_realtime(
-                    &ctx,
-                    &s,
-                    spin,
-                    std::time::Duration::from_micros(role.rt_spin_us),
-                    role.resume,
-                )?;
-            } else {
-                lasso_fusion::process::run_lockstep(&ctx, &s, spin, role.resume)?;
-            }
-            Ok(())
-        }),
+        Command::Agent { role, id } => cli::roles::run_role(role, cli::roles::Role::Agent(*id)),
+        Command::Target { role } => cli::roles::run_role(role, cli::roles::Role::Target),
+        Command::Fusion { role } => cli::roles::run_role(role, cli::roles::Role::Fusion),
         Command::Clean => clean(),
-        Command::Rogue { role } => role_context(role).and_then(|(ctx, s)| {
+        Command::Rogue { role } => cli::roles::role_context(role).and_then(|(ctx, s)| {
             let lidar = s.sensing.mode == lasso_core::scenario::SensingMode::Lidar;
             lasso_supervisor::rogue::run_rogue(&ctx, s.n_agents(), lidar, 20)?;
             Ok(())
         }),
-        Command::Bench { what: BenchWhat::Ipc, agents, samples, spin_us, rt_spin_us, json } => {
-            bench_ipc(agents, *samples, *spin_us, *rt_spin_us, *json)
+        Command::Bench {
+            what: BenchWhat::Ipc,
+            agents,
+            samples,
+            spin_us,
+            rt_spin_us,
+            rt_options,
+            load,
+            rt_seconds,
+            json,
+        } => {
+            let table = rt_options.then_some((*load, *rt_seconds));
+            cli::bench_ipc::bench_ipc(agents, *samples, *spin_us, *rt_spin_us, table, *json)
         }
         Command::BenchPeer { role, kind, id } => (|| {
             let run_id =

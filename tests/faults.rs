@@ -140,6 +140,7 @@ fn real_time_kills_are_detected_and_the_run_completes() {
         assert!(f.action.starts_with("restarted"), "{f:?}");
         assert!(f.detected_after_ms.is_finite());
     }
-    assert_eq!(report.latency.len(), s.n_agents(), "every agent (replacements too) reports latency");
+    // Every agent, the target and fusion (replacements too) report their timing.
+    assert_eq!(report.latency.len(), s.n_agents() + 2, "every process reports its timing");
     assert_clean(&report);
 }

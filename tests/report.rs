@@ -102,7 +102,9 @@ fn a_real_time_recording_gets_its_latency_figure() {
     assert!(stderr.contains("recording to"), "the path is said on stderr: {stderr}");
     let run = std::fs::read_dir(&runs).unwrap().flatten().next().unwrap().path();
     let rec = lasso_supervisor::record::read(&run.join("recording.lasso")).unwrap();
-    assert_eq!(rec.latency.len(), 4);
+    // Four agents, the target and fusion; every sample of each in its buckets.
+    assert_eq!(rec.latency.len(), 6);
+    assert!(rec.latency.iter().all(|l| l.buckets.iter().map(|&c| u64::from(c)).sum::<u64>() == l.count));
     assert!(rec.summary.is_some());
     let report = dir.0.join("report");
     lasso(&[
@@ -112,6 +114,7 @@ fn a_real_time_recording_gets_its_latency_figure() {
         report.as_os_str(),
     ]);
     assert_png(&report.join("latency.png"));
+    assert_png(&report.join("latency_over_time.png"));
     assert_png(&report.join("trajectories.png"));
 }
 

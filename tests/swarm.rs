@@ -24,6 +24,21 @@ fn lockstep_matches_sim(s: &Scenario) {
     assert_eq!(run.outcome, sim.outcome);
     assert_eq!(run.t_contact_s, sim.t_contact_s);
     assert_eq!(run.steps, sim.steps);
+    // Every agent measured state published → command received for every tick (issue 11).
+    assert_eq!(report.latency.len(), s.n_agents(), "one latency report per agent");
+    for (i, r) in report.latency.iter().enumerate() {
+        assert_eq!(r.header.sender_id, i as u32 + 1);
+        assert_eq!(r.realtime, 0);
+        assert!(
+            r.count + 1 >= run.steps && r.count <= run.steps + 1,
+            "agent {}: {} of {} ticks",
+            i + 1,
+            r.count,
+            run.steps
+        );
+        assert!(r.p50_us > 0.0 && r.p90_us >= r.p50_us && r.p99_us >= r.p90_us && r.max_us >= r.p99_us);
+        assert_eq!(u64::from(r.buckets.iter().sum::<u32>()), r.count, "every sample is in a bucket");
+    }
     assert_clean(&report);
 }
 
@@ -187,10 +202,49 @@ fn real_time_runs_reach_contact_and_report_every_agents_latency() {
         let report =
             run_swarm(&s, &opts(Mode::RealTime { hold_ms: 500, spin_us: 1000 }), &mut |_| {}).unwrap();
         assert_eq!(report.summary.outcome, "contact", "{}: {:?}", s.scenario.name, report.summary);
-        assert_eq!(report.latency.len(), s.n_agents());
-        assert!(report.latency.iter().all(|r| r.count > 100 && r.p50_us > 0.0 && r.p99_us >= r.p50_us));
+        // Every agent, then the target, then fusion.
+        let senders: Vec<u32> = report.latency.iter().map(|r| r.header.sender_id).collect();
+        let mut want: Vec<u32> = (1..=s.n_agents() as u32).collect();
+        want.extend([lasso_core::messages::TARGET_ID, lasso_core::messages::FUSION_ID]);
+        assert_eq!(senders, want);
+        let n = s.n_agents();
+        let (agents, others) = report.latency.split_at(n);
+        assert!(agents.iter().all(|r| r.count > 100 && r.p50_us > 0.0 && r.p99_us >= r.p50_us));
+        assert!(others[1].count > 100, "fusion measured its cycles");
+        for r in &report.latency {
+            assert_eq!(r.realtime, 1);
+            assert_eq!(u64::from(r.buckets.iter().sum::<u32>()), r.count, "every sample is in a bucket");
+            assert!(r.windows > 0 && r.window_late_us[..r.windows as usize].iter().any(|&v| v > 0.0));
+            assert_ne!(r.hot_path_allocations, u64::MAX, "the binary counts allocations");
+        }
+        // The counts are printed, not asserted: besides lasso's own (none in the agents'
+        // and target's periods, see tests/hot_path.rs), iceoryx2 0.10 allocates in its error
+        // path when a wake-up cannot be delivered because the reader's socket is full, which
+        // a loaded machine can cause at any time.
+        let counts: Vec<u64> = report.latency.iter().map(|r| r.hot_path_allocations).collect();
+        eprintln!("{}: allocations in the periods (agents…, target, fusion): {counts:?}", s.scenario.name);
         assert_clean(&report);
     }
+}
+
+#[test]
+fn lasso_run_json_has_every_agents_lockstep_latency() {
+    let out = std::process::Command::new(exe()).args(["run", "--no-record", "--json"]).output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["mode"], "lockstep");
+    for id in 1..=4 {
+        let a = &v["latency_us"][id.to_string()];
+        for key in ["p50", "p90", "p99", "max", "count"] {
+            assert!(a[key].as_f64().is_some_and(|x| x > 0.0), "agent {id}: {key} in {a}");
+        }
+        for key in ["hop_p50", "hop_p99", "deadline_misses", "held_ticks", "straight_ticks"] {
+            assert!(a[key].is_null(), "agent {id}: {key} is real-time only: {a}");
+        }
+    }
+    let human = std::process::Command::new(exe()).args(["run", "--no-record"]).output().unwrap();
+    let text = String::from_utf8_lossy(&human.stdout);
+    assert!(text.contains("latency, µs") && text.contains("  agent      p50"), "{text}");
 }
 
 #[test]

@@ -3,13 +3,15 @@
 //! scan, written in place in shared memory), then waits for its command of that tick.
 
 use crate::{AgentLimits, initial_state, lidar_config, scan_target, step};
+use lasso_core::latency::Meter;
 use lasso_core::messages::validate::{Reject, RejectCounts, check, count};
 use lasso_core::messages::{AgentState, Command, LidarScan, TargetTruth};
 use lasso_core::messages::{FUSION_ID, Resume, ResumeRole, TARGET_ID, resume_flags};
+use lasso_core::messages::{Header, LatencyReport};
 use lasso_core::scenario::{Scenario, SensingMode};
 use lasso_core::transport::{
-    ControlInbox, Delivery, RunContext, TransportError, Waiter, Wakers, monotonic_ns, names, publisher,
-    publisher_with, send, send_in_place, subscriber, wait_resume,
+    ControlInbox, Delivery, IpcNode, RunContext, TransportError, Waiter, Wakers, monotonic_ns, names,
+    publisher, publisher_with, send, send_in_place, subscriber, wait_resume,
 };
 use std::time::Duration;
 
@@ -39,10 +41,15 @@ pub fn run_lockstep(
     let scan_pub = if lidar { Some(publisher::<LidarScan>(&node, ctx, &names::scan(id))?) } else { None };
     let cmd_sub = subscriber::<Command>(&node, ctx, &names::command(id))?;
     let truth_sub = if lidar { Some(subscriber::<TargetTruth>(&node, ctx, names::TRUTH)?) } else { None };
+    let report_pub = publisher_with::<LatencyReport>(&node, ctx, names::REPORT, Delivery::NeverBlock)?;
     let control = ControlInbox::new(&node, ctx)?;
     let waiter = Waiter::new(&node, ctx, &format!("agent/{id}"), spin)?;
     let wakers = Wakers::new(&node, ctx, &["fusion".to_string(), "supervisor".to_string()])?;
     let stop = || control.stopped();
+    // Lockstep latency (issue 11): publishing the state of tick k → receiving its command.
+    let dt_ns = (scenario.scenario.dt_s * 1e9).round() as u64;
+    let mut meter = Meter::new(scenario.max_steps() + 1, dt_ns).map_err(histogram_error)?;
+    let mut sent_at: Option<u64> = None;
     let spec = &scenario.agents[(id - 1) as usize];
     let limits = AgentLimits::from(&scenario.limits);
     let lidar_cfg = lidar_config(scenario).ok();
@@ -98,7 +105,11 @@ pub fn run_lockstep(
             });
             let Some(Some(t)) = got else {
                 return match got {
-                    Some(None) => Ok(AgentExit::Stopped),
+                    Some(None) => {
+                        let header = Header::new(id, ctx.run_id, state.header.tick, monotonic_ns());
+                        send_report(&node, ctx, &waiter, &report_pub, meter.report(header, false, None))?;
+                        Ok(AgentExit::Stopped)
+                    }
                     _ => {
                         Err(TransportError::timed_out(format!("agent {id}: no target truth for tick {want}")))
                     }
@@ -112,6 +123,7 @@ pub fn run_lockstep(
         }
         if !std::mem::take(&mut published) {
             state.rejected = rejected;
+            sent_at = Some(monotonic_ns());
             send(&state_pub, state)?;
             wakers.wake();
         }
@@ -143,13 +155,43 @@ pub fn run_lockstep(
         });
         match got {
             Some(Some(cmd)) => {
+                if let Some(at) = sent_at.take() {
+                    meter.latency(want, monotonic_ns().saturating_sub(at));
+                }
                 last_cmd = Some(cmd);
                 state = step(&state, &cmd, dt, &limits, monotonic_ns());
             }
-            Some(None) => return Ok(AgentExit::Stopped),
+            Some(None) => {
+                let header = Header::new(id, ctx.run_id, state.header.tick, monotonic_ns());
+                send_report(&node, ctx, &waiter, &report_pub, meter.report(header, false, None))?;
+                return Ok(AgentExit::Stopped);
+            }
             None => return Err(TransportError::timed_out(format!("agent {id}: no command for tick {want}"))),
         }
     }
+}
+
+fn histogram_error(e: String) -> TransportError {
+    TransportError { what: "latency histogram".into(), detail: e }
+}
+
+/// Sends `report` to the supervisor and stays until it has read it: a sample whose
+/// publisher is gone cannot be received, so the agent waits until the supervisor has closed
+/// its subscriber (or 5 s).
+pub fn send_report(
+    node: &IpcNode,
+    ctx: &RunContext,
+    waiter: &Waiter,
+    report_pub: &lasso_core::transport::Pub<LatencyReport>,
+    report: LatencyReport,
+) -> Result<(), TransportError> {
+    send(report_pub, report)?;
+    Wakers::new(node, ctx, &["supervisor".to_string()])?.wake();
+    waiter.wait(Duration::from_secs(5), || {
+        let subscribers = lasso_core::transport::connections::<LatencyReport>(node, ctx, names::REPORT);
+        subscribers.map_or(Some(()), |(_, subs)| (subs == 0).then_some(()))
+    });
+    Ok(())
 }
 
 /// Real-time settings of an agent.
@@ -164,8 +206,15 @@ pub struct RealTime {
 /// Runs agent `id` in real time: physics every dt on the monotonic clock from the Start's
 /// `start_mono_ns`, the newest command applied (held for `hold_s`, then zero: fly
 /// straight), scans at the lidar rate; latency of every command recorded; on Stop, a
-/// [`lasso_core::messages::LatencyReport`] to the supervisor. A replacement (`resume`)
-/// starts from its predecessor's last state, coasted over the outage.
+/// [`LatencyReport`] to the supervisor. A replacement (`resume`) starts from its
+/// predecessor's last state, coasted over the outage.
+///
+/// One period: sleep (precisely, see [`Waiter`]) until the boundary of tick k, taking
+/// commands as they arrive; note how late the boundary was (a **deadline miss** is a
+/// period that starts more than one period late); scan, publish the state of tick k; spin
+/// for the command it will bring; step the physics to k + 1. Nothing in the period
+/// allocates (counted, see [`lasso_core::alloc_count`]) or does I/O but the wait, the clock
+/// and the publish.
 pub fn run_realtime(
     ctx: &RunContext,
     scenario: &Scenario,
@@ -173,9 +222,8 @@ pub fn run_realtime(
     spin: Duration,
     rt: RealTime,
     resume: bool,
+    fifo: bool,
 ) -> Result<AgentExit, TransportError> {
-    use hdrhistogram::Histogram;
-    use lasso_core::messages::{Header, LatencyReport};
     let node = ctx.node(&format!("agent-{id}"))?;
     let lidar = scenario.sensing.mode == SensingMode::Lidar;
     let state_pub = publisher_with::<AgentState>(&node, ctx, &names::state(id), Delivery::NeverBlock)?;
@@ -188,8 +236,11 @@ pub fn run_realtime(
     let cmd_sub = subscriber::<Command>(&node, ctx, &names::command(id))?;
     let truth_sub = if lidar { Some(subscriber::<TargetTruth>(&node, ctx, names::TRUTH)?) } else { None };
     let control = ControlInbox::new(&node, ctx)?;
-    let waiter = Waiter::new(&node, ctx, &format!("agent/{id}"), spin)?;
-    let wakers = Wakers::new(&node, ctx, &["fusion".to_string(), "supervisor".to_string()])?;
+    let mut waiter = Waiter::new(&node, ctx, &format!("agent/{id}"), spin)?;
+    waiter.set_fifo(fifo);
+    // Only fusion is woken by a state: the supervisor reads the states off the critical
+    // moments, half a period later (see `supervise.rs`).
+    let wakers = Wakers::new(&node, ctx, &["fusion".to_string()])?;
     let spec = &scenario.agents[(id - 1) as usize];
     let limits = AgentLimits::from(&scenario.limits);
     let lidar_cfg = lidar_config(scenario).ok();
@@ -217,42 +268,35 @@ pub fn run_realtime(
         let Some(t0) = control.wait_start(&waiter, PATIENCE) else { return Ok(AgentExit::Stopped) };
         t0
     };
-    let mut latency = Histogram::<u64>::new_with_bounds(1, 60_000_000, 3)
-        .map_err(|e| TransportError { what: "histogram".into(), detail: e.to_string() })?;
-    let mut hop = latency.clone();
-    let mut report = LatencyReport::default();
+    // A long run wraps into the last window; the series only needs to show when.
+    let mut meter = Meter::new(scenario.max_steps() + 1, dt_ns).map_err(histogram_error)?;
     let mut truth: Option<TargetTruth> = None;
     let mut command: Option<(Command, u64)> = None;
-    let mut stopped = false;
+    let allocations_before = lasso_core::alloc_count::thread_allocations();
     loop {
-        let deadline = t0 + state.header.tick * dt_ns;
-        // Between physics ticks: take commands (and the newest truth) as they come; spin at
+        let tick = state.header.tick;
+        let boundary = t0 + tick * dt_ns;
+        // Until the boundary: take commands (and the newest truth) as they come; spin at
         // first, when the command computed from the state just sent is due.
-        let left = Duration::from_nanos(deadline.saturating_sub(monotonic_ns()));
-        let got_stop = waiter.wait_with_spin(left, rt.spin_after_send, || {
+        let stopped = waiter.wait_until_with_spin(boundary, rt.spin_after_send, || {
             if control.stopped() {
                 return Some(());
             }
             while let Ok(Some(c)) = cmd_sub.receive() {
                 if c.header.run_id == ctx.run_id && c.agent_id == id {
                     let now = monotonic_ns();
-                    let _ = latency.record((now.saturating_sub(c.input_stamp_ns) / 1000).max(1));
-                    let _ = hop.record((now.saturating_sub(c.header.stamp_ns) / 1000).max(1));
+                    meter.latency(tick, now.saturating_sub(c.input_stamp_ns));
+                    meter.hop(now.saturating_sub(c.header.stamp_ns));
                     command = Some((*c, now));
                 }
             }
             None
         });
-        if got_stop.is_some() {
-            stopped = true;
-        }
-        if stopped {
+        if stopped.is_some() {
             break;
         }
         let now = monotonic_ns();
-        if now > deadline + dt_ns {
-            report.deadline_misses += 1;
-        }
+        meter.lateness(tick, now.saturating_sub(boundary));
         if let (Some(pubr), Some(sub), Some(cfg)) = (&scan_pub, &truth_sub, &lidar_cfg) {
             while let Ok(Some(t)) = sub.receive() {
                 if t.header.run_id == ctx.run_id {
@@ -260,46 +304,38 @@ pub fn run_realtime(
                 }
             }
             if let Some(t) = truth
-                && state.header.tick.is_multiple_of(period)
+                && tick.is_multiple_of(period)
             {
                 send_in_place(pubr, |scan: &mut LidarScan| {
                     let _ = scan_target(cfg, &state, &t, monotonic_ns(), scan);
                 })?;
+                meter.sent(1);
             }
         }
         state.header.stamp_ns = monotonic_ns();
         send(&state_pub, state)?;
+        meter.sent(1);
         wakers.wake();
         let applied = match command {
             Some((c, at)) if now.saturating_sub(at) <= hold_ns => {
                 if now.saturating_sub(at) > 2 * dt_ns {
-                    report.held_ticks += 1;
+                    meter.held();
                 }
                 c
             }
             Some(_) | None => {
-                report.straight_ticks += u64::from(command.is_some());
+                if command.is_some() {
+                    meter.straight();
+                }
                 Command { agent_id: id, ..Command::default() }
             }
         };
         state = step(&state, &Command { agent_id: id, ..applied }, dt, &limits, monotonic_ns());
     }
-    let q = |h: &Histogram<u64>, p: f64| if h.is_empty() { 0.0 } else { h.value_at_quantile(p) as f64 };
-    report.header = Header::new(id, ctx.run_id, state.header.tick, monotonic_ns());
-    report.count = latency.len();
-    report.p50_us = q(&latency, 0.5);
-    report.p90_us = q(&latency, 0.9);
-    report.p99_us = q(&latency, 0.99);
-    report.max_us = if latency.is_empty() { 0.0 } else { latency.max() as f64 };
-    report.hop_p50_us = q(&hop, 0.5);
-    report.hop_p99_us = q(&hop, 0.99);
-    send(&report_pub, report)?;
-    Wakers::new(&node, ctx, &["supervisor".to_string()])?.wake();
-    // A sample of a publisher that is gone cannot be received: stay until the supervisor
-    // has read the report and closed its subscriber (or 5 s).
-    waiter.wait(Duration::from_secs(5), || {
-        let subscribers = lasso_core::transport::connections::<LatencyReport>(&node, ctx, names::REPORT);
-        subscribers.map_or(Some(()), |(_, subs)| (subs == 0).then_some(()))
-    });
+    let allocations = lasso_core::alloc_count::thread_allocations()
+        .zip(allocations_before)
+        .map(|(after, before)| after - before);
+    let header = Header::new(id, ctx.run_id, state.header.tick, monotonic_ns());
+    send_report(&node, ctx, &waiter, &report_pub, meter.report(header, true, allocations))?;
     Ok(AgentExit::Stopped)
 }

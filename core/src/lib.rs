@@ -12,13 +12,16 @@
 //!
 //! Nothing here knows of clocks, files, threads or transports.
 
+pub mod alloc_count;
 pub mod cone;
 pub mod geometry;
 pub mod hash;
 pub mod integrate;
 pub mod kinematics;
+pub mod latency;
 pub mod messages;
 pub mod nees;
+pub mod rt;
 pub mod scenario;
 pub mod transport;
 

@@ -18,6 +18,8 @@ use std::time::{Duration, Instant};
 pub type Ipc = ipc::Service;
 /// A node of the run.
 pub type IpcNode = Node<Ipc>;
+/// A publisher of the run.
+pub type Pub<T> = Publisher<Ipc, T, ()>;
 
 /// An iceoryx2 operation failed; `what` says which, `detail` is iceoryx2's own error.
 #[derive(Debug, thiserror::Error)]
@@ -346,16 +348,29 @@ impl Wakers {
     }
 }
 
-/// The hybrid wait of a receiving role: check, spin with `yield` for up to `spin`, then
-/// block on the role's event until notified or a time-out (SPEC: NOTES.md measured 24 µs
-/// per lockstep tick this way on 2 cores, against 72–97 µs blocking only).
+/// The longest single block: a waiter re-checks its condition at least this often, for
+/// conditions that change without an event (a subscriber that leaves, say).
+const MAX_BLOCK: Duration = Duration::from_millis(20);
+
+/// The hybrid wait of a receiving role: check, spin for up to `spin`, then block on the
+/// role's event until notified or a deadline (NOTES.md measured 24 µs per lockstep tick
+/// this way on 2 cores, against 72–97 µs blocking only).
+///
+/// **Blocking is `ppoll` on the listener's socket, not iceoryx2's `timed_wait`.** The
+/// latter sets `SO_RCVTIMEO`, which the kernel rounds to its scheduler tick: on this machine
+/// a 0.5 ms time-out returned after 12 ms (median of 20), an 8.5 ms one after 19.5 ms. A
+/// real-time period that waits "until the next boundary" that way starts up to two ticks
+/// late — the deadline misses of issue 10. `ppoll` sleeps on an hrtimer (1 µs slack in the
+/// control processes, see [`crate::rt::apply`]) and wakes the moment the event fires.
+///
+/// **Spinning** is `sched_yield` under the normal policy (it lets the other processes on
+/// the core run). Under SCHED_FIFO it is a plain poll of at most [`crate::rt::FIFO_SPIN_CAP`]:
+/// `sched_yield` would not yield to the lower-priority supervisor or load.
 pub struct Waiter {
     listener: Listener<Ipc>,
     spin: Duration,
+    fifo: bool,
 }
-
-/// The longest single block; the waiter re-checks its condition at least this often.
-const MAX_BLOCK: Duration = Duration::from_millis(20);
 
 impl Waiter {
     /// The waiter of `role` with a spin budget of `spin`.
@@ -367,13 +382,29 @@ impl Waiter {
     ) -> Result<Waiter, TransportError> {
         let listener =
             io!(event(node, ctx, role)?.listener_builder().create(), format!("listener of {role}"))?;
-        Ok(Waiter { listener, spin })
+        Ok(Waiter { listener, spin, fifo: false })
+    }
+
+    /// Tells the waiter that its process runs under SCHED_FIFO (see the type's docs).
+    pub fn set_fifo(&mut self, fifo: bool) {
+        self.fifo = fifo;
     }
 
     /// Waits until `ready()` returns `Some` or the monotonic clock reaches `deadline_ns`.
     pub fn wait_until<R>(&self, deadline_ns: u64, ready: impl FnMut() -> Option<R>) -> Option<R> {
         let now = monotonic_ns();
         self.wait(Duration::from_nanos(deadline_ns.saturating_sub(now)), ready)
+    }
+
+    /// As [`Waiter::wait_until`] with a spin budget of `spin` for this call.
+    pub fn wait_until_with_spin<R>(
+        &self,
+        deadline_ns: u64,
+        spin: Duration,
+        ready: impl FnMut() -> Option<R>,
+    ) -> Option<R> {
+        let now = monotonic_ns();
+        self.wait_with_spin(Duration::from_nanos(deadline_ns.saturating_sub(now)), spin, ready)
     }
 
     /// Waits until `ready()` returns `Some`, or `timeout` passes (`None`).
@@ -394,9 +425,13 @@ impl Waiter {
             return Some(r);
         }
         let start = Instant::now();
-        let spin = spin.min(timeout);
+        let spin = if self.fifo { spin.min(crate::rt::FIFO_SPIN_CAP) } else { spin }.min(timeout);
         while start.elapsed() < spin {
-            std::thread::yield_now();
+            if self.fifo {
+                std::hint::spin_loop();
+            } else {
+                std::thread::yield_now();
+            }
             if let Some(r) = ready() {
                 return Some(r);
             }
@@ -410,8 +445,22 @@ impl Waiter {
             if left.is_zero() {
                 return None;
             }
-            let _ = self.listener.timed_wait(|_| {}, left.min(MAX_BLOCK));
+            self.block(left.min(MAX_BLOCK));
         }
+    }
+
+    /// Blocks until the role's event fires or `timeout` passes (hrtimer precision).
+    fn block(&self, timeout: Duration) {
+        use iceoryx2_bb_posix::file_descriptor::FileDescriptorBased;
+        use nix::poll::{PollFd, PollFlags, ppoll};
+        use std::os::fd::BorrowedFd;
+        // SAFETY: the descriptor belongs to `self.listener`, which outlives this call; it is
+        // only polled, never closed or read here.
+        let fd = unsafe { BorrowedFd::borrow_raw(self.listener.file_descriptor().native_handle()) };
+        let mut fds = [PollFd::new(fd, PollFlags::POLLIN)];
+        let ts = nix::sys::time::TimeSpec::from_duration(timeout);
+        // EINTR or an error only ends this block early: the caller re-checks and re-blocks.
+        let _ = ppoll(&mut fds, Some(ts), None);
     }
 }
 

@@ -7,8 +7,10 @@ use iceoryx2::node::Node;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::sample::Sample;
+use lasso_core::latency::Meter;
 use lasso_core::messages::validate::{Reject, RejectCounts, check, count};
 use lasso_core::messages::{AgentState, Command, Estimate, LidarScan, TargetTruth, TickDone};
+use lasso_core::messages::{FUSION_ID, Header, LatencyReport};
 use lasso_core::messages::{FusionCheckpoint, Resume, ResumeRole, TARGET_ID, resume_flags};
 use lasso_core::scenario::{Scenario, SensingMode};
 use lasso_core::transport::{
@@ -87,9 +89,10 @@ impl Ports {
         };
         let mut roles: Vec<String> = ids.iter().map(|i| format!("agent/{i}")).collect();
         if lockstep {
+            // Real time: the supervisor reads the books half a period later, unwoken.
             roles.push("target".to_string());
+            roles.push("supervisor".to_string());
         }
-        roles.push("supervisor".to_string());
         Ok(Ports {
             state_subs,
             scan_subs,
@@ -132,6 +135,15 @@ impl Ports {
             cp.tick_done = *done;
         })
     }
+}
+
+/// An empty vector of scan references with `v`'s allocation, for another lifetime: the
+/// in-place collect of `vec::IntoIter` keeps the buffer (same element layout), so the
+/// real-time cycle reuses one buffer instead of allocating (counted: see the report's
+/// `hot_path_allocations`).
+fn relifetime<'b>(mut v: Vec<&LidarScan>) -> Vec<&'b LidarScan> {
+    v.clear();
+    v.into_iter().map(|_| unreachable!("the vector is empty")).collect()
 }
 
 /// Real time: an agent this many ticks behind the newest is down; fusion plans without
@@ -369,9 +381,12 @@ pub fn run_realtime(
     spin: Duration,
     spin_window: Duration,
     resume: bool,
+    fifo: bool,
 ) -> Result<(), TransportError> {
     let n = scenario.n_agents();
-    let ports = Ports::open(ctx, scenario, spin, false, resume)?;
+    let mut ports = Ports::open(ctx, scenario, spin, false, resume)?;
+    ports.waiter.set_fifo(fifo);
+    let report_pub = publisher_with::<LatencyReport>(&ports._node, ctx, names::REPORT, Delivery::NeverBlock)?;
     let Ports { state_subs, scan_subs, truth_sub, control, cmd_pubs, est_pub, waiter, wakers, .. } = &ports;
     let cfg = FusionConfig::from_scenario(scenario, ctx.run_id);
     let (t0, mut fusion) = if resume {
@@ -396,6 +411,12 @@ pub fn run_realtime(
     let mut last_tick: Option<u64> = None;
     let mut last_scan_tick: Option<u64> = None;
     let mut rejected = RejectCounts::default();
+    let mut meter = Meter::new(scenario.max_steps() + 1, dt_ns)
+        .map_err(|e| TransportError { what: "latency histogram".into(), detail: e })?;
+    // Reused every cycle: the period allocates nothing of its own.
+    let mut st: Vec<AgentState> = Vec::with_capacity(n);
+    let mut spare_sc: Vec<&'static LidarScan> = Vec::with_capacity(n);
+    let allocations_before = lasso_core::alloc_count::thread_allocations();
     loop {
         // The agents publish right after each period boundary: block until just before the
         // next one, then spin (`spin_window`) so the states are taken the moment they land.
@@ -403,7 +424,7 @@ pub fn run_realtime(
         let wake_at = next.saturating_sub(spin_window.as_nanos() as u64 / 2);
         let stop = waiter.wait_until(wake_at, || control.stopped().then_some(()));
         if stop.is_some() {
-            return Ok(());
+            break;
         }
         let go = waiter.wait_with_spin(Duration::from_secs(3600), spin_window.max(spin), || {
             if control.stopped() {
@@ -445,17 +466,19 @@ pub fn run_realtime(
             (fresh && truth.is_some()).then_some(true)
         });
         if go != Some(true) {
-            return Ok(());
+            break;
         }
         // A down agent keeps coasting (its controls gone, a robot rolls on): fusion plans with
         // its last state propagated at constant velocity to the newest tick.
         let newest = states.iter().flatten().map(|s| s.header.tick).max().unwrap_or(0);
-        let st: Vec<AgentState> = fusion
-            .ids()
-            .iter()
-            .filter_map(|&id| states[id as usize - 1])
-            .map(|s| if s.header.tick < newest { coast(&s, newest, dt_s) } else { s })
-            .collect();
+        st.clear();
+        st.extend(
+            fusion
+                .ids()
+                .iter()
+                .filter_map(|&id| states[id as usize - 1])
+                .map(|s| if s.header.tick < newest { coast(&s, newest, dt_s) } else { s }),
+        );
         let tick = st.iter().map(|s| s.header.tick).min().unwrap_or(0);
         // A complete scan set of one tick, not used before.
         let scan_tick = scans.first().and_then(|s| s.as_ref().map(|s| s.header.tick));
@@ -463,8 +486,10 @@ pub fn run_realtime(
             last_scan_tick.is_none_or(|l| k > l)
                 && scans.iter().all(|s| s.as_ref().is_some_and(|s| s.header.tick == k))
         });
-        let sc: Vec<&LidarScan> =
-            if complete { scans.iter().flatten().map(|s| &**s).collect() } else { Vec::new() };
+        let mut sc = relifetime(std::mem::take(&mut spare_sc));
+        if complete {
+            sc.extend(scans.iter().flatten().map(|s| &**s));
+        }
         let input_tick = if complete { scan_tick.unwrap_or(tick) } else { tick };
         let input_stamp = if complete {
             sc.iter().map(|s| s.header.stamp_ns).max().unwrap_or(0)
@@ -485,14 +510,34 @@ pub fn run_realtime(
             for c in &out.commands {
                 send_command(cmd_pubs, &Command { input_stamp_ns: input_stamp, ..*c })?;
             }
+            let mut sent = 1 + out.commands.len() as u64;
             if let (Some(p), Some(e)) = (est_pub, out.estimate) {
                 send(p, e)?;
+                sent += 1;
             }
+            meter.sent(sent);
             wakers.wake();
+            // Fusion's part: its newest input → its commands out; over a period is a miss.
+            let took = monotonic_ns().saturating_sub(input_stamp);
+            meter.latency(input_tick, took);
+            meter.lateness(input_tick, took);
         }
         if complete {
             last_scan_tick = scan_tick;
         }
         last_tick = st.iter().map(|s| s.header.tick).max();
+        sc.clear();
+        spare_sc = relifetime(sc);
     }
+    let allocations = lasso_core::alloc_count::thread_allocations()
+        .zip(allocations_before)
+        .map(|(after, before)| after - before);
+    let header = Header::new(FUSION_ID, ctx.run_id, last_tick.unwrap_or(0), monotonic_ns());
+    send(&report_pub, meter.report(header, true, allocations))?;
+    Wakers::new(&ports._node, ctx, &["supervisor".to_string()])?.wake();
+    ports.waiter.wait(Duration::from_secs(5), || {
+        let subs = lasso_core::transport::connections::<LatencyReport>(&ports._node, ctx, names::REPORT);
+        subs.map_or(Some(()), |(_, subs)| (subs == 0).then_some(()))
+    });
+    Ok(())
 }

@@ -236,6 +236,7 @@ pub fn bench(
         patience: Duration::from_secs(30),
         rogue: false,
         faults: Default::default(),
+        sched: Default::default(),
     };
     let lock = run_swarm(&scenario, &opts(Mode::Lockstep), &mut |_| {}).map_err(|e| e.to_string())?;
     let [p50, p99] = lock.tick_us_p50_p99.unwrap_or([f64::NAN; 2]);
@@ -260,4 +261,106 @@ pub fn bench(
         pipeline_lockstep_tick: pipeline,
         realtime_latency: realtime,
     })
+}
+
+/// One row of the real-time options table: the options, and what a short real-time run of
+/// the thesis measured with them, idle or under a CPU load.
+#[derive(Debug, Clone, Serialize)]
+pub struct RtOptionRow {
+    /// The options as on the command line (`default`, `--rt-priority 10`, …).
+    pub options: String,
+    /// CPU-bound load threads running beside the swarm.
+    pub load_jobs: usize,
+    /// The agents' median p50 latency, µs.
+    pub p50_us: f64,
+    /// The worst agent's p99, µs.
+    pub p99_us: f64,
+    /// The worst agent's maximum, µs.
+    pub max_us: f64,
+    /// Deadline misses of every agent, fusion and the target.
+    pub misses: u64,
+    /// The worst lateness of any process's period, µs.
+    pub worst_late_us: f64,
+}
+
+/// The variants of the options table.
+pub fn rt_variants() -> Vec<(String, lasso_core::rt::RtOptions)> {
+    use lasso_core::rt::RtOptions;
+    vec![
+        ("default".into(), RtOptions::default()),
+        ("--rt-priority 10".into(), RtOptions { priority: Some(10), ..RtOptions::default() }),
+        ("--cpu-affinity 1".into(), RtOptions { cpus: vec![1], ..RtOptions::default() }),
+        ("--mlock".into(), RtOptions { lock_memory: true, ..RtOptions::default() }),
+        (
+            "--rt-priority 10 --mlock".into(),
+            RtOptions { priority: Some(10), lock_memory: true, ..RtOptions::default() },
+        ),
+    ]
+}
+
+/// Busy threads at the normal policy until `stop` is set: the "two-job CPU load".
+fn cpu_load(
+    jobs: usize,
+    stop: &std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> Vec<std::thread::JoinHandle<()>> {
+    (0..jobs)
+        .map(|_| {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                let mut x = 1u64;
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    for _ in 0..10_000 {
+                        x = std::hint::black_box(x.wrapping_mul(6364136223846793005).wrapping_add(1));
+                    }
+                }
+            })
+        })
+        .collect()
+}
+
+/// Runs the thesis in real time for `seconds` with each of [`rt_variants`], idle and with
+/// each of `loads` load threads, and reports p50, p99, max and misses per row.
+pub fn bench_rt_options(
+    exe: &Path,
+    spin: Duration,
+    rt_spin_us: u64,
+    seconds: f64,
+    loads: &[usize],
+) -> Result<Vec<RtOptionRow>, String> {
+    let mut scenario = Scenario::default();
+    scenario.scenario.t_max_s = scenario.scenario.t_max_s.min(seconds);
+    let mut rows = Vec::new();
+    for &jobs in loads {
+        for (name, sched) in rt_variants() {
+            let opts = LaunchOptions {
+                mode: Mode::RealTime { hold_ms: 500, spin_us: rt_spin_us },
+                spin,
+                exe: exe.to_path_buf(),
+                patience: Duration::from_secs(30),
+                rogue: false,
+                faults: Default::default(),
+                sched,
+            };
+            let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+            let load = cpu_load(jobs, &stop);
+            let rt = run_swarm(&scenario, &opts, &mut |_| {});
+            stop.store(true, std::sync::atomic::Ordering::Relaxed);
+            load.into_iter().for_each(|h| drop(h.join()));
+            let rt = rt.map_err(|e| e.to_string())?;
+            let agents: Vec<&lasso_core::messages::LatencyReport> =
+                rt.latency.iter().filter(|r| r.header.sender_id < lasso_core::messages::TARGET_ID).collect();
+            let mut p50s: Vec<f64> = agents.iter().map(|r| r.p50_us).collect();
+            p50s.sort_by(f64::total_cmp);
+            rows.push(RtOptionRow {
+                options: name,
+                load_jobs: jobs,
+                p50_us: p50s.get(p50s.len() / 2).copied().unwrap_or(f64::NAN),
+                p99_us: agents.iter().map(|r| r.p99_us).fold(f64::NAN, f64::max),
+                max_us: agents.iter().map(|r| r.max_us).fold(f64::NAN, f64::max),
+                misses: rt.latency.iter().map(|r| r.deadline_misses).sum(),
+                worst_late_us: rt.latency.iter().map(|r| r.worst_late_us).fold(0.0, f64::max),
+            });
+        }
+    }
+    Ok(rows)
 }

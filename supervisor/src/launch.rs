@@ -50,6 +50,8 @@ pub struct LaunchOptions {
     pub rogue: bool,
     /// Kills to deliver and what to do when a process dies.
     pub faults: crate::faults::FaultPlan,
+    /// Real-time scheduling of the control processes (agents, target, fusion).
+    pub sched: lasso_core::rt::RtOptions,
 }
 
 /// What a multi-process run reports besides the summary.
@@ -220,8 +222,14 @@ fn run_in(
             a
         })
         .collect();
-    args.push(common("target"));
-    args.push(common("fusion"));
+    for a in &mut args {
+        a.extend(opts.sched.to_args());
+    }
+    for role in ["target", "fusion"] {
+        let mut a = common(role);
+        a.extend(opts.sched.to_args());
+        args.push(a);
+    }
     if opts.rogue {
         args.push(common("rogue"));
     }
@@ -338,9 +346,10 @@ pub(crate) fn handshake(
         }
         let truth_subs = if lidar { 2 + n } else { 2 };
         check(names::TRUTH.into(), connections::<TargetTruth>(node, ctx, names::TRUTH)?, (1, truth_subs));
-        if realtime {
-            check(names::REPORT.into(), connections::<LatencyReport>(node, ctx, names::REPORT)?, (n, 1));
-        } else {
+        // Every agent reports its latency; in real time the target and fusion report too.
+        let reporters = if realtime { n + 2 } else { n };
+        check(names::REPORT.into(), connections::<LatencyReport>(node, ctx, names::REPORT)?, (reporters, 1));
+        if !realtime {
             check(names::TICK.into(), connections::<TickDone>(node, ctx, names::TICK)?, (1, 2));
         }
         check(names::CONTROL.into(), connections::<Control>(node, ctx, names::CONTROL)?, (1, n + 2));

@@ -219,6 +219,40 @@ impl Book {
         self.states_complete(tick) && self.ticks.get(&tick).is_some_and(|d| d.truth.is_some())
     }
 
+    /// What the books lack at `tick`, and the newest tick heard from each process: the
+    /// diagnosis of a stall (issue 10).
+    fn waiting_for(&self, tick: u64) -> String {
+        let d = self.ticks.get(&tick);
+        let mut missing: Vec<String> = (0..self.n)
+            .filter(|&i| self.live_at(i, tick) && d.is_none_or(|d| d.states[i].is_none()))
+            .map(|i| format!("state of agent {}", i + 1))
+            .collect();
+        if d.is_none_or(|d| d.truth.is_none()) {
+            missing.push("truth".into());
+        }
+        let newest: Vec<String> = (0..self.n)
+            .map(|i| {
+                let t = self.last_state[i].map_or("none".to_string(), |s| s.header.tick.to_string());
+                format!("agent {} {t}", i + 1)
+            })
+            .chain([format!(
+                "target {}",
+                self.last_truth.map_or("none".to_string(), |t| t.header.tick.to_string())
+            )])
+            .chain([format!(
+                "fusion {}",
+                self.last_tick_done
+                    .or(self.checkpoint.as_ref().map(|c| c.header.tick))
+                    .map_or("none".to_string(), |t| t.to_string())
+            )])
+            .collect();
+        format!(
+            "tick {tick} lacks {}; newest tick heard: {}",
+            if missing.is_empty() { "nothing".to_string() } else { missing.join(", ") },
+            newest.join(", ")
+        )
+    }
+
     fn states_at(&self, tick: u64) -> Vec<AgentState> {
         self.ticks
             .get(&tick)
@@ -378,7 +412,18 @@ impl Loop<'_, '_> {
         loop {
             let Loop { env, ports, book, procs, .. } = self;
             let start_mono_ns = env.start_mono_ns;
-            let got = env.waiter.wait(Duration::from_millis(5), || {
+            // Real time: the books are read half-way between period boundaries, off the
+            // moments when the agents and fusion compute and publish (nobody wakes the
+            // supervisor then); the node listing and the recorder run in the same slot.
+            let slot = if book.realtime {
+                let dt_ns = (env.dt_s * 1e9).round().max(1.0) as u64;
+                let now = monotonic_ns();
+                let phase = (now.saturating_sub(start_mono_ns) + dt_ns / 2) % dt_ns;
+                Duration::from_nanos(dt_ns - phase)
+            } else {
+                Duration::from_millis(5)
+            };
+            let got = env.waiter.wait(slot, || {
                 book.pump(ports);
                 procs.deliver_kills(book, start_mono_ns);
                 (have(book) || crate::launch::interrupted()).then_some(())
@@ -398,7 +443,11 @@ impl Loop<'_, '_> {
             }
             if start.elapsed() > self.env.opts.patience {
                 return Err(Outcome::Aborted {
-                    reason: format!("no {what} within {:?}", self.env.opts.patience),
+                    reason: format!(
+                        "no {what} within {:?} ({})",
+                        self.env.opts.patience,
+                        self.book.waiting_for(self.book.floor)
+                    ),
                 });
             }
         }
@@ -697,7 +746,7 @@ pub(crate) fn referee_run(
         est_sub: if lidar { Some(subscriber(node, ctx, names::ESTIMATE)?) } else { None },
         tick_sub: if realtime { None } else { Some(subscriber(node, ctx, names::TICK)?) },
         checkpoint_sub: subscriber(node, ctx, names::CHECKPOINT)?,
-        report_sub: if realtime { Some(subscriber(node, ctx, names::REPORT)?) } else { None },
+        report_sub: Some(subscriber(node, ctx, names::REPORT)?),
         control: publisher(node, ctx, names::CONTROL)?,
         judged: if realtime {
             None
@@ -866,22 +915,27 @@ pub(crate) fn referee_run(
     let pct =
         |p: f64| tick_times[((p * (tick_times.len() - 1) as f64).round() as usize).min(tick_times.len() - 1)];
     let tick_us = (!tick_times.is_empty() && !realtime).then(|| [pct(0.5), pct(0.99)]);
-    let mut reports: Vec<Option<LatencyReport>> = vec![None; n];
+    // Every agent reports its latency on the way out; in real time the target and fusion
+    // report their periods too. Order: agents by id, then the target, then fusion.
+    let senders: Vec<u32> =
+        (1..=n as u32).chain(if realtime { vec![TARGET_ID, FUSION_ID] } else { Vec::new() }).collect();
+    let mut reports: Vec<Option<LatencyReport>> = vec![None; senders.len()];
     let Loop { env, ports, book, .. } = &mut lp;
     if let Some(sub) = &ports.report_sub {
-        // Stop, then collect every agent's report (they send it on the way out).
+        // Stop, then collect every report (they send it on the way out).
         send(&ports.control, Control::new(ControlKind::Stop, ctx.run_id, tick, monotonic_ns()))?;
         transport::Wakers::new(node, ctx, &crate::launch::wake_roles(n))?.wake();
         env.waiter.wait(Duration::from_secs(3), || {
             // Keep draining: an agent blocked on a full buffer of ours would never see Stop.
             book.pump(ports);
             while let Ok(Some(r)) = sub.receive() {
-                let i = r.header.sender_id as usize;
-                if r.header.run_id == ctx.run_id && (1..=n).contains(&i) {
-                    reports[i - 1] = Some(*r);
+                let slot = senders.iter().position(|&s| s == r.header.sender_id);
+                if let (true, Some(i)) = (r.header.run_id == ctx.run_id, slot) {
+                    reports[i] = Some(*r);
                 }
             }
-            reports.iter().enumerate().all(|(i, r)| r.is_some() || book.lost[i].is_some()).then_some(())
+            let expected = |i: usize| i >= n || book.lost[i].is_none();
+            reports.iter().enumerate().all(|(i, r)| r.is_some() || !expected(i)).then_some(())
         });
     }
     Ok((summary, tick_us, reports.into_iter().flatten().collect()))

@@ -1,8 +1,10 @@
 //! The target process (lockstep): publishes its truth, waits until fusion has finished
 //! the tick, steps ([`crate::step`]), and publishes again.
 
+use lasso_core::latency::Meter;
 use lasso_core::messages::validate::check;
-use lasso_core::messages::{FUSION_ID, Resume, ResumeRole, SUPERVISOR_ID, TargetTruth, TickDone};
+use lasso_core::messages::{FUSION_ID, Header, LatencyReport, Resume, ResumeRole, SUPERVISOR_ID, TARGET_ID};
+use lasso_core::messages::{TargetTruth, TickDone};
 use lasso_core::scenario::{Scenario, SensingMode};
 use lasso_core::transport::{
     ControlInbox, Delivery, LOCKSTEP_WINDOW, RunContext, TransportError, Waiter, Wakers, monotonic_ns, names,
@@ -117,12 +119,17 @@ pub fn run_realtime(
     scenario: &Scenario,
     spin: Duration,
     resume: bool,
+    fifo: bool,
 ) -> Result<(), TransportError> {
     let node = ctx.node("target")?;
     let truth_pub = publisher_with::<TargetTruth>(&node, ctx, names::TRUTH, Delivery::NeverBlock)?;
+    let report_pub = publisher_with::<LatencyReport>(&node, ctx, names::REPORT, Delivery::NeverBlock)?;
     let control = ControlInbox::new(&node, ctx)?;
-    let waiter = Waiter::new(&node, ctx, "target", spin)?;
-    let wakers = Wakers::new(&node, ctx, &truth_readers(scenario))?;
+    let mut waiter = Waiter::new(&node, ctx, "target", spin)?;
+    waiter.set_fifo(fifo);
+    // The supervisor reads the truth half a period later, off the critical moments.
+    let readers: Vec<String> = truth_readers(scenario).into_iter().filter(|r| r != "supervisor").collect();
+    let wakers = Wakers::new(&node, ctx, &readers)?;
     let dt = scenario.scenario.dt_s;
     let dt_ns = (dt * 1e9).round() as u64;
     let mut truth = crate::initial_truth(&scenario.target, ctx.run_id);
@@ -141,15 +148,32 @@ pub fn run_realtime(
         let Some(t0) = control.wait_start(&waiter, PATIENCE) else { return Ok(()) };
         t0
     };
+    let mut meter = Meter::new(scenario.max_steps() + 1, dt_ns)
+        .map_err(|e| TransportError { what: "latency histogram".into(), detail: e })?;
+    let allocations_before = lasso_core::alloc_count::thread_allocations();
     loop {
-        let deadline = t0 + truth.header.tick * dt_ns;
+        let tick = truth.header.tick;
+        let deadline = t0 + tick * dt_ns;
         let stop = waiter.wait_until(deadline, || control.stopped().then_some(()));
         if stop.is_some() {
-            return Ok(());
+            break;
         }
         truth.header.stamp_ns = monotonic_ns();
+        meter.lateness(tick, truth.header.stamp_ns.saturating_sub(deadline));
         send(&truth_pub, truth)?;
+        meter.sent(1);
         wakers.wake();
         truth = crate::step(&truth, dt, 0);
     }
+    let allocations = lasso_core::alloc_count::thread_allocations()
+        .zip(allocations_before)
+        .map(|(after, before)| after - before);
+    let header = Header::new(TARGET_ID, ctx.run_id, truth.header.tick, monotonic_ns());
+    send(&report_pub, meter.report(header, true, allocations))?;
+    Wakers::new(&node, ctx, &["supervisor".to_string()])?.wake();
+    waiter.wait(Duration::from_secs(5), || {
+        let subs = lasso_core::transport::connections::<LatencyReport>(&node, ctx, names::REPORT);
+        subs.map_or(Some(()), |(_, subs)| (subs == 0).then_some(()))
+    });
+    Ok(())
 }

@@ -23,6 +23,7 @@ pub fn opts(mode: Mode) -> LaunchOptions {
         patience: Duration::from_secs(30),
         rogue: false,
         faults: Default::default(),
+        sched: Default::default(),
     }
 }
 

@@ -170,8 +170,15 @@ pub fn schemas() -> BTreeMap<&'static str, Value> {
             ("p90_us", num()),
             ("p99_us", num()),
             ("max_us", num()),
-            ("hop_p50_us", num()),
-            ("hop_p99_us", num()),
+            ("hop_p50_us", nullable("number")),
+            ("hop_p99_us", nullable("number")),
+            ("worst_late_us", num()),
+            ("hot_path_allocations", nullable("integer")),
+            ("realtime", boolean()),
+            ("window_ticks", int()),
+            ("buckets", numbers(None)),
+            ("window_max_us", numbers(None)),
+            ("window_late_us", numbers(None)),
         ],
     );
     let fault = object(

@@ -127,10 +127,10 @@ pub struct TickFrame {
     pub estimate: Option<EstimateRecord>,
 }
 
-/// One agent's real-time latency report (a [`LatencyReport`]), µs.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+/// One control process's timing report (a [`LatencyReport`]), µs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct LatencyRecord {
-    /// The agent, 1-based.
+    /// The sender: an agent (1-based), the target (`TARGET_ID`) or fusion (`FUSION_ID`).
     pub agent_id: u32,
     /// Commands received.
     pub count: u64,
@@ -150,8 +150,53 @@ pub struct LatencyRecord {
     pub max_us: f64,
     /// Fusion → agent hop: median, µs.
     pub hop_p50_us: f64,
-    /// Fusion → agent hop: 99th percentile, µs.
+    /// Fusion → agent hop: 99th percentile, µs (NaN: not measured).
     pub hop_p99_us: f64,
+    /// Worst lateness of a period (fusion: newest input → commands out), µs.
+    pub worst_late_us: f64,
+    /// Heap allocations during the periods (`None`: not counted).
+    pub hot_path_allocations: Option<u64>,
+    /// A real-time run's report (else lockstep).
+    pub realtime: bool,
+    /// Ticks per window of the series.
+    pub window_ticks: u64,
+    /// Samples per bucket of [`lasso_core::latency::bucket_upper_us`].
+    pub buckets: Vec<u32>,
+    /// Worst latency per window, µs.
+    pub window_max_us: Vec<f32>,
+    /// Worst lateness per window, µs.
+    pub window_late_us: Vec<f32>,
+}
+
+impl LatencyRecord {
+    /// The sender as people name it: `agent 3`, `target`, `fusion`.
+    pub fn process(&self) -> String {
+        match self.agent_id {
+            lasso_core::messages::TARGET_ID => "target".into(),
+            lasso_core::messages::FUSION_ID => "fusion".into(),
+            i => format!("agent {i}"),
+        }
+    }
+
+    /// An agent's report (not the target's or fusion's).
+    pub fn is_agent(&self) -> bool {
+        self.agent_id < lasso_core::messages::TARGET_ID
+    }
+
+    /// The cumulative distribution from the buckets: (upper edge µs, % of samples at or
+    /// below), one point per non-empty bucket.
+    pub fn cdf(&self) -> Vec<(f64, f64)> {
+        let total: u64 = self.buckets.iter().map(|&c| u64::from(c)).sum();
+        let mut acc = 0u64;
+        let mut out = Vec::new();
+        for (i, &c) in self.buckets.iter().enumerate() {
+            if c > 0 {
+                acc += u64::from(c);
+                out.push((lasso_core::latency::bucket_upper_us(i), 100.0 * acc as f64 / total as f64));
+            }
+        }
+        out
+    }
 }
 
 impl From<&AgentState> for AgentRecord {
@@ -283,6 +328,7 @@ impl EstimateRecord {
 
 impl From<&LatencyReport> for LatencyRecord {
     fn from(r: &LatencyReport) -> Self {
+        let windows = (r.windows as usize).min(lasso_core::latency::LATENCY_WINDOWS);
         LatencyRecord {
             agent_id: r.header.sender_id,
             count: r.count,
@@ -295,6 +341,13 @@ impl From<&LatencyReport> for LatencyRecord {
             max_us: r.max_us,
             hop_p50_us: r.hop_p50_us,
             hop_p99_us: r.hop_p99_us,
+            worst_late_us: r.worst_late_us,
+            hot_path_allocations: (r.hot_path_allocations != u64::MAX).then_some(r.hot_path_allocations),
+            realtime: r.realtime == 1,
+            window_ticks: r.window_ticks,
+            buckets: r.buckets.to_vec(),
+            window_max_us: r.window_max_us[..windows].to_vec(),
+            window_late_us: r.window_late_us[..windows].to_vec(),
         }
     }
 }

@@ -32,7 +32,7 @@ pub use writer::{Recorder, RunRecorder};
 /// The file's first eight bytes.
 pub const MAGIC: &[u8; 8] = b"LASSOREC";
 /// The format version this build writes and reads.
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
 /// Bytes before the first frame: the magic and the format version.
 pub const PREAMBLE_BYTES: usize = 12;
 /// Bytes of a frame before its payload: length, kind and checksum.

@@ -57,7 +57,8 @@ pub fn write_report(rec: &Recording, dir: &Path, format: Format) -> Result<Writt
         dt_s: scenario.scenario.dt_s,
     };
     let mut written = Vec::new();
-    for (fig, what) in figures::all(&h, &ctx, &rec.latency) {
+    let kills_s: Vec<f64> = rec.faults.iter().filter(|f| f.pid != 0).map(|f| f.at_s).collect();
+    for (fig, what) in figures::all(&h, &ctx, &rec.latency, &kills_s) {
         written.push((plot::save(&fig, dir, format)?, what));
     }
     Ok(Written { figures: written, omitted: figures::omitted(&h, &rec.latency) })

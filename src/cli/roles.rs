@@ -1,0 +1,134 @@
+//! The internal role subcommands (`lasso agent|target|fusion`): the supervisor launches
+//! these; each opens its run, applies the real-time scheduling it was given and runs its
+//! process loop.
+
+use anyhow::Context;
+use lasso_core::rt::{RtOptions, apply};
+use lasso_core::scenario::Scenario;
+use lasso_core::transport::RunContext;
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// Where a role process finds its run (internal; the supervisor passes these).
+#[derive(clap::Args, Debug, Clone)]
+pub struct RoleArgs {
+    /// The run's directory (holds scenario.toml and the iceoryx2 root).
+    #[arg(long, value_name = "DIR")]
+    pub run_dir: PathBuf,
+    /// The run id, 16 hex digits.
+    #[arg(long, value_name = "HEX")]
+    pub run_id: String,
+    /// Spin budget of the hybrid wait, µs.
+    #[arg(long, default_value_t = 50)]
+    pub spin_us: u64,
+    /// Real-time mode instead of lockstep.
+    #[arg(long)]
+    pub realtime: bool,
+    /// Real time: hold the last command this long when commands stop, then fly straight, ms.
+    #[arg(long, default_value_t = 500)]
+    pub hold_ms: u64,
+    /// Real time: spin window around an expected message, µs.
+    #[arg(long, default_value_t = 1000)]
+    pub rt_spin_us: u64,
+    /// A replacement for a killed process: take the resume point from the supervisor
+    /// instead of starting at tick 0.
+    #[arg(long)]
+    pub resume: bool,
+    #[command(flatten)]
+    pub sched: SchedArgs,
+}
+
+/// Real-time scheduling of the control processes (agents, target, fusion). Each option is
+/// best effort: what the kernel refuses is a warning, and the process runs normally.
+#[derive(clap::Args, Debug, Clone, Default)]
+pub struct SchedArgs {
+    /// Run the control processes SCHED_FIFO at priority P (1–99). They then never
+    /// yield-spin (sched_yield does not yield to lower priorities): they poll at most 20 µs
+    /// and block.
+    #[arg(long, value_name = "P", value_parser = clap::value_parser!(u8).range(1..=99))]
+    pub rt_priority: Option<u8>,
+    /// Pin the control processes to these CPUs: `1`, `0,1`, `0-1`.
+    #[arg(long, value_name = "CPUS")]
+    pub cpu_affinity: Option<String>,
+    /// Lock the control processes' memory (mlockall) and pre-fault their stacks.
+    #[arg(long)]
+    pub mlock: bool,
+}
+
+impl SchedArgs {
+    /// The options, with the CPU list parsed (a bad list names itself).
+    pub fn options(&self) -> anyhow::Result<RtOptions> {
+        let cpus = match &self.cpu_affinity {
+            Some(text) => RtOptions::parse_cpus(text).map_err(anyhow::Error::msg)?,
+            None => Vec::new(),
+        };
+        Ok(RtOptions { priority: self.rt_priority, cpus, lock_memory: self.mlock })
+    }
+}
+
+/// A role's run context and scenario.
+pub fn role_context(role: &RoleArgs) -> anyhow::Result<(RunContext, Scenario)> {
+    let run_id = u64::from_str_radix(&role.run_id, 16).with_context(|| format!("run id {}", role.run_id))?;
+    let scenario = Scenario::load(Some(&role.run_dir.join("scenario.toml")), &[])?;
+    let ctx = RunContext::new(run_id, &role.run_dir)?;
+    Ok((ctx, scenario))
+}
+
+/// Applies the role's scheduling; warns (once, on stderr) about what was refused. Returns
+/// whether SCHED_FIFO is in force.
+fn schedule(role: &RoleArgs, name: &str) -> anyhow::Result<bool> {
+    let got = apply(&role.sched.options()?);
+    for w in &got.warnings {
+        eprintln!("warning: {name}: {w}");
+    }
+    Ok(got.fifo)
+}
+
+/// The kind of control process.
+#[derive(Debug, Clone, Copy)]
+pub enum Role {
+    /// Agent `id`.
+    Agent(u32),
+    /// The target.
+    Target,
+    /// Fusion.
+    Fusion,
+}
+
+/// Runs one control process to its end.
+pub fn run_role(role: &RoleArgs, which: Role) -> anyhow::Result<()> {
+    let (ctx, s) = role_context(role)?;
+    let spin = Duration::from_micros(role.spin_us);
+    let rt_spin = Duration::from_micros(role.rt_spin_us);
+    match which {
+        Role::Agent(id) => {
+            let fifo = schedule(role, &format!("agent {id}"))?;
+            if role.realtime {
+                let rt = lasso_agent::process::RealTime {
+                    hold_s: role.hold_ms as f64 / 1000.0,
+                    spin_after_send: rt_spin,
+                };
+                lasso_agent::process::run_realtime(&ctx, &s, id, spin, rt, role.resume, fifo)?;
+            } else {
+                lasso_agent::process::run_lockstep(&ctx, &s, id, spin, role.resume)?;
+            }
+        }
+        Role::Target => {
+            let fifo = schedule(role, "target")?;
+            if role.realtime {
+                lasso_target::process::run_realtime(&ctx, &s, spin, role.resume, fifo)?;
+            } else {
+                lasso_target::process::run_lockstep(&ctx, &s, spin, role.resume)?;
+            }
+        }
+        Role::Fusion => {
+            let fifo = schedule(role, "fusion")?;
+            if role.realtime {
+                lasso_fusion::process::run_realtime(&ctx, &s, spin, rt_spin, role.resume, fifo)?;
+            } else {
+                lasso_fusion::process::run_lockstep(&ctx, &s, spin, role.resume)?;
+            }
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,154 @@
+//! A hot path that only computes and waits (issue 10): with the counting allocator the
+//! `lasso` binary installs, the calls a control period makes — publish, receive, wake,
+//! wait, the clock, the step functions — allocate nothing once warm. The real-time swarm
+//! test (`tests/swarm.rs`) checks the same of the running processes' reports.
+
+mod common;
+
+use lasso_core::alloc_count::{CountingAllocator, thread_allocations as allocations};
+use lasso_core::messages::{AgentState, Command};
+use lasso_core::transport::{RunContext, Waiter, Wakers, monotonic_ns, publisher_with, subscriber};
+use std::time::Duration;
+
+#[global_allocator]
+static ALLOCATOR: CountingAllocator = CountingAllocator;
+
+/// Allocations made by `f`, run `times` times after one warm-up call.
+fn allocations_of(times: usize, mut f: impl FnMut()) -> u64 {
+    f();
+    let before = allocations().expect("the counting allocator is installed");
+    for _ in 0..times {
+        f();
+    }
+    allocations().unwrap() - before
+}
+
+#[test]
+fn the_counting_allocator_counts() {
+    let n = allocations_of(10, || drop(std::hint::black_box(vec![1u8; 64])));
+    assert_eq!(n, 10);
+}
+
+#[test]
+fn a_period_s_transport_calls_allocate_nothing() {
+    let dir = common::TempDir::new("hot-path");
+    let run_id = lasso_supervisor::launch::new_run_id();
+    let ctx = RunContext::new(run_id, &dir.0).unwrap();
+    let node = ctx.node("hot-path").unwrap();
+    let publ = publisher_with::<AgentState>(
+        &node,
+        &ctx,
+        "agent/1/state",
+        lasso_core::transport::Delivery::NeverBlock,
+    )
+    .unwrap();
+    let sub = subscriber::<AgentState>(&node, &ctx, "agent/1/state").unwrap();
+    let waiter = Waiter::new(&node, &ctx, "fusion", Duration::ZERO).unwrap();
+    let wakers = Wakers::new(&node, &ctx, &["fusion".to_string()]).unwrap();
+    let state = AgentState::default();
+    let loan = allocations_of(200, || drop(publ.loan_uninit().unwrap()));
+    let send = allocations_of(200, || lasso_core::transport::send(&publ, state).unwrap());
+    let recv = allocations_of(200, || {
+        lasso_core::transport::send(&publ, state).unwrap();
+        while let Ok(Some(_)) = sub.receive() {}
+    });
+    let empty = allocations_of(200, || while let Ok(Some(_)) = sub.receive() {});
+    // iceoryx2 0.10 allocates one shared state per loaned sample (`ChunkMutSharedState`):
+    // the reports subtract exactly that, so it is pinned here; receiving allocates nothing.
+    assert_eq!((loan, send, recv, empty), (200, 200, 200, 0), "loan, send, send + receive, empty receive");
+    assert_eq!(allocations_of(200, || wakers.wake()), 0, "wake");
+    assert_eq!(
+        allocations_of(200, || {
+            let _ = waiter.wait_until(monotonic_ns() + 20_000, || None::<()>);
+        }),
+        0,
+        "wait"
+    );
+    let _ = Command::default();
+    drop((publ, sub, waiter, wakers, node));
+    lasso_supervisor::launch::remove_run_files(run_id, &dir.0);
+}
+
+#[test]
+fn the_agent_and_target_steps_and_the_lidar_scan_allocate_nothing() {
+    let s = common::scenario_file("thesis-lidar.toml");
+    let limits = lasso_agent::AgentLimits::from(&s.limits);
+    let cfg = lasso_agent::lidar_config(&s).unwrap();
+    let mut state = lasso_agent::initial_state(1, &s.agents[0], 1);
+    let mut truth = lasso_target::initial_truth(&s.target, 1);
+    let cmd = Command { agent_id: 1, u_alpha_radps: 0.01, u_v_mps2: 0.1, ..Command::default() };
+    let mut scan = Box::new(lasso_core::messages::LidarScan::default());
+    let n = allocations_of(500, || {
+        let _ = lasso_agent::scan_target(&cfg, &state, &truth, 0, &mut scan);
+        state = lasso_agent::step(&state, &cmd, s.scenario.dt_s, &limits, 0);
+        truth = lasso_target::step(&truth, s.scenario.dt_s, 0);
+    });
+    assert_eq!(n, 0);
+    assert!(scan.n_points > 0, "the scan saw the target");
+}
+
+/// The cause of issue 10's real-time stalls: iceoryx2 0.10's `Listener::timed_wait` sets
+/// `SO_RCVTIMEO` from the time-out truncated to whole microseconds, and a zero timeval
+/// means "no time-out". A wait whose deadline was less than a microsecond away blocked
+/// until somebody notified the process — for the real-time target nobody ever does, so it
+/// stopped publishing its truth and the run stalled ("no world at tick 751 or later").
+#[test]
+fn iceoryx2_timed_wait_under_a_microsecond_blocks_until_notified() {
+    let dir = common::TempDir::new("timed-wait");
+    let run_id = lasso_supervisor::launch::new_run_id();
+    let ctx = RunContext::new(run_id, &dir.0).unwrap();
+    let node = ctx.node("timed-wait").unwrap();
+    let name = ctx.service_name("wake/probe").unwrap();
+    let svc = node.service_builder(&name).event().open_or_create().unwrap();
+    let listener = svc.listener_builder().create().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel::<()>();
+    let path = dir.0.clone();
+    let wake = std::thread::spawn(move || {
+        let ctx = RunContext::new(run_id, &path).unwrap();
+        let node = ctx.node("timed-wait-notifier").unwrap();
+        let name = ctx.service_name("wake/probe").unwrap();
+        let svc = node.service_builder(&name).event().open_or_create().unwrap();
+        let notifier = svc.notifier_builder().create().unwrap();
+        // Notify only if the wait has not returned within 300 ms by itself.
+        if rx.recv_timeout(Duration::from_millis(300)).is_err() {
+            notifier.notify().unwrap();
+            true
+        } else {
+            false
+        }
+    });
+    let _ = listener.timed_wait(|_| {}, Duration::from_nanos(500));
+    let _ = tx.send(());
+    assert!(wake.join().unwrap(), "a 500 ns timed_wait returned by itself (iceoryx2 fixed the truncation?)");
+    drop((listener, svc, node));
+    lasso_supervisor::launch::remove_run_files(run_id, &dir.0);
+}
+
+/// The fix: lasso's [`Waiter`] blocks in `ppoll` with a nanosecond time-out, so a
+/// deadline under a microsecond away ends the wait (a watchdog thread reports a hang).
+#[test]
+fn a_deadline_under_a_microsecond_away_never_blocks_the_waiter() {
+    let dir = common::TempDir::new("sub-us-deadline");
+    let run_id = lasso_supervisor::launch::new_run_id();
+    let ctx = RunContext::new(run_id, &dir.0).unwrap();
+    let node = ctx.node("sub-us").unwrap();
+    let waiter = Waiter::new(&node, &ctx, "probe", Duration::ZERO).unwrap();
+    let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flag = done.clone();
+    let watchdog = std::thread::spawn(move || {
+        let start = std::time::Instant::now();
+        while !flag.load(std::sync::atomic::Ordering::SeqCst) {
+            assert!(start.elapsed() < Duration::from_secs(10), "watchdog: the waiter hung");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    });
+    for ns in [1, 300, 999, 1_500] {
+        for _ in 0..50 {
+            assert!(waiter.wait(Duration::from_nanos(ns), || None::<()>).is_none());
+        }
+    }
+    done.store(true, std::sync::atomic::Ordering::SeqCst);
+    watchdog.join().unwrap();
+    drop((waiter, node));
+    lasso_supervisor::launch::remove_run_files(run_id, &dir.0);
+}
