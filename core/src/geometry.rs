@@ -38,9 +38,14 @@ impl Vec2 {
         self.x * o.y - self.y * o.x
     }
 
-    /// Euclidean length.
+    /// Euclidean length, √(x² + y²).
+    ///
+    /// The plain square root of [`Vec2::norm_sq`], not `f64::hypot`: libm's `hypot` guards
+    /// against overflow and underflow of x² + y² at a cost of 10–20 ns a call, and lasso's
+    /// lengths (metres, m/s, m/s²) are nowhere near 1e±150. It was a fifth of an
+    /// engagement's time (issue 12). Within about one ulp of `hypot`.
     pub fn norm(self) -> f64 {
-        self.x.hypot(self.y)
+        self.norm_sq().sqrt()
     }
 
     /// Squared length.
@@ -113,8 +118,14 @@ impl Mul<Vec2> for f64 {
 }
 
 /// Wraps an angle to (−π, π].
+///
+/// An angle already in (−π, π] is returned as it is (exactly, and without the `fmod` that
+/// `rem_euclid` calls: most callers pass angles that are already wrapped).
 pub fn wrap_angle(a: f64) -> f64 {
     use std::f64::consts::{PI, TAU};
+    if a > -PI && a <= PI {
+        return a;
+    }
     let mut w = a.rem_euclid(TAU);
     if w > PI {
         w -= TAU;

@@ -19,12 +19,21 @@ pub struct RelativeState {
 
 impl RelativeState {
     /// The relative state of T (p_t, v_t) from O (p_o, v_o).
+    ///
+    /// The line-of-sight frame is d / r with d = p_t − p_o (no `sin_cos` of θ: the unit
+    /// vector is already at hand); where r = 0 it is the frame of θ = atan2(0, 0) = 0.
     pub fn between(p_o: Vec2, v_o: Vec2, p_t: Vec2, v_t: Vec2) -> Self {
         let d = p_t - p_o;
         let theta = d.angle();
         let dv = v_t - v_o;
-        let (e_r, e_t) = los_frame(theta);
-        RelativeState { r_m: d.norm(), theta_rad: theta, v_r_mps: dv.dot(e_r), v_theta_mps: dv.dot(e_t) }
+        let r = d.norm();
+        let (e_r, e_t) = if r > 0.0 {
+            let e_r = d * (1.0 / r);
+            (e_r, Vec2::new(-e_r.y, e_r.x))
+        } else {
+            los_frame(theta)
+        };
+        RelativeState { r_m: r, theta_rad: theta, v_r_mps: dv.dot(e_r), v_theta_mps: dv.dot(e_t) }
     }
 
     /// The unit vectors (e_r, e_θ) of this line of sight.
