@@ -3,6 +3,7 @@
 
 use lasso_core::messages::{AgentState, Command, Header, limit_flags};
 use lasso_core::scenario::{AgentSpec, LimitsSpec};
+use std::cell::Cell;
 
 /// The agent's local limits.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -50,7 +51,7 @@ pub fn limit_command(
         return (0.0, 0.0, limit_flags::NON_FINITE_COMMAND);
     }
     let (mut ua, mut uv, mut flags) = (u_alpha, u_v, 0);
-    let a = uv.hypot(speed_mps * ua);
+    let a = lasso_core::Vec2::new(uv, speed_mps * ua).norm();
     if a > lim.max_accel_mps2 {
         let k = lim.max_accel_mps2 / a;
         ua *= k;
@@ -68,9 +69,15 @@ pub fn limit_command(
     (ua, uv, flags)
 }
 
-/// d/dt of (x, y, V, α) with the controls held.
-fn deriv(s: [f64; 4], u_alpha: f64, u_v: f64) -> [f64; 4] {
-    let (sa, ca) = s[3].sin_cos();
+/// d/dt of (x, y, V, α) with the controls held. With u_α held, RK4's second and third
+/// stages have the same heading, bit for bit: `trig` keeps the last heading's (sin, cos) so
+/// that a step costs three `sin_cos`, not four, with the same result.
+fn deriv(s: [f64; 4], u_alpha: f64, u_v: f64, trig: &Cell<(f64, f64, f64)>) -> [f64; 4] {
+    let (alpha, mut sa, mut ca) = trig.get();
+    if alpha.to_bits() != s[3].to_bits() {
+        (sa, ca) = s[3].sin_cos();
+        trig.set((s[3], sa, ca));
+    }
     [s[2] * ca, s[2] * sa, u_v, u_alpha]
 }
 
@@ -82,7 +89,8 @@ pub fn step(state: &AgentState, cmd: &Command, dt_s: f64, lim: &AgentLimits, sta
         if cmd.agent_id == state.agent_id() { (cmd.u_alpha_radps, cmd.u_v_mps2) } else { (0.0, 0.0) };
     let (ua, uv, flags) = limit_command(state.speed_mps, ua_raw, uv_raw, dt_s, lim);
     let s0 = [state.position_m[0], state.position_m[1], state.speed_mps, state.heading_rad];
-    let s1 = lasso_core::integrate::rk4(s0, dt_s, |s| deriv(s, ua, uv));
+    let trig = Cell::new((f64::NAN, 0.0, 0.0));
+    let s1 = lasso_core::integrate::rk4(s0, dt_s, |s| deriv(s, ua, uv, &trig));
     AgentState {
         header: Header::new(state.agent_id(), state.header.run_id, state.header.tick + 1, stamp_ns),
         position_m: [s1[0], s1[1]],

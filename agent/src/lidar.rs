@@ -5,6 +5,8 @@
 //! so it costs what it hits; [`scan_all_beams`] casts all N beams. Both run every beam
 //! through the same function with the same keyed noise, so they give bit-identical points.
 
+use crate::noise::KeyedNormal;
+#[cfg(test)]
 use crate::noise::keyed_standard_normal;
 use lasso_core::Vec2;
 use lasso_core::messages::{LidarScan, MAX_SCAN_POINTS};
@@ -208,14 +210,63 @@ fn cast_ranges<R: IntoIterator<Item = (u32, u32)>>(
     let old_n = begin(out, agent_pos);
     let result = prepare(cfg, agent_pos, target_centre, radius_m).map(|geo| {
         let mut acc = Accumulator::default();
+        let noise = KeyedNormal::new(cfg.seed);
+        let mut beams = Beams::new(cfg);
         for (lo, hi) in ranges(&geo) {
             for k in lo..=hi {
-                acc.cast(cfg, agent_id, tick, k, &geo, out);
+                let d = beams.direction(k);
+                acc.cast(cfg, &noise, agent_id, tick, k, d, &geo, out);
             }
         }
         acc.stats
     });
     finish(out, old_n, result)
+}
+
+/// Beams per block of [`Beams`]: the direction of a block's first beam comes from `sin_cos`,
+/// the others from rotating it by Δ.
+const BLOCK: u32 = 32;
+
+/// The unit direction of every beam, a pure function of the beam index k (so the windowed
+/// and the brute-force scan see the same bits for the same beam), at the cost of one
+/// `sin_cos` per block of [`BLOCK`] beams instead of one per beam.
+///
+/// Beam k = 32 b + m points along (cos, sin)(−π + 32 b Δ) rotated m times by Δ, one exact
+/// angle-addition product at a time: (c, s) ← (c cos Δ − s sin Δ, s cos Δ + c sin Δ). At
+/// most 31 rotations, each within about an ulp, put the direction within 1e-14 rad of
+/// −π + kΔ (2e-12 m at 210 m), far below any lidar's resolution. Rust never contracts
+/// these products into fused multiply–adds, so the bits are the same on every platform
+/// whose `sin_cos` agrees.
+struct Beams {
+    step: Vec2,
+    azimuth_step_rad: f64,
+    /// The last beam returned and its direction.
+    last: Option<(u32, Vec2)>,
+}
+
+impl Beams {
+    fn new(cfg: &LidarConfig) -> Beams {
+        Beams {
+            step: Vec2::from_angle(cfg.azimuth_step_rad),
+            azimuth_step_rad: cfg.azimuth_step_rad,
+            last: None,
+        }
+    }
+
+    /// The direction of beam `k`. Cheapest when called with ascending k.
+    fn direction(&mut self, k: u32) -> Vec2 {
+        let anchor = k - k % BLOCK;
+        let (mut m, mut d) = match self.last {
+            Some((j, d)) if j < k && j >= anchor => (j, d),
+            _ => (anchor, Vec2::from_angle(-PI + f64::from(anchor) * self.azimuth_step_rad)),
+        };
+        while m < k {
+            d = Vec2::new(d.x * self.step.x - d.y * self.step.y, d.y * self.step.x + d.x * self.step.y);
+            m += 1;
+        }
+        self.last = Some((k, d));
+        d
+    }
 }
 
 /// The per-scan geometry every beam shares.
@@ -304,17 +355,19 @@ impl Accumulator {
     /// s² + 2s d·w + |w|² − R² = 0 nearest the agent is taken in the cancellation-free form
     /// s = c / (−b + √(b² − c)), b = d·w, c = |w|² − R² > 0 (both roots share a sign, and
     /// are positive only when b < 0).
+    #[allow(clippy::too_many_arguments)]
     fn cast(
         &mut self,
         cfg: &LidarConfig,
+        noise: &KeyedNormal,
         agent_id: u32,
         tick: u64,
         k: u32,
+        d: Vec2,
         geo: &Geometry,
         out: &mut LidarScan,
     ) {
         self.stats.n_beams_cast += 1;
-        let d = Vec2::from_angle(cfg.azimuth_rad(k));
         let b = d.dot(geo.agent_from_centre);
         let disc = b * b - geo.c;
         if b >= 0.0 || disc < 0.0 {
@@ -324,7 +377,7 @@ impl Accumulator {
         if s > cfg.max_range_m {
             return;
         }
-        let noisy = s + cfg.range_noise_m * keyed_standard_normal(cfg.seed, agent_id, tick, k);
+        let noisy = s + cfg.range_noise_m * noise.sample(agent_id, tick, k);
         let n = self.stats.n_points;
         if !(noisy > 0.0 && noisy <= cfg.max_range_m) {
             self.stats.n_dropped_by_noise += 1;
@@ -376,6 +429,22 @@ mod tests {
             assert_eq!(p[0].to_bits(), q[0].to_bits());
             assert_eq!(p[1].to_bits(), q[1].to_bits());
         }
+    }
+
+    #[test]
+    fn beam_directions_are_unit_vectors_within_1e_13_rad_of_their_azimuth_in_any_order() {
+        let cfg = LidarConfig::thesis(0);
+        let mut ascending = Beams::new(&cfg);
+        let fresh = |k: u32| Beams::new(&cfg).direction(k);
+        for k in 0..1083 {
+            let d = ascending.direction(k);
+            assert_eq!(d, fresh(k), "beam {k}: the direction depends on k alone");
+            let want = Vec2::from_angle(cfg.azimuth_rad(k));
+            assert!(d.cross(want).abs() < 1e-13 && (d.norm() - 1.0).abs() < 1e-14, "beam {k}: {d:?}");
+        }
+        // Going back, or skipping ahead, gives the same bits.
+        assert_eq!(ascending.direction(5), fresh(5));
+        assert_eq!(ascending.direction(700), fresh(700));
     }
 
     #[test]

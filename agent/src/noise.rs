@@ -33,7 +33,33 @@
 /// Bit-identical on every platform and build (see the module docs for the construction).
 /// Its magnitude never exceeds about 8.2 (the quantile of the smallest uniform, 2⁻⁵³).
 pub fn keyed_standard_normal(seed: u64, agent_id: u32, tick: u64, beam: u32) -> f64 {
-    inverse_normal_cdf(keyed_open_uniform(seed, agent_id, tick, beam))
+    KeyedNormal::new(seed).sample(agent_id, tick, beam)
+}
+
+/// [`keyed_standard_normal`] for one seed, its first mixing round done once (a scan draws
+/// hundreds of values with the same seed). The same bits as [`keyed_standard_normal`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct KeyedNormal {
+    /// The state after the seed's round, `mix(seed + γ)`.
+    seeded: u64,
+}
+
+impl KeyedNormal {
+    /// The generator of `seed`.
+    pub fn new(seed: u64) -> KeyedNormal {
+        KeyedNormal { seeded: mix64(seed.wrapping_add(GAMMA)) }
+    }
+
+    /// The value of key (seed, `agent_id`, `tick`, `beam`).
+    pub fn sample(&self, agent_id: u32, tick: u64, beam: u32) -> f64 {
+        inverse_normal_cdf(open_uniform(self.finish_key(agent_id, tick, beam)))
+    }
+
+    fn finish_key(&self, agent_id: u32, tick: u64, beam: u32) -> u64 {
+        let agent_beam = (u64::from(agent_id) << 32) | u64::from(beam);
+        let h = mix64((self.seeded ^ agent_beam).wrapping_add(GAMMA));
+        mix64((h ^ tick).wrapping_add(GAMMA))
+    }
 }
 
 /// The Weyl increment of SplitMix64 (2⁶⁴/φ, odd).
@@ -47,6 +73,7 @@ fn mix64(mut z: u64) -> u64 {
 }
 
 /// The key's uniform u ∈ [2⁻⁵³, 1 − 2⁻⁵³], an odd multiple of 2⁻⁵³.
+#[cfg(test)]
 fn keyed_open_uniform(seed: u64, agent_id: u32, tick: u64, beam: u32) -> f64 {
     let agent_beam = (u64::from(agent_id) << 32) | u64::from(beam);
     let mut h = mix64(seed.wrapping_add(GAMMA));
@@ -133,7 +160,7 @@ mod as241 {
 }
 use as241::{A, B, C, D, E, F};
 
-/// Φ⁻¹(p) for p ∈ (0, 1) by AS 241 (PPND16). Callers pass p from [`keyed_open_uniform`],
+/// Φ⁻¹(p) for p ∈ (0, 1) by AS 241 (PPND16). Callers pass p from [`open_uniform`],
 /// which is never 0 or 1 (there `ln` would be −∞).
 fn inverse_normal_cdf(p: f64) -> f64 {
     let q = p - 0.5;
@@ -184,6 +211,16 @@ fn portable_ln(x: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_seeded_generator_gives_the_bits_of_the_three_round_key() {
+        for k in 0..5000u64 {
+            let (seed, agent, tick, beam) =
+                (k.wrapping_mul(0x9e37_79b9), (k % 7) as u32, k / 5, (k % 1083) as u32);
+            let direct = inverse_normal_cdf(keyed_open_uniform(seed, agent, tick, beam));
+            assert_eq!(KeyedNormal::new(seed).sample(agent, tick, beam).to_bits(), direct.to_bits());
+        }
+    }
 
     #[test]
     fn the_same_key_gives_the_same_bits() {
