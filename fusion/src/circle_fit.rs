@@ -3,12 +3,14 @@
 //! z = (r_X, θ_X) = (|c|, atan2 c) with its covariance.
 //!
 //! The cloud is relative to the virtual point X (see [`crate::merge`]), so X is the origin
-//! here. Two unknowns only: the 2 × 2 normal equations are solved by Cholesky on nalgebra
-//! (no LM crate supports nalgebra 0.35, NOTES.md).
+//! here. Two unknowns only: the 2 × 2 normal equations are solved by a closed-form Cholesky
+//! (no LM crate supports nalgebra 0.35, NOTES.md). Each iteration makes one pass over the
+//! cloud: the trial centre's cost and, in the same loop, its normal equations, which the
+//! next iteration uses if the trial is accepted.
 
 use crate::ekf::RangeBearing;
 use lasso_core::Vec2;
-use nalgebra::{Matrix2, Vector2};
+use nalgebra::Matrix2;
 
 /// Why no centre came out of a cloud. SPEC §8: no fit means no measurement this scan.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
@@ -118,30 +120,52 @@ pub fn fit_circle_with(
         return Err(FitError::NonFiniteInput);
     }
     let mut c = initial_centre(points, radius_m)?;
-    let mut cost = cost_of(points, c, radius_m);
+    let mut at_c = evaluate(points, c, radius_m);
     let mut lambda = opts.initial_damping;
     for iteration in 1..=opts.max_iterations {
-        let (jtj, jtr) = normal_equations(points, c, radius_m);
-        let mu = lambda * 0.5 * jtj.trace();
-        let step = (jtj + Matrix2::identity() * mu).cholesky().map(|ch| ch.solve(&-jtr));
-        let Some(step) = step.filter(|s| s.iter().all(|v| v.is_finite())) else {
+        let mu = lambda * 0.5 * (at_c.jtj[0] + at_c.jtj[2]);
+        let damped = [at_c.jtj[0] + mu, at_c.jtj[1], at_c.jtj[2] + mu];
+        let Some(step) = solve_spd2(damped, [-at_c.jtr[0], -at_c.jtr[1]]) else {
             return Err(FitError::Degenerate);
         };
-        let trial = c + Vec2::new(step.x, step.y);
-        let trial_cost = cost_of(points, trial, radius_m);
-        let small = step.norm() <= opts.step_tolerance_m.max(4.0 * f64::EPSILON * c.norm());
-        if trial_cost < cost {
-            (c, cost) = (trial, trial_cost);
+        // Converged: a step this short moves the centre by less than the tolerance, so it
+        // is not worth another pass over the cloud to try it.
+        if step.norm() <= opts.step_tolerance_m.max(4.0 * f64::EPSILON * c.norm()) {
+            return finish(points.len(), c, &at_c, range_sigma_m, iteration);
+        }
+        let trial = c + step;
+        // One pass over the cloud per iteration: the trial's cost, and its normal
+        // equations for the next iteration should it be accepted.
+        let at_trial = evaluate(points, trial, radius_m);
+        if at_trial.cost < at_c.cost {
+            (c, at_c) = (trial, at_trial);
             lambda = (lambda * 0.1).max(1e-12);
         } else {
-            // No decrease even for a short step means the gradient is zero to rounding.
             lambda *= 10.0;
-        }
-        if small {
-            return finish(points, c, cost, radius_m, range_sigma_m, iteration);
         }
     }
     Err(FitError::NoConvergence { iterations: opts.max_iterations })
+}
+
+/// Solves the symmetric positive definite 2 × 2 system [[a, b], [b, d]] x = y by Cholesky;
+/// `None` unless it is positive definite with a finite solution.
+fn solve_spd2([a, b, d]: [f64; 3], y: [f64; 2]) -> Option<Vec2> {
+    if a.is_nan() || a <= 0.0 {
+        return None;
+    }
+    let l11 = a.sqrt();
+    let l21 = b / l11;
+    let l22_sq = d - l21 * l21;
+    if l22_sq.is_nan() || l22_sq <= 0.0 {
+        return None;
+    }
+    let l22 = l22_sq.sqrt();
+    let z0 = y[0] / l11;
+    let z1 = (y[1] - l21 * z0) / l22;
+    let x1 = z1 / l22;
+    let x0 = (z0 - l21 * x1) / l11;
+    let x = Vec2::new(x0, x1);
+    x.is_finite().then_some(x)
 }
 
 /// SPEC §8: the cloud's mean pushed outward by R along the line of sight from X (the
@@ -165,49 +189,58 @@ fn initial_centre(points: &[Vec2], radius_m: f64) -> Result<Vec2, FitError> {
     Ok(mean + mean * (radius_m / distance))
 }
 
-/// Σ (|q_k − c| − R)², m².
-fn cost_of(points: &[Vec2], c: Vec2, radius_m: f64) -> f64 {
-    points.iter().map(|q| ((*q - c).norm() - radius_m).powi(2)).sum()
+/// The cost and the normal equations at one centre.
+struct AtCentre {
+    /// Σ r_k², r_k = |q_k − c| − R, m².
+    cost: f64,
+    /// JᵀJ as (xx, xy, yy).
+    jtj: [f64; 3],
+    /// Jᵀr.
+    jtr: [f64; 2],
 }
 
-/// JᵀJ and Jᵀr for r_k = |q_k − c| − R, whose gradient in c is the unit vector from q_k to
-/// c. A point at c contributes no gradient (the residual is not differentiable there).
-fn normal_equations(points: &[Vec2], c: Vec2, radius_m: f64) -> (Matrix2<f64>, Vector2<f64>) {
-    let mut jtj = Matrix2::zeros();
-    let mut jtr = Vector2::zeros();
+/// The cost Σ (|q_k − c| − R)² with JᵀJ and Jᵀr in one pass: the gradient of r_k in c is
+/// the unit vector from q_k to c, the distance's own quotient. A point at c contributes
+/// no gradient (the residual is not differentiable there).
+fn evaluate(points: &[Vec2], c: Vec2, radius_m: f64) -> AtCentre {
+    let (mut cost, mut jtj, mut jtr) = (0.0, [0.0; 3], [0.0; 2]);
     for q in points {
         let d = c - *q;
         let dist = d.norm();
+        let r = dist - radius_m;
+        cost += r * r;
         if dist > 0.0 {
-            let u = Vector2::new(d.x / dist, d.y / dist);
-            jtj += u * u.transpose();
-            jtr += u * (dist - radius_m);
+            let u = d * (1.0 / dist);
+            jtj[0] += u.x * u.x;
+            jtj[1] += u.x * u.y;
+            jtj[2] += u.y * u.y;
+            jtr[0] += u.x * r;
+            jtr[1] += u.y * r;
         }
     }
-    (jtj, jtr)
+    AtCentre { cost, jtj, jtr }
 }
 
 fn finish(
-    points: &[Vec2],
+    n_points: usize,
     c: Vec2,
-    cost: f64,
-    radius_m: f64,
+    at_c: &AtCentre,
     sigma: f64,
     iterations: usize,
 ) -> Result<CircleFit, FitError> {
-    let (jtj, _) = normal_equations(points, c, radius_m);
+    let [a, b, d] = at_c.jtj;
     // Reject a normal matrix too ill-conditioned to invert meaningfully.
-    let det = jtj.determinant();
-    let inverse = (det > 1e-12 * jtj.trace().powi(2))
-        .then(|| jtj.try_inverse())
-        .flatten()
-        .ok_or(FitError::Degenerate)?;
-    let covariance = from_matrix(inverse * (sigma * sigma));
+    let det = a * d - b * b;
+    let trace = a + d;
+    if det.is_nan() || det <= 1e-12 * trace * trace {
+        return Err(FitError::Degenerate);
+    }
+    let k = sigma * sigma / det;
+    let covariance = [[d * k, -b * k], [-b * k, a * k]];
     if !(c.is_finite() && covariance.iter().flatten().all(|v| v.is_finite())) {
         return Err(FitError::Degenerate);
     }
-    let n_points = points.len();
-    let rms_residual_m = (cost / n_points as f64).sqrt();
+    let rms_residual_m = (at_c.cost / n_points as f64).sqrt();
     Ok(CircleFit { centre: c, covariance, iterations, rms_residual_m, n_points })
 }
 
@@ -222,6 +255,7 @@ fn from_matrix(m: Matrix2<f64>) -> [[f64; 2]; 2] {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::Vector2;
     use proptest::prelude::*;
     use rand::SeedableRng;
     use rand::rngs::Xoshiro256PlusPlus;
