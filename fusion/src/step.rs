@@ -7,7 +7,8 @@ use crate::guidance::rows::OpenEndGains;
 use crate::guidance::{
     AgentKin, CagingParams, CagingSystem, GripParams, GuidanceError, RigidGraph, TargetView, grip_end_agent,
 };
-use lasso_core::kinematics::{unicycle_accel, weighted_sum};
+use lasso_core::Vec2;
+use lasso_core::kinematics::weighted_sum;
 use lasso_core::messages::{
     AgentState, Command, Estimate, FUSION_ID, Header, LidarScan, Phase, TargetTruth, command_flags,
 };
@@ -134,6 +135,13 @@ pub struct FusionOutput {
     pub estimate: Option<Estimate>,
 }
 
+impl FusionOutput {
+    /// No commands yet (caging, no flags, no estimate): what [`Fusion::step_into`] fills.
+    pub fn empty() -> FusionOutput {
+        FusionOutput { commands: Vec::new(), phase: Phase::Caging, flags: 0, estimate: None }
+    }
+}
+
 /// The fusion process's state: the rigid graph, its rest lengths (from the first tick) and
 /// the last command of every agent (held when the guidance cannot produce a new one).
 #[derive(Debug, Clone, PartialEq)]
@@ -149,6 +157,10 @@ pub struct Fusion {
     last: Vec<[f64; 2]>,
     estimator: Estimator,
     prev_states: Option<Vec<AgentState>>,
+    /// Scratch: the agents' kinematics and flags of the tick being planned (kept so that a
+    /// step allocates nothing of its own).
+    agents: Vec<AgentKin>,
+    flags: Vec<u32>,
 }
 
 impl Fusion {
@@ -163,6 +175,8 @@ impl Fusion {
             last: vec![[0.0; 2]; n],
             estimator: Estimator::new(cfg.estimator),
             prev_states: None,
+            agents: Vec::with_capacity(n),
+            flags: Vec::with_capacity(n),
             cfg,
         }
     }
@@ -190,11 +204,21 @@ impl Fusion {
     /// One fusion step: estimation (lidar mode), then guidance from the truth or the
     /// estimate as the scenario says (SPEC §9), then every agent's command.
     pub fn step(&mut self, input: &FusionInput<'_>) -> Result<FusionOutput, FusionError> {
+        let mut out = FusionOutput::empty();
+        self.step_into(input, &mut out)?;
+        Ok(out)
+    }
+
+    /// [`Fusion::step`] into `out`, whose command vector is reused (the in-process engine
+    /// calls this every tick, so a step allocates nothing once the vectors have grown). On
+    /// error `out` is left as it was.
+    pub fn step_into(&mut self, input: &FusionInput<'_>, out: &mut FusionOutput) -> Result<(), FusionError> {
         let (tick, states) = (input.tick, input.states);
         check_states(&self.ids, states)?;
         let truth_view = view_from_truth(input.truth);
         if self.cfg.mode == SensingMode::Perfect {
-            return Ok(self.commands(tick, states, Some(&truth_view), input.stamp_ns));
+            self.commands(tick, states, Some(&truth_view), input.stamp_ns, out);
+            return Ok(());
         }
         let n = self.ids.len();
         if !input.scans.is_empty()
@@ -217,16 +241,23 @@ impl Fusion {
         // Propagate over the step just taken with the acceleration X actually had: each
         // agent's applied controls (reported in its new state) at its previous state.
         if let Some(prev) = &self.prev_states {
-            let v_x_prev = weighted_sum(lambda, prev.iter().map(|p| p.velocity()));
-            let a_x = weighted_sum(
-                lambda,
-                prev.iter().zip(states).map(|(p, s)| {
-                    unicycle_accel(p.speed_mps, p.heading_rad, s.applied_u_alpha_radps, s.applied_u_v_mps2)
-                }),
-            );
+            // v_X and a_X at the previous state, one sin_cos per agent for both (SPEC §1, §4).
+            let (mut v_x_prev, mut a_x) = (Vec2::ZERO, Vec2::ZERO);
+            for ((w, p), s) in lambda.iter().zip(prev).zip(states) {
+                let t = Vec2::from_angle(p.heading_rad);
+                let n = Vec2::new(-t.y, t.x);
+                v_x_prev += t * p.speed_mps * *w;
+                a_x += (t * s.applied_u_v_mps2 + n * (p.speed_mps * s.applied_u_alpha_radps)) * *w;
+            }
             self.estimator.predict(self.cfg.dt_s, a_x, v_x_prev, known);
         }
-        self.prev_states = Some(states.to_vec());
+        match self.prev_states.as_mut() {
+            Some(prev) => {
+                prev.clear();
+                prev.extend_from_slice(states);
+            }
+            None => self.prev_states = Some(states.to_vec()),
+        }
         let fix =
             if input.scans.is_empty() { None } else { Some(self.estimator.observe(input.scans, x, v_x)) };
         // SPEC §9: the guidance gets a_B only when it is known — or, extension, estimated.
@@ -242,7 +273,7 @@ impl Fusion {
             (false, BeforeFeedback::Truth) => Some(truth_view),
             (false, BeforeFeedback::Hold) => None,
         };
-        let mut out = self.commands(tick, states, view.as_ref(), input.stamp_ns);
+        self.commands(tick, states, view.as_ref(), input.stamp_ns, out);
         let ekf = self.estimator.ekf();
         let (fix_valid, fix) = match fix {
             Some(Observation::Fix(z)) => (1, [z.r_m, z.theta_rad]),
@@ -260,7 +291,7 @@ impl Fusion {
             fixes: self.estimator.fixes,
             missed_fixes: self.estimator.missed_fixes,
         });
-        Ok(out)
+        Ok(())
     }
 
     /// The guidance alone: commands for `tick` from the agents' states (id order) and the
@@ -273,22 +304,29 @@ impl Fusion {
         stamp_ns: u64,
     ) -> Result<FusionOutput, FusionError> {
         check_states(&self.ids, states)?;
-        Ok(self.commands(tick, states, target, stamp_ns))
+        let mut out = FusionOutput::empty();
+        self.commands(tick, states, target, stamp_ns, &mut out);
+        Ok(out)
     }
 
-    /// [`Fusion::step_with_view`] on states already checked.
+    /// [`Fusion::step_with_view`] on states already checked, into `out` (its estimate is
+    /// reset to `None`).
     fn commands(
         &mut self,
         tick: u64,
         states: &[AgentState],
         target: Option<&TargetView>,
         stamp_ns: u64,
-    ) -> FusionOutput {
+        out: &mut FusionOutput,
+    ) {
         let n = self.ids.len();
-        let agents: Vec<AgentKin> = states
-            .iter()
-            .map(|s| AgentKin { position: s.position(), speed_mps: s.speed_mps, heading_rad: s.heading_rad })
-            .collect();
+        let mut agents = std::mem::take(&mut self.agents);
+        agents.clear();
+        agents.extend(states.iter().map(|s| AgentKin {
+            position: s.position(),
+            speed_mps: s.speed_mps,
+            heading_rad: s.heading_rad,
+        }));
         if self.rest_lengths.is_none() {
             self.rest_lengths = Some(
                 self.graph
@@ -299,7 +337,9 @@ impl Fusion {
             );
         }
         let phase = self.phase_at(tick);
-        let mut flags = vec![0u32; n];
+        let mut flags = std::mem::take(&mut self.flags);
+        flags.clear();
+        flags.resize(n, 0);
         match target {
             None => {
                 // SPEC §9: before the filter is initialised there is no estimate; hold course.
@@ -309,19 +349,21 @@ impl Fusion {
             Some(view) => self.guide(&agents, view, phase, &mut flags),
         }
         let input_stamp_ns = states.iter().map(|s| s.header.stamp_ns).max().unwrap_or(0);
-        let commands = (0..n)
-            .map(|i| Command {
-                header: Header::new(FUSION_ID, self.cfg.run_id, tick, stamp_ns),
-                agent_id: self.ids[i],
-                phase: phase as u32,
-                flags: flags[i],
-                reserved: 0,
-                input_stamp_ns,
-                u_alpha_radps: self.last[i][0],
-                u_v_mps2: self.last[i][1],
-            })
-            .collect();
-        FusionOutput { commands, phase, flags: flags.iter().fold(0, |a, f| a | f), estimate: None }
+        out.commands.clear();
+        out.commands.extend((0..n).map(|i| Command {
+            header: Header::new(FUSION_ID, self.cfg.run_id, tick, stamp_ns),
+            agent_id: self.ids[i],
+            phase: phase as u32,
+            flags: flags[i],
+            reserved: 0,
+            input_stamp_ns,
+            u_alpha_radps: self.last[i][0],
+            u_v_mps2: self.last[i][1],
+        }));
+        out.phase = phase;
+        out.flags = flags.iter().fold(0, |a, f| a | f);
+        out.estimate = None;
+        (self.agents, self.flags) = (agents, flags);
     }
 
     /// Updates `self.last` with the new commands where the guidance can produce them, and
@@ -343,20 +385,25 @@ impl Fusion {
                 return;
             }
         };
-        let caged: Vec<[f64; 2]> = (0..n).map(|i| [u[2 * i], u[2 * i + 1]]).collect();
-        let mut next = caged.clone();
+        let caged = |i: usize| [u[2 * i], u[2 * i + 1]];
+        // The end agents' last commands, held if their grip law is singular.
+        let held = [self.last[0], self.last[n - 1]];
+        for (i, last) in self.last.iter_mut().enumerate() {
+            *last = caged(i);
+        }
         if phase == Phase::Gripping {
-            for (k, m) in [(0, 1), (n - 1, n - 2)] {
-                match grip_end_agent(agents, view, k, m, caged[m], &self.cfg.grip) {
-                    Ok(uk) => next[k] = uk,
+            // The neighbour m of an end agent k is never the other end agent (n ≥ 3), so
+            // its caging controls are still in `caged`.
+            for (slot, (k, m)) in [(0, 1), (n - 1, n - 2)].into_iter().enumerate() {
+                match grip_end_agent(agents, view, k, m, caged(m), &self.cfg.grip) {
+                    Ok(uk) => self.last[k] = uk,
                     Err(_) => {
-                        next[k] = self.last[k];
+                        self.last[k] = held[slot];
                         flags[k] |= command_flags::GRIP_SINGULAR;
                     }
                 }
             }
         }
-        self.last = next;
     }
 }
 

@@ -9,7 +9,7 @@ use lasso_agent::AgentLimits;
 use lasso_agent::lidar::LidarConfig;
 use lasso_core::messages::{AgentState, Command, Estimate, LidarScan, Phase, TargetTruth};
 use lasso_core::scenario::{Scenario, SensingMode};
-use lasso_fusion::{Fusion, FusionConfig, FusionInput};
+use lasso_fusion::{Fusion, FusionConfig, FusionInput, FusionOutput};
 
 /// One tick as it happened: the world at tick k, the commands fusion issued for it, and
 /// the agents' states at k + 1 (which carry the controls actually applied).
@@ -83,9 +83,13 @@ impl Engine {
     }
 
     /// Runs to the end, calling `observe` after every tick, and returns the summary.
+    ///
+    /// The tick's buffers (fusion's output, the next states) are reused from tick to tick.
     pub fn run(mut self, mut observe: impl FnMut(&TickRecord<'_>)) -> RunSummary {
         let dt = self.scenario.scenario.dt_s;
         let mut referee = Referee::new(&self.scenario);
+        let mut out = FusionOutput::empty();
+        let mut next: Vec<AgentState> = Vec::with_capacity(self.states.len());
         let outcome = loop {
             if let Some(o) = referee.before_tick(self.tick, &self.states, &self.truth) {
                 break o;
@@ -106,16 +110,16 @@ impl Engine {
                 scans: &scan_refs,
                 stamp_ns: 0,
             };
-            let out = match self.fusion.step(&input) {
-                Ok(o) => o,
-                Err(e) => break Outcome::Diverged { reason: format!("fusion: {e}") },
-            };
-            let next: Vec<AgentState> = self
-                .states
-                .iter()
-                .zip(&out.commands)
-                .map(|(s, c)| lasso_agent::step(s, c, dt, &self.limits, 0))
-                .collect();
+            if let Err(e) = self.fusion.step_into(&input, &mut out) {
+                break Outcome::Diverged { reason: format!("fusion: {e}") };
+            }
+            next.clear();
+            next.extend(
+                self.states
+                    .iter()
+                    .zip(&out.commands)
+                    .map(|(s, c)| lasso_agent::step(s, c, dt, &self.limits, 0)),
+            );
             let ended = referee.tick(
                 self.tick,
                 &self.states,
@@ -129,7 +133,7 @@ impl Engine {
                 break o;
             }
             self.truth = lasso_target::step(&self.truth, dt, 0);
-            self.states = next;
+            std::mem::swap(&mut self.states, &mut next);
             self.tick += 1;
         };
         referee.finish(&outcome, self.tick, &self.states, &self.truth)

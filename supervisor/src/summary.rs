@@ -177,7 +177,9 @@ impl SummaryBuilder {
             }
         }
         for s in rec.next_states {
-            self.max_accel = self.max_accel.max(s.applied_accel().norm());
+            // |u_V t + V u_α n| = √(u_V² + (V u_α)²): t and n are orthonormal, so no sin_cos.
+            let a = lasso_core::Vec2::new(s.applied_u_v_mps2, s.speed_mps * s.applied_u_alpha_radps);
+            self.max_accel = self.max_accel.max(a.norm());
             if s.limit_flags != 0 {
                 self.limit_hits += 1;
             }
