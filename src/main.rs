@@ -519,8 +519,10 @@ fn campaign(
     let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let bar = progress_bar(runs, "{bar:40} {pos}/{len} runs, {elapsed} elapsed, eta {eta}");
     let started = std::time::Instant::now();
+    let cpu_started = process_cpu_s();
     let results =
         run_campaign_varied(&scenario, &vars, seed, runs, jobs, &|done| bar.set_position(done as u64));
+    let (wall_s, cpu_s) = (started.elapsed().as_secs_f64(), process_cpu_s() - cpu_started);
     bar.finish_and_clear();
     let rep = report(&scenario, seed, &results);
     if let Some(path) = nees_csv {
@@ -541,12 +543,15 @@ fn campaign(
         println!("{}", serde_json::to_string(&rep)?);
         return Ok(());
     }
+    println!("scenario        {} ({} runs, campaign seed {}, {:.1} s)", rep.scenario, rep.runs, seed, wall_s);
+    // Wall time per run is what a user waits; CPU time per run is what the engagement costs,
+    // and the only figure that does not depend on what else the machine is running.
+    let per_run = |t: f64| 1e3 * t / rep.runs.max(1) as f64;
     println!(
-        "scenario        {} ({} runs, campaign seed {}, {:.1} s)",
-        rep.scenario,
-        rep.runs,
-        seed,
-        started.elapsed().as_secs_f64()
+        "time            {wall_s:.2} s wall on {jobs} job(s), {cpu_s:.2} s CPU: {:.2} ms CPU per run ({:.0} runs per CPU-second), {:.2} ms wall per run and job",
+        per_run(cpu_s),
+        rep.runs as f64 / cpu_s.max(f64::MIN_POSITIVE),
+        per_run(wall_s) * jobs as f64
     );
     println!(
         "contact rate    {:.1} % ({} of {}; {} by an end agent)",
@@ -577,6 +582,12 @@ fn campaign(
         );
     }
     Ok(())
+}
+
+/// CPU time of this process so far (every thread), s; 0 if the clock cannot be read.
+fn process_cpu_s() -> f64 {
+    nix::time::clock_gettime(nix::time::ClockId::CLOCK_PROCESS_CPUTIME_ID)
+        .map_or(0.0, |t| t.tv_sec() as f64 + 1e-9 * t.tv_nsec() as f64)
 }
 
 /// Reads a recording; a torn tail or an unfinished run is said on stderr.
