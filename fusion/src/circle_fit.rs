@@ -50,7 +50,11 @@ pub enum FitError {
 pub struct FitOptions {
     /// Iteration limit (each tried step counts, accepted or not).
     pub max_iterations: usize,
-    /// Converged once a step is shorter than this, m.
+    /// Converged once a step is shorter than this, m. The default, 1 µm, is three orders
+    /// below the centre's σ of a thesis lidar fix (mm) and below the fix covariance's floor
+    /// (`meas_noise_range_m`, 1 mm). Taking the last, shorter step leaves the centre within
+    /// 1e-9 m of the minimum on thesis clouds of 31–504 points, in 4–5 iterations (a
+    /// tolerance of 1e-10 m took 5–8).
     pub step_tolerance_m: f64,
     /// Initial damping λ, relative to the mean curvature tr(JᵀJ)/2.
     pub initial_damping: f64,
@@ -58,7 +62,7 @@ pub struct FitOptions {
 
 impl Default for FitOptions {
     fn default() -> Self {
-        FitOptions { max_iterations: 100, step_tolerance_m: 1e-10, initial_damping: 1e-3 }
+        FitOptions { max_iterations: 100, step_tolerance_m: 1e-6, initial_damping: 1e-3 }
     }
 }
 
@@ -73,7 +77,8 @@ pub struct CircleFit {
     pub covariance: [[f64; 2]; 2],
     /// Iterations used.
     pub iterations: usize,
-    /// √(Σ residual² / n) at the solution, m.
+    /// √(Σ residual² / n) at the solution (from the Gauss–Newton model of the last, shortest
+    /// step), m.
     pub rms_residual_m: f64,
     /// Points fitted.
     pub n_points: usize,
@@ -128,10 +133,11 @@ pub fn fit_circle_with(
         let Some(step) = solve_spd2(damped, [-at_c.jtr[0], -at_c.jtr[1]]) else {
             return Err(FitError::Degenerate);
         };
-        // Converged: a step this short moves the centre by less than the tolerance, so it
-        // is not worth another pass over the cloud to try it.
+        // Converged: the step is taken without another pass over the cloud to try it (it is
+        // shorter than the tolerance), and the covariance is that of the normal equations
+        // at the centre it started from, at most the tolerance away.
         if step.norm() <= opts.step_tolerance_m.max(4.0 * f64::EPSILON * c.norm()) {
-            return finish(points.len(), c, &at_c, range_sigma_m, iteration);
+            return finish(points.len(), c, step, &at_c, range_sigma_m, iteration);
         }
         let trial = c + step;
         // One pass over the cloud per iteration: the trial's cost, and its normal
@@ -221,13 +227,18 @@ fn evaluate(points: &[Vec2], c: Vec2, radius_m: f64) -> AtCentre {
     AtCentre { cost, jtj, jtr }
 }
 
+/// The fit at c + `step` from the normal equations at c (`at_c`): the covariance of c's
+/// normal equations, and the cost of the Gauss–Newton model of the step,
+/// Σr² + 2 sᵀJᵀr + sᵀJᵀJ s, exact to second order in a step shorter than the tolerance.
 fn finish(
     n_points: usize,
     c: Vec2,
+    step: Vec2,
     at_c: &AtCentre,
     sigma: f64,
     iterations: usize,
 ) -> Result<CircleFit, FitError> {
+    let c_final = c + step;
     let [a, b, d] = at_c.jtj;
     // Reject a normal matrix too ill-conditioned to invert meaningfully.
     let det = a * d - b * b;
@@ -237,11 +248,15 @@ fn finish(
     }
     let k = sigma * sigma / det;
     let covariance = [[d * k, -b * k], [-b * k, a * k]];
-    if !(c.is_finite() && covariance.iter().flatten().all(|v| v.is_finite())) {
+    if !(c_final.is_finite() && covariance.iter().flatten().all(|v| v.is_finite())) {
         return Err(FitError::Degenerate);
     }
-    let rms_residual_m = (at_c.cost / n_points as f64).sqrt();
-    Ok(CircleFit { centre: c, covariance, iterations, rms_residual_m, n_points })
+    let s = step;
+    let model_cost = at_c.cost
+        + 2.0 * (s.x * at_c.jtr[0] + s.y * at_c.jtr[1])
+        + (s.x * s.x * a + 2.0 * s.x * s.y * b + s.y * s.y * d);
+    let rms_residual_m = (model_cost.max(0.0) / n_points as f64).sqrt();
+    Ok(CircleFit { centre: c_final, covariance, iterations, rms_residual_m, n_points })
 }
 
 fn to_matrix(a: [[f64; 2]; 2]) -> Matrix2<f64> {
