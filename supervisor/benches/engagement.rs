@@ -1,12 +1,55 @@
 //! One whole in-process engagement of the built-in thesis scenario (perfect state,
-//! dt = 10 ms, ~1370 steps to contact).
+//! dt = 10 ms, ~1370 steps to contact) and of thesis-lidar (closed loop), and one
+//! thesis-lidar run exactly as `lasso campaign` runs it (`campaign::run_one`: the engine
+//! plus a NEES per tick).
+//!
+//! Measured in CPU time of the benchmarking thread (CLOCK_THREAD_CPUTIME_ID), not wall
+//! time: on a machine whose cores are shared, wall time also measures the other load
+//! (issue 12: the same engagement read 53 ms in a campaign and 14 ms here, both wall time
+//! at different loads). Criterion prints the CPU times with its usual units.
 
+use criterion::measurement::{Measurement, ValueFormatter, WallTime};
 use criterion::{Criterion, criterion_group, criterion_main};
 use lasso_core::scenario::Scenario;
 use lasso_supervisor::Engine;
 use std::hint::black_box;
+use std::time::Duration;
 
-fn engagement(c: &mut Criterion) {
+/// CPU time of the calling thread.
+struct ThreadCpuTime {
+    /// Only lends its formatter (seconds, milliseconds, …).
+    wall: WallTime,
+}
+
+fn thread_cpu() -> Duration {
+    nix::time::clock_gettime(nix::time::ClockId::CLOCK_THREAD_CPUTIME_ID)
+        .map_or(Duration::ZERO, |t| Duration::new(t.tv_sec() as u64, t.tv_nsec() as u32))
+}
+
+impl Measurement for ThreadCpuTime {
+    type Intermediate = Duration;
+    type Value = Duration;
+    fn start(&self) -> Duration {
+        thread_cpu()
+    }
+    fn end(&self, started: Duration) -> Duration {
+        thread_cpu().saturating_sub(started)
+    }
+    fn add(&self, a: &Duration, b: &Duration) -> Duration {
+        *a + *b
+    }
+    fn zero(&self) -> Duration {
+        Duration::ZERO
+    }
+    fn to_f64(&self, v: &Duration) -> f64 {
+        v.as_nanos() as f64
+    }
+    fn formatter(&self) -> &dyn ValueFormatter {
+        self.wall.formatter()
+    }
+}
+
+fn engagement(c: &mut Criterion<ThreadCpuTime>) {
     let s = Scenario::default();
     let mut group = c.benchmark_group("engagement");
     group.sample_size(30);
@@ -16,8 +59,15 @@ fn engagement(c: &mut Criterion) {
     group.bench_function("thesis_lidar_closed_loop", |b| {
         b.iter(|| black_box(Engine::new(&lidar, 0).run(|_| {})))
     });
+    group.bench_function("thesis_lidar_campaign_run", |b| {
+        b.iter(|| black_box(lasso_supervisor::campaign::run_one(&lidar)))
+    });
     group.finish();
 }
 
-criterion_group!(benches, engagement);
+criterion_group! {
+    name = benches;
+    config = Criterion::default().with_measurement(ThreadCpuTime { wall: WallTime });
+    targets = engagement
+}
 criterion_main!(benches);
