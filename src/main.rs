@@ -10,6 +10,8 @@ use lasso_supervisor::{Engine, RunSummary};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+mod cli;
+
 /// n mobile agents cage and then grip a moving circular target: collision-cone guidance
 /// solved with the pseudoinverse, for any number of agents.
 #[derive(Parser, Debug)]
@@ -397,10 +399,13 @@ enum Command {
         #[arg(long, value_name = "FILE")]
         mcap: Option<PathBuf>,
     },
-    /// Print a scenario (the built-in one by default) as TOML, all keys with their values.
+    /// Print a scenario (the built-in one by default) as TOML, all keys with their values;
+    /// or generate one: `--formation arc|line|wedge --agents N [--radius-m R] [--spacing-m S]`.
     Scenario {
         #[command(flatten)]
         scenario: ScenarioArgs,
+        #[command(flatten)]
+        formation: cli::scenario::FormationArgs,
     },
 }
 
@@ -631,6 +636,7 @@ fn export(file: &std::path::Path, csv: Option<&PathBuf>, mcap: Option<&PathBuf>)
 fn role_context(role: &RoleArgs) -> anyhow::Result<(lasso_core::transport::RunContext, Scenario)> {
     let run_id = u64::from_str_radix(&role.run_id, 16).with_context(|| format!("run id {}", role.run_id))?;
     let scenario = Scenario::load(Some(&role.run_dir.join("scenario.toml")), &[])?;
+    scenario.check_process_limit()?;
     let ctx = lasso_core::transport::RunContext::new(run_id, &role.run_dir)?;
     Ok((ctx, scenario))
 }
@@ -648,6 +654,7 @@ fn run(
 ) -> anyhow::Result<()> {
     use lasso_supervisor::launch::{Mode, install_interrupt_handler, run_swarm};
     let scenario = load(args)?;
+    scenario.check_process_limit()?;
     let plan = faults.plan(&scenario)?;
     install_interrupt_handler();
     let mode_opt = match mode {
@@ -788,6 +795,7 @@ fn fault_campaign(
     use lasso_supervisor::faults::OnDeath;
     use lasso_supervisor::launch::{Mode, install_interrupt_handler};
     let scenario = load(args)?;
+    scenario.check_process_limit()?;
     let policy = OnDeath::from(on_death);
     if policy == OnDeath::Abort {
         anyhow::bail!("campaign faults tests restart or degrade, not abort");
@@ -977,10 +985,7 @@ fn main() -> ExitCode {
         ),
         Command::Report { file, out, format } => report(file, out.as_ref(), *format),
         Command::Export { file, csv, mcap } => export(file, csv.as_ref(), mcap.as_ref()),
-        Command::Scenario { scenario } => load(scenario).map_err(anyhow::Error::from).and_then(|s| {
-            print!("{}", toml::to_string(&s)?);
-            Ok(())
-        }),
+        Command::Scenario { scenario, formation } => cli::scenario::print(scenario, formation),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -13,6 +13,7 @@
 //! Nothing here knows of clocks, files, threads or transports.
 
 pub mod cone;
+pub mod formation;
 pub mod geometry;
 pub mod hash;
 pub mod integrate;

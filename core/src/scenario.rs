@@ -9,8 +9,16 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 use thiserror::Error;
 
-/// The most agents a run may have (sizes fixed arrays on the wire).
+/// The most agents a multi-process `lasso run` may have. It sizes fixed arrays on the wire
+/// and in shared memory: fusion's checkpoint (published to the supervisor every tick, three
+/// arrays of MAX_AGENTS entries plus 2 × MAX_AGENTS rest lengths, about 16 kB), the resume
+/// buffers of a replacement, and the iceoryx2 node, subscriber and notifier limits of every
+/// service (MAX_AGENTS + 8). Raising it grows every checkpoint sample and every service.
 pub const MAX_AGENTS: usize = 64;
+
+/// The most agents an in-process run (`lasso sim`, `lasso campaign`) may have: nothing
+/// there is a fixed-size array, and the structured solve is O(n).
+pub const MAX_SIM_AGENTS: usize = 4096;
 
 /// What went wrong loading or checking a scenario. Every variant names the key or file.
 #[derive(Debug, Error)]
@@ -167,10 +175,24 @@ pub struct GuidanceSpec {
     pub grip_damping: f64,
     /// The row-angle sine below which the grip system is damped, in (0, 1].
     pub grip_damping_below: f64,
+    /// How the caging system's minimum-norm solution is computed: `"structured"` (the
+    /// O(n) banded QR of Aᵀ, the default) or `"svd"` (the dense SVD, the reference).
+    pub solver: SolverKind,
     /// Extension of SPEC §6/§11 (heading straight at the centre, V_θ,k → 0): the largest
     /// acceleration the graze row alone may demand, m/s² (> 0; a large value switches it
     /// off).
     pub grip_max_graze_accel_mps2: f64,
+}
+
+/// The minimum-norm solver of the caging system (SPEC §5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum SolverKind {
+    /// Banded QR of the row-normalised Aᵀ with the two border rows folded in, O(n).
+    #[default]
+    Structured,
+    /// SVD pseudoinverse of the row-normalised A, O(n³): the reference.
+    Svd,
 }
 
 /// `[limits]` (SPEC §11). Generous by default so the thesis case is unchanged.
@@ -288,6 +310,7 @@ impl Default for GuidanceSpec {
             link_kd: 2.0,
             grip_damping: 0.3,
             grip_damping_below: 0.3,
+            solver: SolverKind::Structured,
             grip_max_graze_accel_mps2: 50.0,
         }
     }
@@ -428,6 +451,22 @@ impl Scenario {
         Ok(())
     }
 
+    /// The multi-process limit (on top of [`Scenario::validate`]): at most [`MAX_AGENTS`]
+    /// agents, which fusion's checkpoint and the iceoryx2 services are sized for.
+    pub fn check_process_limit(&self) -> Result<(), ScenarioError> {
+        let n = self.n_agents();
+        if n > MAX_AGENTS {
+            return Err(invalid(
+                "agents",
+                format!(
+                    "{n} agents: a multi-process run takes at most {MAX_AGENTS} (MAX_AGENTS, the size of fusion's \
+                     checkpoint and of the iceoryx2 services); `lasso sim` takes up to {MAX_SIM_AGENTS}"
+                ),
+            ));
+        }
+        Ok(())
+    }
+
     /// Number of agents.
     pub fn n_agents(&self) -> usize {
         self.agents.len()
@@ -479,8 +518,11 @@ impl Scenario {
         if n < 3 {
             return Err(invalid("agents", format!("need at least 3 agents, got {n}")));
         }
-        if n > MAX_AGENTS {
-            return Err(invalid("agents", format!("at most {MAX_AGENTS} agents, got {n}")));
+        if n > MAX_SIM_AGENTS {
+            return Err(invalid(
+                "agents",
+                format!("at most {MAX_SIM_AGENTS} agents (MAX_SIM_AGENTS), got {n}"),
+            ));
         }
         let centre = Vec2::from(t.position_m);
         for (i, a) in self.agents.iter().enumerate() {
@@ -836,5 +878,36 @@ mod tests {
             let e = s.validate().unwrap_err().to_string();
             assert!(e.contains(key), "{sets:?}: {e}");
         }
+    }
+
+    #[test]
+    fn the_solver_key_takes_structured_or_svd_and_names_itself_when_wrong() {
+        assert_eq!(Scenario::default().guidance.solver, SolverKind::Structured);
+        let s = Scenario::from_toml_str("[guidance]\nsolver = \"svd\"\n", "f").unwrap();
+        assert_eq!(s.guidance.solver, SolverKind::Svd);
+        let e = Scenario::from_toml_str("[guidance]\nsolver = \"qr\"\n", "f").unwrap_err().to_string();
+        assert!(e.contains("solver") && e.contains("structured"), "{e}");
+        let e = Scenario::default().apply_overrides(&["guidance.solver=qr".into()]).unwrap_err().to_string();
+        assert!(e.contains("guidance.solver"), "{e}");
+    }
+
+    #[test]
+    fn sim_takes_more_agents_than_a_multi_process_run() {
+        let mut s = Scenario::default();
+        s.agents = crate::formation::formation_agents(&crate::formation::FormationSpec::new(
+            crate::formation::FormationKind::Arc,
+            MAX_AGENTS + 1,
+        ))
+        .unwrap()
+        .agents;
+        s.validate().unwrap();
+        let e = s.check_process_limit().unwrap_err().to_string();
+        assert!(e.contains("MAX_AGENTS") && e.contains(&MAX_AGENTS.to_string()), "{e}");
+        s.agents.truncate(MAX_AGENTS);
+        s.check_process_limit().unwrap();
+        let mut big = s.clone();
+        big.agents = vec![s.agents[0].clone(); MAX_SIM_AGENTS + 1];
+        let e = big.validate().unwrap_err().to_string();
+        assert!(e.contains("MAX_SIM_AGENTS"), "{e}");
     }
 }

@@ -1,0 +1,3 @@
+//! The subcommands that have a module of their own (main.rs keeps the dispatch).
+
+pub mod scenario;
