@@ -7,7 +7,7 @@ use crate::kinematics::RelativeState;
 use thiserror::Error;
 
 /// The cone function at one relative state, with its partials with respect to V_θ and V_r.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Cone {
     /// y, m².
     pub y_m2: f64,

@@ -5,7 +5,7 @@ use crate::geometry::Vec2;
 /// The polar relative state of an object T seen from an observer O (SPEC §2):
 /// range `r_m`, line-of-sight angle `theta_rad`, and the relative velocity split into its
 /// radial `v_r_mps` and tangential `v_theta_mps` components.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct RelativeState {
     /// r = |p_T − p_O|, metres.
     pub r_m: f64,

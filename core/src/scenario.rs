@@ -893,13 +893,11 @@ mod tests {
 
     #[test]
     fn sim_takes_more_agents_than_a_multi_process_run() {
-        let mut s = Scenario::default();
-        s.agents = crate::formation::formation_agents(&crate::formation::FormationSpec::new(
-            crate::formation::FormationKind::Arc,
-            MAX_AGENTS + 1,
-        ))
-        .unwrap()
-        .agents;
+        let spec = crate::formation::FormationSpec::new(crate::formation::FormationKind::Arc, MAX_AGENTS + 1);
+        let mut s = Scenario {
+            agents: crate::formation::formation_agents(&spec).unwrap().agents,
+            ..Scenario::default()
+        };
         s.validate().unwrap();
         let e = s.check_process_limit().unwrap_err().to_string();
         assert!(e.contains("MAX_AGENTS") && e.contains(&MAX_AGENTS.to_string()), "{e}");

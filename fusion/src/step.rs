@@ -5,13 +5,14 @@ use crate::ekf::KnownTargetAccel;
 use crate::estimator::{Estimator, EstimatorConfig, Observation};
 use crate::guidance::rows::OpenEndGains;
 use crate::guidance::{
-    AgentKin, CagingParams, CagingSystem, GripParams, GuidanceError, RigidGraph, TargetView, grip_end_agent,
+    AgentKin, CagingParams, CagingWorkspace, GripParams, GuidanceError, RigidGraph, TargetView,
+    grip_end_agent,
 };
 use lasso_core::kinematics::{unicycle_accel, weighted_sum};
 use lasso_core::messages::{
     AgentState, Command, Estimate, FUSION_ID, Header, LidarScan, Phase, TargetTruth, command_flags,
 };
-use lasso_core::scenario::{BeforeFeedback, Scenario, SensingMode};
+use lasso_core::scenario::{BeforeFeedback, Scenario, SensingMode, SolverKind};
 use thiserror::Error;
 
 mod recovery;
@@ -28,6 +29,8 @@ pub struct FusionConfig {
     pub caging: CagingParams,
     /// The grip law.
     pub grip: GripParams,
+    /// How the caging system is solved.
+    pub solver: SolverKind,
     /// First tick of the gripping phase: ⌈t_grip / dt⌉.
     pub grip_tick: u64,
     /// Integration step, s.
@@ -72,6 +75,7 @@ impl FusionConfig {
                 damping_below: g.grip_damping_below,
                 max_graze_accel_mps2: g.grip_max_graze_accel_mps2,
             },
+            solver: g.solver,
             grip_tick: s.tick_at(g.t_grip_s),
             dt_s: s.scenario.dt_s,
             mode: s.sensing.mode,
@@ -149,6 +153,8 @@ pub struct Fusion {
     last: Vec<[f64; 2]>,
     estimator: Estimator,
     prev_states: Option<Vec<AgentState>>,
+    /// The caging solve's buffers (scratch, reused every step).
+    caging: CagingWorkspace,
 }
 
 impl Fusion {
@@ -163,6 +169,7 @@ impl Fusion {
             last: vec![[0.0; 2]; n],
             estimator: Estimator::new(cfg.estimator),
             prev_states: None,
+            caging: CagingWorkspace::default(),
             cfg,
         }
     }
@@ -285,10 +292,13 @@ impl Fusion {
         stamp_ns: u64,
     ) -> FusionOutput {
         let n = self.ids.len();
-        let agents: Vec<AgentKin> = states
-            .iter()
-            .map(|s| AgentKin { position: s.position(), speed_mps: s.speed_mps, heading_rad: s.heading_rad })
-            .collect();
+        let mut agents = std::mem::take(&mut self.caging.agents);
+        agents.clear();
+        agents.extend(states.iter().map(|s| AgentKin {
+            position: s.position(),
+            speed_mps: s.speed_mps,
+            heading_rad: s.heading_rad,
+        }));
         if self.rest_lengths.is_none() {
             self.rest_lengths = Some(
                 self.graph
@@ -308,6 +318,7 @@ impl Fusion {
             }
             Some(view) => self.guide(&agents, view, phase, &mut flags),
         }
+        self.caging.agents = agents;
         let input_stamp_ns = states.iter().map(|s| s.header.stamp_ns).max().unwrap_or(0);
         let commands = (0..n)
             .map(|i| Command {
@@ -329,34 +340,37 @@ impl Fusion {
     fn guide(&mut self, agents: &[AgentKin], view: &TargetView, phase: Phase, flags: &mut [u32]) {
         let n = agents.len();
         let rest = self.rest_lengths.as_deref().unwrap_or(&[]);
-        let caging =
-            CagingSystem::assemble(agents, view, &self.graph, rest, &self.cfg.caging, phase == Phase::Caging)
-                .and_then(|sys| sys.solve());
-        let u = match caging {
-            Ok(u) => u,
-            Err(e) => {
-                let flag = match e {
-                    GuidanceError::Cone(_) => command_flags::CONE_UNDEFINED,
-                    _ => command_flags::CAGING_SINGULAR,
-                };
-                flags.iter_mut().for_each(|f| *f |= flag);
-                return;
-            }
-        };
-        let caged: Vec<[f64; 2]> = (0..n).map(|i| [u[2 * i], u[2 * i + 1]]).collect();
-        let mut next = caged.clone();
+        let ws = &mut self.caging;
+        let caging = ws
+            .system
+            .assemble_into(agents, view, &self.graph, rest, &self.cfg.caging, phase == Phase::Caging)
+            .and_then(|()| ws.system.solve_into(self.cfg.solver, &mut ws.structured, &mut ws.u));
+        if let Err(e) = caging {
+            let flag = match e {
+                GuidanceError::Cone(_) => command_flags::CONE_UNDEFINED,
+                _ => command_flags::CAGING_SINGULAR,
+            };
+            flags.iter_mut().for_each(|f| *f |= flag);
+            return;
+        }
+        let u = &ws.u;
+        let held = [self.last[0], self.last[n - 1]];
+        for (i, last) in self.last.iter_mut().enumerate() {
+            *last = [u[2 * i], u[2 * i + 1]];
+        }
         if phase == Phase::Gripping {
-            for (k, m) in [(0, 1), (n - 1, n - 2)] {
-                match grip_end_agent(agents, view, k, m, caged[m], &self.cfg.grip) {
-                    Ok(uk) => next[k] = uk,
+            for (end, (k, m)) in [(0, 1), (n - 1, n - 2)].into_iter().enumerate() {
+                // The neighbour's caging controls (SPEC §6), never a grip result.
+                let u_m = [u[2 * m], u[2 * m + 1]];
+                match grip_end_agent(agents, view, k, m, u_m, &self.cfg.grip) {
+                    Ok(uk) => self.last[k] = uk,
                     Err(_) => {
-                        next[k] = self.last[k];
+                        self.last[k] = held[end];
                         flags[k] |= command_flags::GRIP_SINGULAR;
                     }
                 }
             }
         }
-        self.last = next;
     }
 }
 

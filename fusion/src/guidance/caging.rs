@@ -5,9 +5,11 @@ use super::graph::RigidGraph;
 use super::rows::{
     LinkStabiliser, OpenEndGains, PairRow, cone_coef, cone_target_term, link_row, open_end_row,
 };
+use super::structured::{BorderedSystem, StructuredWorkspace, solve_structured};
 use super::{AgentKin, GuidanceError, TargetView, solver::solve_min_norm};
 use lasso_core::cone::Cone;
 use lasso_core::kinematics::{RelativeState, weighted_sum};
+use lasso_core::scenario::SolverKind;
 use nalgebra::{DMatrix, DVector};
 
 /// The caging law's references and gains.
@@ -27,25 +29,44 @@ pub struct CagingParams {
     pub link_kd: f64,
 }
 
-/// The assembled system, with the geometry it came from.
-#[derive(Debug, Clone)]
-pub struct CagingSystem {
-    /// A, (2n − 1) × 2n.
-    pub a: DMatrix<f64>,
-    /// Y, 2n − 1.
-    pub y: DVector<f64>,
-    /// Relative state of the target from X.
-    pub rel_x: RelativeState,
-    /// The cone of X.
-    pub cone_x: Cone,
-}
-
 fn put_pair(a: &mut DMatrix<f64>, y: &mut DVector<f64>, row: usize, p: &PairRow) {
     a[(row, 2 * p.i)] += p.coef_i[0];
     a[(row, 2 * p.i + 1)] += p.coef_i[1];
     a[(row, 2 * p.j)] += p.coef_j[0];
     a[(row, 2 * p.j + 1)] += p.coef_j[1];
     y[row] = p.rhs;
+}
+
+/// The assembled system, with the geometry it came from.
+#[derive(Debug, Clone, Default)]
+pub struct CagingSystem {
+    /// The rows in structured form: cone, links (graph order), open end.
+    pub rows: BorderedSystem,
+    /// Relative state of the target from X.
+    pub rel_x: RelativeState,
+    /// The cone of X.
+    pub cone_x: Cone,
+}
+
+/// The buffers of one caging solve, reused from step to step.
+#[derive(Debug, Clone, Default)]
+pub struct CagingWorkspace {
+    /// The assembled system.
+    pub system: CagingSystem,
+    /// The structured solver's buffers.
+    pub structured: StructuredWorkspace,
+    /// The solution U, 2n.
+    pub u: Vec<f64>,
+    /// The agents as the guidance sees them.
+    pub agents: Vec<AgentKin>,
+}
+
+/// A workspace is scratch: it carries nothing from one step to the next, so any two are
+/// equal (this lets the fusion state that owns one compare by its real state).
+impl PartialEq for CagingWorkspace {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
 }
 
 impl CagingSystem {
@@ -59,37 +80,92 @@ impl CagingSystem {
         params: &CagingParams,
         stabilise: bool,
     ) -> Result<CagingSystem, GuidanceError> {
-        let n = agents.len();
+        let mut sys = CagingSystem::default();
+        sys.assemble_into(agents, target, graph, rest_lengths, params, stabilise)?;
+        Ok(sys)
+    }
+
+    /// [`CagingSystem::assemble`] into `self`, reusing its buffers.
+    pub fn assemble_into(
+        &mut self,
+        agents: &[AgentKin],
+        target: &TargetView,
+        graph: &RigidGraph,
+        rest_lengths: &[f64],
+        params: &CagingParams,
+        stabilise: bool,
+    ) -> Result<(), GuidanceError> {
         let p_x = weighted_sum(&params.lambda, agents.iter().map(|a| a.position));
         let v_x = weighted_sum(&params.lambda, agents.iter().map(|a| a.velocity()));
         let rel_x = RelativeState::between(p_x, v_x, target.position, target.velocity);
         let cone_x = Cone::evaluate(&rel_x, target.radius_m)?;
-        let rows = 2 * n - 1;
-        let mut a = DMatrix::zeros(rows, 2 * n);
-        let mut y = DVector::zeros(rows);
+        let rows = &mut self.rows;
         // Row 0: the cone of X, ė = −K e with e = y_X − w (SPEC §5.1).
+        rows.cone.clear();
         for (i, ag) in agents.iter().enumerate() {
-            let c = cone_coef(&cone_x, ag, rel_x.theta_rad, params.lambda[i]);
-            a[(0, 2 * i)] = c[0];
-            a[(0, 2 * i + 1)] = c[1];
+            rows.cone.extend(cone_coef(&cone_x, ag, rel_x.theta_rad, params.lambda[i]));
         }
-        y[0] = params.k_cone * (cone_x.y_m2 - params.w) + cone_target_term(&cone_x, target, rel_x.theta_rad);
+        rows.cone_rhs =
+            params.k_cone * (cone_x.y_m2 - params.w) + cone_target_term(&cone_x, target, rel_x.theta_rad);
         // Rows 1..=2n−3: the rigid links (SPEC §5.2).
+        rows.links.clear();
         for (e, &(i, j)) in graph.edges.iter().enumerate() {
             let stab = stabilise.then(|| LinkStabiliser {
                 kp: params.link_kp,
                 kd: params.link_kd,
                 rest_length_m: rest_lengths[e],
             });
-            put_pair(&mut a, &mut y, 1 + e, &link_row(agents, i, j, stab));
+            rows.links.push(link_row(agents, i, j, stab));
         }
         // Last row: the open end (SPEC §5.3).
-        put_pair(&mut a, &mut y, rows - 1, &open_end_row(agents, &params.open_end));
-        Ok(CagingSystem { a, y, rel_x, cone_x })
+        rows.open_end = open_end_row(agents, &params.open_end);
+        self.rel_x = rel_x;
+        self.cone_x = cone_x;
+        Ok(())
     }
 
-    /// The minimum-norm controls U (SPEC §5).
-    pub fn solve(&self) -> Result<DVector<f64>, GuidanceError> {
-        Ok(solve_min_norm(&self.a, &self.y)?)
+    /// A and Y as dense matrices, (2n − 1) × 2n: cone row, links in graph order, open end.
+    pub fn dense(&self) -> (DMatrix<f64>, DVector<f64>) {
+        let r = &self.rows;
+        let n = r.n_agents();
+        let rows = r.rows();
+        let mut a = DMatrix::zeros(rows, 2 * n);
+        let mut y = DVector::zeros(rows);
+        for (c, v) in r.cone.iter().enumerate() {
+            a[(0, c)] = *v;
+        }
+        y[0] = r.cone_rhs;
+        for (e, p) in r.links.iter().enumerate() {
+            put_pair(&mut a, &mut y, 1 + e, p);
+        }
+        put_pair(&mut a, &mut y, rows - 1, &r.open_end);
+        (a, y)
+    }
+
+    /// The minimum-norm controls U (SPEC §5) with `solver`, into `u`; the structured solve
+    /// reuses `ws` and allocates nothing once the buffers have grown.
+    pub fn solve_into(
+        &self,
+        solver: SolverKind,
+        ws: &mut StructuredWorkspace,
+        u: &mut Vec<f64>,
+    ) -> Result<(), GuidanceError> {
+        match solver {
+            SolverKind::Structured => Ok(solve_structured(&self.rows, ws, u)?),
+            SolverKind::Svd => {
+                let (a, y) = self.dense();
+                let sol = solve_min_norm(&a, &y)?;
+                u.clear();
+                u.extend(sol.iter());
+                Ok(())
+            }
+        }
+    }
+
+    /// The minimum-norm controls U (SPEC §5) with `solver`.
+    pub fn solve(&self, solver: SolverKind) -> Result<DVector<f64>, GuidanceError> {
+        let mut u = Vec::new();
+        self.solve_into(solver, &mut StructuredWorkspace::default(), &mut u)?;
+        Ok(DVector::from_vec(u))
     }
 }

@@ -148,7 +148,7 @@ proptest! {
         let graph = RigidGraph::chain_with_braces(w.agents.len());
         let rest = vec![1.0; graph.edges.len()];
         let sys = CagingSystem::assemble(&w.agents, &w.target, &graph, &rest, &params(&w), true).unwrap();
-        for (row, (pred, fdv)) in caging_checks(&w, &sys.a, &graph).into_iter().enumerate() {
+        for (row, (pred, fdv)) in caging_checks(&w, &sys.dense().0, &graph).into_iter().enumerate() {
             prop_assert!(close(pred, fdv), "row {}: predicted {} vs finite difference {}", row, pred, fdv);
         }
     }
@@ -160,15 +160,16 @@ proptest! {
         let rest = vec![1.0; graph.edges.len()];
         let sys = CagingSystem::assemble(&w.agents, &w.target, &graph, &rest, &params(&w), true).unwrap();
         // Conditioning of the row-normalised A, as the solver sees it.
-        let mut an = sys.a.clone();
+        let (a, y) = sys.dense();
+        let mut an = a.clone();
         for r in 0..an.nrows() {
             let norm = an.row(r).norm();
             an.row_mut(r).scale_mut(1.0 / norm);
         }
         let sv = an.svd(false, false).singular_values;
         let well_conditioned = sv.min() > 1e-6 * sv.max();
-        match sys.solve() {
-            Ok(u) => prop_assert!((&sys.a * &u - &sys.y).norm() <= 1e-9 * sys.y.norm() + 1e-12),
+        match sys.solve(SolverKind::Structured) {
+            Ok(u) => prop_assert!((&a * &u - &y).norm() <= 1e-9 * y.norm() + 1e-12),
             // Near-singular geometries must be reported, never returned as a wrong solution.
             Err(GuidanceError::Solve(SolveError::RankDeficient { .. } | SolveError::Residual { .. })) => {
                 prop_assert!(!well_conditioned, "a well-conditioned A (σ ratio {}) was not solved", sv.min() / sv.max());
@@ -225,7 +226,7 @@ fn the_finite_difference_check_passes_on_the_generic_geometry() {
     let w = generic_world();
     let graph = RigidGraph::chain_with_braces(4);
     let sys = CagingSystem::assemble(&w.agents, &w.target, &graph, &[1.0; 5], &params(&w), true).unwrap();
-    for (row, (pred, fdv)) in caging_checks(&w, &sys.a, &graph).into_iter().enumerate() {
+    for (row, (pred, fdv)) in caging_checks(&w, &sys.dense().0, &graph).into_iter().enumerate() {
         assert!(close(pred, fdv), "row {row}: {pred} vs {fdv}");
     }
 }
@@ -239,14 +240,14 @@ fn a_deliberately_wrong_sign_in_any_row_fails_the_same_check() {
     let rel = w.rel_x(0.0);
     let mut cone = lasso_core::cone::Cone::evaluate(&rel, 5.0).unwrap();
     cone.dy_dvr = -cone.dy_dvr;
-    let mut wrong = sys.a.clone();
+    let mut wrong = sys.dense().0;
     for (i, a) in w.agents.iter().enumerate() {
         let c = cone_coef(&cone, a, rel.theta_rad, 0.25);
         wrong[(0, 2 * i)] = c[0];
         wrong[(0, 2 * i + 1)] = c[1];
     }
     // Each link and the open-end row: flip the sign of agent i's u_α coefficient.
-    for r in 1..sys.a.nrows() {
+    for r in 1..wrong.nrows() {
         let col = (0..wrong.ncols()).find(|&c| wrong[(r, c)] != 0.0).unwrap();
         wrong[(r, col)] = -wrong[(r, col)];
     }

@@ -8,16 +8,19 @@ pub mod graph;
 pub mod grip;
 pub mod rows;
 pub mod solver;
+pub mod structured;
 
 use lasso_core::Vec2;
 use lasso_core::cone::ConeError;
 use lasso_core::kinematics::unicycle_velocity;
 use thiserror::Error;
 
-pub use caging::{CagingParams, CagingSystem};
+pub use caging::{CagingParams, CagingSystem, CagingWorkspace};
 pub use graph::RigidGraph;
 pub use grip::{GripParams, grip_end_agent};
+pub use lasso_core::scenario::SolverKind;
 pub use solver::{SolveError, solve_min_norm};
+pub use structured::{BorderedSystem, StructuredWorkspace, solve_structured};
 
 /// What the guidance knows of one agent: its exact state (every agent knows its own pose).
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -40,7 +40,7 @@ pub fn cone_target_term(cone: &Cone, target: &TargetView, theta_rad: f64) -> f64
 }
 
 /// A row over the controls of two agents i and j.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct PairRow {
     /// 0-based index of the first agent.
     pub i: usize,

@@ -49,6 +49,13 @@ pub enum SolveError {
     /// The SVD failed to converge.
     #[error("SVD did not converge")]
     Svd,
+    /// The structured solver was given a link row not over (i, i+1) or (i, i+2), or not
+    /// 2n − 3 of them (it solves the chain-with-braces system of SPEC §5 only).
+    #[error("row {row} does not fit the banded chain-with-braces structure")]
+    NotBanded {
+        /// 0-based row index (dense order: cone, links, open end).
+        row: usize,
+    },
 }
 
 /// Solves A U = Y for the minimum-norm U through the SVD pseudoinverse of the
