@@ -229,6 +229,8 @@ impl From<PlotFormat> for lasso_supervisor::report::Format {
 enum BenchWhat {
     /// iceoryx2 floor vs the pipeline: round trip, lockstep tick, real-time latency.
     Ipc,
+    /// One guidance step, structured solver against the SVD, over random formations.
+    Guidance,
 }
 
 #[derive(Subcommand, Debug)]
@@ -280,12 +282,13 @@ enum Command {
         role: RoleArgs,
     },
     /// Benchmarks. `lasso bench ipc` measures the raw iceoryx2 floor on this machine and
-    /// the pipeline against it, in one run.
+    /// the pipeline against it, in one run; `lasso bench guidance` one guidance step with
+    /// the structured solver and the SVD over random formations.
     Bench {
-        /// What to benchmark: `ipc`.
+        /// What to benchmark: `ipc` or `guidance`.
         what: BenchWhat,
         /// Swarm sizes (repeatable).
-        #[arg(long = "agents", default_values_t = vec![4usize, 16])]
+        #[arg(long = "agents", num_args = 1.., default_values_t = vec![4usize, 16])]
         agents: Vec<usize>,
         /// Samples of each raw measurement.
         #[arg(long, default_value_t = 5000)]
@@ -937,6 +940,9 @@ fn main() -> ExitCode {
         }),
         Command::Bench { what: BenchWhat::Ipc, agents, samples, spin_us, rt_spin_us, json } => {
             bench_ipc(agents, *samples, *spin_us, *rt_spin_us, *json)
+        }
+        Command::Bench { what: BenchWhat::Guidance, agents, json, .. } => {
+            cli::bench_guidance::run(agents, *json)
         }
         Command::BenchPeer { role, kind, id } => (|| {
             let run_id =

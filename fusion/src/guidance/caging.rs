@@ -3,7 +3,8 @@
 
 use super::graph::RigidGraph;
 use super::rows::{
-    LinkStabiliser, OpenEndGains, PairRow, cone_coef, cone_target_term, link_row, open_end_row,
+    AgentFrame, LinkStabiliser, OpenEndGains, PairRow, cone_coef_frame, cone_target_term, link_row_frames,
+    open_end_row_frames,
 };
 use super::structured::{BorderedSystem, StructuredWorkspace, solve_structured};
 use super::{AgentKin, GuidanceError, TargetView, solver::solve_min_norm};
@@ -46,6 +47,8 @@ pub struct CagingSystem {
     pub rel_x: RelativeState,
     /// The cone of X.
     pub cone_x: Cone,
+    /// The agents' frames (scratch: one sin_cos per agent per step).
+    pub frames: Vec<AgentFrame>,
 }
 
 /// The buffers of one caging solve, reused from step to step.
@@ -95,15 +98,19 @@ impl CagingSystem {
         params: &CagingParams,
         stabilise: bool,
     ) -> Result<(), GuidanceError> {
-        let p_x = weighted_sum(&params.lambda, agents.iter().map(|a| a.position));
-        let v_x = weighted_sum(&params.lambda, agents.iter().map(|a| a.velocity()));
+        self.frames.clear();
+        self.frames.extend(agents.iter().map(AgentFrame::of));
+        let frames = &self.frames;
+        let p_x = weighted_sum(&params.lambda, frames.iter().map(|f| f.position));
+        let v_x = weighted_sum(&params.lambda, frames.iter().map(|f| f.velocity));
         let rel_x = RelativeState::between(p_x, v_x, target.position, target.velocity);
         let cone_x = Cone::evaluate(&rel_x, target.radius_m)?;
+        let (e_x, _) = rel_x.frame();
         let rows = &mut self.rows;
         // Row 0: the cone of X, ė = −K e with e = y_X − w (SPEC §5.1).
         rows.cone.clear();
-        for (i, ag) in agents.iter().enumerate() {
-            rows.cone.extend(cone_coef(&cone_x, ag, rel_x.theta_rad, params.lambda[i]));
+        for (f, &lambda) in frames.iter().zip(&params.lambda) {
+            rows.cone.extend(cone_coef_frame(&cone_x, f, e_x, lambda));
         }
         rows.cone_rhs =
             params.k_cone * (cone_x.y_m2 - params.w) + cone_target_term(&cone_x, target, rel_x.theta_rad);
@@ -115,10 +122,10 @@ impl CagingSystem {
                 kd: params.link_kd,
                 rest_length_m: rest_lengths[e],
             });
-            rows.links.push(link_row(agents, i, j, stab));
+            rows.links.push(link_row_frames(frames, i, j, stab));
         }
         // Last row: the open end (SPEC §5.3).
-        rows.open_end = open_end_row(agents, &params.open_end);
+        rows.open_end = open_end_row_frames(frames, &params.open_end);
         self.rel_x = rel_x;
         self.cone_x = cone_x;
         Ok(())

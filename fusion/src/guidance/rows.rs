@@ -7,6 +7,7 @@
 //! Coefficient pairs below are always ordered (u_α, u_V).
 
 use super::{AgentKin, TargetView};
+use lasso_core::Vec2;
 use lasso_core::cone::Cone;
 use lasso_core::geometry::wrap_angle;
 use lasso_core::kinematics::RelativeState;
@@ -37,6 +38,96 @@ pub fn cone_target_term(cone: &Cone, target: &TargetView, theta_rad: f64) -> f64
         return 0.0;
     }
     target.lateral_accel_mps2 * cone.lateral_gain(target.heading_rad() - theta_rad)
+}
+
+/// An agent with its heading's unit vector t = (cos α, sin α), computed once per step so
+/// that no row needs a sine or cosine: with e the unit vector at angle θ, cos(α − θ) = t·e
+/// and sin(α − θ) = e × t (SPEC §2 identity).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct AgentFrame {
+    /// Position, m.
+    pub position: Vec2,
+    /// Velocity V t, m/s.
+    pub velocity: Vec2,
+    /// Heading unit vector t.
+    pub tangent: Vec2,
+    /// Speed V, m/s.
+    pub speed_mps: f64,
+}
+
+impl AgentFrame {
+    /// The frame of `a`: one sin_cos.
+    pub fn of(a: &AgentKin) -> AgentFrame {
+        let (s, c) = a.heading_rad.sin_cos();
+        let tangent = Vec2::new(c, s);
+        AgentFrame { position: a.position, velocity: tangent * a.speed_mps, tangent, speed_mps: a.speed_mps }
+    }
+
+    /// (cos φ, sin φ) with φ = α − θ, θ the angle of the unit vector `e`.
+    #[inline]
+    pub fn phi(&self, e: Vec2) -> (f64, f64) {
+        (self.tangent.dot(e), e.x * self.tangent.y - e.y * self.tangent.x)
+    }
+}
+
+/// [`cone_coef`] from a frame and the unit vector e of θ, without a sine or cosine.
+pub fn cone_coef_frame(cone: &Cone, f: &AgentFrame, e: Vec2, weight: f64) -> [f64; 2] {
+    let (c, s) = f.phi(e);
+    let lateral = cone.dy_dvtheta * c - cone.dy_dvr * s;
+    let longitudinal = cone.dy_dvtheta * s + cone.dy_dvr * c;
+    [weight * f.speed_mps * lateral, weight * longitudinal]
+}
+
+/// The pair (i, j) of frames: d = p_j − p_i, its length r, unit vectors e_r and e_θ, and
+/// the relative velocity's components V_r, V_θ (SPEC §2), with one square root.
+struct Pair {
+    d: Vec2,
+    r: f64,
+    e_r: Vec2,
+    v_r: f64,
+    v_t: f64,
+}
+
+fn pair_frames(a: &AgentFrame, b: &AgentFrame) -> Pair {
+    let d = b.position - a.position;
+    let r = d.dot(d).sqrt();
+    let e_r = d * (1.0 / r);
+    let e_t = Vec2::new(-e_r.y, e_r.x);
+    let dv = b.velocity - a.velocity;
+    Pair { d, r, e_r, v_r: dv.dot(e_r), v_t: dv.dot(e_t) }
+}
+
+/// [`link_row`] from the agents' frames.
+pub fn link_row_frames(frames: &[AgentFrame], i: usize, j: usize, stab: Option<LinkStabiliser>) -> PairRow {
+    let (fi, fj) = (&frames[i], &frames[j]);
+    let p = pair_frames(fi, fj);
+    let radial = |f: &AgentFrame| {
+        let (c, s) = f.phi(p.e_r);
+        [-f.speed_mps * s, c]
+    };
+    let (ri, rj) = (radial(fi), radial(fj));
+    let mut rhs = -p.v_t * p.v_t / p.r;
+    if let Some(s) = stab {
+        rhs += -s.kd * p.v_r - s.kp * (p.r - s.rest_length_m);
+    }
+    PairRow { i, j, coef_i: [-ri[0], -ri[1]], coef_j: rj, rhs }
+}
+
+/// [`open_end_row`] from the agents' frames (one atan2, for the bearing's error).
+pub fn open_end_row_frames(frames: &[AgentFrame], gains: &OpenEndGains) -> PairRow {
+    let (i, j) = (0, frames.len() - 1);
+    let (fi, fj) = (&frames[i], &frames[j]);
+    let p = pair_frames(fi, fj);
+    let theta = p.d.y.atan2(p.d.x);
+    let tangential = |f: &AgentFrame| {
+        let (c, s) = f.phi(p.e_r);
+        [f.speed_mps * c, s]
+    };
+    let (ti, tj) = (tangential(fi), tangential(fj));
+    let (r, vr, vt) = (p.r, p.v_r, p.v_t);
+    let rhs = vt * (2.0 * vr / r - gains.k1) - r * gains.k2 * wrap_angle(theta - gains.desired_rad)
+        + r * gains.k1 * gains.desired_rate_radps;
+    PairRow { i, j, coef_i: [-ti[0], -ti[1]], coef_j: tj, rhs }
 }
 
 /// A row over the controls of two agents i and j.
@@ -74,15 +165,8 @@ pub struct LinkStabiliser {
 /// Rigid-link row (SPEC §5.2): (a_j − a_i)·e_r = −V_θ,ij² / r_ij (+ stabiliser), which holds
 /// V̇_r,ij at zero (or at the stabiliser's value). Symmetric in i and j.
 pub fn link_row(agents: &[AgentKin], i: usize, j: usize, stab: Option<LinkStabiliser>) -> PairRow {
-    let rel = pair_state(agents, i, j);
-    let theta = rel.theta_rad;
-    let ri = radial_coef(&agents[i], theta);
-    let rj = radial_coef(&agents[j], theta);
-    let mut rhs = -rel.v_theta_mps * rel.v_theta_mps / rel.r_m;
-    if let Some(s) = stab {
-        rhs += -s.kd * rel.v_r_mps - s.kp * (rel.r_m - s.rest_length_m);
-    }
-    PairRow { i, j, coef_i: [-ri[0], -ri[1]], coef_j: rj, rhs }
+    let frames = [AgentFrame::of(&agents[i]), AgentFrame::of(&agents[j])];
+    PairRow { i, j, ..link_row_frames(&frames, 0, 1, stab) }
 }
 
 /// Gains of the open-end row.
@@ -103,13 +187,6 @@ pub struct OpenEndGains {
 /// which gives θ̈ = −K₁ θ̇ − K₂ (θ − θ_d) + K₁ θ̇_d for the bearing from the first agent to
 /// the last.
 pub fn open_end_row(agents: &[AgentKin], gains: &OpenEndGains) -> PairRow {
-    let (i, j) = (0, agents.len() - 1);
-    let rel = pair_state(agents, i, j);
-    let theta = rel.theta_rad;
-    let ti = tangential_coef(&agents[i], theta);
-    let tj = tangential_coef(&agents[j], theta);
-    let (r, vr, vt) = (rel.r_m, rel.v_r_mps, rel.v_theta_mps);
-    let rhs = vt * (2.0 * vr / r - gains.k1) - r * gains.k2 * wrap_angle(theta - gains.desired_rad)
-        + r * gains.k1 * gains.desired_rate_radps;
-    PairRow { i, j, coef_i: [-ti[0], -ti[1]], coef_j: tj, rhs }
+    let frames = [AgentFrame::of(&agents[0]), AgentFrame::of(&agents[agents.len() - 1])];
+    PairRow { i: 0, j: agents.len() - 1, ..open_end_row_frames(&frames, gains) }
 }

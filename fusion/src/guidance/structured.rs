@@ -58,7 +58,12 @@
 //! allocation once it has grown to the formation's size.
 
 use super::rows::PairRow;
-use super::solver::{REFINEMENT_STEPS, RELATIVE_CUTOFF, RESIDUAL_TOLERANCE, SolveError};
+use super::solver::{RELATIVE_CUTOFF, RESIDUAL_TOLERANCE, SolveError};
+
+/// Steps of iterative refinement after the QR solve (the SVD path needs two because
+/// nalgebra's SVD alone reproduces Y only to ~5e-10; Householder QR is backward stable and
+/// one step takes the residual to rounding level).
+pub const REFINEMENT_STEPS: usize = 1;
 
 /// Rows of the window kept per column of the link block: rows c − 5 … c + 4.
 const WINDOW: usize = 10;
@@ -180,11 +185,12 @@ impl StructuredWorkspace {
 /// (v₀ = 1) so that (I − τ v vᵀ) x = β e₁. τ = 0 when x[1..] is already zero.
 fn householder(x: &mut [f64]) -> (f64, f64) {
     let alpha = x[0];
-    let tail = x[1..].iter().map(|v| v * v).sum::<f64>().sqrt();
-    if tail == 0.0 {
+    let tail2 = x[1..].iter().map(|v| v * v).sum::<f64>();
+    if tail2 == 0.0 {
         return (alpha, 0.0);
     }
-    let norm = alpha.hypot(tail);
+    // No hypot: the columns are normalised (entries at most 1), nothing can overflow.
+    let norm = (alpha * alpha + tail2).sqrt();
     let beta = if alpha >= 0.0 { -norm } else { norm };
     let scale = 1.0 / (alpha - beta);
     x[1..].iter_mut().for_each(|v| *v *= scale);
@@ -349,8 +355,8 @@ pub fn solve_structured(
     u.extend_from_slice(&ws.w);
     // Iterative refinement with the same factors, as the SVD path does: the residual of
     // the normalised rows, solved again, added. Backward stability alone leaves a relative
-    // residual of order ε κ (about 1e-9 at n = 128 with a jittered formation); one or two
-    // steps bring it to rounding level.
+    // residual of order ε ‖A‖ ‖U‖ / ‖Y‖; one step brings it to rounding level where the
+    // f64 solution allows it.
     let mut r = rhs;
     for _ in 0..REFINEMENT_STEPS {
         for ((rc, &e), &norm) in r[..links].iter_mut().zip(&ws.edge).zip(&ws.norm) {
