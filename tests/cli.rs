@@ -165,3 +165,45 @@ fn malformed_or_impossible_kills_exit_2_naming_the_problem() {
         assert!(!err.contains("panicked"));
     }
 }
+
+#[test]
+fn a_generated_formation_reads_back_and_sim_takes_more_agents_than_run() {
+    let dir = temp_dir("formation");
+    for (n, ok_for_run) in [(5usize, true), (65, false)] {
+        let out = lasso(&["scenario", "--formation", "arc", "--agents", &n.to_string()]);
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        let text = String::from_utf8(out.stdout).unwrap();
+        assert!(
+            text.starts_with(&format!("# Made by: lasso scenario --formation arc --agents {n}")),
+            "{text}"
+        );
+        let file = dir.join(format!("arc{n}.toml"));
+        std::fs::write(&file, &text).unwrap();
+        let s = lasso_core::scenario::Scenario::load(Some(&file), &[]).unwrap();
+        assert_eq!(s.n_agents(), n);
+        if !ok_for_run {
+            let out = lasso(&["run", "--scenario", file.to_str().unwrap(), "--no-record"]);
+            assert_eq!(out.status.code(), Some(2));
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert!(err.contains("MAX_AGENTS") && err.contains("64"), "{err}");
+        }
+    }
+    let out = lasso(&["scenario", "--formation", "arc", "--agents", "2"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("formation.agents"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bench_guidance_json_is_one_object_keyed_by_n() {
+    let out = lasso(&["bench", "guidance", "--agents", "4", "300", "--json"]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("stdout is one JSON object");
+    let m = v.as_object().unwrap();
+    assert_eq!(m.keys().collect::<Vec<_>>(), vec!["300", "4"]);
+    assert!(m["4"]["structured_us"]["p50"].as_f64().unwrap() > 0.0);
+    assert!(m["4"]["svd_us"]["p99"].as_f64().unwrap() > 0.0);
+    assert!(m["4"]["max_rel_diff"].as_f64().unwrap() < 1e-9);
+    assert!(m["300"]["svd_us"].is_null() && m["300"]["max_rel_diff"].is_null());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("SVD skipped"));
+}

@@ -237,3 +237,10 @@ fn two_in_process_supervisors_in_parallel() {
         );
     }
 }
+
+#[test]
+fn lockstep_run_of_a_generated_thirty_two_agent_arc_reproduces_sim() {
+    let spec = lasso_core::formation::FormationSpec::new(lasso_core::formation::FormationKind::Arc, 32);
+    let (s, _) = lasso_core::formation::formation_scenario(&spec).unwrap();
+    lockstep_matches_sim(&s);
+}
