@@ -209,6 +209,8 @@ impl From<PlotFormat> for lasso_supervisor::report::Format {
 enum BenchWhat {
     /// iceoryx2 floor vs the pipeline: round trip, lockstep tick, real-time latency.
     Ipc,
+    /// One guidance step, structured solver against the SVD, over random formations.
+    Guidance,
 }
 
 #[derive(Subcommand, Debug)]
@@ -262,12 +264,13 @@ enum Command {
         role: RoleArgs,
     },
     /// Benchmarks. `lasso bench ipc` measures the raw iceoryx2 floor on this machine and
-    /// the pipeline against it, in one run.
+    /// the pipeline against it, in one run; `lasso bench guidance` one guidance step with
+    /// the structured solver and the SVD over random formations.
     Bench {
-        /// What to benchmark: `ipc`.
+        /// What to benchmark: `ipc` or `guidance`.
         what: BenchWhat,
         /// Swarm sizes (repeatable).
-        #[arg(long = "agents", default_values_t = vec![4usize, 16])]
+        #[arg(long = "agents", num_args = 1.., default_values_t = vec![4usize, 16])]
         agents: Vec<usize>,
         /// Samples of each raw measurement.
         #[arg(long, default_value_t = 5000)]
@@ -392,10 +395,13 @@ enum Command {
         #[arg(long, value_name = "FILE")]
         mcap: Option<PathBuf>,
     },
-    /// Print a scenario (the built-in one by default) as TOML, all keys with their values.
+    /// Print a scenario (the built-in one by default) as TOML, all keys with their values;
+    /// or generate one: `--formation arc|line|wedge --agents N [--radius-m R] [--spacing-m S]`.
     Scenario {
         #[command(flatten)]
         scenario: ScenarioArgs,
+        #[command(flatten)]
+        formation: cli::scenario::FormationArgs,
     },
 }
 
@@ -646,6 +652,7 @@ fn fault_campaign(
     use lasso_supervisor::faults::OnDeath;
     use lasso_supervisor::launch::{Mode, install_interrupt_handler};
     let scenario = load(args)?;
+    scenario.check_process_limit()?;
     let policy = OnDeath::from(on_death);
     if policy == OnDeath::Abort {
         anyhow::bail!("campaign faults tests restart or degrade, not abort");
@@ -765,6 +772,9 @@ fn main() -> ExitCode {
             let table = rt_options.then_some((*load, *rt_seconds));
             cli::bench_ipc::bench_ipc(agents, *samples, *spin_us, *rt_spin_us, table, *json)
         }
+        Command::Bench { what: BenchWhat::Guidance, agents, json, .. } => {
+            cli::bench_guidance::run(agents, *json)
+        }
         Command::BenchPeer { role, kind, id } => (|| {
             let run_id =
                 u64::from_str_radix(&role.run_id, 16).with_context(|| format!("run id {}", role.run_id))?;
@@ -812,10 +822,7 @@ fn main() -> ExitCode {
         ),
         Command::Report { file, out, format } => report(file, out.as_ref(), *format),
         Command::Export { file, csv, mcap } => export(file, csv.as_ref(), mcap.as_ref()),
-        Command::Scenario { scenario } => load(scenario).map_err(anyhow::Error::from).and_then(|s| {
-            print!("{}", toml::to_string(&s)?);
-            Ok(())
-        }),
+        Command::Scenario { scenario, formation } => cli::scenario::print(scenario, formation),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

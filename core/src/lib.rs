@@ -14,6 +14,7 @@
 
 pub mod alloc_count;
 pub mod cone;
+pub mod formation;
 pub mod geometry;
 pub mod hash;
 pub mod integrate;

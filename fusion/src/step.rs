@@ -5,14 +5,15 @@ use crate::ekf::KnownTargetAccel;
 use crate::estimator::{Estimator, EstimatorConfig, Observation};
 use crate::guidance::rows::OpenEndGains;
 use crate::guidance::{
-    AgentKin, CagingParams, CagingSystem, GripParams, GuidanceError, RigidGraph, TargetView, grip_end_agent,
+    AgentKin, CagingParams, CagingWorkspace, GripParams, GuidanceError, RigidGraph, TargetView,
+    grip_end_agent,
 };
 use lasso_core::Vec2;
 use lasso_core::kinematics::weighted_sum;
 use lasso_core::messages::{
     AgentState, Command, Estimate, FUSION_ID, Header, LidarScan, Phase, TargetTruth, command_flags,
 };
-use lasso_core::scenario::{BeforeFeedback, Scenario, SensingMode};
+use lasso_core::scenario::{BeforeFeedback, Scenario, SensingMode, SolverKind};
 use thiserror::Error;
 
 mod recovery;
@@ -29,6 +30,8 @@ pub struct FusionConfig {
     pub caging: CagingParams,
     /// The grip law.
     pub grip: GripParams,
+    /// How the caging system is solved.
+    pub solver: SolverKind,
     /// First tick of the gripping phase: ⌈t_grip / dt⌉.
     pub grip_tick: u64,
     /// Integration step, s.
@@ -73,6 +76,7 @@ impl FusionConfig {
                 damping_below: g.grip_damping_below,
                 max_graze_accel_mps2: g.grip_max_graze_accel_mps2,
             },
+            solver: g.solver,
             grip_tick: s.tick_at(g.t_grip_s),
             dt_s: s.scenario.dt_s,
             mode: s.sensing.mode,
@@ -157,9 +161,9 @@ pub struct Fusion {
     last: Vec<[f64; 2]>,
     estimator: Estimator,
     prev_states: Option<Vec<AgentState>>,
-    /// Scratch: the agents' kinematics and flags of the tick being planned (kept so that a
-    /// step allocates nothing of its own).
-    agents: Vec<AgentKin>,
+    /// The caging solve's buffers (scratch, reused every step).
+    caging: CagingWorkspace,
+    /// Scratch: the flags of the tick being planned (a step allocates nothing of its own).
     flags: Vec<u32>,
 }
 
@@ -175,7 +179,7 @@ impl Fusion {
             last: vec![[0.0; 2]; n],
             estimator: Estimator::new(cfg.estimator),
             prev_states: None,
-            agents: Vec::with_capacity(n),
+            caging: CagingWorkspace::default(),
             flags: Vec::with_capacity(n),
             cfg,
         }
@@ -320,7 +324,7 @@ impl Fusion {
         out: &mut FusionOutput,
     ) {
         let n = self.ids.len();
-        let mut agents = std::mem::take(&mut self.agents);
+        let mut agents = std::mem::take(&mut self.caging.agents);
         agents.clear();
         agents.extend(states.iter().map(|s| AgentKin {
             position: s.position(),
@@ -363,7 +367,7 @@ impl Fusion {
         out.phase = phase;
         out.flags = flags.iter().fold(0, |a, f| a | f);
         out.estimate = None;
-        (self.agents, self.flags) = (agents, flags);
+        (self.caging.agents, self.flags) = (agents, flags);
     }
 
     /// Updates `self.last` with the new commands where the guidance can produce them, and
@@ -371,34 +375,32 @@ impl Fusion {
     fn guide(&mut self, agents: &[AgentKin], view: &TargetView, phase: Phase, flags: &mut [u32]) {
         let n = agents.len();
         let rest = self.rest_lengths.as_deref().unwrap_or(&[]);
-        let caging =
-            CagingSystem::assemble(agents, view, &self.graph, rest, &self.cfg.caging, phase == Phase::Caging)
-                .and_then(|sys| sys.solve());
-        let u = match caging {
-            Ok(u) => u,
-            Err(e) => {
-                let flag = match e {
-                    GuidanceError::Cone(_) => command_flags::CONE_UNDEFINED,
-                    _ => command_flags::CAGING_SINGULAR,
-                };
-                flags.iter_mut().for_each(|f| *f |= flag);
-                return;
-            }
-        };
-        let caged = |i: usize| [u[2 * i], u[2 * i + 1]];
-        // The end agents' last commands, held if their grip law is singular.
+        let ws = &mut self.caging;
+        let caging = ws
+            .system
+            .assemble_into(agents, view, &self.graph, rest, &self.cfg.caging, phase == Phase::Caging)
+            .and_then(|()| ws.system.solve_into(self.cfg.solver, &mut ws.structured, &mut ws.u));
+        if let Err(e) = caging {
+            let flag = match e {
+                GuidanceError::Cone(_) => command_flags::CONE_UNDEFINED,
+                _ => command_flags::CAGING_SINGULAR,
+            };
+            flags.iter_mut().for_each(|f| *f |= flag);
+            return;
+        }
+        let u = &ws.u;
         let held = [self.last[0], self.last[n - 1]];
         for (i, last) in self.last.iter_mut().enumerate() {
-            *last = caged(i);
+            *last = [u[2 * i], u[2 * i + 1]];
         }
         if phase == Phase::Gripping {
-            // The neighbour m of an end agent k is never the other end agent (n ≥ 3), so
-            // its caging controls are still in `caged`.
-            for (slot, (k, m)) in [(0, 1), (n - 1, n - 2)].into_iter().enumerate() {
-                match grip_end_agent(agents, view, k, m, caged(m), &self.cfg.grip) {
+            for (end, (k, m)) in [(0, 1), (n - 1, n - 2)].into_iter().enumerate() {
+                // The neighbour's caging controls (SPEC §6), never a grip result.
+                let u_m = [u[2 * m], u[2 * m + 1]];
+                match grip_end_agent(agents, view, k, m, u_m, &self.cfg.grip) {
                     Ok(uk) => self.last[k] = uk,
                     Err(_) => {
-                        self.last[k] = held[slot];
+                        self.last[k] = held[end];
                         flags[k] |= command_flags::GRIP_SINGULAR;
                     }
                 }

@@ -70,6 +70,7 @@ impl SchedArgs {
 pub fn role_context(role: &RoleArgs) -> anyhow::Result<(RunContext, Scenario)> {
     let run_id = u64::from_str_radix(&role.run_id, 16).with_context(|| format!("run id {}", role.run_id))?;
     let scenario = Scenario::load(Some(&role.run_dir.join("scenario.toml")), &[])?;
+    scenario.check_process_limit()?;
     let ctx = RunContext::new(run_id, &role.run_dir)?;
     Ok((ctx, scenario))
 }

@@ -143,6 +143,7 @@ pub fn run(
 ) -> anyhow::Result<()> {
     use lasso_supervisor::launch::{Mode, install_interrupt_handler, run_swarm};
     let scenario = load(args)?;
+    scenario.check_process_limit()?;
     let plan = faults.plan(&scenario)?;
     install_interrupt_handler();
     let mode_opt = match mode {
