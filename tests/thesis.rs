@@ -84,6 +84,33 @@ fn the_same_scenario_gives_the_same_trajectory_hash_and_a_1e9_change_does_not() 
 }
 
 #[test]
+fn well_posed_engagements_with_the_default_grip_extension_are_the_bare_law_to_the_bit() {
+    // The grip extension (damping and graze cap) engages only where the bare SPEC §6 law
+    // fails; n = 3 is the tightest shipped geometry (row-angle sine down to 0.08), where the
+    // old angle-only damping moved contact from 13.33 to 14.10 s.
+    for file in ["n3.toml", "n5.toml", "thesis.toml", "thesis-lidar.toml"] {
+        let s = scenario_file(file);
+        let mut bare = s.clone();
+        bare.apply_overrides(&["guidance.grip_damping=0".into()]).unwrap();
+        bare.validate().unwrap();
+        let (a, b) = (run(&s), run(&bare));
+        assert_eq!(a.outcome, "contact", "{file}: {a:?}");
+        assert_eq!(a.trajectory_hash, b.trajectory_hash, "{file}");
+        assert_eq!(a.t_contact_s, b.t_contact_s, "{file}");
+    }
+    // And the comparison can fail: the old angle-only band changes n = 3.
+    let mut old = scenario_file("n3.toml");
+    old.apply_overrides(&[
+        "guidance.grip_damping_below=0.3".into(),
+        "guidance.grip_damping_above_mps2=50".into(),
+    ])
+    .unwrap();
+    let mut bare = old.clone();
+    bare.apply_overrides(&["guidance.grip_damping=0".into()]).unwrap();
+    assert_ne!(run(&old).trajectory_hash, run(&bare).trajectory_hash);
+}
+
+#[test]
 fn a_target_running_away_ends_in_timeout_not_a_crash() {
     let mut s = Scenario::default();
     s.apply_overrides(&[

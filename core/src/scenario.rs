@@ -160,16 +160,21 @@ pub struct GuidanceSpec {
     pub link_kp: f64,
     /// Link stabiliser damping k_d while caging, 1/s (0 switches it off).
     pub link_kd: f64,
-    /// Extension of SPEC §6/§11 (singular grip system): the end agent's 2 × 2 grip system
-    /// is solved with variable damping λ² = grip_damping² (1 − (s / grip_damping_below)²)
-    /// once s, the sine of the angle between its two rows in acceleration space, falls
-    /// below `grip_damping_below`; an exact solve above. 0 switches it off (the bare 2 × 2).
+    /// Extension of SPEC §6/§11 (singular grip system): λ₀, the largest damping of the end
+    /// agents' damped 2 × 2 solve. The bare solution of SPEC §6 is kept, to the bit, unless
+    /// it asks for more than `grip_damping_above_mps2` or the sine s of the angle between
+    /// its two rows (in acceleration space) is below `grip_damping_below`; then the system
+    /// is solved with damping λ² = λ₀² f, f rising from 0 on that boundary to 1 at s = 0 or
+    /// an unbounded demand. 0 switches it off (the bare 2 × 2 everywhere).
     pub grip_damping: f64,
-    /// The row-angle sine below which the grip system is damped, in (0, 1].
+    /// The row-angle sine below which the grip system is damped whatever it asks, in (0, 1].
     pub grip_damping_below: f64,
-    /// Extension of SPEC §6/§11 (heading straight at the centre, V_θ,k → 0): the largest
-    /// acceleration the graze row alone may demand, m/s² (> 0; a large value switches it
-    /// off).
+    /// The bare grip solution's acceleration above which the grip system is damped, m/s²
+    /// (> 0, at most `grip_max_graze_accel_mps2`).
+    pub grip_damping_above_mps2: f64,
+    /// Extension of SPEC §6/§11 (heading straight at the centre, V_θ,k → 0): once the bare
+    /// law has failed, the largest acceleration the graze row alone may demand, m/s² (> 0;
+    /// a large value switches it off).
     pub grip_max_graze_accel_mps2: f64,
 }
 
@@ -287,7 +292,8 @@ impl Default for GuidanceSpec {
             link_kp: 1.0,
             link_kd: 2.0,
             grip_damping: 0.3,
-            grip_damping_below: 0.3,
+            grip_damping_below: 0.02,
+            grip_damping_above_mps2: 10.0,
             grip_max_graze_accel_mps2: 50.0,
         }
     }
@@ -532,6 +538,7 @@ impl Scenario {
             ("guidance.k2_open", g.k2_open),
             ("guidance.k_grip", g.k_grip),
             ("guidance.grip_max_graze_accel_mps2", g.grip_max_graze_accel_mps2),
+            ("guidance.grip_damping_above_mps2", g.grip_damping_above_mps2),
         ] {
             positive(k, v)?;
         }
@@ -564,6 +571,17 @@ impl Scenario {
             return Err(invalid(
                 "guidance.grip_damping_below",
                 format!("must lie in (0, 1], got {}", g.grip_damping_below),
+            ));
+        }
+        if g.grip_damping_above_mps2 > g.grip_max_graze_accel_mps2 {
+            // The graze cap acts only once the bare law has failed; above the cap the damped
+            // command would jump where the damping starts.
+            return Err(invalid(
+                "guidance.grip_damping_above_mps2",
+                format!(
+                    "must not exceed guidance.grip_max_graze_accel_mps2 = {}, got {}",
+                    g.grip_max_graze_accel_mps2, g.grip_damping_above_mps2
+                ),
             ));
         }
         match &g.lambda {
@@ -676,6 +694,7 @@ impl Scenario {
             ("guidance.link_kd".into(), g.link_kd),
             ("guidance.grip_damping".into(), g.grip_damping),
             ("guidance.grip_damping_below".into(), g.grip_damping_below),
+            ("guidance.grip_damping_above_mps2".into(), g.grip_damping_above_mps2),
             ("guidance.grip_max_graze_accel_mps2".into(), g.grip_max_graze_accel_mps2),
             ("limits.min_speed_mps".into(), l.min_speed_mps),
             ("limits.max_speed_mps".into(), l.max_speed_mps),
@@ -810,6 +829,8 @@ mod tests {
             ("guidance.grip_damping_below=0", "guidance.grip_damping_below"),
             ("guidance.grip_damping_below=1.5", "guidance.grip_damping_below"),
             ("guidance.grip_max_graze_accel_mps2=0", "guidance.grip_max_graze_accel_mps2"),
+            ("guidance.grip_damping_above_mps2=0", "guidance.grip_damping_above_mps2"),
+            ("guidance.grip_damping_above_mps2=60", "guidance.grip_damping_above_mps2"),
         ] {
             let mut s = Scenario::default();
             s.apply_overrides(&[set.into()]).unwrap();

@@ -70,6 +70,7 @@ impl FusionConfig {
                 k_grip: g.k_grip,
                 damping: g.grip_damping,
                 damping_below: g.grip_damping_below,
+                damping_above_mps2: g.grip_damping_above_mps2,
                 max_graze_accel_mps2: g.grip_max_graze_accel_mps2,
             },
             grip_tick: s.tick_at(g.t_grip_s),

@@ -11,23 +11,33 @@ use super::{AgentKin, GuidanceError, TargetView};
 use lasso_core::cone::Cone;
 use lasso_core::kinematics::RelativeState;
 
-/// The grip law's gain and its regularisation near a singular system.
+/// The grip law's gain and the extension that takes over where the bare law fails.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct GripParams {
     /// k_g, 1/s.
     pub k_grip: f64,
-    /// λ₀ of the damped solve (0: the bare 2 × 2, exactly as SPEC §6 prints it).
+    /// λ₀, the largest damping of the damped solve (0: the bare 2 × 2, exactly as SPEC §6
+    /// prints it, everywhere).
     pub damping: f64,
-    /// s₀: the row-angle sine below which the system is damped, in (0, 1].
+    /// s₀: the row-angle sine below which the system is damped whatever it asks, in (0, 1].
     pub damping_below: f64,
-    /// Largest acceleration the graze row alone may ask for, m/s² (∞: unsaturated).
+    /// a₀: the bare solution's acceleration above which the system is damped, m/s².
+    pub damping_above_mps2: f64,
+    /// Largest acceleration the graze row alone may ask for once the bare law has failed,
+    /// m/s² (∞: unsaturated).
     pub max_graze_accel_mps2: f64,
 }
 
 impl GripParams {
     /// The undamped law of SPEC §6.
     pub fn exact(k_grip: f64) -> GripParams {
-        GripParams { k_grip, damping: 0.0, damping_below: 1.0, max_graze_accel_mps2: f64::INFINITY }
+        GripParams {
+            k_grip,
+            damping: 0.0,
+            damping_below: 1.0,
+            damping_above_mps2: f64::INFINITY,
+            max_graze_accel_mps2: f64::INFINITY,
+        }
     }
 }
 
@@ -55,12 +65,7 @@ pub fn grip_end_agent(
     }
     // Row 1: graze, w = 0.
     let c1 = cone_coef(&cone, ag, rel.theta_rad, 1.0);
-    let y1 = saturate_graze(
-        c1,
-        params.k_grip * cone.y_m2 + cone_target_term(&cone, target, rel.theta_rad),
-        ag.speed_mps,
-        params.max_graze_accel_mps2,
-    );
+    let y1 = params.k_grip * cone.y_m2 + cone_target_term(&cone, target, rel.theta_rad);
     // Row 2: keep r_km, no stabiliser in the gripping phase.
     let link = link_row(agents, k, m, None);
     let c2 = link.coef_i;
@@ -83,10 +88,11 @@ pub fn grip_end_agent(
 /// stays near −k_g R²: the demanded turn grows like 1/V_θ (a command of 346 m/s² at the first
 /// grip tick of the thesis case with a_B = −0.7294, where agent 4 was caged onto the centre,
 /// V_θ,4 ≈ 0). Capping the demand turns the agent off the centre line at a bounded rate;
-/// within a tick or two the row is well scaled and the law is SPEC §6's again. The minimum
-/// acceleration meeting the row alone is |y| / |c| with c the row in acceleration space
-/// (u_α column over V), so the cap is |y| ≤ max_accel |c|; the nominal grip asks for a few
-/// m/s² and is untouched.
+/// within a tick or two the row is well scaled. The minimum acceleration meeting the row
+/// alone is |y| / |c| with c the row in acceleration space (u_α column over V), so the cap
+/// is |y| ≤ max_accel |c|. It acts only inside the damped branch of [`solve_grip_2x2`]:
+/// a bare solution meets the graze row, so it asks at least |y| / |c|, and a row asking
+/// more than the cap engages the damping already when the cap is above a₀.
 pub fn saturate_graze(c: [f64; 2], y: f64, speed_mps: f64, max_accel: f64) -> f64 {
     let norm = (c[0] / speed_mps).hypot(c[1]);
     let cap = max_accel * norm;
@@ -94,7 +100,7 @@ pub fn saturate_graze(c: [f64; 2], y: f64, speed_mps: f64, max_accel: f64) -> f6
 }
 
 /// Solves the grip system rows `c` (coefficients of (u_α, u_V)) · u = `y` of an agent at
-/// speed `speed_mps`; `Err(ratio)` when it is singular.
+/// speed `speed_mps`; `Err(ratio)` when it is singular. `y[0]` is the graze row's.
 ///
 /// Extension of SPEC §6 and §11 ("a singular 2 × 2 grip system … detected and handled").
 /// The graze row depends on the agent's acceleration only through its component normal to
@@ -107,13 +113,20 @@ pub fn saturate_graze(c: [f64; 2], y: f64, speed_mps: f64, max_accel: f64) -> f6
 /// slows the agent to the target's speed, v_rel vanishes, the cone flips and the command
 /// exceeds the divergence limit.
 ///
-/// So the rows are written in acceleration space (a_lat = V u_α, a_lon = u_V, both m/s²),
-/// normalised, and solved by damped least squares a = Âᵀ (Â Âᵀ + λ² I)⁻¹ b with the
-/// variable damping λ² = λ₀² (1 − (s / s₀)²) when s = |sin ψ| (ψ the angle between the
-/// rows, s = |det Â|) is below s₀, and exactly (λ = 0) above: the singularity-robust
-/// inverse of Nakamura & Hanafusa (1986). Away from the singular geometry the law is SPEC
-/// §6's to the bit; near it the command stays bounded (at most about |b| / (2λ)) and both
-/// rows are met in the least-squares sense.
+/// So the bare solution is computed first, and kept, to the bit, unless it fails: unless it
+/// asks for more than a₀ (`damping_above_mps2`) of acceleration, or the rows' angle sine s
+/// (in acceleration space: a_lat = V u_α, a_lon = u_V, both m/s²) is below s₀
+/// (`damping_below`), or the system is singular. Then the rows are normalised in
+/// acceleration space, the graze demand is capped ([`saturate_graze`]), and the system is
+/// solved by damped least squares a = Âᵀ (Â Âᵀ + λ² I)⁻¹ b, the singularity-robust inverse
+/// of Nakamura & Hanafusa (1986), with its damping tied to what the bare law asks: λ² is the
+/// larger of λ₀² (1 − (s / s₀)²) below s₀ and the least λ² that brings the demand down to
+/// a₀ ([`demand_damping`], at most λ₀²). Both are 0 on the boundary of that region, so the
+/// command is continuous across it; inside, the demand is at most a₀ unless λ₀ is not
+/// enough, and near the singular geometry it stays bounded (at most about |b| / (2λ₀)),
+/// both rows met in the least-squares sense. The well-posed engagements of the shipped
+/// scenarios ask at most about 4 m/s² of the bare law with s ≥ 0.08 (n = 3 is the tightest),
+/// so with a₀ = 10 m/s² and s₀ = 0.02 they run the bare law of SPEC §6 throughout.
 pub fn solve_grip_2x2(
     speed_mps: f64,
     c: [[f64; 2]; 2],
@@ -123,33 +136,79 @@ pub fn solve_grip_2x2(
     let det = c[0][0] * c[1][1] - c[0][1] * c[1][0];
     let scale = (c[0][0].hypot(c[0][1])) * (c[1][0].hypot(c[1][1]));
     let ratio = if scale > 0.0 { det.abs() / scale } else { 0.0 };
-    // Row-angle sine in acceleration space (the u_α column divided by V).
+    let singular = ratio.is_nan() || ratio <= GRIP_SINGULAR_RATIO;
+    let bare = (!singular)
+        .then(|| [(y[0] * c[1][1] - c[0][1] * y[1]) / det, (c[0][0] * y[1] - c[1][0] * y[0]) / det]);
+    if params.damping <= 0.0 || speed_mps.is_nan() || speed_mps <= 0.0 {
+        return bare.ok_or(ratio);
+    }
+    // Row-angle sine and the bare demand in acceleration space (the u_α column times V).
     let accel = |row: [f64; 2]| [row[0] / speed_mps, row[1]];
     let (a0, a1) = (accel(c[0]), accel(c[1]));
     let (n0, n1) = (a0[0].hypot(a0[1]), a1[0].hypot(a1[1]));
     let sine = if n0 > 0.0 && n1 > 0.0 { (a0[0] * a1[1] - a0[1] * a1[0]).abs() / (n0 * n1) } else { 0.0 };
-    let damped = params.damping > 0.0 && sine < params.damping_below && speed_mps > 0.0;
-    if damped && n0 > 0.0 && n1 > 0.0 && n0.is_finite() && n1.is_finite() {
-        let lambda2 = params.damping.powi(2) * (1.0 - (sine / params.damping_below).powi(2));
-        let (r0, r1) = ([a0[0] / n0, a0[1] / n0], [a1[0] / n1, a1[1] / n1]);
-        let (b0, b1) = (y[0] / n0, y[1] / n1);
-        let cross = r0[0] * r1[0] + r0[1] * r1[1];
-        // (Â Âᵀ + λ² I) w = b, then a = Âᵀ w.
-        let d = 1.0 + lambda2;
-        let m_det = d * d - cross * cross;
-        if m_det.is_nan() || m_det <= 0.0 {
-            return Err(ratio);
-        }
-        let w0 = (d * b0 - cross * b1) / m_det;
-        let w1 = (d * b1 - cross * b0) / m_det;
-        let a = [r0[0] * w0 + r1[0] * w1, r0[1] * w0 + r1[1] * w1];
-        return Ok([a[0] / speed_mps, a[1]]);
+    let demand = bare.map_or(f64::INFINITY, |u| (speed_mps * u[0]).hypot(u[1]));
+    if sine >= params.damping_below && demand <= params.damping_above_mps2 {
+        // Well posed: the bare law, to the bit.
+        return bare.ok_or(ratio);
     }
-    if ratio.is_nan() || ratio <= GRIP_SINGULAR_RATIO {
+    if !(n0 > 0.0 && n1 > 0.0 && n0.is_finite() && n1.is_finite()) {
         return Err(ratio);
     }
-    Ok([(y[0] * c[1][1] - c[0][1] * y[1]) / det, (c[0][0] * y[1] - c[1][0] * y[0]) / det])
+    let y0 = saturate_graze(c[0], y[0], speed_mps, params.max_graze_accel_mps2);
+    let (r0, r1) = ([a0[0] / n0, a0[1] / n0], [a1[0] / n1, a1[1] / n1]);
+    let (b0, b1) = (y0 / n0, y[1] / n1);
+    let cross = r0[0] * r1[0] + r0[1] * r1[1];
+    let lambda0_2 = params.damping * params.damping;
+    let by_angle = if sine < params.damping_below {
+        lambda0_2 * (1.0 - (sine / params.damping_below).powi(2))
+    } else {
+        0.0
+    };
+    let by_demand = demand_damping(cross, [b0, b1], params.damping_above_mps2).min(lambda0_2);
+    let lambda2 = by_angle.max(by_demand);
+    // (Â Âᵀ + λ² I) w = b, then a = Âᵀ w.
+    let d = 1.0 + lambda2;
+    let m_det = d * d - cross * cross;
+    if m_det.is_nan() || m_det <= 0.0 {
+        return Err(ratio);
+    }
+    let w0 = (d * b0 - cross * b1) / m_det;
+    let w1 = (d * b1 - cross * b0) / m_det;
+    let a = [r0[0] * w0 + r1[0] * w1, r0[1] * w0 + r1[1] * w1];
+    Ok([a[0] / speed_mps, a[1]])
 }
+
+/// The least λ² ≥ 0 at which the damped solution a = Âᵀ (Â Âᵀ + λ² I)⁻¹ b of a normalised
+/// 2 × 2 system (unit rows at cosine `cross`, right side `b`) asks at most `limit` m/s²:
+/// 0 when the bare solution does.
+///
+/// With Â Âᵀ = [[1, c], [c, 1]], eigenvalues g± = 1 ± c on (1, ±1)/√2,
+/// |a(λ²)|² = Σ g± b±² / (g± + λ²)², which falls monotonically in λ²; the root is
+/// bracketed and bisected (a fixed number of steps: deterministic, no allocation).
+pub fn demand_damping(cross: f64, b: [f64; 2], limit: f64) -> f64 {
+    let bp2 = 0.5 * (b[0] + b[1]).powi(2);
+    let bm2 = 0.5 * (b[0] - b[1]).powi(2);
+    let (gp, gm) = (1.0 + cross, 1.0 - cross);
+    let demand2 = |l2: f64| gp * bp2 / (gp + l2).powi(2) + gm * bm2 / (gm + l2).powi(2);
+    let limit2 = limit * limit;
+    if demand2(0.0).is_nan() || demand2(0.0) <= limit2 {
+        return 0.0;
+    }
+    let mut hi = 1.0f64;
+    while demand2(hi) > limit2 && hi < 1e12 {
+        hi *= 4.0;
+    }
+    let mut lo = 0.0f64;
+    for _ in 0..DEMAND_BISECTIONS {
+        let mid = 0.5 * (lo + hi);
+        if demand2(mid) > limit2 { lo = mid } else { hi = mid }
+    }
+    hi
+}
+
+/// Bisection steps of [`demand_damping`] (relative precision 2⁻⁵⁰ of the bracket).
+pub const DEMAND_BISECTIONS: usize = 50;
 
 #[cfg(test)]
 mod tests {
@@ -162,8 +221,27 @@ mod tests {
         [dir(0.4, 250.0), dir(0.4 + psi, 1.0)]
     }
 
+    /// Damped by the row angle alone (below s = 0.3), as the law was before its damping was
+    /// tied to the bare demand.
     fn damped() -> GripParams {
-        GripParams { k_grip: 1.0, damping: 0.3, damping_below: 0.3, max_graze_accel_mps2: f64::INFINITY }
+        GripParams {
+            k_grip: 1.0,
+            damping: 0.3,
+            damping_below: 0.3,
+            damping_above_mps2: f64::INFINITY,
+            max_graze_accel_mps2: f64::INFINITY,
+        }
+    }
+
+    /// The shipped defaults.
+    fn defaults() -> GripParams {
+        GripParams {
+            k_grip: 1.0,
+            damping: 0.3,
+            damping_below: 0.02,
+            damping_above_mps2: 10.0,
+            max_graze_accel_mps2: 50.0,
+        }
     }
 
     #[test]
@@ -238,5 +316,57 @@ mod tests {
         let c = rows(10.0, 0.0);
         assert!(solve_grip_2x2(10.0, c, [1.0, 1.0], &GripParams::exact(1.0)).is_err());
         assert!(solve_grip_2x2(10.0, c, [1.0, 1.0], &damped()).is_ok());
+    }
+
+    #[test]
+    fn a_bare_solution_within_the_demand_limit_is_kept_to_the_bit_at_a_small_row_angle() {
+        // sin ψ between the default s₀ (0.02) and the old one (0.3): the n = 3 engagement's
+        // geometry, where the old damping moved contact from 13.33 to 14.10 s.
+        let (speed, y) = (9.0, [12.0, -0.7]);
+        let accel = |u: [f64; 2]| (speed * u[0]).hypot(u[1]);
+        let mut checked = 0;
+        for psi in [0.03f64, 0.05, 0.08, 0.15, 0.25, -0.1] {
+            let c = rows(speed, psi);
+            let exact = solve_grip_2x2(speed, c, y, &GripParams::exact(1.0)).unwrap();
+            if accel(exact) <= 10.0 {
+                assert_eq!(solve_grip_2x2(speed, c, y, &defaults()).unwrap(), exact, "ψ = {psi}");
+                assert_ne!(solve_grip_2x2(speed, c, y, &damped()).unwrap(), exact, "ψ = {psi}");
+                checked += 1;
+            }
+        }
+        assert!(checked >= 4, "only {checked} geometries within the limit");
+    }
+
+    #[test]
+    fn beyond_the_demand_limit_the_command_asks_the_limit_and_is_continuous_across_it() {
+        let speed = 8.0;
+        let accel = |u: [f64; 2]| (speed * u[0]).hypot(u[1]);
+        let c = rows(speed, 0.1);
+        let y_of = |scale: f64| [12.0 * scale, -0.7 * scale];
+        let bare_of = |scale: f64| solve_grip_2x2(speed, c, y_of(scale), &GripParams::exact(1.0));
+        // Scale the right side so that the bare demand crosses a₀ = 10 m/s².
+        let at_limit = 10.0 / accel(bare_of(1.0).unwrap());
+        let below = solve_grip_2x2(speed, c, y_of(at_limit * (1.0 - 1e-9)), &defaults()).unwrap();
+        let above = solve_grip_2x2(speed, c, y_of(at_limit * (1.0 + 1e-9)), &defaults()).unwrap();
+        assert_eq!(below, bare_of(at_limit * (1.0 - 1e-9)).unwrap());
+        assert!(accel([above[0] - below[0], above[1] - below[1]]) < 1e-6, "{below:?} → {above:?}");
+        // Three times beyond: brought back to the limit.
+        let far = solve_grip_2x2(speed, c, y_of(3.0 * at_limit), &defaults()).unwrap();
+        assert!((accel(far) - 10.0).abs() < 1e-6, "|a| = {}", accel(far));
+    }
+
+    #[test]
+    fn the_demand_damping_is_zero_within_the_limit_and_meets_it_beyond() {
+        assert_eq!(demand_damping(0.3, [1.0, 2.0], 10.0), 0.0);
+        for (cross, b) in [(0.99f64, [3.0, -2.0]), (-0.999, [0.5, 0.4]), (0.0, [30.0, 0.0])] {
+            let l2 = demand_damping(cross, b, 1.0);
+            assert!(l2 > 0.0);
+            // The damped demand at l2, computed directly.
+            let d = 1.0 + l2;
+            let det = d * d - cross * cross;
+            let w = [(d * b[0] - cross * b[1]) / det, (d * b[1] - cross * b[0]) / det];
+            let a2 = w[0] * w[0] + w[1] * w[1] + 2.0 * cross * w[0] * w[1];
+            assert!((a2.sqrt() - 1.0).abs() < 1e-9, "cross {cross}: |a| = {}", a2.sqrt());
+        }
     }
 }
