@@ -111,6 +111,8 @@ fn malformed_scenario_files_exit_2_with_a_message_naming_the_key() {
         ("missing-value", "[target]\nradius_m = \n".into(), "radius_m"),
         ("duplicate-key", "[target]\nradius_m = 5.0\nradius_m = 6.0\n".into(), "radius_m"),
         ("unknown-mode", "[sensing]\nmode = \"sonar\"\n".into(), "mode"),
+        ("target-position-three-numbers", "[target]\nposition_m = [150.0, 150.0, 3.0]\n".into(), "position_m"),
+        ("agent-position-three-numbers", thesis_agents.replace("[5.0, 8.6]", "[5.0, 8.6, 1.0]"), "position_m"),
         ("speed-bounds", "[limits]\nmin_speed_mps = 5.0\nmax_speed_mps = 4.0\n".into(), "limits.max_speed_mps"),
     ];
     assert!(cases.len() >= 20);

@@ -1,0 +1,271 @@
+//! Unit tests of the scenario loader.
+
+use super::*;
+
+#[test]
+fn built_in_default_is_the_thesis_scenario_and_valid() {
+    let s = Scenario::default();
+    s.validate().unwrap();
+    assert_eq!(s.n_agents(), 4);
+    assert_eq!(s.guidance.w, -24.0);
+    assert_eq!(s.max_steps(), 4000);
+}
+
+#[test]
+fn an_empty_file_is_the_built_in_default() {
+    assert_eq!(Scenario::from_toml_str("", "empty").unwrap(), Scenario::default());
+}
+
+#[test]
+fn overrides_reach_scalars_agents_and_enums() {
+    let mut s = Scenario::default();
+    s.apply_overrides(&[
+        "guidance.k_cone=2".into(),
+        "agents.2.speed_mps=12".into(),
+        "sensing.mode=lidar".into(),
+        "scenario.name=x y".into(),
+    ])
+    .unwrap();
+    assert_eq!(s.guidance.k_cone, 2.0);
+    assert_eq!(s.agents[1].speed_mps, 12.0);
+    assert_eq!(s.sensing.mode, SensingMode::Lidar);
+    assert_eq!(s.scenario.name, "x y");
+}
+
+#[test]
+fn an_unknown_override_key_is_named_in_the_error() {
+    let mut s = Scenario::default();
+    let e = s.apply_overrides(&["guidance.k_con=2".into()]).unwrap_err().to_string();
+    assert!(e.contains("k_con"), "{e}");
+    let e = s.apply_overrides(&["agents.9.speed_mps=2".into()]).unwrap_err().to_string();
+    assert!(e.contains("agents"), "{e}");
+}
+
+#[test]
+fn unknown_keys_in_a_file_are_rejected() {
+    let e = Scenario::from_toml_str("[guidance]\nk_con = 1.0\n", "f").unwrap_err().to_string();
+    assert!(e.contains("k_con"), "{e}");
+}
+
+#[test]
+fn the_grip_damping_keys_are_validated_by_name() {
+    for (set, key) in [
+        ("guidance.grip_damping=-0.1", "guidance.grip_damping"),
+        ("guidance.grip_damping_below=0", "guidance.grip_damping_below"),
+        ("guidance.grip_damping_below=1.5", "guidance.grip_damping_below"),
+        ("guidance.grip_max_graze_accel_mps2=0", "guidance.grip_max_graze_accel_mps2"),
+        ("guidance.grip_damping_above_mps2=0", "guidance.grip_damping_above_mps2"),
+        ("guidance.grip_damping_above_mps2=60", "guidance.grip_damping_above_mps2"),
+    ] {
+        let mut s = Scenario::default();
+        s.apply_overrides(&[set.into()]).unwrap();
+        let e = s.validate().unwrap_err().to_string();
+        assert!(e.contains(key), "{set}: {e}");
+    }
+    let mut s = Scenario::default();
+    s.apply_overrides(&["guidance.grip_damping=0".into()]).unwrap();
+    s.validate().unwrap();
+}
+
+#[test]
+fn the_target_accel_estimation_keys_are_validated_by_name() {
+    for (sets, key) in [
+        (
+            vec!["estimation.estimate_target_accel=true", "estimation.known_target_accel=true"],
+            "estimation.estimate_target_accel",
+        ),
+        (vec!["estimation.target_accel_noise_mps3=-1"], "estimation.target_accel_noise_mps3"),
+        (vec!["estimation.init_sigma_target_accel_mps2=0"], "estimation.init_sigma_target_accel_mps2"),
+    ] {
+        let mut s = Scenario::default();
+        s.apply_overrides(&sets.iter().map(|x| x.to_string()).collect::<Vec<_>>()).unwrap();
+        let e = s.validate().unwrap_err().to_string();
+        assert!(e.contains(key), "{sets:?}: {e}");
+    }
+}
+
+mod mutations {
+    //! Issue 11 item 5: mutated valid scenario files. The loader never panics, and a value
+    //! it would not use is an error naming the key: every mutation either loads into a
+    //! scenario that carries the mutated value, or is rejected with a message that names it.
+    use super::super::{Scenario, ScenarioError};
+    use proptest::prelude::*;
+    use toml::{Table, Value};
+
+    /// The shipped scenario files, as the mutations' starting points.
+    const FILES: [&str; 4] = [
+        include_str!("../../../scenarios/thesis.toml"),
+        include_str!("../../../scenarios/thesis-lidar.toml"),
+        include_str!("../../../scenarios/n3.toml"),
+        include_str!("../../../scenarios/n6.toml"),
+    ];
+
+    #[derive(Debug, Clone)]
+    enum Mutation {
+        /// Replace a value with one of another type or out of range.
+        Replace(Value),
+        /// Append an element to an array.
+        Push(Value),
+        /// Drop an array's last element.
+        Pop,
+        /// Add an entry under a name the schema does not have.
+        Extra(String, Value),
+    }
+
+    fn values() -> impl Strategy<Value = Value> {
+        prop_oneof![
+            Just(Value::Float(-1.0)),
+            Just(Value::Float(0.0)),
+            Just(Value::Float(1e300)),
+            Just(Value::Float(f64::NAN)),
+            Just(Value::Float(f64::INFINITY)),
+            Just(Value::Float(0.5)),
+            Just(Value::Integer(-3)),
+            Just(Value::Integer(7)),
+            Just(Value::Boolean(true)),
+            Just(Value::String("lidar".into())),
+            Just(Value::String("x".into())),
+            Just(Value::Array(vec![Value::Float(1.0), Value::Float(2.0)])),
+            Just(Value::Table(Table::new())),
+        ]
+    }
+
+    fn mutation() -> impl Strategy<Value = Mutation> {
+        prop_oneof![
+            4 => values().prop_map(Mutation::Replace),
+            2 => values().prop_map(Mutation::Push),
+            1 => Just(Mutation::Pop),
+            1 => ("[a-z_]{1,12}", values()).prop_map(|(k, v)| Mutation::Extra(k, v)),
+        ]
+    }
+
+    /// Every path (dotted, arrays 1-based) to a value of the document, tables included.
+    fn paths(v: &Value, prefix: &str, out: &mut Vec<String>) {
+        let join = |k: &str| if prefix.is_empty() { k.to_string() } else { format!("{prefix}.{k}") };
+        match v {
+            Value::Table(t) => {
+                for (k, x) in t {
+                    out.push(join(k));
+                    paths(x, &join(k), out);
+                }
+            }
+            Value::Array(a) => {
+                for (i, x) in a.iter().enumerate() {
+                    if x.is_table() {
+                        paths(x, &join(&(i + 1).to_string()), out);
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+
+    fn get_mut<'a>(v: &'a mut Value, path: &str) -> Option<&'a mut Value> {
+        path.split('.').try_fold(v, |cur, part| match cur {
+            Value::Table(t) => t.get_mut(part),
+            Value::Array(a) => part.parse::<usize>().ok().and_then(|i| a.get_mut(i.checked_sub(1)?)),
+            _ => None,
+        })
+    }
+
+    fn get<'a>(v: &'a Value, path: &str) -> Option<&'a Value> {
+        path.split('.').try_fold(v, |cur, part| match cur {
+            Value::Table(t) => t.get(part),
+            Value::Array(a) => part.parse::<usize>().ok().and_then(|i| a.get(i.checked_sub(1)?)),
+            _ => None,
+        })
+    }
+
+    /// Whether the loaded scenario holds `want` where the file had it (numbers compared as
+    /// numbers: an integer in the file is a float in the scenario).
+    fn same(got: &Value, want: &Value) -> bool {
+        match (got, want) {
+            (Value::Float(a), Value::Integer(b)) => *a == *b as f64,
+            (Value::Array(a), Value::Array(b)) => {
+                a.len() == b.len() && a.iter().zip(b).all(|(x, y)| same(x, y))
+            }
+            (Value::Table(a), Value::Table(b)) => b.iter().all(|(k, y)| a.get(k).is_some_and(|x| same(x, y))),
+            _ => got == want,
+        }
+    }
+
+    /// Whether `key` under `path` is a key of the schema (the built-in scenario has them all).
+    fn in_schema(path: &str, key: &str) -> bool {
+        let defaults = Value::try_from(Scenario::default()).unwrap();
+        let mut parts: Vec<&str> = if path.is_empty() { Vec::new() } else { path.split('.').collect() };
+        if parts.first() == Some(&"agents") && parts.len() > 1 {
+            parts[1] = "1";
+        }
+        parts.push(key);
+        get(&defaults, &parts.join(".")).is_some()
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig { cases: 2000, ..ProptestConfig::default() })]
+        #[test]
+        fn a_mutated_scenario_is_used_as_written_or_rejected_naming_the_key(
+            file in 0..FILES.len(), pick in any::<prop::sample::Index>(), m in mutation(),
+        ) {
+            let mut doc = Value::Table(toml::from_str::<Table>(FILES[file]).unwrap());
+            let mut all = Vec::new();
+            paths(&doc, "", &mut all);
+            let path = pick.get(&all).clone();
+            let slot = get_mut(&mut doc, &path).unwrap();
+            // The key the error must name, and the value the scenario must then carry.
+            let (key, expect): (String, Option<Value>) = match &m {
+                Mutation::Replace(v) => {
+                    *slot = v.clone();
+                    (path.rsplit('.').next().unwrap().to_string(), Some(v.clone()))
+                }
+                Mutation::Push(v) => match slot {
+                    Value::Array(a) => {
+                        a.push(v.clone());
+                        (path.rsplit('.').next().unwrap().to_string(), Some(slot.clone()))
+                    }
+                    _ => return Ok(()),
+                },
+                Mutation::Pop => match slot {
+                    Value::Array(a) if !a.is_empty() => {
+                        a.pop();
+                        (path.rsplit('.').next().unwrap().to_string(), Some(slot.clone()))
+                    }
+                    _ => return Ok(()),
+                },
+                Mutation::Extra(k, v) => match slot {
+                    Value::Table(t) if !t.contains_key(k) && !in_schema(&path, k) => {
+                        t.insert(k.clone(), v.clone());
+                        (k.clone(), None)
+                    }
+                    _ => return Ok(()),
+                },
+            };
+            let text = match toml::to_string(&doc) {
+                Ok(t) => t,
+                Err(_) => return Ok(()), // not writable as TOML (a table before a value)
+            };
+            match Scenario::from_toml_str(&text, "mutated").and_then(|s| s.validate().map(|()| s)) {
+                Ok(s) => {
+                    let loaded = Value::try_from(&s).unwrap();
+                    prop_assert!(expect.is_some(), "{path}: the unknown entry `{key}` was accepted\n{text}");
+                    let want = expect.unwrap_or(Value::Boolean(false));
+                    // Agents' tables carry their keys; a removed table entry (Pop of the
+                    // agents list) is checked through the list itself.
+                    let got = get(&loaded, &path);
+                    prop_assert!(
+                        got.is_some_and(|g| same(g, &want)),
+                        "{path}: file has {want:?}, the scenario uses {got:?}\n{text}"
+                    );
+                }
+                // A domain error: the value was read and checked (with the keys it is
+                // checked against, e.g. a radius against the agents' positions).
+                Err(ScenarioError::Invalid { .. }) => {}
+                // A schema error: it must name the key it could not use.
+                Err(e) => {
+                    let msg = e.to_string();
+                    let named = msg.contains(&key) || (path.starts_with("agents") && msg.contains("agents"));
+                    prop_assert!(named, "{path} ({m:?}): the error does not name `{key}`: {msg}");
+                }
+            }
+        }
+    }
+}
