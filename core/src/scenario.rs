@@ -189,6 +189,10 @@ pub struct GuidanceSpec {
     /// law has failed, the largest acceleration the graze row alone may demand, m/s² (> 0;
     /// a large value switches it off).
     pub grip_max_graze_accel_mps2: f64,
+    /// Keep the braces (1, 3) and (n − 2, n) to the end agents in the caging system while
+    /// gripping (true: SPEC §5 as written). false drops them from t_grip on, when the end
+    /// agents follow their grip law and no longer hold them (extension, issue 11 item 3).
+    pub grip_end_braces: bool,
 }
 
 /// `[limits]` (SPEC §11). Generous by default so the thesis case is unchanged.
@@ -308,6 +312,7 @@ impl Default for GuidanceSpec {
             grip_damping_below: 0.02,
             grip_damping_above_mps2: 10.0,
             grip_max_graze_accel_mps2: 50.0,
+            grip_end_braces: true,
         }
     }
 }
@@ -398,8 +403,12 @@ impl Scenario {
 
     /// Parses a scenario from TOML text (not yet validated).
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Scenario, ScenarioError> {
-        toml::from_str(text)
-            .map_err(|e| ScenarioError::Parse { origin: origin.to_string(), message: e.to_string() })
+        let parse =
+            |e: toml::de::Error| ScenarioError::Parse { origin: origin.to_string(), message: e.to_string() };
+        let table: toml::Table = toml::from_str(text).map_err(parse)?;
+        sections_are_tables(&table)
+            .map_err(|message| ScenarioError::Parse { origin: origin.to_string(), message })?;
+        toml::Value::Table(table).try_into().map_err(parse)
     }
 
     /// Loads `path` (or the built-in default when `None`), applies `key=value` overrides in
@@ -440,6 +449,10 @@ impl Scenario {
                 .map_err(|reason| ScenarioError::Override { key: key.to_string(), reason })?;
             *slot = value;
         }
+        if let toml::Value::Table(t) = &root {
+            sections_are_tables(t)
+                .map_err(|reason| ScenarioError::Override { key: overrides.join(" "), reason })?;
+        }
         *self = root.try_into().map_err(|e: toml::de::Error| ScenarioError::Override {
             key: overrides.join(" "),
             reason: e.to_string(),
@@ -475,6 +488,35 @@ impl Scenario {
             Lambda::Weights(w) => w.clone(),
         }
     }
+}
+
+/// Every section is a table and `agents` a list of tables: serde would also read a struct
+/// from a list, by position (`limits = [1.0, 2.0]` would set the first two limits).
+fn sections_are_tables(root: &toml::Table) -> Result<(), String> {
+    for (key, v) in root {
+        let ok = match (key.as_str(), v) {
+            ("agents", toml::Value::Array(a)) => {
+                if let Some(i) = a.iter().position(|x| !x.is_table()) {
+                    return Err(format!(
+                        "`agents.{}` must be a table ([[agents]]), got {}",
+                        i + 1,
+                        a[i].type_str()
+                    ));
+                }
+                true
+            }
+            ("agents", _) => false,
+            (_, x) => x.is_table(),
+        };
+        if !ok {
+            return Err(format!(
+                "`{key}` must be a {}, got {}",
+                if key == "agents" { "list of tables ([[agents]])" } else { "table" },
+                v.type_str()
+            ));
+        }
+    }
+    Ok(())
 }
 
 fn parse_override_value(raw: &str) -> toml::Value {

@@ -30,6 +30,9 @@ pub struct FusionConfig {
     pub grip: GripParams,
     /// First tick of the gripping phase: ⌈t_grip / dt⌉.
     pub grip_tick: u64,
+    /// Keep the braces to the end agents in the caging system while gripping
+    /// (`guidance.grip_end_braces`; see [`RigidGraph::without_end_braces`]).
+    pub grip_end_braces: bool,
     /// Integration step, s.
     pub dt_s: f64,
     /// Perfect state or lidar.
@@ -74,6 +77,7 @@ impl FusionConfig {
                 max_graze_accel_mps2: g.grip_max_graze_accel_mps2,
             },
             grip_tick: s.tick_at(g.t_grip_s),
+            grip_end_braces: g.grip_end_braces,
             dt_s: s.scenario.dt_s,
             mode: s.sensing.mode,
             feedback: s.estimation.feedback,
@@ -330,9 +334,19 @@ impl Fusion {
     fn guide(&mut self, agents: &[AgentKin], view: &TargetView, phase: Phase, flags: &mut [u32]) {
         let n = agents.len();
         let rest = self.rest_lengths.as_deref().unwrap_or(&[]);
-        let caging =
+        let caging = if phase == Phase::Caging || self.cfg.grip_end_braces {
             CagingSystem::assemble(agents, view, &self.graph, rest, &self.cfg.caging, phase == Phase::Caging)
-                .and_then(|sys| sys.solve());
+        } else {
+            CagingSystem::assemble(
+                agents,
+                view,
+                &self.graph.without_end_braces(),
+                rest,
+                &self.cfg.caging,
+                false,
+            )
+        }
+        .and_then(|sys| sys.solve());
         let u = match caging {
             Ok(u) => u,
             Err(e) => {

@@ -64,7 +64,7 @@ impl CagingSystem {
         let v_x = weighted_sum(&params.lambda, agents.iter().map(|a| a.velocity()));
         let rel_x = RelativeState::between(p_x, v_x, target.position, target.velocity);
         let cone_x = Cone::evaluate(&rel_x, target.radius_m)?;
-        let rows = 2 * n - 1;
+        let rows = graph.edges.len() + 2;
         let mut a = DMatrix::zeros(rows, 2 * n);
         let mut y = DVector::zeros(rows);
         // Row 0: the cone of X, ė = −K e with e = y_X − w (SPEC §5.1).
