@@ -34,6 +34,9 @@ pub struct FusionConfig {
     pub solver: SolverKind,
     /// First tick of the gripping phase: ⌈t_grip / dt⌉.
     pub grip_tick: u64,
+    /// Keep the braces to the end agents in the caging system while gripping
+    /// (`guidance.grip_end_braces`; see [`RigidGraph::without_end_braces`]).
+    pub grip_end_braces: bool,
     /// Integration step, s.
     pub dt_s: f64,
     /// Perfect state or lidar.
@@ -74,10 +77,12 @@ impl FusionConfig {
                 k_grip: g.k_grip,
                 damping: g.grip_damping,
                 damping_below: g.grip_damping_below,
+                damping_above_mps2: g.grip_damping_above_mps2,
                 max_graze_accel_mps2: g.grip_max_graze_accel_mps2,
             },
             solver: g.solver,
             grip_tick: s.tick_at(g.t_grip_s),
+            grip_end_braces: g.grip_end_braces,
             dt_s: s.scenario.dt_s,
             mode: s.sensing.mode,
             feedback: s.estimation.feedback,
@@ -375,10 +380,19 @@ impl Fusion {
     fn guide(&mut self, agents: &[AgentKin], view: &TargetView, phase: Phase, flags: &mut [u32]) {
         let n = agents.len();
         let rest = self.rest_lengths.as_deref().unwrap_or(&[]);
+        // `guidance.grip_end_braces = false`: while gripping, the braces to the end agents
+        // leave the caging system (see `RigidGraph::without_end_braces`).
+        let reduced;
+        let graph = if phase == Phase::Caging || self.cfg.grip_end_braces {
+            &self.graph
+        } else {
+            reduced = self.graph.without_end_braces();
+            &reduced
+        };
         let ws = &mut self.caging;
         let caging = ws
             .system
-            .assemble_into(agents, view, &self.graph, rest, &self.cfg.caging, phase == Phase::Caging)
+            .assemble_into(agents, view, graph, rest, &self.cfg.caging, phase == Phase::Caging)
             .and_then(|()| ws.system.solve_into(self.cfg.solver, &mut ws.structured, &mut ws.u));
         if let Err(e) = caging {
             let flag = match e {
