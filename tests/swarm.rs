@@ -29,9 +29,11 @@ fn lockstep_matches_sim(s: &Scenario) {
     for (i, r) in report.latency.iter().enumerate() {
         assert_eq!(r.header.sender_id, i as u32 + 1);
         assert_eq!(r.realtime, 0);
+        // The swarm runs up to LOCKSTEP_WINDOW ticks ahead of the referee's last tick.
+        let ahead = lasso_core::transport::LOCKSTEP_WINDOW + 2;
         assert!(
-            r.count + 1 >= run.steps && r.count <= run.steps + 1,
-            "agent {}: {} of {} ticks",
+            r.count + 1 >= run.steps && r.count <= run.steps + ahead,
+            "agent {}: {} commands for {} ticks",
             i + 1,
             r.count,
             run.steps

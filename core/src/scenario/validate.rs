@@ -1,7 +1,7 @@
 //! Domain checks of a loaded scenario (every value, and the thesis's geometric
 //! assumptions); each error names the first offending key.
 
-use super::{Lambda, MAX_AGENTS, Scenario, ScenarioError, invalid};
+use super::{Lambda, MAX_SIM_AGENTS, Scenario, ScenarioError, invalid};
 use crate::geometry::Vec2;
 
 impl Scenario {
@@ -27,8 +27,11 @@ impl Scenario {
         if n < 3 {
             return Err(invalid("agents", format!("need at least 3 agents, got {n}")));
         }
-        if n > MAX_AGENTS {
-            return Err(invalid("agents", format!("at most {MAX_AGENTS} agents, got {n}")));
+        if n > MAX_SIM_AGENTS {
+            return Err(invalid(
+                "agents",
+                format!("at most {MAX_SIM_AGENTS} agents (MAX_SIM_AGENTS), got {n}"),
+            ));
         }
         let centre = Vec2::from(t.position_m);
         for (i, a) in self.agents.iter().enumerate() {
