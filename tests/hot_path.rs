@@ -56,7 +56,9 @@ fn a_period_s_transport_calls_allocate_nothing() {
     // iceoryx2 0.10 allocates one shared state per loaned sample (`ChunkMutSharedState`):
     // the reports subtract exactly that, so it is pinned here; receiving allocates nothing.
     assert_eq!((loan, send, recv, empty), (200, 200, 200, 0), "loan, send, send + receive, empty receive");
-    assert_eq!(allocations_of(200, || wakers.wake()), 0, "wake");
+    // Few enough wake-ups that the listener's socket never fills (a full socket sends
+    // iceoryx2 down an error path that formats a message, and allocates).
+    assert_eq!(allocations_of(20, || wakers.wake()), 0, "wake");
     assert_eq!(
         allocations_of(200, || {
             let _ = waiter.wait_until(monotonic_ns() + 20_000, || None::<()>);
