@@ -10,8 +10,8 @@ use lasso_core::messages::{FUSION_ID, Resume, ResumeRole, TARGET_ID, resume_flag
 use lasso_core::messages::{Header, LatencyReport};
 use lasso_core::scenario::{Scenario, SensingMode};
 use lasso_core::transport::{
-    ControlInbox, Delivery, IpcNode, RunContext, TransportError, Waiter, Wakers, monotonic_ns, names,
-    publisher, publisher_with, send, send_in_place, subscriber, wait_resume,
+    ControlInbox, Delivery, RunContext, TransportError, Waiter, Wakers, monotonic_ns, names, publisher,
+    publisher_with, send, send_in_place, send_report, subscriber, wait_resume,
 };
 use std::time::Duration;
 
@@ -173,25 +173,6 @@ pub fn run_lockstep(
 
 fn histogram_error(e: String) -> TransportError {
     TransportError { what: "latency histogram".into(), detail: e }
-}
-
-/// Sends `report` to the supervisor and stays until it has read it: a sample whose
-/// publisher is gone cannot be received, so the agent waits until the supervisor has closed
-/// its subscriber (or 5 s).
-pub fn send_report(
-    node: &IpcNode,
-    ctx: &RunContext,
-    waiter: &Waiter,
-    report_pub: &lasso_core::transport::Pub<LatencyReport>,
-    report: LatencyReport,
-) -> Result<(), TransportError> {
-    send(report_pub, report)?;
-    Wakers::new(node, ctx, &["supervisor".to_string()])?.wake();
-    waiter.wait(Duration::from_secs(5), || {
-        let subscribers = lasso_core::transport::connections::<LatencyReport>(node, ctx, names::REPORT);
-        subscribers.map_or(Some(()), |(_, subs)| (subs == 0).then_some(()))
-    });
-    Ok(())
 }
 
 /// Real-time settings of an agent.

@@ -589,3 +589,22 @@ pub fn alive_nodes(ctx: &RunContext) -> usize {
     });
     alive
 }
+
+/// Sends a control process's timing `report` to the supervisor and stays until it has read
+/// it: a sample whose publisher is gone cannot be received, so the process waits until the
+/// supervisor has closed its subscriber (or 5 s).
+pub fn send_report(
+    node: &IpcNode,
+    ctx: &RunContext,
+    waiter: &Waiter,
+    report_pub: &Pub<crate::messages::LatencyReport>,
+    report: crate::messages::LatencyReport,
+) -> Result<(), TransportError> {
+    send(report_pub, report)?;
+    Wakers::new(node, ctx, &["supervisor".to_string()])?.wake();
+    waiter.wait(Duration::from_secs(5), || {
+        let subscribers = connections::<crate::messages::LatencyReport>(node, ctx, names::REPORT);
+        subscribers.map_or(Some(()), |(_, subs)| (subs == 0).then_some(()))
+    });
+    Ok(())
+}

@@ -533,11 +533,6 @@ pub fn run_realtime(
         .zip(allocations_before)
         .map(|(after, before)| after - before);
     let header = Header::new(FUSION_ID, ctx.run_id, last_tick.unwrap_or(0), monotonic_ns());
-    send(&report_pub, meter.report(header, true, allocations))?;
-    Wakers::new(&ports._node, ctx, &["supervisor".to_string()])?.wake();
-    ports.waiter.wait(Duration::from_secs(5), || {
-        let subs = lasso_core::transport::connections::<LatencyReport>(&ports._node, ctx, names::REPORT);
-        subs.map_or(Some(()), |(_, subs)| (subs == 0).then_some(()))
-    });
-    Ok(())
+    let report = meter.report(header, true, allocations);
+    lasso_core::transport::send_report(&ports._node, ctx, &ports.waiter, &report_pub, report)
 }

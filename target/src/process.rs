@@ -169,11 +169,11 @@ pub fn run_realtime(
         .zip(allocations_before)
         .map(|(after, before)| after - before);
     let header = Header::new(TARGET_ID, ctx.run_id, truth.header.tick, monotonic_ns());
-    send(&report_pub, meter.report(header, true, allocations))?;
-    Wakers::new(&node, ctx, &["supervisor".to_string()])?.wake();
-    waiter.wait(Duration::from_secs(5), || {
-        let subs = lasso_core::transport::connections::<LatencyReport>(&node, ctx, names::REPORT);
-        subs.map_or(Some(()), |(_, subs)| (subs == 0).then_some(()))
-    });
-    Ok(())
+    lasso_core::transport::send_report(
+        &node,
+        ctx,
+        &waiter,
+        &report_pub,
+        meter.report(header, true, allocations),
+    )
 }
