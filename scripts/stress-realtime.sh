@@ -43,5 +43,6 @@ for k in $(seq 1 "$runs"); do
   [ $((k % 20)) -eq 0 ] && echo "$k runs, $bad failed"
 done
 misses=$(cat "$out"/run-*.json | grep -o '"deadline_misses": *[0-9]*' | awk -F: '{s+=$2} END {print s+0}')
-echo "$runs runs under $kind load of $load jobs: $bad failed or stalled; deadline misses (all lines) $misses; files in $out"
+steal=$(cat "$out"/run-*.json | grep -o '"steal_ms": *[0-9.]*' | awk -F: '{s+=$2} END {printf "%.0f", s}')
+echo "$runs runs under $kind load of $load jobs: $bad failed or stalled; deadline misses (all lines) $misses; hypervisor steal $steal ms in all; files in $out"
 [ "$bad" -eq 0 ]

@@ -10,7 +10,9 @@
 //!   point X (SPEC §4);
 //! - [`hash`]: the documented 64-bit trajectory hash (SPEC §12).
 //!
-//! Nothing here knows of clocks, files, threads or transports.
+//! The math modules know nothing of clocks, files, threads or transports; the system-facing
+//! ones are named for it: [`transport`] (iceoryx2 ports and the wait), [`rt`] (scheduling),
+//! [`latency`] (the timing meter), [`alloc_count`] and [`machine`] (steal time, load).
 
 pub mod alloc_count;
 pub mod cone;
@@ -20,6 +22,7 @@ pub mod hash;
 pub mod integrate;
 pub mod kinematics;
 pub mod latency;
+pub mod machine;
 pub mod messages;
 pub mod nees;
 pub mod rt;

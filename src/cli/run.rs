@@ -155,7 +155,9 @@ pub fn run(
     let source = if matches!(mode, RunMode::Lockstep) { "run lockstep" } else { "run realtime" };
     let mut recorder = (!record.no_record)
         .then(|| lasso_supervisor::record::RunRecorder::new(&record.record_dir, &scenario, source));
+    let before = lasso_core::machine::cpu_times();
     let report = run_swarm(&scenario, &opts, &mut |r| recorder.iter_mut().for_each(|rec| rec.tick(r)))?;
+    let machine = Machine::since(before);
     if let Some(path) = recorder.map(|r| r.finish(&report.summary, &report.latency)).transpose()?.flatten() {
         eprintln!("recorded {}", path.display());
     }
@@ -172,6 +174,7 @@ pub fn run(
         if let Some([p50, p99]) = report.tick_us_p50_p99 {
             v["tick_us"] = json!({"p50": p50, "p99": p99});
         }
+        v["machine"] = machine.json();
         println!("{v}");
         return Ok(());
     }
@@ -201,5 +204,35 @@ pub fn run(
         println!("lockstep tick   median {p50:.1} µs, p99 {p99:.1} µs");
     }
     report_table(&report);
+    println!("{}", machine.line());
     Ok(())
+}
+
+/// What the machine did during the run (`lasso_core::machine`): the hypervisor's steal time
+/// over the run, summed over the CPUs, and the load average at its end. A deadline miss in
+/// every process at once, during which steal grew, is the machine's.
+struct Machine {
+    steal_ms: Option<f64>,
+    load_1m: Option<f64>,
+}
+
+impl Machine {
+    fn since(before: Option<lasso_core::machine::CpuTimes>) -> Machine {
+        let after = lasso_core::machine::cpu_times();
+        let steal_ms = before.zip(after).map(|(b, a)| a.steal_ns.saturating_sub(b.steal_ns) as f64 / 1e6);
+        Machine { steal_ms, load_1m: lasso_core::machine::load_average_1m() }
+    }
+
+    fn json(&self) -> Value {
+        json!({"steal_ms": self.steal_ms, "load_average_1m": self.load_1m})
+    }
+
+    fn line(&self) -> String {
+        let f = |v: Option<f64>, d: usize| v.map_or("—".to_string(), |v| format!("{v:.d$}"));
+        format!(
+            "machine         steal {} ms during the run (time the hypervisor ran other guests), load average {}",
+            f(self.steal_ms, 0),
+            f(self.load_1m, 2)
+        )
+    }
 }
