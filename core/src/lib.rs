@@ -25,6 +25,7 @@ pub mod latency;
 pub mod machine;
 pub mod messages;
 pub mod nees;
+pub mod obstacle;
 pub mod rt;
 pub mod scenario;
 pub mod transport;

@@ -17,6 +17,10 @@ mod validate;
 /// service (MAX_AGENTS + 8). Raising it grows every checkpoint sample and every service.
 pub const MAX_AGENTS: usize = 64;
 
+/// The most obstacles a scenario may list (every tick tests each against every agent and
+/// link).
+pub const MAX_OBSTACLES: usize = 256;
+
 /// The most agents an in-process run (`lasso sim`, `lasso campaign`) may have: nothing
 /// there is a fixed-size array, and the structured solve is O(n).
 pub const MAX_SIM_AGENTS: usize = 4096;
@@ -80,6 +84,23 @@ pub struct Scenario {
     pub sensing: SensingSpec,
     /// `[estimation]`: the EKF and whether its estimate drives the guidance.
     pub estimation: EstimationSpec,
+    /// `[[obstacles]]`: discs moving at constant velocity (SPEC §13); none by default.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub obstacles: Vec<ObstacleSpec>,
+}
+
+/// One `[[obstacles]]` table (SPEC §13).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObstacleSpec {
+    /// Centre at t = 0, m (required).
+    #[serde(deserialize_with = "exactly_two")]
+    pub position_m: [f64; 2],
+    /// Radius R_o, m (required).
+    pub radius_m: f64,
+    /// Constant velocity, m/s; `[0, 0]` (static) by default.
+    #[serde(default, deserialize_with = "exactly_two")]
+    pub velocity_mps: [f64; 2],
 }
 
 /// `[scenario]`.
@@ -397,6 +418,7 @@ impl Default for Scenario {
             limits: LimitsSpec::default(),
             sensing: SensingSpec::default(),
             estimation: EstimationSpec::default(),
+            obstacles: Vec::new(),
         }
     }
 }
@@ -520,6 +542,18 @@ impl Scenario {
         (self.scenario.t_max_s / self.scenario.dt_s).round() as u64
     }
 
+    /// The obstacles (SPEC §13), in the file's order.
+    pub fn obstacles(&self) -> Vec<crate::obstacle::Obstacle> {
+        self.obstacles
+            .iter()
+            .map(|o| crate::obstacle::Obstacle {
+                position_m: o.position_m.into(),
+                velocity_mps: o.velocity_mps.into(),
+                radius_m: o.radius_m,
+            })
+            .collect()
+    }
+
     /// The weights λ_i (SPEC §4).
     pub fn lambda_weights(&self) -> Vec<f64> {
         match &self.guidance.lambda {
@@ -532,25 +566,27 @@ impl Scenario {
 /// Every section is a table and `agents` a list of tables: serde would also read a struct
 /// from a list, by position (`limits = [1.0, 2.0]` would set the first two limits).
 fn sections_are_tables(root: &toml::Table) -> Result<(), String> {
+    const LISTS: [(&str, &str); 2] = [("agents", "[[agents]]"), ("obstacles", "[[obstacles]]")];
     for (key, v) in root {
-        let ok = match (key.as_str(), v) {
-            ("agents", toml::Value::Array(a)) => {
+        let list = LISTS.iter().find(|(k, _)| k == key).map(|(_, header)| *header);
+        let ok = match (list, v) {
+            (Some(header), toml::Value::Array(a)) => {
                 if let Some(i) = a.iter().position(|x| !x.is_table()) {
                     return Err(format!(
-                        "`agents.{}` must be a table ([[agents]]), got {}",
+                        "`{key}.{}` must be a table ({header}), got {}",
                         i + 1,
                         a[i].type_str()
                     ));
                 }
                 true
             }
-            ("agents", _) => false,
-            (_, x) => x.is_table(),
+            (Some(_), _) => false,
+            (None, x) => x.is_table(),
         };
         if !ok {
             return Err(format!(
                 "`{key}` must be a {}, got {}",
-                if key == "agents" { "list of tables ([[agents]])" } else { "table" },
+                list.map_or("table".to_string(), |h| format!("list of tables ({h})")),
                 v.type_str()
             ));
         }

@@ -2,6 +2,7 @@
 
 use lasso_core::geometry::point_in_polygon;
 use lasso_core::messages::{AgentState, Command, TargetTruth};
+use lasso_core::obstacle::{Near, Obstacle};
 use serde::Serialize;
 
 pub use lasso_core::DIVERGENCE_ACCEL_MPS2;
@@ -26,6 +27,16 @@ pub enum Outcome {
         agents: [u32; 2],
         /// Their distance, m.
         distance_m: f64,
+    },
+    /// An agent came within R_o of an obstacle's centre, or a chain link (which carries the
+    /// rope) crossed an obstacle's disc (SPEC §13).
+    ObstacleCollision {
+        /// `agent 3` or `link (2, 3)`, 1-based ids.
+        what: String,
+        /// 1-based index of the obstacle in the scenario's `[[obstacles]]`.
+        obstacle: usize,
+        /// How far inside the disc, m (≥ 0).
+        depth_m: f64,
     },
     /// A non-finite value, a speed at or below zero, or an acceleration beyond 1e3 m/s².
     Diverged {
@@ -53,6 +64,7 @@ impl Outcome {
             Outcome::Contact { .. } => "contact",
             Outcome::Timeout => "timeout",
             Outcome::AgentCollision { .. } => "agent_collision",
+            Outcome::ObstacleCollision { .. } => "obstacle_collision",
             Outcome::Diverged { .. } => "diverged",
             Outcome::Aborted { .. } => "aborted",
             Outcome::Interrupted => "interrupted",
@@ -81,13 +93,37 @@ pub fn check_commands(states: &[AgentState], commands: &[Command]) -> Option<Out
     None
 }
 
-/// Checks the world at the end of a step, in this order: divergence of a state, a collision
-/// between agents, contact with the target (SPEC §6, §11). No interpolation within the step.
+/// The swarm's nearest approach to the obstacles at `t_s` (agents, and the chain links
+/// between consecutive agents of `states`, survivors in degrade mode): clearance in m, what
+/// and which obstacle. None without obstacles.
+pub fn obstacle_clearance(
+    states: &[AgentState],
+    obstacles: &[Obstacle],
+    t_s: f64,
+) -> Option<(f64, String, usize)> {
+    if obstacles.is_empty() {
+        return None;
+    }
+    let positions: Vec<_> = states.iter().map(|s| s.position()).collect();
+    lasso_core::obstacle::nearest(&positions, obstacles, t_s).map(|(c, near, o)| {
+        let what = match near {
+            Near::Agent(i) => format!("agent {}", states[i - 1].agent_id()),
+            Near::Link(i) => format!("link ({}, {})", states[i - 1].agent_id(), states[i].agent_id()),
+        };
+        (c, what, o)
+    })
+}
+
+/// Checks the world at the end of a step (time `t_s`), in this order: divergence of a
+/// state, a collision between agents, a collision with an obstacle (SPEC §13), contact with
+/// the target (SPEC §6, §11). No interpolation within the step.
 pub fn check_world(
     states: &[AgentState],
     truth: &TargetTruth,
     reach_m: f64,
     min_separation_m: f64,
+    obstacles: &[Obstacle],
+    t_s: f64,
 ) -> Option<Outcome> {
     for s in states {
         let finite = s.position_m.iter().all(|v| v.is_finite())
@@ -112,6 +148,11 @@ pub fn check_world(
                 return Some(Outcome::AgentCollision { agents: [a.agent_id(), b.agent_id()], distance_m: d });
             }
         }
+    }
+    if let Some((c, what, obstacle)) = obstacle_clearance(states, obstacles, t_s)
+        && c <= 0.0
+    {
+        return Some(Outcome::ObstacleCollision { what, obstacle, depth_m: -c });
     }
     let centre = truth.position();
     // The formation's ends: agents 1 and n, or the first and last survivor (degrade mode).

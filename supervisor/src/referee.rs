@@ -4,7 +4,7 @@
 
 use crate::diagnostics::Diagnostics;
 use crate::engine::TickRecord;
-use crate::outcome::{Outcome, check_commands, check_world};
+use crate::outcome::{Outcome, check_commands, check_world, obstacle_clearance};
 use crate::summary::{RunSummary, SummaryBuilder};
 use lasso_core::messages::{AgentState, Command, Estimate, Phase, TargetTruth};
 use lasso_core::scenario::{Scenario, SensingMode};
@@ -19,6 +19,9 @@ pub struct Referee {
     min_separation_m: f64,
     lambda: Vec<f64>,
     base_lambda: Vec<f64>,
+    obstacles: Vec<lasso_core::obstacle::Obstacle>,
+    /// The smallest clearance to an obstacle so far, m (SPEC §13); None without obstacles.
+    min_clearance_m: Option<f64>,
     summary: SummaryBuilder,
     started: Instant,
 }
@@ -37,6 +40,8 @@ impl Referee {
             min_separation_m: scenario.limits.min_separation_m,
             lambda: scenario.lambda_weights(),
             base_lambda: scenario.lambda_weights(),
+            obstacles: scenario.obstacles(),
+            min_clearance_m: None,
             summary: SummaryBuilder::new(
                 &scenario.scenario.name,
                 scenario.scenario.seed,
@@ -56,8 +61,15 @@ impl Referee {
     /// The world at tick k, before fusion acts on it: contact, collision, divergence of a
     /// state, or the end of `t_max_s`.
     pub fn before_tick(&self, tick: u64, states: &[AgentState], truth: &TargetTruth) -> Option<Outcome> {
-        check_world(states, truth, self.reach_m, self.min_separation_m)
-            .or_else(|| (tick >= self.max_steps).then_some(Outcome::Timeout))
+        check_world(
+            states,
+            truth,
+            self.reach_m,
+            self.min_separation_m,
+            &self.obstacles,
+            tick as f64 * self.dt_s,
+        )
+        .or_else(|| (tick >= self.max_steps).then_some(Outcome::Timeout))
     }
 
     /// Tick k as it happened; `observe` sees its record. Returns the outcome if the commands
@@ -86,6 +98,7 @@ impl Referee {
             diag: Diagnostics::of(states, truth, &self.lambda),
         };
         self.summary.add(&rec);
+        self.note_clearance(states, rec.t_s);
         observe(&rec);
         check_commands(states, commands)
     }
@@ -99,7 +112,17 @@ impl Referee {
         states: &[AgentState],
         truth: &TargetTruth,
     ) -> RunSummary {
+        self.note_clearance(states, tick as f64 * self.dt_s);
         self.summary.finish_world(Diagnostics::of(states, truth, &self.lambda), states, truth);
-        self.summary.build(outcome, tick as f64 * self.dt_s, self.started.elapsed().as_secs_f64())
+        let mut s =
+            self.summary.build(outcome, tick as f64 * self.dt_s, self.started.elapsed().as_secs_f64());
+        s.min_obstacle_clearance_m = self.min_clearance_m;
+        s
+    }
+
+    fn note_clearance(&mut self, states: &[AgentState], t_s: f64) {
+        if let Some((c, _, _)) = obstacle_clearance(states, &self.obstacles, t_s) {
+            self.min_clearance_m = Some(self.min_clearance_m.map_or(c, |m| m.min(c)));
+        }
     }
 }

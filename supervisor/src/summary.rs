@@ -48,6 +48,9 @@ pub struct RunSummary {
     pub max_link_drift_m: f64,
     /// Largest applied acceleration magnitude, m/s².
     pub max_accel_mps2: f64,
+    /// The smallest gap over the run between an agent or a chain link and an obstacle's
+    /// edge, m (negative: inside); `null` without obstacles (SPEC §13).
+    pub min_obstacle_clearance_m: Option<f64>,
     /// Agent-steps on which a local limit acted.
     pub limit_hits: u64,
     /// Ticks on which the guidance held a command (degenerate geometry).
@@ -247,6 +250,9 @@ impl SummaryBuilder {
             Outcome::AgentCollision { agents, distance_m } => {
                 Some(format!("agents {} and {} at {distance_m:.3} m", agents[0], agents[1]))
             }
+            Outcome::ObstacleCollision { what, obstacle, depth_m } => {
+                Some(format!("{what} and obstacle {obstacle}, {depth_m:.3} m inside its disc"))
+            }
             _ => None,
         };
         RunSummary {
@@ -269,6 +275,7 @@ impl SummaryBuilder {
             open_end_final_deg: last.map_or(f64::NAN, |d| d.theta_1n_rad.to_degrees()),
             max_link_drift_m: self.max_drift,
             max_accel_mps2: self.max_accel,
+            min_obstacle_clearance_m: None,
             limit_hits: self.limit_hits,
             degenerate_steps: self.degenerate,
             hold_course_steps: self.hold_course,

@@ -1,6 +1,7 @@
 //! Unit tests of the scenario loader.
 
 use super::*;
+use crate::geometry::Vec2;
 
 #[test]
 fn built_in_default_is_the_thesis_scenario_and_valid() {
@@ -45,6 +46,57 @@ fn an_unknown_override_key_is_named_in_the_error() {
 fn unknown_keys_in_a_file_are_rejected() {
     let e = Scenario::from_toml_str("[guidance]\nk_con = 1.0\n", "f").unwrap_err().to_string();
     assert!(e.contains("k_con"), "{e}");
+}
+
+/// The thesis with `[[obstacles]]` tables appended.
+fn with_obstacles(tables: &str) -> Result<Scenario, ScenarioError> {
+    Scenario::from_toml_str(tables, "obstacles").and_then(|s| s.validate().map(|()| s))
+}
+
+#[test]
+fn obstacles_are_read_with_a_static_default_and_a_file_without_them_is_unchanged() {
+    let s = with_obstacles(
+        "[[obstacles]]\nposition_m = [60, 20]\nradius_m = 3\n\
+         [[obstacles]]\nposition_m = [80, -30]\nradius_m = 2\nvelocity_mps = [0, 1.5]\n",
+    )
+    .unwrap();
+    let o = s.obstacles();
+    assert_eq!(o.len(), 2);
+    assert_eq!((o[0].velocity_mps, o[0].radius_m), (Vec2::ZERO, 3.0));
+    assert_eq!(o[1].centre_at(2.0), Vec2::new(80.0, -27.0));
+    // Written out and read back, they survive; without them, nothing new is written.
+    let back = Scenario::from_toml_str(&toml::to_string(&s).unwrap(), "back").unwrap();
+    assert_eq!(back, s);
+    assert!(!toml::to_string(&Scenario::default()).unwrap().contains("obstacles"));
+}
+
+#[test]
+fn an_obstacle_that_overlaps_an_agent_a_link_or_the_target_at_the_start_is_named() {
+    for (table, says) in [
+        ("position_m = [13.6, 14]\nradius_m = 1", "overlaps agent 1"),
+        // Between agents 2 (5, 8.6) and 3 (5, −8.6), clear of both.
+        ("position_m = [5.5, 0]\nradius_m = 1", "overlaps the chain link (2, 3)"),
+        ("position_m = [150, 144]\nradius_m = 1.5", "overlaps the target"),
+        ("position_m = [60, 20]\nradius_m = 0", "must be > 0"),
+        ("position_m = [60, 20]\nradius_m = nan", "must be finite"),
+    ] {
+        let e = with_obstacles(&format!("[[obstacles]]\n{table}\n")).unwrap_err().to_string();
+        assert!(e.contains("obstacles.1") && e.contains(says), "{table}: {e}");
+    }
+}
+
+#[test]
+fn obstacle_tables_reject_what_they_would_not_use() {
+    for (text, names) in [
+        ("[[obstacles]]\nposition_m = [60, 20, 1]\nradius_m = 1\n", "exactly 2"),
+        ("[[obstacles]]\nposition_m = [60, 20]\nradius_m = 1\nspeed_mps = 2\n", "speed_mps"),
+        ("[[obstacles]]\nposition_m = [60, 20]\n", "radius_m"),
+        ("obstacles = [1, 2]\n", "[[obstacles]]"),
+        ("obstacles = 3\n", "obstacles"),
+    ] {
+        let e = with_obstacles(text).unwrap_err().to_string();
+        assert!(e.contains(names), "{text}: {e}");
+    }
 }
 
 #[test]
@@ -193,6 +245,9 @@ mod mutations {
     fn in_schema(path: &str, key: &str) -> bool {
         let defaults = Value::try_from(Scenario::default()).unwrap();
         let mut parts: Vec<&str> = if path.is_empty() { Vec::new() } else { path.split('.').collect() };
+        if parts.first() == Some(&"obstacles") {
+            return parts.len() == 2 && ["position_m", "radius_m", "velocity_mps"].contains(&key);
+        }
         if parts.first() == Some(&"agents") && parts.len() > 1 {
             parts[1] = "1";
         }

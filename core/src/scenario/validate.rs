@@ -1,7 +1,7 @@
 //! Domain checks of a loaded scenario (every value, and the thesis's geometric
 //! assumptions); each error names the first offending key.
 
-use super::{Lambda, MAX_SIM_AGENTS, Scenario, ScenarioError, invalid};
+use super::{Lambda, MAX_OBSTACLES, MAX_SIM_AGENTS, Scenario, ScenarioError, invalid};
 use crate::geometry::Vec2;
 
 impl Scenario {
@@ -112,6 +112,7 @@ impl Scenario {
             ));
         }
         positive("estimation.init_sigma_target_accel_mps2", e.init_sigma_target_accel_mps2)?;
+        self.check_obstacles()?;
         if !(g.grip_damping_below > 0.0 && g.grip_damping_below <= 1.0) {
             return Err(invalid(
                 "guidance.grip_damping_below",
@@ -211,6 +212,43 @@ impl Scenario {
         Ok(())
     }
 
+    /// SPEC §13: each obstacle has a positive radius, and at t = 0 it overlaps no agent, no
+    /// chain link (i, i + 1) and not the target.
+    fn check_obstacles(&self) -> Result<(), ScenarioError> {
+        if self.obstacles.len() > MAX_OBSTACLES {
+            return Err(invalid(
+                "obstacles",
+                format!("at most {MAX_OBSTACLES} obstacles (MAX_OBSTACLES), got {}", self.obstacles.len()),
+            ));
+        }
+        let agents: Vec<Vec2> = self.agents.iter().map(|a| Vec2::from(a.position_m)).collect();
+        let target = Vec2::from(self.target.position_m);
+        for (k, o) in self.obstacles().iter().enumerate() {
+            let key = |f: &str| format!("obstacles.{}.{f}", k + 1);
+            positive(&key("radius_m"), o.radius_m)?;
+            let to_target = (o.position_m - target).norm() - o.radius_m - self.target.radius_m;
+            if to_target <= 0.0 {
+                return Err(invalid(
+                    key("position_m"),
+                    format!("overlaps the target at t = 0 (discs {:.3} m into each other)", -to_target),
+                ));
+            }
+            if let Some((c, what, _)) = crate::obstacle::nearest(&agents, std::slice::from_ref(o), 0.0)
+                && c <= 0.0
+            {
+                let what = match what {
+                    crate::obstacle::Near::Agent(i) => format!("agent {i}"),
+                    crate::obstacle::Near::Link(i) => format!("the chain link ({i}, {})", i + 1),
+                };
+                return Err(invalid(
+                    key("position_m"),
+                    format!("overlaps {what} at t = 0 ({:.3} m inside the disc)", -c),
+                ));
+            }
+        }
+        Ok(())
+    }
+
     fn check_finite(&self) -> Result<(), ScenarioError> {
         let m = &self.scenario;
         let t = &self.target;
@@ -263,6 +301,12 @@ impl Scenario {
             named.push((format!("agents.{id}.position_m"), a.position_m[1]));
             named.push((format!("agents.{id}.speed_mps"), a.speed_mps));
             named.push((format!("agents.{id}.heading_deg"), a.heading_deg));
+        }
+        for (k, o) in self.obstacles.iter().enumerate() {
+            let key = |f: &str| format!("obstacles.{}.{f}", k + 1);
+            named.extend(o.position_m.iter().map(|&x| (key("position_m"), x)));
+            named.extend(o.velocity_mps.iter().map(|&x| (key("velocity_mps"), x)));
+            named.push((key("radius_m"), o.radius_m));
         }
         if let Lambda::Weights(w) = &g.lambda {
             named.extend(w.iter().map(|&x| ("guidance.lambda".to_string(), x)));

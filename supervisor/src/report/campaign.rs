@@ -74,6 +74,7 @@ fn outcome_color(name: &str) -> plotters::style::RGBColor {
         "timeout" => PALETTE[7],
         "diverged" => PALETTE[3],
         "agent_collision" => PALETTE[4],
+        "obstacle_collision" => PALETTE[0],
         "aborted" => PALETTE[5],
         "invalid" => PALETTE[6],
         _ => PALETTE[1],
