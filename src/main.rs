@@ -5,8 +5,8 @@
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use lasso_core::scenario::{Scenario, ScenarioError};
-use lasso_supervisor::csv::CsvWriter;
-use lasso_supervisor::{Engine, RunSummary};
+use lasso_lab::csv::CsvWriter;
+use lasso_world::{Engine, RunSummary};
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -94,8 +94,8 @@ impl FaultArgs {
     pub(crate) fn plan(
         &self,
         scenario: &Scenario,
-    ) -> Result<lasso_supervisor::faults::FaultPlan, lasso_supervisor::faults::KillSpecError> {
-        use lasso_supervisor::faults::{FaultPlan, KillPhase, check_kills, parse_kill, random_kills};
+    ) -> Result<lasso_processes::faults::FaultPlan, lasso_processes::faults::KillSpecError> {
+        use lasso_processes::faults::{FaultPlan, KillPhase, check_kills, parse_kill, random_kills};
         let mut kills = self.kill.iter().map(|k| parse_kill(k)).collect::<Result<Vec<_>, _>>()?;
         let dt = scenario.scenario.dt_s;
         kills.extend(random_kills(
@@ -131,9 +131,9 @@ pub(crate) struct RunRecordArgs {
     pub(crate) record_dir: PathBuf,
 }
 
-impl From<OnDeathArg> for lasso_supervisor::faults::OnDeath {
+impl From<OnDeathArg> for lasso_processes::faults::OnDeath {
     fn from(a: OnDeathArg) -> Self {
-        use lasso_supervisor::faults::OnDeath;
+        use lasso_processes::faults::OnDeath;
         match a {
             OnDeathArg::Restart => OnDeath::Restart,
             OnDeathArg::Degrade => OnDeath::Degrade,
@@ -144,11 +144,11 @@ impl From<OnDeathArg> for lasso_supervisor::faults::OnDeath {
 
 /// The options of a multi-process run launched by this binary.
 pub(crate) fn launch_options(
-    mode: lasso_supervisor::launch::Mode,
+    mode: lasso_processes::launch::Mode,
     spin_us: u64,
-    faults: lasso_supervisor::faults::FaultPlan,
-) -> anyhow::Result<lasso_supervisor::launch::LaunchOptions> {
-    Ok(lasso_supervisor::launch::LaunchOptions {
+    faults: lasso_processes::faults::FaultPlan,
+) -> anyhow::Result<lasso_processes::launch::LaunchOptions> {
+    Ok(lasso_processes::launch::LaunchOptions {
         mode,
         spin: std::time::Duration::from_micros(spin_us),
         exe: std::env::current_exe().context("locating the lasso binary")?,
@@ -196,7 +196,7 @@ enum PlotFormat {
     Svg,
 }
 
-impl From<PlotFormat> for lasso_supervisor::report::Format {
+impl From<PlotFormat> for lasso_lab::report::Format {
     fn from(f: PlotFormat) -> Self {
         match f {
             PlotFormat::Png => Self::Png,
@@ -450,7 +450,7 @@ fn sim(
     csv: Option<&PathBuf>,
     record: Option<&PathBuf>,
 ) -> anyhow::Result<()> {
-    use lasso_supervisor::record::Recorder;
+    use lasso_lab::record::Recorder;
     let scenario = load(args)?;
     let engine = Engine::new(&scenario, 0);
     let mut recorder = match record {
@@ -460,7 +460,7 @@ fn sim(
         ),
         None => None,
     };
-    let mut rec_tick = |r: &lasso_supervisor::TickRecord<'_>| {
+    let mut rec_tick = |r: &lasso_world::TickRecord<'_>| {
         if let Some(rec) = &mut recorder {
             rec.tick(r);
         }
@@ -513,9 +513,8 @@ fn campaign(
     vary: &[String],
     out: Option<(&PathBuf, PlotFormat)>,
 ) -> anyhow::Result<()> {
-    use lasso_supervisor::campaign::{report, run_campaign_varied};
-    let vars =
-        vary.iter().map(|v| lasso_supervisor::vary::Variation::parse(v)).collect::<Result<Vec<_>, _>>()?;
+    use lasso_lab::campaign::{report, run_campaign_varied};
+    let vars = vary.iter().map(|v| lasso_lab::vary::Variation::parse(v)).collect::<Result<Vec<_>, _>>()?;
     let scenario = load(args)?;
     let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let bar = progress_bar(runs, "{bar:40} {pos}/{len} runs, {elapsed} elapsed, eta {eta}");
@@ -528,14 +527,13 @@ fn campaign(
     let rep = report(&scenario, seed, &results);
     if let Some(path) = nees_csv {
         let mut text = String::from("t_s,nees_avg\n");
-        for (t, v) in lasso_supervisor::campaign::nees_series(&scenario, &results) {
+        for (t, v) in lasso_lab::campaign::nees_series(&scenario, &results) {
             text.push_str(&format!("{t},{v}\n"));
         }
         std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
     }
     if let Some((dir, format)) = out {
-        let files =
-            lasso_supervisor::report::campaign::write(dir, format.into(), &rep, &results, &vars, vary)?;
+        let files = lasso_lab::report::campaign::write(dir, format.into(), &rep, &results, &vars, vary)?;
         for f in files {
             eprintln!("wrote {}", f.display());
         }
@@ -592,8 +590,8 @@ fn process_cpu_s() -> f64 {
 }
 
 /// Reads a recording; a torn tail or an unfinished run is said on stderr.
-fn open_recording(file: &std::path::Path) -> anyhow::Result<lasso_supervisor::record::Recording> {
-    let rec = lasso_supervisor::record::read(file).with_context(|| format!("reading {}", file.display()))?;
+fn open_recording(file: &std::path::Path) -> anyhow::Result<lasso_lab::record::Recording> {
+    let rec = lasso_lab::record::read(file).with_context(|| format!("reading {}", file.display()))?;
     if let Some(note) = rec.note() {
         eprintln!("note: {}: {note}", file.display());
     }
@@ -606,7 +604,7 @@ fn report(file: &std::path::Path, out: Option<&PathBuf>, format: PlotFormat) -> 
         let stem = file.file_stem().map_or("recording".into(), |s| s.to_string_lossy().to_string());
         file.with_file_name(format!("{stem}-report"))
     });
-    let w = lasso_supervisor::report::write_report(&rec, &dir, format.into())?;
+    let w = lasso_lab::report::write_report(&rec, &dir, format.into())?;
     println!(
         "{} ticks, {} frames, {} bytes; figures in {}",
         rec.ticks.len(),
@@ -630,11 +628,11 @@ fn export(file: &std::path::Path, csv: Option<&PathBuf>, mcap: Option<&PathBuf>)
     anyhow::ensure!(csv.is_some() || mcap.is_some(), "nothing to do: give --csv DIR and/or --mcap FILE");
     let rec = open_recording(file)?;
     if let Some(dir) = csv {
-        let path = lasso_supervisor::export::write_csv(&rec, dir)?;
+        let path = lasso_lab::export::write_csv(&rec, dir)?;
         eprintln!("wrote {}", path.display());
     }
     if let Some(path) = mcap {
-        lasso_supervisor::export::write_mcap(&rec, path)?;
+        lasso_lab::export::write_mcap(&rec, path)?;
         eprintln!("wrote {}", path.display());
     }
     Ok(())
@@ -649,8 +647,8 @@ fn fault_campaign(
     json: bool,
     out: Option<&PathBuf>,
 ) -> anyhow::Result<()> {
-    use lasso_supervisor::faults::OnDeath;
-    use lasso_supervisor::launch::{Mode, install_interrupt_handler};
+    use lasso_processes::faults::OnDeath;
+    use lasso_processes::launch::{Mode, install_interrupt_handler};
     let scenario = load(args)?;
     scenario.check_process_limit()?;
     let policy = OnDeath::from(on_death);
@@ -661,17 +659,11 @@ fn fault_campaign(
     let opts = launch_options(Mode::Lockstep, 50, Default::default())?;
     let bar = progress_bar(runs, "{bar:40} {pos}/{len} runs, {elapsed}, eta {eta} {msg}");
     let started = std::time::Instant::now();
-    let rep = lasso_supervisor::fault_campaign::run_fault_campaign(
-        &scenario,
-        &opts,
-        policy,
-        runs,
-        seed,
-        &mut |i, r| {
+    let rep =
+        lasso_lab::fault_campaign::run_fault_campaign(&scenario, &opts, policy, runs, seed, &mut |i, r| {
             bar.set_position(i as u64 + 1);
             bar.set_message(format!("{} {} → {}", r.kill, r.phase, r.outcome));
-        },
-    )?;
+        })?;
     bar.finish_and_clear();
     if let Some(dir) = out {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
@@ -734,7 +726,7 @@ fn clean() -> anyhow::Result<()> {
             None => young,
         };
         if !alive {
-            lasso_supervisor::launch::remove_run_files(run_id, &e.path());
+            lasso_processes::launch::remove_run_files(run_id, &e.path());
             removed += 1;
         }
     }
@@ -755,7 +747,7 @@ fn main() -> ExitCode {
         Command::Clean => clean(),
         Command::Rogue { role } => cli::roles::role_context(role).and_then(|(ctx, s)| {
             let lidar = s.sensing.mode == lasso_core::scenario::SensingMode::Lidar;
-            lasso_supervisor::rogue::run_rogue(&ctx, s.n_agents(), lidar, 20)?;
+            lasso_processes::rogue::run_rogue(&ctx, s.n_agents(), lidar, 20)?;
             Ok(())
         }),
         Command::Bench {
@@ -779,12 +771,7 @@ fn main() -> ExitCode {
             let run_id =
                 u64::from_str_radix(&role.run_id, 16).with_context(|| format!("run id {}", role.run_id))?;
             let ctx = lasso_core::transport::RunContext::new(run_id, &role.run_dir)?;
-            lasso_supervisor::bench_ipc::run_peer(
-                &ctx,
-                kind,
-                *id,
-                std::time::Duration::from_micros(role.spin_us),
-            )?;
+            lasso_lab::bench_ipc::run_peer(&ctx, kind, *id, std::time::Duration::from_micros(role.spin_us))?;
             Ok(())
         })(),
         Command::Sim { scenario, json, csv, record } => sim(scenario, *json, csv.as_ref(), record.as_ref()),
@@ -829,7 +816,7 @@ fn main() -> ExitCode {
         Err(e) => {
             eprintln!("error: {e:#}");
             let bad_input = e.downcast_ref::<ScenarioError>().is_some()
-                || e.downcast_ref::<lasso_supervisor::faults::KillSpecError>().is_some();
+                || e.downcast_ref::<lasso_processes::faults::KillSpecError>().is_some();
             if bad_input { ExitCode::from(2) } else { ExitCode::FAILURE }
         }
     }

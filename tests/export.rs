@@ -3,8 +3,8 @@
 
 mod common;
 use common::{TempDir, exe};
-use lasso_supervisor::export::mcap::{CommandMsg, EstimateMsg, StateMsg, TruthMsg};
-use lasso_supervisor::record::{Recording, read};
+use lasso_lab::export::mcap::{CommandMsg, EstimateMsg, StateMsg, TruthMsg};
+use lasso_lab::record::{Recording, read};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;

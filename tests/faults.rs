@@ -4,9 +4,9 @@
 mod common;
 use common::{assert_clean, scenario_file, serial};
 use lasso_core::scenario::Scenario;
-use lasso_supervisor::Engine;
-use lasso_supervisor::faults::{FaultPlan, Kill, KillPhase, OnDeath, Victim, random_kills};
-use lasso_supervisor::launch::{LaunchOptions, Mode, run_swarm};
+use lasso_processes::faults::{FaultPlan, Kill, KillPhase, OnDeath, Victim, random_kills};
+use lasso_processes::launch::{LaunchOptions, Mode, run_swarm};
+use lasso_world::Engine;
 
 fn opts(mode: Mode, faults: FaultPlan) -> LaunchOptions {
     LaunchOptions { faults, ..common::opts(mode) }

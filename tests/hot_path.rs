@@ -32,7 +32,7 @@ fn the_counting_allocator_counts() {
 #[test]
 fn a_period_s_transport_calls_allocate_nothing() {
     let dir = common::TempDir::new("hot-path");
-    let run_id = lasso_supervisor::launch::new_run_id();
+    let run_id = lasso_processes::launch::new_run_id();
     let ctx = RunContext::new(run_id, &dir.0).unwrap();
     let node = ctx.node("hot-path").unwrap();
     let publ = publisher_with::<AgentState>(
@@ -68,7 +68,7 @@ fn a_period_s_transport_calls_allocate_nothing() {
     );
     let _ = Command::default();
     drop((publ, sub, waiter, wakers, node));
-    lasso_supervisor::launch::remove_run_files(run_id, &dir.0);
+    lasso_processes::launch::remove_run_files(run_id, &dir.0);
 }
 
 #[test]
@@ -97,7 +97,7 @@ fn the_agent_and_target_steps_and_the_lidar_scan_allocate_nothing() {
 #[test]
 fn iceoryx2_timed_wait_under_a_microsecond_blocks_until_notified() {
     let dir = common::TempDir::new("timed-wait");
-    let run_id = lasso_supervisor::launch::new_run_id();
+    let run_id = lasso_processes::launch::new_run_id();
     let ctx = RunContext::new(run_id, &dir.0).unwrap();
     let node = ctx.node("timed-wait").unwrap();
     let name = ctx.service_name("wake/probe").unwrap();
@@ -123,7 +123,7 @@ fn iceoryx2_timed_wait_under_a_microsecond_blocks_until_notified() {
     let _ = tx.send(());
     assert!(wake.join().unwrap(), "a 500 ns timed_wait returned by itself (iceoryx2 fixed the truncation?)");
     drop((listener, svc, node));
-    lasso_supervisor::launch::remove_run_files(run_id, &dir.0);
+    lasso_processes::launch::remove_run_files(run_id, &dir.0);
 }
 
 /// The fix: lasso's [`Waiter`] blocks in `ppoll` with a nanosecond time-out, so a
@@ -131,7 +131,7 @@ fn iceoryx2_timed_wait_under_a_microsecond_blocks_until_notified() {
 #[test]
 fn a_deadline_under_a_microsecond_away_never_blocks_the_waiter() {
     let dir = common::TempDir::new("sub-us-deadline");
-    let run_id = lasso_supervisor::launch::new_run_id();
+    let run_id = lasso_processes::launch::new_run_id();
     let ctx = RunContext::new(run_id, &dir.0).unwrap();
     let node = ctx.node("sub-us").unwrap();
     let waiter = Waiter::new(&node, &ctx, "probe", Duration::ZERO).unwrap();
@@ -152,5 +152,5 @@ fn a_deadline_under_a_microsecond_away_never_blocks_the_waiter() {
     done.store(true, std::sync::atomic::Ordering::SeqCst);
     watchdog.join().unwrap();
     drop((waiter, node));
-    lasso_supervisor::launch::remove_run_files(run_id, &dir.0);
+    lasso_processes::launch::remove_run_files(run_id, &dir.0);
 }

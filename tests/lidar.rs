@@ -3,8 +3,8 @@
 
 mod common;
 use common::scenario_file;
-use lasso_supervisor::Engine;
-use lasso_supervisor::campaign::{report, run_campaign};
+use lasso_lab::campaign::{report, run_campaign};
+use lasso_world::Engine;
 
 #[test]
 fn closed_loop_thesis_grips_with_an_end_agent_near_the_reported_time() {

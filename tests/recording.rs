@@ -6,7 +6,7 @@
 mod common;
 use common::{TempDir, alive, children, exe, wait_until};
 use lasso_core::transport::file_prefix;
-use lasso_supervisor::record::{End, read};
+use lasso_lab::record::{End, read};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -141,5 +141,5 @@ fn a_recording_run_killed_mid_run_leaves_a_readable_file_and_no_orphans() {
     let out = Command::new(exe()).arg("clean").output().unwrap();
     assert!(out.status.success());
     assert_eq!(shm_files(&file_prefix(run_id)), 0, "lasso clean left shared memory");
-    assert!(!lasso_supervisor::launch::run_dir(run_id).exists(), "lasso clean left the run directory");
+    assert!(!lasso_processes::launch::run_dir(run_id).exists(), "lasso clean left the run directory");
 }

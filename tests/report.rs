@@ -101,7 +101,7 @@ fn a_real_time_recording_gets_its_latency_figure() {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(stderr.contains("recording to"), "the path is said on stderr: {stderr}");
     let run = std::fs::read_dir(&runs).unwrap().flatten().next().unwrap().path();
-    let rec = lasso_supervisor::record::read(&run.join("recording.lasso")).unwrap();
+    let rec = lasso_lab::record::read(&run.join("recording.lasso")).unwrap();
     // Four agents, the target and fusion; every sample of each in its buckets.
     assert_eq!(rec.latency.len(), 6);
     assert!(rec.latency.iter().all(|l| l.buckets.iter().map(|&c| u64::from(c)).sum::<u64>() == l.count));

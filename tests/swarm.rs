@@ -6,8 +6,8 @@ mod common;
 use common::{alive, assert_clean, exe, opts, scenario_file, serial, wait_until};
 use lasso_core::scenario::Scenario;
 use lasso_core::transport::file_prefix;
-use lasso_supervisor::Engine;
-use lasso_supervisor::launch::{LaunchOptions, Mode, SwarmReport, run_dir, run_swarm};
+use lasso_processes::launch::{LaunchOptions, Mode, SwarmReport, run_dir, run_swarm};
+use lasso_world::Engine;
 use std::path::Path;
 use std::time::Duration;
 

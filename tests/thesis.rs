@@ -4,7 +4,7 @@
 mod common;
 use common::scenario_file;
 use lasso_core::scenario::Scenario;
-use lasso_supervisor::{Engine, RunSummary};
+use lasso_world::{Engine, RunSummary};
 
 fn run(s: &Scenario) -> RunSummary {
     Engine::new(s, 0).run(|_| {})

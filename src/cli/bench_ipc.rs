@@ -15,12 +15,12 @@ pub fn bench_ipc(
     let mut all = Vec::new();
     for &n in agents {
         eprintln!("measuring n = {n} …");
-        let b = lasso_supervisor::bench_ipc::bench(&exe, n, samples, spin, rt_spin_us)
-            .map_err(anyhow::Error::msg)?;
+        let b =
+            lasso_lab::bench_ipc::bench(&exe, n, samples, spin, rt_spin_us).map_err(anyhow::Error::msg)?;
         if !json {
             println!("n = {n} (spin {spin_us} µs, real-time spin window {rt_spin_us} µs)");
             println!("  {:<44} {:>10} {:>10}   ratio to floor (median, p99)", "", "median µs", "p99 µs");
-            let row = |name: &str, p: &lasso_supervisor::bench_ipc::Percentiles, r: Option<[f64; 2]>| {
+            let row = |name: &str, p: &lasso_lab::bench_ipc::Percentiles, r: Option<[f64; 2]>| {
                 let ratio = r.map_or(String::new(), |r| format!("{:.2}×, {:.2}×", r[0], r[1]));
                 println!("  {name:<44} {:>10.1} {:>10.1}   {ratio}", p.p50_us, p.p99_us);
             };
@@ -41,9 +41,8 @@ pub fn bench_ipc(
             eprintln!(
                 "real-time options table: n = 4, {seconds} s runs, idle and with {load} busy threads …"
             );
-            let rows =
-                lasso_supervisor::bench_ipc::bench_rt_options(&exe, spin, rt_spin_us, seconds, &[0, load])
-                    .map_err(anyhow::Error::msg)?;
+            let rows = lasso_lab::bench_ipc::bench_rt_options(&exe, spin, rt_spin_us, seconds, &[0, load])
+                .map_err(anyhow::Error::msg)?;
             if !json {
                 println!(
                     "real-time options, n = 4 thesis, {seconds} s each (agents: median p50, worst p99 and max; misses of every process)"

@@ -4,7 +4,7 @@
 
 use crate::{FaultArgs, RunMode, RunRecordArgs, ScenarioArgs, launch_options, load, print_human};
 use lasso_core::messages::{FUSION_ID, LatencyReport, TARGET_ID};
-use lasso_supervisor::launch::SwarmReport;
+use lasso_processes::launch::SwarmReport;
 use serde_json::{Value, json};
 
 /// The process a report came from, as `--kill` names it: `agent:3`, `target`, `fusion`.
@@ -141,7 +141,7 @@ pub fn run(
     record: &RunRecordArgs,
     sched: &super::roles::SchedArgs,
 ) -> anyhow::Result<()> {
-    use lasso_supervisor::launch::{Mode, install_interrupt_handler, run_swarm};
+    use lasso_processes::launch::{Mode, install_interrupt_handler, run_swarm};
     let scenario = load(args)?;
     scenario.check_process_limit()?;
     let plan = faults.plan(&scenario)?;
@@ -154,7 +154,7 @@ pub fn run(
     opts.sched = sched.options()?;
     let source = if matches!(mode, RunMode::Lockstep) { "run lockstep" } else { "run realtime" };
     let mut recorder = (!record.no_record)
-        .then(|| lasso_supervisor::record::RunRecorder::new(&record.record_dir, &scenario, source));
+        .then(|| lasso_lab::record::RunRecorder::new(&record.record_dir, &scenario, source));
     let report = run_swarm(&scenario, &opts, &mut |r| recorder.iter_mut().for_each(|rec| rec.tick(r)))?;
     if let Some(path) = recorder.map(|r| r.finish(&report.summary, &report.latency)).transpose()?.flatten() {
         eprintln!("recorded {}", path.display());

@@ -5,7 +5,7 @@
 
 use lasso_core::scenario::Scenario;
 use lasso_core::transport::file_prefix;
-use lasso_supervisor::launch::{LaunchOptions, Mode, SwarmReport, run_dir};
+use lasso_processes::launch::{LaunchOptions, Mode, SwarmReport, run_dir};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 

@@ -11,7 +11,7 @@
 use criterion::measurement::{Measurement, ValueFormatter, WallTime};
 use criterion::{Criterion, criterion_group, criterion_main};
 use lasso_core::scenario::Scenario;
-use lasso_supervisor::Engine;
+use lasso_world::Engine;
 use std::hint::black_box;
 use std::time::Duration;
 
@@ -54,13 +54,13 @@ fn engagement(c: &mut Criterion<ThreadCpuTime>) {
     let mut group = c.benchmark_group("engagement");
     group.sample_size(30);
     group.bench_function("thesis_perfect", |b| b.iter(|| black_box(Engine::new(&s, 0).run(|_| {}))));
-    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/thesis-lidar.toml");
+    let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../scenarios/thesis-lidar.toml");
     let lidar = Scenario::load(Some(&path), &[]).expect("scenarios/thesis-lidar.toml loads");
     group.bench_function("thesis_lidar_closed_loop", |b| {
         b.iter(|| black_box(Engine::new(&lidar, 0).run(|_| {})))
     });
     group.bench_function("thesis_lidar_campaign_run", |b| {
-        b.iter(|| black_box(lasso_supervisor::campaign::run_one(&lidar)))
+        b.iter(|| black_box(lasso_lab::campaign::run_one(&lidar)))
     });
     group.finish();
 }

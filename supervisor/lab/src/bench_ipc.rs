@@ -3,13 +3,13 @@
 //! wait the swarm uses) and then the real pipeline (the lockstep tick of `lasso run`, the
 //! real-time per-agent latency), each with its ratio to the floor.
 
-use crate::launch::{LaunchOptions, Mode, new_run_id, remove_run_files, run_dir, run_swarm};
 use lasso_core::messages::{BenchReply, Header, SUPERVISOR_ID};
 use lasso_core::scenario::Scenario;
 use lasso_core::transport::{
     RunContext, TransportError, Waiter, Wakers, connections, event_listeners, monotonic_ns, publisher, send,
     subscriber,
 };
+use lasso_processes::launch::{LaunchOptions, Mode, new_run_id, remove_run_files, run_dir, run_swarm};
 use serde::Serialize;
 use std::path::Path;
 use std::process::Child;
@@ -82,7 +82,7 @@ fn spawn_peer(
         "--id".into(),
         id.to_string(),
     ];
-    crate::launch::spawn(exe, &args)
+    lasso_processes::children::spawn(exe, &args)
         .map_err(|e| TransportError { what: "spawning a bench peer".into(), detail: e.to_string() })
 }
 

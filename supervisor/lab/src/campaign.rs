@@ -4,26 +4,13 @@
 //! is reproducible and its runs independent. Results are gathered by run index, never by
 //! completion order.
 
-use crate::engine::Engine;
-use crate::summary::{ESTIMATION_SETTLE_S, RunSummary};
 use lasso_core::scenario::Scenario;
+use lasso_world::Engine;
+use lasso_world::seed::run_seed;
+use lasso_world::summary::{ESTIMATION_SETTLE_S, RunSummary};
 use serde::Serialize;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
-
-/// The seed of run `index` of a campaign seeded with `campaign_seed`: 63 bits, so that it
-/// can be written to a scenario file (TOML integers are signed 64-bit).
-pub fn run_seed(campaign_seed: u64, index: u64) -> u64 {
-    mix(campaign_seed, index) >> 1
-}
-
-/// SplitMix64 of the pair.
-fn mix(campaign_seed: u64, index: u64) -> u64 {
-    let mut z = campaign_seed ^ index.wrapping_mul(0x9e37_79b9_7f4a_7c15).wrapping_add(0x632b_e59b_d9b4_e019);
-    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-    z ^ (z >> 31)
-}
 
 /// One run's result and its NEES time series (one entry per tick; `None` before the filter
 /// exists or where NEES is undefined).
@@ -90,7 +77,7 @@ pub fn run_campaign_varied(
 
 fn invalid_run(s: &Scenario, reason: &str) -> RunResult {
     let summary = Engine::new(s, 0)
-        .summary_without_running(&crate::outcome::Outcome::Invalid { reason: reason.to_string() });
+        .summary_without_running(&lasso_world::outcome::Outcome::Invalid { reason: reason.to_string() });
     RunResult { summary, nees: Vec::new(), first_estimate_tick: None }
 }
 
@@ -241,12 +228,5 @@ mod tests {
     fn the_band_for_fifty_runs_is_the_one_spec_quotes() {
         let (lo, hi) = nees_band(50);
         assert!((lo - 3.25).abs() < 0.01 && (hi - 4.82).abs() < 0.01, "[{lo}, {hi}]");
-    }
-
-    #[test]
-    fn run_seeds_differ_and_repeat() {
-        assert_ne!(run_seed(1, 0), run_seed(1, 1));
-        assert_ne!(run_seed(1, 0), run_seed(2, 0));
-        assert_eq!(run_seed(7, 3), run_seed(7, 3));
     }
 }

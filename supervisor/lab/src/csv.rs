@@ -1,8 +1,8 @@
 //! The project's one CSV schema: the time histories the thesis plots (its figures 9–17).
 //! One row per tick; later exports extend it with more columns at the end.
 
-use crate::engine::TickRecord;
 use lasso_core::messages::AgentState;
+use lasso_world::TickRecord;
 use std::io::{self, Write};
 
 /// The header row for `n` agents.

@@ -6,11 +6,11 @@
 //! - With `degrade`, the victims are agents killed before t_grip, and the campaign reports
 //!   how often the survivors still make contact.
 
-use crate::engine::Engine;
-use crate::faults::{FaultPlan, FaultReport, Kill, KillPhase, OnDeath, random_kills};
-use crate::launch::{LaunchError, LaunchOptions, run_swarm};
-use crate::summary::RunSummary;
 use lasso_core::scenario::Scenario;
+use lasso_processes::faults::{FaultPlan, FaultReport, Kill, KillPhase, OnDeath, random_kills};
+use lasso_processes::launch::{LaunchError, LaunchOptions, run_swarm};
+use lasso_world::Engine;
+use lasso_world::summary::RunSummary;
 use serde::Serialize;
 
 /// One run of a fault campaign.

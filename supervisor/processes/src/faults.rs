@@ -13,9 +13,10 @@
 use lasso_core::scenario::Scenario;
 use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
-use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::time::Duration;
+
+pub use lasso_world::summary::FaultReport;
 
 /// A process of the swarm.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
@@ -188,61 +189,6 @@ pub fn random_kills(
             Kill { victim, at_s: rng.random_range(from_s..to_s.max(from_s + 1e-9)) }
         })
         .collect()
-}
-
-/// One fault as the run saw it (the `faults` entries of the summary, and the recording's
-/// fault frames).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct FaultReport {
-    /// `agent:3`, `target`, `fusion`.
-    pub process: String,
-    /// The PID that died.
-    pub pid: u32,
-    /// `scheduled` (a `--kill`) or `unexpected` (it died on its own).
-    pub cause: String,
-    /// Scheduled kill time, simulated s (the tick's time for unexpected deaths).
-    pub at_s: f64,
-    /// The tick the kill landed in.
-    pub tick: u64,
-    /// Wall time from SIGKILL (or from the previous check, unexpected) to detection, ms.
-    pub detected_after_ms: f64,
-    /// How it was detected: `exit` (the child was reaped) or `node_list` (iceoryx2 listed its
-    /// node dead).
-    pub detected_by: String,
-    /// Wall time from SIGKILL to the swarm's first completed tick after recovery, ms
-    /// (`null` if it never recovered).
-    pub recovered_after_ms: Option<f64>,
-    /// The policy applied.
-    pub policy: String,
-    /// What happened, in words.
-    pub action: String,
-}
-
-impl FaultReport {
-    /// A report of process `process` (pid 0: never started) at `at_s` / `tick`, not yet
-    /// detected or recovered.
-    pub fn new(
-        process: String,
-        pid: u32,
-        cause: &str,
-        at_s: f64,
-        tick: u64,
-        policy: OnDeath,
-        action: &str,
-    ) -> Self {
-        FaultReport {
-            process,
-            pid,
-            cause: cause.into(),
-            at_s,
-            tick,
-            detected_after_ms: 0.0,
-            detected_by: String::new(),
-            recovered_after_ms: None,
-            policy: policy.name().into(),
-            action: action.into(),
-        }
-    }
 }
 
 #[cfg(test)]

@@ -14,12 +14,8 @@
 //!   agent did not publish, the formation is the survivors.
 //! - **abort**: the run ends with outcome `aborted`, and everything is still reported.
 
-use crate::engine::TickRecord;
+use crate::children::{LaunchError, LaunchOptions, Mode, node_name, process_name, role_of, spawn};
 use crate::faults::{FaultPlan, FaultReport, KillPhase, OnDeath, Victim};
-use crate::launch::{LaunchError, LaunchOptions, Mode, node_name, process_name, role_of, spawn};
-use crate::outcome::Outcome;
-use crate::referee::Referee;
-use crate::summary::RunSummary;
 use iceoryx2::node::NodeView;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -36,6 +32,10 @@ use lasso_core::transport::{
     self, Ipc, IpcNode, RunContext, Waiter, connections, monotonic_ns, names, publisher, send, send_in_place,
     subscriber,
 };
+use lasso_world::TickRecord;
+use lasso_world::outcome::Outcome;
+use lasso_world::referee::Referee;
+use lasso_world::summary::RunSummary;
 use std::collections::BTreeMap;
 use std::process::Child;
 use std::time::{Duration, Instant};
@@ -348,7 +348,7 @@ impl Procs<'_> {
             "scheduled",
             at_s,
             tick,
-            policy,
+            policy.name(),
             "not detected",
         ));
         self.in_flight.insert(idx, (now, self.faults.len() - 1));
@@ -426,9 +426,9 @@ impl Loop<'_, '_> {
             let got = env.waiter.wait(slot, || {
                 book.pump(ports);
                 procs.deliver_kills(book, start_mono_ns);
-                (have(book) || crate::launch::interrupted()).then_some(())
+                (have(book) || crate::children::interrupted()).then_some(())
             });
-            if crate::launch::interrupted() {
+            if crate::children::interrupted() {
                 return Err(Outcome::Interrupted);
             }
             let dead = self.procs.find_dead(&self.env);
@@ -472,7 +472,7 @@ impl Loop<'_, '_> {
                     "unexpected",
                     at_s,
                     tick,
-                    policy,
+                    policy.name(),
                     "",
                 ));
                 (Instant::now(), self.procs.faults.len() - 1)
@@ -580,7 +580,7 @@ impl Loop<'_, '_> {
             if start.elapsed() > self.env.opts.patience {
                 return Err(abort("the replacement did not connect".into()));
             }
-            if crate::launch::interrupted() {
+            if crate::children::interrupted() {
                 return Err(Outcome::Interrupted);
             }
             self.book.pump(&self.ports);
@@ -758,13 +758,13 @@ pub(crate) fn referee_run(
         },
     };
     let waiter = Waiter::new(node, ctx, "supervisor", opts.spin)?;
-    crate::launch::handshake(scenario, ctx, node, children, opts.patience, realtime)?;
+    crate::children::handshake(scenario, ctx, node, children, opts.patience, realtime)?;
     // Real time: every process starts its clock at the same instant, a little ahead.
     let start_mono_ns = if realtime { monotonic_ns() + 100_000_000 } else { 0 };
     let mut go = Control::new(ControlKind::Start, ctx.run_id, 0, monotonic_ns());
     go.start_mono_ns = start_mono_ns;
     send(&ports.control, go)?;
-    transport::Wakers::new(node, ctx, &crate::launch::wake_roles(n))?.wake();
+    transport::Wakers::new(node, ctx, &crate::children::wake_roles(n))?.wake();
     let dt_s = scenario.scenario.dt_s;
     let pending = opts
         .faults
@@ -906,7 +906,7 @@ pub(crate) fn referee_run(
             "scheduled",
             at_s,
             tick,
-            opts.faults.on_death,
+            opts.faults.on_death.name(),
             action,
         ));
     }
@@ -924,7 +924,7 @@ pub(crate) fn referee_run(
     if let Some(sub) = &ports.report_sub {
         // Stop, then collect every report (they send it on the way out).
         send(&ports.control, Control::new(ControlKind::Stop, ctx.run_id, tick, monotonic_ns()))?;
-        transport::Wakers::new(node, ctx, &crate::launch::wake_roles(n))?.wake();
+        transport::Wakers::new(node, ctx, &crate::children::wake_roles(n))?.wake();
         env.waiter.wait(Duration::from_secs(3), || {
             // Keep draining: an agent blocked on a full buffer of ours would never see Stop.
             book.pump(ports);

@@ -1,39 +1,15 @@
 //! The in-process engine: the agent, target and fusion step functions wired with plain
 //! calls, one tick at a time, exchanging the same wire messages the processes do.
 
-use crate::diagnostics::Diagnostics;
 use crate::outcome::Outcome;
 use crate::referee::Referee;
 use crate::summary::RunSummary;
+use crate::tick::TickRecord;
 use lasso_agent::AgentLimits;
 use lasso_agent::lidar::LidarConfig;
-use lasso_core::messages::{AgentState, Command, Estimate, LidarScan, Phase, TargetTruth};
+use lasso_core::messages::{AgentState, LidarScan, TargetTruth};
 use lasso_core::scenario::{Scenario, SensingMode};
 use lasso_fusion::{Fusion, FusionConfig, FusionInput, FusionOutput};
-
-/// One tick as it happened: the world at tick k, the commands fusion issued for it, and
-/// the agents' states at k + 1 (which carry the controls actually applied).
-#[derive(Debug, Clone)]
-pub struct TickRecord<'a> {
-    /// k.
-    pub tick: u64,
-    /// k · dt, s.
-    pub t_s: f64,
-    /// The guidance phase.
-    pub phase: Phase,
-    /// Agent states at k, id order.
-    pub states: &'a [AgentState],
-    /// Target truth at k.
-    pub truth: &'a TargetTruth,
-    /// Commands for the step k → k + 1, id order.
-    pub commands: &'a [Command],
-    /// Agent states at k + 1.
-    pub next_states: &'a [AgentState],
-    /// Fusion's estimate after tick k (lidar mode).
-    pub estimate: Option<&'a Estimate>,
-    /// Diagnostics of the world at k.
-    pub diag: Diagnostics,
-}
 
 /// The in-process engine.
 #[derive(Debug, Clone)]

@@ -1,28 +1,23 @@
-//! # lasso-supervisor
+//! # lasso-world
 //!
-//! The supervisor's side of a run: the in-process [`engine`] that wires the agent, target and
-//! fusion step functions with plain calls; the world checks that end a run ([`outcome`]);
-//! the diagnostics the thesis plots ([`diagnostics`]); the run [`summary`] and its [`csv`]
-//! time histories.
+//! The world: what happens in one engagement and how it is judged, with no processes and no
+//! files. The in-process [`engine`] wires the agent, target and fusion step functions with
+//! plain calls, one [`tick`] at a time; the [`referee`] applies the checks that end a run
+//! ([`outcome`]) and builds the run [`summary`], the same way for the engine and for the
+//! multi-process supervisor; [`diagnostics`] are what the thesis plots; [`seed`] derives
+//! the seed of each run of a campaign.
+//!
+//! Imports run one way: engine → referee → summary → outcome, diagnostics, tick.
 
-pub mod bench_ipc;
-pub mod campaign;
-pub mod csv;
 pub mod diagnostics;
 pub mod engine;
-pub mod export;
-pub mod fault_campaign;
-pub mod faults;
-pub mod launch;
 pub mod outcome;
-pub mod record;
 pub mod referee;
-pub mod report;
-pub mod rogue;
+pub mod seed;
 pub mod summary;
-mod supervise;
-pub mod vary;
+pub mod tick;
 
-pub use engine::{Engine, TickRecord};
+pub use engine::Engine;
 pub use outcome::Outcome;
-pub use summary::{RunSummary, SummaryBuilder};
+pub use summary::{FaultReport, RunSummary, SummaryBuilder};
+pub use tick::TickRecord;

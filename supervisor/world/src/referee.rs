@@ -3,9 +3,9 @@
 //! messages, so their summaries (and trajectory hashes) agree bit for bit.
 
 use crate::diagnostics::Diagnostics;
-use crate::engine::TickRecord;
 use crate::outcome::{Outcome, check_commands, check_world};
 use crate::summary::{RunSummary, SummaryBuilder};
+use crate::tick::TickRecord;
 use lasso_core::messages::{AgentState, Command, Estimate, Phase, TargetTruth};
 use lasso_core::scenario::{Scenario, SensingMode};
 use std::time::Instant;

@@ -1,11 +1,11 @@
 //! The run summary (the `--json` object) and the accumulator that builds it tick by tick.
 
 use crate::diagnostics::Diagnostics;
-use crate::engine::TickRecord;
 use crate::outcome::Outcome;
+use crate::tick::TickRecord;
 use lasso_core::hash::TrajectoryHash;
 use lasso_core::messages::{Phase, command_flags};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Everything a run reports. Units are in the field names; angles in degrees.
 #[derive(Debug, Clone, PartialEq, Serialize)]
@@ -73,11 +73,66 @@ pub struct RunSummary {
     /// Messages the processes rejected, by reason (multi-process runs; zeros in process).
     pub rejected_messages: std::collections::BTreeMap<String, u64>,
     /// Every fault of the run (multi-process runs with `--kill`, or a process that died).
-    pub faults: Vec<crate::faults::FaultReport>,
+    pub faults: Vec<FaultReport>,
     /// FNV-1a 64 over every state, truth and command (SPEC §12), 16 hex digits.
     pub trajectory_hash: String,
     /// Wall-clock duration of the run, s.
     pub wall_s: f64,
+}
+
+/// One fault as the run saw it (the `faults` entries of the summary, and the recording's
+/// fault frames).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FaultReport {
+    /// `agent:3`, `target`, `fusion`.
+    pub process: String,
+    /// The PID that died.
+    pub pid: u32,
+    /// `scheduled` (a `--kill`) or `unexpected` (it died on its own).
+    pub cause: String,
+    /// Scheduled kill time, simulated s (the tick's time for unexpected deaths).
+    pub at_s: f64,
+    /// The tick the kill landed in.
+    pub tick: u64,
+    /// Wall time from SIGKILL (or from the previous check, unexpected) to detection, ms.
+    pub detected_after_ms: f64,
+    /// How it was detected: `exit` (the child was reaped) or `node_list` (iceoryx2 listed its
+    /// node dead).
+    pub detected_by: String,
+    /// Wall time from SIGKILL to the swarm's first completed tick after recovery, ms
+    /// (`null` if it never recovered).
+    pub recovered_after_ms: Option<f64>,
+    /// The policy applied.
+    pub policy: String,
+    /// What happened, in words.
+    pub action: String,
+}
+
+impl FaultReport {
+    /// A report of process `process` (pid 0: never started) at `at_s` / `tick` under policy
+    /// `policy` (`restart`, `degrade`, `abort`), not yet detected or recovered.
+    pub fn new(
+        process: String,
+        pid: u32,
+        cause: &str,
+        at_s: f64,
+        tick: u64,
+        policy: &str,
+        action: &str,
+    ) -> Self {
+        FaultReport {
+            process,
+            pid,
+            cause: cause.into(),
+            at_s,
+            tick,
+            detected_after_ms: 0.0,
+            detected_by: String::new(),
+            recovered_after_ms: None,
+            policy: policy.into(),
+            action: action.into(),
+        }
+    }
 }
 
 impl RunSummary {

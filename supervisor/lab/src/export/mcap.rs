@@ -433,13 +433,13 @@ mod tests {
             theta_1n_rad: 0.0,
         };
         check(&s["lasso.Diagnostics"], &serde_json::to_value(stamped(3, 0.03, &d)).unwrap());
-        let f = crate::faults::FaultReport::new(
+        let f = lasso_processes::faults::FaultReport::new(
             "fusion".into(),
             4711,
             "scheduled",
             1.0,
             100,
-            crate::faults::OnDeath::Abort,
+            lasso_processes::faults::OnDeath::Abort.name(),
             "x",
         );
         check(&s["lasso.Fault"], &serde_json::to_value(&f).unwrap());

@@ -1,10 +1,10 @@
 //! What a recording holds: plain, serde-encoded copies of the wire messages of every tick,
 //! and the run's header and final frames. Field names and units are the wire messages'.
 
-use crate::diagnostics::Diagnostics;
-use crate::engine::TickRecord;
 use lasso_core::messages::{AgentState, Command, Estimate, Header, LatencyReport, Phase, TargetTruth};
 use lasso_core::messages::{FUSION_ID, TARGET_ID};
+use lasso_world::TickRecord;
+use lasso_world::diagnostics::Diagnostics;
 use serde::{Deserialize, Serialize};
 
 /// The recording's first frame: what ran, with which scenario and which build.

@@ -10,7 +10,7 @@
 //! ```
 //!
 //! The first frame is the [`RecordingHeader`]; then one [`TickFrame`] per tick; at the end
-//! the latency reports (real time), any faults ([`crate::faults::FaultReport`]) and the summary (its JSON text, so
+//! the latency reports (real time), any faults ([`lasso_processes::faults::FaultReport`]) and the summary (its JSON text, so
 //! that fields added to the summary need no change here). Payloads are bincode
 //! ([`codec`]). Every frame is written whole with one `write` (no user-space buffer), so a
 //! process killed at any moment leaves every frame it finished in the file; a reader stops
@@ -48,7 +48,7 @@ pub enum Kind {
     Tick = 2,
     /// `Vec<LatencyRecord>`, one per agent.
     Latency = 3,
-    /// [`crate::faults::FaultReport`].
+    /// [`lasso_processes::faults::FaultReport`].
     Fault = 4,
     /// The run summary as JSON text.
     Summary = 5,

@@ -3,8 +3,8 @@
 use super::codec;
 use super::frames::{LatencyRecord, RecordingHeader, TickFrame};
 use super::{FORMAT_VERSION, FRAME_HEAD_BYTES, Kind, MAGIC, PREAMBLE_BYTES, checksum};
-use crate::faults::FaultReport;
 use lasso_core::scenario::{Scenario, ScenarioError};
+use lasso_processes::faults::FaultReport;
 use std::path::Path;
 
 /// How the frames of a recording end.

@@ -2,12 +2,12 @@
 //! anywhere reads back to its last complete frame and says where it ends.
 
 use super::*;
-use crate::engine::Engine;
-use crate::faults::OnDeath;
 use lasso_core::scenario::Scenario;
+use lasso_processes::faults::OnDeath;
+use lasso_world::Engine;
 
 /// A short lidar run (so ticks carry estimates), recorded to a temp file and read back.
-fn recorded(ticks: u64) -> (Vec<u8>, Vec<TickFrame>, crate::RunSummary) {
+fn recorded(ticks: u64) -> (Vec<u8>, Vec<TickFrame>, lasso_world::RunSummary) {
     let mut s = Scenario::load(None, &["sensing.mode=lidar".into()]).unwrap();
     s.scenario.t_max_s = ticks as f64 * s.scenario.dt_s;
     // One directory per call: tests run in parallel.
@@ -125,15 +125,15 @@ fn faults_and_latency_reports_are_recorded() {
     std::fs::create_dir_all(&dir).unwrap();
     let path = dir.join("f.lasso");
     let mut rec = Recorder::create(&path, &Scenario::default(), "run realtime", 7).unwrap();
-    let fault = crate::faults::FaultReport {
+    let fault = lasso_processes::faults::FaultReport {
         detected_after_ms: 12.0,
-        ..crate::faults::FaultReport::new(
+        ..lasso_processes::faults::FaultReport::new(
             "agent:2".into(),
             4711,
             "scheduled",
             3.5,
             350,
-            OnDeath::Abort,
+            OnDeath::Abort.name(),
             "killed",
         )
     };

@@ -4,10 +4,10 @@
 use super::codec;
 use super::frames::{LatencyRecord, RecordingHeader, TickFrame};
 use super::{FORMAT_VERSION, Kind, MAGIC, checksum};
-use crate::engine::TickRecord;
-use crate::faults::FaultReport;
-use crate::summary::RunSummary;
 use lasso_core::scenario::Scenario;
+use lasso_processes::faults::FaultReport;
+use lasso_world::TickRecord;
+use lasso_world::summary::RunSummary;
 use std::fs::File;
 use std::io::{self, Write};
 use std::path::{Path, PathBuf};

@@ -4,7 +4,7 @@
 use super::histories::Histories;
 use super::plot::{Figure, GREY, INK, Note, PALETTE, Panel, Series, agent_color};
 use crate::record::LatencyRecord;
-use crate::summary::ESTIMATION_SETTLE_S;
+use lasso_world::summary::ESTIMATION_SETTLE_S;
 
 /// What the figures need besides the histories.
 #[derive(Debug, Clone)]

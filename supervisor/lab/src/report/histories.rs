@@ -1,5 +1,5 @@
 //! The time histories the figures plot, taken from a recording: the recorded messages, and
-//! the diagnostics computed from them by the referee's own [`crate::diagnostics`].
+//! the diagnostics computed from them by the referee's own [`lasso_world::diagnostics`].
 
 use crate::csv::applied_accels;
 use crate::record::{EstimateRecord, Recording};

@@ -1,0 +1,29 @@
+//! What one tick of the world was: the record that every observer of a run sees (the
+//! referee and the summary, the recorder, the CSV writer), from the engine or the swarm.
+
+use crate::diagnostics::Diagnostics;
+use lasso_core::messages::{AgentState, Command, Estimate, Phase, TargetTruth};
+
+/// One tick as it happened: the world at tick k, the commands fusion issued for it, and
+/// the agents' states at k + 1 (which carry the controls actually applied).
+#[derive(Debug, Clone)]
+pub struct TickRecord<'a> {
+    /// k.
+    pub tick: u64,
+    /// k · dt, s.
+    pub t_s: f64,
+    /// The guidance phase.
+    pub phase: Phase,
+    /// Agent states at k, id order.
+    pub states: &'a [AgentState],
+    /// Target truth at k.
+    pub truth: &'a TargetTruth,
+    /// Commands for the step k → k + 1, id order.
+    pub commands: &'a [Command],
+    /// Agent states at k + 1.
+    pub next_states: &'a [AgentState],
+    /// Fusion's estimate after tick k (lidar mode).
+    pub estimate: Option<&'a Estimate>,
+    /// Diagnostics of the world at k.
+    pub diag: Diagnostics,
+}
