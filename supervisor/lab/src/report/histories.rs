@@ -5,6 +5,19 @@ use crate::csv::applied_accels;
 use crate::record::{EstimateRecord, Recording};
 use lasso_core::kinematics::RelativeState;
 
+/// What the figures need besides the histories.
+#[derive(Debug, Clone)]
+pub struct Context {
+    /// Scenario name.
+    pub scenario: String,
+    /// `sim`, `run lockstep`, `run realtime`.
+    pub source: String,
+    /// Commanded open-end bearing, degrees.
+    pub open_end_deg: f64,
+    /// Integration step, s.
+    pub dt_s: f64,
+}
+
 /// Every plotted quantity, one entry per recorded tick.
 #[derive(Debug, Clone, Default)]
 pub struct Histories {

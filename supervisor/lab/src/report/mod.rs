@@ -3,6 +3,7 @@
 pub mod campaign;
 pub mod figures;
 pub mod histories;
+pub mod latency;
 pub mod plot;
 mod png;
 
@@ -50,7 +51,7 @@ pub fn write_report(rec: &Recording, dir: &Path, format: Format) -> Result<Writt
     }
     std::fs::create_dir_all(dir)
         .map_err(|source| ReportError::Io { path: dir.display().to_string(), source })?;
-    let ctx = figures::Context {
+    let ctx = histories::Context {
         scenario: scenario.scenario.name.clone(),
         source: rec.header.source.clone(),
         open_end_deg: scenario.guidance.open_end_deg,

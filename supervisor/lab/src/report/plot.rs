@@ -37,6 +37,9 @@ pub const INK: RGBColor = RGBColor(20, 20, 20);
 /// Grey, for references and snapshots.
 pub const GREY: RGBColor = RGBColor(130, 130, 130);
 
+/// The label of a time axis.
+pub const T_LABEL: &str = "time t (s)";
+
 /// Output format.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Format {
