@@ -1,6 +1,7 @@
 //! The internal role subcommands (`lasso agent|target|fusion`): the supervisor launches
 //! these; each opens its run, applies the real-time scheduling it was given and runs its
-//! process loop.
+//! process loop. Also the other internal processes: the tests' rogue (`lasso rogue`) and
+//! the peers of `lasso bench ipc` (`lasso bench-peer`).
 
 use anyhow::Context;
 use lasso_core::rt::{RtOptions, apply};
@@ -131,5 +132,45 @@ pub fn run_role(role: &RoleArgs, which: Role) -> anyhow::Result<()> {
             }
         }
     }
+    Ok(())
+}
+
+// The flags of `lasso agent` (no doc comment: the subcommand's help is its variant's in main.rs).
+#[derive(clap::Args, Debug)]
+pub(crate) struct AgentArgs {
+    #[command(flatten)]
+    pub(crate) role: RoleArgs,
+    /// Agent id, 1-based.
+    #[arg(long)]
+    pub(crate) id: u32,
+}
+
+// The flags of `lasso bench-peer` (no doc comment: the subcommand's help is its variant's in main.rs).
+#[derive(clap::Args, Debug)]
+pub(crate) struct BenchPeerArgs {
+    #[command(flatten)]
+    pub(crate) role: RoleArgs,
+    /// `echo` or `worker`.
+    #[arg(long = "role")]
+    pub(crate) kind: String,
+    /// Worker id.
+    #[arg(long, default_value_t = 0)]
+    pub(crate) id: usize,
+}
+
+/// `lasso rogue`: publishes every kind of bad message into the run.
+pub fn rogue(role: &RoleArgs) -> anyhow::Result<()> {
+    let (ctx, s) = role_context(role)?;
+    let lidar = s.sensing.mode == lasso_core::scenario::SensingMode::Lidar;
+    lasso_processes::rogue::run_rogue(&ctx, s.n_agents(), lidar, 20)?;
+    Ok(())
+}
+
+/// `lasso bench-peer`: an echo or a worker of `lasso bench ipc`.
+pub fn bench_peer(a: &BenchPeerArgs) -> anyhow::Result<()> {
+    let role = &a.role;
+    let run_id = u64::from_str_radix(&role.run_id, 16).with_context(|| format!("run id {}", role.run_id))?;
+    let ctx = RunContext::new(run_id, &role.run_dir)?;
+    lasso_lab::bench_ipc::run_peer(&ctx, &a.kind, a.id, Duration::from_micros(role.spin_us))?;
     Ok(())
 }

@@ -2,10 +2,133 @@
 //! own timing (per-agent latency in both modes; in real time the deadline misses of every
 //! agent, of fusion's cycles and of the target's periods, with the worst lateness).
 
-use crate::{FaultArgs, RunMode, RunRecordArgs, ScenarioArgs, launch_options, load, print_human};
+use super::common::{OnDeathArg, ScenarioArgs, launch_options, load, print_human};
 use lasso_core::messages::{FUSION_ID, LatencyReport, TARGET_ID};
+use lasso_core::scenario::Scenario;
 use lasso_processes::launch::SwarmReport;
 use serde_json::{Value, json};
+use std::path::PathBuf;
+
+// The flags of `lasso run` (no doc comment: the subcommand's help is its variant's in main.rs).
+#[derive(clap::Args, Debug)]
+pub(crate) struct RunArgs {
+    #[command(flatten)]
+    pub(crate) scenario: ScenarioArgs,
+    /// How the processes keep time.
+    #[arg(long, value_enum, default_value_t = RunMode::Lockstep)]
+    pub(crate) mode: RunMode,
+    /// Print exactly one JSON object on stdout.
+    #[arg(long)]
+    pub(crate) json: bool,
+    /// Spin budget of the hybrid wait before blocking on an event, µs (0: block at once).
+    #[arg(long, default_value_t = 50)]
+    pub(crate) spin_us: u64,
+    /// Real time: an agent whose commands stop holds the last one this long, then flies
+    /// straight, ms.
+    #[arg(long, default_value_t = 500)]
+    pub(crate) hold_ms: u64,
+    /// Real time: spin window around an expected message, µs (agents after sending their
+    /// state, fusion around each period boundary). 0 blocks at once.
+    #[arg(long, default_value_t = 1000)]
+    pub(crate) rt_spin_us: u64,
+    #[command(flatten)]
+    pub(crate) faults: FaultArgs,
+    #[command(flatten)]
+    pub(crate) record: RunRecordArgs,
+    #[command(flatten)]
+    pub(crate) sched: super::roles::SchedArgs,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub(crate) enum RunMode {
+    /// Deterministic tick protocol; bit-identical to `lasso sim`.
+    Lockstep,
+    /// Each process on its own period of the monotonic clock (physics at dt, lidar at its
+    /// rate, fusion on arrival); reports per-agent latency.
+    Realtime,
+}
+
+/// Fault injection of `lasso run` (issue 5).
+#[derive(clap::Args, Debug, Clone)]
+pub(crate) struct FaultArgs {
+    /// Kill a process with SIGKILL at simulated time T: `agent:3@5.2`, `fusion@8`,
+    /// `target@8`. Repeatable. Lockstep: in the tick T falls in (see --kill-phase).
+    #[arg(long = "kill", value_name = "PROC@T")]
+    pub(crate) kill: Vec<String>,
+    /// Also kill N processes drawn at random (agents, target, fusion) at random times
+    /// before t_grip.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub(crate) kill_random: usize,
+    /// Seed of --kill-random.
+    #[arg(long, default_value_t = 1)]
+    pub(crate) kill_seed: u64,
+    /// Lockstep: `boundary` kills once the tick's world is complete (the victim waits for
+    /// input); `mid` as soon as the tick's first message arrives (it may be computing or
+    /// half-way through publishing).
+    #[arg(long, value_enum, default_value_t = KillPhaseArg::Boundary)]
+    pub(crate) kill_phase: KillPhaseArg,
+    /// When a process dies: `restart` it from its last published state (lockstep:
+    /// bit-identical trajectory), `degrade` (agents leave the formation; fusion and target
+    /// are restarted), or `abort` the run (outcome `aborted`, still fully reported).
+    #[arg(long, value_enum, default_value_t = OnDeathArg::Restart)]
+    pub(crate) on_death: OnDeathArg,
+    /// Restarts allowed per process before the run is aborted.
+    #[arg(long, default_value_t = 3)]
+    pub(crate) max_restarts: u32,
+    /// Wait before the first restart of a process, ms; doubled for each further one.
+    #[arg(long, default_value_t = 10)]
+    pub(crate) backoff_ms: u64,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub(crate) enum KillPhaseArg {
+    /// When the tick's world is complete.
+    Boundary,
+    /// At the tick's first message.
+    Mid,
+}
+
+impl FaultArgs {
+    /// The fault plan for `scenario`; a malformed or impossible kill is an error naming it.
+    pub(crate) fn plan(
+        &self,
+        scenario: &Scenario,
+    ) -> Result<lasso_processes::faults::FaultPlan, lasso_processes::faults::KillSpecError> {
+        use lasso_processes::faults::{FaultPlan, KillPhase, check_kills, parse_kill, random_kills};
+        let mut kills = self.kill.iter().map(|k| parse_kill(k)).collect::<Result<Vec<_>, _>>()?;
+        let dt = scenario.scenario.dt_s;
+        kills.extend(random_kills(
+            self.kill_random,
+            self.kill_seed,
+            scenario.n_agents(),
+            false,
+            dt,
+            scenario.guidance.t_grip_s.max(2.0 * dt),
+        ));
+        check_kills(&kills, scenario)?;
+        Ok(FaultPlan {
+            kills,
+            phase: match self.kill_phase {
+                KillPhaseArg::Boundary => KillPhase::Boundary,
+                KillPhaseArg::Mid => KillPhase::Mid,
+            },
+            on_death: self.on_death.into(),
+            max_restarts: self.max_restarts,
+            backoff: std::time::Duration::from_millis(self.backoff_ms),
+        })
+    }
+}
+
+/// The flight recorder of `lasso run`.
+#[derive(clap::Args, Debug, Clone)]
+pub(crate) struct RunRecordArgs {
+    /// Do not record the run (by default it is recorded to DIR/<run id>/recording.lasso).
+    #[arg(long)]
+    pub(crate) no_record: bool,
+    /// Where recordings go.
+    #[arg(long, value_name = "DIR", default_value = "runs")]
+    pub(crate) record_dir: PathBuf,
+}
 
 /// The process a report came from, as `--kill` names it: `agent:3`, `target`, `fusion`.
 fn process(r: &LatencyReport) -> String {

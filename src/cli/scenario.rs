@@ -2,7 +2,7 @@
 //! a generated formation (`--formation arc|line|wedge --agents N`, see
 //! [`lasso_core::formation`]).
 
-use crate::ScenarioArgs;
+use super::common::ScenarioArgs;
 use lasso_core::formation::{
     ARC_CENTRE_M, ARC_FROM_DEG, ARC_SPAN_DEG, Formation, FormationKind, FormationSpec, formation_agents,
 };

@@ -1,0 +1,222 @@
+//! `lasso campaign`: Monte Carlo in-process runs of one scenario over many seeds, or
+//! (`lasso campaign faults`) multi-process runs with one random kill each.
+
+use super::common::{
+    OnDeathArg, PlotFormat, ScenarioArgs, launch_options, load, process_cpu_s, progress_bar,
+};
+use anyhow::Context;
+use std::path::PathBuf;
+
+// The flags of `lasso campaign` (no doc comment: the subcommand's help is its variant's in main.rs).
+#[derive(clap::Args, Debug)]
+pub(crate) struct CampaignArgs {
+    /// `faults`: multi-process lockstep runs, each with one random kill, compared with
+    /// the run without it (restart: same trajectory hash; degrade: contact rate).
+    /// Without it: Monte Carlo in-process runs.
+    pub(crate) kind: Option<CampaignKind>,
+    /// `campaign faults`: the policy under test (`restart` or `degrade`).
+    #[arg(long, value_enum, default_value_t = OnDeathArg::Restart)]
+    pub(crate) on_death: OnDeathArg,
+    #[command(flatten)]
+    pub(crate) scenario: ScenarioArgs,
+    /// Number of runs.
+    #[arg(long, default_value_t = 50)]
+    pub(crate) runs: usize,
+    /// Campaign seed; run i gets a seed derived from it and i.
+    #[arg(long, default_value_t = 1)]
+    pub(crate) seed: u64,
+    /// Worker threads (default: the number of cores).
+    #[arg(long)]
+    pub(crate) jobs: Option<usize>,
+    /// Print the report as one JSON object on stdout.
+    #[arg(long)]
+    pub(crate) json: bool,
+    /// Write the across-run average NEES per tick (t_s, nees_avg) to FILE as CSV.
+    #[arg(long, value_name = "FILE")]
+    pub(crate) nees_csv: Option<PathBuf>,
+    /// Vary a key per run: `target.lateral_accel_mps2=uniform(-1,1)`,
+    /// `target.heading_deg=normal(180,20)`. Repeatable.
+    #[arg(long = "vary", value_name = "KEY=DIST")]
+    pub(crate) vary: Vec<String>,
+    /// Write DIR/campaign.json (the report and every run: seed, draws, outcome, contact
+    /// time) and DIR/campaign.png (outcomes, contact-time histogram with p5/p50/p95,
+    /// outcome against the first varied key). Without it the campaign writes nothing.
+    #[arg(long, value_name = "DIR")]
+    pub(crate) out: Option<PathBuf>,
+    /// Format of the campaign plot.
+    #[arg(long, value_enum, default_value_t = PlotFormat::Png)]
+    pub(crate) format: PlotFormat,
+}
+
+#[derive(Clone, Copy, Debug, clap::ValueEnum)]
+pub(crate) enum CampaignKind {
+    /// One random kill per run against the unkilled run.
+    Faults,
+}
+
+/// `lasso campaign [faults]`.
+pub(crate) fn run(a: &CampaignArgs) -> anyhow::Result<()> {
+    match a.kind {
+        Some(CampaignKind::Faults) => {
+            fault_campaign(&a.scenario, a.on_death, a.runs, a.seed, a.json, a.out.as_ref())
+        }
+        None => campaign(
+            &a.scenario,
+            a.runs,
+            a.seed,
+            a.jobs,
+            a.json,
+            a.nees_csv.as_ref(),
+            &a.vary,
+            a.out.as_ref().map(|d| (d, a.format)),
+        ),
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn campaign(
+    args: &ScenarioArgs,
+    runs: usize,
+    seed: u64,
+    jobs: Option<usize>,
+    json: bool,
+    nees_csv: Option<&PathBuf>,
+    vary: &[String],
+    out: Option<(&PathBuf, PlotFormat)>,
+) -> anyhow::Result<()> {
+    use lasso_lab::campaign::{report, run_campaign_varied};
+    let vars = vary.iter().map(|v| lasso_lab::vary::Variation::parse(v)).collect::<Result<Vec<_>, _>>()?;
+    let scenario = load(args)?;
+    let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let bar = progress_bar(runs, "{bar:40} {pos}/{len} runs, {elapsed} elapsed, eta {eta}");
+    let started = std::time::Instant::now();
+    let cpu_started = process_cpu_s();
+    let results =
+        run_campaign_varied(&scenario, &vars, seed, runs, jobs, &|done| bar.set_position(done as u64));
+    let (wall_s, cpu_s) = (started.elapsed().as_secs_f64(), process_cpu_s() - cpu_started);
+    bar.finish_and_clear();
+    let rep = report(&scenario, seed, &results);
+    if let Some(path) = nees_csv {
+        let mut text = String::from("t_s,nees_avg\n");
+        for (t, v) in lasso_lab::campaign::nees_series(&scenario, &results) {
+            text.push_str(&format!("{t},{v}\n"));
+        }
+        std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    if let Some((dir, format)) = out {
+        let files = lasso_lab::report::campaign::write(dir, format.into(), &rep, &results, &vars, vary)?;
+        for f in files {
+            eprintln!("wrote {}", f.display());
+        }
+    }
+    if json {
+        println!("{}", serde_json::to_string(&rep)?);
+        return Ok(());
+    }
+    println!("scenario        {} ({} runs, campaign seed {}, {:.1} s)", rep.scenario, rep.runs, seed, wall_s);
+    // Wall time per run is what a user waits; CPU time per run is what the engagement costs,
+    // and the only figure that does not depend on what else the machine is running.
+    let per_run = |t: f64| 1e3 * t / rep.runs.max(1) as f64;
+    println!(
+        "time            {wall_s:.2} s wall on {jobs} job(s), {cpu_s:.2} s CPU: {:.2} ms CPU per run ({:.0} runs per CPU-second), {:.2} ms wall per run and job",
+        per_run(cpu_s),
+        rep.runs as f64 / cpu_s.max(f64::MIN_POSITIVE),
+        per_run(wall_s) * jobs as f64
+    );
+    println!(
+        "contact rate    {:.1} % ({} of {}; {} by an end agent)",
+        100.0 * rep.contact_rate,
+        rep.contacts,
+        rep.runs,
+        rep.contacts_by_end_agent
+    );
+    if let (Some(m), Some(p)) = (rep.t_contact_mean_s, rep.t_contact_p5_p50_p95_s) {
+        println!(
+            "contact time    mean {m:.3} s, std {:.3} s, p5 {:.2} / p50 {:.2} / p95 {:.2} s",
+            rep.t_contact_std_s.unwrap_or(0.0),
+            p[0],
+            p[1],
+            p[2]
+        );
+    }
+    let outcomes: Vec<String> = rep.outcomes.iter().map(|(k, v)| format!("{k} {v}")).collect();
+    println!("outcomes        {}", outcomes.join(", "));
+    if let (Some(f), Some(b), Some(t), Some(a)) =
+        (rep.nees_in_band_fraction, rep.nees_band, rep.nees_ticks, rep.nees_average)
+    {
+        println!(
+            "NEES            {:.1} % of {t} ticks in [{:.2}, {:.2}]; average {a:.3} (4 is consistent)",
+            100.0 * f,
+            b[0],
+            b[1]
+        );
+    }
+    Ok(())
+}
+
+/// `lasso campaign faults`: one random kill per multi-process lockstep run (issue 5).
+fn fault_campaign(
+    args: &ScenarioArgs,
+    on_death: OnDeathArg,
+    runs: usize,
+    seed: u64,
+    json: bool,
+    out: Option<&PathBuf>,
+) -> anyhow::Result<()> {
+    use lasso_processes::faults::OnDeath;
+    use lasso_processes::launch::{Mode, install_interrupt_handler};
+    let scenario = load(args)?;
+    scenario.check_process_limit()?;
+    let policy = OnDeath::from(on_death);
+    if policy == OnDeath::Abort {
+        anyhow::bail!("campaign faults tests restart or degrade, not abort");
+    }
+    install_interrupt_handler();
+    let opts = launch_options(Mode::Lockstep, 50, Default::default())?;
+    let bar = progress_bar(runs, "{bar:40} {pos}/{len} runs, {elapsed}, eta {eta} {msg}");
+    let started = std::time::Instant::now();
+    let rep =
+        lasso_lab::fault_campaign::run_fault_campaign(&scenario, &opts, policy, runs, seed, &mut |i, r| {
+            bar.set_position(i as u64 + 1);
+            bar.set_message(format!("{} {} → {}", r.kill, r.phase, r.outcome));
+        })?;
+    bar.finish_and_clear();
+    if let Some(dir) = out {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        let path = dir.join("faults.json");
+        std::fs::write(&path, serde_json::to_string_pretty(&rep)?)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        eprintln!("wrote {}", path.display());
+    }
+    if json {
+        println!("{}", serde_json::to_string(&rep)?);
+        return Ok(());
+    }
+    println!(
+        "scenario        {} ({} runs, one kill each, policy {}, seed {seed}, {:.1} s)",
+        rep.scenario,
+        rep.runs,
+        rep.policy,
+        started.elapsed().as_secs_f64()
+    );
+    println!("reference       hash {}, contact at {:?} s", rep.reference_hash, rep.reference_t_contact_s);
+    println!("identical       {} of {} runs end with the reference hash", rep.identical, rep.runs);
+    println!(
+        "contact         {} of {} runs ({:.1} %)",
+        rep.contacts,
+        rep.runs,
+        100.0 * rep.contacts as f64 / rep.runs.max(1) as f64
+    );
+    let outcomes: Vec<String> = rep.outcomes.iter().map(|(k, v)| format!("{k} {v}")).collect();
+    println!("outcomes        {}", outcomes.join(", "));
+    let [d50, dmax] = rep.detected_ms_p50_max;
+    let [r50, rmax] = rep.recovered_ms_p50_max;
+    println!("detected after  median {d50:.1} ms, max {dmax:.1} ms");
+    println!("recovered after median {r50:.0} ms, max {rmax:.0} ms");
+    for r in
+        rep.results.iter().filter(|r| policy == OnDeath::Restart && !r.identical || r.outcome != "contact")
+    {
+        println!("  run {:3}  {:16} {:8} → {} ({})", r.run, r.kill, r.phase, r.outcome, r.trajectory_hash);
+    }
+    Ok(())
+}
