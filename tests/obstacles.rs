@@ -4,7 +4,7 @@
 
 use lasso_core::Vec2;
 use lasso_core::scenario::{ObstacleSpec, Scenario};
-use lasso_supervisor::{Engine, RunSummary};
+use lasso_world::{Engine, RunSummary};
 
 fn run(s: &Scenario) -> RunSummary {
     s.validate().unwrap();

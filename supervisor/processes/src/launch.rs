@@ -1,0 +1,176 @@
+//! The multi-process swarm: the supervisor spawns n agent processes, one target and one
+//! fusion process (the same `lasso` binary, internal subcommands), waits until every port
+//! is connected, then referees the run from the messages it receives — with the same
+//! [`Referee`](lasso_world::referee::Referee) the in-process engine uses, in the same order, so lockstep reproduces
+//! `lasso sim` bit for bit. At the end it stops and reaps every child and removes the run's
+//! directory and every shared-memory file with the run's prefix.
+
+use crate::children::{io_err, spawn, wake_roles};
+use lasso_core::messages::{Control, ControlKind, LatencyReport};
+use lasso_core::scenario::Scenario;
+use lasso_core::transport::{self, RunContext, file_prefix, monotonic_ns, names, publisher, send};
+use lasso_world::{RunSummary, TickRecord};
+use std::path::{Path, PathBuf};
+use std::process::Child;
+use std::time::{Duration, Instant};
+
+pub use crate::children::{LaunchError, LaunchOptions, Mode, install_interrupt_handler};
+
+/// What a multi-process run reports besides the summary.
+#[derive(Debug, Clone)]
+pub struct SwarmReport {
+    /// The run summary (same fields as `lasso sim`).
+    pub summary: RunSummary,
+    /// The run id.
+    pub run_id: u64,
+    /// The children's PIDs: agents 1..=n, then target, then fusion.
+    pub child_pids: Vec<u32>,
+    /// Lockstep: median and 99th percentile of the wall time per tick, µs.
+    pub tick_us_p50_p99: Option<[f64; 2]>,
+    /// Real time: every agent's latency report, id order.
+    pub latency: Vec<LatencyReport>,
+}
+
+/// A fresh run id: the monotonic clock and the PID, mixed.
+pub fn new_run_id() -> u64 {
+    lasso_world::seed::run_seed(monotonic_ns(), u64::from(std::process::id())) << 1 | 1
+}
+
+/// The directory of run `run_id`.
+pub fn run_dir(run_id: u64) -> PathBuf {
+    std::env::temp_dir().join(format!("lasso-{run_id:016x}"))
+}
+
+/// Runs `scenario` as a swarm of processes; `observe` sees every tick as the engine's does.
+pub fn run_swarm(
+    scenario: &Scenario,
+    opts: &LaunchOptions,
+    observe: &mut dyn FnMut(&TickRecord<'_>),
+) -> Result<SwarmReport, LaunchError> {
+    let run_id = new_run_id();
+    let dir = run_dir(run_id);
+    std::fs::create_dir_all(&dir).map_err(io_err(format!("creating {}", dir.display())))?;
+    // First thing in the directory: who owns it (`lasso clean` leaves live owners' runs).
+    let pid_written = std::fs::write(dir.join("supervisor.pid"), std::process::id().to_string())
+        .map_err(io_err("writing supervisor.pid"));
+    let result = pid_written.and_then(|()| run_in(scenario, opts, run_id, &dir, observe));
+    remove_run_files(run_id, &dir);
+    result
+}
+
+/// Removes the run's directory and every file in /dev/shm with the run's prefix.
+pub fn remove_run_files(run_id: u64, dir: &Path) {
+    let _ = std::fs::remove_dir_all(dir);
+    let prefix = file_prefix(run_id);
+    if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+        for e in entries.flatten() {
+            if e.file_name().to_string_lossy().starts_with(&prefix) {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+}
+
+fn run_in(
+    scenario: &Scenario,
+    opts: &LaunchOptions,
+    run_id: u64,
+    dir: &Path,
+    observe: &mut dyn FnMut(&TickRecord<'_>),
+) -> Result<SwarmReport, LaunchError> {
+    let text = toml::to_string(scenario).map_err(|e| LaunchError::Io {
+        what: "serialising the scenario".into(),
+        source: std::io::Error::other(e.to_string()),
+    })?;
+    let scenario_path = dir.join("scenario.toml");
+    std::fs::write(&scenario_path, text).map_err(io_err(format!("writing {}", scenario_path.display())))?;
+    let ctx = RunContext::new(run_id, dir)?;
+    let n = scenario.n_agents();
+    let common = |role: &str| -> Vec<String> {
+        let mut v = vec![
+            role.to_string(),
+            "--run-dir".into(),
+            dir.display().to_string(),
+            "--run-id".into(),
+            format!("{run_id:016x}"),
+            "--spin-us".into(),
+            opts.spin.as_micros().to_string(),
+        ];
+        if let Mode::RealTime { hold_ms, spin_us } = opts.mode {
+            v.extend([
+                "--realtime".into(),
+                "--hold-ms".into(),
+                hold_ms.to_string(),
+                "--rt-spin-us".into(),
+                spin_us.to_string(),
+            ]);
+        }
+        v
+    };
+    let mut children: Vec<Child> = Vec::new();
+    // Agents 1..=n, target, fusion (and the rogue): the arguments a replacement gets too.
+    let mut args: Vec<Vec<String>> = (1..=n)
+        .map(|i| {
+            let mut a = common("agent");
+            a.extend(["--id".into(), i.to_string()]);
+            a
+        })
+        .collect();
+    for a in &mut args {
+        a.extend(opts.sched.to_args());
+    }
+    for role in ["target", "fusion"] {
+        let mut a = common(role);
+        a.extend(opts.sched.to_args());
+        args.push(a);
+    }
+    if opts.rogue {
+        args.push(common("rogue"));
+    }
+    let outcome = (|| {
+        for a in &args {
+            children.push(spawn(&opts.exe, a)?);
+        }
+        let node = ctx.node("supervisor")?;
+        crate::supervise::referee_run(scenario, opts, &ctx, &node, &mut children, args.clone(), observe)
+    })();
+    let child_pids: Vec<u32> = children.iter().take(n + 2).map(|c| c.id()).collect();
+    shutdown(&ctx, &mut children, n);
+    let (summary, tick_us, latency) = outcome?;
+    Ok(SwarmReport { summary, run_id, child_pids, tick_us_p50_p99: tick_us, latency })
+}
+
+/// Sends Stop, waits for every child (5 s), kills what is left, reaps, cleans dead nodes.
+/// The Stop publisher lives until the children are gone: a sample whose publisher has been
+/// dropped can no longer be received.
+fn shutdown(ctx: &RunContext, children: &mut [Child], n: usize) {
+    let stop_node = ctx.node("supervisor-stop").ok();
+    let stop_pub = stop_node.as_ref().and_then(|node| publisher::<Control>(node, ctx, names::CONTROL).ok());
+    if let (Some(node), Some(p)) = (&stop_node, &stop_pub) {
+        let stop = Control::new(ControlKind::Stop, ctx.run_id, 0, monotonic_ns());
+        let _ = send(p, stop);
+        let mut roles = wake_roles(n);
+        roles.push("rogue".into());
+        if let Ok(w) = transport::Wakers::new(node, ctx, &roles) {
+            w.wake();
+        }
+    }
+    let deadline = Instant::now() + Duration::from_secs(5);
+    for c in children.iter_mut() {
+        loop {
+            match c.try_wait() {
+                Ok(Some(_)) => break,
+                Ok(None) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(2)),
+                _ => {
+                    eprintln!("warning: child {} did not exit within 5 s of Stop; killed", c.id());
+                    let _ = c.kill();
+                    let _ = c.wait();
+                    break;
+                }
+            }
+        }
+    }
+    drop(stop_pub);
+    drop(stop_node);
+    transport::clean_dead_nodes(ctx);
+}
