@@ -124,3 +124,57 @@ fn the_mcap_export_reads_back_to_the_recorded_values_with_the_mcap_crate() {
     let summary: serde_json::Value = serde_json::from_slice(&by_topic["/run/summary"][0]).unwrap();
     assert_eq!(Some(summary), rec.summary);
 }
+
+#[test]
+fn obstacles_travel_in_the_csv_and_mcap_exports_where_their_velocity_takes_them() {
+    let dir = TempDir::new("export-obstacles");
+    let scenario = dir.0.join("obstacles.toml");
+    std::fs::write(
+        &scenario,
+        "[scenario]\nt_max_s = 2\n[[obstacles]]\nposition_m = [-100, 50]\nradius_m = 2\nvelocity_mps = [1.5, -0.5]\n",
+    )
+    .unwrap();
+    let (rec, csv_dir, mcap) = (dir.0.join("o.lasso"), dir.0.join("csv"), dir.0.join("o.mcap"));
+    lasso(&[
+        "sim".as_ref(),
+        "--scenario".as_ref(),
+        scenario.as_os_str(),
+        "--record".as_ref(),
+        rec.as_os_str(),
+    ]);
+    lasso(&[
+        "export".as_ref(),
+        rec.as_os_str(),
+        "--csv".as_ref(),
+        csv_dir.as_os_str(),
+        "--mcap".as_ref(),
+        mcap.as_os_str(),
+    ]);
+    let rec = read(&rec).unwrap();
+    let text = std::fs::read_to_string(csv_dir.join("timeseries.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col =
+        |name: &str| header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("no column {name}"));
+    let (x, y, r) = (col("obstacle1_x_m"), col("obstacle1_y_m"), col("obstacle1_radius_m"));
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert_eq!(rows.len(), rec.ticks.len());
+    for (row, f) in rows.iter().zip(&rec.ticks) {
+        let at = |i: usize| row[i].parse::<f64>().unwrap();
+        same(at(x), -100.0 + 1.5 * f.t_s, "obstacle x");
+        same(at(y), 50.0 - 0.5 * f.t_s, "obstacle y");
+        same(at(r), 2.0, "obstacle radius");
+    }
+    let bytes = std::fs::read(mcap).unwrap();
+    let msgs: Vec<lasso_lab::export::mcap::ObstacleMsg> = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| m.channel.topic == "/obstacle/1")
+        .map(|m| serde_json::from_slice::<serde_json::Value>(&m.data).unwrap())
+        .map(|v| serde_json::from_value(v).unwrap())
+        .collect();
+    assert_eq!(msgs.len(), rec.ticks.len());
+    let last = (msgs.last().unwrap(), rec.ticks.last().unwrap());
+    same(last.0.position_m[0], -100.0 + 1.5 * last.1.t_s, "mcap obstacle x");
+    assert_eq!((last.0.obstacle, last.0.radius_m, last.0.velocity_mps), (1, 2.0, [1.5, -0.5]));
+}

@@ -68,11 +68,19 @@ pub fn write_csv(rec: &Recording, dir: &Path) -> Result<PathBuf, ExportError> {
     std::fs::create_dir_all(dir).map_err(io)?;
     let mut out = std::io::BufWriter::new(std::fs::File::create(&path).map_err(io)?);
     let n = rec.ticks.first().map_or(scenario.n_agents(), |t| t.states.len());
-    writeln!(out, "{}", extended_header(n)).map_err(io)?;
+    // SPEC §13: each obstacle's centre and radius, after every other column (none without).
+    let obstacles = scenario.obstacles();
+    let obstacle_cols =
+        (1..=obstacles.len()).flat_map(|k| ["x_m", "y_m", "radius_m"].map(|c| format!(",obstacle{k}_{c}")));
+    writeln!(out, "{}{}", extended_header(n), obstacle_cols.collect::<String>()).map_err(io)?;
     for f in rec.ticks.iter().filter(|f| f.states.len() == n) {
         let msgs = f.to_messages(rec.header.run_id);
         let mut fields = crate::csv::row_fields(&msgs.record(&lambda));
         fields.extend(extra_fields(f));
+        for o in &obstacles {
+            let c = o.centre_at(f.t_s);
+            fields.extend([c.x, c.y, o.radius_m].map(|v| format!("{v}")));
+        }
         writeln!(out, "{}", fields.join(",")).map_err(io)?;
     }
     out.flush().map_err(io)?;

@@ -23,6 +23,19 @@ pub struct Stamped<T> {
     pub value: T,
 }
 
+/// One obstacle at one tick (SPEC §13): its centre then, its constant velocity, its radius.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ObstacleMsg {
+    /// 1-based index in the scenario's `[[obstacles]]`.
+    pub obstacle: u32,
+    /// Centre, m.
+    pub position_m: [f64; 2],
+    /// Velocity, m/s.
+    pub velocity_mps: [f64; 2],
+    /// Radius R_o, m.
+    pub radius_m: f64,
+}
+
 /// The diagnostics of one tick (the thesis's plotted quantities), from the truth.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DiagnosticsMsg {
@@ -197,6 +210,16 @@ pub fn schemas() -> BTreeMap<&'static str, Value> {
             ("action", string()),
         ],
     );
+    let obstacle = object(
+        "lasso.Obstacle",
+        true,
+        vec![
+            ("obstacle", int()),
+            ("position_m", numbers(Some(2))),
+            ("velocity_mps", numbers(Some(2))),
+            ("radius_m", num()),
+        ],
+    );
     // The summary grows fields over time: an open object.
     let summary = json!({"$schema": "https://json-schema.org/draft/2020-12/schema", "title": "lasso.RunSummary",
         "type": "object", "description": "the run summary, the fields of `lasso sim --json`"});
@@ -208,6 +231,7 @@ pub fn schemas() -> BTreeMap<&'static str, Value> {
         ("lasso.Diagnostics", diagnostics),
         ("lasso.LatencyReport", latency),
         ("lasso.Fault", fault),
+        ("lasso.Obstacle", obstacle),
         ("lasso.RunSummary", summary),
     ])
 }
@@ -259,6 +283,7 @@ fn stamped<T: Clone>(tick: u64, t_s: f64, value: &T) -> Stamped<T> {
 pub fn write_mcap(rec: &Recording, path: &Path) -> Result<(), ExportError> {
     let scenario = rec.scenario()?;
     let lambda = scenario.lambda_weights();
+    let obstacles = scenario.obstacles();
     let merr = |message: String| ExportError::Mcap { path: path.display().to_string(), message };
     let file = std::fs::File::create(path)
         .map_err(|source| ExportError::Io { path: path.display().to_string(), source })?;
@@ -325,6 +350,17 @@ pub fn write_mcap(rec: &Recording, path: &Path) -> Result<(), ExportError> {
             theta_1n_rad: d.theta_1n_rad,
         };
         out.write("/diagnostics", "lasso.Diagnostics", ns, &stamped(k, t, &diag)).map_err(merr)?;
+        for (i, o) in obstacles.iter().enumerate() {
+            let c = o.centre_at(t);
+            let msg = ObstacleMsg {
+                obstacle: i as u32 + 1,
+                position_m: [c.x, c.y],
+                velocity_mps: [o.velocity_mps.x, o.velocity_mps.y],
+                radius_m: o.radius_m,
+            };
+            out.write(&format!("/obstacle/{}", i + 1), "lasso.Obstacle", ns, &stamped(k, t, &msg))
+                .map_err(merr)?;
+        }
     }
     for l in &rec.latency {
         out.write("/run/latency", "lasso.LatencyReport", last_ns, l).map_err(merr)?;
@@ -443,6 +479,8 @@ mod tests {
             "x",
         );
         check(&s["lasso.Fault"], &serde_json::to_value(&f).unwrap());
+        let o = ObstacleMsg { obstacle: 1, position_m: [1.0, 2.0], velocity_mps: [0.0, 0.5], radius_m: 2.0 };
+        check(&s["lasso.Obstacle"], &serde_json::to_value(stamped(3, 0.03, &o)).unwrap());
         let l = crate::record::LatencyRecord::from(&lasso_core::messages::LatencyReport::default());
         check(&s["lasso.LatencyReport"], &serde_json::to_value(l).unwrap());
     }

@@ -8,6 +8,7 @@ use crate::record::LatencyRecord;
 use lasso_world::summary::ESTIMATION_SETTLE_S;
 
 const TARGET_CIRCLE: plotters::style::RGBColor = plotters::style::RGBColor(140, 86, 75);
+const OBSTACLE: plotters::style::RGBColor = plotters::style::RGBColor(60, 60, 60);
 const WIDE: (u32, u32) = (1200, 720);
 const GRID: (u32, u32) = (1500, 1050);
 
@@ -145,6 +146,12 @@ pub fn trajectories(h: &Histories, ctx: &Context) -> Figure {
         )
         .width(1);
         series.push(if first { tc } else { tc.unlabeled() });
+        for (o, ob) in ctx.obstacles.iter().enumerate() {
+            let c = ob.centre_at(h.t_s[k]);
+            let disc =
+                Series::line("obstacle at the snapshot", OBSTACLE, circle((c.x, c.y), ob.radius_m)).width(2);
+            series.push(if first && o == 0 { disc } else { disc.unlabeled() });
+        }
         for (i, p) in pos.iter().enumerate() {
             series.push(Series::markers("", agent_color(i + 1), vec![*p]).width(3).unlabeled());
         }
@@ -153,8 +160,16 @@ pub fn trajectories(h: &Histories, ctx: &Context) -> Figure {
         let text = if (t - t.round()).abs() < 1e-9 { format!("{t:.0} s") } else { format!("{t:.2} s") };
         notes.push(Note { x: c.0 + h.target_radius_m[k] + 1.5, y: c.1, text });
     }
+    for ob in ctx.obstacles.iter().filter(|o| o.velocity_mps != lasso_core::Vec2::ZERO) {
+        let path = [h.t_s[0], h.t_s[h.len() - 1]].map(|t| ob.centre_at(t)).map(|c| (c.x, c.y));
+        series.push(Series::dashed("", OBSTACLE, path.to_vec()).width(1).unlabeled());
+    }
+    let clearance = ctx
+        .min_obstacle_clearance_m
+        .map(|c| format!("; {} obstacles, smallest clearance {c:.2} m", ctx.obstacles.len()))
+        .unwrap_or_default();
     let panel = Panel {
-        title: "snapshots every 2 s and at the end; times by the target".into(),
+        title: format!("snapshots every 2 s and at the end; times by the target{clearance}"),
         x_label: "x (m)".into(),
         y_label: "y (m)".into(),
         series,

@@ -16,6 +16,10 @@ pub struct Context {
     pub open_end_deg: f64,
     /// Integration step, s.
     pub dt_s: f64,
+    /// The scenario's obstacles (SPEC §13), drawn at each snapshot.
+    pub obstacles: Vec<lasso_core::obstacle::Obstacle>,
+    /// The run's smallest clearance to an obstacle, m, from its summary.
+    pub min_obstacle_clearance_m: Option<f64>,
 }
 
 /// Every plotted quantity, one entry per recorded tick.

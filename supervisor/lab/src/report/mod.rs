@@ -56,6 +56,12 @@ pub fn write_report(rec: &Recording, dir: &Path, format: Format) -> Result<Writt
         source: rec.header.source.clone(),
         open_end_deg: scenario.guidance.open_end_deg,
         dt_s: scenario.scenario.dt_s,
+        obstacles: scenario.obstacles(),
+        min_obstacle_clearance_m: rec
+            .summary
+            .as_ref()
+            .and_then(|s| s.get("min_obstacle_clearance_m"))
+            .and_then(|v| v.as_f64()),
     };
     let mut written = Vec::new();
     let kills_s: Vec<f64> = rec.faults.iter().filter(|f| f.pid != 0).map(|f| f.at_s).collect();
