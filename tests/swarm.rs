@@ -55,6 +55,18 @@ fn lockstep_run_reproduces_sim_bit_for_bit_with_lidar_and_ekf() {
 }
 
 #[test]
+fn lockstep_run_with_obstacles_reproduces_sim_bit_for_bit() {
+    // A static obstacle the engagement ends at and a moving one it never meets (SPEC §13).
+    let mut s = Scenario::default();
+    s.scenario.name = "obstacles".into();
+    for (p, r, v) in [([40.0, 30.0], 3.0, [0.0, 0.0]), ([90.0, -40.0], 2.0, [0.0, 4.0])] {
+        s.obstacles.push(lasso_core::scenario::ObstacleSpec { position_m: p, radius_m: r, velocity_mps: v });
+    }
+    s.validate().unwrap();
+    lockstep_matches_sim(&s);
+}
+
+#[test]
 fn lockstep_run_reproduces_sim_bit_for_bit_for_three_and_six_agents() {
     lockstep_matches_sim(&scenario_file("n3.toml"));
     lockstep_matches_sim(&scenario_file("n6.toml"));
