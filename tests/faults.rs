@@ -78,6 +78,32 @@ fn degrade_drops_a_killed_agent_and_the_survivors_still_grip() {
 }
 
 #[test]
+fn degrade_grips_where_the_spec_system_with_the_end_braces_diverges() {
+    // n6 with agent 2 killed at 1.57 s (a run of `campaign faults --on-death degrade`): the
+    // five survivors' SPEC system keeps the brace (1, 3) while agent 1 grips; its triangle
+    // turns dependent and the inner agents' controls blow up. Released where the SPEC
+    // system asks more than guidance.grip_brace_release_mps2 of an inner agent, it grips.
+    let _one = serial();
+    let outcome = |release: &str| {
+        let mut s = scenario_file("n6.toml");
+        s.apply_overrides(&[format!("guidance.grip_brace_release_mps2={release}")]).unwrap();
+        let report = run_swarm(
+            &s,
+            &opts(Mode::Lockstep, kill(Victim::Agent(2), 1.57, KillPhase::Boundary, OnDeath::Degrade)),
+            &mut |_| {},
+        )
+        .unwrap();
+        assert_clean(&report);
+        report.summary
+    };
+    let spec = outcome("1e300");
+    assert_eq!(spec.outcome, "diverged", "{spec:?}");
+    let released = outcome("10");
+    assert_eq!(released.outcome, "contact", "{released:?}");
+    assert_eq!(released.contact_by_end_agent, Some(true), "{released:?}");
+}
+
+#[test]
 fn abort_ends_the_run_as_aborted_and_still_reports_everything() {
     let _one = serial();
     let s = Scenario::default();

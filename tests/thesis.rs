@@ -125,3 +125,31 @@ fn a_target_running_away_ends_in_timeout_not_a_crash() {
     assert!(matches!(r.outcome.as_str(), "timeout" | "diverged"), "{r:?}");
     assert_eq!(r.t_contact_s, None);
 }
+
+#[test]
+fn well_posed_engagements_never_release_the_end_braces() {
+    // The brace release (issue 11 item 3) engages only where the SPEC system fails: every
+    // shipped scenario runs the SPEC law of §5/§6 to the bit (two runs of this build).
+    for f in ["thesis.toml", "thesis-lidar.toml", "n3.toml", "n5.toml", "n6.toml", "n8.toml"] {
+        let s = scenario_file(f);
+        let mut spec = s.clone();
+        spec.apply_overrides(&["guidance.grip_brace_release_mps2=1e300".into()]).unwrap();
+        let (a, b) = (run(&s), run(&spec));
+        assert_eq!(a.outcome, "contact", "{f}");
+        assert_eq!(a.trajectory_hash, b.trajectory_hash, "{f}");
+    }
+}
+
+#[test]
+fn released_end_braces_are_solved_with_the_structured_default_too() {
+    // grip_end_braces = false leaves 2n − 5 link rows, which the banded solve does not
+    // take; the caging solve goes through the SVD then, so both solvers agree.
+    let mut s = Scenario::default();
+    s.apply_overrides(&["guidance.grip_end_braces=false".into()]).unwrap();
+    let structured = run(&s);
+    s.apply_overrides(&["guidance.solver=\"svd\"".into()]).unwrap();
+    let svd = run(&s);
+    assert_eq!(structured.outcome, "contact", "{structured:?}");
+    assert_eq!(structured.degenerate_steps, 0, "{structured:?}");
+    assert_eq!(structured.t_contact_s, svd.t_contact_s);
+}

@@ -204,6 +204,12 @@ pub struct GuidanceSpec {
     /// gripping (true: SPEC §5 as written). false drops them from t_grip on, when the end
     /// agents follow their grip law and no longer hold them (extension, issue 11 item 3).
     pub grip_end_braces: bool,
+    /// Extension of SPEC §5/§6 (issue 11 item 3): while gripping, the braces (1, 3) and
+    /// (n − 2, n) to the end agents are released (dropped from the caging system) at a tick
+    /// where the SPEC system with them fails — it is rank-deficient, or its minimum-norm
+    /// solution asks an inner agent (2 … n − 1) for more than this acceleration, m/s² (> 0).
+    /// Elsewhere the SPEC system is kept to the bit; a large value never releases them.
+    pub grip_brace_release_mps2: f64,
 }
 
 /// The minimum-norm solver of the caging system (SPEC §5).
@@ -336,6 +342,7 @@ impl Default for GuidanceSpec {
             solver: SolverKind::Structured,
             grip_max_graze_accel_mps2: 50.0,
             grip_end_braces: true,
+            grip_brace_release_mps2: 10.0,
         }
     }
 }

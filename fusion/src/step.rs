@@ -37,6 +37,9 @@ pub struct FusionConfig {
     /// Keep the braces to the end agents in the caging system while gripping
     /// (`guidance.grip_end_braces`; see [`RigidGraph::without_end_braces`]).
     pub grip_end_braces: bool,
+    /// While gripping, the inner agents' demand above which the end braces are released
+    /// (`guidance.grip_brace_release_mps2`; see `FusionState::guide`), m/s².
+    pub brace_release_mps2: f64,
     /// Integration step, s.
     pub dt_s: f64,
     /// Perfect state or lidar.
@@ -83,6 +86,7 @@ impl FusionConfig {
             solver: g.solver,
             grip_tick: s.tick_at(g.t_grip_s),
             grip_end_braces: g.grip_end_braces,
+            brace_release_mps2: g.grip_brace_release_mps2,
             dt_s: s.scenario.dt_s,
             mode: s.sensing.mode,
             feedback: s.estimation.feedback,
@@ -377,23 +381,48 @@ impl Fusion {
 
     /// Updates `self.last` with the new commands where the guidance can produce them, and
     /// flags the agents that hold their last command instead (SPEC §11).
+    ///
+    /// While gripping, the caging system of SPEC §5 still holds the braces (1, 3) and
+    /// (n − 2, n), although the end agents follow their grip law (SPEC §6), which keeps only
+    /// the chain link to their neighbour. When an end agent swings collinear with its two
+    /// neighbours, that triangle's three link rows turn linearly dependent with generically
+    /// inconsistent right sides, and the minimum-norm controls of the inner agents grow
+    /// like 1/sin of the triangle's angle (σ_min/σ_max of the row-normalised A from 5e-3 to
+    /// 2e-4 within 0.2 s in n6 after a kill of agent 2). Extension of SPEC §5/§6 (issue 11
+    /// item 3), in the spirit of SPEC §5's "the braces to the end agents must give way":
+    /// the SPEC system is solved first and kept, to the bit, unless it fails — rank-deficient,
+    /// or asking an inner agent (the agents that keep their caging controls) for more than
+    /// `brace_release_mps2` of acceleration. Only then are the two end braces released for
+    /// that tick and the system solved without them; if that fails too, the SPEC outcome
+    /// stands. With `grip_end_braces = false` they are released at every gripping tick.
     fn guide(&mut self, agents: &[AgentKin], view: &TargetView, phase: Phase, flags: &mut [u32]) {
         let n = agents.len();
         let rest = self.rest_lengths.as_deref().unwrap_or(&[]);
-        // `guidance.grip_end_braces = false`: while gripping, the braces to the end agents
-        // leave the caging system (see `RigidGraph::without_end_braces`).
-        let reduced;
-        let graph = if phase == Phase::Caging || self.cfg.grip_end_braces {
-            &self.graph
-        } else {
-            reduced = self.graph.without_end_braces();
-            &reduced
-        };
+        let gripping = phase == Phase::Gripping;
+        let cfg = &self.cfg;
         let ws = &mut self.caging;
-        let caging = ws
-            .system
-            .assemble_into(agents, view, graph, rest, &self.cfg.caging, phase == Phase::Caging)
-            .and_then(|()| ws.system.solve_into(self.cfg.solver, &mut ws.structured, &mut ws.u));
+        let solve = |ws: &mut CagingWorkspace, graph: &RigidGraph| {
+            ws.system
+                .assemble_into(agents, view, graph, rest, &cfg.caging, !gripping)
+                .and_then(|()| ws.system.solve_into(cfg.solver, &mut ws.structured, &mut ws.u))
+        };
+        let caging = if !gripping {
+            solve(ws, &self.graph)
+        } else if !cfg.grip_end_braces {
+            solve(ws, &self.graph.without_end_braces())
+        } else {
+            let spec = solve(ws, &self.graph);
+            if spec.is_ok() && inner_demand_mps2(agents, &ws.u) <= cfg.brace_release_mps2 {
+                spec
+            } else {
+                match solve(ws, &self.graph.without_end_braces()) {
+                    Ok(()) => Ok(()),
+                    // Released, it fails too: the SPEC outcome stands (solved again, so that
+                    // the workspace holds it; this costs a solve only where both fail).
+                    Err(_) => solve(ws, &self.graph),
+                }
+            }
+        };
         if let Err(e) = caging {
             let flag = match e {
                 GuidanceError::Cone(_) => command_flags::CONE_UNDEFINED,
@@ -421,6 +450,13 @@ impl Fusion {
             }
         }
     }
+}
+
+/// The largest acceleration √((V u_α)² + u_V²) the caging solution `u` asks of an inner
+/// agent 2 … n − 1 (the agents that keep their caging controls while gripping, SPEC §6), m/s².
+fn inner_demand_mps2(agents: &[AgentKin], u: &[f64]) -> f64 {
+    let n = agents.len();
+    (1..n.saturating_sub(1)).map(|i| (agents[i].speed_mps * u[2 * i]).hypot(u[2 * i + 1])).fold(0.0, f64::max)
 }
 
 fn check_states(ids: &[u32], states: &[AgentState]) -> Result<(), FusionError> {

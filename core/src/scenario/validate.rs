@@ -84,6 +84,7 @@ impl Scenario {
             ("guidance.k_grip", g.k_grip),
             ("guidance.grip_max_graze_accel_mps2", g.grip_max_graze_accel_mps2),
             ("guidance.grip_damping_above_mps2", g.grip_damping_above_mps2),
+            ("guidance.grip_brace_release_mps2", g.grip_brace_release_mps2),
         ] {
             positive(k, v)?;
         }
@@ -241,6 +242,7 @@ impl Scenario {
             ("guidance.grip_damping_below".into(), g.grip_damping_below),
             ("guidance.grip_damping_above_mps2".into(), g.grip_damping_above_mps2),
             ("guidance.grip_max_graze_accel_mps2".into(), g.grip_max_graze_accel_mps2),
+            ("guidance.grip_brace_release_mps2".into(), g.grip_brace_release_mps2),
             ("limits.min_speed_mps".into(), l.min_speed_mps),
             ("limits.max_speed_mps".into(), l.max_speed_mps),
             ("limits.max_accel_mps2".into(), l.max_accel_mps2),

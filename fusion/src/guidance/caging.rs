@@ -151,15 +151,20 @@ impl CagingSystem {
 
     /// The minimum-norm controls U (SPEC §5) with `solver`, into `u`; the structured solve
     /// reuses `ws` and allocates nothing once the buffers have grown.
+    ///
+    /// The structured solve takes the full chain-with-braces graph only (2n − 3 links). A
+    /// system with fewer links — the gripping phase's graph with the end braces released
+    /// (`FusionState::guide`, issue 11 item 3), rare and brief — goes through the dense SVD.
     pub fn solve_into(
         &self,
         solver: SolverKind,
         ws: &mut StructuredWorkspace,
         u: &mut Vec<f64>,
     ) -> Result<(), GuidanceError> {
+        let full_graph = self.rows.links.len() + 3 == 2 * self.rows.n_agents();
         match solver {
-            SolverKind::Structured => Ok(solve_structured(&self.rows, ws, u)?),
-            SolverKind::Svd => {
+            SolverKind::Structured if full_graph => Ok(solve_structured(&self.rows, ws, u)?),
+            SolverKind::Structured | SolverKind::Svd => {
                 let (a, y) = self.dense();
                 let sol = solve_min_norm(&a, &y)?;
                 u.clear();
