@@ -361,6 +361,8 @@ enum Command {
         /// `target.heading_deg=normal(180,20)`. Repeatable.
         #[arg(long = "vary", value_name = "KEY=DIST")]
         vary: Vec<String>,
+        #[command(flatten)]
+        random: cli::random_formation::RandomFormationArgs,
         /// Write DIR/campaign.json (the report and every run: seed, draws, outcome, contact
         /// time) and DIR/campaign.png (outcomes, contact-time histogram with p5/p50/p95,
         /// outcome against the first varied key). Without it the campaign writes nothing.
@@ -511,18 +513,34 @@ fn campaign(
     json: bool,
     nees_csv: Option<&PathBuf>,
     vary: &[String],
+    random: &cli::random_formation::RandomFormationArgs,
     out: Option<(&PathBuf, PlotFormat)>,
 ) -> anyhow::Result<()> {
-    use lasso_supervisor::campaign::{report, run_campaign_varied};
+    use lasso_supervisor::campaign::{report, run_campaign_varied, run_campaign_with};
     let vars =
         vary.iter().map(|v| lasso_supervisor::vary::Variation::parse(v)).collect::<Result<Vec<_>, _>>()?;
-    let scenario = load(args)?;
+    let mut scenario = load(args)?;
+    let random = random.spec()?;
     let jobs = jobs.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
     let bar = progress_bar(runs, "{bar:40} {pos}/{len} runs, {elapsed} elapsed, eta {eta}");
     let started = std::time::Instant::now();
     let cpu_started = process_cpu_s();
-    let results =
-        run_campaign_varied(&scenario, &vars, seed, runs, jobs, &|done| bar.set_position(done as u64));
+    let progress = |done: usize| bar.set_position(done as u64);
+    let results = match random {
+        Some(r) => {
+            let results =
+                run_campaign_with(&scenario, seed, runs, jobs, &progress, &|s| r.draw(s, s.scenario.seed));
+            scenario.scenario.name = format!(
+                "{} {}..={} agents, jitter {} m",
+                r.kind.name(),
+                r.agents_min,
+                r.agents_max,
+                r.jitter_m
+            );
+            results
+        }
+        None => run_campaign_varied(&scenario, &vars, seed, runs, jobs, &progress),
+    };
     let (wall_s, cpu_s) = (started.elapsed().as_secs_f64(), process_cpu_s() - cpu_started);
     bar.finish_and_clear();
     let rep = report(&scenario, seed, &results);
@@ -807,6 +825,7 @@ fn main() -> ExitCode {
             json,
             nees_csv,
             vary,
+            random,
             out,
             format,
             ..
@@ -818,6 +837,7 @@ fn main() -> ExitCode {
             *json,
             nees_csv.as_ref(),
             vary,
+            random,
             out.as_ref().map(|d| (d, *format)),
         ),
         Command::Report { file, out, format } => report(file, out.as_ref(), *format),

@@ -220,6 +220,95 @@ pub fn formation_scenario(spec: &FormationSpec) -> Result<(Scenario, Formation),
     Ok((s, f))
 }
 
+/// Draws per scenario a random formation may take before it gives up (a jitter that brings
+/// two agents closer than `limits.min_separation_m` is drawn again).
+pub const RANDOM_FORMATION_ATTEMPTS: u64 = 64;
+
+/// A random formation for campaigns (`lasso campaign --formation arc --agents-range A..B
+/// --jitter-m J`): n uniform in `agents_min..=agents_max`, the `kind` formation of n agents
+/// (as [`formation_agents`] draws it, with the base scenario's speed, heading and collision
+/// distance), and each agent's position moved by an offset uniform in [−J, J] on each axis.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RandomFormation {
+    /// The shape.
+    pub kind: FormationKind,
+    /// Smallest n (≥ 3).
+    pub agents_min: usize,
+    /// Largest n (included).
+    pub agents_max: usize,
+    /// Half-width J of the uniform jitter on each coordinate, m (≥ 0).
+    pub jitter_m: f64,
+}
+
+/// A uniform draw in [0, 1) keyed by (seed, key): SplitMix64 of the pair, 53 bits.
+fn keyed_unit(seed: u64, key: u64) -> f64 {
+    let mut z = seed ^ key.wrapping_mul(0x9e37_79b9_7f4a_7c15).wrapping_add(0x632b_e59b_d9b4_e019);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^= z >> 31;
+    (z >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+}
+
+impl RandomFormation {
+    /// Checks the parameters: 3 ≤ agents_min ≤ agents_max ≤ MAX_SIM_AGENTS, J finite ≥ 0.
+    pub fn check(&self) -> Result<(), ScenarioError> {
+        if !(3 <= self.agents_min && self.agents_min <= self.agents_max && self.agents_max <= MAX_SIM_AGENTS)
+        {
+            return Err(invalid(
+                "formation.agents_range",
+                format!(
+                    "must satisfy 3 ≤ A ≤ B ≤ {MAX_SIM_AGENTS}, got {}..{}",
+                    self.agents_min, self.agents_max
+                ),
+            ));
+        }
+        if !(self.jitter_m.is_finite() && self.jitter_m >= 0.0) {
+            return Err(invalid(
+                "formation.jitter_m",
+                format!("must be finite and ≥ 0, got {}", self.jitter_m),
+            ));
+        }
+        Ok(())
+    }
+
+    /// `base` with the random formation of `seed` in place of its agents, named
+    /// `<kind>-<n>`, validated by [`Scenario::validate`]. Every draw is keyed by the seed
+    /// (n, then each coordinate of each attempt), so a campaign is reproducible. A jitter
+    /// the validator rejects is drawn again, up to [`RANDOM_FORMATION_ATTEMPTS`] times;
+    /// then the last error is returned.
+    pub fn draw(&self, base: &Scenario, seed: u64) -> Result<Scenario, ScenarioError> {
+        self.check()?;
+        let span = (self.agents_max - self.agents_min + 1) as f64;
+        let n =
+            self.agents_min + ((keyed_unit(seed, 0) * span) as usize).min(self.agents_max - self.agents_min);
+        let first = base.agents.first().cloned().unwrap_or_else(|| Scenario::default().agents[0].clone());
+        let spec = FormationSpec {
+            min_separation_m: base.limits.min_separation_m,
+            speed_mps: first.speed_mps,
+            heading_deg: first.heading_deg,
+            ..FormationSpec::new(self.kind, n)
+        };
+        let f = formation_agents(&spec)?;
+        let mut s = base.clone();
+        s.scenario.name = format!("{}-{n}", self.kind.name());
+        let mut last = None;
+        for attempt in 0..RANDOM_FORMATION_ATTEMPTS {
+            s.agents = f.agents.clone();
+            for (i, a) in s.agents.iter_mut().enumerate() {
+                for (c, x) in a.position_m.iter_mut().enumerate() {
+                    let key = 1 + 2 * (attempt * n as u64 + i as u64) + c as u64;
+                    *x += self.jitter_m * (2.0 * keyed_unit(seed, key) - 1.0);
+                }
+            }
+            match s.validate() {
+                Ok(()) => return Ok(s),
+                Err(e) => last = Some(e),
+            }
+        }
+        Err(last.unwrap_or_else(|| invalid("formation.jitter_m", "no valid draw".into())))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -312,5 +401,51 @@ mod tests {
         let spec = FormationSpec { spacing_m: Some(0.5), ..FormationSpec::new(FormationKind::Arc, 40) };
         let e = formation_scenario(&spec).unwrap_err().to_string();
         assert!(e.contains("min_separation_m"), "{e}");
+    }
+
+    #[test]
+    fn random_formations_are_valid_reproducible_within_range_and_jittered_by_at_most_j() {
+        let r = RandomFormation { kind: FormationKind::Arc, agents_min: 3, agents_max: 12, jitter_m: 0.5 };
+        let base = Scenario::default();
+        let mut sizes = std::collections::BTreeSet::new();
+        for seed in 0..200u64 {
+            let s = r.draw(&base, seed).unwrap();
+            assert_eq!(s, r.draw(&base, seed).unwrap(), "seed {seed}");
+            let n = s.n_agents();
+            assert!((3..=12).contains(&n));
+            sizes.insert(n);
+            let even = formation_agents(&FormationSpec::new(FormationKind::Arc, n)).unwrap();
+            let moved: Vec<f64> = s
+                .agents
+                .iter()
+                .zip(&even.agents)
+                .flat_map(|(a, b)| [a.position_m[0] - b.position_m[0], a.position_m[1] - b.position_m[1]])
+                .collect();
+            assert!(moved.iter().all(|d| d.abs() <= 0.5), "seed {seed}");
+            assert!(moved.iter().any(|d| d.abs() > 1e-3), "seed {seed}: not jittered");
+        }
+        assert_eq!(sizes.len(), 10, "every n of 3..=12 is drawn: {sizes:?}");
+        assert_ne!(r.draw(&base, 1).unwrap().agents, r.draw(&base, 2).unwrap().agents);
+    }
+
+    #[test]
+    fn random_formation_parameters_are_checked() {
+        let ok = RandomFormation { kind: FormationKind::Arc, agents_min: 3, agents_max: 12, jitter_m: 0.5 };
+        for (bad, key) in [
+            (RandomFormation { agents_min: 2, ..ok }, "formation.agents_range"),
+            (RandomFormation { agents_min: 9, agents_max: 8, ..ok }, "formation.agents_range"),
+            (RandomFormation { jitter_m: -1.0, ..ok }, "formation.jitter_m"),
+            (RandomFormation { jitter_m: f64::NAN, ..ok }, "formation.jitter_m"),
+        ] {
+            let e = bad.draw(&Scenario::default(), 1).unwrap_err().to_string();
+            assert!(e.contains(key), "{e}");
+        }
+        // A jitter far beyond the spacing still yields valid scenarios or a named error.
+        let wild = RandomFormation { jitter_m: 50.0, ..ok };
+        for seed in 0..20 {
+            if let Ok(s) = wild.draw(&Scenario::default(), seed) {
+                s.validate().unwrap();
+            }
+        }
     }
 }

@@ -2,6 +2,7 @@
 
 pub mod bench_guidance;
 pub mod bench_ipc;
+pub mod random_formation;
 pub mod roles;
 pub mod run;
 pub mod scenario;

@@ -60,6 +60,22 @@ pub fn run_campaign_varied(
     jobs: usize,
     progress: &(dyn Fn(usize) + Sync),
 ) -> Vec<RunResult> {
+    run_campaign_with(scenario, campaign_seed, runs, jobs, progress, &|s| {
+        crate::vary::apply(s, vars, s.scenario.seed)
+    })
+}
+
+/// As [`run_campaign`], each run's scenario made by `make` from `scenario` with the run's
+/// seed set (`--vary`, `--formation … --agents-range`). A scenario `make` rejects is a run
+/// with outcome `invalid` (its reason in the detail), not an abort of the campaign.
+pub fn run_campaign_with(
+    scenario: &Scenario,
+    campaign_seed: u64,
+    runs: usize,
+    jobs: usize,
+    progress: &(dyn Fn(usize) + Sync),
+    make: &(dyn Fn(&Scenario) -> Result<Scenario, lasso_core::scenario::ScenarioError> + Sync),
+) -> Vec<RunResult> {
     let next = AtomicUsize::new(0);
     let done = AtomicUsize::new(0);
     let results: Mutex<Vec<Option<RunResult>>> = Mutex::new(vec![None; runs]);
@@ -73,8 +89,8 @@ pub fn run_campaign_varied(
                     }
                     let mut s = scenario.clone();
                     s.scenario.seed = run_seed(campaign_seed, i as u64);
-                    let r = match crate::vary::apply(&s, vars, s.scenario.seed) {
-                        Ok(varied) => run_one(&varied),
+                    let r = match make(&s) {
+                        Ok(made) => run_one(&made),
                         Err(e) => invalid_run(&s, &e.to_string()),
                     };
                     if let Ok(mut v) = results.lock() {
