@@ -209,3 +209,32 @@ fn bench_guidance_json_is_one_object_keyed_by_n() {
     assert!(m["300"]["svd_us"].is_null() && m["300"]["max_rel_diff"].is_null());
     assert!(String::from_utf8_lossy(&out.stderr).contains("SVD skipped"));
 }
+
+#[test]
+fn campaign_over_random_formations_is_reproducible_and_rejects_a_bad_range() {
+    let args = [
+        "campaign",
+        "--formation",
+        "arc",
+        "--agents-range",
+        "3..5",
+        "--jitter-m",
+        "0.3",
+        "--runs",
+        "6",
+        "--jobs",
+        "1",
+        "--json",
+    ];
+    let (a, b) = (lasso(&args), lasso(&args));
+    assert!(a.status.success(), "{}", String::from_utf8_lossy(&a.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&a.stdout).unwrap();
+    assert_eq!(v["runs"], 6);
+    assert!(v["outcomes"].get("invalid").is_none(), "{v}");
+    assert_eq!(a.stdout, b.stdout, "same seed, same campaign");
+    for range in ["5..3", "2..5", "three..5", "35"] {
+        let out = lasso(&["campaign", "--formation", "arc", "--agents-range", range, "--runs", "1"]);
+        assert_eq!(out.status.code(), Some(2), "{range}: {}", String::from_utf8_lossy(&out.stderr));
+        assert!(String::from_utf8_lossy(&out.stderr).contains("formation.agents_range"), "{range}");
+    }
+}

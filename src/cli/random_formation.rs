@@ -4,6 +4,7 @@
 
 use crate::cli::scenario::FormationArg;
 use lasso_core::formation::{FormationKind, RandomFormation};
+use lasso_core::scenario::ScenarioError;
 
 /// The random-formation options of `lasso campaign`.
 #[derive(clap::Args, Debug, Clone)]
@@ -22,18 +23,18 @@ pub struct RandomFormationArgs {
 }
 
 impl RandomFormationArgs {
-    /// The random formation asked for, if any.
-    pub fn spec(&self) -> anyhow::Result<Option<RandomFormation>> {
+    /// The random formation asked for, if any; a malformed range is bad input (exit code 2)
+    /// naming `formation.agents_range`.
+    pub fn spec(&self) -> Result<Option<RandomFormation>, ScenarioError> {
+        let bad = |reason: String| ScenarioError::Invalid { key: "formation.agents_range".into(), reason };
         let (Some(kind), Some(range)) = (self.formation, self.agents_range.as_deref()) else {
             return Ok(None);
         };
         let (a, b) = range
             .split_once("..=")
             .or_else(|| range.split_once(".."))
-            .ok_or_else(|| anyhow::anyhow!("--agents-range: expected A..B, got `{range}`"))?;
-        let parse = |x: &str| {
-            x.trim().parse::<usize>().map_err(|_| anyhow::anyhow!("--agents-range: `{x}` is not a count"))
-        };
+            .ok_or_else(|| bad(format!("expected A..B, got `{range}`")))?;
+        let parse = |x: &str| x.trim().parse::<usize>().map_err(|_| bad(format!("`{x}` is not a count")));
         let r = RandomFormation {
             kind: FormationKind::from(kind),
             agents_min: parse(a)?,
