@@ -8,6 +8,7 @@ pub mod campaign;
 pub mod clean;
 pub mod common;
 pub mod export;
+pub mod random_formation;
 pub mod report;
 pub mod roles;
 pub mod run;
