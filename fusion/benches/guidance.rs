@@ -1,53 +1,167 @@
 //! One guidance step (assemble A U = Y, minimum-norm solve, grip laws) on the generated arc
 //! (`lasso scenario --formation arc --agents N`) facing the thesis's target, with the
-//! structured solver (n = 4 … 4096) and with the SVD (n = 4 … 64; it is O(n³)).
+//! structured solver (n = 4 … 4096) and with the SVD (n = 4 … 64; it is O(n³)); and one
+//! whole fusion step in lidar closed loop at a scan tick (merge of every agent's scan,
+//! circle fit, EKF predict and update, guidance) for n = 4, 64 and 1024 (issue 12: at
+//! n = 1024 it must fit well inside the 10 ms period, goal ≤ 2 ms).
+//!
+//! Measured in CPU time of the benchmarking thread (CLOCK_THREAD_CPUTIME_ID), as the
+//! engagement bench is: the machine's cores are shared, and wall time would also measure
+//! the other load. Criterion prints the CPU times with its usual units.
 
+use criterion::measurement::{Measurement, ValueFormatter, WallTime};
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
+use lasso_agent::lidar::{LidarConfig, scan};
 use lasso_core::Vec2;
-use lasso_core::formation::{FormationKind, FormationSpec, formation_scenario};
-use lasso_core::messages::{AgentState, Header};
-use lasso_core::scenario::SolverKind;
+use lasso_core::formation::{ARC_CENTRE_M, FormationKind, FormationSpec, formation_scenario};
+use lasso_core::messages::{AgentState, Header, LidarScan, TARGET_ID, TargetTruth};
+use lasso_core::scenario::{Scenario, SensingMode, SolverKind};
 use lasso_fusion::guidance::TargetView;
-use lasso_fusion::{Fusion, FusionConfig};
+use lasso_fusion::{Fusion, FusionConfig, FusionInput, FusionOutput};
 use std::hint::black_box;
+use std::time::Duration;
 
-fn guidance_step(c: &mut Criterion) {
+/// Tick 700 is in the gripping phase: caging solve plus both grip laws; and a scan tick.
+const TICK: u64 = 700;
+
+/// CPU time of the calling thread.
+struct ThreadCpuTime {
+    /// Only lends its formatter (seconds, milliseconds, …).
+    wall: WallTime,
+}
+
+fn thread_cpu() -> Duration {
+    nix::time::clock_gettime(nix::time::ClockId::CLOCK_THREAD_CPUTIME_ID)
+        .map_or(Duration::ZERO, |t| Duration::new(t.tv_sec() as u64, t.tv_nsec() as u32))
+}
+
+impl Measurement for ThreadCpuTime {
+    type Intermediate = Duration;
+    type Value = Duration;
+    fn start(&self) -> Duration {
+        thread_cpu()
+    }
+    fn end(&self, started: Duration) -> Duration {
+        thread_cpu().saturating_sub(started)
+    }
+    fn add(&self, a: &Duration, b: &Duration) -> Duration {
+        *a + *b
+    }
+    fn zero(&self) -> Duration {
+        Duration::ZERO
+    }
+    fn to_f64(&self, v: &Duration) -> f64 {
+        v.as_nanos() as f64
+    }
+    fn formatter(&self) -> &dyn ValueFormatter {
+        self.wall.formatter()
+    }
+}
+
+/// The generated arc of n agents and their states at [`TICK`].
+fn arc(n: usize) -> (Scenario, Vec<AgentState>) {
+    let (s, _) = formation_scenario(&FormationSpec::new(FormationKind::Arc, n)).unwrap();
+    let states = s
+        .agents
+        .iter()
+        .enumerate()
+        .map(|(i, a)| AgentState {
+            header: Header::new((i + 1) as u32, 0, TICK, 0),
+            position_m: a.position_m,
+            speed_mps: a.speed_mps,
+            heading_rad: a.heading_deg.to_radians(),
+            ..AgentState::default()
+        })
+        .collect();
+    (s, states)
+}
+
+fn guidance_step(c: &mut Criterion<ThreadCpuTime>) {
     for (solver, name, sizes) in [
         (SolverKind::Structured, "guidance_step_structured", &[4usize, 16, 64, 256, 1024, 4096][..]),
         (SolverKind::Svd, "guidance_step_svd", &[4usize, 16, 64][..]),
     ] {
         let mut group = c.benchmark_group(name);
         for &n in sizes {
-            let (s, _) = formation_scenario(&FormationSpec::new(FormationKind::Arc, n)).unwrap();
-            let states: Vec<AgentState> = s
-                .agents
-                .iter()
-                .enumerate()
-                .map(|(i, a)| AgentState {
-                    header: Header::new((i + 1) as u32, 0, 700, 0),
-                    position_m: a.position_m,
-                    speed_mps: a.speed_mps,
-                    heading_rad: a.heading_deg.to_radians(),
-                    ..AgentState::default()
-                })
-                .collect();
+            let (s, states) = arc(n);
             let view = TargetView {
                 position: Vec2::new(150.0, 150.0),
                 velocity: Vec2::new(-5.0, 0.0),
                 lateral_accel_mps2: 0.5,
                 radius_m: 5.0,
             };
-            // Tick 700 is in the gripping phase: caging solve plus both grip laws.
             let mut cfg = FusionConfig::from_scenario(&s, 0);
             cfg.solver = solver;
             let mut fusion = Fusion::new(cfg);
+            let mut out = FusionOutput::empty();
             group.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
-                b.iter(|| black_box(fusion.step_with_view(700, black_box(&states), Some(&view), 0).unwrap()))
+                b.iter(|| {
+                    fusion.step_with_view_into(TICK, black_box(&states), Some(&view), 0, &mut out).unwrap();
+                    black_box(&out);
+                })
             });
         }
         group.finish();
     }
 }
 
-criterion_group!(benches, guidance_step);
+/// A whole fusion step in lidar closed loop (the thesis-lidar settings) at a scan tick: the
+/// target 60 m inside the arc from its middle agent, so that the agents within lidar range
+/// of it (all of them at n = 4 and 64, about a fifth at n = 1024) see it.
+fn fusion_step(c: &mut Criterion<ThreadCpuTime>) {
+    let mut group = c.benchmark_group("fusion_step_lidar");
+    for n in [4usize, 64, 1024] {
+        let (mut s, states) = arc(n);
+        s.sensing.mode = SensingMode::Lidar;
+        s.estimation.feedback = true;
+        s.estimation.feedback_from_s = 1.0;
+        s.estimation.estimate_target_accel = true;
+        let mid = Vec2::from(s.agents[n / 2].position_m);
+        let inward = Vec2::from(ARC_CENTRE_M) - mid;
+        let centre = mid + inward * (60.0f64.min(0.5 * inward.norm()) / inward.norm());
+        let truth = TargetTruth {
+            header: Header::new(TARGET_ID, 0, TICK, 0),
+            position_m: [centre.x, centre.y],
+            speed_mps: 5.0,
+            heading_rad: 1.0,
+            lateral_accel_mps2: 0.0,
+            radius_m: s.target.radius_m,
+        };
+        let lidar = LidarConfig::from_degrees(
+            s.sensing.azimuth_step_deg,
+            s.sensing.max_range_m,
+            s.sensing.range_noise_m,
+            s.scenario.seed,
+        )
+        .unwrap();
+        let mut scans = vec![LidarScan::default(); n];
+        for (st, out) in states.iter().zip(scans.iter_mut()) {
+            out.header = Header::new(st.agent_id(), 0, TICK, 0);
+            // An agent out of range leaves an empty scan, as in the engine.
+            let _ = scan(&lidar, st.agent_id(), TICK, st.position(), centre, truth.radius_m, out);
+        }
+        let refs: Vec<&LidarScan> = scans.iter().collect();
+        let mut fusion = Fusion::new(FusionConfig::from_scenario(&s, 0));
+        let input = FusionInput { tick: TICK, states: &states, truth: &truth, scans: &refs, stamp_ns: 0 };
+        let mut out = FusionOutput::empty();
+        // Two steps first: the first fix initialises the filter, the second predicts.
+        for _ in 0..2 {
+            fusion.step_into(&input, &mut out).unwrap();
+        }
+        assert!(out.estimate.is_some_and(|e| e.valid == 1), "n = {n}: the filter runs");
+        group.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
+            b.iter(|| {
+                fusion.step_into(black_box(&input), &mut out).unwrap();
+                black_box(&out);
+            })
+        });
+    }
+    group.finish();
+}
+
+criterion_group! {
+    name = benches;
+    config = Criterion::default().with_measurement(ThreadCpuTime { wall: WallTime });
+    targets = guidance_step, fusion_step
+}
 criterion_main!(benches);

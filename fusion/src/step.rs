@@ -312,10 +312,24 @@ impl Fusion {
         target: Option<&TargetView>,
         stamp_ns: u64,
     ) -> Result<FusionOutput, FusionError> {
-        check_states(&self.ids, states)?;
         let mut out = FusionOutput::empty();
-        self.commands(tick, states, target, stamp_ns, &mut out);
+        self.step_with_view_into(tick, states, target, stamp_ns, &mut out)?;
         Ok(out)
+    }
+
+    /// [`Fusion::step_with_view`] into `out`, whose command vector is reused (no allocation
+    /// once it has grown; what the guidance benches measure).
+    pub fn step_with_view_into(
+        &mut self,
+        tick: u64,
+        states: &[AgentState],
+        target: Option<&TargetView>,
+        stamp_ns: u64,
+        out: &mut FusionOutput,
+    ) -> Result<(), FusionError> {
+        check_states(&self.ids, states)?;
+        self.commands(tick, states, target, stamp_ns, out);
+        Ok(())
     }
 
     /// [`Fusion::step_with_view`] on states already checked, into `out` (its estimate is
