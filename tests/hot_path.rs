@@ -89,6 +89,60 @@ fn the_agent_and_target_steps_and_the_lidar_scan_allocate_nothing() {
     assert!(scan.n_points > 0, "the scan saw the target");
 }
 
+/// Issue 10 item 3: the real-time fusion process calls `Fusion::step_into` with one output
+/// reused every period; once warm (the first step sizes every workspace and sets the rest
+/// lengths, the first scan tick initialises the filter) a step allocates nothing — on scan
+/// ticks (merge, fit, EKF update, guidance) and between them (EKF predict, guidance), in
+/// the caging and the gripping phase.
+#[test]
+fn a_fusion_step_allocates_nothing_once_warm() {
+    let s = common::scenario_file("thesis-lidar.toml");
+    let mut fusion = lasso_fusion::Fusion::new(lasso_fusion::FusionConfig::from_scenario(&s, 1));
+    let cfg = lasso_agent::lidar_config(&s).unwrap();
+    let mut states: Vec<AgentState> =
+        s.agents.iter().enumerate().map(|(i, a)| lasso_agent::initial_state(i as u32 + 1, a, 1)).collect();
+    let mut truth = lasso_target::initial_truth(&s.target, 1);
+    let mut scans = vec![lasso_core::messages::LidarScan::default(); states.len()];
+    let mut out = lasso_fusion::FusionOutput::empty();
+    let (period, grip_tick) = (s.scan_period_ticks(), s.tick_at(s.guidance.t_grip_s));
+    let limits = lasso_agent::AgentLimits::from(&s.limits);
+    let ticks = std::cell::Cell::new(0u64);
+    let mut step = || {
+        let tick = ticks.get();
+        let scanning = tick.is_multiple_of(period);
+        if scanning {
+            for (st, sc) in states.iter().zip(scans.iter_mut()) {
+                let _ = lasso_agent::scan_target(&cfg, st, &truth, 0, sc);
+            }
+        }
+        let refs: [&lasso_core::messages::LidarScan; 4] = std::array::from_fn(|i| &scans[i]);
+        let input = lasso_fusion::FusionInput {
+            tick,
+            states: &states,
+            truth: &truth,
+            scans: if scanning { &refs } else { &[] },
+            stamp_ns: 0,
+        };
+        fusion.step_into(&input, &mut out).unwrap();
+        for (st, c) in states.iter_mut().zip(&out.commands) {
+            *st = lasso_agent::step(st, c, s.scenario.dt_s, &limits, 0);
+        }
+        truth = lasso_target::step(&truth, s.scenario.dt_s, 0);
+        ticks.set(tick + 1);
+    };
+    // Warm up over two scan periods, then a second of caging, then into the grip phase.
+    allocations_of(2 * period as usize, &mut step);
+    let caging = allocations_of(100, &mut step);
+    assert_eq!(caging, 0, "caging: {caging} allocations in 100 fusion steps");
+    while ticks.get() + 1 < grip_tick {
+        step();
+    }
+    let gripping = allocations_of(100, &mut step);
+    assert_eq!(gripping, 0, "gripping: {gripping} allocations in 100 fusion steps");
+    assert!(out.estimate.is_some_and(|e| e.valid == 1 && e.fixes > 0), "the filter ran on fixes");
+    assert_eq!(out.phase, lasso_core::messages::Phase::Gripping);
+}
+
 /// The cause of issue 10's real-time stalls: iceoryx2 0.10's `Listener::timed_wait` sets
 /// `SO_RCVTIMEO` from the time-out truncated to whole microseconds, and a zero timeval
 /// means "no time-out". A wait whose deadline was less than a microsecond away blocked

@@ -416,6 +416,7 @@ pub fn run_realtime(
     // Reused every cycle: the period allocates nothing of its own.
     let mut st: Vec<AgentState> = Vec::with_capacity(n);
     let mut spare_sc: Vec<&'static LidarScan> = Vec::with_capacity(n);
+    let mut out = crate::FusionOutput { commands: Vec::with_capacity(n), ..crate::FusionOutput::empty() };
     let allocations_before = lasso_core::alloc_count::thread_allocations();
     loop {
         // The agents publish right after each period boundary: block until just before the
@@ -499,7 +500,7 @@ pub fn run_realtime(
         let Some(t) = truth else { continue };
         let input =
             FusionInput { tick: input_tick, states: &st, truth: &t, scans: &sc, stamp_ns: monotonic_ns() };
-        if let Ok(out) = fusion.step(&input) {
+        if fusion.step_into(&input, &mut out).is_ok() {
             let done = TickDone {
                 header: out.commands[0].header,
                 phase: out.phase as u32,
