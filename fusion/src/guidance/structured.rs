@@ -170,6 +170,28 @@ fn apply<const N: usize>(u: &[f64; N], d: f64, y: &mut [f64; N]) {
     y.iter_mut().zip(u).for_each(|(yi, ui)| *yi += f * ui);
 }
 
+/// [`apply`] for the link block's 5-entry reflectors, the u₀-free sums first: the
+/// tail's dot product (u's tail is the column's own, known before β) is summed as a tree
+/// and only u₀ y₀ waits for the square root, which shortens the factorisation's chain of
+/// dependent operations (the next column's reflector waits on this one's update).
+#[inline(always)]
+fn apply5(u: &[f64; REFLECTOR], d: f64, y: &mut [f64; REFLECTOR]) {
+    let tail = (u[1] * y[1] + u[2] * y[2]) + (u[3] * y[3] + u[4] * y[4]);
+    let f = d * (u[0] * y[0] + tail);
+    y.iter_mut().zip(u).for_each(|(yi, ui)| *yi += f * ui);
+}
+
+/// [`house`] for 5 entries, the sum of squares as a tree.
+#[inline(always)]
+fn house5(x: &[f64; REFLECTOR]) -> (f64, f64, f64) {
+    let norm2 = (x[0] * x[0] + x[1] * x[1]) + ((x[2] * x[2] + x[3] * x[3]) + x[4] * x[4]);
+    let norm = norm2.sqrt();
+    let beta = if x[0] >= 0.0 { -norm } else { norm };
+    let u0 = x[0] - beta;
+    let bu = beta * u0;
+    (beta, u0, if bu != 0.0 { 1.0 / bu } else { 0.0 })
+}
+
 /// The 5-entry window `start..start + 5` of `v` as an array.
 #[inline(always)]
 fn five(v: &mut [f64], start: usize) -> &mut [f64; REFLECTOR] {
@@ -240,7 +262,7 @@ impl StructuredWorkspace {
         for c in (0..links).rev() {
             let b = &self.band[c];
             let u = [self.refl[c][0], b[DIAG + 1], b[DIAG + 2], b[DIAG + 3], b[DIAG + 4]];
-            apply(&u, self.refl[c][1], five(w, p + c));
+            apply5(&u, self.refl[c][1], five(w, p + c));
         }
     }
 
@@ -363,7 +385,7 @@ pub fn solve_structured(
     let (mut d_min, mut d_max) = (f64::INFINITY, 0.0f64);
     for c in 0..links {
         let x: [f64; REFLECTOR] = ws.band[c][DIAG..].try_into().expect("5 entries");
-        let (beta, u0, d) = house(&x);
+        let (beta, u0, d) = house5(&x);
         ws.band[c][DIAG] = beta;
         ws.refl[c] = [u0, d];
         ws.inv_diag[c] = 1.0 / beta;
@@ -372,10 +394,10 @@ pub fn solve_structured(
         // Later link columns whose window holds rows c … c + 4: c + 1 … c + 5 (padded).
         let later = &mut ws.band[c + 1..c + 1 + REFLECTOR];
         for (k, col) in later.iter_mut().enumerate() {
-            apply(&u, d, five(col, DIAG - 1 - k));
+            apply5(&u, d, five(col, DIAG - 1 - k));
         }
-        apply(&u, d, five(&mut ws.cone, c));
-        apply(&u, d, five(&mut ws.open, c));
+        apply5(&u, d, five(&mut ws.cone, c));
+        apply5(&u, d, five(&mut ws.open, c));
     }
     // Stage 2: QR of the last 3 rows of the border, C₂ = Q₂ R₂.
     let c0 = [ws.cone[links], ws.cone[links + 1], ws.cone[links + 2]];
