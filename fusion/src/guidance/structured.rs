@@ -227,6 +227,13 @@ pub struct StructuredWorkspace {
     stage2: [f64; 8],
     /// The tail of the first stage-2 reflector.
     c2_tail: [f64; 2],
+    /// G_{c,k}, the overlaps of reflector c with reflectors c + 1 … c + 4.
+    overlap: Vec<[f64; 4]>,
+    /// Each link reflector's u (scratch of `overlaps`, 5 zero rows of padding).
+    u: Vec<[f64; REFLECTOR]>,
+    /// The multipliers f_c of the link reflectors in [`StructuredWorkspace::substitute`]
+    /// (5 zeros of padding).
+    f: Vec<f64>,
 }
 
 impl StructuredWorkspace {
@@ -259,11 +266,56 @@ impl StructuredWorkspace {
         let [t1, t2] = self.c2_tail;
         let tail: &mut [f64; 3] = (&mut w[p + links..p + links + 3]).try_into().expect("3");
         apply(&[u0a, t1, t2], da, tail);
+        // The link reflectors, c = L − 1 … 0, each w ← w + f_c u_c with
+        // f_c = d_c u_c · w (w as reflectors c + 1 … c + 4 left it). Written out,
+        // f_c = d_c (u_c · w⁰ + Σ_k f_{c+k} G_{c,k}) with w⁰ the vector before any of them
+        // and G the reflectors' overlaps (`StructuredWorkspace::overlaps`): the chain of
+        // dependent operations is one multiply-add per column instead of a dot product;
+        // then w⁰ + Σ f_c u_c in one pass.
+        let f = &mut self.f;
+        f.clear();
+        f.resize(links + REFLECTOR, 0.0);
         for c in (0..links).rev() {
             let b = &self.band[c];
-            let u = [self.refl[c][0], b[DIAG + 1], b[DIAG + 2], b[DIAG + 3], b[DIAG + 4]];
-            apply5(&u, self.refl[c][1], five(w, p + c));
+            let [u0, d] = self.refl[c];
+            let y: &[f64; 5] = w[p + c..p + c + 5].try_into().expect("5 entries");
+            let g = &self.overlap[c];
+            let dot = (u0 * y[0] + b[DIAG + 1] * y[1])
+                + (b[DIAG + 2] * y[2] + (b[DIAG + 3] * y[3] + b[DIAG + 4] * y[4]));
+            let early = d * (dot + (g[1] * f[c + 2] + (g[2] * f[c + 3] + g[3] * f[c + 4])));
+            f[c] = early + (d * g[0]) * f[c + 1];
         }
+        for (c, ((b, r), &fc)) in self.band.iter().zip(&self.refl).zip(f.iter()).enumerate() {
+            let y = five(w, p + c);
+            y[0] += fc * r[0];
+            y[1..].iter_mut().zip(&b[DIAG + 1..]).for_each(|(yi, ui)| *yi += fc * ui);
+        }
+    }
+
+    /// G_{c,k} = u_c[k..] · u_{c+k}[..5 − k] for k = 1 … 4: the overlaps of reflector c with
+    /// the next four (zero past the last), for [`StructuredWorkspace::substitute`].
+    fn overlaps(&mut self) {
+        let links = self.refl.len();
+        // u_c in rows: (u₀, the tail); the padding columns are zero.
+        let mut u = std::mem::take(&mut self.u);
+        u.clear();
+        u.extend(
+            self.band
+                .iter()
+                .zip(&self.refl)
+                .map(|(b, r)| [r[0], b[DIAG + 1], b[DIAG + 2], b[DIAG + 3], b[DIAG + 4]]),
+        );
+        u.resize(links + REFLECTOR, [0.0; REFLECTOR]);
+        self.overlap.clear();
+        self.overlap.resize(links, [0.0; 4]);
+        for (c, g) in self.overlap.iter_mut().enumerate() {
+            let (a, b1, b2, b3, b4) = (&u[c], &u[c + 1], &u[c + 2], &u[c + 3], &u[c + 4]);
+            g[0] = (a[1] * b1[0] + a[2] * b1[1]) + (a[3] * b1[2] + a[4] * b1[3]);
+            g[1] = (a[2] * b2[0] + a[3] * b2[1]) + a[4] * b2[2];
+            g[2] = a[3] * b3[0] + a[4] * b3[1];
+            g[3] = a[4] * b4[0];
+        }
+        self.u = u;
     }
 
     /// The residuals of U = w[5..5 + 2n]: into `rhs` the normalised ones (factorisation
@@ -422,6 +474,7 @@ pub fn solve_structured(
         return Err(SolveError::RankDeficient { rank, rows, sigma_ratio: d_min / d_max });
     }
     ws.stage2 = [r00, r01, r11, u0a, da, u0b, db, c1[2]];
+    ws.overlaps();
     ws.c2_tail = [c0[1], c0[2]];
     // Rᵀ z = P Y by forward substitution, U = Q z (StructuredWorkspace::substitute).
     let rhs = std::mem::take(&mut ws.rhs);
