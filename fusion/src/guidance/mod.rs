@@ -1,8 +1,10 @@
-//! Collision-cone guidance: caging (SPEC §5) and gripping (SPEC §6).
+//! Collision-cone guidance: caging (SPEC §5), gripping (SPEC §6) and the obstacle
+//! avoidance rows (SPEC §13, not yet in the systems).
 //!
 //! Unknowns are ordered U = (u_α,1, u_V,1, …, u_α,n, u_V,n); agents are indexed 0..n here
 //! and 1..=n everywhere a person reads them.
 
+pub mod avoid;
 pub mod caging;
 pub mod graph;
 pub mod grip;

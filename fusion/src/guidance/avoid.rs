@@ -1,0 +1,475 @@
+//! Obstacle avoidance rows (SPEC §13): an agent against an obstacle, and a chain link
+//! (i, i+1), which carries the rope, against an obstacle. Pure functions of one instant: no
+//! allocation, no clock. Not yet part of the caging or grip systems (see "Priority" below).
+//!
+//! Notation as in SPEC §2–§6. An obstacle o has centre p_o, constant velocity v_o (so
+//! a_o = 0) and radius R_o, enlarged by the margin m: R̄_o = R_o + m. Coefficient pairs are
+//! ordered (u_α, u_V), and for an agent with heading unit vector t = (cos α, sin α) and a
+//! unit vector ν at angle θ_ν, a·ν = u_V cos(α − θ_ν) − V u_α sin(α − θ_ν)
+//! = u_V (t·ν) + V u_α (t × ν) (SPEC §2 identity).
+//!
+//! # 1. Agent against obstacle
+//!
+//! The cone of SPEC §3 with O = agent i, T = obstacle o, R = R̄_o:
+//! y_io = r² V_θ² / (V_θ² + V_r²) − R̄_o², with r, θ_io, V_r, V_θ of o seen from i.
+//!
+//! - **Threat**: y_io < 0 and V_r < 0 (a collision course with the enlarged disc). With
+//!   V_r ≥ 0 the agent moves away and is no threat, whatever y_io.
+//! - **Look-ahead**: |d + Δv t|² (d = p_o − p_i, Δv = v_o − v_i) is least at
+//!   t_ca = −d·Δv / |Δv|² = −r V_r / (V_r² + V_θ²); the row enters only when t_ca ≤ the
+//!   horizon T_h. Under the threat V_r < 0, so t_ca > 0.
+//! - **Row**: ẏ_io = −K_o (y_io − w_o), w_o ≥ 0. The obstacle does not accelerate, so
+//!   ẏ_io = −[∂y/∂V_θ a_i·e_θ + ∂y/∂V_r a_i·e_r] (SPEC §3: a_T − a_O), and the row is
+//!   - coefficient of u_α,i: V_i [∂y/∂V_θ cos(α_i − θ_io) − ∂y/∂V_r sin(α_i − θ_io)],
+//!   - coefficient of u_V,i: ∂y/∂V_θ sin(α_i − θ_io) + ∂y/∂V_r cos(α_i − θ_io),
+//!   - right side: K_o (y_io − w_o),
+//!
+//!   that is A·U = −ẏ_io, SPEC §6's convention (the graze row with the obstacle in the
+//!   target's place and no a_B term). The finite-difference test checks exactly this.
+//! - **Degenerate**: V_r² + V_θ² = 0 (the agent moves with the obstacle) leaves y and t_ca
+//!   undefined: [`AvoidError::NoRelativeVelocity`], never a NaN; so is r = 0
+//!   ([`AvoidError::AtCentre`]).
+//! - **Head-on** (V_θ → 0 while closing, the obstacle dead on the agent's path): y_io is
+//!   least over the direction of the relative velocity there, so both partials vanish,
+//!   ∂y/∂V_θ like V_θ and ∂y/∂V_r like V_θ², while the right side stays near −K_o R̄_o²:
+//!   the demanded turn grows like 1/V_θ, exactly as the grip row's does (SPEC §6).
+//!   |V_θ| / |V| ≤ [`HEAD_ON_RATIO`] is [`AvoidError::HeadOn`]. Near it the demand must be
+//!   capped when wired (grip.rs's `saturate_graze` does this for the graze row), or the
+//!   row taken on the signed miss distance b = r V_θ / |V| instead (y_io = b² − R̄_o², so
+//!   ẏ = 2 b ḃ): ∂b/∂V_θ = r V_r² / |V|³ and ∂b/∂V_r = −r V_θ V_r / |V|³ do not vanish at
+//!   V_θ = 0, and ḃ = −K (b − sign(b) √(R̄_o² + w_o)) picks a side. That is the same row
+//!   divided by 2b; it is not built here.
+//!
+//! # 2. Chain link against obstacle (the derivation SPEC §13 asks for)
+//!
+//! Agents i and j = i + 1. Let D = p_j − p_i, L = |D|, e = D / L, n = (−e_y, e_x) (so
+//! e × n = 1), q = p_o − p_i, and the along-link coordinate s = e·q, μ = s / L. The foot of
+//! the perpendicular from p_o lies strictly inside the segment when 0 < μ < 1; then the
+//! distance to the segment is |h| with h = n·q = e × q = −(p_o − p_i) × e_ij (SPEC §13's form),
+//! and the clearance is d = |h| − R̄_o = σ h − R̄_o with σ = sign h, constant while h ≠ 0.
+//! ν = σ n is the unit normal of the link pointing at the obstacle.
+//!
+//! The link's bearing turns at ω = V_θ,ij / L with V_r,ij = e·Ḋ, V_θ,ij = n·Ḋ, Ḋ = v_j − v_i
+//! (SPEC §2), so ė = ω n, ṅ = −ω e, and by SPEC §2
+//! ω̇ = (n·(a_j − a_i) − 2 ω V_r,ij) / L (the open-end row's θ̈ of SPEC §5.3). With
+//! q̇ = v_o − v_i and q̈ = −a_i (a_o = 0):
+//!
+//! ```text
+//!   ḣ = ṅ·q + n·q̇ = −ω s + n·q̇
+//!   ṡ = ė·q + e·q̇ = ω h + e·q̇
+//!   ḧ = −ω̇ s − ω ṡ − ω e·q̇ + n·q̈
+//!     = −μ n·(a_j − a_i) + 2 μ ω V_r,ij − ω² h − 2 ω e·q̇ − n·a_i
+//!     = −n·[(1 − μ) a_i + μ a_j] + κ,     κ = 2 ω (μ V_r,ij − e·q̇) − ω² h.
+//! ```
+//!
+//! The controls enter only through the acceleration of the link's point at the foot,
+//! a_P = (1 − μ) a_i + μ a_j, along the normal, as one expects of a rigid segment. Then
+//! ḋ = σ ḣ and d̈ = σ ḧ = −ν·a_P + σ κ. Asking for the second-order law of the open-end
+//! row (SPEC §5.3), d̈ = −K₁ ḋ − K₂ (d − d_ref), with a reference clearance d_ref ≥ 0, gives
+//! ν·a_P = σ κ + K₁ ḋ + K₂ (d − d_ref), a row that touches agents i and i + 1 only:
+//!
+//! - coefficient of u_α,i: (1 − μ) V_i (t_i × ν) = −(1 − μ) V_i sin(α_i − θ_ν);
+//!   of u_V,i: (1 − μ) (t_i·ν) = (1 − μ) cos(α_i − θ_ν);
+//! - coefficient of u_α,j: μ V_j (t_j × ν) = −μ V_j sin(α_j − θ_ν);
+//!   of u_V,j: μ (t_j·ν) = μ cos(α_j − θ_ν);
+//! - right side: σ κ + K₁ ḋ + K₂ (d − d_ref), with ḋ = σ (n·q̇ − ω s) and
+//!   σ κ = 2 ω σ (μ V_r,ij − e·q̇) − ω² |h|.
+//!
+//! So A·U = σ κ − d̈ (the finite-difference test checks d̈ = σ κ − A·U). Right sides are
+//! positive when the link is safe, as for the agent row. K₁ = 2 √K₂ is critically damped.
+//!
+//! - **Threat** (the link's analogue of §1's): closing, ḋ < 0, and the time to come down to
+//!   d_ref at the present rate, (d − d_ref) / (−ḋ), inside the horizon (≤ 0 when already
+//!   inside d_ref). A link opening (ḋ ≥ 0) is no threat.
+//! - **Foot outside the segment** (μ ≤ 0 or μ ≥ 1): the nearest point of the link is the
+//!   end agent i (μ ≤ 0) or j (μ ≥ 1), the clearance is that agent's point clearance
+//!   |p_o − p_k| − R̄_o, and the link row becomes the agent row of §1 for that agent: the
+//!   link function reports [`LinkFoot::AtAgent`] and emits no row of its own, and
+//!   [`avoidance_rows`] leaves it to the agent's threat test. (At μ → 0 the link row is
+//!   continuous with a second-order law on the point distance, ν·a_i = …, but an agent
+//!   is guarded by its cone, which looks ahead, so one law per agent is kept.)
+//! - **Degenerate**: L = 0 ([`AvoidError::DegenerateLink`]); h = 0 with the foot inside,
+//!   the obstacle's centre on the rope, where ν is undefined ([`AvoidError::CentreOnLink`];
+//!   the referee has already called a collision there).
+//!
+//! # 3. Priority (SPEC §13), and why the structured solve still applies
+//!
+//! Levels: (1) avoidance rows and the chain links (the rope cannot stretch, and a collision
+//! ends the run); (2) the cone row and the open end; (3) the braces, which are virtual.
+//! Caging has 2n − 1 rows for 2n unknowns, one degree of freedom to spare. One avoidance
+//! row makes the system square and, generically, still exactly solvable: every row holds
+//! and priority does not matter. From two on there are more rows than unknowns and the
+//! lowest level must give. The two textbook answers:
+//!
+//! - **Null-space projection** (Siciliano & Slotine 1991): U₁ = A₁⁺ Y₁, N₁ = I − A₁⁺ A₁,
+//!   U₂ = U₁ + (A₂ N₁)⁺ (Y₂ − A₂ U₁), and so on. For equality rows it gives the same
+//!   answer as the prioritised (lexicographic) least squares: level 1 exactly, level 2 as
+//!   well as level 1 allows, then level 3. Forming N₁ is a dense 2n × 2n matrix, O(n²)
+//!   at least; done as the Householder QR of Aᵀ with its columns in priority order it is
+//!   the same projection without N₁ (the trailing reflectors span the part of A₂ᵀ outside
+//!   the range of A₁ᵀ), and a dependent lower row shows as a small |R_kk| in its own block.
+//!   But the level-2 cone row is dense: placed before the braces it fills every brace
+//!   column of the QR with a rank-one term, which an O(n) solve would have to carry as a
+//!   low-rank correction: a new solver.
+//! - **Weighted least squares** (rows scaled w₁ ≫ w₂ ≫ w₃) keeps the band exactly but only
+//!   approaches the priority as the weight ratios grow, and squares their effect on the
+//!   conditioning that SPEC §5 already has to manage (σ_min / σ_max ≈ 4e-4 unnormalised).
+//!
+//! The recommendation for wiring (the next step) is a prioritised least squares whose
+//! lowest level is solved on a subset, **prioritise by release**: with k active avoidance
+//! rows, release k − 1 braces (those touching the threatened agents or links first, then
+//! the nearest), so that levels 1 and 2 plus the kept braces are again at most 2n rows, and
+//! solve that by the existing minimum-norm solve; if levels 1 and 2 alone are rank-deficient
+//! (an avoidance row against the cone row), release the open-end and then the cone row
+//! before any avoidance row. Every kept row then holds exactly, a higher level never trades
+//! against a lower one, and only virtual rows are given up, as the grip phase already does
+//! with its end braces. It is not the lexicographic least squares of level 3 (that would
+//! spread the error over all braces rather than drop some), which is acceptable for rows
+//! that are virtual; a dense null-space projection (SVD, small n) is the oracle to test it
+//! against, on levels 1 and 2.
+//!
+//! Two things the wiring must add that these pure rows do not decide: hysteresis on entry
+//! and exit (a row that drives y_io up to w_o ≥ 0 ends its own threat, and without a band
+//! the cone row turns the agent straight back, so rows would chatter at the step rate), and
+//! the cap near head-on (§1).
+//!
+//! **Band.** An agent row touches the two columns of one agent, a link row the four of
+//! agents i and i + 1: the columns a chain link (i, i + 1) already occupies. As columns of
+//! Aᵀ sorted by their first agent among the link columns, each has its non-zeros in the
+//! rows of at most two adjacent agents, so Aᵀ stays banded (bandwidth grows by the number of
+//! rows sharing an agent, O(1)), the Householder QR keeps its O(n) cost and fill stays in
+//! the band, and the border is still the cone and open-end rows. structured.rs hard-codes
+//! today's pattern (two link columns per agent, column c in rows c − 1 … c + 4); it needs a
+//! per-column row window (first row, length) instead of the fixed offsets to take them,
+//! and a released brace simply leaves its column out. O(n) per step, plus O(1) per
+//! avoidance row.
+
+use super::rows::AgentFrame;
+use lasso_core::Vec2;
+use lasso_core::cone::{Cone, ConeError};
+use lasso_core::kinematics::RelativeState;
+use lasso_core::obstacle::Obstacle;
+use thiserror::Error;
+
+/// An obstacle as the guidance sees it at one instant: the scenario's truth in perfect-state
+/// mode, a track otherwise.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ObstacleView {
+    /// Centre, m.
+    pub position: Vec2,
+    /// Constant velocity, m/s.
+    pub velocity: Vec2,
+    /// Radius R_o, m (a track's uncertainty can be added here by the caller).
+    pub radius_m: f64,
+}
+
+impl ObstacleView {
+    /// The scenario obstacle `o` at time `t_s` (SPEC §13: p_o(t) = p_o(0) + v_o t).
+    pub fn at(o: &Obstacle, t_s: f64) -> ObstacleView {
+        ObstacleView { position: o.centre_at(t_s), velocity: o.velocity_mps, radius_m: o.radius_m }
+    }
+}
+
+/// Gains, references and the look-ahead of the avoidance rows.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AvoidParams {
+    /// m, the clearance kept beyond R_o: R̄_o = R_o + m, metres (`[guidance] obstacle_margin_m`).
+    pub margin_m: f64,
+    /// K_o of the agent row, 1/s.
+    pub k_agent: f64,
+    /// w_o ≥ 0, the agent row's reference for y_io, m².
+    pub w_agent_m2: f64,
+    /// K₁ of the link row, 1/s.
+    pub k1_link: f64,
+    /// K₂ of the link row, 1/s².
+    pub k2_link: f64,
+    /// d_ref ≥ 0, the link row's reference clearance beyond R̄_o, m.
+    pub link_clearance_ref_m: f64,
+    /// The look-ahead horizon T_h, s.
+    pub horizon_s: f64,
+}
+
+/// Why an avoidance row could not be formed (SPEC §11: detected, never a NaN).
+#[derive(Debug, Clone, Copy, PartialEq, Error)]
+pub enum AvoidError {
+    /// The agent moves with the obstacle: V_r² + V_θ² = 0, the cone and the time to
+    /// closest approach are undefined.
+    #[error("no relative velocity between agent and obstacle (|V| = {speed_mps:e} m/s)")]
+    NoRelativeVelocity {
+        /// The relative speed, m/s.
+        speed_mps: f64,
+    },
+    /// Closing straight at the obstacle's centre (|V_θ| / |V| at or below [`HEAD_ON_RATIO`]):
+    /// y is least there over the direction of the relative velocity, so the row's
+    /// coefficients vanish like V_θ while its right side stays near −K_o R̄_o².
+    #[error("closing head-on at the obstacle's centre (|V_θ| / |V| = {ratio:e})")]
+    HeadOn {
+        /// |V_θ| / |V|.
+        ratio: f64,
+    },
+    /// The agent sits on the obstacle's centre: no line of sight.
+    #[error("agent at the obstacle's centre")]
+    AtCentre,
+    /// The link's two agents coincide.
+    #[error("chain link of zero length")]
+    DegenerateLink,
+    /// The obstacle's centre lies on the link: the link's normal toward it is undefined.
+    #[error("obstacle centre on the chain link")]
+    CentreOnLink,
+    /// A non-finite input.
+    #[error("non-finite input to an avoidance row")]
+    NonFinite,
+}
+
+impl From<ConeError> for AvoidError {
+    fn from(e: ConeError) -> Self {
+        match e {
+            ConeError::NoRelativeVelocity { speed_mps } => AvoidError::NoRelativeVelocity { speed_mps },
+            ConeError::NonFinite => AvoidError::NonFinite,
+        }
+    }
+}
+
+/// |V_θ| / |V| at or below which a closing agent is head-on ([`AvoidError::HeadOn`]); the
+/// grip law's singular ratio (SPEC §6), for the same reason.
+pub const HEAD_ON_RATIO: f64 = super::grip::GRIP_SINGULAR_RATIO;
+
+/// The agent-against-obstacle row (§1 of the module docs) with the geometry it came from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AgentObstacleRow {
+    /// Coefficients (u_α, u_V) of the agent.
+    pub coef: [f64; 2],
+    /// Right side K_o (y_io − w_o); A·U = −ẏ_io.
+    pub rhs: f64,
+    /// y_io against the enlarged disc, m².
+    pub y_m2: f64,
+    /// V_r of the obstacle seen from the agent, m/s.
+    pub v_r_mps: f64,
+    /// Time to closest approach −r V_r / (V_r² + V_θ²), s (negative: it is behind).
+    pub time_to_closest_s: f64,
+}
+
+impl AgentObstacleRow {
+    /// The threat (y_io < 0 and V_r < 0) inside the look-ahead horizon.
+    pub fn threatens(&self, horizon_s: f64) -> bool {
+        self.y_m2 < 0.0 && self.v_r_mps < 0.0 && self.time_to_closest_s <= horizon_s
+    }
+}
+
+/// The agent row of agent frame `f` against obstacle `o` (SPEC §13), whether or not it
+/// threatens; [`AgentObstacleRow::threatens`] gates it.
+pub fn agent_obstacle_row(
+    f: &AgentFrame,
+    o: &ObstacleView,
+    params: &AvoidParams,
+) -> Result<AgentObstacleRow, AvoidError> {
+    let enlarged = o.radius_m + params.margin_m;
+    let rel = RelativeState::between(f.position, f.velocity, o.position, o.velocity);
+    if !rel.is_finite() || !enlarged.is_finite() || !f.speed_mps.is_finite() {
+        return Err(AvoidError::NonFinite);
+    }
+    if rel.r_m == 0.0 {
+        return Err(AvoidError::AtCentre);
+    }
+    let cone = Cone::evaluate(&rel, enlarged)?;
+    let v2 = rel.v_r_mps * rel.v_r_mps + rel.v_theta_mps * rel.v_theta_mps;
+    let ratio = rel.v_theta_mps.abs() / v2.sqrt();
+    if rel.v_r_mps < 0.0 && ratio <= HEAD_ON_RATIO {
+        return Err(AvoidError::HeadOn { ratio });
+    }
+    let e_r = (o.position - f.position) * (1.0 / rel.r_m);
+    let (c, s) = f.phi(e_r);
+    let lateral = cone.dy_dvtheta * c - cone.dy_dvr * s;
+    let longitudinal = cone.dy_dvtheta * s + cone.dy_dvr * c;
+    Ok(AgentObstacleRow {
+        coef: [f.speed_mps * lateral, longitudinal],
+        rhs: params.k_agent * (cone.y_m2 - params.w_agent_m2),
+        y_m2: cone.y_m2,
+        v_r_mps: rel.v_r_mps,
+        time_to_closest_s: -rel.r_m * rel.v_r_mps / v2,
+    })
+}
+
+/// The chain-link-against-obstacle row (§2 of the module docs) with its geometry.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LinkObstacleRow {
+    /// Coefficients (u_α, u_V) of the link's first agent i.
+    pub coef_i: [f64; 2],
+    /// Coefficients (u_α, u_V) of the link's second agent i + 1.
+    pub coef_j: [f64; 2],
+    /// Right side σ κ + K₁ ḋ + K₂ (d − d_ref); A·U = σ κ − d̈.
+    pub rhs: f64,
+    /// The clearance d = |h| − R̄_o, m.
+    pub clearance_m: f64,
+    /// ḋ, m/s.
+    pub clearance_rate_mps: f64,
+    /// σ κ, the part of d̈ the controls do not set, m/s².
+    pub drift_mps2: f64,
+    /// μ, where the foot of the perpendicular lies along the link, in (0, 1).
+    pub foot_fraction: f64,
+}
+
+impl LinkObstacleRow {
+    /// Closing (ḋ < 0) with (d − d_ref) / (−ḋ) inside the horizon.
+    pub fn threatens(&self, clearance_ref_m: f64, horizon_s: f64) -> bool {
+        self.clearance_rate_mps < 0.0
+            && self.clearance_m - clearance_ref_m <= -self.clearance_rate_mps * horizon_s
+    }
+}
+
+/// Which end of a link, when the foot of the perpendicular falls outside it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LinkEnd {
+    /// Agent i (μ ≤ 0).
+    First,
+    /// Agent i + 1 (μ ≥ 1).
+    Second,
+}
+
+/// Where the link's nearest point to the obstacle lies.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum LinkFoot {
+    /// Strictly inside the segment: the link row.
+    Inside(LinkObstacleRow),
+    /// At an end agent: its clearance is that agent's, and the agent row applies.
+    AtAgent(LinkEnd),
+}
+
+/// The link row of the chain link from frame `fi` to frame `fj` against obstacle `o`
+/// (SPEC §13), whether or not it threatens; [`LinkObstacleRow::threatens`] gates it.
+pub fn link_obstacle_row(
+    fi: &AgentFrame,
+    fj: &AgentFrame,
+    o: &ObstacleView,
+    params: &AvoidParams,
+) -> Result<LinkFoot, AvoidError> {
+    let enlarged = o.radius_m + params.margin_m;
+    let dp = fj.position - fi.position;
+    let q = o.position - fi.position;
+    let finite = dp.is_finite()
+        && q.is_finite()
+        && enlarged.is_finite()
+        && fi.velocity.is_finite()
+        && fj.velocity.is_finite()
+        && o.velocity.is_finite();
+    if !finite {
+        return Err(AvoidError::NonFinite);
+    }
+    let len = dp.norm();
+    if len == 0.0 {
+        return Err(AvoidError::DegenerateLink);
+    }
+    let e = dp * (1.0 / len);
+    let n = Vec2::new(-e.y, e.x);
+    let s = e.dot(q);
+    let mu = s / len;
+    if mu <= 0.0 {
+        return Ok(LinkFoot::AtAgent(LinkEnd::First));
+    }
+    if mu >= 1.0 {
+        return Ok(LinkFoot::AtAgent(LinkEnd::Second));
+    }
+    let h = n.dot(q);
+    if h.abs() <= f64::EPSILON * len {
+        return Err(AvoidError::CentreOnLink);
+    }
+    let sigma = h.signum();
+    let nu = n * sigma;
+    let dv = fj.velocity - fi.velocity;
+    let (v_r, v_t) = (e.dot(dv), n.dot(dv));
+    let omega = v_t / len;
+    let q_dot = o.velocity - fi.velocity;
+    let clearance = h.abs() - enlarged;
+    let clearance_rate = sigma * (n.dot(q_dot) - omega * s);
+    let drift = 2.0 * omega * sigma * (mu * v_r - e.dot(q_dot)) - omega * omega * h.abs();
+    let normal = |f: &AgentFrame, weight: f64| {
+        [weight * f.speed_mps * f.tangent.cross(nu), weight * f.tangent.dot(nu)]
+    };
+    Ok(LinkFoot::Inside(LinkObstacleRow {
+        coef_i: normal(fi, 1.0 - mu),
+        coef_j: normal(fj, mu),
+        rhs: drift
+            + params.k1_link * clearance_rate
+            + params.k2_link * (clearance - params.link_clearance_ref_m),
+        clearance_m: clearance,
+        clearance_rate_mps: clearance_rate,
+        drift_mps2: drift,
+        foot_fraction: mu,
+    }))
+}
+
+/// One avoidance row that has entered, with the 0-based indices it touches.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum AvoidRow {
+    /// Agent `agent` against obstacle `obstacle`: touches that agent's two columns.
+    Agent {
+        /// 0-based agent index.
+        agent: usize,
+        /// 0-based obstacle index.
+        obstacle: usize,
+        /// The row.
+        row: AgentObstacleRow,
+    },
+    /// The chain link (`first`, `first` + 1) against obstacle `obstacle`: touches those
+    /// two agents' four columns.
+    Link {
+        /// 0-based index of the link's first agent.
+        first: usize,
+        /// 0-based obstacle index.
+        obstacle: usize,
+        /// The row.
+        row: LinkObstacleRow,
+    },
+}
+
+/// What could not be formed, and where (the caller drops that row and counts it).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AvoidFailure {
+    /// 0-based agent index (for a link, its first agent).
+    pub agent: usize,
+    /// Whether it was the chain link starting at `agent`.
+    pub link: bool,
+    /// 0-based obstacle index.
+    pub obstacle: usize,
+    /// Why.
+    pub error: AvoidError,
+}
+
+/// Every avoidance row that enters at this instant (SPEC §13): for each obstacle in order,
+/// the threatening agents in index order, then the threatening chain links whose foot lies
+/// inside. A free field yields nothing. Lazy and allocation-free.
+pub fn avoidance_rows<'a>(
+    frames: &'a [AgentFrame],
+    obstacles: &'a [ObstacleView],
+    params: &'a AvoidParams,
+) -> impl Iterator<Item = Result<AvoidRow, AvoidFailure>> + 'a {
+    obstacles.iter().enumerate().flat_map(move |(k, o)| {
+        let fail = move |agent: usize, link: bool, error: AvoidError| AvoidFailure {
+            agent,
+            link,
+            obstacle: k,
+            error,
+        };
+        let agents =
+            frames.iter().enumerate().filter_map(move |(i, f)| match agent_obstacle_row(f, o, params) {
+                Ok(row) if row.threatens(params.horizon_s) => {
+                    Some(Ok(AvoidRow::Agent { agent: i, obstacle: k, row }))
+                }
+                Ok(_) => None,
+                Err(error) => Some(Err(fail(i, false, error))),
+            });
+        let links = frames.windows(2).enumerate().filter_map(move |(i, w)| {
+            match link_obstacle_row(&w[0], &w[1], o, params) {
+                Ok(LinkFoot::Inside(row)) if row.threatens(params.link_clearance_ref_m, params.horizon_s) => {
+                    Some(Ok(AvoidRow::Link { first: i, obstacle: k, row }))
+                }
+                Ok(_) => None,
+                Err(error) => Some(Err(fail(i, true, error))),
+            }
+        });
+        agents.chain(links)
+    })
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,482 @@
+//! The avoidance rows (SPEC §13) against finite differences of the true unicycle motion, over
+//! random geometries with fixed seeds, and the threat and look-ahead gates.
+
+use super::*;
+use crate::guidance::AgentKin;
+use lasso_core::obstacle::segment_point_distance_m;
+use rand::rngs::Xoshiro256PlusPlus;
+use rand::{RngExt, SeedableRng};
+use std::f64::consts::PI;
+
+/// The largest finite-difference step, s. Each case scales it down by the geometry's fastest
+/// time scale τ (s): h = H min(1, τ / 0.1 s), so h ≤ τ / 100. With one Richardson step the
+/// truncation error is O((h/τ)⁴) ≈ 1e-8 of the rate at most, and the rounding error of a
+/// second difference of a clearance of tens of metres about ε · 30 m / (h/2)² ≈ 3e-8 m/s²
+/// at h = H.
+const H: f64 = 1e-3;
+
+/// Relative tolerance of the agent row's ẏ check.
+const TOL_AGENT: f64 = 1e-8;
+/// Relative tolerance of the link row's ḋ and d̈ checks.
+const TOL_LINK: f64 = 1e-6;
+
+/// An agent with constant controls (u_α, u_V).
+#[derive(Debug, Clone, Copy)]
+struct Mover {
+    p: Vec2,
+    speed_mps: f64,
+    heading_rad: f64,
+    u: [f64; 2],
+}
+
+impl Mover {
+    fn kin(&self) -> AgentKin {
+        AgentKin { position: self.p, speed_mps: self.speed_mps, heading_rad: self.heading_rad }
+    }
+
+    fn frame(&self) -> AgentFrame {
+        AgentFrame::of(&self.kin())
+    }
+
+    /// Position and velocity at `t` under the true unicycle dynamics (SPEC §1) with the
+    /// controls held: V and α are linear in t, and p is the integral of V(s) (cos α(s),
+    /// sin α(s)), by 5-point Gauss–Legendre, exact to rounding for |t| ≤ H at these rates
+    /// (the integrand's Taylor terms beyond degree 9 are of order (u_α t)¹⁰).
+    fn at(&self, t: f64) -> (Vec2, Vec2) {
+        const X: [f64; 5] = [
+            0.0,
+            -0.538_469_310_105_683_1,
+            0.538_469_310_105_683_1,
+            -0.906_179_845_938_664,
+            0.906_179_845_938_664,
+        ];
+        const W: [f64; 5] = [
+            0.568_888_888_888_888_9,
+            0.478_628_670_499_366_5,
+            0.478_628_670_499_366_5,
+            0.236_926_885_056_189_1,
+            0.236_926_885_056_189_1,
+        ];
+        let vel =
+            |s: f64| Vec2::from_angle(self.heading_rad + self.u[0] * s) * (self.speed_mps + self.u[1] * s);
+        let mut disp = Vec2::ZERO;
+        for (x, w) in X.iter().zip(W) {
+            disp += vel(0.5 * t * (x + 1.0)) * (0.5 * t * w);
+        }
+        (self.p + disp, vel(t))
+    }
+}
+
+/// An obstacle's centre at `t` (it does not accelerate).
+fn obstacle_at(o: &ObstacleView, t: f64) -> Vec2 {
+    o.position + o.velocity * t
+}
+
+/// The step for a geometry whose fastest time scale is `tau_s`.
+fn step_for(tau_s: f64) -> f64 {
+    H * (10.0 * tau_s).min(1.0)
+}
+
+/// Central first difference with step `h` and one Richardson step.
+fn fd1(h: f64, f: impl Fn(f64) -> f64) -> f64 {
+    let d = |h: f64| (f(h) - f(-h)) / (2.0 * h);
+    (4.0 * d(h / 2.0) - d(h)) / 3.0
+}
+
+/// Central second difference with step `h` and one Richardson step.
+fn fd2(h: f64, f: impl Fn(f64) -> f64) -> f64 {
+    let f0 = f(0.0);
+    let d = |h: f64| (f(h) - 2.0 * f0 + f(-h)) / (h * h);
+    (4.0 * d(h / 2.0) - d(h)) / 3.0
+}
+
+/// The agent's acceleration magnitude under its controls, m/s².
+fn accel(m: &Mover) -> f64 {
+    (m.speed_mps * m.u[0]).hypot(m.u[1])
+}
+
+fn params() -> AvoidParams {
+    AvoidParams {
+        margin_m: 1.0,
+        k_agent: 1.5,
+        w_agent_m2: 0.5,
+        k1_link: 2.0,
+        k2_link: 1.0,
+        link_clearance_ref_m: 0.2,
+        horizon_s: 4.0,
+    }
+}
+
+fn random_mover(rng: &mut Xoshiro256PlusPlus, p: Vec2) -> Mover {
+    Mover {
+        p,
+        speed_mps: rng.random_range(3.0..15.0),
+        heading_rad: rng.random_range(-PI..PI),
+        u: [rng.random_range(-1.0..1.0), rng.random_range(-2.0..2.0)],
+    }
+}
+
+/// ẏ_io of agent `m` against `o` with the enlarged radius, by finite differences.
+fn agent_y_rate(m: &Mover, o: &ObstacleView, p: &AvoidParams) -> f64 {
+    let enlarged = o.radius_m + p.margin_m;
+    // y depends on the direction of the relative velocity, which turns at |a| / |Δv|. A
+    // first difference has little rounding to fear, so h ≤ τ / 1000 here.
+    let rel_speed = (o.velocity - m.frame().velocity).norm();
+    fd1(H * (rel_speed / (accel(m) + 1e-9)).min(1.0), |t| {
+        let (pa, va) = m.at(t);
+        let rel = RelativeState::between(pa, va, obstacle_at(o, t), o.velocity);
+        Cone::evaluate(&rel, enlarged).unwrap().y_m2
+    })
+}
+
+/// (predicted −A·U, finite-difference ẏ, scale Σ |c_k u_k|).
+fn agent_check(m: &Mover, o: &ObstacleView, row: &AgentObstacleRow) -> (f64, f64, f64) {
+    let au = row.coef[0] * m.u[0] + row.coef[1] * m.u[1];
+    let scale = (row.coef[0] * m.u[0]).abs() + (row.coef[1] * m.u[1]).abs();
+    (-au, agent_y_rate(m, o, &params()), scale)
+}
+
+/// A random agent and obstacle; every other one on a collision course (the obstacle placed
+/// near the agent's relative path), so that threats are well represented.
+fn random_agent_case(rng: &mut Xoshiro256PlusPlus, k: usize) -> (Mover, ObstacleView) {
+    let start = Vec2::new(rng.random_range(-30.0..30.0), rng.random_range(-30.0..30.0));
+    let m = random_mover(rng, start);
+    let velocity = Vec2::new(rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0));
+    let radius_m = rng.random_range(0.5..5.0);
+    let position = if k.is_multiple_of(2) {
+        let rel_v = m.frame().velocity - velocity;
+        let side = Vec2::new(-rel_v.y, rel_v.x) * (1.0 / rel_v.norm());
+        m.p + rel_v * rng.random_range(0.3..8.0) + side * rng.random_range(-radius_m..radius_m)
+    } else {
+        m.p + Vec2::from_angle(rng.random_range(-PI..PI)) * rng.random_range(2.0..100.0)
+    };
+    (m, ObstacleView { position, velocity, radius_m })
+}
+
+#[test]
+fn the_agent_row_matches_a_finite_difference_of_y_over_random_geometries() {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(14);
+    let (mut checked, mut threats, mut worst) = (0, 0, 0.0f64);
+    for k in 0..4000 {
+        let (m, o) = random_agent_case(&mut rng, k);
+        let row = match agent_obstacle_row(&m.frame(), &o, &params()) {
+            Ok(row) => row,
+            Err(AvoidError::HeadOn { .. } | AvoidError::NoRelativeVelocity { .. }) => continue,
+            Err(e) => panic!("case {k}: {e}"),
+        };
+        let (pred, fd, scale) = agent_check(&m, &o, &row);
+        let err = (pred - fd).abs() / scale.max(1e-12);
+        assert!(
+            err <= TOL_AGENT,
+            "case {k}: −A·U = {pred} but ẏ = {fd} (relative {err:e}) {row:?} {m:?} {o:?}"
+        );
+        worst = worst.max(err);
+        checked += 1;
+        threats += usize::from(row.threatens(params().horizon_s));
+    }
+    eprintln!("agent row: {checked} geometries, {threats} threats, worst relative error {worst:e}");
+    assert!(checked >= 3900 && threats >= 900, "{checked} checked, {threats} threats");
+}
+
+/// A random link (foot strictly inside, |h| ≥ 0.5 m) and an obstacle.
+fn random_link_case(rng: &mut Xoshiro256PlusPlus) -> (Mover, Mover, ObstacleView) {
+    let pi = Vec2::new(rng.random_range(-30.0..30.0), rng.random_range(-30.0..30.0));
+    let e = Vec2::from_angle(rng.random_range(-PI..PI));
+    let len = rng.random_range(2.0..30.0);
+    let n = Vec2::new(-e.y, e.x);
+    let h = rng.random_range(0.5..30.0) * if rng.random_bool(0.5) { 1.0 } else { -1.0 };
+    let position = pi + e * (len * rng.random_range(0.05..0.95)) + n * h;
+    let o = ObstacleView {
+        position,
+        velocity: Vec2::new(rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0)),
+        radius_m: rng.random_range(0.5..5.0),
+    };
+    (random_mover(rng, pi), random_mover(rng, pi + e * len), o)
+}
+
+/// The clearance of the link (a, b) from `o` at `t`, by lasso_core's segment distance (the
+/// clamped projection, independent of the row's cross product).
+fn link_clearance(a: &Mover, b: &Mover, o: &ObstacleView, t: f64) -> f64 {
+    segment_point_distance_m(a.at(t).0, b.at(t).0, obstacle_at(o, t)) - (o.radius_m + params().margin_m)
+}
+
+/// The step for a link case: the link turns at ω and sweeps its length at |Ḋ| / L, and the
+/// agents' velocities turn at |a| / V.
+fn link_step(a: &Mover, b: &Mover, o: &ObstacleView) -> f64 {
+    let (fa, fb) = (a.frame(), b.frame());
+    let len = (fb.position - fa.position).norm();
+    let rates = [
+        (fb.velocity - fa.velocity).norm() / len,
+        (o.velocity - fa.velocity).norm() / len,
+        accel(a) / a.speed_mps,
+        accel(b) / b.speed_mps,
+    ];
+    step_for(1.0 / rates.iter().fold(1e-9f64, |x, &y| x.max(y)))
+}
+
+/// Whether the foot of the perpendicular stays strictly inside the link over ±h (else the
+/// clearance is the end agent's, and the link row does not claim it).
+fn foot_stays_inside(a: &Mover, b: &Mover, o: &ObstacleView, h: f64) -> bool {
+    [-h, -h / 2.0, h / 2.0, h].iter().all(|&t| {
+        let (pa, pb) = (a.at(t).0, b.at(t).0);
+        let mu = (obstacle_at(o, t) - pa).dot(pb - pa) / (pb - pa).norm_sq();
+        0.0 < mu && mu < 1.0
+    })
+}
+
+/// (A·U, scale Σ |c_k u_k| + |drift|) of a link row.
+fn link_au(a: &Mover, b: &Mover, row: &LinkObstacleRow) -> (f64, f64) {
+    let terms =
+        [row.coef_i[0] * a.u[0], row.coef_i[1] * a.u[1], row.coef_j[0] * b.u[0], row.coef_j[1] * b.u[1]];
+    (terms.iter().sum(), terms.iter().map(|x| x.abs()).sum::<f64>() + row.drift_mps2.abs())
+}
+
+#[test]
+fn the_link_row_matches_finite_differences_of_the_clearance_over_random_geometries() {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(13);
+    let (mut checked, mut threats, mut worst_rate, mut worst_accel) = (0, 0, 0.0f64, 0.0f64);
+    for k in 0..4000 {
+        let (a, b, o) = random_link_case(&mut rng);
+        let Ok(LinkFoot::Inside(row)) = link_obstacle_row(&a.frame(), &b.frame(), &o, &params()) else {
+            panic!("case {k}: the foot was placed inside the link");
+        };
+        let h = link_step(&a, &b, &o);
+        if !foot_stays_inside(&a, &b, &o, h) {
+            continue;
+        }
+        let d0 = link_clearance(&a, &b, &o, 0.0);
+        assert!(
+            (row.clearance_m - d0).abs() <= 1e-12 * (1.0 + d0.abs()),
+            "case {k}: d = {} vs {d0}",
+            row.clearance_m
+        );
+        let rate = fd1(h, |t| link_clearance(&a, &b, &o, t));
+        let rate_scale =
+            (b.frame().velocity - a.frame().velocity).norm() + (o.velocity - a.frame().velocity).norm();
+        let err = (row.clearance_rate_mps - rate).abs() / rate_scale;
+        assert!(
+            err <= TOL_LINK,
+            "case {k}: ḋ = {} but finite difference {rate} {row:?} {a:?} {b:?} {o:?}",
+            row.clearance_rate_mps
+        );
+        worst_rate = worst_rate.max(err);
+        let (au, scale) = link_au(&a, &b, &row);
+        let accel = fd2(h, |t| link_clearance(&a, &b, &o, t));
+        let err = (row.drift_mps2 - au - accel).abs() / scale;
+        assert!(
+            err <= TOL_LINK,
+            "case {k}: σκ − A·U = {} but d̈ = {accel} (relative {err:e})",
+            row.drift_mps2 - au
+        );
+        worst_accel = worst_accel.max(err);
+        threats += usize::from(row.threatens(params().link_clearance_ref_m, params().horizon_s));
+        checked += 1;
+    }
+    eprintln!(
+        "link row: {checked} geometries, {threats} threats, worst relative error ḋ {worst_rate:e}, d̈ {worst_accel:e}"
+    );
+    assert!(checked >= 3900 && threats >= 200, "{checked} checked, {threats} threats");
+}
+
+/// The law the link row asks for, d̈ = −K₁ ḋ − K₂ (d − d_ref), holds for any controls that
+/// satisfy the row: here the minimum-norm ones, applied to the true motion.
+#[test]
+fn controls_that_satisfy_the_link_row_give_its_second_order_law() {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(5);
+    let p = params();
+    let mut checked = 0;
+    for k in 0..1000 {
+        let (mut a, mut b, o) = random_link_case(&mut rng);
+        let Ok(LinkFoot::Inside(row)) = link_obstacle_row(&a.frame(), &b.frame(), &o, &p) else { panic!() };
+        let c = [row.coef_i[0], row.coef_i[1], row.coef_j[0], row.coef_j[1]];
+        let norm_sq: f64 = c.iter().map(|x| x * x).sum();
+        let u: Vec<f64> = c.iter().map(|x| x * row.rhs / norm_sq).collect();
+        (a.u, b.u) = ([u[0], u[1]], [u[2], u[3]]);
+        // Beyond 1e3 m/s² the engine declares divergence (SPEC §11) and never applies a law.
+        if accel(&a).max(accel(&b)) > lasso_core::DIVERGENCE_ACCEL_MPS2 {
+            continue;
+        }
+        checked += 1;
+        let h = link_step(&a, &b, &o);
+        if !foot_stays_inside(&a, &b, &o, h) {
+            continue;
+        }
+        let accel = fd2(h, |t| link_clearance(&a, &b, &o, t));
+        let law =
+            -p.k1_link * row.clearance_rate_mps - p.k2_link * (row.clearance_m - p.link_clearance_ref_m);
+        let scale =
+            row.rhs.abs() + row.drift_mps2.abs() + u.iter().zip(c).map(|(u, c)| (u * c).abs()).sum::<f64>();
+        assert!(
+            (accel - law).abs() <= TOL_LINK * scale,
+            "case {k}: d̈ = {accel}, law {law}, h {h:e}, u {u:?}"
+        );
+    }
+    assert!(checked >= 800, "{checked} checked");
+}
+
+/// A fixed, generic geometry: agent row and link row, neither degenerate.
+fn generic() -> (Mover, Mover, ObstacleView) {
+    let a = Mover { p: Vec2::new(0.0, 0.0), speed_mps: 10.0, heading_rad: 0.3, u: [0.4, -0.8] };
+    let b = Mover { p: Vec2::new(12.0, -3.0), speed_mps: 8.0, heading_rad: 0.6, u: [-0.3, 1.1] };
+    let o = ObstacleView { position: Vec2::new(20.0, 9.0), velocity: Vec2::new(-1.0, 0.5), radius_m: 2.0 };
+    (a, b, o)
+}
+
+#[test]
+fn a_deliberately_wrong_sign_fails_the_same_checks() {
+    let (a, b, o) = generic();
+    let mut row = agent_obstacle_row(&a.frame(), &o, &params()).unwrap();
+    let (pred, fd, scale) = agent_check(&a, &o, &row);
+    assert!((pred - fd).abs() <= TOL_AGENT * scale, "the right row passes: {pred} vs {fd}");
+    row.coef[0] = -row.coef[0];
+    let (pred, fd, scale) = agent_check(&a, &o, &row);
+    assert!((pred - fd).abs() > 1e3 * TOL_AGENT * scale, "a flipped u_α coefficient still passed");
+
+    let o_link = ObstacleView { position: Vec2::new(5.0, 4.0), ..o };
+    let Ok(LinkFoot::Inside(row)) = link_obstacle_row(&a.frame(), &b.frame(), &o_link, &params()) else {
+        panic!()
+    };
+    let accel = fd2(link_step(&a, &b, &o_link), |t| link_clearance(&a, &b, &o_link, t));
+    let (au, scale) = link_au(&a, &b, &row);
+    assert!((row.drift_mps2 - au - accel).abs() <= TOL_LINK * scale, "the right row passes");
+    let mut flipped = row;
+    flipped.coef_j[0] = -flipped.coef_j[0];
+    let (au, scale) = link_au(&a, &b, &flipped);
+    assert!((row.drift_mps2 - au - accel).abs() > 1e3 * TOL_LINK * scale, "a flipped u_α,j still passed");
+    let (au, scale) = link_au(&a, &b, &row);
+    assert!(
+        accel.abs() > 1e3 * TOL_LINK * scale && (-au - accel).abs() > 1e3 * TOL_LINK * scale,
+        "the drift matters"
+    );
+}
+
+fn straight(p: Vec2, speed_mps: f64, heading_rad: f64) -> AgentFrame {
+    AgentFrame::of(&AgentKin { position: p, speed_mps, heading_rad })
+}
+
+#[test]
+fn a_free_field_gives_no_rows() {
+    let frames: Vec<AgentFrame> =
+        (0..4).map(|i| straight(Vec2::new(0.0, 10.0 * i as f64), 10.0, 0.0)).collect();
+    assert_eq!(avoidance_rows(&frames, &[], &params()).count(), 0);
+    // Obstacles behind the formation, beside it, and far ahead outside the horizon.
+    let field = [
+        ObstacleView { position: Vec2::new(-20.0, 15.0), velocity: Vec2::ZERO, radius_m: 3.0 },
+        ObstacleView { position: Vec2::new(30.0, 60.0), velocity: Vec2::ZERO, radius_m: 3.0 },
+        ObstacleView { position: Vec2::new(500.0, 12.0), velocity: Vec2::ZERO, radius_m: 3.0 },
+    ];
+    let rows: Vec<_> = avoidance_rows(&frames, &field, &params()).collect();
+    assert!(rows.is_empty(), "{rows:?}");
+}
+
+#[test]
+fn obstacles_ahead_inside_the_horizon_enter_the_rows_of_what_they_threaten() {
+    // Four agents abreast at x = 0, y = 0, 10, 20, 30, all moving +x at 10 m/s.
+    let frames: Vec<AgentFrame> =
+        (0..4).map(|i| straight(Vec2::new(0.0, 10.0 * i as f64), 10.0, 0.0)).collect();
+    // 20 m ahead, 0.5 m off agent 2's path (0-based 1): t_ca = 2 s < 4 s. It lies in the
+    // sweep of the link from agent 2 to agent 3 too (foot at μ = 0.05, closing at 10 m/s).
+    let ahead = [ObstacleView { position: Vec2::new(20.0, 10.5), velocity: Vec2::ZERO, radius_m: 2.0 }];
+    let rows: Vec<_> = avoidance_rows(&frames, &ahead, &params()).collect::<Result<_, _>>().unwrap();
+    assert!(
+        matches!(
+            rows.as_slice(),
+            [AvoidRow::Agent { agent: 1, obstacle: 0, .. }, AvoidRow::Link { first: 1, obstacle: 0, .. }]
+        ),
+        "{rows:?}"
+    );
+    // Midway between agents 1 and 2, 5 m ahead of their link and closing at 3 m/s: only
+    // the link (the agents' predicted miss distances are 5 m > R̄_o = 1.5 m).
+    let closing =
+        [ObstacleView { position: Vec2::new(5.0, 5.0), velocity: Vec2::new(7.0, 0.0), radius_m: 0.5 }];
+    let rows: Vec<_> = avoidance_rows(&frames, &closing, &params()).collect::<Result<_, _>>().unwrap();
+    assert!(matches!(rows.as_slice(), [AvoidRow::Link { first: 0, obstacle: 0, .. }]), "{rows:?}");
+    // The same obstacle drawing away from the link (ḋ > 0) is no threat at all.
+    let opening = [ObstacleView { velocity: Vec2::new(13.0, 0.0), ..closing[0] }];
+    assert_eq!(avoidance_rows(&frames, &opening, &params()).count(), 0);
+}
+
+#[test]
+fn an_agent_moving_away_is_no_threat_whatever_y() {
+    let o = ObstacleView { position: Vec2::new(5.0, 0.3), velocity: Vec2::ZERO, radius_m: 2.0 };
+    let away = agent_obstacle_row(&straight(Vec2::ZERO, 10.0, PI), &o, &params()).unwrap();
+    assert!(away.y_m2 < 0.0 && away.v_r_mps > 0.0 && !away.threatens(params().horizon_s), "{away:?}");
+    let toward = agent_obstacle_row(&straight(Vec2::ZERO, 10.0, 0.0), &o, &params()).unwrap();
+    assert!(toward.threatens(params().horizon_s), "{toward:?}");
+    // The look-ahead: the same course from 200 m out, t_ca ≈ 20 s, does not enter yet.
+    let far = ObstacleView { position: Vec2::new(200.0, 0.3), ..o };
+    let early = agent_obstacle_row(&straight(Vec2::ZERO, 10.0, 0.0), &far, &params()).unwrap();
+    assert!(early.y_m2 < 0.0 && early.v_r_mps < 0.0 && (early.time_to_closest_s - 20.0).abs() < 1e-3);
+    assert!(!early.threatens(params().horizon_s));
+}
+
+#[test]
+fn degenerate_geometries_are_errors_not_nans() {
+    let p = params();
+    // The agent moves with the obstacle: V_r² + V_θ² = 0.
+    let with = ObstacleView { position: Vec2::new(3.0, 1.0), velocity: Vec2::new(10.0, 0.0), radius_m: 2.0 };
+    let agent = straight(Vec2::ZERO, 10.0, 0.0);
+    assert!(matches!(agent_obstacle_row(&agent, &with, &p), Err(AvoidError::NoRelativeVelocity { .. })));
+    let rows: Vec<_> = avoidance_rows(&[agent], &[with], &p).collect();
+    assert!(
+        matches!(rows.as_slice(), [Err(AvoidFailure { agent: 0, link: false, obstacle: 0, .. })]),
+        "{rows:?}"
+    );
+    // Dead ahead: the head-on singularity.
+    let ahead = ObstacleView { position: Vec2::new(20.0, 0.0), velocity: Vec2::ZERO, radius_m: 2.0 };
+    assert!(matches!(agent_obstacle_row(&agent, &ahead, &p), Err(AvoidError::HeadOn { .. })));
+    // ... but straight away from it is simply no threat.
+    assert!(!agent_obstacle_row(&straight(Vec2::ZERO, 10.0, PI), &ahead, &p).unwrap().threatens(p.horizon_s));
+    let on_centre = ObstacleView { position: Vec2::ZERO, ..ahead };
+    assert_eq!(agent_obstacle_row(&agent, &on_centre, &p), Err(AvoidError::AtCentre));
+    let nan = ObstacleView { radius_m: f64::NAN, ..ahead };
+    assert_eq!(agent_obstacle_row(&agent, &nan, &p), Err(AvoidError::NonFinite));
+    // Links: zero length, centre on the rope, non-finite.
+    let b = straight(Vec2::new(10.0, 0.0), 10.0, 0.0);
+    assert_eq!(link_obstacle_row(&agent, &agent, &ahead, &p), Err(AvoidError::DegenerateLink));
+    let on_rope = ObstacleView { position: Vec2::new(4.0, 0.0), ..ahead };
+    assert_eq!(link_obstacle_row(&agent, &b, &on_rope, &p), Err(AvoidError::CentreOnLink));
+    assert_eq!(link_obstacle_row(&agent, &b, &nan, &p), Err(AvoidError::NonFinite));
+}
+
+#[test]
+fn a_foot_outside_the_link_hands_over_to_the_end_agent() {
+    let (a, b) = (straight(Vec2::ZERO, 10.0, 0.0), straight(Vec2::new(10.0, 0.0), 10.0, 0.0));
+    let o = |x: f64| ObstacleView { position: Vec2::new(x, 3.0), velocity: Vec2::ZERO, radius_m: 1.0 };
+    assert_eq!(link_obstacle_row(&a, &b, &o(-2.0), &params()), Ok(LinkFoot::AtAgent(LinkEnd::First)));
+    assert_eq!(link_obstacle_row(&a, &b, &o(12.0), &params()), Ok(LinkFoot::AtAgent(LinkEnd::Second)));
+    assert!(matches!(link_obstacle_row(&a, &b, &o(5.0), &params()), Ok(LinkFoot::Inside(_))));
+}
+
+/// Integrates one agent under the agent row alone (minimum-norm controls while it threatens,
+/// none otherwise) past a static obstacle on its path; returns the smallest gap to the true
+/// disc (R_o, not R̄_o).
+fn pass_obstacle(avoid: bool) -> f64 {
+    let p = params();
+    let o = ObstacleView { position: Vec2::new(40.0, 0.5), velocity: Vec2::ZERO, radius_m: 2.0 };
+    let mut m = Mover { p: Vec2::ZERO, speed_mps: 10.0, heading_rad: 0.0, u: [0.0; 2] };
+    let dt = 1e-3;
+    let mut closest = f64::INFINITY;
+    for _ in 0..8000 {
+        m.u = [0.0; 2];
+        if avoid {
+            let row = agent_obstacle_row(&m.frame(), &o, &p).unwrap();
+            if row.threatens(p.horizon_s) {
+                let norm_sq = row.coef[0] * row.coef[0] + row.coef[1] * row.coef[1];
+                m.u = [row.coef[0] * row.rhs / norm_sq, row.coef[1] * row.rhs / norm_sq];
+            }
+        }
+        let (pos, vel) = m.at(dt);
+        (m.p, m.speed_mps, m.heading_rad) = (pos, vel.norm(), vel.angle());
+        closest = closest.min((m.p - o.position).norm() - o.radius_m);
+    }
+    closest
+}
+
+#[test]
+fn the_agent_row_alone_steers_an_agent_clear_of_an_obstacle_on_its_path() {
+    let without = pass_obstacle(false);
+    assert!(without < 0.0, "the uncontrolled agent hits the disc (gap {without} m)");
+    let with = pass_obstacle(true);
+    assert!(with > 0.5 * params().margin_m, "the avoiding agent keeps most of the margin (gap {with} m)");
+}
