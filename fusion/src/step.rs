@@ -19,6 +19,9 @@ use thiserror::Error;
 mod recovery;
 pub use recovery::RecoveryError;
 
+/// The most agents for which the gripping phase may release the end braces (see
+/// `FusionState::guide`): the released system is solved by the SVD, 0.5 ms at n = 32.
+pub const RELEASE_MAX_AGENTS: usize = 32;
 /// Fusion's fixed configuration, derived from the scenario.
 #[derive(Debug, Clone, PartialEq)]
 pub struct FusionConfig {
@@ -409,6 +412,11 @@ impl Fusion {
     /// `brace_release_mps2` of acceleration. Only then are the two end braces released for
     /// that tick and the system solved without them; if that fails too, the SPEC outcome
     /// stands. With `grip_end_braces = false` they are released at every gripping tick.
+    ///
+    /// The released graph (2n − 5 links) is not the structured solver's band, so its solve
+    /// is the SVD, O(n³): 3.9 ms at n = 64, seconds at n = 300. So the release is tried only
+    /// up to [`RELEASE_MAX_AGENTS`]; above, the SPEC outcome stands (the structured solve
+    /// of the released graph is the step that would lift this).
     fn guide(&mut self, agents: &[AgentKin], view: &TargetView, phase: Phase, flags: &mut [u32]) {
         let n = agents.len();
         let rest = self.rest_lengths.as_deref().unwrap_or(&[]);
@@ -426,7 +434,9 @@ impl Fusion {
             solve(ws, &self.graph.without_end_braces())
         } else {
             let spec = solve(ws, &self.graph);
-            if spec.is_ok() && inner_demand_mps2(agents, &ws.u) <= cfg.brace_release_mps2 {
+            if n > RELEASE_MAX_AGENTS
+                || (spec.is_ok() && inner_demand_mps2(agents, &ws.u) <= cfg.brace_release_mps2)
+            {
                 spec
             } else {
                 match solve(ws, &self.graph.without_end_braces()) {
