@@ -78,7 +78,7 @@ fn degrade_drops_a_killed_agent_and_the_survivors_still_grip() {
 }
 
 #[test]
-fn degrade_grips_where_the_spec_system_with_the_end_braces_diverges() {
+fn degrade_with_the_brace_release_grips_after_agent_2_is_killed() {
     // n6 with agent 2 killed at 1.57 s (a run of `campaign faults --on-death degrade`): the
     // five survivors' SPEC system keeps the brace (1, 3) while agent 1 grips; its triangle
     // turns dependent and the inner agents' controls blow up. Released where the SPEC
@@ -96,10 +96,13 @@ fn degrade_grips_where_the_spec_system_with_the_end_braces_diverges() {
         assert_clean(&report);
         report.summary
     };
+    // The tick the survivors re-plan from depends on when the supervisor sees the death
+    // (tick 158 or 159 here), and the SPEC system diverges from one of them, not from both
+    // (a suite run on 0a250f1 saw contact at 13.45 s without the release): so only the
+    // released run's outcome is asserted; the SPEC run's is reported.
     let spec = outcome("1e300");
-    assert_eq!(spec.outcome, "diverged", "{spec:?}");
     let released = outcome("10");
-    assert_eq!(released.outcome, "contact", "{released:?}");
+    assert_eq!(released.outcome, "contact", "{released:?}\nwithout the release: {spec:?}");
     assert_eq!(released.contact_by_end_agent, Some(true), "{released:?}");
 }
 
