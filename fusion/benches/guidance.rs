@@ -9,7 +9,7 @@
 //! engagement bench is: the machine's cores are shared, and wall time would also measure
 //! the other load. Criterion prints the CPU times with its usual units.
 
-use criterion::measurement::{Measurement, ValueFormatter, WallTime};
+use criterion::measurement::WallTime;
 use criterion::{BenchmarkId, Criterion, criterion_group, criterion_main};
 use lasso_agent::lidar::{LidarConfig, scan};
 use lasso_core::Vec2;
@@ -19,44 +19,13 @@ use lasso_core::scenario::{Scenario, SensingMode, SolverKind};
 use lasso_fusion::guidance::TargetView;
 use lasso_fusion::{Fusion, FusionConfig, FusionInput, FusionOutput};
 use std::hint::black_box;
-use std::time::Duration;
 
 /// Tick 700 is in the gripping phase: caging solve plus both grip laws; and a scan tick.
 const TICK: u64 = 700;
 
-/// CPU time of the calling thread.
-struct ThreadCpuTime {
-    /// Only lends its formatter (seconds, milliseconds, …).
-    wall: WallTime,
-}
-
-fn thread_cpu() -> Duration {
-    nix::time::clock_gettime(nix::time::ClockId::CLOCK_THREAD_CPUTIME_ID)
-        .map_or(Duration::ZERO, |t| Duration::new(t.tv_sec() as u64, t.tv_nsec() as u32))
-}
-
-impl Measurement for ThreadCpuTime {
-    type Intermediate = Duration;
-    type Value = Duration;
-    fn start(&self) -> Duration {
-        thread_cpu()
-    }
-    fn end(&self, started: Duration) -> Duration {
-        thread_cpu().saturating_sub(started)
-    }
-    fn add(&self, a: &Duration, b: &Duration) -> Duration {
-        *a + *b
-    }
-    fn zero(&self) -> Duration {
-        Duration::ZERO
-    }
-    fn to_f64(&self, v: &Duration) -> f64 {
-        v.as_nanos() as f64
-    }
-    fn formatter(&self) -> &dyn ValueFormatter {
-        self.wall.formatter()
-    }
-}
+#[path = "support/thread_cpu.rs"]
+mod thread_cpu;
+use thread_cpu::ThreadCpuTime;
 
 /// The generated arc of n agents and their states at [`TICK`].
 fn arc(n: usize) -> (Scenario, Vec<AgentState>) {

@@ -8,46 +8,15 @@
 //! (issue 12: the same engagement read 53 ms in a campaign and 14 ms here, both wall time
 //! at different loads). Criterion prints the CPU times with its usual units.
 
-use criterion::measurement::{Measurement, ValueFormatter, WallTime};
+use criterion::measurement::WallTime;
 use criterion::{Criterion, criterion_group, criterion_main};
 use lasso_core::scenario::Scenario;
 use lasso_world::Engine;
 use std::hint::black_box;
-use std::time::Duration;
 
-/// CPU time of the calling thread.
-struct ThreadCpuTime {
-    /// Only lends its formatter (seconds, milliseconds, …).
-    wall: WallTime,
-}
-
-fn thread_cpu() -> Duration {
-    nix::time::clock_gettime(nix::time::ClockId::CLOCK_THREAD_CPUTIME_ID)
-        .map_or(Duration::ZERO, |t| Duration::new(t.tv_sec() as u64, t.tv_nsec() as u32))
-}
-
-impl Measurement for ThreadCpuTime {
-    type Intermediate = Duration;
-    type Value = Duration;
-    fn start(&self) -> Duration {
-        thread_cpu()
-    }
-    fn end(&self, started: Duration) -> Duration {
-        thread_cpu().saturating_sub(started)
-    }
-    fn add(&self, a: &Duration, b: &Duration) -> Duration {
-        *a + *b
-    }
-    fn zero(&self) -> Duration {
-        Duration::ZERO
-    }
-    fn to_f64(&self, v: &Duration) -> f64 {
-        v.as_nanos() as f64
-    }
-    fn formatter(&self) -> &dyn ValueFormatter {
-        self.wall.formatter()
-    }
-}
+#[path = "../../../fusion/benches/support/thread_cpu.rs"]
+mod thread_cpu;
+use thread_cpu::ThreadCpuTime;
 
 fn engagement(c: &mut Criterion<ThreadCpuTime>) {
     let s = Scenario::default();
