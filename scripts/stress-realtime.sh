@@ -55,9 +55,10 @@ for k in $(seq 1 "$runs"); do
   fi
   [ $((k % 20)) -eq 0 ] && echo "$k runs, $bad failed"
 done
-misses=$(cat "$out"/run-*.json | grep -o '"deadline_misses": *[0-9]*' | awk -F: '{s+=$2} END {print s+0}')
+misses=$(cat "$out"/run-*.json | grep -o "\"deadline_misses\": *[0-9]*, *\"deadlines\"" | awk -F"[:,]" "{s+=\$2} END {print s+0}")
+stalled=$(cat "$out"/run-*.json | grep -o "\"misses_in_stalls\": *[0-9]*" | awk -F: "{s+=\$2} END {print s+0}")
 steal=$(cat "$out"/run-*.json | grep -o '"steal_ms": *[0-9.]*' | awk -F: '{s+=$2} END {printf "%.0f", s}')
-echo "$runs runs under $kind load of $load jobs: $bad failed or stalled; deadline misses (all lines) $misses; hypervisor steal $steal ms in all; files in $out"
+echo "$runs runs under $kind load of $load jobs: $bad failed or stalled; deadline misses $misses, of them $stalled in machine-wide stalls; hypervisor steal $steal ms in all; files in $out"
 if [ -n "$cycpid" ]; then
   kill -INT "$cycpid" 2>/dev/null; wait "$cycpid" 2>/dev/null; cycpid=
   # Histogram lines: latency in µs, then one count per CPU thread.

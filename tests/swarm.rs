@@ -230,7 +230,14 @@ fn real_time_runs_reach_contact_and_report_every_agents_latency() {
             assert_eq!(u64::from(r.buckets.iter().sum::<u32>()), r.count, "every sample is in a bucket");
             assert!(r.windows > 0 && r.window_late_us[..r.windows as usize].iter().any(|&v| v > 0.0));
             assert_ne!(r.hot_path_allocations, u64::MAX, "the binary counts allocations");
+            let per_window: u64 = r.window_misses.iter().map(|&m| u64::from(m)).sum();
+            assert_eq!(per_window, r.deadline_misses, "every miss is in its window");
         }
+        let stalls = lasso_core::latency::machine_stalls(&report.latency, s.scenario.dt_s * 1e6);
+        for (r, in_stalls) in report.latency.iter().zip(&stalls.misses_in_stalls) {
+            assert!(*in_stalls <= r.deadline_misses, "{stalls:?}");
+        }
+        assert_eq!(*stalls.misses_in_stalls.last().unwrap(), 0, "fusion is never part of a machine stall");
         // The counts are printed, not asserted: besides lasso's own (none in the agents'
         // and target's periods, see tests/hot_path.rs), iceoryx2 0.10 allocates in its error
         // path when a wake-up cannot be delivered because the reader's socket is full, which

@@ -80,11 +80,12 @@ impl Meter {
     /// The period of `tick` started (or, fusion, its commands left) `late_ns` after it was
     /// due; more than one period late is a deadline miss.
     pub fn lateness(&mut self, tick: u64, late_ns: u64) {
+        let w = self.window(tick);
         if late_ns > self.period_ns {
             self.report.deadline_misses += 1;
+            self.report.window_misses[w] = self.report.window_misses[w].saturating_add(1);
         }
         self.worst_late_ns = self.worst_late_ns.max(late_ns);
-        let w = self.window(tick);
         let v = &mut self.report.window_late_us[w];
         *v = v.max(late_ns as f32 / 1e3);
     }
@@ -134,6 +135,67 @@ impl Meter {
     }
 }
 
+/// The deadline misses of a real-time run split into those of machine-wide stalls and the
+/// rest (issue 10).
+///
+/// The agents and the target keep periods on their own clocks and do not wait for one
+/// another inside a period. Every one of them has a period boundary in any interval of one
+/// period dt, so if the machine stops running the guest for L seconds (the hypervisor
+/// descheduled it, or a higher-priority task held every CPU), each of them starts some period
+/// at least L − dt late, and the worst of them about L late. A window of the over-time
+/// series is therefore a **machine-wide stall** when
+///
+/// - some process missed a deadline in it (a period started more than dt late), and
+/// - every agent that reported and the target were late in it by at least
+///   max(dt / 10, worst − dt − dt / 4): the lateness one common stall gives each of them,
+///   less a quarter period for the queueing after it (six processes resume on two CPUs), and
+///   at least a tenth of a period, ten times an ordinary period's lateness here, so that
+///   "late together" never means "on time together".
+///
+/// A process late on its own, with the others on time, is never machine-wide. Fusion is left
+/// out of the test (its miss is measured from its newest input, which a stall delays as well),
+/// and so is a run with fewer than two such processes. On this machine the stalls are the
+/// hypervisor's: `scripts/stress-realtime.sh -y` shows a SCHED_FIFO 99 cyclictest thread,
+/// which nothing in the guest can preempt, late by as much in the same batch.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct MachineStalls {
+    /// Windows that were machine-wide stalls.
+    pub windows: u64,
+    /// Ticks per window.
+    pub window_ticks: u64,
+    /// Per report (in the order given): its misses inside those windows.
+    pub misses_in_stalls: Vec<u64>,
+}
+
+/// Splits the misses of `reports` (real-time reports of one run, any order; periods of
+/// `period_us`) into machine-wide stalls and the rest; see [`MachineStalls`].
+pub fn machine_stalls(reports: &[LatencyReport], period_us: f64) -> MachineStalls {
+    use crate::messages::FUSION_ID;
+    let keeps_periods = |r: &LatencyReport| r.realtime == 1 && r.header.sender_id != FUSION_ID;
+    let periodic: Vec<&LatencyReport> = reports.iter().filter(|r| keeps_periods(r)).collect();
+    let window_ticks = periodic.first().map_or(1, |r| r.window_ticks);
+    let mut out = MachineStalls { windows: 0, window_ticks, misses_in_stalls: vec![0; reports.len()] };
+    if periodic.len() < 2 || periodic.iter().any(|r| r.window_ticks != window_ticks) {
+        return out;
+    }
+    for w in 0..LATENCY_WINDOWS {
+        if periodic.iter().all(|r| r.window_misses[w] == 0) {
+            continue;
+        }
+        let worst = periodic.iter().map(|r| f64::from(r.window_late_us[w])).fold(0.0, f64::max);
+        let floor = (period_us / 10.0).max(worst - 1.25 * period_us);
+        if periodic.iter().all(|r| f64::from(r.window_late_us[w]) >= floor) {
+            out.windows += 1;
+            for (k, r) in reports.iter().enumerate() {
+                if keeps_periods(r) {
+                    out.misses_in_stalls[k] += u64::from(r.window_misses[w]);
+                }
+            }
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -169,5 +231,50 @@ mod tests {
         assert_eq!(r.buckets.iter().sum::<u32>(), 1);
         assert!(r.hop_p50_us.is_nan(), "no hop recorded");
         assert_eq!(r.hot_path_allocations, 0);
+        assert_eq!(r.window_misses[12], 1);
+        assert_eq!(r.window_misses[0], 0, "9 ms late is not a miss");
+    }
+
+    /// A real-time report from `sender`, period 10 ms, windows of 8 ticks, late by
+    /// `late_ms` at each tick given.
+    fn late_at(sender: u32, late: &[(u64, f64)]) -> LatencyReport {
+        let mut m = Meter::new(4000, 10_000_000).unwrap();
+        for &(t, ms) in late {
+            m.lateness(t, (ms * 1e6) as u64);
+        }
+        m.report(Header { sender_id: sender, ..Header::default() }, true, None)
+    }
+
+    #[test]
+    fn misses_are_machine_wide_only_in_windows_where_every_agent_and_the_target_was_late_together() {
+        use crate::messages::{FUSION_ID, TARGET_ID};
+        // Window 12 (ticks 96–103): a 14 ms stall; agents start 13.9 ms late, the target,
+        // whose boundary fell 10 ms into the stall, 3.8 ms (as seen in a real batch).
+        // Window 50: agent 2 alone 11 ms late, the rest on time. Window 100: every agent
+        // 12 ms late, the target on time (0.1 ms).
+        let reports = [
+            late_at(1, &[(100, 13.9), (800, 12.0), (401, 0.1)]),
+            late_at(2, &[(100, 13.8), (400, 11.0), (800, 12.0)]),
+            late_at(TARGET_ID, &[(101, 3.8), (400, 0.1), (800, 0.1)]),
+            late_at(FUSION_ID, &[(100, 0.5)]),
+        ];
+        let s = machine_stalls(&reports, 10_000.0);
+        assert_eq!(s.windows, 1, "{s:?}");
+        assert_eq!(s.window_ticks, 8);
+        assert_eq!(s.misses_in_stalls, vec![1, 1, 0, 0], "the target's 3.8 ms is not a miss of its own");
+        // A 30 ms stall: everyone at least 30 − 12.5 ms late.
+        let long = [late_at(1, &[(100, 30.0)]), late_at(TARGET_ID, &[(100, 18.0)])];
+        assert_eq!(machine_stalls(&long, 10_000.0).misses_in_stalls, vec![1, 1]);
+        let short_of_it = [late_at(1, &[(100, 30.0)]), late_at(TARGET_ID, &[(100, 16.0)])];
+        assert_eq!(machine_stalls(&short_of_it, 10_000.0).windows, 0);
+        // Fusion missing does not make a window machine-wide.
+        let quiet = [late_at(1, &[]), late_at(TARGET_ID, &[]), late_at(FUSION_ID, &[(5, 20.0)])];
+        assert_eq!(machine_stalls(&quiet, 10_000.0).windows, 0);
+        // One periodic process alone says nothing about the machine.
+        let alone = [late_at(TARGET_ID, &[(100, 20.0)])];
+        assert_eq!(
+            machine_stalls(&alone, 10_000.0),
+            MachineStalls { windows: 0, window_ticks: 8, misses_in_stalls: vec![0] }
+        );
     }
 }

@@ -155,11 +155,12 @@ fn allocations(r: &LatencyReport) -> Value {
 /// The JSON fields of the reports: `latency_us` keyed by agent id (in lockstep the
 /// real-time-only fields are null), `fusion_latency_us`, `deadline_misses` (the total) and
 /// `deadlines` and `hot_path_allocations` per process.
-fn report_json(v: &mut Value, report: &SwarmReport) {
+fn report_json(v: &mut Value, report: &SwarmReport, period_us: f64) {
     let mut lat = serde_json::Map::new();
     let mut deadlines = serde_json::Map::new();
     let mut allocs = serde_json::Map::new();
-    for r in &report.latency {
+    let stalls = lasso_core::latency::machine_stalls(&report.latency, period_us);
+    for (k, r) in report.latency.iter().enumerate() {
         let rt = r.realtime == 1;
         let rt_only = |x: Value| if rt { x } else { Value::Null };
         let entry = json!({
@@ -178,8 +179,11 @@ fn report_json(v: &mut Value, report: &SwarmReport) {
             });
         }
         if rt {
-            deadlines
-                .insert(process(r), json!({"misses": r.deadline_misses, "worst_late_us": r.worst_late_us}));
+            deadlines.insert(
+                process(r),
+                json!({"misses": r.deadline_misses, "misses_in_machine_stalls": stalls.misses_in_stalls[k],
+                       "worst_late_us": r.worst_late_us}),
+            );
             allocs.insert(process(r), allocations(r));
         }
     }
@@ -187,12 +191,16 @@ fn report_json(v: &mut Value, report: &SwarmReport) {
     if !deadlines.is_empty() {
         v["deadline_misses"] = report.latency.iter().map(|r| r.deadline_misses).sum::<u64>().into();
         v["deadlines"] = deadlines.into();
+        v["machine_stalls"] = json!({
+            "windows": stalls.windows, "window_ticks": stalls.window_ticks,
+            "misses_in_stalls": stalls.misses_in_stalls.iter().sum::<u64>(),
+        });
         v["hot_path_allocations"] = allocs.into();
     }
 }
 
 /// The human table of the reports.
-fn report_table(report: &SwarmReport) {
+fn report_table(report: &SwarmReport, period_us: f64) {
     let agents: Vec<&LatencyReport> = report.latency.iter().filter(|r| is_agent(r)).collect();
     let realtime = report.latency.iter().any(|r| r.realtime == 1);
     if !agents.is_empty() && !realtime {
@@ -237,6 +245,17 @@ fn report_table(report: &SwarmReport) {
                 process(r),
                 r.deadline_misses,
                 r.worst_late_us
+            );
+        }
+        let stalls = lasso_core::latency::machine_stalls(&report.latency, period_us);
+        let total: u64 = report.latency.iter().map(|r| r.deadline_misses).sum();
+        if stalls.windows > 0 {
+            println!(
+                "machine stalls  {} of the {total} misses fell in {} windows of {} ticks where every agent and the target \
+                 were late together: the machine, not lasso, stopped (see `machine`, hypervisor steal)",
+                stalls.misses_in_stalls.iter().sum::<u64>(),
+                stalls.windows,
+                stalls.window_ticks
             );
         }
         let counted: Vec<String> = report
@@ -291,7 +310,7 @@ pub fn run(
             RunMode::Realtime => "realtime",
         }
         .into();
-        report_json(&mut v, &report);
+        report_json(&mut v, &report, scenario.scenario.dt_s * 1e6);
         v["run_id"] = format!("{:016x}", report.run_id).into();
         v["child_pids"] = report.child_pids.clone().into();
         if let Some([p50, p99]) = report.tick_us_p50_p99 {
@@ -326,7 +345,7 @@ pub fn run(
     if let Some([p50, p99]) = report.tick_us_p50_p99 {
         println!("lockstep tick   median {p50:.1} µs, p99 {p99:.1} µs");
     }
-    report_table(&report);
+    report_table(&report, scenario.scenario.dt_s * 1e6);
     println!("{}", machine.line());
     Ok(())
 }

@@ -21,7 +21,7 @@ use iceoryx2::prelude::ZeroCopySend;
 /// edges) and the `window_*` arrays the worst latency and lateness per window of
 /// `window_ticks` ticks, so a reader sees when the misses happened.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("lasso::LatencyReport2")]
+#[type_name("lasso::LatencyReport3")]
 #[repr(C)]
 pub struct LatencyReport {
     /// Sender is the process.
@@ -65,6 +65,10 @@ pub struct LatencyReport {
     pub window_max_us: [f32; LATENCY_WINDOWS],
     /// Worst lateness per window, µs.
     pub window_late_us: [f32; LATENCY_WINDOWS],
+    /// Deadline misses per window (saturating), so the supervisor can tell a machine-wide
+    /// stall, every process late together, from a process's own miss
+    /// ([`crate::latency::machine_stalls`]).
+    pub window_misses: [u16; LATENCY_WINDOWS],
 }
 
 impl Default for LatencyReport {
@@ -90,6 +94,7 @@ impl Default for LatencyReport {
             buckets: [0; LATENCY_BUCKETS],
             window_max_us: [0.0; LATENCY_WINDOWS],
             window_late_us: [0.0; LATENCY_WINDOWS],
+            window_misses: [0; LATENCY_WINDOWS],
         }
     }
 }
