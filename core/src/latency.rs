@@ -146,11 +146,14 @@ impl Meter {
 /// series is therefore a **machine-wide stall** when
 ///
 /// - some process missed a deadline in it (a period started more than dt late), and
-/// - every agent that reported and the target were late in it by at least
+/// - every agent that reported and the target were late in it, or in a window next to it,
+///   by at least
 ///   max(dt / 10, worst − dt − dt / 4): the lateness one common stall gives each of them,
 ///   less a quarter period for the queueing after it (six processes resume on two CPUs), and
 ///   at least a tenth of a period, ten times an ordinary period's lateness here, so that
-///   "late together" never means "on time together".
+///   "late together" never means "on time together". The late period of each process is the
+///   first it starts after the stall, at most about two ticks apart from the others', so a
+///   stall at a window's edge puts some of them in the next window: hence the neighbours.
 ///
 /// A process late on its own, with the others on time, is never machine-wide. Fusion is left
 /// out of the test (its miss is measured from its newest input, which a stall delays as well),
@@ -182,9 +185,14 @@ pub fn machine_stalls(reports: &[LatencyReport], period_us: f64) -> MachineStall
         if periodic.iter().all(|r| r.window_misses[w] == 0) {
             continue;
         }
-        let worst = periodic.iter().map(|r| f64::from(r.window_late_us[w])).fold(0.0, f64::max);
+        let near = |r: &LatencyReport| {
+            r.window_late_us[w.saturating_sub(1)..(w + 2).min(LATENCY_WINDOWS)]
+                .iter()
+                .fold(0.0, |m, &v| f64::max(m, v.into()))
+        };
+        let worst = periodic.iter().map(|r| near(r)).fold(0.0, f64::max);
         let floor = (period_us / 10.0).max(worst - 1.25 * period_us);
-        if periodic.iter().all(|r| f64::from(r.window_late_us[w]) >= floor) {
+        if periodic.iter().all(|r| near(r) >= floor) {
             out.windows += 1;
             for (k, r) in reports.iter().enumerate() {
                 if keeps_periods(r) {
@@ -262,6 +270,10 @@ mod tests {
         assert_eq!(s.windows, 1, "{s:?}");
         assert_eq!(s.window_ticks, 8);
         assert_eq!(s.misses_in_stalls, vec![1, 1, 0, 0], "the target's 3.8 ms is not a miss of its own");
+        // A stall at a window's edge: the target's late period is the first of the next window.
+        let edge =
+            [late_at(1, &[(103, 11.0)]), late_at(2, &[(103, 11.0)]), late_at(TARGET_ID, &[(104, 7.0)])];
+        assert_eq!(machine_stalls(&edge, 10_000.0).misses_in_stalls, vec![1, 1, 0]);
         // A 30 ms stall: everyone at least 30 − 12.5 ms late.
         let long = [late_at(1, &[(100, 30.0)]), late_at(TARGET_ID, &[(100, 18.0)])];
         assert_eq!(machine_stalls(&long, 10_000.0).misses_in_stalls, vec![1, 1]);
