@@ -21,6 +21,10 @@ pub const MAX_AGENTS: usize = 64;
 /// link).
 pub const MAX_OBSTACLES: usize = 256;
 
+/// The most agents for which the guidance avoids obstacles (SPEC §13): the prioritised
+/// solve that takes the avoidance rows is dense, O(n³) (`fusion/src/guidance/prioritised.rs`).
+pub const MAX_AVOID_AGENTS: usize = 64;
+
 /// The most agents an in-process run (`lasso sim`, `lasso campaign`) may have: nothing
 /// there is a fixed-size array, and the structured solve is O(n).
 pub const MAX_SIM_AGENTS: usize = 4096;
@@ -231,6 +235,21 @@ pub struct GuidanceSpec {
     /// solution asks an inner agent (2 … n − 1) for more than this acceleration, m/s² (> 0).
     /// Elsewhere the SPEC system is kept to the bit; a large value never releases them.
     pub grip_brace_release_mps2: f64,
+    /// SPEC §13: the guidance avoids the obstacles (false: the rows never enter; the world
+    /// still has the obstacles, so the referee still ends a run at one).
+    pub avoid_obstacles: bool,
+    /// SPEC §13: the clearance m kept beyond an obstacle's radius, R̄_o = R_o + m, m (≥ 0).
+    pub obstacle_margin_m: f64,
+    /// SPEC §13: the look-ahead horizon T_h: a row enters only when the time to closest
+    /// approach (agent) or to the enlarged disc (chain link) is within it, s (> 0).
+    pub obstacle_horizon_s: f64,
+    /// K_o of the agent-against-obstacle row, ẏ_io = −K_o y_io, 1/s (> 0).
+    pub obstacle_k: f64,
+    /// K₂ of the chain-link-against-obstacle row, 1/s² (> 0; K₁ = 2 √K₂, critically damped).
+    pub obstacle_link_k: f64,
+    /// The most acceleration one avoidance row may ask for on its own (the cap near
+    /// head-on, where the agent row's coefficients vanish), m/s² (> 0).
+    pub obstacle_max_accel_mps2: f64,
 }
 
 /// The minimum-norm solver of the caging system (SPEC §5).
@@ -364,6 +383,12 @@ impl Default for GuidanceSpec {
             grip_max_graze_accel_mps2: 50.0,
             grip_end_braces: true,
             grip_brace_release_mps2: 10.0,
+            avoid_obstacles: true,
+            obstacle_margin_m: 1.0,
+            obstacle_horizon_s: 4.0,
+            obstacle_k: 1.0,
+            obstacle_link_k: 1.0,
+            obstacle_max_accel_mps2: 20.0,
         }
     }
 }

@@ -104,6 +104,14 @@ impl Estimator {
         self.ekf = ekf;
     }
 
+    /// The obstacles as the lidar has tracked them (SPEC §13, issue 14 item 3), for the
+    /// guidance's avoidance rows in lidar mode. A placeholder: the sensing branch (`osense`)
+    /// fills it with its tracks; until then it is empty and the guidance sees no obstacle
+    /// in lidar mode.
+    pub fn obstacle_views(&self) -> &[crate::guidance::avoid::ObstacleView] {
+        &[]
+    }
+
     /// The configuration.
     pub fn config(&self) -> &EstimatorConfig {
         &self.cfg

@@ -16,7 +16,9 @@ use lasso_core::messages::{
 use lasso_core::scenario::{BeforeFeedback, Scenario, SensingMode, SolverKind};
 use thiserror::Error;
 
+mod avoid;
 mod recovery;
+pub use avoid::{ACTIVE_SET_ROUNDS, AvoidConfig, AvoidWorkspace, views_at};
 pub use recovery::RecoveryError;
 
 /// The most agents for which the gripping phase may release the end braces (see
@@ -57,6 +59,11 @@ pub struct FusionConfig {
     pub known_target_accel: bool,
     /// The estimator's configuration.
     pub estimator: EstimatorConfig,
+    /// The scenario's obstacles (SPEC §13): the guidance's truth in perfect-state mode.
+    pub obstacles: Vec<lasso_core::obstacle::Obstacle>,
+    /// The obstacle avoidance (SPEC §13); `None` without obstacles or with
+    /// `guidance.avoid_obstacles = false`.
+    pub avoid: Option<AvoidConfig>,
 }
 
 impl FusionConfig {
@@ -97,6 +104,8 @@ impl FusionConfig {
             before_feedback: s.estimation.before_feedback,
             known_target_accel: s.estimation.known_target_accel,
             estimator: EstimatorConfig::from_scenario(s),
+            obstacles: s.obstacles(),
+            avoid: AvoidConfig::from_scenario(s),
         }
     }
 }
@@ -177,6 +186,8 @@ pub struct Fusion {
     caging: CagingWorkspace,
     /// Scratch: the flags of the tick being planned (a step allocates nothing of its own).
     flags: Vec<u32>,
+    /// The obstacle avoidance's buffers (scratch, reused every step).
+    avoid: AvoidWorkspace,
 }
 
 impl Fusion {
@@ -193,6 +204,7 @@ impl Fusion {
             prev_states: None,
             caging: CagingWorkspace::default(),
             flags: Vec::with_capacity(n),
+            avoid: AvoidWorkspace::default(),
             cfg,
         }
     }
@@ -370,6 +382,7 @@ impl Fusion {
         let mut flags = std::mem::take(&mut self.flags);
         flags.clear();
         flags.resize(n, 0);
+        self.update_obstacle_views(tick);
         match target {
             None => {
                 // SPEC §9: before the filter is initialised there is no estimate; hold course.
@@ -447,7 +460,16 @@ impl Fusion {
                 }
             }
         };
-        if let Err(e) = caging {
+        // SPEC §13: the avoidance rows that threaten and that this solution violates enter a
+        // prioritised solve (step/avoid.rs); otherwise the solution above stands, to the bit.
+        let avoided = match &cfg.avoid {
+            Some(acfg) if !matches!(caging, Err(GuidanceError::Cone(_))) => {
+                let x = weighted_sum(&cfg.caging.lambda, agents.iter().map(|a| a.position));
+                Self::avoid_caging(&mut self.avoid, acfg, agents, x, ws, caging.is_ok(), flags)
+            }
+            _ => false,
+        };
+        if let (Err(e), false) = (&caging, avoided) {
             let flag = match e {
                 GuidanceError::Cone(_) => command_flags::CONE_UNDEFINED,
                 _ => command_flags::CAGING_SINGULAR,
@@ -464,9 +486,17 @@ impl Fusion {
             for (end, (k, m)) in [(0, 1), (n - 1, n - 2)].into_iter().enumerate() {
                 // The neighbour's caging controls (SPEC §6), never a grip result.
                 let u_m = [u[2 * m], u[2 * m + 1]];
-                match grip_end_agent(agents, view, k, m, u_m, &self.cfg.grip) {
-                    Ok(uk) => self.last[k] = uk,
-                    Err(_) => {
+                let grip = grip_end_agent(agents, view, k, m, u_m, &self.cfg.grip).ok();
+                let avoided = self.cfg.avoid.is_some().then_some(()).and_then(|()| {
+                    Self::avoid_grip(&mut self.avoid, &self.cfg.grip, agents, view, k, m, u_m, grip)
+                });
+                match (avoided, grip) {
+                    (Some(uk), _) => {
+                        self.last[k] = uk;
+                        flags[k] |= command_flags::AVOIDING;
+                    }
+                    (None, Some(uk)) => self.last[k] = uk,
+                    (None, None) => {
                         self.last[k] = held[end];
                         flags[k] |= command_flags::GRIP_SINGULAR;
                     }

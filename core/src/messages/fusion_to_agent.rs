@@ -43,6 +43,8 @@ pub mod command_flags {
     /// No estimate of the target exists yet (or `before_feedback = "hold"`); the agent holds
     /// its course (zero command).
     pub const NO_ESTIMATE: u32 = 8;
+    /// An obstacle avoidance row (SPEC §13) acted on this agent's command.
+    pub const AVOIDING: u32 = 16;
     /// The flags that mean degenerate geometry (counted as `degenerate_steps`).
     pub const DEGENERATE: u32 = CAGING_SINGULAR | GRIP_SINGULAR | CONE_UNDEFINED;
 }

@@ -1,7 +1,7 @@
 //! Domain checks of a loaded scenario (every value, and the thesis's geometric
 //! assumptions); each error names the first offending key.
 
-use super::{Lambda, MAX_OBSTACLES, MAX_SIM_AGENTS, Scenario, ScenarioError, invalid};
+use super::{Lambda, MAX_AVOID_AGENTS, MAX_OBSTACLES, MAX_SIM_AGENTS, Scenario, ScenarioError, invalid};
 use crate::geometry::Vec2;
 
 impl Scenario {
@@ -85,6 +85,10 @@ impl Scenario {
             ("guidance.grip_max_graze_accel_mps2", g.grip_max_graze_accel_mps2),
             ("guidance.grip_damping_above_mps2", g.grip_damping_above_mps2),
             ("guidance.grip_brace_release_mps2", g.grip_brace_release_mps2),
+            ("guidance.obstacle_horizon_s", g.obstacle_horizon_s),
+            ("guidance.obstacle_k", g.obstacle_k),
+            ("guidance.obstacle_link_k", g.obstacle_link_k),
+            ("guidance.obstacle_max_accel_mps2", g.obstacle_max_accel_mps2),
         ] {
             positive(k, v)?;
         }
@@ -94,6 +98,7 @@ impl Scenario {
             ("guidance.link_kp", g.link_kp),
             ("guidance.link_kd", g.link_kd),
             ("guidance.grip_damping", g.grip_damping),
+            ("guidance.obstacle_margin_m", g.obstacle_margin_m),
         ] {
             if v < 0.0 {
                 return Err(invalid(k, format!("must be ≥ 0, got {v}")));
@@ -222,6 +227,16 @@ impl Scenario {
                 format!("at most {MAX_OBSTACLES} obstacles (MAX_OBSTACLES), got {}", self.obstacles.len()),
             ));
         }
+        let n = self.agents.len();
+        if self.guidance.avoid_obstacles && !self.obstacles.is_empty() && n > MAX_AVOID_AGENTS {
+            return Err(invalid(
+                "guidance.avoid_obstacles",
+                format!(
+                    "the guidance avoids obstacles for at most {MAX_AVOID_AGENTS} agents (MAX_AVOID_AGENTS: \
+                     its prioritised solve is dense), got {n}; set it to false to run without avoidance"
+                ),
+            ));
+        }
         let agents: Vec<Vec2> = self.agents.iter().map(|a| Vec2::from(a.position_m)).collect();
         let target = Vec2::from(self.target.position_m);
         for (k, o) in self.obstacles().iter().enumerate() {
@@ -281,6 +296,11 @@ impl Scenario {
             ("guidance.grip_damping_above_mps2".into(), g.grip_damping_above_mps2),
             ("guidance.grip_max_graze_accel_mps2".into(), g.grip_max_graze_accel_mps2),
             ("guidance.grip_brace_release_mps2".into(), g.grip_brace_release_mps2),
+            ("guidance.obstacle_margin_m".into(), g.obstacle_margin_m),
+            ("guidance.obstacle_horizon_s".into(), g.obstacle_horizon_s),
+            ("guidance.obstacle_k".into(), g.obstacle_k),
+            ("guidance.obstacle_link_k".into(), g.obstacle_link_k),
+            ("guidance.obstacle_max_accel_mps2".into(), g.obstacle_max_accel_mps2),
             ("limits.min_speed_mps".into(), l.min_speed_mps),
             ("limits.max_speed_mps".into(), l.max_speed_mps),
             ("limits.max_accel_mps2".into(), l.max_accel_mps2),

@@ -40,6 +40,37 @@
 //!   V_θ = 0, and ḃ = −K (b − sign(b) √(R̄_o² + w_o)) picks a side. That is the same row
 //!   divided by 2b; it is not built here.
 //!
+//! # 1b. The same row on the miss distance, with a side (what the guidance uses)
+//!
+//! y_io = b² − R̄_o² with b = r V_θ / |V| (|V|² = V_r² + V_θ²) the signed miss distance:
+//! b = (d × Δv) / |Δv| with d = p_o − p_i, Δv = v_o − v_i, and the obstacle's position
+//! relative to the agent at closest approach is −b n̂, n̂ = Δv / |Δv| turned by +90°. The
+//! cone form drives |b| up on the side the miss already is; near head-on that side is a
+//! coin toss, and for an agent of the chain the wrong side puts the obstacle across a rope
+//! link. So the guidance chooses the side: the obstacle is to pass on the side of the agent
+//! that a unit vector `outward` points to (away from the formation's virtual point X: the
+//! obstacle then passes outside the chain), σ = −sign(n̂·outward), and asks for
+//! σ ḃ = −K_o (σ b − b*) with b* = √(R̄_o² + w_o), the reference of §1 (y = w_o ⟺ |b| = b*).
+//! w_o > 0 matters here: with b* = R̄_o the miss would only approach the threat's boundary,
+//! and the row would stay in until the closest approach. b is constant along straight
+//! motion, and by SPEC §2 with
+//! a_T − a_O = −a_i
+//!
+//! ```text
+//!   ∂b/∂V_θ = r V_r² / |V|³,   ∂b/∂V_r = −r V_θ V_r / |V|³,
+//!   ḃ = −[∂b/∂V_θ a_i·e_θ + ∂b/∂V_r a_i·e_r],
+//! ```
+//!
+//! so the row is §1's with b's partials in place of y's, times σ:
+//! coefficient of u_α,i: σ V_i [∂b/∂V_θ cos(α_i − θ_io) − ∂b/∂V_r sin(α_i − θ_io)], of
+//! u_V,i: σ [∂b/∂V_θ sin(α_i − θ_io) + ∂b/∂V_r cos(α_i − θ_io)], right side
+//! K_o (σ b − b*): A·U = −σ ḃ. It enters on §1's threat (y_io < 0 ⟺ |b| < R̄_o, V_r < 0,
+//! inside the horizon). At head-on (V_θ = 0) ∂b/∂V_θ = r / |V| does not vanish: the
+//! degeneracy of §1 is gone, and no cap is needed there (the guidance caps every row's
+//! demand anyway). Where the miss is on the chosen side already the row is §1's divided by
+//! 2 |b|, up to the reference. The finite-difference test
+//! checks −σ ḃ = A·U.
+//!
 //! # 2. Chain link against obstacle (the derivation SPEC §13 asks for)
 //!
 //! Agents i and j = i + 1. Let D = p_j − p_i, L = |D|, e = D / L, n = (−e_y, e_x) (so
@@ -287,6 +318,76 @@ pub fn agent_obstacle_row(
         y_m2: cone.y_m2,
         v_r_mps: rel.v_r_mps,
         time_to_closest_s: -rel.r_m * rel.v_r_mps / v2,
+    })
+}
+
+/// The agent row in its miss-distance form with a chosen side (§1b of the module docs).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AgentMissRow {
+    /// Coefficients (u_α, u_V) of the agent.
+    pub coef: [f64; 2],
+    /// Right side K_o (σ b − b*), b* = √(R̄_o² + w_o); A·U = −σ ḃ.
+    pub rhs: f64,
+    /// σ b: the miss distance on the chosen side, m (negative: the obstacle passes on the
+    /// other side).
+    pub miss_m: f64,
+    /// y_io = b² − R̄_o² against the enlarged disc, m² (SPEC §3).
+    pub y_m2: f64,
+    /// V_r of the obstacle seen from the agent, m/s.
+    pub v_r_mps: f64,
+    /// Time to closest approach −r V_r / (V_r² + V_θ²), s.
+    pub time_to_closest_s: f64,
+}
+
+impl AgentMissRow {
+    /// SPEC §13's threat (y_io < 0 and V_r < 0) inside the look-ahead horizon.
+    pub fn threatens(&self, horizon_s: f64) -> bool {
+        self.y_m2 < 0.0 && self.v_r_mps < 0.0 && self.time_to_closest_s <= horizon_s
+    }
+}
+
+/// The agent row of frame `f` against obstacle `o` on the signed miss distance, the obstacle
+/// to pass on the side of the agent that `outward` points to (§1b), whether or not it
+/// threatens. Regular at head-on (V_θ = 0), where the cone form's coefficients vanish.
+pub fn agent_miss_row(
+    f: &AgentFrame,
+    o: &ObstacleView,
+    params: &AvoidParams,
+    outward: Vec2,
+) -> Result<AgentMissRow, AvoidError> {
+    let enlarged = o.radius_m + params.margin_m;
+    let rel = RelativeState::between(f.position, f.velocity, o.position, o.velocity);
+    if !rel.is_finite() || !enlarged.is_finite() || !f.speed_mps.is_finite() || !outward.is_finite() {
+        return Err(AvoidError::NonFinite);
+    }
+    if rel.r_m == 0.0 {
+        return Err(AvoidError::AtCentre);
+    }
+    let (v_r, v_t, r) = (rel.v_r_mps, rel.v_theta_mps, rel.r_m);
+    let v2 = v_r * v_r + v_t * v_t;
+    if v2 == 0.0 {
+        return Err(AvoidError::NoRelativeVelocity { speed_mps: 0.0 });
+    }
+    let speed = v2.sqrt();
+    let b = r * v_t / speed;
+    // The obstacle's position at closest approach is −b n̂ with n̂ = Δv̂ turned by +90°, so it
+    // passes on `outward`'s side when σ b > 0 with σ = −sign(n̂·outward) (+1 on a tie).
+    let dv = o.velocity - f.velocity;
+    let n_hat = Vec2::new(-dv.y, dv.x) * (1.0 / speed);
+    let sigma = if n_hat.dot(outward) > 0.0 { -1.0 } else { 1.0 };
+    let inv3 = 1.0 / (v2 * speed);
+    let (db_dvt, db_dvr) = (r * v_r * v_r * inv3, -r * v_t * v_r * inv3);
+    let e_r = (o.position - f.position) * (1.0 / r);
+    let (c, s) = f.phi(e_r);
+    let lateral = db_dvt * c - db_dvr * s;
+    let longitudinal = db_dvt * s + db_dvr * c;
+    Ok(AgentMissRow {
+        coef: [sigma * f.speed_mps * lateral, sigma * longitudinal],
+        rhs: params.k_agent * (sigma * b - (enlarged * enlarged + params.w_agent_m2).sqrt()),
+        miss_m: sigma * b,
+        y_m2: b * b - enlarged * enlarged,
+        v_r_mps: v_r,
+        time_to_closest_s: -r * v_r / v2,
     })
 }
 

@@ -54,6 +54,28 @@ pub fn grip_end_agent(
     u_m: [f64; 2],
     params: &GripParams,
 ) -> Result<[f64; 2], GuidanceError> {
+    let (c, y) = grip_rows(agents, target, k, m, u_m, params)?;
+    let u = solve_grip_2x2(agents[k].speed_mps, c, y, params)
+        .map_err(|ratio| GuidanceError::GripSingular { agent: k + 1, ratio })?;
+    if u.iter().all(|v| v.is_finite()) {
+        Ok(u)
+    } else {
+        Err(GuidanceError::NonFinite { what: "grip solution" })
+    }
+}
+
+/// The two rows of end agent `k`'s grip system (SPEC §6), coefficients of (u_α, u_V) and
+/// right sides: the graze row first, then the link to `m` with the neighbour's controls
+/// `u_m` moved to the right side. Errors where [`grip_end_agent`] would (the cone, and
+/// heading straight at the centre).
+pub fn grip_rows(
+    agents: &[AgentKin],
+    target: &TargetView,
+    k: usize,
+    m: usize,
+    u_m: [f64; 2],
+    params: &GripParams,
+) -> Result<([[f64; 2]; 2], [f64; 2]), GuidanceError> {
     let ag = &agents[k];
     let rel = RelativeState::between(ag.position, ag.velocity(), target.position, target.velocity);
     let cone = Cone::evaluate(&rel, target.radius_m)?;
@@ -70,13 +92,7 @@ pub fn grip_end_agent(
     let link = link_row(agents, k, m, None);
     let c2 = link.coef_i;
     let y2 = link.rhs - (link.coef_j[0] * u_m[0] + link.coef_j[1] * u_m[1]);
-    let u = solve_grip_2x2(ag.speed_mps, [c1, c2], [y1, y2], params)
-        .map_err(|ratio| GuidanceError::GripSingular { agent: k + 1, ratio })?;
-    if u.iter().all(|v| v.is_finite()) {
-        Ok(u)
-    } else {
-        Err(GuidanceError::NonFinite { what: "grip solution" })
-    }
+    Ok(([c1, c2], [y1, y2]))
 }
 
 /// Saturates the graze row's right side `y` so that the row, on its own, asks for at most

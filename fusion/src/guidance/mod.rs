@@ -1,5 +1,6 @@
 //! Collision-cone guidance: caging (SPEC §5), gripping (SPEC §6) and the obstacle
-//! avoidance rows (SPEC §13, not yet in the systems).
+//! avoidance rows (SPEC §13), which enter a prioritised solve (`prioritised.rs`) at the
+//! ticks where an obstacle threatens.
 //!
 //! Unknowns are ordered U = (u_α,1, u_V,1, …, u_α,n, u_V,n); agents are indexed 0..n here
 //! and 1..=n everywhere a person reads them.
@@ -8,6 +9,7 @@ pub mod avoid;
 pub mod caging;
 pub mod graph;
 pub mod grip;
+pub mod prioritised;
 pub mod rows;
 pub mod solver;
 pub mod structured;

@@ -17,6 +17,10 @@ const H: f64 = 1e-3;
 
 /// Relative tolerance of the agent row's ẏ check.
 const TOL_AGENT: f64 = 1e-8;
+/// Relative tolerance of the miss-distance row's ḃ check: the miss is tens of metres where
+/// its rate is a few mm/s, so the difference's truncation (the unicycle integral's
+/// quadrature at |t| ≤ h) reaches 2e-8 of the rate.
+const TOL_MISS: f64 = 1e-7;
 /// Relative tolerance of the link row's ḋ and d̈ checks.
 const TOL_LINK: f64 = 1e-6;
 
@@ -176,6 +180,78 @@ fn the_agent_row_matches_a_finite_difference_of_y_over_random_geometries() {
     }
     eprintln!("agent row: {checked} geometries, {threats} threats, worst relative error {worst:e}");
     assert!(checked >= 3900 && threats >= 900, "{checked} checked, {threats} threats");
+}
+
+/// The miss distance on `outward`'s side at `t`, from the geometry alone: the obstacle's
+/// position relative to the agent at closest approach, c = d − (d·ê) ê, along the unit
+/// normal to Δv on `outward`'s side (−n̂ on a tie, as the row chooses).
+fn miss_on_side(m: &Mover, o: &ObstacleView, outward: Vec2, t: f64) -> f64 {
+    let (pa, va) = m.at(t);
+    let d = obstacle_at(o, t) - pa;
+    let dv = o.velocity - va;
+    let e = dv * (1.0 / dv.norm());
+    let c = d - e * d.dot(e);
+    let n_hat = Vec2::new(-e.y, e.x);
+    let side = if n_hat.dot(outward) > 0.0 { n_hat } else { n_hat * -1.0 };
+    c.dot(side)
+}
+
+#[test]
+fn the_miss_distance_row_matches_a_finite_difference_of_the_miss_over_random_geometries() {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(15);
+    let (mut checked, mut threats, mut head_on, mut worst) = (0, 0, 0, 0.0f64);
+    for k in 0..4000 {
+        let (mut m, mut o) = random_agent_case(&mut rng, k);
+        if k % 10 == 0 {
+            // Dead on the agent's relative path: V_θ = 0, where the cone form degenerates.
+            let rel_v = m.frame().velocity - o.velocity;
+            o.position = m.p + rel_v * rng.random_range(0.5..5.0);
+            m.u[0] += 1e-3;
+        }
+        let outward = Vec2::from_angle(rng.random_range(-PI..PI));
+        let row = match agent_miss_row(&m.frame(), &o, &params(), outward) {
+            Ok(row) => row,
+            Err(AvoidError::NoRelativeVelocity { .. }) => continue,
+            Err(e) => panic!("case {k}: {e}"),
+        };
+        let enlarged = o.radius_m + params().margin_m;
+        let miss0 = miss_on_side(&m, &o, outward, 0.0);
+        assert!(
+            (row.miss_m - miss0).abs() <= 1e-9 * (1.0 + miss0.abs()),
+            "case {k}: {} vs {miss0}",
+            row.miss_m
+        );
+        let reference = (enlarged * enlarged + params().w_agent_m2).sqrt();
+        assert!((row.rhs - params().k_agent * (miss0 - reference)).abs() <= 1e-9 * (1.0 + row.rhs.abs()));
+        let rel_speed = (o.velocity - m.frame().velocity).norm();
+        let h = H * (rel_speed / (accel(&m) + 1e-9)).min(1.0);
+        // The side is chosen by sign(n̂·outward): skip the measure-zero cases where it flips
+        // within the difference's steps.
+        let side = |t: f64| {
+            let dv = o.velocity - m.at(t).1;
+            Vec2::new(-dv.y, dv.x).dot(outward) > 0.0
+        };
+        if side(-h) != side(h) {
+            continue;
+        }
+        let fd = fd1(h, |t| miss_on_side(&m, &o, outward, t));
+        let au = row.coef[0] * m.u[0] + row.coef[1] * m.u[1];
+        let scale = (row.coef[0] * m.u[0]).abs() + (row.coef[1] * m.u[1]).abs();
+        // The difference's own rounding: a few ulps of the miss over the step.
+        let rounding = 1e-14 * (1.0 + miss0.abs()) / h;
+        let err = (au + fd).abs() / (scale + rounding).max(1e-12);
+        assert!(
+            err <= TOL_MISS,
+            "case {k}: A·U = {au} but −σ ḃ = {} (relative {err:e}) {row:?} {m:?} {o:?}",
+            -fd
+        );
+        worst = worst.max(err);
+        checked += 1;
+        threats += usize::from(row.threatens(params().horizon_s));
+        head_on += usize::from(k % 10 == 0);
+    }
+    eprintln!("miss row: {checked} geometries, {threats} threats, {head_on} head-on, worst {worst:e}");
+    assert!(checked >= 3900 && threats >= 900 && head_on >= 390, "{checked} checked, {threats} threats");
 }
 
 /// A random link (foot strictly inside, |h| ≥ 0.5 m) and an obstacle.

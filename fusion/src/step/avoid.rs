@@ -1,0 +1,359 @@
+//! Fusion's obstacle avoidance (SPEC §13, issue 14 item 4): which avoidance rows enter at a
+//! tick, and the prioritised solves that take them (`guidance/prioritised.rs`), while caging
+//! and, for the end agents' grip law (SPEC §6), while gripping.
+//!
+//! Each row of `guidance/avoid.rs` is an equality A·U = Y that sets a rate (ẏ_io of an
+//! agent's cone against the enlarged obstacle, d̈ of a chain link's clearance). Kept as a
+//! constraint it is one-sided: the rate may be larger (an agent turning away faster, a link
+//! opening), never smaller. In the rows' sign convention both read **A·U ≤ Y**. So a row
+//! enters in two steps:
+//!
+//! 1. **Threat** (SPEC §13): the agent is on a collision course with the enlarged disc
+//!    (y_io < 0 and V_r < 0) with its closest approach inside the horizon; the link closes
+//!    on it (ḋ < 0) and would reach it within the horizon at its present rate.
+//! 2. **Violation**: the solution without the row breaks the inequality. A threatened agent
+//!    whose free command already turns it away as fast as the row asks keeps that command
+//!    (and a link row, a second-order law towards the clearance, would otherwise pull a
+//!    far link *towards* the obstacle).
+//!
+//! The rows that pass both enter the prioritised solve as equalities; rows that the new
+//! solution violates enter too, for at most [`ACTIVE_SET_ROUNDS`] rounds (an active set that
+//! only grows). A tick where no row enters is solved exactly as without obstacles, so a
+//! file without obstacles, or with none threatening, keeps its trajectory to the bit.
+//!
+//! **The side.** An agent's row is the miss-distance form (`avoid.rs` §1b): the obstacle is
+//! to pass on the side of the agent away from the formation's virtual point X, outside the
+//! chain, rather than on whichever side the miss happens to be (near head-on a coin toss,
+//! and for an end agent the inner side puts the obstacle across its rope link). That form
+//! is regular at head-on, where the cone form's coefficients vanish. Every row's right side
+//! is capped so that the row on its own asks at most `guidance.obstacle_max_accel_mps2`
+//! (as the grip law's graze row is, `grip::saturate_graze`).
+//!
+//! **Gripping**: the inner agents avoid through the caging system as while caging; each
+//! end agent's 2 × 2 grip system (graze, keep the link to its neighbour) becomes a
+//! prioritised one over its own two controls — its avoidance rows and the link first, the
+//! graze row second — whenever its grip command violates one of its rows. The end agent
+//! grazes the target again as soon as the obstacle no longer threatens.
+
+use super::Fusion;
+use crate::guidance::avoid::{AvoidParams, LinkFoot, ObstacleView, agent_miss_row, link_obstacle_row};
+use crate::guidance::grip::{grip_rows, saturate_graze};
+use crate::guidance::prioritised::PrioritisedSystem;
+use crate::guidance::rows::AgentFrame;
+use crate::guidance::{AgentKin, CagingWorkspace, TargetView};
+use lasso_core::Vec2;
+use lasso_core::messages::command_flags;
+use lasso_core::obstacle::Obstacle;
+use lasso_core::scenario::Scenario;
+
+/// Rounds of the active set: the rows the free solution violates, then those the new one
+/// violates, at most this many times.
+pub const ACTIVE_SET_ROUNDS: usize = 3;
+
+/// w_o of the agent rows, m²: the miss is driven to b* = √(R̄_o² + w_o), beyond the threat's
+/// boundary R̄_o (by 0.6 m for R̄_o = 3 m), so that a row leaves once it has done its work
+/// instead of holding the miss on the boundary until the closest approach.
+pub const MISS_REFERENCE_M2: f64 = 4.0;
+
+/// The avoidance's configuration (scenario `[guidance]`, SPEC §13).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AvoidConfig {
+    /// The rows' gains, margin and horizon.
+    pub params: AvoidParams,
+    /// The most acceleration one row may ask for on its own, m/s².
+    pub max_accel_mps2: f64,
+}
+
+impl AvoidConfig {
+    /// From the scenario, `None` when `guidance.avoid_obstacles` is false or there are no
+    /// obstacles.
+    pub fn from_scenario(s: &Scenario) -> Option<AvoidConfig> {
+        let g = &s.guidance;
+        (g.avoid_obstacles && !s.obstacles.is_empty()).then(|| AvoidConfig {
+            params: AvoidParams {
+                margin_m: g.obstacle_margin_m,
+                k_agent: g.obstacle_k,
+                w_agent_m2: MISS_REFERENCE_M2,
+                k1_link: 2.0 * g.obstacle_link_k.sqrt(),
+                k2_link: g.obstacle_link_k,
+                link_clearance_ref_m: 0.0,
+                horizon_s: g.obstacle_horizon_s,
+            },
+            max_accel_mps2: g.obstacle_max_accel_mps2,
+        })
+    }
+}
+
+/// One threatening row as an inequality A·U ≤ `rhs` over agents `i` and `j` (j = i and a
+/// zero `coef_j` for an agent row).
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Candidate {
+    i: usize,
+    j: usize,
+    coef_i: [f64; 2],
+    coef_j: [f64; 2],
+    rhs: f64,
+    active: bool,
+}
+
+impl Candidate {
+    fn lhs(&self, u: &[f64]) -> f64 {
+        let pair = |k: usize, c: [f64; 2]| c[0] * u[2 * k] + c[1] * u[2 * k + 1];
+        pair(self.i, self.coef_i) + if self.j == self.i { 0.0 } else { pair(self.j, self.coef_j) }
+    }
+
+    fn touches(&self, k: usize) -> bool {
+        self.i == k || self.j == k
+    }
+}
+
+/// The avoidance's buffers, reused from tick to tick (scratch: nothing carries over).
+#[derive(Debug, Clone, Default)]
+pub struct AvoidWorkspace {
+    /// The obstacles as the guidance sees them at this tick.
+    pub views: Vec<ObstacleView>,
+    frames: Vec<AgentFrame>,
+    candidates: Vec<Candidate>,
+    system: PrioritisedSystem,
+    u: Vec<f64>,
+}
+
+/// Scratch compares equal (see `CagingWorkspace`).
+impl PartialEq for AvoidWorkspace {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+
+/// The obstacles of `obstacles` at `t_s` into `views` (perfect state: the truth, SPEC §13).
+pub fn views_at(obstacles: &[Obstacle], t_s: f64, views: &mut Vec<ObstacleView>) {
+    views.clear();
+    views.extend(obstacles.iter().map(|o| ObstacleView::at(o, t_s)));
+}
+
+/// `rhs` capped so that a row whose coefficients have norm `norm_accel` in acceleration
+/// space asks at most `max_accel` on its own.
+fn cap(rhs: f64, norm_accel: f64, max_accel: f64) -> f64 {
+    let limit = max_accel * norm_accel;
+    if norm_accel.is_finite() && rhs.abs() > limit { limit.copysign(rhs) } else { rhs }
+}
+
+impl AvoidWorkspace {
+    /// The threatening rows at this instant into `self.candidates`; `x` is the formation's
+    /// virtual point (an agent's obstacle is to pass on the side away from it).
+    fn gather(&mut self, agents: &[AgentKin], x: Vec2, cfg: &AvoidConfig) {
+        self.frames.clear();
+        self.frames.extend(agents.iter().map(AgentFrame::of));
+        self.candidates.clear();
+        let (max, params) = (cfg.max_accel_mps2, &cfg.params);
+        for o in self.views.iter() {
+            for (i, f) in self.frames.iter().enumerate() {
+                let away = f.position - x;
+                let outward = if away.norm() > 0.0 { away * (1.0 / away.norm()) } else { Vec2::ZERO };
+                // Moving with the obstacle (no approach), at its centre (the referee has
+                // called the collision), non-finite: no row.
+                let Ok(row) = agent_miss_row(f, o, params, outward) else { continue };
+                if !row.threatens(params.horizon_s) {
+                    continue;
+                }
+                let norm = (row.coef[0] / f.speed_mps).hypot(row.coef[1]);
+                offer(
+                    &mut self.candidates,
+                    Candidate {
+                        i,
+                        j: i,
+                        coef_i: row.coef,
+                        coef_j: [0.0; 2],
+                        rhs: cap(row.rhs, norm, max),
+                        active: false,
+                    },
+                );
+            }
+            for (i, w) in self.frames.windows(2).enumerate() {
+                // A foot outside the link is its end agent's (§2), the centre on the rope a
+                // collision already: no row.
+                let Ok(LinkFoot::Inside(row)) = link_obstacle_row(&w[0], &w[1], o, params) else { continue };
+                if !row.threatens(params.link_clearance_ref_m, params.horizon_s) {
+                    continue;
+                }
+                let norm = (row.coef_i[0] / w[0].speed_mps)
+                    .hypot(row.coef_i[1])
+                    .hypot((row.coef_j[0] / w[1].speed_mps).hypot(row.coef_j[1]));
+                offer(
+                    &mut self.candidates,
+                    Candidate {
+                        i,
+                        j: i + 1,
+                        coef_i: row.coef_i,
+                        coef_j: row.coef_j,
+                        rhs: cap(row.rhs, norm, max),
+                        active: false,
+                    },
+                );
+            }
+        }
+    }
+}
+
+fn offer(candidates: &mut Vec<Candidate>, c: Candidate) {
+    if c.coef_i.iter().chain(&c.coef_j).chain([&c.rhs]).all(|v| v.is_finite()) {
+        candidates.push(c);
+    }
+}
+
+/// Marks the candidates that `u` violates; returns whether any was newly marked.
+fn mark_violated(candidates: &mut [Candidate], u: &[f64]) -> bool {
+    let mut any = false;
+    for c in candidates.iter_mut().filter(|c| !c.active) {
+        if c.lhs(u) > c.rhs {
+            c.active = true;
+            any = true;
+        }
+    }
+    any
+}
+
+impl Fusion {
+    /// The obstacles as the guidance sees them at `tick`: the scenario's truth in
+    /// perfect-state mode, the estimator's tracks with lidar (SPEC §13).
+    pub(super) fn update_obstacle_views(&mut self, tick: u64) {
+        if self.cfg.avoid.is_none() {
+            return;
+        }
+        let ws = &mut self.avoid;
+        match self.cfg.mode {
+            lasso_core::scenario::SensingMode::Perfect => {
+                views_at(&self.cfg.obstacles, tick as f64 * self.cfg.dt_s, &mut ws.views)
+            }
+            lasso_core::scenario::SensingMode::Lidar => {
+                ws.views.clear();
+                ws.views.extend_from_slice(self.estimator.obstacle_views());
+            }
+        }
+    }
+
+    /// The caging solution in `caging.u` (`free_ok`: whether it was solved) made to respect
+    /// the avoidance rows that threaten and that it violates (module documentation).
+    /// Returns whether a row entered; then `caging.u` holds the prioritised solution and
+    /// the touched agents are flagged.
+    pub(super) fn avoid_caging(
+        avoid: &mut AvoidWorkspace,
+        cfg: &AvoidConfig,
+        agents: &[AgentKin],
+        x: Vec2,
+        caging: &mut CagingWorkspace,
+        free_ok: bool,
+        flags: &mut [u32],
+    ) -> bool {
+        avoid.candidates.clear();
+        if avoid.views.is_empty() || agents.len() > crate::guidance::prioritised::AVOID_MAX_AGENTS {
+            return false;
+        }
+        avoid.gather(agents, x, cfg);
+        if avoid.candidates.is_empty() {
+            return false;
+        }
+        if free_ok {
+            if !mark_violated(&mut avoid.candidates, &caging.u) {
+                return false;
+            }
+        } else {
+            avoid.candidates.iter_mut().for_each(|c| c.active = true);
+        }
+        let n = agents.len();
+        let rows = &caging.system.rows;
+        if rows.n_agents() != n {
+            return false;
+        }
+        let mut solved = false;
+        for _ in 0..ACTIVE_SET_ROUNDS {
+            let sys = &mut avoid.system;
+            sys.begin(2 * n);
+            // Level 1: the avoidance rows that entered, and the chain links.
+            for c in avoid.candidates.iter().filter(|c| c.active) {
+                sys.push_pair(c.i, c.coef_i, c.j, c.coef_j, c.rhs);
+            }
+            for p in rows.links.iter().filter(|p| p.i.abs_diff(p.j) == 1) {
+                sys.push_pair(p.i, p.coef_i, p.j, p.coef_j, p.rhs);
+            }
+            // Level 2: the cone row and the open end.
+            sys.push(rows.cone_rhs).copy_from_slice(&rows.cone);
+            let o = &rows.open_end;
+            sys.push_pair(o.i, o.coef_i, o.j, o.coef_j, o.rhs);
+            // Level 3: the braces, except those of the agents an entered agent row touches: they
+            // are released (virtual rows, as the grip phase releases its end braces), so
+            // that the avoiding agent can give way without moving the whole rigid formation.
+            let touched = |p: &crate::guidance::rows::PairRow| {
+                avoid.candidates.iter().any(|c| c.active && c.i == c.j && (c.touches(p.i) || c.touches(p.j)))
+            };
+            for p in rows.links.iter().filter(|p| p.i.abs_diff(p.j) != 1 && !touched(p)) {
+                sys.push_pair(p.i, p.coef_i, p.j, p.coef_j, p.rhs);
+            }
+            if sys.solve(&mut avoid.u).is_err() {
+                break;
+            }
+            solved = true;
+            if !mark_violated(&mut avoid.candidates, &avoid.u) {
+                break;
+            }
+        }
+        if !solved {
+            return false;
+        }
+        caging.u.clear();
+        caging.u.extend_from_slice(&avoid.u);
+        for c in avoid.candidates.iter().filter(|c| c.active) {
+            flags[c.i] |= command_flags::AVOIDING;
+            flags[c.j] |= command_flags::AVOIDING;
+        }
+        true
+    }
+
+    /// End agent `k`'s grip command `uk` (its neighbour `m` with caging controls `u_m`)
+    /// made to respect its avoidance rows (module documentation); `None` when none is
+    /// violated (or none can be formed), so the grip law stands.
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn avoid_grip(
+        avoid: &mut AvoidWorkspace,
+        grip: &crate::guidance::GripParams,
+        agents: &[AgentKin],
+        view: &TargetView,
+        k: usize,
+        m: usize,
+        u_m: [f64; 2],
+        uk: Option<[f64; 2]>,
+    ) -> Option<[f64; 2]> {
+        // The rows touching k, with the neighbour's controls on the right side.
+        let moved = |c: &Candidate| {
+            let (own, other, oc) =
+                if c.i == k { (c.coef_i, c.j, c.coef_j) } else { (c.coef_j, c.i, c.coef_i) };
+            let rhs = if other == k { c.rhs } else { c.rhs - (oc[0] * u_m[0] + oc[1] * u_m[1]) };
+            (own, rhs)
+        };
+        let violated = |c: &Candidate| {
+            let (own, rhs) = moved(c);
+            uk.is_none_or(|u| own[0] * u[0] + own[1] * u[1] > rhs)
+        };
+        let mut any = false;
+        for c in avoid.candidates.iter_mut() {
+            c.active = c.touches(k) && violated(c);
+            any |= c.active;
+        }
+        if !any {
+            return None;
+        }
+        let (rows, y) = grip_rows(agents, view, k, m, u_m, grip).ok()?;
+        let speed = agents[k].speed_mps;
+        let sys = &mut avoid.system;
+        sys.begin(2);
+        for c in avoid.candidates.iter().filter(|c| c.active) {
+            let (own, rhs) = moved(c);
+            sys.push_pair(0, own, 0, [0.0; 2], rhs);
+        }
+        sys.push_pair(0, rows[1], 0, [0.0; 2], y[1]);
+        let graze = saturate_graze(rows[0], y[0], speed, grip.max_graze_accel_mps2);
+        sys.push_pair(0, rows[0], 0, [0.0; 2], graze);
+        sys.solve(&mut avoid.u).ok()?;
+        Some([avoid.u[0], avoid.u[1]])
+    }
+}
