@@ -143,6 +143,48 @@ fn a_fusion_step_allocates_nothing_once_warm() {
     assert_eq!(out.phase, lasso_core::messages::Phase::Gripping);
 }
 
+/// Issue 14: with obstacles the guidance's avoidance rows enter a prioritised solve at the
+/// ticks they threaten (perfect state: the obstacles are the scenario's truth); once warm
+/// those ticks allocate nothing either, caging and gripping.
+#[test]
+fn a_fusion_step_avoiding_obstacles_allocates_nothing_once_warm() {
+    let s = common::scenario_file("obstacle-field.toml");
+    let mut fusion = lasso_fusion::Fusion::new(lasso_fusion::FusionConfig::from_scenario(&s, 1));
+    let mut states: Vec<AgentState> =
+        s.agents.iter().enumerate().map(|(i, a)| lasso_agent::initial_state(i as u32 + 1, a, 1)).collect();
+    let mut truth = lasso_target::initial_truth(&s.target, 1);
+    let mut out = lasso_fusion::FusionOutput::empty();
+    let limits = lasso_agent::AgentLimits::from(&s.limits);
+    let ticks = std::cell::Cell::new(0u64);
+    let avoided = std::cell::Cell::new(0u64);
+    let mut step = || {
+        let tick = ticks.get();
+        let input =
+            lasso_fusion::FusionInput { tick, states: &states, truth: &truth, scans: &[], stamp_ns: 0 };
+        fusion.step_into(&input, &mut out).unwrap();
+        let flag = lasso_core::messages::command_flags::AVOIDING;
+        avoided.set(avoided.get() + u64::from(out.flags & flag != 0));
+        for (st, c) in states.iter_mut().zip(&out.commands) {
+            *st = lasso_agent::step(st, c, s.scenario.dt_s, &limits, 0);
+        }
+        truth = lasso_target::step(&truth, s.scenario.dt_s, 0);
+        ticks.set(tick + 1);
+    };
+    // Warm: the first ticks size every buffer, the first avoiding ticks the prioritised
+    // solve's. Then the whole rest of the engagement up to contact (13.5 s), in windows.
+    while avoided.get() < 5 {
+        step();
+    }
+    let (mut total, mut windows, before) = (0, 0, avoided.get());
+    while ticks.get() + 100 < 1350 {
+        total += allocations_of(100, &mut step);
+        windows += 1;
+    }
+    assert_eq!(total, 0, "{total} allocations in {windows} windows of 100 fusion steps");
+    assert!(avoided.get() > before + 20, "the guidance avoided on {} ticks only", avoided.get() - before);
+    assert_eq!(out.phase, lasso_core::messages::Phase::Gripping);
+}
+
 /// The cause of issue 10's real-time stalls: iceoryx2 0.10's `Listener::timed_wait` sets
 /// `SO_RCVTIMEO` from the time-out truncated to whole microseconds, and a zero timeval
 /// means "no time-out". A wait whose deadline was less than a microsecond away blocked

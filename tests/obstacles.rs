@@ -1,8 +1,12 @@
-//! Obstacles in the world (SPEC §13, issue 14): the scenario keys, the referee's
-//! `obstacle_collision` and `min_obstacle_clearance_m`. The guidance does not avoid them yet
-//! (issue 14 item 4), so an obstacle on an agent's path ends the run at the obstacle.
+//! Obstacles (SPEC §13, issue 14): the scenario keys, the referee's `obstacle_collision` and
+//! `min_obstacle_clearance_m` (with the avoidance switched off, so that an obstacle on an
+//! agent's path ends the run there), and the guidance's avoidance on the shipped obstacle
+//! scenarios, each against the same file with the avoidance off.
+
+mod common;
 
 use lasso_core::Vec2;
+use lasso_core::messages::command_flags;
 use lasso_core::scenario::{ObstacleSpec, Scenario};
 use lasso_world::{Engine, RunSummary};
 
@@ -40,6 +44,7 @@ fn a_far_obstacle_leaves_the_engagement_as_it_was_and_reports_its_clearance() {
 #[test]
 fn an_obstacle_on_an_end_agents_path_ends_the_run_there_naming_both() {
     let mut s = Scenario::default();
+    s.guidance.avoid_obstacles = false;
     let p = thesis_position(1, 3.0);
     s.obstacles.push(ObstacleSpec { position_m: [p.x, p.y], radius_m: 1.0, velocity_mps: [0.0, 0.0] });
     let r = run(&s);
@@ -59,6 +64,7 @@ fn a_moving_obstacle_that_sweeps_across_a_chain_link_is_a_collision_of_the_link(
     // on: the obstacle crosses the x axis ahead of the swarm at speed, never near an agent.
     let mid = (thesis_position(2, 2.0) + thesis_position(3, 2.0)) * 0.5;
     let mut s = Scenario::default();
+    s.guidance.avoid_obstacles = false;
     s.obstacles.push(ObstacleSpec {
         position_m: [mid.x, mid.y - 60.0],
         radius_m: 0.5,
@@ -67,4 +73,56 @@ fn a_moving_obstacle_that_sweeps_across_a_chain_link_is_a_collision_of_the_link(
     let r = run(&s);
     assert_eq!(r.outcome, "obstacle_collision", "{r:?}");
     assert!(r.outcome_detail.as_deref().unwrap().contains("link (2, 3)"), "{r:?}");
+}
+
+/// A shipped obstacle scenario's run, and the number of ticks the avoidance acted on.
+fn run_counting_avoidance(s: &Scenario) -> (RunSummary, usize) {
+    let mut avoided = 0;
+    let summary = Engine::new(s, 0).run(|r| {
+        avoided += usize::from(r.commands.iter().any(|c| c.flags & command_flags::AVOIDING != 0));
+    });
+    (summary, avoided)
+}
+
+fn avoids_and_grips(file: &str) {
+    let s = common::scenario_file(file);
+    let (r, avoided) = run_counting_avoidance(&s);
+    assert_eq!(r.outcome, "contact", "{file}: {r:?}");
+    assert_eq!(r.contact_by_end_agent, Some(true), "{file}: {r:?}");
+    let clearance = r.min_obstacle_clearance_m.expect("a clearance with obstacles");
+    assert!(clearance > 0.0, "{file}: clearance {clearance} m");
+    assert!(avoided > 0, "{file}: the avoidance never acted");
+    // The same world without the avoidance meets an obstacle: the test is not trivial.
+    let mut off = s.clone();
+    off.guidance.avoid_obstacles = false;
+    let (r, avoided) = run_counting_avoidance(&off);
+    assert_eq!(r.outcome, "obstacle_collision", "{file} without avoidance: {r:?}");
+    assert_eq!(avoided, 0);
+}
+
+#[test]
+fn the_swarm_steers_round_a_static_obstacle_on_an_end_agents_path_and_grips() {
+    avoids_and_grips("obstacle-static.toml");
+}
+
+#[test]
+fn the_swarm_lets_an_obstacle_cross_the_formation_and_grips() {
+    avoids_and_grips("obstacle-crossing.toml");
+}
+
+#[test]
+fn the_swarm_threads_a_field_of_five_obstacles_and_grips() {
+    avoids_and_grips("obstacle-field.toml");
+}
+
+#[test]
+fn obstacles_that_never_threaten_leave_the_trajectory_as_it_was_to_the_bit() {
+    // The avoidance is wired in, but its rows enter only on a threat (SPEC §13).
+    let free = run(&Scenario::default());
+    let mut s = Scenario::default();
+    s.obstacles.push(ObstacleSpec { position_m: [-60.0, 80.0], radius_m: 3.0, velocity_mps: [0.0, -1.0] });
+    s.obstacles.push(ObstacleSpec { position_m: [200.0, 20.0], radius_m: 2.0, velocity_mps: [0.0, 0.0] });
+    let (r, avoided) = run_counting_avoidance(&s);
+    assert_eq!(avoided, 0);
+    assert_eq!(r.trajectory_hash, free.trajectory_hash);
 }

@@ -67,6 +67,21 @@ fn lockstep_run_with_obstacles_reproduces_sim_bit_for_bit() {
 }
 
 #[test]
+fn lockstep_run_avoiding_a_field_of_obstacles_reproduces_sim_bit_for_bit() {
+    // Five obstacles, two moving, that the guidance avoids (SPEC §13): every avoidance row's
+    // solve runs in fusion's process as in sim.
+    let s = common::scenario_file("obstacle-field.toml");
+    let mut avoided = 0;
+    Engine::new(&s, 0).run(|r| {
+        avoided += usize::from(
+            r.commands.iter().any(|c| c.flags & lasso_core::messages::command_flags::AVOIDING != 0),
+        )
+    });
+    assert!(avoided > 0, "the guidance avoided nothing");
+    lockstep_matches_sim(&s);
+}
+
+#[test]
 fn lockstep_run_reproduces_sim_bit_for_bit_for_three_and_six_agents() {
     lockstep_matches_sim(&scenario_file("n3.toml"));
     lockstep_matches_sim(&scenario_file("n6.toml"));

@@ -441,15 +441,25 @@ impl Fusion {
                 .assemble_into(agents, view, graph, rest, &cfg.caging, !gripping)
                 .and_then(|()| ws.system.solve_into(cfg.solver, &mut ws.structured, &mut ws.u))
         };
+        // SPEC §13: the avoidance rows that threaten at this tick (step/avoid.rs).
+        let threats = cfg.avoid.as_ref().is_some_and(|acfg| {
+            let x = weighted_sum(&cfg.caging.lambda, agents.iter().map(|a| a.position));
+            Self::avoid_threats(&mut self.avoid, acfg, agents, x)
+        });
+        let mut release_by_avoidance = false;
         let caging = if !gripping {
             solve(ws, &self.graph)
         } else if !cfg.grip_end_braces {
             solve(ws, &self.graph.without_end_braces())
         } else {
             let spec = solve(ws, &self.graph);
-            if n > RELEASE_MAX_AGENTS
-                || (spec.is_ok() && inner_demand_mps2(agents, &ws.u) <= cfg.brace_release_mps2)
-            {
+            let well_posed = spec.is_ok() && inner_demand_mps2(agents, &ws.u) <= cfg.brace_release_mps2;
+            if threats && !well_posed {
+                // Where an obstacle threatens, the prioritised solve (its braces last, the
+                // dependent ones given up) stands in for the released system's SVD.
+                release_by_avoidance = true;
+                spec
+            } else if n > RELEASE_MAX_AGENTS || well_posed {
                 spec
             } else {
                 match solve(ws, &self.graph.without_end_braces()) {
@@ -462,13 +472,9 @@ impl Fusion {
         };
         // SPEC §13: the avoidance rows that threaten and that this solution violates enter a
         // prioritised solve (step/avoid.rs); otherwise the solution above stands, to the bit.
-        let avoided = match &cfg.avoid {
-            Some(acfg) if !matches!(caging, Err(GuidanceError::Cone(_))) => {
-                let x = weighted_sum(&cfg.caging.lambda, agents.iter().map(|a| a.position));
-                Self::avoid_caging(&mut self.avoid, acfg, agents, x, ws, caging.is_ok(), flags)
-            }
-            _ => false,
-        };
+        let avoided = threats
+            && !matches!(caging, Err(GuidanceError::Cone(_)))
+            && Self::avoid_caging(&mut self.avoid, n, ws, caging.is_ok(), release_by_avoidance, flags);
         if let (Err(e), false) = (&caging, avoided) {
             let flag = match e {
                 GuidanceError::Cone(_) => command_flags::CONE_UNDEFINED,

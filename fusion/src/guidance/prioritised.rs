@@ -129,6 +129,18 @@ impl PrioritisedSystem {
         self.rhs.clear();
     }
 
+    /// Makes room for `rows` rows of `cols` unknowns, so that no push or solve of a system
+    /// up to that size allocates (a no-op once the buffers are that large).
+    pub fn reserve(&mut self, rows: usize, cols: usize) {
+        let grow = |v: &mut Vec<f64>, len: usize| v.reserve(len.saturating_sub(v.len()));
+        grow(&mut self.rows, rows * cols);
+        grow(&mut self.rhs, rows);
+        grow(&mut self.q, cols * cols);
+        grow(&mut self.z, cols);
+        grow(&mut self.c, cols);
+        grow(&mut self.r, cols);
+    }
+
     /// Number of rows pushed.
     pub fn len(&self) -> usize {
         self.rhs.len()

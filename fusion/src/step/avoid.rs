@@ -232,35 +232,51 @@ impl Fusion {
         }
     }
 
-    /// The caging solution in `caging.u` (`free_ok`: whether it was solved) made to respect
-    /// the avoidance rows that threaten and that it violates (module documentation).
-    /// Returns whether a row entered; then `caging.u` holds the prioritised solution and
-    /// the touched agents are flagged.
-    pub(super) fn avoid_caging(
+    /// Gathers the rows that threaten at this tick (module documentation); returns whether
+    /// there is any. `x` is the formation's virtual point.
+    pub(super) fn avoid_threats(
         avoid: &mut AvoidWorkspace,
         cfg: &AvoidConfig,
         agents: &[AgentKin],
         x: Vec2,
-        caging: &mut CagingWorkspace,
-        free_ok: bool,
-        flags: &mut [u32],
     ) -> bool {
         avoid.candidates.clear();
-        if avoid.views.is_empty() || agents.len() > crate::guidance::prioritised::AVOID_MAX_AGENTS {
+        let n = agents.len();
+        if avoid.views.is_empty() || n > crate::guidance::prioritised::AVOID_MAX_AGENTS {
             return false;
         }
+        // Room for every row that could enter (each obstacle against every agent and chain
+        // link) and the caging rows, so that no tick allocates once the first has run.
+        let most = avoid.views.len() * (2 * n - 1);
+        avoid.candidates.reserve(most.saturating_sub(avoid.candidates.len()));
+        avoid.system.reserve(most + 2 * n, 2 * n);
         avoid.gather(agents, x, cfg);
+        !avoid.candidates.is_empty()
+    }
+
+    /// The caging solution in `caging.u` (`free_ok`: whether it was solved) made to respect
+    /// the threatening rows ([`Fusion::avoid_threats`]) that it violates. With `force` the
+    /// prioritised solve runs even if none is violated (the gripping phase's stand-in for
+    /// the brace release, see `Fusion::guide`). Returns whether it ran; then `caging.u`
+    /// holds the prioritised solution and the agents an entered row touches are flagged.
+    pub(super) fn avoid_caging(
+        avoid: &mut AvoidWorkspace,
+        n: usize,
+        caging: &mut CagingWorkspace,
+        free_ok: bool,
+        force: bool,
+        flags: &mut [u32],
+    ) -> bool {
         if avoid.candidates.is_empty() {
             return false;
         }
         if free_ok {
-            if !mark_violated(&mut avoid.candidates, &caging.u) {
+            if !mark_violated(&mut avoid.candidates, &caging.u) && !force {
                 return false;
             }
         } else {
             avoid.candidates.iter_mut().for_each(|c| c.active = true);
         }
-        let n = agents.len();
         let rows = &caging.system.rows;
         if rows.n_agents() != n {
             return false;
