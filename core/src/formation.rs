@@ -241,7 +241,7 @@ pub struct RandomFormation {
 }
 
 /// A uniform draw in [0, 1) keyed by (seed, key): SplitMix64 of the pair, 53 bits.
-fn keyed_unit(seed: u64, key: u64) -> f64 {
+pub(crate) fn keyed_unit(seed: u64, key: u64) -> f64 {
     let mut z = seed ^ key.wrapping_mul(0x9e37_79b9_7f4a_7c15).wrapping_add(0x632b_e59b_d9b4_e019);
     z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);

@@ -26,6 +26,7 @@ pub mod machine;
 pub mod messages;
 pub mod nees;
 pub mod obstacle;
+pub mod obstacle_field;
 pub mod rt;
 pub mod scenario;
 pub mod transport;

@@ -40,6 +40,14 @@ pub(crate) struct CampaignArgs {
     pub(crate) vary: Vec<String>,
     #[command(flatten)]
     pub(crate) random: super::random_formation::RandomFormationArgs,
+    /// Each run a random field of N static obstacles (issue 14) in place of the scenario's,
+    /// in the corridor between the swarm and where it meets the target, never on the
+    /// target's path, keyed by the run's seed (`core/src/obstacle_field.rs`).
+    #[arg(long, value_name = "N")]
+    pub(crate) obstacles: Option<usize>,
+    /// The radius of the `--obstacles` discs, m.
+    #[arg(long, value_name = "R", default_value_t = 2.0, requires = "obstacles")]
+    pub(crate) obstacle_radius_m: f64,
     /// Write DIR/campaign.json (the report and every run: seed, draws, outcome, contact
     /// time) and DIR/campaign.png (outcomes, contact-time histogram with p5/p50/p95,
     /// outcome against the first varied key). Without it the campaign writes nothing.
@@ -71,6 +79,10 @@ pub(crate) fn run(a: &CampaignArgs) -> anyhow::Result<()> {
             a.nees_csv.as_ref(),
             &a.vary,
             &a.random,
+            a.obstacles.map(|count| lasso_core::obstacle_field::RandomObstacles {
+                count,
+                radius_m: a.obstacle_radius_m,
+            }),
             a.out.as_ref().map(|d| (d, a.format)),
         ),
     }
@@ -86,6 +98,7 @@ fn campaign(
     nees_csv: Option<&PathBuf>,
     vary: &[String],
     random: &super::random_formation::RandomFormationArgs,
+    obstacles: Option<lasso_core::obstacle_field::RandomObstacles>,
     out: Option<(&PathBuf, PlotFormat)>,
 ) -> anyhow::Result<()> {
     use lasso_lab::campaign::{report, run_campaign_varied, run_campaign_with};
@@ -97,10 +110,15 @@ fn campaign(
     let started = std::time::Instant::now();
     let cpu_started = process_cpu_s();
     let progress = |done: usize| bar.set_position(done as u64);
-    let results = match random {
-        Some(r) => {
-            let results =
-                run_campaign_with(&scenario, seed, runs, jobs, &progress, &|s| r.draw(s, s.scenario.seed));
+    if let Some(o) = obstacles {
+        o.check()?;
+    }
+    let results = match (random, obstacles) {
+        (Some(r), _) => {
+            let results = run_campaign_with(&scenario, seed, runs, jobs, &progress, &|s| {
+                let made = r.draw(s, s.scenario.seed)?;
+                obstacles.map_or(Ok(made.clone()), |o| o.draw(&made, s.scenario.seed))
+            });
             scenario.scenario.name = format!(
                 "{} {}..={} agents, jitter {} m",
                 r.kind.name(),
@@ -110,8 +128,16 @@ fn campaign(
             );
             results
         }
-        None => run_campaign_varied(&scenario, &vars, seed, runs, jobs, &progress),
+        (None, Some(o)) => run_campaign_with(&scenario, seed, runs, jobs, &progress, &|s| {
+            let made = lasso_lab::vary::apply(s, &vars, s.scenario.seed)?;
+            o.draw(&made, s.scenario.seed)
+        }),
+        (None, None) => run_campaign_varied(&scenario, &vars, seed, runs, jobs, &progress),
     };
+    if let Some(o) = obstacles {
+        scenario.scenario.name =
+            format!("{}, {} random obstacles of {} m", scenario.scenario.name, o.count, o.radius_m);
+    }
     let (wall_s, cpu_s) = (started.elapsed().as_secs_f64(), process_cpu_s() - cpu_started);
     bar.finish_and_clear();
     let rep = report(&scenario, seed, &results);
@@ -160,6 +186,12 @@ fn campaign(
     }
     let outcomes: Vec<String> = rep.outcomes.iter().map(|(k, v)| format!("{k} {v}")).collect();
     println!("outcomes        {}", outcomes.join(", "));
+    if let Some(c) = rep.min_obstacle_clearance_m {
+        println!(
+            "obstacles       {} obstacle collisions; smallest clearance kept {:.3} m (median of the runs' {:.3} m)",
+            rep.obstacle_collisions, c[0], c[1]
+        );
+    }
     if let (Some(f), Some(b), Some(t), Some(a)) =
         (rep.nees_in_band_fraction, rep.nees_band, rep.nees_ticks, rep.nees_average)
     {

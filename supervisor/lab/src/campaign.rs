@@ -142,6 +142,11 @@ pub struct CampaignReport {
     pub t_contact_p5_p50_p95_s: Option<[f64; 3]>,
     /// Runs per outcome name.
     pub outcomes: std::collections::BTreeMap<String, usize>,
+    /// Runs that ended in `obstacle_collision` (SPEC §13), counted on their own.
+    pub obstacle_collisions: usize,
+    /// With obstacles: the smallest and the median over the runs of each run's
+    /// `min_obstacle_clearance_m`, m; `null` without obstacles.
+    pub min_obstacle_clearance_m: Option<[f64; 2]>,
     /// Lidar mode: fraction of ticks (after the filter's first second, where every run has
     /// an estimate) whose across-run average NEES lies in the 95 % band.
     pub nees_in_band_fraction: Option<f64>,
@@ -173,6 +178,9 @@ pub fn report(scenario: &Scenario, campaign_seed: u64, results: &[RunResult]) ->
         .filter(|_| times.len() > 1)
         .map(|m| (times.iter().map(|t| (t - m) * (t - m)).sum::<f64>() / (times.len() - 1) as f64).sqrt());
     let (band, frac, ticks, avg) = nees_consistency(scenario, results);
+    let mut clearances: Vec<f64> =
+        results.iter().filter_map(|r| r.summary.min_obstacle_clearance_m).collect();
+    clearances.sort_by(f64::total_cmp);
     CampaignReport {
         scenario: scenario.scenario.name.clone(),
         runs: n,
@@ -187,6 +195,9 @@ pub fn report(scenario: &Scenario, campaign_seed: u64, results: &[RunResult]) ->
         t_contact_std_s: std,
         t_contact_p5_p50_p95_s: (!times.is_empty())
             .then(|| [percentile(&times, 5.0), percentile(&times, 50.0), percentile(&times, 95.0)]),
+        obstacle_collisions: outcomes.get("obstacle_collision").copied().unwrap_or(0),
+        min_obstacle_clearance_m: (!clearances.is_empty())
+            .then(|| [clearances[0], percentile(&clearances, 50.0)]),
         outcomes,
         nees_in_band_fraction: frac,
         nees_band: band,
