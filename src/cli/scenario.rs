@@ -46,12 +46,25 @@ pub struct FormationArgs {
     /// Distance between neighbours, m; wins over the radius.
     #[arg(long, requires = "formation")]
     pub spacing_m: Option<f64>,
+    /// Replace the scenario's obstacles by the random field of N that `lasso campaign
+    /// --obstacles N` draws for a run whose seed is `scenario.seed` (set it with
+    /// `--set scenario.seed=S`, S the run's `seed` in campaign.json).
+    #[arg(long, value_name = "N", conflicts_with = "formation")]
+    pub obstacles: Option<usize>,
+    /// The radius of the `--obstacles` discs, m.
+    #[arg(long, value_name = "R", default_value_t = 2.0, requires = "obstacles")]
+    pub obstacle_radius_m: f64,
 }
 
 /// Prints the scenario `args` and `formation` describe.
 pub fn print(args: &ScenarioArgs, formation: &FormationArgs) -> anyhow::Result<()> {
     let (Some(kind), Some(n)) = (formation.formation, formation.agents) else {
-        let s = Scenario::load(args.scenario.as_deref(), &args.set)?;
+        let mut s = Scenario::load(args.scenario.as_deref(), &args.set)?;
+        if let Some(count) = formation.obstacles {
+            let field =
+                lasso_core::obstacle_field::RandomObstacles { count, radius_m: formation.obstacle_radius_m };
+            s = field.draw(&s, s.scenario.seed)?;
+        }
         print!("{}", toml::to_string(&s)?);
         return Ok(());
     };
@@ -170,7 +183,14 @@ mod tests {
     use super::*;
 
     fn args() -> FormationArgs {
-        FormationArgs { formation: Some(FormationArg::Arc), agents: Some(6), radius_m: None, spacing_m: None }
+        FormationArgs {
+            formation: Some(FormationArg::Arc),
+            agents: Some(6),
+            radius_m: None,
+            spacing_m: None,
+            obstacles: None,
+            obstacle_radius_m: 2.0,
+        }
     }
 
     #[test]

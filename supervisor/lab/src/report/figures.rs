@@ -9,6 +9,8 @@ use lasso_world::summary::ESTIMATION_SETTLE_S;
 
 const TARGET_CIRCLE: plotters::style::RGBColor = plotters::style::RGBColor(140, 86, 75);
 const OBSTACLE: plotters::style::RGBColor = plotters::style::RGBColor(60, 60, 60);
+/// The obstacle and formation at the run's smallest clearance.
+const NEAREST: plotters::style::RGBColor = plotters::style::RGBColor(230, 0, 230);
 const WIDE: (u32, u32) = (1200, 720);
 const GRID: (u32, u32) = (1500, 1050);
 
@@ -151,6 +153,15 @@ pub fn trajectories(h: &Histories, ctx: &Context) -> Figure {
             let disc =
                 Series::line("obstacle at the snapshot", OBSTACLE, circle((c.x, c.y), ob.radius_m)).width(2);
             series.push(if first && o == 0 { disc } else { disc.unlabeled() });
+            if let Some(m) = ctx.obstacle_margin_m {
+                let kept = Series::dashed(
+                    format!("clearance the guidance keeps (R_o + {m} m)"),
+                    OBSTACLE,
+                    circle((c.x, c.y), ob.radius_m + m),
+                )
+                .width(1);
+                series.push(if first && o == 0 { kept } else { kept.unlabeled() });
+            }
         }
         for (i, p) in pos.iter().enumerate() {
             series.push(Series::markers("", agent_color(i + 1), vec![*p]).width(3).unlabeled());
@@ -163,6 +174,27 @@ pub fn trajectories(h: &Histories, ctx: &Context) -> Figure {
     for ob in ctx.obstacles.iter().filter(|o| o.velocity_mps != lasso_core::Vec2::ZERO) {
         let path = [h.t_s[0], h.t_s[h.len() - 1]].map(|t| ob.centre_at(t)).map(|c| (c.x, c.y));
         series.push(Series::dashed("", OBSTACLE, path.to_vec()).width(1).unlabeled());
+    }
+    // Where the swarm came nearest an obstacle: that obstacle, its formation and the gap.
+    let nearest = (0..h.len())
+        .filter_map(|k| {
+            let pos: Vec<lasso_core::Vec2> =
+                (0..h.n).map(|i| lasso_core::Vec2::new(h.agent_xy[i][k].0, h.agent_xy[i][k].1)).collect();
+            lasso_core::obstacle::nearest(&pos, &ctx.obstacles, h.t_s[k]).map(|(c, _, o)| (c, k, o))
+        })
+        .min_by(|a, b| a.0.total_cmp(&b.0));
+    if let Some((c, k, o)) = nearest {
+        let ob = &ctx.obstacles[o - 1];
+        let centre = ob.centre_at(h.t_s[k]);
+        let pos: Vec<(f64, f64)> = (0..h.n).map(|i| h.agent_xy[i][k]).collect();
+        series.push(Series::line("formation at the smallest clearance", NEAREST, pos).width(2));
+        series
+            .push(Series::line("", NEAREST, circle((centre.x, centre.y), ob.radius_m)).width(2).unlabeled());
+        notes.push(Note {
+            x: centre.x + ob.radius_m + 1.0,
+            y: centre.y - ob.radius_m - 2.0,
+            text: format!("{c:.2} m at {:.2} s", h.t_s[k]),
+        });
     }
     let clearance = ctx
         .min_obstacle_clearance_m

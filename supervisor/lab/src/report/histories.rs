@@ -20,6 +20,9 @@ pub struct Context {
     pub obstacles: Vec<lasso_core::obstacle::Obstacle>,
     /// The run's smallest clearance to an obstacle, m, from its summary.
     pub min_obstacle_clearance_m: Option<f64>,
+    /// The guidance's margin beyond each obstacle's radius (`guidance.obstacle_margin_m`),
+    /// m; `None` when the guidance does not avoid (`guidance.avoid_obstacles = false`).
+    pub obstacle_margin_m: Option<f64>,
 }
 
 /// Every plotted quantity, one entry per recorded tick.

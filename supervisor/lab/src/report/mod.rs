@@ -62,6 +62,7 @@ pub fn write_report(rec: &Recording, dir: &Path, format: Format) -> Result<Writt
             .as_ref()
             .and_then(|s| s.get("min_obstacle_clearance_m"))
             .and_then(|v| v.as_f64()),
+        obstacle_margin_m: scenario.guidance.avoid_obstacles.then_some(scenario.guidance.obstacle_margin_m),
     };
     let mut written = Vec::new();
     let kills_s: Vec<f64> = rec.faults.iter().filter(|f| f.pid != 0).map(|f| f.at_s).collect();
