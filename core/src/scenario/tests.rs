@@ -67,7 +67,7 @@ fn obstacles_are_read_with_a_static_default_and_a_file_without_them_is_unchanged
     // Written out and read back, they survive; without them, nothing new is written.
     let back = Scenario::from_toml_str(&toml::to_string(&s).unwrap(), "back").unwrap();
     assert_eq!(back, s);
-    assert!(!toml::to_string(&Scenario::default()).unwrap().contains("obstacles"));
+    assert!(!toml::to_string(&Scenario::default()).unwrap().contains("[[obstacles]]"));
 }
 
 #[test]
@@ -334,4 +334,22 @@ fn the_solver_key_takes_structured_or_svd_and_names_itself_when_wrong() {
     assert!(e.contains("solver") && e.contains("structured"), "{e}");
     let e = Scenario::default().apply_overrides(&["guidance.solver=qr".into()]).unwrap_err().to_string();
     assert!(e.contains("guidance.solver"), "{e}");
+}
+
+#[test]
+fn the_avoidance_keys_are_validated_and_name_themselves() {
+    for (key, value) in [
+        ("guidance.obstacle_margin_m", "-0.5"),
+        ("guidance.obstacle_horizon_s", "0"),
+        ("guidance.obstacle_k", "-1"),
+        ("guidance.obstacle_link_k", "0"),
+        ("guidance.obstacle_max_accel_mps2", "nan"),
+    ] {
+        let mut s = Scenario::default();
+        let err = s.apply_overrides(&[format!("{key}={value}")]).and_then(|()| s.validate()).unwrap_err();
+        assert!(err.to_string().contains(key), "{key}={value}: {err}");
+    }
+    let mut s = Scenario::default();
+    s.apply_overrides(&["guidance.obstacle_margin_m=0".into()]).unwrap();
+    s.validate().unwrap();
 }
