@@ -430,6 +430,14 @@ impl Fusion {
     /// is the SVD, O(n³): 3.9 ms at n = 64, seconds at n = 300. So the release is tried only
     /// up to [`RELEASE_MAX_AGENTS`]; above, the SPEC outcome stands (the structured solve
     /// of the released graph is the step that would lift this).
+    ///
+    /// Obstacles (SPEC §13, `step/avoid.rs`): at a tick where an avoidance row threatens,
+    /// the solution above is checked against the rows; those it violates enter the
+    /// prioritised solve (`guidance/prioritised.rs`) and its solution replaces it. While
+    /// gripping at such a tick the release is not tried: where the SPEC system fails, the
+    /// prioritised solve (braces last, dependent ones given up) runs in its place, so that
+    /// no tick with an obstacle goes through the SVD (which allocates). A tick where no
+    /// row threatens is solved exactly as without obstacles.
     fn guide(&mut self, agents: &[AgentKin], view: &TargetView, phase: Phase, flags: &mut [u32]) {
         let n = agents.len();
         let rest = self.rest_lengths.as_deref().unwrap_or(&[]);

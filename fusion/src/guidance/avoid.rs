@@ -1,6 +1,8 @@
 //! Obstacle avoidance rows (SPEC §13): an agent against an obstacle, and a chain link
 //! (i, i+1), which carries the rope, against an obstacle. Pure functions of one instant: no
-//! allocation, no clock. Not yet part of the caging or grip systems (see "Priority" below).
+//! allocation, no clock. The guidance uses the agent row in its miss-distance form (§1b)
+//! and the link row (§2); `step/avoid.rs` decides when they enter, and `prioritised.rs`
+//! solves them with the caging rows (the choice made from §3's options is argued there).
 //!
 //! Notation as in SPEC §2–§6. An obstacle o has centre p_o, constant velocity v_o (so
 //! a_o = 0) and radius R_o, enlarged by the margin m: R̄_o = R_o + m. Coefficient pairs are
@@ -146,7 +148,12 @@
 //!   approaches the priority as the weight ratios grow, and squares their effect on the
 //!   conditioning that SPEC §5 already has to manage (σ_min / σ_max ≈ 4e-4 unnormalised).
 //!
-//! The recommendation for wiring (the next step) is a prioritised least squares whose
+//! (What was built, `prioritised.rs`: the Householder/Gram–Schmidt QR of Aᵀ in priority
+//! order, dense, at the ticks a row has entered, with a small damping per new direction;
+//! the braces of an agent whose agent row entered are released. The note below was the
+//! plan before it.)
+//!
+//! The recommendation for wiring (the next step) was a prioritised least squares whose
 //! lowest level is solved on a subset, **prioritise by release**: with k active avoidance
 //! rows, release k − 1 braces (those touching the threatened agents or links first, then
 //! the nearest), so that levels 1 and 2 plus the kept braces are again at most 2n rows, and
