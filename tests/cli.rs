@@ -238,3 +238,31 @@ fn campaign_over_random_formations_is_reproducible_and_rejects_a_bad_range() {
         assert!(String::from_utf8_lossy(&out.stderr).contains("formation.agents_range"), "{range}");
     }
 }
+
+#[test]
+fn campaign_over_random_obstacle_fields_counts_obstacle_collisions_on_their_own() {
+    let args = ["campaign", "--obstacles", "3", "--runs", "8", "--jobs", "1", "--json"];
+    let off = [&args[..], &["--set", "guidance.avoid_obstacles=false"]].concat();
+    let (a, b, c) = (lasso(&args), lasso(&args), lasso(&off));
+    assert!(a.status.success(), "{}", String::from_utf8_lossy(&a.stderr));
+    assert_eq!(a.stdout, b.stdout, "same seed, same fields, same campaign");
+    for out in [&a, &c] {
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        assert!(v["outcomes"].get("invalid").is_none(), "{v}");
+        let counted = v["outcomes"].get("obstacle_collision").and_then(|x| x.as_u64()).unwrap_or(0);
+        assert_eq!(v["obstacle_collisions"].as_u64(), Some(counted), "{v}");
+        assert!(v["min_obstacle_clearance_m"][1].is_f64(), "{v}");
+    }
+    // Without the avoidance the fields, which lie on the swarm's way, are met.
+    let v: serde_json::Value = serde_json::from_slice(&c.stdout).unwrap();
+    assert!(v["obstacle_collisions"].as_u64().unwrap() > 0, "{v}");
+    for (bad, key) in [
+        (&["campaign", "--runs", "1", "--obstacles", "0"][..], "obstacles"),
+        (&["campaign", "--runs", "1", "--obstacles", "3", "--obstacle-radius-m=-1"][..], "obstacle_radius_m"),
+    ] {
+        let out = lasso(bad);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{bad:?}: {err}");
+        assert!(err.contains(key), "{bad:?}: {err}");
+    }
+}
