@@ -16,7 +16,9 @@ use lasso_core::messages::{
 use lasso_core::scenario::{BeforeFeedback, Scenario, SensingMode, SolverKind};
 use thiserror::Error;
 
+mod avoid;
 mod recovery;
+pub use avoid::{ACTIVE_SET_ROUNDS, AvoidConfig, AvoidWorkspace, views_at};
 pub use recovery::RecoveryError;
 
 /// The most agents for which the gripping phase may release the end braces (see
@@ -57,6 +59,11 @@ pub struct FusionConfig {
     pub known_target_accel: bool,
     /// The estimator's configuration.
     pub estimator: EstimatorConfig,
+    /// The scenario's obstacles (SPEC §13): the guidance's truth in perfect-state mode.
+    pub obstacles: Vec<lasso_core::obstacle::Obstacle>,
+    /// The obstacle avoidance (SPEC §13); `None` without obstacles or with
+    /// `guidance.avoid_obstacles = false`.
+    pub avoid: Option<AvoidConfig>,
 }
 
 impl FusionConfig {
@@ -97,6 +104,8 @@ impl FusionConfig {
             before_feedback: s.estimation.before_feedback,
             known_target_accel: s.estimation.known_target_accel,
             estimator: EstimatorConfig::from_scenario(s),
+            obstacles: s.obstacles(),
+            avoid: AvoidConfig::from_scenario(s),
         }
     }
 }
@@ -177,6 +186,8 @@ pub struct Fusion {
     caging: CagingWorkspace,
     /// Scratch: the flags of the tick being planned (a step allocates nothing of its own).
     flags: Vec<u32>,
+    /// The obstacle avoidance's buffers (scratch, reused every step).
+    avoid: AvoidWorkspace,
 }
 
 impl Fusion {
@@ -193,6 +204,7 @@ impl Fusion {
             prev_states: None,
             caging: CagingWorkspace::default(),
             flags: Vec::with_capacity(n),
+            avoid: AvoidWorkspace::default(),
             cfg,
         }
     }
@@ -370,6 +382,7 @@ impl Fusion {
         let mut flags = std::mem::take(&mut self.flags);
         flags.clear();
         flags.resize(n, 0);
+        self.update_obstacle_views(tick);
         match target {
             None => {
                 // SPEC §9: before the filter is initialised there is no estimate; hold course.
@@ -417,6 +430,14 @@ impl Fusion {
     /// is the SVD, O(n³): 3.9 ms at n = 64, seconds at n = 300. So the release is tried only
     /// up to [`RELEASE_MAX_AGENTS`]; above, the SPEC outcome stands (the structured solve
     /// of the released graph is the step that would lift this).
+    ///
+    /// Obstacles (SPEC §13, `step/avoid.rs`): at a tick where an avoidance row threatens,
+    /// the solution above is checked against the rows; those it violates enter the
+    /// prioritised solve (`guidance/prioritised.rs`) and its solution replaces it. While
+    /// gripping at such a tick the release is not tried: where the SPEC system fails, the
+    /// prioritised solve (braces last, dependent ones given up) runs in its place, so that
+    /// no tick with an obstacle goes through the SVD (which allocates). A tick where no
+    /// row threatens is solved exactly as without obstacles.
     fn guide(&mut self, agents: &[AgentKin], view: &TargetView, phase: Phase, flags: &mut [u32]) {
         let n = agents.len();
         let rest = self.rest_lengths.as_deref().unwrap_or(&[]);
@@ -428,15 +449,25 @@ impl Fusion {
                 .assemble_into(agents, view, graph, rest, &cfg.caging, !gripping)
                 .and_then(|()| ws.system.solve_into(cfg.solver, &mut ws.structured, &mut ws.u))
         };
+        // SPEC §13: the avoidance rows that threaten at this tick (step/avoid.rs).
+        let threats = cfg.avoid.as_ref().is_some_and(|acfg| {
+            let x = weighted_sum(&cfg.caging.lambda, agents.iter().map(|a| a.position));
+            Self::avoid_threats(&mut self.avoid, acfg, agents, x)
+        });
+        let mut release_by_avoidance = false;
         let caging = if !gripping {
             solve(ws, &self.graph)
         } else if !cfg.grip_end_braces {
             solve(ws, &self.graph.without_end_braces())
         } else {
             let spec = solve(ws, &self.graph);
-            if n > RELEASE_MAX_AGENTS
-                || (spec.is_ok() && inner_demand_mps2(agents, &ws.u) <= cfg.brace_release_mps2)
-            {
+            let well_posed = spec.is_ok() && inner_demand_mps2(agents, &ws.u) <= cfg.brace_release_mps2;
+            if threats && !well_posed {
+                // Where an obstacle threatens, the prioritised solve (its braces last, the
+                // dependent ones given up) stands in for the released system's SVD.
+                release_by_avoidance = true;
+                spec
+            } else if n > RELEASE_MAX_AGENTS || well_posed {
                 spec
             } else {
                 match solve(ws, &self.graph.without_end_braces()) {
@@ -447,7 +478,12 @@ impl Fusion {
                 }
             }
         };
-        if let Err(e) = caging {
+        // SPEC §13: the avoidance rows that threaten and that this solution violates enter a
+        // prioritised solve (step/avoid.rs); otherwise the solution above stands, to the bit.
+        let avoided = threats
+            && !matches!(caging, Err(GuidanceError::Cone(_)))
+            && Self::avoid_caging(&mut self.avoid, n, ws, caging.is_ok(), release_by_avoidance, flags);
+        if let (Err(e), false) = (&caging, avoided) {
             let flag = match e {
                 GuidanceError::Cone(_) => command_flags::CONE_UNDEFINED,
                 _ => command_flags::CAGING_SINGULAR,
@@ -464,9 +500,17 @@ impl Fusion {
             for (end, (k, m)) in [(0, 1), (n - 1, n - 2)].into_iter().enumerate() {
                 // The neighbour's caging controls (SPEC §6), never a grip result.
                 let u_m = [u[2 * m], u[2 * m + 1]];
-                match grip_end_agent(agents, view, k, m, u_m, &self.cfg.grip) {
-                    Ok(uk) => self.last[k] = uk,
-                    Err(_) => {
+                let grip = grip_end_agent(agents, view, k, m, u_m, &self.cfg.grip).ok();
+                let avoided = self.cfg.avoid.is_some().then_some(()).and_then(|()| {
+                    Self::avoid_grip(&mut self.avoid, &self.cfg.grip, agents, view, k, m, u_m, grip)
+                });
+                match (avoided, grip) {
+                    (Some(uk), _) => {
+                        self.last[k] = uk;
+                        flags[k] |= command_flags::AVOIDING;
+                    }
+                    (None, Some(uk)) => self.last[k] = uk,
+                    (None, None) => {
                         self.last[k] = held[end];
                         flags[k] |= command_flags::GRIP_SINGULAR;
                     }
