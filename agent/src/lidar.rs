@@ -1,15 +1,32 @@
-//! The agent's planar lidar (SPEC §7): beams at azimuths −π + kΔ in the global frame, a
-//! circle (the target) as the only obstacle, keyed Gaussian range noise.
+//! The agent's planar lidar (SPEC §7): beams at azimuths −π + kΔ in the global frame that
+//! return their nearest hit among discs — the target and the obstacles (SPEC §13, issue 14) —
+//! with keyed Gaussian range noise, plus keyed false returns (clutter).
 //!
-//! [`scan`] casts only the beams inside the tangent window ±asin(R/ρ) of the line of sight,
-//! so it costs what it hits; [`scan_all_beams`] casts all N beams. Both run every beam
-//! through the same function with the same keyed noise, so they give bit-identical points.
+//! [`scan`] / [`scan_world`] cast only the beams inside the tangent windows ±asin(R/ρ) of the
+//! discs' lines of sight, so a scan costs what it hits; [`scan_all_beams`] /
+//! [`scan_world_all_beams`] cast all N beams. Both run every beam through the same function
+//! with the same keyed noise, so they give bit-identical points.
+//!
+//! **Obstacles.** A beam's range is the smallest root 0 < s ≤ max_range over every disc its
+//! window reaches; the noise is the beam's own draw, so without obstacles every point is the
+//! bits it was before issue 14 (the windows are the target's alone and each beam makes the
+//! same operations). The period allocates nothing: the discs and their windows live in fixed
+//! arrays on the stack (at most [`MAX_OBSTACLES`] + 1 discs).
+//!
+//! **Clutter** (`[sensing] clutter_per_scan`): after the beam points, `clutter_per_scan`
+//! false returns at azimuth −π + 2π u₁ and range u₂ · max_range, u₁, u₂ the keyed uniforms of
+//! keys (seed, agent, tick, [`CLUTTER_KEY`] + 2j) and (…, [`CLUTTER_KEY`] + 2j + 1) for
+//! j = 0, 1, …: uniform over the lidar's field and range, a pure function of the key (a
+//! restarted agent draws the same), and disjoint from every beam's key (beams are < 2¹¹).
+//! A scan that is full ([`MAX_SCAN_POINTS`]) drops the rest and counts them.
 
 use crate::noise::KeyedNormal;
 #[cfg(test)]
 use crate::noise::keyed_standard_normal;
 use lasso_core::Vec2;
 use lasso_core::messages::{LidarScan, MAX_SCAN_POINTS};
+use lasso_core::obstacle::Obstacle;
+use lasso_core::scenario::MAX_OBSTACLES;
 use std::f64::consts::{PI, TAU};
 
 /// The thesis lidar's azimuth step, degrees (SPEC §7: 1083 beams per revolution).
@@ -30,7 +47,12 @@ pub struct LidarConfig {
     pub range_noise_m: f64,
     /// The scenario seed that keys every noise draw (SPEC §7, §12).
     pub seed: u64,
+    /// False returns per scan (issue 14; ≤ [`MAX_SCAN_POINTS`]; 0: none).
+    pub clutter_per_scan: u32,
 }
+
+/// The first key of the clutter draws (see the module docs); beam keys are below it.
+pub const CLUTTER_KEY: u32 = 0x8000_0000;
 
 /// Why a [`LidarConfig`] is unusable.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
@@ -59,6 +81,12 @@ pub enum LidarConfigError {
         /// The offending σ, m.
         range_noise_m: f64,
     },
+    /// More clutter per scan than a [`LidarScan`] can hold.
+    #[error("{clutter_per_scan} clutter returns per scan exceed the scan message's {MAX_SCAN_POINTS}")]
+    TooMuchClutter {
+        /// The offending count.
+        clutter_per_scan: u32,
+    },
 }
 
 impl LidarConfig {
@@ -70,8 +98,13 @@ impl LidarConfig {
         range_noise_m: f64,
         seed: u64,
     ) -> Result<Self, LidarConfigError> {
-        let cfg =
-            LidarConfig { azimuth_step_rad: azimuth_step_deg.to_radians(), max_range_m, range_noise_m, seed };
+        let cfg = LidarConfig {
+            azimuth_step_rad: azimuth_step_deg.to_radians(),
+            max_range_m,
+            range_noise_m,
+            seed,
+            clutter_per_scan: 0,
+        };
         cfg.validate()?;
         Ok(cfg)
     }
@@ -83,6 +116,7 @@ impl LidarConfig {
             max_range_m: THESIS_MAX_RANGE_M,
             range_noise_m: DEFAULT_RANGE_NOISE_M,
             seed,
+            clutter_per_scan: 0,
         }
     }
 
@@ -105,6 +139,9 @@ impl LidarConfig {
         if !(self.range_noise_m.is_finite() && self.range_noise_m >= 0.0) {
             return Err(LidarConfigError::BadRangeNoise { range_noise_m: self.range_noise_m });
         }
+        if self.clutter_per_scan as usize > MAX_SCAN_POINTS {
+            return Err(LidarConfigError::TooMuchClutter { clutter_per_scan: self.clutter_per_scan });
+        }
         Ok(n_beams)
     }
 
@@ -123,6 +160,12 @@ pub struct ScanStats {
     pub n_dropped_by_noise: usize,
     /// Beams cast (the window, or all N for [`scan_all_beams`]).
     pub n_beams_cast: usize,
+    /// Of `n_points`, the beams whose nearest hit was an obstacle.
+    pub n_obstacle_hits: usize,
+    /// Of `n_points`, the clutter returns written.
+    pub n_clutter: usize,
+    /// Points (hits or clutter) dropped because the scan was full.
+    pub n_dropped_full: usize,
 }
 
 /// Why a scan is empty for a reason other than "nothing in view". The scan is still
@@ -141,6 +184,12 @@ pub enum ScanError {
         /// The offending radius, m.
         radius_m: f64,
     },
+    /// More obstacles than [`MAX_OBSTACLES`].
+    #[error("{n} obstacles exceed the lidar's {MAX_OBSTACLES}")]
+    TooManyObstacles {
+        /// The count given.
+        n: usize,
+    },
     /// The agent is on or inside the target circle: no beam starts outside it.
     #[error("agent is {distance_m} m from the centre, inside the {radius_m} m target")]
     AgentInsideTarget {
@@ -152,14 +201,7 @@ pub enum ScanError {
 }
 
 /// Scans the target circle (centre `target_centre`, radius `radius_m`, m) from
-/// `agent_pos` (m, global frame) at `tick`, casting only the beams in the tangent window
-/// (SPEC §7). Writes, in ascending beam index, the noisy hit points relative to the agent
-/// (s̃·d, m), `n_points` and `agent_position_m`; leaves `out.header` alone and zeroes the
-/// entries the previous contents used beyond the new `n_points`.
-///
-/// Noise: s̃ = s + σ·[`keyed_standard_normal`]`(seed, agent_id, tick, k)` for beam k. A hit
-/// is a root 0 < s ≤ max_range of the true range; a noisy range outside (0, max_range] is
-/// dropped (a real lidar reports nothing there) and counted in [`ScanStats`].
+/// `agent_pos` (m, global frame) at `tick`, with no obstacles: [`scan_world`] with none.
 pub fn scan(
     cfg: &LidarConfig,
     agent_id: u32,
@@ -169,13 +211,7 @@ pub fn scan(
     radius_m: f64,
     out: &mut LidarScan,
 ) -> Result<ScanStats, ScanError> {
-    cast_ranges(cfg, agent_id, tick, agent_pos, target_centre, radius_m, out, |geo| {
-        if geo.distance_m - radius_m <= cfg.max_range_m {
-            window(geo, radius_m, cfg.azimuth_step_rad, geo.n_beams)
-        } else {
-            [(1, 0); 3]
-        }
-    })
+    cast(cfg, agent_id, tick, agent_pos, Disc::new(target_centre, radius_m), &[], 0.0, true, out)
 }
 
 /// As [`scan`], but casts every one of the N beams: the reference the windowed scan is
@@ -189,36 +225,212 @@ pub fn scan_all_beams(
     radius_m: f64,
     out: &mut LidarScan,
 ) -> Result<ScanStats, ScanError> {
-    cast_ranges(cfg, agent_id, tick, agent_pos, target_centre, radius_m, out, |geo| {
-        [(0, geo.n_beams as u32 - 1)]
-    })
+    cast(cfg, agent_id, tick, agent_pos, Disc::new(target_centre, radius_m), &[], 0.0, false, out)
 }
 
-/// Casts the beams of the inclusive index ranges `ranges` returns (an empty range has
-/// lo > hi), in order, through the one per-beam function both scans share.
+/// A disc the lidar can hit: a centre and a radius at the scan's instant, m.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Disc {
+    /// Centre, m (global frame).
+    pub centre: Vec2,
+    /// Radius, m.
+    pub radius_m: f64,
+}
+
+impl Disc {
+    /// The disc of centre `centre` and radius `radius_m`.
+    pub fn new(centre: Vec2, radius_m: f64) -> Disc {
+        Disc { centre, radius_m }
+    }
+}
+
+/// Scans the world from `agent_pos` (m, global frame) at `tick`: the target disc and the
+/// obstacles at time `t_s` (SPEC §13: p_o(0) + v_o t), casting only the beams in the discs'
+/// tangent windows (SPEC §7). Writes, in ascending beam index, the noisy nearest hit of each
+/// beam relative to the agent (s̃·d, m), then the clutter (module docs), `n_points` and
+/// `agent_position_m`; leaves `out.header` alone and zeroes the entries the previous
+/// contents used beyond the new `n_points`.
+///
+/// Noise: s̃ = s + σ·[`keyed_standard_normal`]`(seed, agent_id, tick, k)` for beam k. A hit
+/// is a root 0 < s ≤ max_range of the true range to the nearest disc; a noisy range outside
+/// (0, max_range] is dropped (a real lidar reports nothing there) and counted in
+/// [`ScanStats`]. An obstacle that is non-finite, has no positive radius or holds the agent
+/// (it has collided: the referee ends the run) is not seen.
 #[allow(clippy::too_many_arguments)]
-fn cast_ranges<R: IntoIterator<Item = (u32, u32)>>(
+pub fn scan_world(
     cfg: &LidarConfig,
     agent_id: u32,
     tick: u64,
     agent_pos: Vec2,
-    target_centre: Vec2,
-    radius_m: f64,
+    target: Disc,
+    obstacles: &[Obstacle],
+    t_s: f64,
     out: &mut LidarScan,
-    ranges: impl FnOnce(&Geometry) -> R,
+) -> Result<ScanStats, ScanError> {
+    cast(cfg, agent_id, tick, agent_pos, target, obstacles, t_s, true, out)
+}
+
+/// As [`scan_world`], but casts every one of the N beams against every disc (the reference).
+#[allow(clippy::too_many_arguments)]
+pub fn scan_world_all_beams(
+    cfg: &LidarConfig,
+    agent_id: u32,
+    tick: u64,
+    agent_pos: Vec2,
+    target: Disc,
+    obstacles: &[Obstacle],
+    t_s: f64,
+    out: &mut LidarScan,
+) -> Result<ScanStats, ScanError> {
+    cast(cfg, agent_id, tick, agent_pos, target, obstacles, t_s, false, out)
+}
+
+/// The most discs a scan sees: the target and [`MAX_OBSTACLES`].
+const MAX_DISCS: usize = MAX_OBSTACLES + 1;
+
+/// One disc as the beams see it: w = p − centre, c = |w|² − R² (> 0), and its beam ranges.
+#[derive(Clone, Copy)]
+struct Seen {
+    w: Vec2,
+    c: f64,
+    ranges: [(u32, u32); 3],
+}
+
+impl Seen {
+    const NONE: Seen = Seen { w: Vec2::ZERO, c: 1.0, ranges: [(1, 0); 3] };
+
+    fn holds(&self, k: u32) -> bool {
+        self.ranges.iter().any(|&(lo, hi)| lo <= k && k <= hi)
+    }
+
+    /// The nearest root 0 < s of s² + 2s d·w + |w|² − R² = 0, in the cancellation-free form
+    /// s = c / (−b + √(b² − c)), b = d·w, c = |w|² − R² > 0 (both roots share a sign, and
+    /// are positive only when b < 0); ∞ when the beam misses.
+    #[inline]
+    fn hit(&self, d: Vec2) -> f64 {
+        let b = d.dot(self.w);
+        let disc = b * b - self.c;
+        if b >= 0.0 || disc < 0.0 {
+            return f64::INFINITY;
+        }
+        self.c / (disc.sqrt() - b)
+    }
+}
+
+/// The disc's beam ranges: its window, or all beams for the brute-force reference; none
+/// when it lies beyond max range.
+fn ranges_of(
+    w: Vec2,
+    distance_m: f64,
+    radius_m: f64,
+    cfg: &LidarConfig,
+    n_beams: usize,
+    windowed: bool,
+) -> [(u32, u32); 3] {
+    if !windowed {
+        [(0, n_beams as u32 - 1), (1, 0), (1, 0)]
+    } else if distance_m - radius_m <= cfg.max_range_m {
+        window(w, distance_m, radius_m, cfg.azimuth_step_rad, n_beams)
+    } else {
+        [(1, 0); 3]
+    }
+}
+
+/// Casts the beams of the discs' ranges, in ascending order, through the one per-beam
+/// function both scans share, then adds the clutter.
+#[allow(clippy::too_many_arguments)]
+fn cast(
+    cfg: &LidarConfig,
+    agent_id: u32,
+    tick: u64,
+    agent_pos: Vec2,
+    target: Disc,
+    obstacles: &[Obstacle],
+    t_s: f64,
+    windowed: bool,
+    out: &mut LidarScan,
 ) -> Result<ScanStats, ScanError> {
     let old_n = begin(out, agent_pos);
-    let result = prepare(cfg, agent_pos, target_centre, radius_m).map(|geo| {
+    let result = prepare(cfg, agent_pos, target.centre, target.radius_m).and_then(|geo| {
+        if obstacles.len() > MAX_OBSTACLES {
+            return Err(ScanError::TooManyObstacles { n: obstacles.len() });
+        }
         let mut acc = Accumulator::default();
         let noise = KeyedNormal::new(cfg.seed);
         let mut beams = Beams::new(cfg);
-        for (lo, hi) in ranges(&geo) {
-            for k in lo..=hi {
-                let d = beams.direction(k);
-                acc.cast(cfg, &noise, agent_id, tick, k, d, &geo, out);
+        let target_seen = Seen {
+            w: geo.agent_from_centre,
+            c: geo.c,
+            ranges: ranges_of(
+                geo.agent_from_centre,
+                geo.distance_m,
+                target.radius_m,
+                cfg,
+                geo.n_beams,
+                windowed,
+            ),
+        };
+        if obstacles.is_empty() {
+            // Exactly the target's windows and each beam's root: the points of a world
+            // without obstacles (and the bits of every scan before issue 14).
+            for (lo, hi) in target_seen.ranges {
+                for k in lo..=hi {
+                    let d = beams.direction(k);
+                    acc.cast(cfg, &noise, agent_id, tick, k, d, target_seen.hit(d), false, out);
+                }
+            }
+        } else {
+            let mut seen = [Seen::NONE; MAX_DISCS];
+            seen[0] = target_seen;
+            let mut n_seen = 1;
+            for o in obstacles {
+                let centre = o.centre_at(t_s);
+                let w = agent_pos - centre;
+                let c = w.norm_sq() - o.radius_m * o.radius_m;
+                let distance_m = w.norm();
+                if !(centre.is_finite() && o.radius_m > 0.0 && c > 0.0 && distance_m.is_finite()) {
+                    continue;
+                }
+                let ranges = ranges_of(w, distance_m, o.radius_m, cfg, geo.n_beams, windowed);
+                if ranges.iter().any(|&(lo, hi)| lo <= hi) {
+                    seen[n_seen] = Seen { w, c, ranges };
+                    n_seen += 1;
+                }
+            }
+            let seen = &seen[..n_seen];
+            // The union of every window, as disjoint ascending ranges.
+            let mut all = [(1u32, 0u32); 3 * MAX_DISCS];
+            let mut n_all = 0;
+            for r in seen.iter().flat_map(|s| s.ranges) {
+                if r.0 <= r.1 {
+                    all[n_all] = r;
+                    n_all += 1;
+                }
+            }
+            let all = &mut all[..n_all];
+            all.sort_unstable();
+            let mut next = 0u32; // the first beam not cast yet
+            for &(lo, hi) in all.iter() {
+                for k in lo.max(next)..=hi {
+                    let d = beams.direction(k);
+                    let mut s = f64::INFINITY;
+                    let mut obstacle = false;
+                    for (i, disc) in seen.iter().enumerate() {
+                        if disc.holds(k) {
+                            let h = disc.hit(d);
+                            if h < s {
+                                s = h;
+                                obstacle = i > 0;
+                            }
+                        }
+                    }
+                    acc.cast(cfg, &noise, agent_id, tick, k, d, s, obstacle, out);
+                }
+                next = next.max(hi + 1);
             }
         }
-        acc.stats
+        acc.clutter(cfg, &noise, agent_id, tick, out);
+        Ok(acc.stats)
     });
     finish(out, old_n, result)
 }
@@ -329,9 +541,15 @@ fn prepare(
 /// Beam k covers the azimuth −π + kΔ; the window [ψ − α, ψ + α] may cross ±π, so it is
 /// tried shifted by −2π, 0 and +2π (in that order, which is ascending k). The ranges are
 /// at least N − π/Δ − 4 beams apart, so they never overlap.
-fn window(geo: &Geometry, radius_m: f64, step: f64, n_beams: usize) -> [(u32, u32); 3] {
-    let los = (-geo.agent_from_centre).angle();
-    let half = (radius_m / geo.distance_m).min(1.0).asin();
+fn window(
+    agent_from_centre: Vec2,
+    distance_m: f64,
+    radius_m: f64,
+    step: f64,
+    n_beams: usize,
+) -> [(u32, u32); 3] {
+    let los = (-agent_from_centre).angle();
+    let half = (radius_m / distance_m).min(1.0).asin();
     let last = n_beams as f64 - 1.0;
     let mut ranges = [(1, 0); 3]; // (1, 0) is an empty range
     for (slot, shift) in ranges.iter_mut().zip([-TAU, 0.0, TAU]) {
@@ -351,11 +569,10 @@ struct Accumulator {
 }
 
 impl Accumulator {
-    /// Casts beam k and appends its point if it hits. The root of
-    /// s² + 2s d·w + |w|² − R² = 0 nearest the agent is taken in the cancellation-free form
-    /// s = c / (−b + √(b² − c)), b = d·w, c = |w|² − R² > 0 (both roots share a sign, and
-    /// are positive only when b < 0).
+    /// Beam k, whose true range to its nearest disc is `s` (∞: a miss), appends its point
+    /// if it hits within max range.
     #[allow(clippy::too_many_arguments)]
+    #[inline]
     fn cast(
         &mut self,
         cfg: &LidarConfig,
@@ -364,27 +581,53 @@ impl Accumulator {
         tick: u64,
         k: u32,
         d: Vec2,
-        geo: &Geometry,
+        s: f64,
+        obstacle: bool,
         out: &mut LidarScan,
     ) {
         self.stats.n_beams_cast += 1;
-        let b = d.dot(geo.agent_from_centre);
-        let disc = b * b - geo.c;
-        if b >= 0.0 || disc < 0.0 {
-            return;
-        }
-        let s = geo.c / (disc.sqrt() - b);
         if s > cfg.max_range_m {
             return;
         }
         let noisy = s + cfg.range_noise_m * noise.sample(agent_id, tick, k);
-        let n = self.stats.n_points;
         if !(noisy > 0.0 && noisy <= cfg.max_range_m) {
             self.stats.n_dropped_by_noise += 1;
-        } else if n < MAX_SCAN_POINTS {
-            out.points_m[n] = (d * noisy).to_array();
+        } else if self.push(d * noisy, out) {
+            self.stats.n_obstacle_hits += usize::from(obstacle);
+        }
+    }
+
+    /// Appends `p` if the scan has room; counts it dropped otherwise.
+    #[inline]
+    fn push(&mut self, p: Vec2, out: &mut LidarScan) -> bool {
+        let n = self.stats.n_points;
+        if n < MAX_SCAN_POINTS {
+            out.points_m[n] = p.to_array();
             self.stats.n_points = n + 1;
             out.n_points = (n + 1) as u32;
+            true
+        } else {
+            self.stats.n_dropped_full += 1;
+            false
+        }
+    }
+
+    /// The scan's false returns (module docs).
+    fn clutter(
+        &mut self,
+        cfg: &LidarConfig,
+        noise: &KeyedNormal,
+        agent_id: u32,
+        tick: u64,
+        out: &mut LidarScan,
+    ) {
+        for j in 0..cfg.clutter_per_scan {
+            let u_azimuth = noise.uniform(agent_id, tick, CLUTTER_KEY + 2 * j);
+            let u_range = noise.uniform(agent_id, tick, CLUTTER_KEY + 2 * j + 1);
+            let p = Vec2::from_angle(-PI + TAU * u_azimuth) * (u_range * cfg.max_range_m);
+            if self.push(p, out) {
+                self.stats.n_clutter += 1;
+            }
         }
     }
 }
@@ -573,5 +816,153 @@ mod tests {
         // A different tick draws different noise.
         scan(&cfg, 3, 401, Vec2::new(13.6, 13.6), Vec2::new(150.0, 150.0), R, &mut b).unwrap();
         assert_ne!(a.points()[0], b.points()[0]);
+    }
+
+    fn obstacle(x: f64, y: f64, r: f64) -> Obstacle {
+        Obstacle { position_m: Vec2::new(x, y), velocity_mps: Vec2::ZERO, radius_m: r }
+    }
+
+    #[test]
+    fn a_ray_returns_the_nearer_of_target_and_obstacle() {
+        let cfg = exact();
+        let agent = Vec2::ZERO;
+        let target = Disc::new(Vec2::new(60.0, 0.0), R);
+        // An obstacle of radius 2 halfway along the line of sight hides the target's middle.
+        let obstacles = [obstacle(30.0, 0.0, 2.0)];
+        let mut out = LidarScan::default();
+        let stats = scan_world(&cfg, 1, 0, agent, target, &obstacles, 0.0, &mut out).unwrap();
+        let (mut on_obstacle, mut on_target) = (0, 0);
+        for p in out.points() {
+            let q = agent + Vec2::from(*p);
+            let d_o = (q - Vec2::new(30.0, 0.0)).norm() - 2.0;
+            let d_t = (q - target.centre).norm() - R;
+            if d_o.abs() < 1e-9 {
+                on_obstacle += 1;
+                // The obstacle's side faces the agent: nearer than the target along the beam.
+                assert!(q.x < 30.0, "{q:?}");
+            } else {
+                assert!(d_t.abs() < 1e-9, "{q:?} is on neither disc");
+                // A target point is never behind the obstacle: its beam misses the obstacle.
+                let d = Vec2::from(*p) * (1.0 / Vec2::from(*p).norm());
+                assert!(d.y.abs() > 2.0 / 30.0 - 1e-9, "{q:?}");
+                on_target += 1;
+            }
+        }
+        assert!(on_obstacle > 5 && on_target > 5, "{on_obstacle} / {on_target}");
+        assert_eq!(stats.n_obstacle_hits, on_obstacle);
+        // Moved out of the way at t = 10 s (velocity 3 m/s along y), it hides nothing.
+        let moving = [Obstacle { velocity_mps: Vec2::new(0.0, 3.0), ..obstacles[0] }];
+        let s2 = scan_world(&cfg, 1, 0, agent, target, &moving, 10.0, &mut out).unwrap();
+        let alone = scan(&cfg, 1, 0, agent, target.centre, R, &mut LidarScan::default()).unwrap();
+        assert!(s2.n_obstacle_hits > 0, "still seen, at (30, 30)");
+        assert_eq!(s2.n_points - s2.n_obstacle_hits, alone.n_points);
+    }
+
+    #[test]
+    fn an_obstacle_that_is_not_seen_leaves_the_points_of_the_empty_world_bit_for_bit() {
+        let cfg = LidarConfig::thesis(11);
+        let (agent, centre) = (Vec2::new(1.0, -2.0), Vec2::new(40.0, 25.0));
+        let (mut a, mut b) = (LidarScan::default(), LidarScan::default());
+        scan(&cfg, 3, 80, agent, centre, R, &mut a).unwrap();
+        // Beyond max range (and one behind the agent, off every target beam).
+        let obstacles = [obstacle(500.0, 0.0, 3.0), obstacle(-30.0, -30.0, 3.0)];
+        let stats = scan_world(&cfg, 3, 80, agent, Disc::new(centre, R), &obstacles, 0.0, &mut b).unwrap();
+        assert_eq!(stats.n_obstacle_hits, stats.n_points - a.n_points as usize);
+        let target_points: Vec<[f64; 2]> = b
+            .points()
+            .iter()
+            .copied()
+            .filter(|p| (agent + Vec2::from(*p) - centre).norm() < R + 1.0)
+            .collect();
+        assert_eq!(target_points.len(), a.n_points as usize);
+        for (p, q) in a.points().iter().zip(&target_points) {
+            assert_eq!(p[0].to_bits(), q[0].to_bits());
+            assert_eq!(p[1].to_bits(), q[1].to_bits());
+        }
+    }
+
+    #[test]
+    fn clutter_is_counted_bounded_and_keyed() {
+        let cfg = LidarConfig { clutter_per_scan: 50, ..LidarConfig::thesis(21) };
+        let (agent, centre) = (Vec2::new(3.0, 4.0), Vec2::new(80.0, 10.0));
+        let run = |tick: u64, id: u32, seed: u64| {
+            let mut out = LidarScan::default();
+            let c = LidarConfig { seed, ..cfg };
+            let stats = scan_world(&c, id, tick, agent, Disc::new(centre, R), &[], 0.0, &mut out).unwrap();
+            (stats, out)
+        };
+        let (stats, a) = run(40, 2, 21);
+        let plain =
+            scan(&LidarConfig::thesis(21), 2, 40, agent, centre, R, &mut LidarScan::default()).unwrap();
+        assert_eq!(stats.n_clutter, 50);
+        assert_eq!(stats.n_points, plain.n_points + 50);
+        let clutter = &a.points()[plain.n_points..];
+        for p in clutter {
+            let r = Vec2::from(*p).norm();
+            assert!(r > 0.0 && r <= cfg.max_range_m, "{r}");
+        }
+        // Spread over the field: every quadrant and both halves of the range get some.
+        let quadrants = |s: &[[f64; 2]]| {
+            let mut q = [0; 4];
+            for p in s {
+                q[usize::from(p[0] < 0.0) + 2 * usize::from(p[1] < 0.0)] += 1;
+            }
+            q
+        };
+        assert!(quadrants(clutter).iter().all(|&n| n >= 4), "{:?}", quadrants(clutter));
+        let far = clutter.iter().filter(|p| Vec2::from(**p).norm() > 105.0).count();
+        assert!((10..=40).contains(&far), "{far}");
+        // Same key, same bits; another tick, agent or seed, other points.
+        let (_, again) = run(40, 2, 21);
+        assert_eq!(a.points(), again.points());
+        for (tick, id, seed) in [(41, 2, 21), (40, 3, 21), (40, 2, 22)] {
+            let (_, other) = run(tick, id, seed);
+            let other_clutter = &other.points()[other.n_points as usize - 50..];
+            assert!(clutter.iter().zip(other_clutter).all(|(p, q)| p != q), "{tick} {id} {seed}");
+        }
+        // A full scan drops the rest and counts them.
+        let near = LidarConfig { clutter_per_scan: 1083, range_noise_m: 0.0, ..cfg };
+        let mut out = LidarScan::default();
+        let s = scan_world(
+            &near,
+            1,
+            0,
+            Vec2::new(0.0, 0.3),
+            Disc::new(Vec2::new(R + 1e-6, 0.3), R),
+            &[],
+            0.0,
+            &mut out,
+        )
+        .unwrap();
+        assert_eq!(s.n_points, MAX_SCAN_POINTS);
+        assert_eq!(s.n_clutter + s.n_dropped_full, 1083);
+        assert!(LidarConfig { clutter_per_scan: 1084, ..cfg }.validate().is_err());
+    }
+
+    proptest! {
+        #[test]
+        fn windowed_and_brute_force_world_scans_give_bit_identical_points(
+            ax in -100.0..100.0f64, ay in -100.0..100.0f64,
+            los in -PI..PI, gap in 1.0..150.0f64,
+            obstacles in proptest::collection::vec((-PI..PI, 3.0..160.0f64, 0.5..6.0f64), 0..5),
+            seed in any::<u64>(),
+        ) {
+            let cfg = LidarConfig { clutter_per_scan: 7, ..LidarConfig::thesis(seed) };
+            let agent = Vec2::new(ax, ay);
+            let centre = agent + Vec2::from_angle(los) * (R + gap);
+            let obstacles: Vec<Obstacle> = obstacles
+                .iter()
+                .map(|&(a, d, r)| {
+                    let c = agent + Vec2::from_angle(a) * (d + r);
+                    Obstacle { position_m: c, velocity_mps: Vec2::ZERO, radius_m: r }
+                })
+                .collect();
+            let (mut a, mut b) = (LidarScan::default(), LidarScan::default());
+            let target = Disc::new(centre, R);
+            let sa = scan_world(&cfg, 2, 9, agent, target, &obstacles, 0.0, &mut a);
+            let sb = scan_world_all_beams(&cfg, 2, 9, agent, target, &obstacles, 0.0, &mut b);
+            prop_assert_eq!(sa.map(|s| (s.n_points, s.n_obstacle_hits)), sb.map(|s| (s.n_points, s.n_obstacle_hits)));
+            assert_bit_identical(&a, &b);
+        }
     }
 }

@@ -55,6 +55,12 @@ impl KeyedNormal {
         inverse_normal_cdf(open_uniform(self.finish_key(agent_id, tick, beam)))
     }
 
+    /// The key's uniform u ∈ (0, 1) (step 2 of the module docs; never 0 or 1): the clutter's
+    /// draws (issue 14), keyed as the range noise is.
+    pub fn uniform(&self, agent_id: u32, tick: u64, key: u32) -> f64 {
+        open_uniform(self.finish_key(agent_id, tick, key))
+    }
+
     fn finish_key(&self, agent_id: u32, tick: u64, beam: u32) -> u64 {
         let agent_beam = (u64::from(agent_id) << 32) | u64::from(beam);
         let h = mix64((self.seeded ^ agent_beam).wrapping_add(GAMMA));

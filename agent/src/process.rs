@@ -53,6 +53,7 @@ pub fn run_lockstep(
     let spec = &scenario.agents[(id - 1) as usize];
     let limits = AgentLimits::from(&scenario.limits);
     let lidar_cfg = lidar_config(scenario).ok();
+    let obstacles = scenario.obstacles();
     let period = scenario.scan_period_ticks();
     let dt = scenario.scenario.dt_s;
     let mut state = initial_state(id, spec, ctx.run_id);
@@ -118,7 +119,7 @@ pub fn run_lockstep(
             let now = monotonic_ns();
             send_in_place(pubr, |scan: &mut LidarScan| {
                 // An empty scan is a valid message: fusion counts it as a missed fix.
-                let _ = scan_target(cfg, &state, &t, now, scan);
+                let _ = scan_target(cfg, &state, &t, &obstacles, dt, now, scan);
             })?;
         }
         if !std::mem::take(&mut published) {
@@ -225,6 +226,7 @@ pub fn run_realtime(
     let spec = &scenario.agents[(id - 1) as usize];
     let limits = AgentLimits::from(&scenario.limits);
     let lidar_cfg = lidar_config(scenario).ok();
+    let obstacles = scenario.obstacles();
     let period = scenario.scan_period_ticks();
     let dt = scenario.scenario.dt_s;
     let dt_ns = (dt * 1e9).round() as u64;
@@ -288,7 +290,7 @@ pub fn run_realtime(
                 && tick.is_multiple_of(period)
             {
                 send_in_place(pubr, |scan: &mut LidarScan| {
-                    let _ = scan_target(cfg, &state, &t, monotonic_ns(), scan);
+                    let _ = scan_target(cfg, &state, &t, &obstacles, dt, monotonic_ns(), scan);
                 })?;
                 meter.sent(1);
             }

@@ -282,6 +282,9 @@ pub struct SensingSpec {
     pub max_range_m: f64,
     /// Standard deviation of the Gaussian range noise, m.
     pub range_noise_m: f64,
+    /// False returns per agent and scan, uniform over the lidar's field (azimuth) and range,
+    /// keyed by (seed, agent, tick, index) like the range noise (issue 14; 0: none).
+    pub clutter_per_scan: u32,
 }
 
 /// What drives the guidance before the estimate does (SPEC §9).
@@ -382,6 +385,7 @@ impl Default for SensingSpec {
             azimuth_step_deg: 0.3324099,
             max_range_m: 210.0,
             range_noise_m: 0.05,
+            clutter_per_scan: 0,
         }
     }
 }

@@ -335,3 +335,18 @@ fn the_solver_key_takes_structured_or_svd_and_names_itself_when_wrong() {
     let e = Scenario::default().apply_overrides(&["guidance.solver=qr".into()]).unwrap_err().to_string();
     assert!(e.contains("guidance.solver"), "{e}");
 }
+
+#[test]
+fn clutter_per_scan_defaults_to_zero_and_is_bounded_by_a_scan_message() {
+    assert_eq!(Scenario::default().sensing.clutter_per_scan, 0);
+    let read = |v: &str| {
+        Scenario::from_toml_str(&format!("[sensing]\nclutter_per_scan = {v}\n"), "c")
+            .and_then(|s| s.validate().map(|()| s))
+    };
+    assert_eq!(read("50").unwrap().sensing.clutter_per_scan, 50);
+    assert_eq!(read("1083").unwrap().sensing.clutter_per_scan, 1083);
+    for bad in ["1084", "-1", "2.5", "\"many\""] {
+        let e = read(bad).unwrap_err().to_string();
+        assert!(e.contains("clutter_per_scan"), "{bad}: {e}");
+    }
+}

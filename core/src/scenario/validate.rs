@@ -198,6 +198,16 @@ impl Scenario {
         if s.range_noise_m < 0.0 {
             return Err(invalid("sensing.range_noise_m", "must be ≥ 0"));
         }
+        if s.clutter_per_scan as usize > crate::messages::MAX_SCAN_POINTS {
+            return Err(invalid(
+                "sensing.clutter_per_scan",
+                format!(
+                    "at most {} (a scan message's points), got {}",
+                    crate::messages::MAX_SCAN_POINTS,
+                    s.clutter_per_scan
+                ),
+            ));
+        }
         let e = &self.estimation;
         if e.feedback_from_s < 0.0 {
             return Err(invalid("estimation.feedback_from_s", "must be ≥ 0"));

@@ -22,6 +22,8 @@ pub struct Engine {
     tick: u64,
     lidar: Option<LidarConfig>,
     scans: Vec<LidarScan>,
+    /// The scenario's obstacles (SPEC §13), which the lidar sees.
+    obstacles: Vec<lasso_core::obstacle::Obstacle>,
 }
 
 impl Engine {
@@ -49,6 +51,7 @@ impl Engine {
             tick: 0,
             scans: if lidar.is_some() { vec![LidarScan::default(); n] } else { Vec::new() },
             lidar,
+            obstacles: scenario.obstacles(),
         }
     }
 
@@ -75,7 +78,7 @@ impl Engine {
             if let (true, Some(cfg)) = (scanning, self.lidar.as_ref()) {
                 for (s, out) in self.states.iter().zip(self.scans.iter_mut()) {
                     // An error leaves an empty scan, which fusion counts as a missed fix.
-                    let _ = lasso_agent::scan_target(cfg, s, &self.truth, 0, out);
+                    let _ = lasso_agent::scan_target(cfg, s, &self.truth, &self.obstacles, dt, 0, out);
                 }
             }
             let scan_refs: Vec<&LidarScan> = if scanning { self.scans.iter().collect() } else { Vec::new() };
