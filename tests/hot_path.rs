@@ -73,7 +73,9 @@ fn a_period_s_transport_calls_allocate_nothing() {
 
 #[test]
 fn the_agent_and_target_steps_and_the_lidar_scan_allocate_nothing() {
-    let s = common::scenario_file("thesis-lidar.toml");
+    // The clutter file: 50 false returns per scan and an obstacle in view.
+    let s = common::scenario_file("clutter.toml");
+    let obstacles = s.obstacles();
     let limits = lasso_agent::AgentLimits::from(&s.limits);
     let cfg = lasso_agent::lidar_config(&s).unwrap();
     let mut state = lasso_agent::initial_state(1, &s.agents[0], 1);
@@ -81,7 +83,7 @@ fn the_agent_and_target_steps_and_the_lidar_scan_allocate_nothing() {
     let cmd = Command { agent_id: 1, u_alpha_radps: 0.01, u_v_mps2: 0.1, ..Command::default() };
     let mut scan = Box::new(lasso_core::messages::LidarScan::default());
     let n = allocations_of(500, || {
-        let _ = lasso_agent::scan_target(&cfg, &state, &truth, 0, &mut scan);
+        let _ = lasso_agent::scan_target(&cfg, &state, &truth, &obstacles, s.scenario.dt_s, 0, &mut scan);
         state = lasso_agent::step(&state, &cmd, s.scenario.dt_s, &limits, 0);
         truth = lasso_target::step(&truth, s.scenario.dt_s, 0);
     });
@@ -96,7 +98,21 @@ fn the_agent_and_target_steps_and_the_lidar_scan_allocate_nothing() {
 /// the caging and the gripping phase.
 #[test]
 fn a_fusion_step_allocates_nothing_once_warm() {
-    let s = common::scenario_file("thesis-lidar.toml");
+    fusion_steps_allocate_nothing("thesis-lidar.toml");
+}
+
+/// Issue 14: the same with clustering, gating and obstacle tracks on every scan tick (50
+/// clutter returns per agent and scan, one obstacle in view).
+#[test]
+fn a_fusion_step_with_clutter_and_an_obstacle_allocates_nothing_once_warm() {
+    let fusion = fusion_steps_allocate_nothing("clutter.toml");
+    let c = fusion.estimator().cluster_counters();
+    assert!(c.clusters > c.scans && c.too_few_points > 0 && c.obstacle_fixes > 0, "{c:?}");
+}
+
+fn fusion_steps_allocate_nothing(file: &str) -> lasso_fusion::Fusion {
+    let s = common::scenario_file(file);
+    let obstacles = s.obstacles();
     let mut fusion = lasso_fusion::Fusion::new(lasso_fusion::FusionConfig::from_scenario(&s, 1));
     let cfg = lasso_agent::lidar_config(&s).unwrap();
     let mut states: Vec<AgentState> =
@@ -112,7 +128,7 @@ fn a_fusion_step_allocates_nothing_once_warm() {
         let scanning = tick.is_multiple_of(period);
         if scanning {
             for (st, sc) in states.iter().zip(scans.iter_mut()) {
-                let _ = lasso_agent::scan_target(&cfg, st, &truth, 0, sc);
+                let _ = lasso_agent::scan_target(&cfg, st, &truth, &obstacles, s.scenario.dt_s, 0, sc);
             }
         }
         let refs: [&lasso_core::messages::LidarScan; 4] = std::array::from_fn(|i| &scans[i]);
@@ -133,14 +149,15 @@ fn a_fusion_step_allocates_nothing_once_warm() {
     // Warm up over two scan periods, then a second of caging, then into the grip phase.
     allocations_of(2 * period as usize, &mut step);
     let caging = allocations_of(100, &mut step);
-    assert_eq!(caging, 0, "caging: {caging} allocations in 100 fusion steps");
+    assert_eq!(caging, 0, "{file}, caging: {caging} allocations in 100 fusion steps");
     while ticks.get() + 1 < grip_tick {
         step();
     }
     let gripping = allocations_of(100, &mut step);
-    assert_eq!(gripping, 0, "gripping: {gripping} allocations in 100 fusion steps");
+    assert_eq!(gripping, 0, "{file}, gripping: {gripping} allocations in 100 fusion steps");
     assert!(out.estimate.is_some_and(|e| e.valid == 1 && e.fixes > 0), "the filter ran on fixes");
     assert_eq!(out.phase, lasso_core::messages::Phase::Gripping);
+    fusion
 }
 
 /// The cause of issue 10's real-time stalls: iceoryx2 0.10's `Listener::timed_wait` sets

@@ -10,7 +10,7 @@
 
 use crate::ekf::RangeBearing;
 use lasso_core::Vec2;
-use nalgebra::Matrix2;
+use nalgebra::{Matrix2, Matrix3, Vector3};
 
 /// Why no centre came out of a cloud. SPEC §8: no fit means no measurement this scan.
 #[derive(Debug, Clone, Copy, PartialEq, thiserror::Error)]
@@ -267,6 +267,108 @@ fn from_matrix(m: Matrix2<f64>) -> [[f64; 2]; 2] {
     [[m[(0, 0)], m[(0, 1)]], [m[(1, 0)], m[(1, 1)]]]
 }
 
+/// A circle of unknown radius fitted to a cluster (issue 14: an obstacle's outline, or the
+/// check that a cluster has the target's radius).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FreeCircleFit {
+    /// Centre, m (the points' frame).
+    pub centre: Vec2,
+    /// Radius, m.
+    pub radius_m: f64,
+    /// Covariance of (c_x, c_y, R), m²: s² (JᵀJ)⁻¹, s the larger of the range noise σ and the
+    /// residuals' own standard deviation (a cluster that is not quite a circle says so).
+    pub covariance: [[f64; 3]; 3],
+    /// √(mean of squared residuals), m.
+    pub rms_residual_m: f64,
+    /// Points used.
+    pub n_points: usize,
+}
+
+/// Fits a circle of free radius to `points`: the algebraic (Kåsa) fit about the points'
+/// mean, then Gauss–Newton on the geometric residuals |q − c| − R (at most 20 steps, to a
+/// 1 µm step). Errors as [`fit_circle`]'s: fewer than 3 points, non-finite ones, a
+/// degenerate or collinear set, no convergence.
+pub fn fit_circle_free(points: &[Vec2], range_sigma_m: f64) -> Result<FreeCircleFit, FitError> {
+    if !(range_sigma_m.is_finite() && range_sigma_m >= 0.0) {
+        return Err(FitError::InvalidParameter { name: "range_sigma_m", value: range_sigma_m });
+    }
+    let n = points.len();
+    if n < 3 {
+        return Err(FitError::TooFewPoints { got: n });
+    }
+    if !points.iter().all(|p| p.is_finite()) {
+        return Err(FitError::NonFiniteInput);
+    }
+    let mean = points.iter().fold(Vec2::ZERO, |a, p| a + *p) * (1.0 / n as f64);
+    // Kåsa: u·u + D u_x + E u_y + F = 0 in the least-squares sense, u = q − mean.
+    let (mut a, mut b) = (Matrix3::zeros(), Vector3::zeros());
+    for p in points {
+        let u = *p - mean;
+        let row = Vector3::new(u.x, u.y, 1.0);
+        a += row * row.transpose();
+        b -= row * u.norm_sq();
+    }
+    let sol = a.lu().solve(&b).ok_or(FitError::Degenerate)?;
+    let mut c = Vec2::new(-0.5 * sol[0], -0.5 * sol[1]);
+    let r2 = c.norm_sq() - sol[2];
+    if !(r2 > 0.0 && r2.is_finite()) {
+        return Err(FitError::Degenerate);
+    }
+    let mut radius = r2.sqrt();
+    for _ in 0..20 {
+        let (jtj, jtr, _) = free_normal_equations(points, mean, c, radius);
+        let step = jtj.cholesky().ok_or(FitError::Degenerate)?.solve(&(-jtr));
+        c += Vec2::new(step[0], step[1]);
+        radius += step[2];
+        if !(c.is_finite() && radius.is_finite() && radius > 0.0) {
+            return Err(FitError::Degenerate);
+        }
+        if step.norm() <= 1e-6 {
+            let (jtj, _, ss) = free_normal_equations(points, mean, c, radius);
+            let inv = jtj.try_inverse().ok_or(FitError::Degenerate)?;
+            let dof = if n > 3 { (n - 3) as f64 } else { 1.0 };
+            let s2 = range_sigma_m.powi(2).max(ss / dof);
+            let cov = inv * s2;
+            let covariance = [
+                [cov[(0, 0)], cov[(0, 1)], cov[(0, 2)]],
+                [cov[(1, 0)], cov[(1, 1)], cov[(1, 2)]],
+                [cov[(2, 0)], cov[(2, 1)], cov[(2, 2)]],
+            ];
+            if !covariance.iter().flatten().all(|v| v.is_finite()) {
+                return Err(FitError::Degenerate);
+            }
+            return Ok(FreeCircleFit {
+                centre: mean + c,
+                radius_m: radius,
+                covariance,
+                rms_residual_m: (ss / n as f64).sqrt(),
+                n_points: n,
+            });
+        }
+    }
+    Err(FitError::NoConvergence { iterations: 20 })
+}
+
+/// JᵀJ, Jᵀr and Σ r² of the residuals r = |q − mean − c| − R over (c_x, c_y, R).
+fn free_normal_equations(
+    points: &[Vec2],
+    mean: Vec2,
+    c: Vec2,
+    radius: f64,
+) -> (Matrix3<f64>, Vector3<f64>, f64) {
+    let (mut jtj, mut jtr, mut ss) = (Matrix3::zeros(), Vector3::zeros(), 0.0);
+    for p in points {
+        let off = *p - mean - c;
+        let d = off.norm().max(f64::MIN_POSITIVE);
+        let r = d - radius;
+        let j = Vector3::new(-off.x / d, -off.y / d, -1.0);
+        jtj += j * j.transpose();
+        jtr += j * r;
+        ss += r * r;
+    }
+    (jtj, jtr, ss)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -430,5 +532,26 @@ mod tests {
             assert!((got - want).abs() < 1e-15, "{z:?}");
         }
         assert!(CircleFit { centre: Vec2::ZERO, ..fit }.range_bearing().is_none());
+    }
+
+    #[test]
+    fn a_free_fit_recovers_centre_and_radius_of_a_noisy_arc() {
+        // A 100° arc of a 3 m circle, 40 points with ±2 cm deterministic wiggle.
+        let (c, r) = (Vec2::new(40.0, -12.0), 3.0);
+        let pts: Vec<Vec2> = (0..40)
+            .map(|k| {
+                let a = 2.0 + 1.75 * k as f64 / 39.0;
+                c + Vec2::from_angle(a) * (r + 0.02 * ((k * 37 % 11) as f64 / 5.0 - 1.0))
+            })
+            .collect();
+        let f = fit_circle_free(&pts, 0.02).unwrap();
+        assert!((f.centre - c).norm() < 0.05 && (f.radius_m - r).abs() < 0.05, "{f:?}");
+        let sigma_r = f.covariance[2][2].sqrt();
+        assert!(sigma_r > 0.0 && sigma_r < 0.05, "{f:?}");
+        assert!(f.rms_residual_m < 0.02);
+        // Collinear points have no circle; two points are too few.
+        let line: Vec<Vec2> = (0..10).map(|k| Vec2::new(k as f64, 2.0 * k as f64)).collect();
+        assert!(fit_circle_free(&line, 0.01).map_or(true, |f| f.radius_m > 1e6));
+        assert_eq!(fit_circle_free(&pts[..2], 0.01).unwrap_err(), FitError::TooFewPoints { got: 2 });
     }
 }

@@ -207,6 +207,11 @@ impl Fusion {
         &self.cfg
     }
 
+    /// The estimator (lidar mode's merge, fit, EKF, clustering and obstacle tracks).
+    pub fn estimator(&self) -> &Estimator {
+        &self.estimator
+    }
+
     /// The rigid graph.
     pub fn graph(&self) -> &RigidGraph {
         &self.graph
