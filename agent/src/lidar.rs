@@ -380,59 +380,88 @@ fn cast(
                 }
             }
         } else {
-            let mut seen = [Seen::NONE; MAX_DISCS];
-            seen[0] = target_seen;
-            let mut n_seen = 1;
-            for o in obstacles {
-                let centre = o.centre_at(t_s);
-                let w = agent_pos - centre;
-                let c = w.norm_sq() - o.radius_m * o.radius_m;
-                let distance_m = w.norm();
-                if !(centre.is_finite() && o.radius_m > 0.0 && c > 0.0 && distance_m.is_finite()) {
-                    continue;
-                }
-                let ranges = ranges_of(w, distance_m, o.radius_m, cfg, geo.n_beams, windowed);
-                if ranges.iter().any(|&(lo, hi)| lo <= hi) {
-                    seen[n_seen] = Seen { w, c, ranges };
-                    n_seen += 1;
-                }
-            }
-            let seen = &seen[..n_seen];
-            // The union of every window, as disjoint ascending ranges.
-            let mut all = [(1u32, 0u32); 3 * MAX_DISCS];
-            let mut n_all = 0;
-            for r in seen.iter().flat_map(|s| s.ranges) {
-                if r.0 <= r.1 {
-                    all[n_all] = r;
-                    n_all += 1;
-                }
-            }
-            let all = &mut all[..n_all];
-            all.sort_unstable();
-            let mut next = 0u32; // the first beam not cast yet
-            for &(lo, hi) in all.iter() {
-                for k in lo.max(next)..=hi {
-                    let d = beams.direction(k);
-                    let mut s = f64::INFINITY;
-                    let mut obstacle = false;
-                    for (i, disc) in seen.iter().enumerate() {
-                        if disc.holds(k) {
-                            let h = disc.hit(d);
-                            if h < s {
-                                s = h;
-                                obstacle = i > 0;
-                            }
-                        }
-                    }
-                    acc.cast(cfg, &noise, agent_id, tick, k, d, s, obstacle, out);
-                }
-                next = next.max(hi + 1);
-            }
+            let ctx = Cast { cfg, noise: &noise, agent_id, tick, agent_pos, n_beams: geo.n_beams, windowed };
+            cast_among_obstacles(&ctx, target_seen, obstacles, t_s, &mut beams, &mut acc, out);
         }
         acc.clutter(cfg, &noise, agent_id, tick, out);
         Ok(acc.stats)
     });
     finish(out, old_n, result)
+}
+
+/// What every beam of one scan shares.
+struct Cast<'a> {
+    cfg: &'a LidarConfig,
+    noise: &'a KeyedNormal,
+    agent_id: u32,
+    tick: u64,
+    agent_pos: Vec2,
+    n_beams: usize,
+    windowed: bool,
+}
+
+/// The beams of a world with obstacles: the union of every disc's window, each beam's
+/// nearest hit among the discs whose window holds it. Kept out of [`cast`] so that its
+/// stack arrays are no part of the obstacle-free scan's frame.
+#[inline(never)]
+fn cast_among_obstacles(
+    ctx: &Cast<'_>,
+    target: Seen,
+    obstacles: &[Obstacle],
+    t_s: f64,
+    beams: &mut Beams,
+    acc: &mut Accumulator,
+    out: &mut LidarScan,
+) {
+    let cfg = ctx.cfg;
+    let mut seen = [Seen::NONE; MAX_DISCS];
+    seen[0] = target;
+    let mut n_seen = 1;
+    for o in obstacles {
+        let centre = o.centre_at(t_s);
+        let w = ctx.agent_pos - centre;
+        let c = w.norm_sq() - o.radius_m * o.radius_m;
+        let distance_m = w.norm();
+        if !(centre.is_finite() && o.radius_m > 0.0 && c > 0.0 && distance_m.is_finite()) {
+            continue;
+        }
+        let ranges = ranges_of(w, distance_m, o.radius_m, cfg, ctx.n_beams, ctx.windowed);
+        if ranges.iter().any(|&(lo, hi)| lo <= hi) {
+            seen[n_seen] = Seen { w, c, ranges };
+            n_seen += 1;
+        }
+    }
+    let seen = &seen[..n_seen];
+    // The union of every window, as disjoint ascending ranges.
+    let mut all = [(1u32, 0u32); 3 * MAX_DISCS];
+    let mut n_all = 0;
+    for r in seen.iter().flat_map(|s| s.ranges) {
+        if r.0 <= r.1 {
+            all[n_all] = r;
+            n_all += 1;
+        }
+    }
+    let all = &mut all[..n_all];
+    all.sort_unstable();
+    let mut next = 0u32; // the first beam not cast yet
+    for &(lo, hi) in all.iter() {
+        for k in lo.max(next)..=hi {
+            let d = beams.direction(k);
+            let mut s = f64::INFINITY;
+            let mut obstacle = false;
+            for (i, disc) in seen.iter().enumerate() {
+                if disc.holds(k) {
+                    let h = disc.hit(d);
+                    if h < s {
+                        s = h;
+                        obstacle = i > 0;
+                    }
+                }
+            }
+            acc.cast(cfg, ctx.noise, ctx.agent_id, ctx.tick, k, d, s, obstacle, out);
+        }
+        next = next.max(hi + 1);
+    }
 }
 
 /// Beams per block of [`Beams`]: the direction of a block's first beam comes from `sin_cos`,

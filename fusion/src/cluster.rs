@@ -8,6 +8,15 @@
 //! so a surface seen head-on to about 70° of incidence stays one cluster, while two bodies
 //! a few beam spacings apart in depth (an obstacle in front of the target) split.
 //!
+//! **Thinning.** Near contact a surface holds a point every few millimetres, so a ball of
+//! radius ε holds hundreds. Walking the cloud in order (each scan's points in beam order),
+//! a point within [`THIN`] · ε_i of the last representative joins it (a link of the ε-graph)
+//! and is not queried; only representatives go into the tree, each queried with radius
+//! max over its members of (ε_i + d_i) plus the largest d of any member to its representative
+//! (d ≤ ε/4). So every pair of points within ε_i is linked, as in the plain ε-graph, and a
+//! pair up to about 1.5 ε apart may be too: the clusters are those of a linking distance
+//! between ε and 1.5 ε, which the margins above (three beam spacings) absorb.
+//!
 //! **The tree.** An implicit, balanced 2-d tree over an index array: the median along x,
 //! then y, by `select_nth_unstable` (deterministic: the same cloud gives the same tree), down
 //! to leaves of [`LEAF`] points; the radius query descends only into halves the ball
@@ -28,6 +37,9 @@ use lasso_core::Vec2;
 pub const MIN_LINK_M: f64 = 0.5;
 /// The linking distance in beam spacings at the point's range.
 pub const LINK_BEAMS: f64 = 3.0;
+/// A point within this fraction of its linking distance of the previous representative
+/// joins it without a query of its own (module docs).
+pub const THIN: f64 = 0.25;
 /// Points per leaf of the tree.
 const LEAF: usize = 8;
 
@@ -43,6 +55,8 @@ pub struct Cluster {
 /// The clusterer's buffers and its last result.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Clusters {
+    reps: Vec<u32>,
+    reach: Vec<f64>,
     order: Vec<u32>,
     parent: Vec<u32>,
     label: Vec<u32>,
@@ -57,6 +71,8 @@ impl Clusters {
     /// Empty buffers with room for `n` points.
     pub fn with_capacity(n: usize) -> Clusters {
         Clusters {
+            reps: Vec::with_capacity(n),
+            reach: Vec::with_capacity(n),
             order: Vec::with_capacity(n),
             parent: Vec::with_capacity(n),
             label: Vec::with_capacity(n),
@@ -74,15 +90,37 @@ impl Clusters {
     /// Clusters `points` (finite), point i linking within `link_m(i)` (module docs).
     pub fn run(&mut self, points: &[Vec2], link_m: impl Fn(usize) -> f64) {
         let n = points.len();
-        self.order.clear();
-        self.order.extend(0..n as u32);
-        build(points, &mut self.order, 0);
         self.parent.clear();
         self.parent.extend(0..n as u32);
-        for i in 0..n {
+        // Thinning: a point within a quarter of its linking distance of the last
+        // representative joins it (a link of the ε-graph) and is not queried.
+        self.reps.clear();
+        self.reach.clear();
+        let mut farthest_m = 0.0f64;
+        for (i, &p) in points.iter().enumerate() {
             let eps = link_m(i);
+            if let (Some(&r), Some(reach)) = (self.reps.last(), self.reach.last_mut()) {
+                let d = (p - points[r as usize]).norm();
+                if d <= THIN * eps {
+                    union(&mut self.parent, r, i as u32);
+                    // Any point within ε_i of i is within ε_i + d of r.
+                    *reach = reach.max(eps + d);
+                    farthest_m = farthest_m.max(d);
+                    continue;
+                }
+            }
+            self.reps.push(i as u32);
+            self.reach.push(eps);
+        }
+        self.order.clear();
+        self.order.extend_from_slice(&self.reps);
+        build(points, &mut self.order, 0);
+        // A representative's query reaches every representative that has a member within
+        // the linking distance of one of its own: ε + d of it, plus the other's d.
+        for (&r, &reach) in self.reps.iter().zip(&self.reach) {
+            let radius = reach + farthest_m;
             let (order, parent) = (&self.order, &mut self.parent);
-            query(points, order, 0, points[i], eps * eps, &mut |j| union(parent, i as u32, j));
+            query(points, order, 0, points[r as usize], radius * radius, &mut |j| union(parent, r, j));
         }
         // Number the clusters by their lowest index; list members in ascending index.
         self.label.clear();
