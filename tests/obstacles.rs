@@ -126,3 +126,42 @@ fn obstacles_that_never_threaten_leave_the_trajectory_as_it_was_to_the_bit() {
     assert_eq!(avoided, 0);
     assert_eq!(r.trajectory_hash, free.trajectory_hash);
 }
+
+/// The obstacle file with thesis-lidar's sensing and estimation (closed loop: the laws fly
+/// on the EKF from 6 s, the obstacles are fusion's tracks, SPEC §13) and `clutter` false
+/// returns per scan.
+fn in_lidar_closed_loop(file: &str, clutter: u32) -> Scenario {
+    let lidar = common::scenario_file("thesis-lidar.toml");
+    let mut s = common::scenario_file(file);
+    s.sensing = lidar.sensing.clone();
+    s.sensing.clutter_per_scan = clutter;
+    s.estimation = lidar.estimation.clone();
+    s.guidance.t_grip_s = lidar.guidance.t_grip_s;
+    s.validate().unwrap();
+    s
+}
+
+fn avoids_and_grips_with_lidar(file: &str) {
+    for clutter in [0, 50] {
+        let s = in_lidar_closed_loop(file, clutter);
+        let (r, avoided) = run_counting_avoidance(&s);
+        assert_eq!(r.outcome, "contact", "{file}, lidar, {clutter} clutter: {r:?}");
+        assert_eq!(r.contact_by_end_agent, Some(true), "{file}, lidar, {clutter} clutter: {r:?}");
+        assert!(r.min_obstacle_clearance_m.is_some_and(|c| c > 0.0), "{r:?}");
+        assert!(avoided > 0, "{file}: the avoidance never acted on the tracks");
+        assert!(r.fixes.is_some_and(|f| f > 200), "{file}: {r:?}");
+        let mut off = s.clone();
+        off.guidance.avoid_obstacles = false;
+        assert_eq!(run_counting_avoidance(&off).0.outcome, "obstacle_collision", "{file} without avoidance");
+    }
+}
+
+#[test]
+fn with_lidar_in_closed_loop_and_clutter_the_swarm_steers_round_the_static_obstacle_and_grips() {
+    avoids_and_grips_with_lidar("obstacle-static.toml");
+}
+
+#[test]
+fn with_lidar_in_closed_loop_and_clutter_the_swarm_lets_the_obstacle_cross_and_grips() {
+    avoids_and_grips_with_lidar("obstacle-crossing.toml");
+}
