@@ -43,6 +43,9 @@ enum Command {
     Bench(cli::bench::BenchArgs),
     /// Internal (tests): a rogue that publishes every kind of bad message into a run.
     Rogue(RoleArgs),
+    /// Internal: the link of one host of a run over hosts (`run --hosts`): relays the
+    /// run's services between this host's iceoryx2 domain and the others over zenoh.
+    Link(cli::roles::LinkArgs),
     /// Internal: a peer of `lasso bench ipc`.
     BenchPeer(cli::roles::BenchPeerArgs),
     /// Remove what crashed runs left behind: run directories whose supervisor is gone, and
@@ -86,12 +89,14 @@ fn main() -> ExitCode {
             &a.faults,
             &a.record,
             &a.sched,
+            a.hosts.as_deref(),
         ),
         Command::Agent(a) => run_role(&a.role, Role::Agent(a.id)),
         Command::Target(role) => run_role(role, Role::Target),
         Command::Fusion(role) => run_role(role, Role::Fusion),
         Command::Rogue(role) => cli::roles::rogue(role),
         Command::BenchPeer(a) => cli::roles::bench_peer(a),
+        Command::Link(a) => cli::roles::link(a),
         Command::Bench(a) => cli::bench::run(a),
         Command::Clean => cli::clean::clean(),
         Command::Sim(a) => cli::sim::sim(&a.scenario, a.json, a.csv.as_ref(), a.record.as_ref()),
@@ -105,7 +110,8 @@ fn main() -> ExitCode {
         Err(e) => {
             eprintln!("error: {e:#}");
             let bad_input = e.downcast_ref::<ScenarioError>().is_some()
-                || e.downcast_ref::<lasso_processes::faults::KillSpecError>().is_some();
+                || e.downcast_ref::<lasso_processes::faults::KillSpecError>().is_some()
+                || e.downcast_ref::<lasso_processes::hosts::HostsError>().is_some();
             if bad_input { ExitCode::from(2) } else { ExitCode::FAILURE }
         }
     }

@@ -161,6 +161,7 @@ fn two_runs_in_parallel_do_not_interfere() {
             child_pids,
             tick_us_p50_p99: None,
             latency: Vec::new(),
+            link_pids: Vec::new(),
         });
     }
 }

@@ -89,6 +89,44 @@ pub fn file_prefix(run_id: u64) -> String {
     format!("lasso{run_id:016x}_")
 }
 
+/// The file prefix of host `host` of run `run_id`: it starts with [`file_prefix`], so
+/// everything that removes a run's files removes its hosts' too.
+pub fn host_file_prefix(run_id: u64, host: u32) -> String {
+    format!("{}h{host}_", file_prefix(run_id))
+}
+
+/// Extra ports a host's link adds to every service it bridges: one publisher, one
+/// subscriber (and one node).
+pub const LINK_PORTS: usize = 1;
+
+/// Makes lasso's service settings the defaults of `config`: a link mirrors a remote service
+/// with the defaults ("with the local system's default settings"), and lasso opens it with
+/// its own afterwards, which iceoryx2 allows only where the existing service offers at
+/// least as much: so every `max_*` is the largest lasso asks of any service plus the link's
+/// ports, the buffers and history the largest lasso uses, and safe overflow off as lasso
+/// has it (iceoryx2's default is on, and a mismatch refuses the open). The link's own
+/// publishers use the default back-pressure, `DiscardData`: a link never blocks on a full
+/// reader (a lost sample is the supervisor's to detect, see `lasso_processes::hosts`).
+pub fn set_lasso_defaults(config: &mut Config) {
+    let ps = &mut config.defaults.publish_subscribe;
+    ps.max_publishers = MAX_FANOUT_SUBSCRIBERS + LINK_PORTS;
+    ps.max_subscribers = MAX_FANOUT_SUBSCRIBERS + LINK_PORTS;
+    ps.max_nodes = MAX_NODES + LINK_PORTS;
+    ps.subscriber_max_buffer_size = SUBSCRIBER_BUFFER;
+    ps.subscriber_max_borrowed_samples = crate::scenario::MAX_AGENTS;
+    ps.publisher_history_size = 1;
+    ps.enable_safe_overflow = false;
+    ps.backpressure_strategy = BackpressureStrategy::DiscardData;
+    let ev = &mut config.defaults.event;
+    ev.max_notifiers = crate::scenario::MAX_AGENTS + 8 + LINK_PORTS;
+    ev.max_listeners = WAKE_LISTENERS;
+    ev.max_nodes = MAX_NODES + LINK_PORTS;
+}
+
+/// Listeners of a wake-up event: its role, and (across hosts) the link of a host that
+/// does not run the role, which forwards what is published there.
+pub const WAKE_LISTENERS: usize = 2;
+
 /// One run's isolation: its id, its directory (scenario, iceoryx2 root) and the iceoryx2
 /// configuration with the run's own root and file prefix.
 pub struct RunContext {
@@ -102,12 +140,32 @@ pub struct RunContext {
 impl RunContext {
     /// The context of run `run_id` whose directory is `run_dir` (created if missing).
     pub fn new(run_id: u64, run_dir: &StdPath) -> Result<RunContext, TransportError> {
-        let root = run_dir.join("iox2");
+        RunContext::for_host(run_id, run_dir, None)
+    }
+
+    /// The context of run `run_id` on host `host` (`None`: the one-host run of
+    /// [`RunContext::new`]). A host is an iceoryx2 domain of its own: its root is
+    /// `<run dir>/h<H>/iox2`, its file prefix [`host_file_prefix`], so no iceoryx2 resource
+    /// is shared with another host; the hosts' links relay the services between them. Its
+    /// configuration makes lasso's service settings the defaults ([`set_lasso_defaults`]):
+    /// a link mirrors a remote service with the defaults, and lasso must still open it.
+    pub fn for_host(run_id: u64, run_dir: &StdPath, host: Option<u32>) -> Result<RunContext, TransportError> {
+        let root = match host {
+            None => run_dir.join("iox2"),
+            Some(h) => run_dir.join(format!("h{h}")).join("iox2"),
+        };
         io!(std::fs::create_dir_all(&root), format!("creating {}", root.display()))?;
         let mut config = Config::default();
         let root_str = format!("{}/", root.display());
         config.global.set_root_path(&io!(Path::new(root_str.as_bytes()), format!("root path {root_str}"))?);
-        config.global.prefix = io!(FileName::new(file_prefix(run_id).as_bytes()), "file prefix")?;
+        let prefix = match host {
+            None => file_prefix(run_id),
+            Some(h) => host_file_prefix(run_id, h),
+        };
+        config.global.prefix = io!(FileName::new(prefix.as_bytes()), "file prefix")?;
+        if host.is_some() {
+            set_lasso_defaults(&mut config);
+        }
         Ok(RunContext { run_id, run_dir: run_dir.to_path_buf(), config })
     }
 
@@ -286,11 +344,21 @@ fn event(
         node.service_builder(&name)
             .event()
             .max_notifiers(crate::scenario::MAX_AGENTS + 8)
-            .max_listeners(2)
+            .max_listeners(WAKE_LISTENERS)
             .max_nodes(MAX_NODES)
             .open_or_create(),
         format!("opening event wake/{role}")
     )
+}
+
+/// A listener on the wake-up event of `role` (a host's link listens to the roles it
+/// forwards to; a role waits through [`Waiter`]).
+pub fn wake_listener(
+    node: &Node<Ipc>,
+    ctx: &RunContext,
+    role: &str,
+) -> Result<iceoryx2::port::listener::Listener<Ipc>, TransportError> {
+    io!(event(node, ctx, role)?.listener_builder().create(), format!("listener of {role}"))
 }
 
 /// Listeners on the wake-up event of `role` right now.

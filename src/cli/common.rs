@@ -75,6 +75,7 @@ pub(crate) fn launch_options(
         rogue: false,
         faults,
         sched: Default::default(),
+        hosts: None,
     })
 }
 

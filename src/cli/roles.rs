@@ -37,6 +37,9 @@ pub struct RoleArgs {
     pub resume: bool,
     #[command(flatten)]
     pub sched: SchedArgs,
+    /// The host this process runs on, in a run over hosts (its own iceoryx2 domain).
+    #[arg(long, value_name = "H")]
+    pub host: Option<u32>,
 }
 
 /// Real-time scheduling of the control processes (agents, target, fusion). Each option is
@@ -72,7 +75,7 @@ pub fn role_context(role: &RoleArgs) -> anyhow::Result<(RunContext, Scenario)> {
     let run_id = u64::from_str_radix(&role.run_id, 16).with_context(|| format!("run id {}", role.run_id))?;
     let scenario = Scenario::load(Some(&role.run_dir.join("scenario.toml")), &[])?;
     scenario.check_process_limit()?;
-    let ctx = RunContext::new(run_id, &role.run_dir)?;
+    let ctx = RunContext::for_host(run_id, &role.run_dir, role.host)?;
     Ok((ctx, scenario))
 }
 
@@ -172,5 +175,60 @@ pub fn bench_peer(a: &BenchPeerArgs) -> anyhow::Result<()> {
     let run_id = u64::from_str_radix(&role.run_id, 16).with_context(|| format!("run id {}", role.run_id))?;
     let ctx = RunContext::new(run_id, &role.run_dir)?;
     lasso_lab::bench_ipc::run_peer(&ctx, &a.kind, a.id, Duration::from_micros(role.spin_us))?;
+    Ok(())
+}
+
+/// Where a host's link finds its run and what it relays (the supervisor passes these).
+#[derive(clap::Args, Debug, Clone)]
+pub struct LinkArgs {
+    /// The run's directory.
+    #[arg(long, value_name = "DIR")]
+    pub run_dir: PathBuf,
+    /// The run id, 16 hex digits.
+    #[arg(long, value_name = "HEX")]
+    pub run_id: String,
+    /// The host whose domain this link joins to the others.
+    #[arg(long, value_name = "H")]
+    pub host: u32,
+    /// Zenoh endpoints to listen on (`tcp/127.0.0.1:7447`).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// Zenoh endpoints to connect to.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// A service path to relay (`agent/3/state`); the allow list. Repeatable.
+    #[arg(long = "service", value_name = "PATH")]
+    pub services: Vec<String>,
+    /// A role on this host, woken when frames arrive. Repeatable.
+    #[arg(long = "local-role", value_name = "ROLE")]
+    pub local_roles: Vec<String>,
+    /// A role on another host: the link listens to its wake-up event here. Repeatable.
+    #[arg(long = "remote-role", value_name = "ROLE")]
+    pub remote_roles: Vec<String>,
+}
+
+static LINK_STOP: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+extern "C" fn on_sigterm(_: i32) {
+    LINK_STOP.store(true, std::sync::atomic::Ordering::SeqCst);
+}
+
+/// `lasso link`: one host's link, until SIGTERM (or its supervisor dies).
+pub fn link(a: &LinkArgs) -> anyhow::Result<()> {
+    use nix::sys::signal::{SaFlags, SigAction, SigHandler, SigSet, Signal, sigaction};
+    let action = SigAction::new(SigHandler::Handler(on_sigterm), SaFlags::empty(), SigSet::empty());
+    // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
+    unsafe { sigaction(Signal::SIGTERM, &action) }.context("installing the SIGTERM handler")?;
+    let run_id = u64::from_str_radix(&a.run_id, 16).with_context(|| format!("run id {}", a.run_id))?;
+    let ctx = RunContext::for_host(run_id, &a.run_dir, Some(a.host))?;
+    let plan = lasso_link::LinkPlan {
+        host: a.host,
+        listen: a.listen.clone(),
+        connect: a.connect.clone(),
+        services: a.services.clone(),
+        local_roles: a.local_roles.clone(),
+        remote_roles: a.remote_roles.clone(),
+    };
+    lasso_link::run_link(&ctx, &plan, &LINK_STOP)?;
     Ok(())
 }

@@ -37,6 +37,13 @@ pub(crate) struct RunArgs {
     pub(crate) record: RunRecordArgs,
     #[command(flatten)]
     pub(crate) sched: super::roles::SchedArgs,
+    /// Spread the processes over hosts, each an iceoryx2 domain of its own joined by one
+    /// link process (zenoh on loopback): `per-agent` (fusion, target, supervisor on host 0,
+    /// agent i on host i) or groups `"fusion,target | agent:1,agent:2 | agent:3,agent:4"`
+    /// (host 0 first; the supervisor is always on host 0). Default: one host, no link.
+    /// Lockstep only, without kills, for now.
+    #[arg(long, value_name = "SPEC")]
+    pub(crate) hosts: Option<String>,
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -263,11 +270,24 @@ pub fn run(
     faults: &FaultArgs,
     record: &RunRecordArgs,
     sched: &super::roles::SchedArgs,
+    hosts: Option<&str>,
 ) -> anyhow::Result<()> {
     use lasso_processes::launch::{Mode, install_interrupt_handler, run_swarm};
     let scenario = load(args)?;
     scenario.check_process_limit()?;
     let plan = faults.plan(&scenario)?;
+    let placement = hosts
+        .map(|h| lasso_processes::hosts::Placement::parse(h, scenario.n_agents()))
+        .transpose()?
+        .filter(|p| p.hosts > 1);
+    if placement.is_some() {
+        if !matches!(mode, RunMode::Lockstep) {
+            anyhow::bail!("--hosts runs in lockstep only for now (real time across hosts is not built yet)");
+        }
+        if !plan.kills.is_empty() {
+            anyhow::bail!("--hosts cannot be combined with --kill yet (restarts across hosts are not built)");
+        }
+    }
     install_interrupt_handler();
     let mode_opt = match mode {
         RunMode::Lockstep => Mode::Lockstep,
@@ -275,6 +295,7 @@ pub fn run(
     };
     let mut opts = launch_options(mode_opt, spin_us, plan)?;
     opts.sched = sched.options()?;
+    opts.hosts = placement.clone();
     let source = if matches!(mode, RunMode::Lockstep) { "run lockstep" } else { "run realtime" };
     let mut recorder = (!record.no_record)
         .then(|| lasso_lab::record::RunRecorder::new(&record.record_dir, &scenario, source));
@@ -297,6 +318,7 @@ pub fn run(
         if let Some([p50, p99]) = report.tick_us_p50_p99 {
             v["tick_us"] = json!({"p50": p50, "p99": p99});
         }
+        v["hosts"] = placement.as_ref().map_or(1, |p| p.hosts).into();
         v["machine"] = machine.json();
         println!("{v}");
         return Ok(());
@@ -323,6 +345,12 @@ pub fn run(
         scenario.n_agents(),
         report.child_pids
     );
+    if let Some(p) = &placement {
+        println!(
+            "hosts           {} (one iceoryx2 domain and one zenoh link each; supervisor on host 0)",
+            p.hosts
+        );
+    }
     if let Some([p50, p99]) = report.tick_us_p50_p99 {
         println!("lockstep tick   median {p50:.1} µs, p99 {p99:.1} µs");
     }

@@ -24,6 +24,7 @@ pub fn opts(mode: Mode) -> LaunchOptions {
         rogue: false,
         faults: Default::default(),
         sched: Default::default(),
+        hosts: None,
     }
 }
 
@@ -107,6 +108,9 @@ pub fn shm_files(prefix: &str) -> Vec<String> {
 pub fn assert_clean(report: &SwarmReport) {
     for &pid in &report.child_pids {
         assert!(!alive(pid), "child {pid} outlived the run");
+    }
+    for &pid in &report.link_pids {
+        assert!(!alive(pid), "link {pid} outlived the run");
     }
     for f in report.summary.faults.iter().filter(|f| f.pid != 0) {
         assert!(!alive(f.pid), "killed process {} still alive", f.pid);

@@ -237,6 +237,7 @@ pub fn bench(
         rogue: false,
         faults: Default::default(),
         sched: Default::default(),
+        hosts: None,
     };
     let lock = run_swarm(&scenario, &opts(Mode::Lockstep), &mut |_| {}).map_err(|e| e.to_string())?;
     let [p50, p99] = lock.tick_us_p50_p99.unwrap_or([f64::NAN; 2]);
@@ -340,6 +341,7 @@ pub fn bench_rt_options(
                 rogue: false,
                 faults: Default::default(),
                 sched,
+                hosts: None,
             };
             let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
             let load = cpu_load(jobs, &stop);

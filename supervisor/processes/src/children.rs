@@ -42,6 +42,9 @@ pub struct LaunchOptions {
     pub faults: crate::faults::FaultPlan,
     /// Real-time scheduling of the control processes (agents, target, fusion).
     pub sched: lasso_core::rt::RtOptions,
+    /// Hosts (issue 13): `None` is today's one-host run with no link; `Some` places every
+    /// process on a host of its own iceoryx2 domain, joined by one link process per host.
+    pub hosts: Option<crate::hosts::Placement>,
 }
 
 /// Why a multi-process run could not be carried out (as opposed to a run that ended in

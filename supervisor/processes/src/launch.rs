@@ -29,6 +29,8 @@ pub struct SwarmReport {
     pub tick_us_p50_p99: Option<[f64; 2]>,
     /// Real time: every agent's latency report, id order.
     pub latency: Vec<LatencyReport>,
+    /// The hosts' link processes' PIDs, host order (empty on one host).
+    pub link_pids: Vec<u32>,
 }
 
 /// A fresh run id: the monotonic clock and the PID, mixed.
@@ -84,7 +86,8 @@ fn run_in(
     })?;
     let scenario_path = dir.join("scenario.toml");
     std::fs::write(&scenario_path, text).map_err(io_err(format!("writing {}", scenario_path.display())))?;
-    let ctx = RunContext::new(run_id, dir)?;
+    let hosts = opts.hosts.as_ref();
+    let ctx = RunContext::for_host(run_id, dir, hosts.map(|_| 0))?;
     let n = scenario.n_agents();
     let common = |role: &str| -> Vec<String> {
         let mut v = vec![
@@ -127,17 +130,96 @@ fn run_in(
     if opts.rogue {
         args.push(common("rogue"));
     }
+    if let Some(place) = hosts {
+        for (i, a) in args.iter_mut().enumerate().take(n + 2) {
+            a.extend(["--host".into(), place.host_of_child(i).to_string()]);
+        }
+    }
+    let mut links: Vec<Child> = Vec::new();
     let outcome = (|| {
+        if let Some(place) = hosts {
+            // The links first: host 0's listens, the others connect to it.
+            let port = crate::hosts::free_port()?;
+            let lidar = scenario.sensing.mode == lasso_core::scenario::SensingMode::Lidar;
+            for h in 0..place.hosts {
+                let mut a = vec![
+                    "link".to_string(),
+                    "--run-dir".into(),
+                    dir.display().to_string(),
+                    "--run-id".into(),
+                    format!("{run_id:016x}"),
+                ];
+                a.extend(place.link_args(h, lidar, port));
+                links.push(spawn(&opts.exe, &a)?);
+            }
+        }
         for a in &args {
             children.push(spawn(&opts.exe, a)?);
         }
         let node = ctx.node("supervisor")?;
-        crate::supervise::referee_run(scenario, opts, &ctx, &node, &mut children, args.clone(), observe)
+        crate::supervise::referee_run(
+            scenario,
+            opts,
+            &ctx,
+            &node,
+            &mut children,
+            &mut links,
+            args.clone(),
+            observe,
+        )
     })();
     let child_pids: Vec<u32> = children.iter().take(n + 2).map(|c| c.id()).collect();
+    let link_pids: Vec<u32> = links.iter().map(|c| c.id()).collect();
+    if let Some(place) = hosts {
+        stop_links(place, &ctx, &mut links);
+    }
     shutdown(&ctx, &mut children, n);
+    if let Some(place) = hosts {
+        for h in 1..place.hosts {
+            if let Ok(c) = RunContext::for_host(run_id, dir, Some(h)) {
+                transport::clean_dead_nodes(&c);
+            }
+        }
+    }
     let (summary, tick_us, latency) = outcome?;
-    Ok(SwarmReport { summary, run_id, child_pids, tick_us_p50_p99: tick_us, latency })
+    Ok(SwarmReport { summary, run_id, child_pids, tick_us_p50_p99: tick_us, latency, link_pids })
+}
+
+/// Stops the hosts' links once the Stop has crossed them: Stop again (history keeps it),
+/// 100 ms for it to reach every host, then SIGTERM (a link drops its ports and closes its
+/// zenoh session), reaped within 5 s or killed. A remote agent waits for its reports'
+/// readers to go, which on its host is the link.
+fn stop_links(place: &crate::hosts::Placement, ctx: &RunContext, links: &mut [Child]) {
+    if let Ok(node) = ctx.node("supervisor-stop-links")
+        && let Ok(p) = publisher::<Control>(&node, ctx, names::CONTROL)
+    {
+        let _ = send(&p, Control::new(ControlKind::Stop, ctx.run_id, 0, monotonic_ns()));
+        if let Ok(w) = transport::Wakers::new(&node, ctx, &wake_roles(place.agents.len())) {
+            w.wake();
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    for l in links.iter() {
+        let _ = nix::sys::signal::kill(
+            nix::unistd::Pid::from_raw(l.id() as i32),
+            nix::sys::signal::Signal::SIGTERM,
+        );
+    }
+    let deadline = Instant::now() + Duration::from_secs(5);
+    for l in links.iter_mut() {
+        loop {
+            match l.try_wait() {
+                Ok(Some(_)) => break,
+                Ok(None) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(2)),
+                _ => {
+                    eprintln!("warning: link {} did not exit within 5 s of SIGTERM; killed", l.id());
+                    let _ = l.kill();
+                    let _ = l.wait();
+                    break;
+                }
+            }
+        }
+    }
 }
 
 /// Sends Stop, waits for every child (5 s), kills what is left, reaps, cleans dead nodes.

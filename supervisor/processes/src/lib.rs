@@ -11,6 +11,7 @@
 
 pub mod children;
 pub mod faults;
+pub mod hosts;
 pub mod launch;
 pub mod rogue;
 mod supervise;

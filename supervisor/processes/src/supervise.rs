@@ -49,6 +49,7 @@ pub(crate) fn referee_run(
     ctx: &RunContext,
     node: &IpcNode,
     children: &mut Vec<Child>,
+    links: &mut Vec<Child>,
     args: Vec<Vec<String>>,
     observe: &mut dyn FnMut(&TickRecord<'_>),
 ) -> Result<Refereed, LaunchError> {
@@ -80,7 +81,23 @@ pub(crate) fn referee_run(
         },
     };
     let waiter = Waiter::new(node, ctx, "supervisor", opts.spin)?;
-    crate::children::handshake(scenario, ctx, node, children, opts.patience, realtime)?;
+    match &opts.hosts {
+        None => crate::children::handshake(scenario, ctx, node, children, opts.patience, realtime)?,
+        Some(place) => {
+            // One checking node in every host's domain (they are all on this machine).
+            let hosts = (0..place.hosts)
+                .map(|h| {
+                    let c = RunContext::for_host(ctx.run_id, &ctx.run_dir, Some(h))?;
+                    let nd = c.node("supervisor-check")?;
+                    Ok::<_, LaunchError>((c, nd))
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            crate::hosts::handshake(scenario, place, &hosts, children, links, opts.patience)?;
+            // Each side of a crossing service has its bridge and zenoh channel now; the
+            // channels' declarations reach the other side's session within a millisecond.
+            std::thread::sleep(crate::hosts::SETTLE);
+        }
+    }
     // Real time: every process starts its clock at the same instant, a little ahead.
     let start_mono_ns = if realtime { monotonic_ns() + 100_000_000 } else { 0 };
     let mut go = Control::new(ControlKind::Start, ctx.run_id, 0, monotonic_ns());
@@ -110,6 +127,7 @@ pub(crate) fn referee_run(
             faults: Vec::new(),
             recovering: Vec::new(),
             last_node_scan: Instant::now(),
+            links,
         },
         resume_pubs: BTreeMap::new(),
         relay_scans: None,

@@ -30,6 +30,8 @@ pub(super) struct Procs<'a> {
     /// Reports waiting for the swarm's first completed tick after their recovery.
     pub(super) recovering: Vec<(usize, Instant)>,
     pub(super) last_node_scan: Instant,
+    /// The hosts' link processes (host order; empty on one host).
+    pub(super) links: &'a mut Vec<Child>,
 }
 
 pub(super) fn victim_index(v: Victim, n: usize) -> usize {
@@ -102,6 +104,14 @@ impl Procs<'_> {
             "not detected",
         ));
         self.in_flight.insert(idx, (now, self.faults.len() - 1));
+    }
+
+    /// A link process that has exited: its host and how.
+    pub(super) fn dead_link(&mut self) -> Option<String> {
+        self.links.iter_mut().enumerate().find_map(|(h, l)| match l.try_wait() {
+            Ok(Some(status)) => Some(format!("link:{h} exited ({status})")),
+            _ => None,
+        })
     }
 
     /// Dead children (reaped now) and children whose node iceoryx2 lists dead; each with how

@@ -66,11 +66,18 @@ impl Loop<'_, '_> {
             if !self.procs.in_flight.is_empty() || !self.procs.recovering.is_empty() {
                 continue;
             }
-            if start.elapsed() > self.env.opts.patience {
+            if let Some(link) = self.procs.dead_link() {
+                return Err(Outcome::Aborted { reason: format!("{link}; waiting for {what}") });
+            }
+            // Across hosts a sample a link lost is never resent: the stall is named.
+            let (patience, lost) = match self.env.opts.hosts {
+                Some(_) => (self.env.opts.patience.min(crate::hosts::LINK_PATIENCE), "lost on a link: "),
+                None => (self.env.opts.patience, ""),
+            };
+            if start.elapsed() > patience {
                 return Err(Outcome::Aborted {
                     reason: format!(
-                        "no {what} within {:?} ({})",
-                        self.env.opts.patience,
+                        "{lost}no {what} within {patience:?} ({})",
                         self.book.waiting_for(self.book.floor)
                     ),
                 });

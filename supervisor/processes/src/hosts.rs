@@ -1,0 +1,405 @@
+//! Hosts (issue 13): a run spread over several iceoryx2 domains on this machine, each with
+//! its own config prefix and root ([`RunContext::for_host`]) and one link process
+//! (`lasso link`, crate `lasso-link`) that relays the services crossing to other hosts over
+//! zenoh. The supervisor is always on host 0.
+//!
+//! - **Placement** ([`Placement::parse`]): `one` (the default: one host, no link, today's
+//!   run), `per-agent` (fusion, target and supervisor on host 0, agent i on host i), or
+//!   groups `"fusion,target | agent:1,agent:2 | agent:3,agent:4"` (host 0 is the first).
+//! - **What crosses** ([`Placement::services`]): every service with a participant on two
+//!   hosts; each host's link admits only the services its own processes publish or read
+//!   (agent i's state, scan and command, the control, the reports, and in lidar mode the
+//!   truth its lidar reads; host 0 everything its agents' hosts share with it).
+//! - **Loss.** The carrier can drop a frame (64-frame inbox, zenoh's Drop congestion
+//!   control) and a link publishes with `DiscardData`. Lockstep does not recover a lost
+//!   sample end to end: the supervisor detects the stall — no progress within
+//!   [`LINK_PATIENCE`] — and ends the run `aborted` with the reason "lost on a link: …",
+//!   naming what it waits for. Everything that arrives over a link is a sample like any
+//!   other and passes every process's bad-input checks.
+
+use crate::children::{LaunchError, process_name};
+use lasso_core::messages::{
+    AgentState, Command, Control, Estimate, FusionCheckpoint, LatencyReport, LidarScan, TargetTruth, TickDone,
+};
+use lasso_core::scenario::{Scenario, SensingMode};
+use lasso_core::transport::{IpcNode, RunContext, connections, event_listeners, names};
+use std::process::Child;
+use std::time::{Duration, Instant};
+
+/// How long the supervisor waits for the next thing a tick needs in a run over hosts
+/// before it calls the sample lost on a link (lockstep ticks take tens of µs; a link's
+/// discovery runs every 100 ms).
+pub const LINK_PATIENCE: Duration = Duration::from_secs(3);
+
+/// After the handshake, before Start: time for the zenoh declarations of the links'
+/// channels to reach the other sessions.
+pub const SETTLE: Duration = Duration::from_millis(50);
+
+/// A process of the swarm, as `--hosts` names it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Proc {
+    /// Agent i (1-based).
+    Agent(u32),
+    /// The target.
+    Target,
+    /// Fusion.
+    Fusion,
+    /// The supervisor (always on host 0).
+    Supervisor,
+}
+
+impl Proc {
+    /// Its wake-up role: `agent/3`, `target`, `fusion`, `supervisor`.
+    pub fn role(self) -> String {
+        match self {
+            Proc::Agent(i) => format!("agent/{i}"),
+            Proc::Target => "target".into(),
+            Proc::Fusion => "fusion".into(),
+            Proc::Supervisor => "supervisor".into(),
+        }
+    }
+}
+
+/// A malformed or impossible `--hosts`.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum HostsError {
+    /// A name that is not `fusion`, `target` or `agent:I`.
+    #[error("--hosts: unknown process `{0}` (fusion, target, agent:I)")]
+    Unknown(String),
+    /// An agent id outside 1..=n.
+    #[error("--hosts: agent {0} is not one of the scenario's agents 1..={1}")]
+    AgentOutOfRange(u32, usize),
+    /// A process named twice.
+    #[error("--hosts: `{0}` is placed twice")]
+    Twice(String),
+    /// A process not placed.
+    #[error("--hosts: `{0}` is not placed on any host")]
+    Missing(String),
+    /// An empty group.
+    #[error("--hosts: host {0} has no process")]
+    Empty(usize),
+}
+
+/// Which host every process runs on.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Placement {
+    /// Host of agent i at index i − 1.
+    pub agents: Vec<u32>,
+    /// Host of the target.
+    pub target: u32,
+    /// Host of fusion.
+    pub fusion: u32,
+    /// Number of hosts.
+    pub hosts: u32,
+}
+
+/// One crossing-capable service: its path and who publishes and reads it.
+#[derive(Debug, Clone)]
+pub struct ServiceUse {
+    /// The service path (`agent/3/state`).
+    pub path: String,
+    /// Its publishers.
+    pub pubs: Vec<Proc>,
+    /// Its subscribers.
+    pub subs: Vec<Proc>,
+}
+
+impl Placement {
+    /// Everything on one host (the default run has no placement at all).
+    pub fn one(n: usize) -> Placement {
+        Placement { agents: vec![0; n], target: 0, fusion: 0, hosts: 1 }
+    }
+
+    /// Parses `--hosts` for a swarm of `n` agents: `one`, `per-agent`, or `|`-separated
+    /// groups of `fusion`, `target`, `agent:I` (comma-separated; every process exactly once).
+    pub fn parse(text: &str, n: usize) -> Result<Placement, HostsError> {
+        match text.trim() {
+            "one" => return Ok(Placement::one(n)),
+            "per-agent" => {
+                return Ok(Placement {
+                    agents: (1..=n as u32).collect(),
+                    target: 0,
+                    fusion: 0,
+                    hosts: n as u32 + 1,
+                });
+            }
+            _ => {}
+        }
+        let mut agents: Vec<Option<u32>> = vec![None; n];
+        let (mut target, mut fusion) = (None, None);
+        let groups: Vec<&str> = text.split('|').collect();
+        for (h, group) in groups.iter().enumerate() {
+            let names: Vec<&str> = group.split(',').map(str::trim).filter(|s| !s.is_empty()).collect();
+            if names.is_empty() {
+                return Err(HostsError::Empty(h));
+            }
+            for name in names {
+                let slot = match name {
+                    "fusion" => &mut fusion,
+                    "target" => &mut target,
+                    other => {
+                        let id: u32 = other
+                            .strip_prefix("agent:")
+                            .and_then(|i| i.parse().ok())
+                            .ok_or_else(|| HostsError::Unknown(other.to_string()))?;
+                        if id == 0 || id as usize > n {
+                            return Err(HostsError::AgentOutOfRange(id, n));
+                        }
+                        &mut agents[id as usize - 1]
+                    }
+                };
+                if slot.replace(h as u32).is_some() {
+                    return Err(HostsError::Twice(name.to_string()));
+                }
+            }
+        }
+        let missing = |what: &str| HostsError::Missing(what.to_string());
+        Ok(Placement {
+            agents: agents
+                .iter()
+                .enumerate()
+                .map(|(i, h)| h.ok_or_else(|| missing(&format!("agent:{}", i + 1))))
+                .collect::<Result<_, _>>()?,
+            target: target.ok_or_else(|| missing("target"))?,
+            fusion: fusion.ok_or_else(|| missing("fusion"))?,
+            hosts: groups.len() as u32,
+        })
+    }
+
+    /// The host of `p`.
+    pub fn host_of(&self, p: Proc) -> u32 {
+        match p {
+            Proc::Agent(i) => self.agents[i as usize - 1],
+            Proc::Target => self.target,
+            Proc::Fusion => self.fusion,
+            Proc::Supervisor => 0,
+        }
+    }
+
+    /// The host of child `index` (agents 1..=n at 0..n, then target, fusion).
+    pub fn host_of_child(&self, index: usize) -> u32 {
+        let n = self.agents.len();
+        match index {
+            i if i < n => self.agents[i],
+            i if i == n => self.target,
+            _ => self.fusion,
+        }
+    }
+
+    /// Every process of the run.
+    pub fn procs(&self) -> Vec<Proc> {
+        (1..=self.agents.len() as u32)
+            .map(Proc::Agent)
+            .chain([Proc::Target, Proc::Fusion, Proc::Supervisor])
+            .collect()
+    }
+
+    /// The processes on host `h`.
+    pub fn procs_on(&self, h: u32) -> Vec<Proc> {
+        self.procs().into_iter().filter(|&p| self.host_of(p) == h).collect()
+    }
+
+    /// Who publishes and reads each service of a lockstep run (the rogue and the resume
+    /// services of restarts are not part of a run over hosts).
+    pub fn services(&self, lidar: bool) -> Vec<ServiceUse> {
+        use Proc::*;
+        let n = self.agents.len() as u32;
+        let agents: Vec<Proc> = (1..=n).map(Agent).collect();
+        let u = |path: String, pubs: Vec<Proc>, subs: Vec<Proc>| ServiceUse { path, pubs, subs };
+        let mut v = Vec::new();
+        for i in 1..=n {
+            v.push(u(names::state(i), vec![Agent(i)], vec![Fusion, Supervisor]));
+            v.push(u(names::command(i), vec![Fusion], vec![Agent(i), Supervisor]));
+            if lidar {
+                v.push(u(names::scan(i), vec![Agent(i)], vec![Fusion, Supervisor]));
+            }
+        }
+        let mut truth_subs = vec![Fusion, Supervisor];
+        if lidar {
+            truth_subs.extend(agents.iter().copied());
+        }
+        v.push(u(names::TRUTH.into(), vec![Target], truth_subs));
+        v.push(u(names::REPORT.into(), agents.clone(), vec![Supervisor]));
+        v.push(u(names::TICK.into(), vec![Fusion], vec![Target, Supervisor]));
+        let mut all = agents;
+        all.extend([Target, Fusion]);
+        v.push(u(names::CONTROL.into(), vec![Supervisor], all));
+        v.push(u(names::CHECKPOINT.into(), vec![Fusion], vec![Supervisor]));
+        v.push(u(names::JUDGED.into(), vec![Supervisor], vec![Target]));
+        if lidar {
+            v.push(u(names::ESTIMATE.into(), vec![Fusion], vec![Supervisor]));
+        }
+        v
+    }
+
+    fn crosses(&self, s: &ServiceUse) -> bool {
+        let mut hosts = s.pubs.iter().chain(&s.subs).map(|&p| self.host_of(p));
+        let first = hosts.next();
+        hosts.any(|h| Some(h) != first)
+    }
+
+    /// What host `h`'s link is told: its allow list (the crossing services its processes
+    /// use), its host's roles, the other hosts' roles, and its zenoh endpoints (host 0
+    /// listens on `port`, the others connect to it).
+    pub fn link_args(&self, h: u32, lidar: bool, port: u16) -> Vec<String> {
+        let here = |p: &Proc| self.host_of(*p) == h;
+        let mut args = vec!["--host".to_string(), h.to_string()];
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        args.extend([if h == 0 { "--listen" } else { "--connect" }.to_string(), endpoint]);
+        for s in self.services(lidar) {
+            if self.crosses(&s) && s.pubs.iter().chain(&s.subs).any(here) {
+                args.extend(["--service".to_string(), s.path]);
+            }
+        }
+        for p in self.procs() {
+            let flag = if here(&p) { "--local-role" } else { "--remote-role" };
+            args.extend([flag.to_string(), p.role()]);
+        }
+        args
+    }
+}
+
+/// A free TCP port on loopback for host 0's link to listen on.
+pub fn free_port() -> Result<u16, LaunchError> {
+    let l = std::net::TcpListener::bind("127.0.0.1:0")
+        .map_err(crate::children::io_err("finding a free loopback port"))?;
+    l.local_addr().map(|a| a.port()).map_err(crate::children::io_err("finding a free loopback port"))
+}
+
+/// Waits until every port of a run over hosts is connected, checking each host's own
+/// domain (one node per host: they are all on this machine): on every host, the ports of
+/// its own processes, plus the link's publisher and subscriber on every service that
+/// crosses; and every role's wake-up listener on its host.
+pub fn handshake(
+    scenario: &Scenario,
+    place: &Placement,
+    hosts: &[(RunContext, IpcNode)],
+    children: &mut [Child],
+    links: &mut [Child],
+    patience: Duration,
+) -> Result<(), LaunchError> {
+    let n = scenario.n_agents();
+    let lidar = scenario.sensing.mode == SensingMode::Lidar;
+    let services = place.services(lidar);
+    let start = Instant::now();
+    loop {
+        let mut missing = Vec::new();
+        for (h, (ctx, node)) in hosts.iter().enumerate() {
+            let h = h as u32;
+            for s in &services {
+                let local = |ps: &[Proc]| ps.iter().filter(|&&p| place.host_of(p) == h).count();
+                let (pubs, subs) = (local(&s.pubs), local(&s.subs));
+                if pubs + subs == 0 {
+                    continue;
+                }
+                let link = usize::from(place.crosses(s));
+                let want = (pubs + link, subs + link);
+                let got = counts(node, ctx, &s.path)?;
+                if got.0 < want.0 || got.1 < want.1 {
+                    missing.push(format!(
+                        "host {h}: {} has {}/{} publishers, {}/{} subscribers",
+                        s.path, got.0, want.0, got.1, want.1
+                    ));
+                }
+            }
+            for p in place.procs_on(h) {
+                if event_listeners(node, ctx, &p.role())? < 1 {
+                    missing.push(format!("host {h}: wake/{} has no listener", p.role()));
+                }
+            }
+        }
+        if missing.is_empty() {
+            return Ok(());
+        }
+        let watched = children.iter_mut().enumerate().map(|(i, c)| (process_name(i, n), c));
+        let links = links.iter_mut().enumerate().map(|(h, c)| (format!("link:{h}"), c));
+        for (name, c) in watched.chain(links) {
+            if let Ok(Some(status)) = c.try_wait() {
+                return Err(LaunchError::Handshake(
+                    start.elapsed(),
+                    format!("{name} exited ({status}) before connecting"),
+                ));
+            }
+        }
+        if start.elapsed() > patience {
+            return Err(LaunchError::Handshake(patience, missing.join("; ")));
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+fn counts(node: &IpcNode, ctx: &RunContext, path: &str) -> Result<(usize, usize), LaunchError> {
+    Ok(if path == names::CONTROL {
+        connections::<Control>(node, ctx, path)?
+    } else if path == names::TRUTH {
+        connections::<TargetTruth>(node, ctx, path)?
+    } else if path == names::REPORT {
+        connections::<LatencyReport>(node, ctx, path)?
+    } else if path == names::TICK || path == names::JUDGED {
+        connections::<TickDone>(node, ctx, path)?
+    } else if path == names::CHECKPOINT {
+        connections::<FusionCheckpoint>(node, ctx, path)?
+    } else if path == names::ESTIMATE {
+        connections::<Estimate>(node, ctx, path)?
+    } else if path.ends_with("/state") {
+        connections::<AgentState>(node, ctx, path)?
+    } else if path.ends_with("/command") {
+        connections::<Command>(node, ctx, path)?
+    } else {
+        connections::<LidarScan>(node, ctx, path)?
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn per_agent_puts_agent_i_on_host_i_and_the_rest_on_host_zero() {
+        let p = Placement::parse("per-agent", 4).unwrap();
+        assert_eq!(p.agents, vec![1, 2, 3, 4]);
+        assert_eq!((p.target, p.fusion, p.hosts), (0, 0, 5));
+    }
+
+    #[test]
+    fn groups_place_processes_explicitly_and_name_what_is_wrong() {
+        let p = Placement::parse("fusion,target | agent:1,agent:2 | agent:3,agent:4", 4).unwrap();
+        assert_eq!(p.agents, vec![1, 1, 2, 2]);
+        assert_eq!((p.target, p.fusion, p.hosts), (0, 0, 3));
+        let p = Placement::parse("agent:1 | fusion, agent:2 | target,agent:3", 3).unwrap();
+        assert_eq!((p.agents.clone(), p.target, p.fusion), (vec![0, 1, 2], 2, 1));
+        assert_eq!(
+            Placement::parse("fusion,target | agent:1", 2),
+            Err(HostsError::Missing("agent:2".into()))
+        );
+        assert_eq!(Placement::parse("fusion,target | agent:5", 4), Err(HostsError::AgentOutOfRange(5, 4)));
+        assert_eq!(Placement::parse("fusion,target,fusion", 0), Err(HostsError::Twice("fusion".into())));
+        assert_eq!(Placement::parse("fusion,target | | agent:1", 1), Err(HostsError::Empty(1)));
+        assert_eq!(Placement::parse("fusion,drone:1", 1), Err(HostsError::Unknown("drone:1".into())));
+    }
+
+    #[test]
+    fn an_agent_host_relays_only_its_own_agent_and_scans_cross_only_to_fusion() {
+        let p = Placement::parse("per-agent", 3).unwrap();
+        let args = p.link_args(2, true, 7000);
+        let services: Vec<&str> =
+            args.windows(2).filter(|w| w[0] == "--service").map(|w| w[1].as_str()).collect();
+        assert_eq!(
+            services,
+            [
+                "agent/2/state",
+                "agent/2/command",
+                "agent/2/scan",
+                "target/truth",
+                "agents/report",
+                "supervisor/control"
+            ]
+        );
+        assert!(args.windows(2).any(|w| w[0] == "--connect" && w[1] == "tcp/127.0.0.1:7000"));
+        let host0 = p.link_args(0, true, 7000);
+        for i in 1..=3 {
+            assert!(host0.contains(&format!("agent/{i}/scan")));
+        }
+        assert!(!host0.contains(&"fusion/tick".to_string()), "tick stays on host 0");
+    }
+}

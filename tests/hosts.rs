@@ -1,0 +1,101 @@
+//! Hosts (issue 13): a lockstep run spread over per-agent hosts — each an iceoryx2 domain of
+//! its own, joined by one zenoh link process per host — reproduces `lasso sim` bit for bit,
+//! and leaves no link process, no host's shared memory and no run directory behind.
+
+mod common;
+
+use common::*;
+use lasso_core::scenario::Scenario;
+use lasso_core::transport::file_prefix;
+use lasso_processes::hosts::Placement;
+use lasso_processes::launch::{LaunchOptions, Mode, run_dir, run_swarm};
+use lasso_world::Engine;
+use std::time::Duration;
+
+fn per_agent_matches_sim(s: &Scenario) {
+    let _one = serial();
+    let sim = Engine::new(s, 0).run(|_| {});
+    let place = Placement::parse("per-agent", s.n_agents()).unwrap();
+    let opts = LaunchOptions { hosts: Some(place.clone()), ..opts(Mode::Lockstep) };
+    let report = run_swarm(s, &opts, &mut |_| {}).expect("the swarm runs over hosts");
+    let run = &report.summary;
+    assert_eq!(run.trajectory_hash, sim.trajectory_hash, "{}: hosts {run:?} vs sim {sim:?}", s.scenario.name);
+    assert_eq!(run.outcome, sim.outcome);
+    assert_eq!(run.t_contact_s, sim.t_contact_s);
+    assert_eq!(run.contact_agent, sim.contact_agent);
+    assert_eq!(run.steps, sim.steps);
+    // Nothing that crossed a link was rejected.
+    assert_eq!(run.rejected_messages, sim.rejected_messages);
+    assert_eq!(report.link_pids.len(), place.hosts as usize, "one link per host");
+    assert_eq!(report.latency.len(), s.n_agents(), "every remote agent's report crossed its link");
+    assert_clean(&report);
+}
+
+#[test]
+fn per_agent_hosts_reproduce_sim_bit_for_bit_with_perfect_state() {
+    per_agent_matches_sim(&Scenario::default());
+}
+
+#[test]
+fn per_agent_hosts_reproduce_sim_bit_for_bit_with_lidar_scans_crossing_the_links() {
+    per_agent_matches_sim(&scenario_file("thesis-lidar.toml"));
+}
+
+#[test]
+fn per_agent_hosts_reproduce_sim_bit_for_bit_for_six_agents() {
+    per_agent_matches_sim(&scenario_file("n6.toml"));
+}
+
+#[test]
+fn a_malformed_hosts_spec_is_bad_input_naming_it() {
+    for (spec, names) in [("fusion,target | agent:9", "agent 9"), ("fusion | agent:1,drone", "drone")] {
+        let out =
+            std::process::Command::new(exe()).args(["run", "--no-record", "--hosts", spec]).output().unwrap();
+        assert_eq!(out.status.code(), Some(2), "{spec}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(names), "{spec}: {err}");
+    }
+}
+
+#[test]
+fn sigkilling_a_supervisor_over_hosts_takes_its_links_with_it_and_clean_removes_every_host() {
+    let mut sup = std::process::Command::new(exe())
+        .args([
+            "run",
+            "--hosts",
+            "fusion,target | agent:1,agent:2 | agent:3,agent:4",
+            "--json",
+            "--no-record",
+        ])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let sup_pid = sup.id();
+    // 3 links, 4 agents, target, fusion.
+    wait_until("the swarm starts", Duration::from_secs(30), || children(sup_pid).len() == 9);
+    let kids = children(sup_pid);
+    let cmd = |pid: u32| -> Vec<String> {
+        std::fs::read(format!("/proc/{pid}/cmdline"))
+            .map(|b| b.split(|&c| c == 0).map(|a| String::from_utf8_lossy(a).to_string()).collect())
+            .unwrap_or_default()
+    };
+    let args = cmd(kids[0]);
+    assert_eq!(args.get(1).map(String::as_str), Some("link"), "the links start first: {args:?}");
+    let run_id = args.iter().position(|a| a == "--run-id").and_then(|i| args.get(i + 1).cloned()).unwrap();
+    let id = u64::from_str_radix(&run_id, 16).unwrap();
+    // Wait for every host's domain, then kill the supervisor in the middle of the run.
+    wait_until("every host's shared memory", Duration::from_secs(30), || {
+        (0..3).all(|h| !shm_files(&lasso_core::transport::host_file_prefix(id, h)).is_empty())
+    });
+    sup.kill().unwrap();
+    sup.wait().unwrap();
+    wait_until("every child and link dies with the supervisor", Duration::from_secs(10), || {
+        kids.iter().all(|&p| !alive(p))
+    });
+    let out = std::process::Command::new(exe()).arg("clean").output().unwrap();
+    assert!(out.status.success());
+    assert!(!run_dir(id).exists(), "lasso clean left the run directory");
+    let left = shm_files(&file_prefix(id));
+    assert!(left.is_empty(), "lasso clean left a host's shared memory: {left:?}");
+}
