@@ -31,10 +31,6 @@ use std::time::{Duration, Instant};
 /// discovery runs every 100 ms).
 pub const LINK_PATIENCE: Duration = Duration::from_secs(3);
 
-/// After the handshake, before Start: time for the zenoh declarations of the links'
-/// channels to reach the other sessions.
-pub const SETTLE: Duration = Duration::from_millis(50);
-
 /// A process of the swarm, as `--hosts` names it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Proc {
@@ -251,11 +247,86 @@ impl Placement {
                 args.extend(["--service".to_string(), s.path]);
             }
         }
+        // The probes of the start (see [`probe_links`]): host 0 with every host, host h with 0.
+        for other in 1..self.hosts {
+            if h == 0 || h == other {
+                args.extend([
+                    "--service".to_string(),
+                    probe(other),
+                    "--service".to_string(),
+                    probe_back(other),
+                ]);
+            }
+        }
         for p in self.procs() {
             let flag = if here(&p) { "--local-role" } else { "--remote-role" };
             args.extend([flag.to_string(), p.role()]);
         }
         args
+    }
+}
+
+/// The probe from host 0 to host `h`.
+fn probe(h: u32) -> String {
+    format!("link/probe/{h}")
+}
+
+/// The probe from host `h` back to host 0.
+fn probe_back(h: u32) -> String {
+    format!("link/probe/{h}/back")
+}
+
+/// Waits until a sample crosses every link both ways, before Start: the handshake sees
+/// only each host's iceoryx2 ports, not whether the zenoh sessions are connected (a peer
+/// retries its connection with back-off) nor whether the other side's channel declarations
+/// have arrived — without this, a run on a loaded machine lost the Start or the first
+/// states in 3 of 16 runs. The probe services' bridges open after every other bridge (the
+/// links discover them after the handshake), and a zenoh session delivers declarations in
+/// order, so a probe that crossed means every earlier channel is matched too. One node in
+/// host 0's domain publishes to every host h and reads back, one in h's does the reverse;
+/// they publish every 5 ms until both directions have arrived.
+pub fn probe_links(hosts: &[(RunContext, IpcNode)], patience: Duration) -> Result<(), LaunchError> {
+    use lasso_core::transport::{Delivery, publisher_with, send, subscriber};
+    let Some(((ctx0, node0), rest)) = hosts.split_first() else { return Ok(()) };
+    let mut probes = Vec::new();
+    for (i, (ctx, node)) in rest.iter().enumerate() {
+        let h = i as u32 + 1;
+        probes.push((
+            h,
+            publisher_with::<u64>(node0, ctx0, &probe(h), Delivery::NeverBlock)?,
+            subscriber::<u64>(node, ctx, &probe(h))?,
+            publisher_with::<u64>(node, ctx, &probe_back(h), Delivery::NeverBlock)?,
+            subscriber::<u64>(node0, ctx0, &probe_back(h))?,
+            [false; 2],
+        ));
+    }
+    let start = Instant::now();
+    loop {
+        for (_, out, at_h, back, at_0, got) in &mut probes {
+            if !got[0] {
+                send(out, 1)?;
+            }
+            if !got[1] {
+                send(back, 1)?;
+            }
+            got[0] |= matches!(at_h.receive(), Ok(Some(_)));
+            got[1] |= matches!(at_0.receive(), Ok(Some(_)));
+        }
+        let waiting: Vec<String> = probes
+            .iter()
+            .filter(|p| !(p.5[0] && p.5[1]))
+            .map(|p| format!("host {} ({})", p.0, if p.5[0] { "back" } else { "out" }))
+            .collect();
+        if waiting.is_empty() {
+            return Ok(());
+        }
+        if start.elapsed() > patience {
+            return Err(LaunchError::Handshake(
+                patience,
+                format!("no probe crossed the link to {}", waiting.join(", ")),
+            ));
+        }
+        std::thread::sleep(Duration::from_millis(5));
     }
 }
 

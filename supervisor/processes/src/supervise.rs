@@ -93,9 +93,7 @@ pub(crate) fn referee_run(
                 })
                 .collect::<Result<Vec<_>, _>>()?;
             crate::hosts::handshake(scenario, place, &hosts, children, links, opts.patience)?;
-            // Each side of a crossing service has its bridge and zenoh channel now; the
-            // channels' declarations reach the other side's session within a millisecond.
-            std::thread::sleep(crate::hosts::SETTLE);
+            crate::hosts::probe_links(&hosts, opts.patience)?;
         }
     }
     // Real time: every process starts its clock at the same instant, a little ahead.
