@@ -99,3 +99,50 @@ fn sigkilling_a_supervisor_over_hosts_takes_its_links_with_it_and_clean_removes_
     let left = shm_files(&file_prefix(id));
     assert!(left.is_empty(), "lasso clean left a host's shared memory: {left:?}");
 }
+
+#[test]
+fn a_link_killed_mid_run_ends_the_run_aborted_naming_it_and_leaves_nothing_behind() {
+    let _one = serial();
+    let s = Scenario::default();
+    let place = Placement::parse("per-agent", s.n_agents()).unwrap();
+    let opts = LaunchOptions { hosts: Some(place), ..opts(Mode::Lockstep) };
+    let me = std::process::id();
+    let mut killed = None;
+    let report = run_swarm(&s, &opts, &mut |r| {
+        if r.tick == 300 && killed.is_none() {
+            // Host 2's link, found among this (supervising) process's children: those of
+            // every thread (the test's own thread spawned them).
+            let kids: Vec<u32> = std::fs::read_dir(format!("/proc/{me}/task"))
+                .map(|d| {
+                    d.flatten().flat_map(|t| children_of_task(me, &t.file_name().to_string_lossy())).collect()
+                })
+                .unwrap_or_default();
+            let link = kids.into_iter().find(|&p| {
+                let args = std::fs::read(format!("/proc/{p}/cmdline")).unwrap_or_default();
+                let args: Vec<&[u8]> = args.split(|&c| c == 0).collect();
+                args.get(1) == Some(&&b"link"[..])
+                    && args.windows(2).any(|w| w[0] == b"--host" && w[1] == b"2")
+            });
+            if let Some(pid) = link {
+                let _ = nix::sys::signal::kill(
+                    nix::unistd::Pid::from_raw(pid as i32),
+                    nix::sys::signal::Signal::SIGKILL,
+                );
+                killed = Some(pid);
+            }
+        }
+    })
+    .expect("the run ends with an outcome, not an error");
+    assert!(killed.is_some(), "host 2's link was found");
+    assert_eq!(report.summary.outcome, "aborted");
+    let detail = report.summary.outcome_detail.clone().unwrap_or_default();
+    assert!(detail.contains("link:2 exited"), "{detail}");
+    assert_clean(&report);
+}
+
+/// The children of thread `task` of process `pid`.
+fn children_of_task(pid: u32, task: &str) -> Vec<u32> {
+    std::fs::read_to_string(format!("/proc/{pid}/task/{task}/children"))
+        .map(|c| c.split_whitespace().filter_map(|p| p.parse().ok()).collect())
+        .unwrap_or_default()
+}
