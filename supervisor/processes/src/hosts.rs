@@ -463,7 +463,9 @@ mod tests {
                 "agent/2/scan",
                 "target/truth",
                 "agents/report",
-                "supervisor/control"
+                "supervisor/control",
+                "link/probe/2",
+                "link/probe/2/back"
             ]
         );
         assert!(args.windows(2).any(|w| w[0] == "--connect" && w[1] == "tcp/127.0.0.1:7000"));
