@@ -14,7 +14,8 @@
 //!   control) and a link publishes with `DiscardData`. Lockstep does not recover a lost
 //!   sample end to end: the supervisor detects the stall — no progress within
 //!   [`LINK_PATIENCE`] — and ends the run `aborted` with the reason "lost on a link: …",
-//!   naming what it waits for. Everything that arrives over a link is a sample like any
+//!   naming what it waits for. Only the Start is re-sent (every 20 ms until the world of
+//!   tick 0 is complete; see `supervise::referee_run`), after the probes of [`probe_links`]. Everything that arrives over a link is a sample like any
 //!   other and passes every process's bad-input checks.
 
 use crate::children::{LaunchError, process_name};

@@ -130,6 +130,23 @@ pub(crate) fn referee_run(
         resume_pubs: BTreeMap::new(),
         relay_scans: None,
     };
+    if opts.hosts.is_some() {
+        // Across hosts the Start can be lost on a link (the probes of the handshake made it
+        // rare, not impossible): send it again every 20 ms until the world of tick 0 is in
+        // the books. A process that has started takes a second Start as a no-op.
+        let wake_all = transport::Wakers::new(node, ctx, &crate::children::wake_roles(n))?;
+        let since = Instant::now();
+        let mut sent = Instant::now();
+        while !lp.book.world_complete(0) && since.elapsed() < crate::hosts::LINK_PATIENCE {
+            lp.book.pump(&lp.ports);
+            if sent.elapsed() >= Duration::from_millis(20) {
+                send(&lp.ports.control, go)?;
+                wake_all.wake();
+                sent = Instant::now();
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
     let mut referee = Referee::new(scenario);
     let mut formation = ids.clone();
     let mut tick: u64 = 0;
