@@ -49,6 +49,7 @@ pub(crate) fn referee_run(
     ctx: &RunContext,
     node: &IpcNode,
     children: &mut Vec<Child>,
+    links: &mut Vec<Child>,
     args: Vec<Vec<String>>,
     observe: &mut dyn FnMut(&TickRecord<'_>),
 ) -> Result<Refereed, LaunchError> {
@@ -80,7 +81,21 @@ pub(crate) fn referee_run(
         },
     };
     let waiter = Waiter::new(node, ctx, "supervisor", opts.spin)?;
-    crate::children::handshake(scenario, ctx, node, children, opts.patience, realtime)?;
+    match &opts.hosts {
+        None => crate::children::handshake(scenario, ctx, node, children, opts.patience, realtime)?,
+        Some(place) => {
+            // One checking node in every host's domain (they are all on this machine).
+            let hosts = (0..place.hosts)
+                .map(|h| {
+                    let c = RunContext::for_host(ctx.run_id, &ctx.run_dir, Some(h))?;
+                    let nd = c.node("supervisor-check")?;
+                    Ok::<_, LaunchError>((c, nd))
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            crate::hosts::handshake(scenario, place, &hosts, children, links, opts.patience)?;
+            crate::hosts::probe_links(&hosts, opts.patience)?;
+        }
+    }
     // Real time: every process starts its clock at the same instant, a little ahead.
     let start_mono_ns = if realtime { monotonic_ns() + 100_000_000 } else { 0 };
     let mut go = Control::new(ControlKind::Start, ctx.run_id, 0, monotonic_ns());
@@ -110,10 +125,28 @@ pub(crate) fn referee_run(
             faults: Vec::new(),
             recovering: Vec::new(),
             last_node_scan: Instant::now(),
+            links,
         },
         resume_pubs: BTreeMap::new(),
         relay_scans: None,
     };
+    if opts.hosts.is_some() {
+        // Across hosts the Start can be lost on a link (the probes of the handshake made it
+        // rare, not impossible): send it again every 20 ms until the world of tick 0 is in
+        // the books. A process that has started takes a second Start as a no-op.
+        let wake_all = transport::Wakers::new(node, ctx, &crate::children::wake_roles(n))?;
+        let since = Instant::now();
+        let mut sent = Instant::now();
+        while !lp.book.world_complete(0) && since.elapsed() < crate::hosts::LINK_PATIENCE {
+            lp.book.pump(&lp.ports);
+            if sent.elapsed() >= Duration::from_millis(20) {
+                send(&lp.ports.control, go)?;
+                wake_all.wake();
+                sent = Instant::now();
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
     let mut referee = Referee::new(scenario);
     let mut formation = ids.clone();
     let mut tick: u64 = 0;
