@@ -205,16 +205,21 @@ fn stop_links(place: &crate::hosts::Placement, ctx: &RunContext, links: &mut [Ch
             nix::sys::signal::Signal::SIGTERM,
         );
     }
-    let deadline = Instant::now() + Duration::from_secs(5);
-    for l in links.iter_mut() {
+    reap_within(links, Instant::now() + Duration::from_secs(5), "link", "SIGTERM");
+}
+
+/// Waits for every process of `procs` until `deadline`; kills and reaps the rest, with a
+/// warning naming each (`what`, and the request it ignored, `after`).
+fn reap_within(procs: &mut [Child], deadline: Instant, what: &str, after: &str) {
+    for c in procs.iter_mut() {
         loop {
-            match l.try_wait() {
+            match c.try_wait() {
                 Ok(Some(_)) => break,
                 Ok(None) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(2)),
                 _ => {
-                    eprintln!("warning: link {} did not exit within 5 s of SIGTERM; killed", l.id());
-                    let _ = l.kill();
-                    let _ = l.wait();
+                    eprintln!("warning: {what} {} did not exit within 5 s of {after}; killed", c.id());
+                    let _ = c.kill();
+                    let _ = c.wait();
                     break;
                 }
             }
@@ -237,21 +242,7 @@ fn shutdown(ctx: &RunContext, children: &mut [Child], n: usize) {
             w.wake();
         }
     }
-    let deadline = Instant::now() + Duration::from_secs(5);
-    for c in children.iter_mut() {
-        loop {
-            match c.try_wait() {
-                Ok(Some(_)) => break,
-                Ok(None) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(2)),
-                _ => {
-                    eprintln!("warning: child {} did not exit within 5 s of Stop; killed", c.id());
-                    let _ = c.kill();
-                    let _ = c.wait();
-                    break;
-                }
-            }
-        }
-    }
+    reap_within(children, Instant::now() + Duration::from_secs(5), "child", "Stop");
     drop(stop_pub);
     drop(stop_node);
     transport::clean_dead_nodes(ctx);
