@@ -173,3 +173,34 @@ fn real_time_kills_are_detected_and_the_run_completes() {
     assert_eq!(report.latency.len(), s.n_agents() + 2, "every process reports its timing");
     assert_clean(&report);
 }
+
+#[test]
+fn a_fusion_restart_after_a_range_gated_grip_start_keeps_the_trajectory() {
+    // `guidance.grip_range_m` latches the gripping phase on geometry, not on the tick alone:
+    // a restarted fusion must resume it from its checkpoint. A 3-obstacle campaign field on
+    // `thesis-obstacles.toml` (formation rows, line-of-sight open end, 80 m grip range).
+    let _one = serial();
+    let field = lasso_core::obstacle_field::RandomObstacles { count: 3, radius_m: 2.0 };
+    let s = field.draw(&scenario_file("thesis-obstacles.toml"), 6_171_588_188_964_279_465).unwrap();
+    let mut grip_from = None;
+    let reference = Engine::new(&s, 0).run(|r| {
+        if grip_from.is_none() && r.phase == lasso_core::messages::Phase::Gripping {
+            grip_from = Some(r.t_s);
+        }
+    });
+    let (grip_from, end) = (grip_from.unwrap(), reference.t_contact_s.expect("the reference grips"));
+    assert!(grip_from > s.guidance.t_grip_s, "the range, not the clock, started the grip at {grip_from} s");
+    let at_s = (grip_from + end) / 2.0;
+    let report = run_swarm(
+        &s,
+        &opts(Mode::Lockstep, kill(Victim::Fusion, at_s, KillPhase::Mid, OnDeath::Restart)),
+        &mut |_| {},
+    )
+    .expect("the swarm runs");
+    let run = &report.summary;
+    assert_eq!(run.faults.len(), 1, "{:?}", run.faults);
+    assert!(run.faults[0].action.starts_with("restarted"), "{:?}", run.faults[0]);
+    assert_eq!(run.trajectory_hash, reference.trajectory_hash, "fusion@{at_s}: {run:?}");
+    assert_eq!(run.t_contact_s, reference.t_contact_s);
+    assert_clean(&report);
+}

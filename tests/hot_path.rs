@@ -165,8 +165,23 @@ fn fusion_steps_allocate_nothing(file: &str) -> lasso_fusion::Fusion {
 /// those ticks allocate nothing either, caging and gripping.
 #[test]
 fn a_fusion_step_avoiding_obstacles_allocates_nothing_once_warm() {
-    let s = common::scenario_file("obstacle-field.toml");
-    let mut fusion = lasso_fusion::Fusion::new(lasso_fusion::FusionConfig::from_scenario(&s, 1));
+    avoiding_allocates_nothing_once_warm(&common::scenario_file("obstacle-field.toml"), 1350);
+}
+
+/// The same with the formation rows (`fusion/src/guidance/avoid.rs` §3), the line-of-sight
+/// open end and the grip range of `thesis-obstacles.toml`, on a 3-obstacle campaign field
+/// where the formation rows enter (contact at 13.57 s).
+#[test]
+fn a_fusion_step_with_formation_rows_allocates_nothing_once_warm() {
+    let field = lasso_core::obstacle_field::RandomObstacles { count: 3, radius_m: 2.0 };
+    let s = field.draw(&common::scenario_file("thesis-obstacles.toml"), 6_171_588_188_964_279_465).unwrap();
+    avoiding_allocates_nothing_once_warm(&s, 1350);
+}
+
+/// Steps fusion and the agents in-process up to `until_tick` and counts the allocations
+/// once the first avoiding ticks have passed.
+fn avoiding_allocates_nothing_once_warm(s: &lasso_core::scenario::Scenario, until_tick: u64) {
+    let mut fusion = lasso_fusion::Fusion::new(lasso_fusion::FusionConfig::from_scenario(s, 1));
     let mut states: Vec<AgentState> =
         s.agents.iter().enumerate().map(|(i, a)| lasso_agent::initial_state(i as u32 + 1, a, 1)).collect();
     let mut truth = lasso_target::initial_truth(&s.target, 1);
@@ -193,7 +208,7 @@ fn a_fusion_step_avoiding_obstacles_allocates_nothing_once_warm() {
         step();
     }
     let (mut total, mut windows, before) = (0, 0, avoided.get());
-    while ticks.get() + 100 < 1350 {
+    while ticks.get() + 100 < until_tick {
         total += allocations_of(100, &mut step);
         windows += 1;
     }

@@ -165,3 +165,76 @@ fn with_lidar_in_closed_loop_and_clutter_the_swarm_steers_round_the_static_obsta
 fn with_lidar_in_closed_loop_and_clutter_the_swarm_lets_the_obstacle_cross_and_grips() {
     avoids_and_grips_with_lidar("obstacle-crossing.toml");
 }
+
+/// The campaign field of run seed `seed` (`lasso campaign --obstacles 3`: 3 obstacles of
+/// 2 m) on the shipped file `base`.
+fn campaign_field(base: &str, seed: u64) -> Scenario {
+    let field = lasso_core::obstacle_field::RandomObstacles { count: 3, radius_m: 2.0 };
+    field.draw(&common::scenario_file(base), seed).unwrap()
+}
+
+/// Ticks where every agent carries `AVOIDING` (what a formation row that entered sets).
+fn run_counting_whole_formation_avoiding(s: &Scenario) -> (RunSummary, usize) {
+    let mut whole = 0;
+    let summary = Engine::new(s, 0).run(|r| {
+        whole += usize::from(r.commands.iter().all(|c| c.flags & command_flags::AVOIDING != 0));
+    });
+    (summary, whole)
+}
+
+#[test]
+fn the_formation_rows_take_the_swarm_round_a_field_that_the_agent_rows_alone_do_not_pass() {
+    // A field of the 3-obstacle campaign (run seed from `campaign.json`) where the agent and
+    // link rows alone do not get the swarm through (a timeout with `thesis-obstacles.toml`'s
+    // other keys; agent 4 meets obstacle 3 with the thesis's).
+    let seed = 6_171_588_188_964_279_465;
+    let s = campaign_field("thesis-obstacles.toml", seed);
+    assert!(s.guidance.obstacle_formation_horizon_s > 0.0);
+    let (r, whole) = run_counting_whole_formation_avoiding(&s);
+    assert_eq!(r.outcome, "contact", "{r:?}");
+    assert_eq!(r.contact_by_end_agent, Some(true), "{r:?}");
+    assert!(r.min_obstacle_clearance_m.is_some_and(|c| c > 0.0), "{r:?}");
+    assert!(whole > 0, "no formation row entered");
+    let mut off = s.clone();
+    off.guidance.obstacle_formation_horizon_s = 0.0;
+    let r = run(&off);
+    assert_ne!(r.outcome, "contact", "without the formation rows: {r:?}");
+}
+
+#[test]
+fn the_campaign_bases_grip_in_the_empty_world_by_an_end_agent() {
+    for file in ["thesis-obstacles.toml", "thesis-lidar-obstacles.toml"] {
+        let r = run(&common::scenario_file(file));
+        assert_eq!(r.outcome, "contact", "{file}: {r:?}");
+        assert_eq!(r.contact_by_end_agent, Some(true), "{file}: {r:?}");
+    }
+}
+
+/// The first tick of the gripping phase and X's distance to the target's centre there, m.
+fn grip_start(s: &Scenario) -> (f64, f64, f64) {
+    let lambda = s.lambda_weights();
+    let (mut start, mut prev_range) = (None, f64::NAN);
+    Engine::new(s, 0).run(|r| {
+        let x = lasso_core::kinematics::weighted_sum(&lambda, r.states.iter().map(|a| a.position()));
+        let range = (r.truth.position() - x).norm();
+        if start.is_none() && r.phase == lasso_core::messages::Phase::Gripping {
+            start = Some((r.t_s, range, prev_range));
+        }
+        prev_range = range;
+    });
+    start.expect("the gripping phase starts")
+}
+
+#[test]
+fn with_a_grip_range_the_gripping_law_waits_for_the_formation_to_come_within_it() {
+    let free = Scenario::default();
+    let (t0, _, _) = grip_start(&free);
+    assert!((t0 - free.guidance.t_grip_s).abs() < 1e-9, "without a range the clock decides: {t0}");
+    let mut s = Scenario::default();
+    s.guidance.grip_range_m = 80.0;
+    let (t, range, before) = grip_start(&s);
+    assert!(t > s.guidance.t_grip_s, "X is beyond 80 m at t_grip: the start waits ({t} s)");
+    assert!(range <= 80.0 && before > 80.0, "it starts on the tick X comes within 80 m: {before} → {range}");
+    let r = run(&s);
+    assert_eq!((r.outcome.as_str(), r.contact_by_end_agent), ("contact", Some(true)), "{r:?}");
+}

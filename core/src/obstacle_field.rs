@@ -21,8 +21,12 @@ use crate::scenario::{MAX_OBSTACLES, ObstacleSpec, Scenario, ScenarioError};
 
 /// The least gap between a drawn obstacle and the target's path (beyond both radii), m.
 pub const PATH_CLEARANCE_M: f64 = 2.0;
-/// The least gap between a drawn obstacle and the swarm (agents and chain links) at t = 0, m.
-pub const START_CLEARANCE_M: f64 = 5.0;
+/// The least gap between a drawn obstacle and the swarm (agents and chain links) at t = 0, m:
+/// about 2 s at the swarm's 10 m/s, the time the avoidance's capped rows need to turn an
+/// agent or the formation (5 m until issue 14's formation rows: fields drawn 5–10 m off the
+/// swarm's first hard turn were collisions no law could avoid; with 20 m the thesis's
+/// 3-obstacle campaign went from 18.5 % to 22.0 % contact on the same seeds).
+pub const START_CLEARANCE_M: f64 = 20.0;
 /// The least gap between two drawn obstacles' edges, m (so that a field stays passable).
 pub const GAP_M: f64 = 4.0;
 /// Draws per obstacle before the field counts as invalid.

@@ -192,12 +192,22 @@ pub struct GuidanceSpec {
     pub k1_open: f64,
     /// Open-end stiffness K₂, 1/s².
     pub k2_open: f64,
-    /// Desired open-end bearing θ_1n,d, degrees.
+    /// Desired open-end bearing θ_1n,d, degrees: in the world frame, or from the line of
+    /// sight X → B when `open_end_frame = "line_of_sight"`.
     pub open_end_deg: f64,
+    /// Extension of SPEC §5.3 (issue 14): the frame of `open_end_deg`. `"world"` (SPEC §5.3 as
+    /// written, the thesis: a fixed bearing) or `"line_of_sight"`: θ_1n,d = θ_XB + open_end_deg
+    /// with θ̇_1n,d = V_θ,XB / r_XB, so that the open end keeps facing the target when the
+    /// formation arrives from another side than planned (after going round obstacles).
+    pub open_end_frame: OpenEndFrame,
     /// Grip gain k_g: ẏ_k = −k_g y_k, 1/s.
     pub k_grip: f64,
     /// Time the gripping law starts, s.
     pub t_grip_s: f64,
+    /// Extension of SPEC §6 (issue 14): the gripping law starts at the first tick at or after
+    /// `t_grip_s` where X is within this range of the target's centre, m (> 0; `inf`, the
+    /// default, starts it at `t_grip_s` as the thesis does). Once started it stays on.
+    pub grip_range_m: f64,
     /// Gripper reach: contact when an agent is within R + reach of the centre, m.
     pub reach_m: f64,
     /// `"centroid"` or a list of weights.
@@ -250,6 +260,22 @@ pub struct GuidanceSpec {
     /// The most acceleration one avoidance row may ask for on its own (the cap near
     /// head-on, where the agent row's coefficients vanish), m/s² (> 0).
     pub obstacle_max_accel_mps2: f64,
+    /// The look-ahead of the formation rows (fusion `guidance/avoid.rs` §3: X's miss of an
+    /// obstacle widened by the formation's half-width), s (≥ 0; 0 switches them off).
+    pub obstacle_formation_horizon_s: f64,
+    /// K_f of the formation row, σ ḃ_X ≥ −K_f (σ b_X − b*), 1/s (> 0).
+    pub obstacle_formation_k: f64,
+}
+
+/// The frame of `guidance.open_end_deg`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OpenEndFrame {
+    /// A fixed bearing in the world frame (SPEC §5.3, the thesis).
+    #[default]
+    World,
+    /// From the bearing of the line of sight X → B (extension, issue 14).
+    LineOfSight,
 }
 
 /// The minimum-norm solver of the caging system (SPEC §5).
@@ -373,8 +399,10 @@ impl Default for GuidanceSpec {
             k1_open: 1.0,
             k2_open: 0.25,
             open_end_deg: -10.0,
+            open_end_frame: OpenEndFrame::World,
             k_grip: 1.0,
             t_grip_s: 6.0,
+            grip_range_m: f64::INFINITY,
             reach_m: 0.05,
             lambda: Lambda::Named("centroid".into()),
             link_kp: 1.0,
@@ -392,6 +420,8 @@ impl Default for GuidanceSpec {
             obstacle_k: 1.0,
             obstacle_link_k: 1.0,
             obstacle_max_accel_mps2: 20.0,
+            obstacle_formation_horizon_s: 0.0,
+            obstacle_formation_k: 4.0,
         }
     }
 }

@@ -39,6 +39,10 @@ pub struct FusionConfig {
     pub solver: SolverKind,
     /// First tick of the gripping phase: ⌈t_grip / dt⌉.
     pub grip_tick: u64,
+    /// The gripping law waits for X within this range of the target, m (∞: the clock alone).
+    pub grip_range_m: f64,
+    /// `Some(offset)`: the open end's desired bearing is θ_XB + offset (line-of-sight frame).
+    pub open_end_los_offset_rad: Option<f64>,
     /// Keep the braces to the end agents in the caging system while gripping
     /// (`guidance.grip_end_braces`; see [`RigidGraph::without_end_braces`]).
     pub grip_end_braces: bool,
@@ -95,6 +99,9 @@ impl FusionConfig {
             },
             solver: g.solver,
             grip_tick: s.tick_at(g.t_grip_s),
+            grip_range_m: g.grip_range_m,
+            open_end_los_offset_rad: (g.open_end_frame == lasso_core::scenario::OpenEndFrame::LineOfSight)
+                .then(|| g.open_end_deg.to_radians()),
             grip_end_braces: g.grip_end_braces,
             brace_release_mps2: g.grip_brace_release_mps2,
             dt_s: s.scenario.dt_s,
@@ -188,6 +195,9 @@ pub struct Fusion {
     flags: Vec<u32>,
     /// The obstacle avoidance's buffers (scratch, reused every step).
     avoid: AvoidWorkspace,
+    /// Whether the gripping law has started (latched; with `guidance.grip_range_m` the start
+    /// depends on the geometry, not on the tick alone).
+    grip_started: bool,
 }
 
 impl Fusion {
@@ -205,6 +215,7 @@ impl Fusion {
             caging: CagingWorkspace::default(),
             flags: Vec::with_capacity(n),
             avoid: AvoidWorkspace::default(),
+            grip_started: false,
             cfg,
         }
     }
@@ -229,9 +240,46 @@ impl Fusion {
         &self.graph
     }
 
-    /// The phase at `tick`.
+    /// The phase at `tick` by the clock alone: gripping from `t_grip` on (SPEC §6). With
+    /// `guidance.grip_range_m` the gripping law waits, in addition, for X to come within
+    /// that range of the target ([`Fusion::grip_gate`]).
     pub fn phase_at(&self, tick: u64) -> Phase {
         if tick >= self.cfg.grip_tick { Phase::Gripping } else { Phase::Caging }
+    }
+
+    /// Extension of SPEC §6 (issue 14, `guidance.grip_range_m`): the clock's `phase` held at
+    /// caging until X is within the grip range of the target as the guidance sees it; the
+    /// first gripping tick latches the phase. Without the key (range ∞) the clock decides
+    /// alone, as the thesis does.
+    fn grip_gate(&mut self, phase: Phase, agents: &[AgentKin], view: &TargetView) -> Phase {
+        if self.grip_started || phase == Phase::Caging {
+            return phase;
+        }
+        let x = weighted_sum(&self.cfg.caging.lambda, agents.iter().map(|a| a.position));
+        if (view.position - x).norm() <= self.cfg.grip_range_m {
+            self.grip_started = true;
+            Phase::Gripping
+        } else {
+            Phase::Caging
+        }
+    }
+
+    /// Extension of SPEC §5.3 (issue 14, `guidance.open_end_frame = "line_of_sight"`): the
+    /// open end's desired bearing follows the line of sight from X to the target,
+    /// θ_1n,d = θ_XB + offset, and its rate θ̇_1n,d = V_θ,XB / r_XB (SPEC §2) enters the row's
+    /// K₁ θ̇_d term, which SPEC §5.3 carries for exactly this. In the world frame (the
+    /// default) the gains stay as configured.
+    fn aim_open_end(&mut self, agents: &[AgentKin], view: &TargetView) {
+        let Some(offset) = self.cfg.open_end_los_offset_rad else { return };
+        let lambda = &self.cfg.caging.lambda;
+        let x = weighted_sum(lambda, agents.iter().map(|a| a.position));
+        let v_x = weighted_sum(lambda, agents.iter().map(|a| a.velocity()));
+        let rel = lasso_core::kinematics::RelativeState::between(x, v_x, view.position, view.velocity);
+        if rel.is_finite() && rel.r_m > 0.0 {
+            let gains = &mut self.cfg.caging.open_end;
+            gains.desired_rad = rel.theta_rad + offset;
+            gains.desired_rate_radps = rel.v_theta_mps / rel.r_m;
+        }
     }
 
     /// One fusion step: estimation (lidar mode), then guidance from the truth or the
@@ -383,7 +431,12 @@ impl Fusion {
                     .collect(),
             );
         }
-        let phase = self.phase_at(tick);
+        // Without an estimate the gate of `grip_range_m` cannot be evaluated: a phase that
+        // has not started stays caging.
+        let mut phase = if self.grip_started { Phase::Gripping } else { self.phase_at(tick) };
+        if self.cfg.grip_range_m.is_finite() && !self.grip_started && target.is_none() {
+            phase = Phase::Caging;
+        }
         let mut flags = std::mem::take(&mut self.flags);
         flags.clear();
         flags.resize(n, 0);
@@ -394,7 +447,11 @@ impl Fusion {
                 self.last.iter_mut().for_each(|u| *u = [0.0; 2]);
                 flags.iter_mut().for_each(|f| *f |= command_flags::NO_ESTIMATE);
             }
-            Some(view) => self.guide(&agents, view, phase, &mut flags),
+            Some(view) => {
+                phase = self.grip_gate(phase, &agents, view);
+                self.aim_open_end(&agents, view);
+                self.guide(&agents, view, phase, &mut flags)
+            }
         }
         let input_stamp_ns = states.iter().map(|s| s.header.stamp_ns).max().unwrap_or(0);
         out.commands.clear();
@@ -457,7 +514,7 @@ impl Fusion {
         // SPEC §13: the avoidance rows that threaten at this tick (step/avoid.rs).
         let threats = cfg.avoid.as_ref().is_some_and(|acfg| {
             let x = weighted_sum(&cfg.caging.lambda, agents.iter().map(|a| a.position));
-            Self::avoid_threats(&mut self.avoid, acfg, agents, x)
+            Self::avoid_threats(&mut self.avoid, acfg, agents, x, &cfg.caging.lambda, view)
         });
         let mut release_by_avoidance = false;
         let caging = if !gripping {

@@ -344,6 +344,11 @@ fn the_avoidance_keys_are_validated_and_name_themselves() {
         ("guidance.obstacle_k", "-1"),
         ("guidance.obstacle_link_k", "0"),
         ("guidance.obstacle_max_accel_mps2", "nan"),
+        ("guidance.obstacle_formation_horizon_s", "-1"),
+        ("guidance.obstacle_formation_horizon_s", "inf"),
+        ("guidance.obstacle_formation_k", "0"),
+        ("guidance.grip_range_m", "0"),
+        ("guidance.grip_range_m", "nan"),
     ] {
         let mut s = Scenario::default();
         let err = s.apply_overrides(&[format!("{key}={value}")]).and_then(|()| s.validate()).unwrap_err();
@@ -367,4 +372,21 @@ fn clutter_per_scan_defaults_to_zero_and_is_bounded_by_a_scan_message() {
         let e = read(bad).unwrap_err().to_string();
         assert!(e.contains("clutter_per_scan"), "{bad}: {e}");
     }
+}
+
+#[test]
+fn the_open_end_frame_is_world_by_default_or_the_line_of_sight_and_names_itself_when_wrong() {
+    use crate::scenario::OpenEndFrame;
+    let g = Scenario::default().guidance;
+    assert_eq!(g.open_end_frame, OpenEndFrame::World);
+    assert_eq!((g.grip_range_m, g.obstacle_formation_horizon_s), (f64::INFINITY, 0.0));
+    let s = Scenario::from_toml_str("[guidance]\nopen_end_frame = \"line_of_sight\"\n", "f").unwrap();
+    assert_eq!(s.guidance.open_end_frame, OpenEndFrame::LineOfSight);
+    let e = Scenario::from_toml_str("[guidance]\nopen_end_frame = \"body\"\n", "f").unwrap_err().to_string();
+    assert!(e.contains("open_end_frame") || e.contains("line_of_sight"), "{e}");
+    let mut s = Scenario::default();
+    s.apply_overrides(&["guidance.open_end_frame=line_of_sight".into(), "guidance.grip_range_m=80".into()])
+        .unwrap();
+    s.validate().unwrap();
+    assert_eq!((s.guidance.open_end_frame, s.guidance.grip_range_m), (OpenEndFrame::LineOfSight, 80.0));
 }

@@ -89,6 +89,8 @@ impl Scenario {
             ("guidance.obstacle_k", g.obstacle_k),
             ("guidance.obstacle_link_k", g.obstacle_link_k),
             ("guidance.obstacle_max_accel_mps2", g.obstacle_max_accel_mps2),
+            ("guidance.obstacle_formation_k", g.obstacle_formation_k),
+            ("guidance.grip_range_m", g.grip_range_m),
         ] {
             positive(k, v)?;
         }
@@ -99,6 +101,7 @@ impl Scenario {
             ("guidance.link_kd", g.link_kd),
             ("guidance.grip_damping", g.grip_damping),
             ("guidance.obstacle_margin_m", g.obstacle_margin_m),
+            ("guidance.obstacle_formation_horizon_s", g.obstacle_formation_horizon_s),
         ] {
             if v < 0.0 {
                 return Err(invalid(k, format!("must be ≥ 0, got {v}")));
@@ -311,6 +314,8 @@ impl Scenario {
             ("guidance.obstacle_k".into(), g.obstacle_k),
             ("guidance.obstacle_link_k".into(), g.obstacle_link_k),
             ("guidance.obstacle_max_accel_mps2".into(), g.obstacle_max_accel_mps2),
+            ("guidance.obstacle_formation_horizon_s".into(), g.obstacle_formation_horizon_s),
+            ("guidance.obstacle_formation_k".into(), g.obstacle_formation_k),
             ("limits.min_speed_mps".into(), l.min_speed_mps),
             ("limits.max_speed_mps".into(), l.max_speed_mps),
             ("limits.max_accel_mps2".into(), l.max_accel_mps2),

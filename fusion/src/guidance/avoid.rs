@@ -181,6 +181,50 @@
 //! per-column row window (first row, length) instead of the fixed offsets to take them,
 //! and a released brace simply leaves its column out. O(n) per step, plus O(1) per
 //! avoidance row.
+//! # 3. The formation against an obstacle (what lets a roped chain go round it whole)
+//!
+//! The rows of §1 and §2 keep each agent and each chain link off the disc, but they act only
+//! inside the horizon, one agent or link at a time, and on the side each finds: a chain whose
+//! path crosses an obstacle has to bend round it agent by agent, the braces give way, and the
+//! formation folds or loses its speed (issue 14's campaigns: 73 of 200 runs timed out, 43
+//! ended in agent collisions). A roped chain cannot let an obstacle through between two
+//! agents, and one that enters the open end hits the chain from inside; so the formation has
+//! to pass every obstacle on one side, whole. This row asks exactly that of the virtual point
+//! X = Σ λ_i p_i (SPEC §4), early, as one rigid body.
+//!
+//! With d = p_o − X, Δv = v_o − v_X, Δv̂ = Δv / |Δv|, X's signed miss is b = (d × Δv) / |Δv|
+//! (§1b with X for the agent). If the formation keeps its shape and its velocity, agent i at
+//! X + δ_i misses by b_i = ((d − δ_i) × Δv) / |Δv| = b − δ_i × Δv̂. So every agent, and with
+//! them every chain link (a segment between two of them), passes on side σ ∈ {+1, −1} at
+//! least R̄_o from the centre exactly when σ b ≥ R̄_o + ρ_σ with
+//! ρ_σ = max_i σ (δ_i × Δv̂) ≥ 0 (≥ 0 because Σ λ_i δ_i = 0): the formation's half-width
+//! across its relative path on that side. The side is the one that asks the least,
+//! σ = argmin (R̄_o + ρ_σ − σ b) (ties +1); as the row acts that side's deficit only falls,
+//! so the choice does not flip back.
+//!
+//! - **Threat**: the deficit R̄_o + ρ_σ − σ b > 0 while X closes on the obstacle (V_r < 0)
+//!   with its closest approach −r V_r / |V|² inside the formation's horizon. The caller also
+//!   asks that the obstacle be nearer to X than the target's edge: the formation must get
+//!   round what lies between it and the target, and near the target the agents' own rows
+//!   keep them clear (a formation that encloses the target cannot pass an obstacle beside
+//!   it whole).
+//! - **Row**: σ ḃ = −K_f (σ b − b*), b* = √((R̄_o + ρ_σ)² + w_o) (§1's reference with the
+//!   formation's width), as an inequality: the miss grows at least this fast. ρ_σ enters
+//!   only the reference: the row sets X's rate, not the shape's. By SPEC §2 with
+//!   a_T − a_O = −a_X and a_X = Σ λ_i a_i (SPEC §4),
+//!
+//!   ```text
+//!     −σ ḃ = σ Σ_i λ_i [∂b/∂V_θ a_i·e_θ + ∂b/∂V_r a_i·e_r]
+//!   ```
+//!
+//!   with e_r, e_θ and b's partials (§1b) of the obstacle seen from X. Agent i's coefficients
+//!   are §1b's for agent i's own heading, times λ_i: of u_α,i
+//!   σ λ_i V_i [∂b/∂V_θ cos(α_i − θ_Xo) − ∂b/∂V_r sin(α_i − θ_Xo)], of u_V,i
+//!   σ λ_i [∂b/∂V_θ sin(α_i − θ_Xo) + ∂b/∂V_r cos(α_i − θ_Xo)]; right side K_f (σ b − b*).
+//!   It is dense, like the cone row of X (SPEC §5.1), which it stands beside: the two set
+//!   a_X along two directions, and the rigid links carry it to every agent. The
+//!   finite-difference test checks −σ ḃ = A·U on X's true motion.
+//!
 
 use super::rows::AgentFrame;
 use lasso_core::Vec2;
@@ -395,6 +439,97 @@ pub fn agent_miss_row(
         y_m2: b * b - enlarged * enlarged,
         v_r_mps: v_r,
         time_to_closest_s: -r * v_r / v2,
+    })
+}
+
+/// The formation's row against an obstacle (§3 of the module docs), its coefficients written
+/// to a slice of 2n.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FormationMissRow {
+    /// Right side K_f (σ b − b*); A·U = −σ ḃ.
+    pub rhs: f64,
+    /// σ: the side the obstacle is to pass X on (+1: b > 0).
+    pub sigma: f64,
+    /// σ b, m.
+    pub miss_m: f64,
+    /// R̄_o + ρ_σ: the miss that keeps every agent of the formation off the enlarged disc, m.
+    pub needed_m: f64,
+    /// V_r of the obstacle seen from X, m/s.
+    pub v_r_mps: f64,
+    /// Time to X's closest approach, s.
+    pub time_to_closest_s: f64,
+    /// r from X to the obstacle's centre, m.
+    pub r_m: f64,
+}
+
+impl FormationMissRow {
+    /// The formation's threat (§3): short of the needed miss, closing, inside `horizon_s`.
+    pub fn threatens(&self, horizon_s: f64) -> bool {
+        self.miss_m < self.needed_m && self.v_r_mps < 0.0 && self.time_to_closest_s <= horizon_s
+    }
+}
+
+/// The formation row of `frames` with weights `lambda` against `o` (§3) with gain
+/// `k_formation` (K_f, 1/s), whether or not it threatens; `coef` (length 2 n) receives the
+/// coefficients (u_α,1, u_V,1, …). `params` gives the margin and w_o.
+pub fn formation_miss_row(
+    frames: &[AgentFrame],
+    lambda: &[f64],
+    o: &ObstacleView,
+    params: &AvoidParams,
+    k_formation: f64,
+    coef: &mut [f64],
+) -> Result<FormationMissRow, AvoidError> {
+    debug_assert!(frames.len() == lambda.len() && coef.len() == 2 * frames.len());
+    let (mut x, mut v_x) = (Vec2::ZERO, Vec2::ZERO);
+    for (f, &l) in frames.iter().zip(lambda) {
+        x += f.position * l;
+        v_x += f.velocity * l;
+    }
+    let enlarged = o.radius_m + params.margin_m;
+    let rel = RelativeState::between(x, v_x, o.position, o.velocity);
+    if !rel.is_finite() || !enlarged.is_finite() {
+        return Err(AvoidError::NonFinite);
+    }
+    if rel.r_m == 0.0 {
+        return Err(AvoidError::AtCentre);
+    }
+    let (v_r, v_t, r) = (rel.v_r_mps, rel.v_theta_mps, rel.r_m);
+    let v2 = v_r * v_r + v_t * v_t;
+    if v2 == 0.0 {
+        return Err(AvoidError::NoRelativeVelocity { speed_mps: 0.0 });
+    }
+    let speed = v2.sqrt();
+    let b = r * v_t / speed;
+    let dv_hat = (o.velocity - v_x) * (1.0 / speed);
+    // ρ₊ and ρ₋: the largest δ_i × Δv̂ on either side.
+    let (mut plus, mut minus) = (0.0f64, 0.0f64);
+    for f in frames {
+        let w = (f.position - x).cross(dv_hat);
+        plus = plus.max(w);
+        minus = minus.max(-w);
+    }
+    let (sigma, rho) = if enlarged + plus - b <= enlarged + minus + b { (1.0, plus) } else { (-1.0, minus) };
+    let needed = enlarged + rho;
+    let inv3 = 1.0 / (v2 * speed);
+    let (db_dvt, db_dvr) = (r * v_r * v_r * inv3, -r * v_t * v_r * inv3);
+    let e_r = (o.position - x) * (1.0 / r);
+    for ((f, &l), c) in frames.iter().zip(lambda).zip(coef.chunks_exact_mut(2)) {
+        let (cs, sn) = f.phi(e_r);
+        c[0] = sigma * l * f.speed_mps * (db_dvt * cs - db_dvr * sn);
+        c[1] = sigma * l * (db_dvt * sn + db_dvr * cs);
+    }
+    if !coef.iter().all(|c| c.is_finite()) {
+        return Err(AvoidError::NonFinite);
+    }
+    Ok(FormationMissRow {
+        rhs: k_formation * (sigma * b - (needed * needed + params.w_agent_m2).sqrt()),
+        sigma,
+        miss_m: sigma * b,
+        needed_m: needed,
+        v_r_mps: v_r,
+        time_to_closest_s: -r * v_r / v2,
+        r_m: r,
     })
 }
 

@@ -29,6 +29,24 @@
 //! is capped so that the row on its own asks at most `guidance.obstacle_max_accel_mps2`
 //! (as the grip law's graze row is, `grip::saturate_graze`).
 //!
+//! **The formation** (`avoid.rs` §3, `guidance.obstacle_formation_horizon_s` > 0, off by
+//! default): an obstacle nearer to X than the target's edge offers one row on X's miss,
+//! widened by the formation's half-width, when it threatens the formation within that
+//! horizon. It enters as the other rows do (threat, then violation) at level 2, beside the
+//! open end; while one has entered, **the cone row of X waits**. Both rows set a_X: the
+//! cone row steers X onto the target's cone, straight through an obstacle that lies on the
+//! way, and the formation row steers X round it. Kept together at one level they are
+//! solved in least squares, and X goes neither round nor on; with the cone row waiting the
+//! swarm first gets round and the cone row takes over again when the row leaves (in the
+//! 3-obstacle campaign of issue 14, contact went from 23.5 % with both rows to 47 % with
+//! the cone row waiting, other settings equal). Every agent of a formation under such a row
+//! carries the `AVOIDING` flag.
+//!
+//! The levels, first to last: (1) the entered agent and link rows and the rigid links of
+//! neighbours; (2) the entered formation rows, the cone row (unless a formation row has
+//! entered) and the open end; (3) the braces, except those of the agents an entered agent
+//! row touches.
+//!
 //! **Gripping**: the inner agents avoid through the caging system as while caging; each
 //! end agent's 2 × 2 grip system (graze, keep the link to its neighbour) becomes a
 //! prioritised one over its own two controls — its avoidance rows and the link first, the
@@ -36,7 +54,9 @@
 //! grazes the target again as soon as the obstacle no longer threatens.
 
 use super::Fusion;
-use crate::guidance::avoid::{AvoidParams, LinkFoot, ObstacleView, agent_miss_row, link_obstacle_row};
+use crate::guidance::avoid::{
+    AvoidParams, LinkFoot, ObstacleView, agent_miss_row, formation_miss_row, link_obstacle_row,
+};
 use crate::guidance::grip::{grip_rows, saturate_graze};
 use crate::guidance::prioritised::PrioritisedSystem;
 use crate::guidance::rows::AgentFrame;
@@ -62,6 +82,10 @@ pub struct AvoidConfig {
     pub params: AvoidParams,
     /// The most acceleration one row may ask for on its own, m/s².
     pub max_accel_mps2: f64,
+    /// The formation rows' look-ahead (`avoid.rs` §3), s; 0: no formation rows.
+    pub formation_horizon_s: f64,
+    /// K_f of the formation rows, 1/s.
+    pub formation_k: f64,
 }
 
 impl AvoidConfig {
@@ -80,6 +104,8 @@ impl AvoidConfig {
                 horizon_s: g.obstacle_horizon_s,
             },
             max_accel_mps2: g.obstacle_max_accel_mps2,
+            formation_horizon_s: g.obstacle_formation_horizon_s,
+            formation_k: g.obstacle_formation_k,
         })
     }
 }
@@ -116,6 +142,10 @@ pub struct AvoidWorkspace {
     candidates: Vec<Candidate>,
     system: PrioritisedSystem,
     u: Vec<f64>,
+    /// The threatening formation rows (`avoid.rs` §3): 2 n coefficients each, row after row.
+    formation_coef: Vec<f64>,
+    /// Their right sides and whether each has entered.
+    formation: Vec<(f64, bool)>,
 }
 
 /// Scratch compares equal (see `CagingWorkspace`).
@@ -141,12 +171,42 @@ fn cap(rhs: f64, norm_accel: f64, max_accel: f64) -> f64 {
 impl AvoidWorkspace {
     /// The threatening rows at this instant into `self.candidates`; `x` is the formation's
     /// virtual point (an agent's obstacle is to pass on the side away from it).
-    fn gather(&mut self, agents: &[AgentKin], x: Vec2, cfg: &AvoidConfig) {
+    fn gather(
+        &mut self,
+        agents: &[AgentKin],
+        x: Vec2,
+        lambda: &[f64],
+        target: &TargetView,
+        cfg: &AvoidConfig,
+    ) {
         self.frames.clear();
         self.frames.extend(agents.iter().map(AgentFrame::of));
         self.candidates.clear();
+        self.formation.clear();
         let (max, params) = (cfg.max_accel_mps2, &cfg.params);
+        let n = agents.len();
+        let target_edge_m = (target.position - x).norm() - target.radius_m;
         for o in self.views.iter() {
+            if cfg.formation_horizon_s > 0.0 && (o.position - x).norm() < target_edge_m {
+                let k = self.formation.len();
+                self.formation_coef.resize(2 * n * (k + 1), 0.0);
+                let coef = &mut self.formation_coef[2 * n * k..];
+                if let Ok(row) = formation_miss_row(&self.frames, lambda, o, params, cfg.formation_k, coef)
+                    && row.threatens(cfg.formation_horizon_s)
+                {
+                    // Capped as every row is: the row alone asks at most `max` of X.
+                    let norm = coef
+                        .chunks_exact(2)
+                        .zip(&self.frames)
+                        .map(|(c, f)| (c[0] / f.speed_mps).hypot(c[1]))
+                        .fold(0.0, f64::hypot);
+                    let rhs = cap(row.rhs, norm, max);
+                    if rhs.is_finite() {
+                        self.formation.push((rhs, false));
+                    }
+                }
+                self.formation_coef.truncate(2 * n * self.formation.len());
+            }
             for (i, f) in self.frames.iter().enumerate() {
                 let away = f.position - x;
                 let outward = if away.norm() > 0.0 { away * (1.0 / away.norm()) } else { Vec2::ZERO };
@@ -201,12 +261,24 @@ fn offer(candidates: &mut Vec<Candidate>, c: Candidate) {
     }
 }
 
-/// Marks the candidates that `u` violates; returns whether any was newly marked.
-fn mark_violated(candidates: &mut [Candidate], u: &[f64]) -> bool {
+/// Marks the candidates and formation rows that `u` violates; returns whether any was newly
+/// marked.
+fn mark_violated(
+    candidates: &mut [Candidate],
+    formation: &mut [(f64, bool)],
+    coef: &[f64],
+    u: &[f64],
+) -> bool {
     let mut any = false;
     for c in candidates.iter_mut().filter(|c| !c.active) {
         if c.lhs(u) > c.rhs {
             c.active = true;
+            any = true;
+        }
+    }
+    for (row, (rhs, active)) in coef.chunks_exact(u.len()).zip(formation.iter_mut()) {
+        if !*active && row.iter().zip(u).map(|(a, b)| a * b).sum::<f64>() > *rhs {
+            *active = true;
             any = true;
         }
     }
@@ -239,8 +311,11 @@ impl Fusion {
         cfg: &AvoidConfig,
         agents: &[AgentKin],
         x: Vec2,
+        lambda: &[f64],
+        target: &TargetView,
     ) -> bool {
         avoid.candidates.clear();
+        avoid.formation.clear();
         let n = agents.len();
         if avoid.views.is_empty() || n > crate::guidance::prioritised::AVOID_MAX_AGENTS {
             return false;
@@ -249,9 +324,10 @@ impl Fusion {
         // link) and the caging rows, so that no tick allocates once the first has run.
         let most = avoid.views.len() * (2 * n - 1);
         avoid.candidates.reserve(most.saturating_sub(avoid.candidates.len()));
-        avoid.system.reserve(most + 2 * n, 2 * n);
-        avoid.gather(agents, x, cfg);
-        !avoid.candidates.is_empty()
+        avoid.system.reserve(most + avoid.views.len() + 2 * n, 2 * n);
+        avoid.formation_coef.reserve((2 * n * avoid.views.len()).saturating_sub(avoid.formation_coef.len()));
+        avoid.gather(agents, x, lambda, target, cfg);
+        !(avoid.candidates.is_empty() && avoid.formation.is_empty())
     }
 
     /// The caging solution in `caging.u` (`free_ok`: whether it was solved) made to respect
@@ -267,15 +343,18 @@ impl Fusion {
         force: bool,
         flags: &mut [u32],
     ) -> bool {
-        if avoid.candidates.is_empty() {
+        if avoid.candidates.is_empty() && avoid.formation.is_empty() {
             return false;
         }
         if free_ok {
-            if !mark_violated(&mut avoid.candidates, &caging.u) && !force {
+            if !mark_violated(&mut avoid.candidates, &mut avoid.formation, &avoid.formation_coef, &caging.u)
+                && !force
+            {
                 return false;
             }
         } else {
             avoid.candidates.iter_mut().for_each(|c| c.active = true);
+            avoid.formation.iter_mut().for_each(|f| f.1 = true);
         }
         let rows = &caging.system.rows;
         if rows.n_agents() != n {
@@ -292,8 +371,16 @@ impl Fusion {
             for p in rows.links.iter().filter(|p| p.i.abs_diff(p.j) == 1) {
                 sys.push_pair(p.i, p.coef_i, p.j, p.coef_j, p.rhs);
             }
-            // Level 2: the cone row and the open end.
-            sys.push(rows.cone_rhs).copy_from_slice(&rows.cone);
+            // Level 2: the formation rows that entered, the cone row and the open end.
+            for (row, (rhs, _)) in
+                avoid.formation_coef.chunks_exact(2 * n).zip(&avoid.formation).filter(|(_, f)| f.1)
+            {
+                sys.push(*rhs).copy_from_slice(row);
+            }
+            // The cone row waits while a formation row has entered (module documentation).
+            if !avoid.formation.iter().any(|f| f.1) {
+                sys.push(rows.cone_rhs).copy_from_slice(&rows.cone);
+            }
             let o = &rows.open_end;
             sys.push_pair(o.i, o.coef_i, o.j, o.coef_j, o.rhs);
             // Level 3: the braces, except those of the agents an entered agent row touches: they
@@ -309,7 +396,7 @@ impl Fusion {
                 break;
             }
             solved = true;
-            if !mark_violated(&mut avoid.candidates, &avoid.u) {
+            if !mark_violated(&mut avoid.candidates, &mut avoid.formation, &avoid.formation_coef, &avoid.u) {
                 break;
             }
         }
@@ -321,6 +408,9 @@ impl Fusion {
         for c in avoid.candidates.iter().filter(|c| c.active) {
             flags[c.i] |= command_flags::AVOIDING;
             flags[c.j] |= command_flags::AVOIDING;
+        }
+        if avoid.formation.iter().any(|f| f.1) {
+            flags.iter_mut().for_each(|f| *f |= command_flags::AVOIDING);
         }
         true
     }

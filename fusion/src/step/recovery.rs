@@ -9,7 +9,7 @@ use crate::guidance::RigidGraph;
 use lasso_core::Vec2;
 use lasso_core::geometry::wrap_angle;
 use lasso_core::kinematics::{los_frame, weighted_sum, weights_of};
-use lasso_core::messages::{AgentState, FusionCheckpoint, MAX_EDGES};
+use lasso_core::messages::{AgentState, FusionCheckpoint, MAX_EDGES, Phase};
 use lasso_core::scenario::MAX_AGENTS;
 use thiserror::Error;
 
@@ -87,6 +87,8 @@ impl Fusion {
             f.rest_lengths = Some(cp.rest_lengths[..n_rest].to_vec());
         }
         f.last = cp.last[..m].to_vec();
+        // The latch of `guidance.grip_range_m`: the saved tick's commands carry its phase.
+        f.grip_started = m > 0 && cp.commands[0].phase == Phase::Gripping as u32;
         if cp.prev_valid == 1 {
             f.prev_states = Some(cp.prev_states[..m].to_vec());
         }
@@ -201,6 +203,25 @@ pub fn move_relative_state(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_range_gated_grip_start_survives_a_restore_from_the_checkpoint() {
+        // `guidance.grip_range_m`: once the gripping law has started it stays on, even if X
+        // leaves the range again; a resumed fusion reads the latch from the saved tick's
+        // commands, whose phase is the one the law ran.
+        let mut s = lasso_core::scenario::Scenario::default();
+        s.guidance.grip_range_m = 80.0;
+        let cfg = super::super::FusionConfig::from_scenario(&s, 7);
+        for (phase, started) in [(Phase::Gripping, true), (Phase::Caging, false)] {
+            let mut f = Fusion::new(cfg.clone());
+            f.grip_started = started;
+            let mut cp = FusionCheckpoint::default();
+            f.save(&mut cp);
+            cp.commands[0].phase = phase as u32;
+            let g = Fusion::restore(cfg.clone(), &cp).unwrap();
+            assert_eq!(g.grip_started, started, "{phase:?}");
+        }
+    }
 
     #[test]
     fn moving_by_nothing_changes_nothing() {

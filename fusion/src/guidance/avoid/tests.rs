@@ -254,6 +254,97 @@ fn the_miss_distance_row_matches_a_finite_difference_of_the_miss_over_random_geo
     assert!(checked >= 3900 && threats >= 900 && head_on >= 390, "{checked} checked, {threats} threats");
 }
 
+/// X = Σ λ_i p_i and v_X = Σ λ_i v_i of `movers` at `t` under their true motion.
+fn formation_at(movers: &[Mover], lambda: &[f64], t: f64) -> (Vec2, Vec2) {
+    movers.iter().zip(lambda).fold((Vec2::ZERO, Vec2::ZERO), |(x, v), (m, &l)| {
+        let (p, vel) = m.at(t);
+        (x + p * l, v + vel * l)
+    })
+}
+
+/// X's signed miss b = (d × Δv) / |Δv| (d = p_o − X, Δv = v_o − v_X) at `t`, from the
+/// geometry alone.
+fn formation_miss(movers: &[Mover], lambda: &[f64], o: &ObstacleView, t: f64) -> f64 {
+    let (x, v_x) = formation_at(movers, lambda, t);
+    let dv = o.velocity - v_x;
+    (obstacle_at(o, t) - x).cross(dv) / dv.norm()
+}
+
+#[test]
+fn the_formation_row_matches_a_finite_difference_of_x_s_miss_over_random_formations() {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(16);
+    let (mut checked, mut threats, mut worst) = (0, 0, 0.0f64);
+    for k in 0..2000u32 {
+        let n = rng.random_range(3..9);
+        let centre = Vec2::new(rng.random_range(-30.0..30.0), rng.random_range(-30.0..30.0));
+        // A formation flying roughly one way, as a caging swarm does.
+        let heading = rng.random_range(-PI..PI);
+        let movers: Vec<Mover> = (0..n)
+            .map(|_| {
+                let p = centre + Vec2::new(rng.random_range(-15.0..15.0), rng.random_range(-15.0..15.0));
+                let mut m = random_mover(&mut rng, p);
+                m.heading_rad = heading + rng.random_range(-0.6..0.6);
+                m
+            })
+            .collect();
+        let raw: Vec<f64> = (0..n).map(|_| rng.random_range(0.2..1.0)).collect();
+        let total: f64 = raw.iter().sum();
+        let lambda: Vec<f64> = raw.iter().map(|w| w / total).collect();
+        let frames: Vec<AgentFrame> = movers.iter().map(Mover::frame).collect();
+        let (x, v_x) = formation_at(&movers, &lambda, 0.0);
+        let velocity = Vec2::new(rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0));
+        let radius_m = rng.random_range(0.5..5.0);
+        // Every other obstacle ahead of X on its relative path, within a formation's width.
+        let rel_v = v_x - velocity;
+        let position = if k.is_multiple_of(2) {
+            let side = Vec2::new(-rel_v.y, rel_v.x) * (1.0 / rel_v.norm());
+            x + rel_v * rng.random_range(0.5..6.0) + side * rng.random_range(-20.0..20.0)
+        } else {
+            x + Vec2::from_angle(rng.random_range(-PI..PI)) * rng.random_range(20.0..120.0)
+        };
+        let o = ObstacleView { position, velocity, radius_m };
+        let mut coef = vec![0.0; 2 * n];
+        let row = match formation_miss_row(&frames, &lambda, &o, &params(), 4.0, &mut coef) {
+            Ok(row) => row,
+            Err(AvoidError::NoRelativeVelocity { .. }) => continue,
+            Err(e) => panic!("case {k}: {e}"),
+        };
+        // The row's geometry against the definitions: σ b, and R̄_o + ρ_σ with ρ_σ the
+        // largest σ (δ_i × Δv̂) over the agents.
+        let b0 = formation_miss(&movers, &lambda, &o, 0.0);
+        assert!((row.miss_m - row.sigma * b0).abs() <= 1e-9 * (1.0 + b0.abs()), "case {k}");
+        let dv_hat = (o.velocity - v_x) * (1.0 / (o.velocity - v_x).norm());
+        let rho = movers.iter().map(|m| row.sigma * (m.p - x).cross(dv_hat)).fold(0.0f64, f64::max);
+        let enlarged = radius_m + params().margin_m;
+        assert!((row.needed_m - (enlarged + rho)).abs() <= 1e-9 * row.needed_m, "case {k}");
+        // The side asks the least: the other side's deficit is no smaller.
+        let rho_other = movers.iter().map(|m| -row.sigma * (m.p - x).cross(dv_hat)).fold(0.0f64, f64::max);
+        assert!(enlarged + rho - row.sigma * b0 <= enlarged + rho_other + row.sigma * b0 + 1e-9, "case {k}");
+        // A·U = −σ ḃ on X's true motion.
+        let accel_x = movers.iter().zip(&lambda).map(|(m, l)| l * accel(m)).sum::<f64>();
+        let h = H * ((o.velocity - v_x).norm() / (accel_x + 1e-9)).min(1.0);
+        let fd = fd1(h, |t| formation_miss(&movers, &lambda, &o, t));
+        let au: f64 = coef.chunks_exact(2).zip(&movers).map(|(c, m)| c[0] * m.u[0] + c[1] * m.u[1]).sum();
+        let scale: f64 = coef
+            .chunks_exact(2)
+            .zip(&movers)
+            .map(|(c, m)| (c[0] * m.u[0]).abs() + (c[1] * m.u[1]).abs())
+            .sum();
+        let rounding = 1e-14 * (1.0 + b0.abs()) / h;
+        let err = (au + row.sigma * fd).abs() / (scale + rounding).max(1e-12);
+        assert!(
+            err <= TOL_MISS,
+            "case {k}: A·U = {au} but −σ ḃ = {} (relative {err:e}) {row:?}",
+            -row.sigma * fd
+        );
+        worst = worst.max(err);
+        checked += 1;
+        threats += usize::from(row.threatens(8.0));
+    }
+    eprintln!("formation row: {checked} formations, {threats} threats, worst relative error {worst:e}");
+    assert!(checked >= 1950 && threats >= 300, "{checked} checked, {threats} threats");
+}
+
 /// A random link (foot strictly inside, |h| ≥ 0.5 m) and an obstacle.
 fn random_link_case(rng: &mut Xoshiro256PlusPlus) -> (Mover, Mover, ObstacleView) {
     let pi = Vec2::new(rng.random_range(-30.0..30.0), rng.random_range(-30.0..30.0));
