@@ -97,11 +97,15 @@ pub fn figure(report: &CampaignReport, rows: &[RunRow], vars: &[Variation]) -> F
             bars: vec![Bar { x0: i as f64 - 0.4, x1: i as f64 + 0.4, height: count }],
             color: outcome_color(name),
         });
+        // The name above the count, every other pair raised by two lines, so that long
+        // names of neighbouring bars ("obstacle_collision", "timeout") do not run together.
+        let lift = if i % 2 == 1 { 0.10 * n } else { 0.0 };
         notes.push(Note {
-            x: i as f64 - 0.33,
-            y: count + 0.04 * n,
-            text: format!("{name} {count:.0} ({:.1} %)", 100.0 * count / n),
+            x: i as f64 - 0.38,
+            y: count + 0.03 * n + lift,
+            text: format!("{count:.0} ({:.1} %)", 100.0 * count / n),
         });
+        notes.push(Note { x: i as f64 - 0.38, y: count + 0.08 * n + lift, text: (*name).clone() });
     }
     panels.push(Panel {
         title: format!(
