@@ -373,10 +373,19 @@ fn cast(
         if obstacles.is_empty() {
             // Exactly the target's windows and each beam's root: the points of a world
             // without obstacles (and the bits of every scan before issue 14).
+            // The window's noise is drawn a block at a time (`KeyedNormal::fill`, the bits
+            // of one draw per beam), before its beams are cast.
+            let mut z = [0.0f64; NOISE_BLOCK];
             for (lo, hi) in target_seen.ranges {
-                for k in lo..=hi {
-                    let d = beams.direction(k);
-                    acc.cast(cfg, &noise, agent_id, tick, k, d, target_seen.hit(d), false, out);
+                let mut k0 = lo;
+                while k0 <= hi {
+                    let m = ((hi - k0) as usize + 1).min(NOISE_BLOCK);
+                    noise.fill(agent_id, tick, k0, &mut z[..m]);
+                    for (k, &zk) in (k0..).zip(&z[..m]) {
+                        let d = beams.direction(k);
+                        acc.cast_with(cfg, zk, d, target_seen.hit(d), false, out);
+                    }
+                    k0 += m as u32;
                 }
             }
         } else {
@@ -463,6 +472,9 @@ fn cast_among_obstacles(
         next = next.max(hi + 1);
     }
 }
+
+/// Beams whose noise one call of `KeyedNormal::fill` draws in the obstacle-free scan.
+const NOISE_BLOCK: usize = 64;
 
 /// Beams per block of [`Beams`]: the direction of a block's first beam comes from `sin_cos`,
 /// the others from rotating it by Δ.
@@ -618,7 +630,23 @@ impl Accumulator {
         if s > cfg.max_range_m {
             return;
         }
-        let noisy = s + cfg.range_noise_m * noise.sample(agent_id, tick, k);
+        self.land(cfg, noise.sample(agent_id, tick, k), d, s, obstacle, out);
+    }
+
+    /// [`Accumulator::cast`] with the beam's keyed standard-normal draw `z` already made.
+    #[inline]
+    fn cast_with(&mut self, cfg: &LidarConfig, z: f64, d: Vec2, s: f64, obstacle: bool, out: &mut LidarScan) {
+        self.stats.n_beams_cast += 1;
+        if s > cfg.max_range_m {
+            return;
+        }
+        self.land(cfg, z, d, s, obstacle, out);
+    }
+
+    /// A beam that hits at true range `s` with draw `z`: its noisy point, or a drop.
+    #[inline]
+    fn land(&mut self, cfg: &LidarConfig, z: f64, d: Vec2, s: f64, obstacle: bool, out: &mut LidarScan) {
+        let noisy = s + cfg.range_noise_m * z;
         if !(noisy > 0.0 && noisy <= cfg.max_range_m) {
             self.stats.n_dropped_by_noise += 1;
         } else if self.push(d * noisy, out) {

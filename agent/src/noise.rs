@@ -55,6 +55,31 @@ impl KeyedNormal {
         inverse_normal_cdf(open_uniform(self.finish_key(agent_id, tick, beam)))
     }
 
+    /// The values of keys (seed, `agent_id`, `tick`, `first_beam + j`) into `out[j]`: the
+    /// bits of [`KeyedNormal::sample`], at a fraction of its cost per value.
+    ///
+    /// The same operations in the same order as `sample`, in two passes: the first, free of
+    /// branches, mixes every key and evaluates AS 241's central rational function for every
+    /// uniform (a value outside the central region is computed and thrown away); the
+    /// second replaces the tail values (|u − ½| > 0.425, about 15 %) by the tail formula.
+    /// Without a branch on the region the first pass's iterations overlap in the CPU
+    /// instead of waiting one by one on the polynomials' chains of multiply–adds.
+    pub fn fill(&self, agent_id: u32, tick: u64, first_beam: u32, out: &mut [f64]) {
+        let mut p = [0.0f64; FILL_CHUNK];
+        for (j0, chunk) in (0u32..).step_by(FILL_CHUNK).zip(out.chunks_mut(FILL_CHUNK)) {
+            let p = &mut p[..chunk.len()];
+            for ((j, o), pj) in (j0..).zip(chunk.iter_mut()).zip(p.iter_mut()) {
+                *pj = open_uniform(self.finish_key(agent_id, tick, first_beam + j));
+                *o = central_quantile(*pj);
+            }
+            for (o, &pj) in chunk.iter_mut().zip(p.iter()) {
+                if (pj - 0.5).abs() > CENTRAL {
+                    *o = tail_quantile(pj);
+                }
+            }
+        }
+    }
+
     /// The key's uniform u ∈ (0, 1) (step 2 of the module docs; never 0 or 1): the clutter's
     /// draws (issue 14), keyed as the range noise is.
     pub fn uniform(&self, agent_id: u32, tick: u64, key: u32) -> f64 {
@@ -67,6 +92,9 @@ impl KeyedNormal {
         mix64((h ^ tick).wrapping_add(GAMMA))
     }
 }
+
+/// Values per pass of [`KeyedNormal::fill`] (its uniforms live on the stack).
+const FILL_CHUNK: usize = 64;
 
 /// The Weyl increment of SplitMix64 (2⁶⁴/φ, odd).
 const GAMMA: u64 = 0x9e37_79b9_7f4a_7c15;
@@ -169,11 +197,24 @@ use as241::{A, B, C, D, E, F};
 /// Φ⁻¹(p) for p ∈ (0, 1) by AS 241 (PPND16). Callers pass p from [`open_uniform`],
 /// which is never 0 or 1 (there `ln` would be −∞).
 fn inverse_normal_cdf(p: f64) -> f64 {
+    if (p - 0.5).abs() <= CENTRAL { central_quantile(p) } else { tail_quantile(p) }
+}
+
+/// AS 241's central region: |p − ½| ≤ 0.425.
+const CENTRAL: f64 = 0.425;
+
+/// AS 241's rational function of the central region (the quantile for |p − ½| ≤ 0.425;
+/// outside it a finite value of no meaning).
+#[inline]
+fn central_quantile(p: f64) -> f64 {
     let q = p - 0.5;
-    if q.abs() <= 0.425 {
-        let r = 0.180_625 - q * q;
-        return q * horner(&A, r) / horner(&B, r);
-    }
+    let r = 0.180_625 - q * q;
+    q * horner(&A, r) / horner(&B, r)
+}
+
+/// AS 241's tails, |p − ½| > 0.425.
+fn tail_quantile(p: f64) -> f64 {
+    let q = p - 0.5;
     let tail = if q < 0.0 { p } else { 1.0 - p };
     let r = (-portable_ln(tail)).sqrt();
     let z = if r <= 5.0 {
@@ -226,6 +267,23 @@ mod tests {
             let direct = inverse_normal_cdf(keyed_open_uniform(seed, agent, tick, beam));
             assert_eq!(KeyedNormal::new(seed).sample(agent, tick, beam).to_bits(), direct.to_bits());
         }
+    }
+
+    #[test]
+    fn fill_gives_the_bits_of_sample_for_every_beam_of_a_run_of_keys() {
+        let g = KeyedNormal::new(2026);
+        // Long enough for several passes and a short last one, and every region of AS 241.
+        let mut out = vec![0.0; 3 * FILL_CHUNK + 17];
+        let (mut tails, mut far) = (0, 0);
+        for tick in 0..40u64 {
+            g.fill(3, tick, 100, &mut out);
+            for (j, v) in out.iter().enumerate() {
+                assert_eq!(v.to_bits(), g.sample(3, tick, 100 + j as u32).to_bits(), "tick {tick} beam {j}");
+                tails += usize::from(v.abs() > 1.5);
+                far += usize::from(v.abs() > 3.0);
+            }
+        }
+        assert!(tails > 0 && far > 0, "{tails} {far}");
     }
 
     #[test]
