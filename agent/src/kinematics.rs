@@ -1,9 +1,9 @@
 //! Unicycle kinematics (SPEC §1) integrated with RK4 over one step with the controls held
 //! (SPEC §10), after the agent's local limits (SPEC §11).
 
+use lasso_core::integrate::HeadingStages;
 use lasso_core::messages::{AgentState, Command, Header, limit_flags};
 use lasso_core::scenario::{AgentSpec, LimitsSpec};
-use std::cell::Cell;
 
 /// The agent's local limits.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -69,15 +69,10 @@ pub fn limit_command(
     (ua, uv, flags)
 }
 
-/// d/dt of (x, y, V, α) with the controls held. With u_α held, RK4's second and third
-/// stages have the same heading, bit for bit: `trig` keeps the last heading's (sin, cos) so
-/// that a step costs three `sin_cos`, not four, with the same result.
-fn deriv(s: [f64; 4], u_alpha: f64, u_v: f64, trig: &Cell<(f64, f64, f64)>) -> [f64; 4] {
-    let (alpha, mut sa, mut ca) = trig.get();
-    if alpha.to_bits() != s[3].to_bits() {
-        (sa, ca) = s[3].sin_cos();
-        trig.set((s[3], sa, ca));
-    }
+/// d/dt of (x, y, V, α) with the controls held; the heading's (sin, cos) from `stages`,
+/// one `sin_cos` per step for RK4's four stages (`HeadingStages`, SPEC §1: α̇ = u_α held).
+fn deriv(s: [f64; 4], u_alpha: f64, u_v: f64, stages: &HeadingStages) -> [f64; 4] {
+    let (sa, ca) = stages.sin_cos(s[3]);
     [s[2] * ca, s[2] * sa, u_v, u_alpha]
 }
 
@@ -89,8 +84,8 @@ pub fn step(state: &AgentState, cmd: &Command, dt_s: f64, lim: &AgentLimits, sta
         if cmd.agent_id == state.agent_id() { (cmd.u_alpha_radps, cmd.u_v_mps2) } else { (0.0, 0.0) };
     let (ua, uv, flags) = limit_command(state.speed_mps, ua_raw, uv_raw, dt_s, lim);
     let s0 = [state.position_m[0], state.position_m[1], state.speed_mps, state.heading_rad];
-    let trig = Cell::new((f64::NAN, 0.0, 0.0));
-    let s1 = lasso_core::integrate::rk4(s0, dt_s, |s| deriv(s, ua, uv, &trig));
+    let stages = HeadingStages::new(state.heading_rad, ua, dt_s);
+    let s1 = lasso_core::integrate::rk4(s0, dt_s, |s| deriv(s, ua, uv, &stages));
     AgentState {
         header: Header::new(state.agent_id(), state.header.run_id, state.header.tick + 1, stamp_ns),
         position_m: [s1[0], s1[1]],

@@ -11,9 +11,112 @@ pub fn rk4<const N: usize>(s0: [f64; N], dt_s: f64, f: impl Fn([f64; N]) -> [f64
     std::array::from_fn(|i| s0[i] + dt_s / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]))
 }
 
+/// The (sin, cos) of a heading at RK4's stages when it turns at a rate held over the step
+/// (SPEC §1 and §10: α̇ = u_α, β̇ = a_B / V_B), from one `sin_cos` instead of three.
+///
+/// With the rate ω held, [`rk4`] evaluates the heading at α (stage 1), α + ω dt/2 (stages 2
+/// and 3, the same bits) and α + ω dt (stage 4). The last two are α rotated once and twice
+/// by δ = ω dt/2, by the exact angle-addition formulas sin(α + δ) = sin α cos δ + cos α sin δ,
+/// cos(α + δ) = cos α cos δ − sin α sin δ, with sin δ and cos δ from their Taylor series
+/// ([`small_sin_cos`]). Each rotation adds about an ulp, so the values are within a few
+/// 1e-16 of `sin_cos` of the stage's heading. A stage heading other than these three (or
+/// |δ| too large for the series) falls back to `sin_cos`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HeadingStages {
+    /// The stage headings α, α + ω dt/2, α + ω dt as [`rk4`] computes them, rad.
+    angles_rad: [f64; 3],
+    /// Their (sin, cos).
+    trig: [(f64, f64); 3],
+}
+
+impl HeadingStages {
+    /// The stages of one RK4 step of `dt_s` from `heading_rad` at `rate_radps`.
+    pub fn new(heading_rad: f64, rate_radps: f64, dt_s: f64) -> HeadingStages {
+        let half = dt_s / 2.0;
+        // The stage headings exactly as `rk4` forms them: s + h k with k = ω.
+        let angles_rad = [heading_rad, heading_rad + half * rate_radps, heading_rad + dt_s * rate_radps];
+        let (s0, c0) = heading_rad.sin_cos();
+        let trig = match small_sin_cos(half * rate_radps) {
+            Some((sd, cd)) => {
+                let rotate = |(s, c): (f64, f64)| (s * cd + c * sd, c * cd - s * sd);
+                let t1 = rotate((s0, c0));
+                [(s0, c0), t1, rotate(t1)]
+            }
+            None => [(s0, c0), angles_rad[1].sin_cos(), angles_rad[2].sin_cos()],
+        };
+        HeadingStages { angles_rad, trig }
+    }
+
+    /// (sin, cos) of the stage heading `heading_rad`.
+    #[inline]
+    pub fn sin_cos(&self, heading_rad: f64) -> (f64, f64) {
+        let bits = heading_rad.to_bits();
+        match self.angles_rad.iter().position(|a| a.to_bits() == bits) {
+            Some(i) => self.trig[i],
+            None => heading_rad.sin_cos(),
+        }
+    }
+}
+
+/// Largest |δ| that [`small_sin_cos`] takes, rad.
+pub const SMALL_ANGLE_RAD: f64 = 0.05;
+
+/// (sin δ, cos δ) for |δ| ≤ [`SMALL_ANGLE_RAD`] by their Taylor series, with `+ − ×` only:
+/// sin to δ⁹ and cos to δ⁸, whose first omitted terms (δ¹¹/11!, δ¹⁰/10!) are below 3e-20
+/// of the value there, far below an ulp. `None` for a larger or non-finite δ.
+#[inline]
+pub fn small_sin_cos(delta_rad: f64) -> Option<(f64, f64)> {
+    // A NaN or a larger angle: no series.
+    if delta_rad.is_nan() || delta_rad.abs() > SMALL_ANGLE_RAD {
+        return None;
+    }
+    let t = delta_rad * delta_rad;
+    let sin = delta_rad * (1.0 - t / 6.0 * (1.0 - t / 20.0 * (1.0 - t / 42.0 * (1.0 - t / 72.0))));
+    let cos = 1.0 - t / 2.0 * (1.0 - t / 12.0 * (1.0 - t / 30.0 * (1.0 - t / 56.0)));
+    Some((sin, cos))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn small_sin_cos_agrees_with_sin_cos_to_an_ulp_and_refuses_large_angles() {
+        let mut worst: f64 = 0.0;
+        for k in -5000..=5000 {
+            let d = SMALL_ANGLE_RAD * f64::from(k) / 5000.0;
+            let (s, c) = small_sin_cos(d).unwrap();
+            let (s_ref, c_ref) = d.sin_cos();
+            worst = worst.max((s - s_ref).abs().max((c - c_ref).abs()));
+        }
+        assert!(worst <= 2.3e-16, "{worst:e}");
+        assert_eq!(small_sin_cos(0.0), Some((0.0, 1.0)));
+        assert!(small_sin_cos(SMALL_ANGLE_RAD * 1.001).is_none());
+        assert!(small_sin_cos(f64::NAN).is_none());
+    }
+
+    #[test]
+    fn heading_stages_give_the_sin_cos_of_every_stage_within_a_few_ulp() {
+        for k in 0..2000 {
+            let alpha = -7.0 + 0.007 * f64::from(k);
+            let rate = 3.0 * (0.37 * f64::from(k)).sin();
+            let st = HeadingStages::new(alpha, rate, 0.01);
+            let seen = std::cell::Cell::new(0);
+            let _ = rk4([alpha], 0.01, |s| {
+                let (sn, cs) = st.sin_cos(s[0]);
+                let (s_ref, c_ref) = s[0].sin_cos();
+                assert!((sn - s_ref).abs() <= 6e-16 && (cs - c_ref).abs() <= 6e-16, "{alpha} {rate}");
+                assert!(st.angles_rad.iter().any(|a| a.to_bits() == s[0].to_bits()));
+                seen.set(seen.get() + 1);
+                [rate]
+            });
+            assert_eq!(seen.get(), 4);
+        }
+        // A heading that is no stage's, and a turn too fast for the series: sin_cos itself.
+        let st = HeadingStages::new(1.0, 30.0, 0.01);
+        assert_eq!(st.sin_cos(2.0), 2f64.sin_cos());
+        assert_eq!(st.sin_cos(1.0 + 0.005 * 30.0), (1.0 + 0.005 * 30.0f64).sin_cos());
+    }
 
     #[test]
     fn rk4_integrates_exponential_decay_to_fourth_order() {

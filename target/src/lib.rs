@@ -6,6 +6,7 @@
 
 pub mod process;
 
+use lasso_core::integrate::HeadingStages;
 use lasso_core::messages::{Header, TARGET_ID, TargetTruth};
 use lasso_core::scenario::TargetSpec;
 
@@ -21,8 +22,8 @@ pub fn initial_truth(spec: &TargetSpec, run_id: u64) -> TargetTruth {
     }
 }
 
-fn deriv(s: [f64; 3], speed: f64, turn_rate: f64) -> [f64; 3] {
-    let (sb, cb) = s[2].sin_cos();
+fn deriv(s: [f64; 3], speed: f64, turn_rate: f64, stages: &HeadingStages) -> [f64; 3] {
+    let (sb, cb) = stages.sin_cos(s[2]);
     [speed * cb, speed * sb, turn_rate]
 }
 
@@ -31,7 +32,9 @@ pub fn step(truth: &TargetTruth, dt_s: f64, stamp_ns: u64) -> TargetTruth {
     let v = truth.speed_mps;
     let turn = if v > 0.0 { truth.lateral_accel_mps2 / v } else { 0.0 };
     let s0 = [truth.position_m[0], truth.position_m[1], truth.heading_rad];
-    let s1 = lasso_core::integrate::rk4(s0, dt_s, |s| deriv(s, v, turn));
+    // One sin_cos for RK4's four stages (the turn rate is held; `HeadingStages`).
+    let stages = HeadingStages::new(truth.heading_rad, turn, dt_s);
+    let s1 = lasso_core::integrate::rk4(s0, dt_s, |s| deriv(s, v, turn, &stages));
     TargetTruth {
         header: Header::new(TARGET_ID, truth.header.run_id, truth.header.tick + 1, stamp_ns),
         position_m: [s1[0], s1[1]],
