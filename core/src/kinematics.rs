@@ -23,6 +23,12 @@ impl RelativeState {
     /// The line-of-sight frame is d / r with d = p_t − p_o (no `sin_cos` of θ: the unit
     /// vector is already at hand); where r = 0 it is the frame of θ = atan2(0, 0) = 0.
     pub fn between(p_o: Vec2, v_o: Vec2, p_t: Vec2, v_t: Vec2) -> Self {
+        Self::between_with_frame(p_o, v_o, p_t, v_t).0
+    }
+
+    /// [`RelativeState::between`] with its line-of-sight unit vector e_r = d / r (the
+    /// frame of θ = 0 where r = 0), so that a caller needs no `sin_cos` of θ for it.
+    pub fn between_with_frame(p_o: Vec2, v_o: Vec2, p_t: Vec2, v_t: Vec2) -> (Self, Vec2) {
         let d = p_t - p_o;
         let theta = d.angle();
         let dv = v_t - v_o;
@@ -33,7 +39,7 @@ impl RelativeState {
         } else {
             los_frame(theta)
         };
-        RelativeState { r_m: r, theta_rad: theta, v_r_mps: dv.dot(e_r), v_theta_mps: dv.dot(e_t) }
+        (RelativeState { r_m: r, theta_rad: theta, v_r_mps: dv.dot(e_r), v_theta_mps: dv.dot(e_t) }, e_r)
     }
 
     /// The unit vectors (e_r, e_θ) of this line of sight.

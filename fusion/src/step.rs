@@ -3,7 +3,7 @@
 
 use crate::ekf::KnownTargetAccel;
 use crate::estimator::{Estimator, EstimatorConfig, Observation};
-use crate::guidance::rows::OpenEndGains;
+use crate::guidance::rows::{AgentFrame, OpenEndGains};
 use crate::guidance::{
     AgentKin, CagingParams, CagingWorkspace, GripParams, GuidanceError, RigidGraph, TargetView,
     grip_end_agent,
@@ -188,6 +188,27 @@ pub struct Fusion {
     flags: Vec<u32>,
     /// The obstacle avoidance's buffers (scratch, reused every step).
     avoid: AvoidWorkspace,
+    /// The unit vectors (cos α, sin α) of this tick's agents' headings, each with its
+    /// heading's bits ([`tangent_of`]), and those of the previous tick's: one `sin_cos` per
+    /// agent and tick serves v_X, next tick's a_X and the guidance rows (SPEC §1, §4).
+    tangents: Vec<(u64, Vec2)>,
+    prev_tangents: Vec<(u64, Vec2)>,
+}
+
+/// The unit vector (cos α, sin α) of `heading_rad`: entry `i` of `cache` when it was made
+/// from the same bits, else `sin_cos` (the same bits either way).
+#[inline]
+fn tangent_of(cache: &[(u64, Vec2)], i: usize, heading_rad: f64) -> Vec2 {
+    match cache.get(i) {
+        Some(&(bits, t)) if bits == heading_rad.to_bits() => t,
+        _ => Vec2::from_angle(heading_rad),
+    }
+}
+
+/// Fills `cache` with the headings' unit vectors of `states` (id order).
+fn refresh_tangents(cache: &mut Vec<(u64, Vec2)>, states: &[AgentState]) {
+    cache.clear();
+    cache.extend(states.iter().map(|s| (s.heading_rad.to_bits(), Vec2::from_angle(s.heading_rad))));
 }
 
 impl Fusion {
@@ -205,6 +226,8 @@ impl Fusion {
             caging: CagingWorkspace::default(),
             flags: Vec::with_capacity(n),
             avoid: AvoidWorkspace::default(),
+            tangents: Vec::with_capacity(n),
+            prev_tangents: Vec::with_capacity(n),
             cfg,
         }
     }
@@ -249,6 +272,7 @@ impl Fusion {
         let (tick, states) = (input.tick, input.states);
         check_states(&self.ids, states)?;
         let truth_view = view_from_truth(input.truth);
+        refresh_tangents(&mut self.tangents, states);
         if self.cfg.mode == SensingMode::Perfect {
             self.commands(tick, states, Some(&truth_view), input.stamp_ns, out);
             return Ok(());
@@ -266,7 +290,7 @@ impl Fusion {
         }
         let lambda = &self.cfg.caging.lambda;
         let x = weighted_sum(lambda, states.iter().map(|s| s.position()));
-        let v_x = weighted_sum(lambda, states.iter().map(|s| s.velocity()));
+        let v_x = weighted_sum(lambda, states.iter().zip(&self.tangents).map(|(s, &(_, t))| t * s.speed_mps));
         let known = self.cfg.known_target_accel.then_some(KnownTargetAccel {
             accel_mps2: input.truth.lateral_accel_mps2,
             heading_rad: input.truth.heading_rad,
@@ -276,8 +300,8 @@ impl Fusion {
         if let Some(prev) = &self.prev_states {
             // v_X and a_X at the previous state, one sin_cos per agent for both (SPEC §1, §4).
             let (mut v_x_prev, mut a_x) = (Vec2::ZERO, Vec2::ZERO);
-            for ((w, p), s) in lambda.iter().zip(prev).zip(states) {
-                let t = Vec2::from_angle(p.heading_rad);
+            for (i, ((w, p), s)) in lambda.iter().zip(prev).zip(states).enumerate() {
+                let t = tangent_of(&self.prev_tangents, i, p.heading_rad);
                 let n = Vec2::new(-t.y, t.x);
                 v_x_prev += t * p.speed_mps * *w;
                 a_x += (t * s.applied_u_v_mps2 + n * (p.speed_mps * s.applied_u_alpha_radps)) * *w;
@@ -307,6 +331,8 @@ impl Fusion {
             (false, BeforeFeedback::Hold) => None,
         };
         self.commands(tick, states, view.as_ref(), input.stamp_ns, out);
+        // This tick's states are the next tick's previous ones.
+        std::mem::swap(&mut self.tangents, &mut self.prev_tangents);
         let ekf = self.estimator.ekf();
         let (fix_valid, fix) = match fix {
             Some(Observation::Fix(z)) => (1, [z.r_m, z.theta_rad]),
@@ -352,6 +378,7 @@ impl Fusion {
         out: &mut FusionOutput,
     ) -> Result<(), FusionError> {
         check_states(&self.ids, states)?;
+        refresh_tangents(&mut self.tangents, states);
         self.commands(tick, states, target, stamp_ns, out);
         Ok(())
     }
@@ -374,6 +401,15 @@ impl Fusion {
             speed_mps: s.speed_mps,
             heading_rad: s.heading_rad,
         }));
+        // The guidance rows' frames, from the headings' unit vectors of this tick.
+        let frames = &mut self.caging.system.frames;
+        frames.clear();
+        frames.extend(
+            agents
+                .iter()
+                .enumerate()
+                .map(|(i, a)| AgentFrame::with_tangent(a, tangent_of(&self.tangents, i, a.heading_rad))),
+        );
         if self.rest_lengths.is_none() {
             self.rest_lengths = Some(
                 self.graph
@@ -451,7 +487,7 @@ impl Fusion {
         let ws = &mut self.caging;
         let solve = |ws: &mut CagingWorkspace, graph: &RigidGraph| {
             ws.system
-                .assemble_into(agents, view, graph, rest, &cfg.caging, !gripping)
+                .assemble_from_frames(view, graph, rest, &cfg.caging, !gripping)
                 .and_then(|()| ws.system.solve_into(cfg.solver, &mut ws.structured, &mut ws.u))
         };
         // SPEC §13: the avoidance rows that threaten at this tick (step/avoid.rs).

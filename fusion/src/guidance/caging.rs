@@ -3,8 +3,8 @@
 
 use super::graph::RigidGraph;
 use super::rows::{
-    AgentFrame, LinkStabiliser, OpenEndGains, PairRow, cone_coef_frame, cone_target_term, link_row_frames,
-    open_end_row_frames,
+    AgentFrame, LinkStabiliser, OpenEndGains, PairRow, cone_coef_frame, cone_target_term_frame,
+    link_row_frames, open_end_row_frames,
 };
 use super::structured::{BorderedSystem, StructuredWorkspace, solve_structured};
 use super::{AgentKin, GuidanceError, TargetView, solver::solve_min_norm};
@@ -100,12 +100,25 @@ impl CagingSystem {
     ) -> Result<(), GuidanceError> {
         self.frames.clear();
         self.frames.extend(agents.iter().map(AgentFrame::of));
+        self.assemble_from_frames(target, graph, rest_lengths, params, stabilise)
+    }
+
+    /// [`CagingSystem::assemble_into`] for the agents whose frames `self.frames` already holds
+    /// (fusion makes them once a tick from the headings' unit vectors it has at hand).
+    pub fn assemble_from_frames(
+        &mut self,
+        target: &TargetView,
+        graph: &RigidGraph,
+        rest_lengths: &[f64],
+        params: &CagingParams,
+        stabilise: bool,
+    ) -> Result<(), GuidanceError> {
         let frames = &self.frames;
         let p_x = weighted_sum(&params.lambda, frames.iter().map(|f| f.position));
         let v_x = weighted_sum(&params.lambda, frames.iter().map(|f| f.velocity));
-        let rel_x = RelativeState::between(p_x, v_x, target.position, target.velocity);
+        // e_x = d / r from the relative state itself, not (cos θ, sin θ) of its atan2.
+        let (rel_x, e_x) = RelativeState::between_with_frame(p_x, v_x, target.position, target.velocity);
         let cone_x = Cone::evaluate(&rel_x, target.radius_m)?;
-        let (e_x, _) = rel_x.frame();
         let rows = &mut self.rows;
         // Row 0: the cone of X, ė = −K e with e = y_X − w (SPEC §5.1).
         rows.cone.clear();
@@ -113,7 +126,7 @@ impl CagingSystem {
             rows.cone.extend(cone_coef_frame(&cone_x, f, e_x, lambda));
         }
         rows.cone_rhs =
-            params.k_cone * (cone_x.y_m2 - params.w) + cone_target_term(&cone_x, target, rel_x.theta_rad);
+            params.k_cone * (cone_x.y_m2 - params.w) + cone_target_term_frame(&cone_x, target, e_x);
         // Rows 1..=2n−3: the rigid links (SPEC §5.2).
         rows.links.clear();
         for (e, &(i, j)) in graph.edges.iter().enumerate() {

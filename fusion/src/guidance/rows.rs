@@ -40,6 +40,21 @@ pub fn cone_target_term(cone: &Cone, target: &TargetView, theta_rad: f64) -> f64
     target.lateral_accel_mps2 * cone.lateral_gain(target.heading_rad() - theta_rad)
 }
 
+/// [`cone_target_term`] from the unit vector e of θ, without an angle: with t_B = v_B / |v_B|
+/// (the frame of β = atan2(0, 0) = 0 for a target at rest), cos(β − θ) = t_B·e and
+/// sin(β − θ) = e × t_B (SPEC §2 identity), so a_B [∂y/∂V_θ cos(β−θ) − ∂y/∂V_r sin(β−θ)]
+/// costs a square root instead of an `atan2` and a `sin_cos`.
+pub fn cone_target_term_frame(cone: &Cone, target: &TargetView, e: Vec2) -> f64 {
+    if target.lateral_accel_mps2 == 0.0 {
+        return 0.0;
+    }
+    let v = target.velocity;
+    let speed = v.dot(v).sqrt();
+    let t = if speed > 0.0 { v * (1.0 / speed) } else { Vec2::new(1.0, 0.0) };
+    let (c, s) = (t.dot(e), e.x * t.y - e.y * t.x);
+    target.lateral_accel_mps2 * (cone.dy_dvtheta * c - cone.dy_dvr * s)
+}
+
 /// An agent with its heading's unit vector t = (cos α, sin α), computed once per step so
 /// that no row needs a sine or cosine: with e the unit vector at angle θ, cos(α − θ) = t·e
 /// and sin(α − θ) = e × t (SPEC §2 identity).
@@ -59,7 +74,11 @@ impl AgentFrame {
     /// The frame of `a`: one sin_cos.
     pub fn of(a: &AgentKin) -> AgentFrame {
         let (s, c) = a.heading_rad.sin_cos();
-        let tangent = Vec2::new(c, s);
+        AgentFrame::with_tangent(a, Vec2::new(c, s))
+    }
+
+    /// The frame of `a` whose heading's unit vector (cos α, sin α) is already at hand.
+    pub fn with_tangent(a: &AgentKin, tangent: Vec2) -> AgentFrame {
         AgentFrame { position: a.position, velocity: tangent * a.speed_mps, tangent, speed_mps: a.speed_mps }
     }
 
