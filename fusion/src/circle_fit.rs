@@ -208,24 +208,44 @@ struct AtCentre {
 /// The cost Σ (|q_k − c| − R)² with JᵀJ and Jᵀr in one pass: the gradient of r_k in c is
 /// the unit vector from q_k to c, the distance's own quotient. A point at c contributes
 /// no gradient (the residual is not differentiable there).
+///
+/// The sums run in [`LANES`] interleaved partial sums (point k into lane k mod 4, the
+/// lanes added in order at the end), so that the CPU overlaps the points' square roots and
+/// divisions instead of waiting on one chain of additions; the totals differ from one
+/// running sum by rounding only.
 fn evaluate(points: &[Vec2], c: Vec2, radius_m: f64) -> AtCentre {
-    let (mut cost, mut jtj, mut jtr) = (0.0, [0.0; 3], [0.0; 2]);
-    for q in points {
+    // Per lane: cost, JᵀJ (xx, xy, yy), Jᵀr (x, y).
+    let mut acc = [[0.0f64; LANES]; 6];
+    let term = |q: &Vec2| {
         let d = c - *q;
         let dist = d.norm();
         let r = dist - radius_m;
-        cost += r * r;
-        if dist > 0.0 {
-            let u = d * (1.0 / dist);
-            jtj[0] += u.x * u.x;
-            jtj[1] += u.x * u.y;
-            jtj[2] += u.y * u.y;
-            jtr[0] += u.x * r;
-            jtr[1] += u.y * r;
+        let inv = if dist > 0.0 { 1.0 / dist } else { 0.0 };
+        let u = d * inv;
+        [r * r, u.x * u.x, u.x * u.y, u.y * u.y, u.x * r, u.y * r]
+    };
+    let chunks = points.chunks_exact(LANES);
+    let rest = chunks.remainder();
+    for chunk in chunks {
+        for (lane, q) in chunk.iter().enumerate() {
+            let t = term(q);
+            for (a, v) in acc.iter_mut().zip(t) {
+                a[lane] += v;
+            }
         }
     }
-    AtCentre { cost, jtj, jtr }
+    for (lane, q) in rest.iter().enumerate() {
+        let t = term(q);
+        for (a, v) in acc.iter_mut().zip(t) {
+            a[lane] += v;
+        }
+    }
+    let [cost, xx, xy, yy, rx, ry] = acc.map(|a| (a[0] + a[1]) + (a[2] + a[3]));
+    AtCentre { cost, jtj: [xx, xy, yy], jtr: [rx, ry] }
 }
+
+/// Interleaved partial sums of [`evaluate`].
+const LANES: usize = 4;
 
 /// The fit at c + `step` from the normal equations at c (`at_c`): the covariance of c's
 /// normal equations, and the cost of the Gauss–Newton model of the step,
