@@ -102,11 +102,10 @@ pub fn run_one(s: &Scenario) -> RunResult {
     let mut nees = Vec::new();
     let mut first = None;
     let summary = Engine::new(s, 0).run(|r| {
-        let v = r.estimate.filter(|e| e.valid == 1).and_then(|e| {
+        if r.estimate.is_some_and(|e| e.valid == 1) {
             first.get_or_insert(r.tick);
-            lasso_core::nees::nees(&e.mean, &e.covariance, &r.diag.rel_x)
-        });
-        nees.push(v);
+        }
+        nees.push(r.nees);
     });
     RunResult { summary, nees, first_estimate_tick: first }
 }

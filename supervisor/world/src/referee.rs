@@ -86,7 +86,9 @@ impl Referee {
         observe: &mut dyn FnMut(&TickRecord<'_>),
     ) -> Option<Outcome> {
         let phase = commands.first().and_then(|c| Phase::from_wire(c.phase)).unwrap_or(Phase::Caging);
+        let diag = Diagnostics::of(states, truth, &self.lambda);
         let rec = TickRecord {
+            nees: crate::tick::nees_of(estimate, &diag),
             tick,
             t_s: tick as f64 * self.dt_s,
             phase,
@@ -95,7 +97,7 @@ impl Referee {
             commands,
             next_states,
             estimate,
-            diag: Diagnostics::of(states, truth, &self.lambda),
+            diag,
         };
         self.summary.add(&rec);
         self.note_clearance(states, rec.t_s);

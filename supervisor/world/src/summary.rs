@@ -268,7 +268,7 @@ impl SummaryBuilder {
             *acc += v * v;
         }
         st.count += 1;
-        if let Some(n) = lasso_core::nees::nees(&e.mean, &e.covariance, &rec.diag.rel_x) {
+        if let Some(n) = rec.nees {
             st.nees_sum += n;
             st.nees_count += 1;
         }

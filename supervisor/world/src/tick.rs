@@ -26,4 +26,15 @@ pub struct TickRecord<'a> {
     pub estimate: Option<&'a Estimate>,
     /// Diagnostics of the world at k.
     pub diag: Diagnostics,
+    /// The NEES of a valid estimate against the truth seen from X (SPEC §9), computed once
+    /// for every observer ([`nees_of`]); `None` without one or where P is not positive
+    /// definite.
+    pub nees: Option<f64>,
+}
+
+/// The NEES of `estimate`, when it is valid, against the truth of `diag` (SPEC §9).
+pub fn nees_of(estimate: Option<&Estimate>, diag: &Diagnostics) -> Option<f64> {
+    estimate
+        .filter(|e| e.valid == 1)
+        .and_then(|e| lasso_core::nees::nees(&e.mean, &e.covariance, &diag.rel_x))
 }

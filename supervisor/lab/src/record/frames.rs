@@ -400,7 +400,9 @@ impl TickMessages {
     /// The tick as the engine's observer saw it, its diagnostics computed as the referee
     /// computes them (weights `lambda`).
     pub fn record(&self, lambda: &[f64]) -> TickRecord<'_> {
+        let diag = Diagnostics::of(&self.states, &self.truth, lambda);
         TickRecord {
+            nees: lasso_world::tick::nees_of(self.estimate.as_ref(), &diag),
             tick: self.tick,
             t_s: self.t_s,
             phase: self.phase,
@@ -409,7 +411,7 @@ impl TickMessages {
             commands: &self.commands,
             next_states: &self.next_states,
             estimate: self.estimate.as_ref(),
-            diag: Diagnostics::of(&self.states, &self.truth, lambda),
+            diag,
         }
     }
 }
