@@ -58,24 +58,34 @@ impl KeyedNormal {
     /// The values of keys (seed, `agent_id`, `tick`, `first_beam + j`) into `out[j]`: the
     /// bits of [`KeyedNormal::sample`], at a fraction of its cost per value.
     ///
-    /// The same operations in the same order as `sample`, in two passes: the first, free of
-    /// branches, mixes every key and evaluates AS 241's central rational function for every
-    /// uniform (a value outside the central region is computed and thrown away); the
-    /// second replaces the tail values (|u − ½| > 0.425, about 15 %) by the tail formula.
-    /// Without a branch on the region the first pass's iterations overlap in the CPU
-    /// instead of waiting one by one on the polynomials' chains of multiply–adds.
+    /// The same operations in the same order as `sample`, in passes with no branch on the
+    /// region: every key's uniform; AS 241's central rational function of every uniform (a
+    /// value outside the central region is computed and thrown away); the indices of the
+    /// tails (|u − ½| > 0.425, about 15 %); their values by the tail formula. The
+    /// iterations overlap in the CPU (the central pass runs on vector lanes) instead of
+    /// waiting one by one on the polynomials' chains behind a mispredicted branch.
     pub fn fill(&self, agent_id: u32, tick: u64, first_beam: u32, out: &mut [f64]) {
         let mut p = [0.0f64; FILL_CHUNK];
         for (j0, chunk) in (0u32..).step_by(FILL_CHUNK).zip(out.chunks_mut(FILL_CHUNK)) {
             let p = &mut p[..chunk.len()];
-            for ((j, o), pj) in (j0..).zip(chunk.iter_mut()).zip(p.iter_mut()) {
+            for (j, pj) in (j0..).zip(p.iter_mut()) {
                 *pj = open_uniform(self.finish_key(agent_id, tick, first_beam + j));
-                *o = central_quantile(*pj);
             }
+            // Element by element, IEEE operations only: the compiler may run it on vector
+            // lanes, each lane's bits those of the scalar code.
             for (o, &pj) in chunk.iter_mut().zip(p.iter()) {
-                if (pj - 0.5).abs() > CENTRAL {
-                    *o = tail_quantile(pj);
-                }
+                *o = central_quantile(pj);
+            }
+            // The tails' indices gathered without a branch, then their values: no
+            // mispredicted branch per draw on which region a uniform fell in.
+            let mut tails = [0u8; FILL_CHUNK];
+            let mut n_tails = 0;
+            for (j, &pj) in p.iter().enumerate() {
+                tails[n_tails] = j as u8;
+                n_tails += usize::from((pj - 0.5).abs() > CENTRAL);
+            }
+            for &j in &tails[..n_tails] {
+                chunk[usize::from(j)] = tail_quantile(p[usize::from(j)]);
             }
         }
     }
@@ -86,6 +96,7 @@ impl KeyedNormal {
         open_uniform(self.finish_key(agent_id, tick, key))
     }
 
+    #[inline]
     fn finish_key(&self, agent_id: u32, tick: u64, beam: u32) -> u64 {
         let agent_beam = (u64::from(agent_id) << 32) | u64::from(beam);
         let h = mix64((self.seeded ^ agent_beam).wrapping_add(GAMMA));
@@ -100,6 +111,7 @@ const FILL_CHUNK: usize = 64;
 const GAMMA: u64 = 0x9e37_79b9_7f4a_7c15;
 
 /// The SplitMix64 output finaliser: a bijection of u64 with full avalanche.
+#[inline]
 fn mix64(mut z: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
@@ -118,11 +130,13 @@ fn keyed_open_uniform(seed: u64, agent_id: u32, tick: u64, beam: u32) -> f64 {
 
 /// (k + ½)·2⁻⁵² for the top 52 bits k of `h`. k < 2⁵², so k + ½ and the product are exact
 /// in f64. (With 53 bits, k + ½ would round, and k = 2⁵³ − 1 would give u = 1.)
+#[inline]
 fn open_uniform(h: u64) -> f64 {
     ((h >> 12) as f64 + 0.5) * (1.0 / (1u64 << 52) as f64)
 }
 
 /// Evaluates Σ c_i t^i by Horner's rule (coefficients lowest order first).
+#[inline]
 fn horner(c: &[f64], t: f64) -> f64 {
     c.iter().rev().fold(0.0, |acc, &ci| acc * t + ci)
 }
