@@ -70,9 +70,13 @@ pub fn small_sin_cos(delta_rad: f64) -> Option<(f64, f64)> {
     if delta_rad.is_nan() || delta_rad.abs() > SMALL_ANGLE_RAD {
         return None;
     }
+    // Horner in t = δ² with the coefficients ±1/k! (multiplications only; each rounded
+    // coefficient errs by 1e-16 of a term that is at most δ²/6 of the value).
+    const S: [f64; 4] = [-1.0 / 6.0, 1.0 / 120.0, -1.0 / 5040.0, 1.0 / 362_880.0];
+    const C: [f64; 4] = [-1.0 / 2.0, 1.0 / 24.0, -1.0 / 720.0, 1.0 / 40_320.0];
     let t = delta_rad * delta_rad;
-    let sin = delta_rad * (1.0 - t / 6.0 * (1.0 - t / 20.0 * (1.0 - t / 42.0 * (1.0 - t / 72.0))));
-    let cos = 1.0 - t / 2.0 * (1.0 - t / 12.0 * (1.0 - t / 30.0 * (1.0 - t / 56.0)));
+    let sin = delta_rad + delta_rad * t * (S[0] + t * (S[1] + t * (S[2] + t * S[3])));
+    let cos = 1.0 + t * (C[0] + t * (C[1] + t * (C[2] + t * C[3])));
     Some((sin, cos))
 }
 
