@@ -22,6 +22,7 @@
 
 use lasso_core::Vec2;
 use lasso_core::geometry::wrap_angle;
+use lasso_core::integrate::small_sin_cos;
 use lasso_core::kinematics::{RelativeState, los_frame};
 
 mod model;
@@ -275,9 +276,17 @@ impl Ekf {
         let (mut x, mut p) = (self.x, self.p);
         for n in 0..substeps as usize {
             let t0 = n as f64 * h;
+            // The substep's bearing and its (sin, cos): each stage's frame is this one
+            // rotated by the stage's small change of bearing (`Model::frame`).
+            let base = (x[1], x[1].sin_cos());
             // X's velocity at time τ of the interval (for the estimated a_B only).
-            let model =
-                |tau: f64| Model { a_x, known, q, estimated: estimated.map(|(v, qj)| (v + a_x * tau, qj)) };
+            let model = |tau: f64| Model {
+                a_x,
+                known,
+                q,
+                estimated: estimated.map(|(v, qj)| (v + a_x * tau, qj)),
+                base,
+            };
             let (k1x, k1p) = model(t0).derivative(&x, &p)?;
             let (k2x, k2p) =
                 model(t0 + h / 2.0).derivative(&(x + k1x * (h / 2.0)), &(p + k1p * (h / 2.0)))?;
@@ -374,7 +383,7 @@ impl Ekf {
         if x[0] <= 0.0 {
             return Err(EkfError::RangeNotPositive { r_m: x[0] });
         }
-        if p.cholesky().is_none() {
+        if !is_positive_definite(&p) {
             return Err(EkfError::NotPositiveDefinite { which: "state" });
         }
         x[1] = wrap_angle(x[1]);
@@ -391,9 +400,24 @@ struct Model {
     q: f64,
     /// When a_B is estimated: X's velocity at the stage and σ_j², the density on a_B.
     estimated: Option<(Vec2, f64)>,
+    /// The substep's first bearing θ₀ and its (sin θ₀, cos θ₀).
+    base: (f64, (f64, f64)),
 }
 
 impl Model {
+    /// The line-of-sight frame (e_r, e_θ) of the stage bearing `theta_rad`: (sin θ₀, cos θ₀)
+    /// rotated by δ = θ − θ₀ by the angle-addition formulas, sin δ and cos δ from their
+    /// series (`small_sin_cos`; a stage moves the bearing by θ̇ h/2 or θ̇ h, far below its
+    /// 0.05 rad); `sin_cos` of θ itself for a larger δ. Within a few 1e-16 of `los_frame(θ)`.
+    fn frame(&self, theta_rad: f64) -> (Vec2, Vec2) {
+        let (theta0, (s0, c0)) = self.base;
+        let (s, c) = match small_sin_cos(theta_rad - theta0) {
+            Some((sd, cd)) => (s0 * cd + c0 * sd, c0 * cd - s0 * sd),
+            None => theta_rad.sin_cos(),
+        };
+        (Vec2::new(c, s), Vec2::new(-s, c))
+    }
+
     /// (ẋ, Ṗ) at (x, P); refuses r ≤ 0 (also at intermediate RK4 stages).
     fn derivative(
         &self,
@@ -405,7 +429,7 @@ impl Model {
         }
         let xs: [f64; 5] = (*x).into();
         let v_x = self.estimated.map(|(v, _)| v);
-        let (x_dot, f) = model::model_at(&xs, self.a_x, v_x, self.known);
+        let (x_dot, f) = model::model_in_frame(&xs, self.frame(xs[1]), self.a_x, v_x, self.known);
         // P is symmetric at every stage, so PFᵀ = (FP)ᵀ: one product, and Ṗ exactly symmetric.
         // F's rows 0, 1 and 4 are sparse (ṙ = V_r, θ̇ = V_θ/r, ȧ_B = 0; see `model`), so FP
         // is written out: the rows of P they pick, and two full rows.
@@ -454,6 +478,32 @@ fn measurement_cov(fix: &RangeBearing) -> Result<Matrix2<f64>, EkfError> {
         Some(_) => Ok(rz),
         None => Err(EkfError::NotPositiveDefinite { which: "measurement" }),
     }
+}
+
+/// Whether the Cholesky factorisation of the symmetric `p` (its lower triangle) exists:
+/// every pivot finite and > 0. The same column-by-column operations, and so the same
+/// verdict, as nalgebra's `cholesky().is_some()`, without building its factor in a generic
+/// matrix (the filter checks P this way every tick).
+fn is_positive_definite(p: &Matrix5<f64>) -> bool {
+    let mut l = [[0.0f64; 5]; 5];
+    for j in 0..5 {
+        for i in j..5 {
+            let mut v = p[(i, j)];
+            for (ljk, lik) in l[j][..j].iter().zip(&l[i][..j]) {
+                v += -ljk * lik;
+            }
+            if i == j {
+                // A NaN fails as in nalgebra's `try_sqrt`.
+                if v.is_nan() || v <= 0.0 {
+                    return false;
+                }
+                l[j][j] = v.sqrt();
+            } else {
+                l[i][j] = v / l[j][j];
+            }
+        }
+    }
+    true
 }
 
 fn symmetrise(p: &Matrix5<f64>) -> Matrix5<f64> {

@@ -56,8 +56,18 @@ pub(super) fn model_at(
     v_x: Option<Vec2>,
     known: Option<KnownTargetAccel>,
 ) -> ([f64; 5], [[f64; 5]; 5]) {
+    model_in_frame(x, los_frame(x[1]), a_x, v_x, known)
+}
+
+/// [`model_at`] with the line-of-sight frame (e_r, e_θ) of x's θ given.
+pub(super) fn model_in_frame(
+    x: &[f64; 5],
+    (e_r, e_t): (Vec2, Vec2),
+    a_x: Vec2,
+    v_x: Option<Vec2>,
+    known: Option<KnownTargetAccel>,
+) -> ([f64; 5], [[f64; 5]; 5]) {
     let [r, theta, vr, vt, a_b] = *x;
-    let (e_r, e_t) = los_frame(theta);
     let (ax_r, ax_t) = (a_x.dot(e_r), a_x.dot(e_t));
     // SPEC §2 with O = X: the observer's acceleration enters with a minus sign.
     let (mut a_r, mut a_t) = (-ax_r, -ax_t);

@@ -376,3 +376,43 @@ fn the_augmented_filter_is_consistent_on_turning_targets_over_sets_of_50_runs() 
     assert!(fraction >= 0.8, "{:.0} % of (set, step) averages in band", 100.0 * fraction);
     assert!((3.6..4.4).contains(&grand), "grand mean NEES {grand}");
 }
+
+#[test]
+fn the_positive_definite_check_agrees_with_nalgebras_cholesky() {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(12);
+    let (mut yes, mut no) = (0, 0);
+    for case in 0..4000 {
+        // B Bᵀ + s I: positive definite for s > 0, often not for s < 0; some NaNs and zeros.
+        let b = Matrix5::<f64>::from_fn(|_, _| StandardNormal.sample(&mut rng));
+        let shift = f64::from(case % 9) - 6.0;
+        let mut p: Matrix5<f64> = b * b.transpose() + Matrix5::identity() * shift;
+        if case % 97 == 0 {
+            p[(3, 3)] = f64::NAN;
+        }
+        if case % 89 == 0 {
+            p = Matrix5::zeros();
+        }
+        let want = p.cholesky().is_some();
+        assert_eq!(is_positive_definite(&p), want, "case {case}");
+        if want { yes += 1 } else { no += 1 }
+    }
+    assert!(yes > 500 && no > 500, "{yes} {no}");
+}
+
+#[test]
+fn the_stage_frame_from_the_substeps_bearing_is_within_a_few_ulp_of_los_frame() {
+    let mut worst: f64 = 0.0;
+    for k in 0..4000 {
+        let theta0 = -7.0 + 0.0035 * f64::from(k);
+        let model =
+            Model { a_x: Vec2::ZERO, known: None, q: 0.0, estimated: None, base: (theta0, theta0.sin_cos()) };
+        // Stage bearings a small step away (the series), and one far away (the fallback).
+        for delta in [0.0, 1e-6, -3e-4, 0.02 * (0.37 * f64::from(k)).sin(), 0.049, 0.3] {
+            let (e_r, e_t) = model.frame(theta0 + delta);
+            let (w_r, w_t) = los_frame(theta0 + delta);
+            let d = [e_r.x - w_r.x, e_r.y - w_r.y, e_t.x - w_t.x, e_t.y - w_t.y];
+            worst = worst.max(d.iter().fold(0.0, |m, v| m.max(v.abs())));
+        }
+    }
+    assert!(worst <= 6.7e-16, "{worst:e}");
+}
