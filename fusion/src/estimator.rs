@@ -566,17 +566,39 @@ fn beam_noise_covariance(
     centre: Vec2,
     sigma_m: f64,
 ) -> Option<[[f64; 2]; 2]> {
-    let (mut a, mut m) = ([0.0f64; 3], [0.0f64; 3]);
-    for (q, d) in cloud.iter().zip(beams) {
+    // Σ u uᵀ and Σ (u·d)² u uᵀ in four interleaved partial sums (point k into lane k mod 4,
+    // added in order at the end) so that the points' square roots and divisions overlap;
+    // σ² multiplies M once.
+    let term = |q: &Vec2, d: &Vec2| {
         let off = *q - centre;
         let u = off * (1.0 / off.norm().max(f64::MIN_POSITIVE));
-        let w = sigma_m * sigma_m * u.dot(*d).powi(2);
-        let uu = [u.x * u.x, u.x * u.y, u.y * u.y];
-        for i in 0..3 {
-            a[i] += uu[i];
-            m[i] += w * uu[i];
+        let ud = u.dot(*d);
+        let w = ud * ud;
+        [u.x * u.x, u.x * u.y, u.y * u.y, w * (u.x * u.x), w * (u.x * u.y), w * (u.y * u.y)]
+    };
+    let n = cloud.len().min(beams.len());
+    let (cloud, beams) = (&cloud[..n], &beams[..n]);
+    let mut acc = [[0.0f64; 4]; 6];
+    let (qs, ds) = (cloud.chunks_exact(4), beams.chunks_exact(4));
+    let (q_rest, d_rest) = (qs.remainder(), ds.remainder());
+    for (qc, dc) in qs.zip(ds) {
+        for lane in 0..4 {
+            let t = term(&qc[lane], &dc[lane]);
+            for (a, v) in acc.iter_mut().zip(t) {
+                a[lane] += v;
+            }
         }
     }
+    for (lane, (q, d)) in q_rest.iter().zip(d_rest).enumerate() {
+        let t = term(q, d);
+        for (a, v) in acc.iter_mut().zip(t) {
+            a[lane] += v;
+        }
+    }
+    let sum = acc.map(|l| (l[0] + l[1]) + (l[2] + l[3]));
+    let a = [sum[0], sum[1], sum[2]];
+    let s2 = sigma_m * sigma_m;
+    let m = [s2 * sum[3], s2 * sum[4], s2 * sum[5]];
     let det = a[0] * a[2] - a[1] * a[1];
     if !(det.is_finite() && det > 1e-12 * (a[0] + a[2]).powi(2)) {
         return None;

@@ -271,10 +271,9 @@ impl Fusion {
     pub fn step_into(&mut self, input: &FusionInput<'_>, out: &mut FusionOutput) -> Result<(), FusionError> {
         let (tick, states) = (input.tick, input.states);
         check_states(&self.ids, states)?;
-        let truth_view = view_from_truth(input.truth);
         refresh_tangents(&mut self.tangents, states);
         if self.cfg.mode == SensingMode::Perfect {
-            self.commands(tick, states, Some(&truth_view), input.stamp_ns, out);
+            self.commands(tick, states, Some(&view_from_truth(input.truth)), input.stamp_ns, out);
             return Ok(());
         }
         let n = self.ids.len();
@@ -327,7 +326,7 @@ impl Fusion {
         let driving = self.cfg.feedback && tick >= self.cfg.feedback_tick;
         let view = match (driving, self.cfg.before_feedback) {
             (true, _) => estimate_view,
-            (false, BeforeFeedback::Truth) => Some(truth_view),
+            (false, BeforeFeedback::Truth) => Some(view_from_truth(input.truth)),
             (false, BeforeFeedback::Hold) => None,
         };
         self.commands(tick, states, view.as_ref(), input.stamp_ns, out);
@@ -565,7 +564,10 @@ impl Fusion {
 /// agent 2 … n − 1 (the agents that keep their caging controls while gripping, SPEC §6), m/s².
 fn inner_demand_mps2(agents: &[AgentKin], u: &[f64]) -> f64 {
     let n = agents.len();
-    (1..n.saturating_sub(1)).map(|i| (agents[i].speed_mps * u[2 * i]).hypot(u[2 * i + 1])).fold(0.0, f64::max)
+    // √ of the sum of squares, not libm's `hypot` (an overflow gives ∞, which releases too).
+    (1..n.saturating_sub(1))
+        .map(|i| Vec2::new(agents[i].speed_mps * u[2 * i], u[2 * i + 1]).norm())
+        .fold(0.0, f64::max)
 }
 
 fn check_states(ids: &[u32], states: &[AgentState]) -> Result<(), FusionError> {
