@@ -77,7 +77,8 @@ pub struct RunSummary {
     pub rejected_messages: std::collections::BTreeMap<String, u64>,
     /// Every fault of the run (multi-process runs with `--kill`, or a process that died).
     pub faults: Vec<FaultReport>,
-    /// FNV-1a 64 over every state, truth and command (SPEC §12), 16 hex digits.
+    /// The trajectory hash over every state, truth, estimate and command (SPEC §12; the
+    /// four-lane SplitMix64 hash of `lasso_core::hash`), 16 hex digits.
     pub trajectory_hash: String,
     /// Wall-clock duration of the run, s.
     pub wall_s: f64,
