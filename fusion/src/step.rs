@@ -3,7 +3,7 @@
 
 use crate::ekf::KnownTargetAccel;
 use crate::estimator::{Estimator, EstimatorConfig, Observation};
-use crate::guidance::rows::OpenEndGains;
+use crate::guidance::rows::{AgentFrame, OpenEndGains};
 use crate::guidance::{
     AgentKin, CagingParams, CagingWorkspace, GripParams, GuidanceError, RigidGraph, TargetView,
     grip_end_agent,
@@ -198,6 +198,27 @@ pub struct Fusion {
     /// Whether the gripping law has started (latched; with `guidance.grip_range_m` the start
     /// depends on the geometry, not on the tick alone).
     grip_started: bool,
+    /// The unit vectors (cos α, sin α) of this tick's agents' headings, each with its
+    /// heading's bits ([`tangent_of`]), and those of the previous tick's: one `sin_cos` per
+    /// agent and tick serves v_X, next tick's a_X and the guidance rows (SPEC §1, §4).
+    tangents: Vec<(u64, Vec2)>,
+    prev_tangents: Vec<(u64, Vec2)>,
+}
+
+/// The unit vector (cos α, sin α) of `heading_rad`: entry `i` of `cache` when it was made
+/// from the same bits, else `sin_cos` (the same bits either way).
+#[inline]
+fn tangent_of(cache: &[(u64, Vec2)], i: usize, heading_rad: f64) -> Vec2 {
+    match cache.get(i) {
+        Some(&(bits, t)) if bits == heading_rad.to_bits() => t,
+        _ => Vec2::from_angle(heading_rad),
+    }
+}
+
+/// Fills `cache` with the headings' unit vectors of `states` (id order).
+fn refresh_tangents(cache: &mut Vec<(u64, Vec2)>, states: &[AgentState]) {
+    cache.clear();
+    cache.extend(states.iter().map(|s| (s.heading_rad.to_bits(), Vec2::from_angle(s.heading_rad))));
 }
 
 impl Fusion {
@@ -216,6 +237,8 @@ impl Fusion {
             flags: Vec::with_capacity(n),
             avoid: AvoidWorkspace::default(),
             grip_started: false,
+            tangents: Vec::with_capacity(n),
+            prev_tangents: Vec::with_capacity(n),
             cfg,
         }
     }
@@ -296,9 +319,9 @@ impl Fusion {
     pub fn step_into(&mut self, input: &FusionInput<'_>, out: &mut FusionOutput) -> Result<(), FusionError> {
         let (tick, states) = (input.tick, input.states);
         check_states(&self.ids, states)?;
-        let truth_view = view_from_truth(input.truth);
+        refresh_tangents(&mut self.tangents, states);
         if self.cfg.mode == SensingMode::Perfect {
-            self.commands(tick, states, Some(&truth_view), input.stamp_ns, out);
+            self.commands(tick, states, Some(&view_from_truth(input.truth)), input.stamp_ns, out);
             return Ok(());
         }
         let n = self.ids.len();
@@ -314,7 +337,7 @@ impl Fusion {
         }
         let lambda = &self.cfg.caging.lambda;
         let x = weighted_sum(lambda, states.iter().map(|s| s.position()));
-        let v_x = weighted_sum(lambda, states.iter().map(|s| s.velocity()));
+        let v_x = weighted_sum(lambda, states.iter().zip(&self.tangents).map(|(s, &(_, t))| t * s.speed_mps));
         let known = self.cfg.known_target_accel.then_some(KnownTargetAccel {
             accel_mps2: input.truth.lateral_accel_mps2,
             heading_rad: input.truth.heading_rad,
@@ -324,8 +347,8 @@ impl Fusion {
         if let Some(prev) = &self.prev_states {
             // v_X and a_X at the previous state, one sin_cos per agent for both (SPEC §1, §4).
             let (mut v_x_prev, mut a_x) = (Vec2::ZERO, Vec2::ZERO);
-            for ((w, p), s) in lambda.iter().zip(prev).zip(states) {
-                let t = Vec2::from_angle(p.heading_rad);
+            for (i, ((w, p), s)) in lambda.iter().zip(prev).zip(states).enumerate() {
+                let t = tangent_of(&self.prev_tangents, i, p.heading_rad);
                 let n = Vec2::new(-t.y, t.x);
                 v_x_prev += t * p.speed_mps * *w;
                 a_x += (t * s.applied_u_v_mps2 + n * (p.speed_mps * s.applied_u_alpha_radps)) * *w;
@@ -351,10 +374,12 @@ impl Fusion {
         let driving = self.cfg.feedback && tick >= self.cfg.feedback_tick;
         let view = match (driving, self.cfg.before_feedback) {
             (true, _) => estimate_view,
-            (false, BeforeFeedback::Truth) => Some(truth_view),
+            (false, BeforeFeedback::Truth) => Some(view_from_truth(input.truth)),
             (false, BeforeFeedback::Hold) => None,
         };
         self.commands(tick, states, view.as_ref(), input.stamp_ns, out);
+        // This tick's states are the next tick's previous ones.
+        std::mem::swap(&mut self.tangents, &mut self.prev_tangents);
         let ekf = self.estimator.ekf();
         let (fix_valid, fix) = match fix {
             Some(Observation::Fix(z)) => (1, [z.r_m, z.theta_rad]),
@@ -400,6 +425,7 @@ impl Fusion {
         out: &mut FusionOutput,
     ) -> Result<(), FusionError> {
         check_states(&self.ids, states)?;
+        refresh_tangents(&mut self.tangents, states);
         self.commands(tick, states, target, stamp_ns, out);
         Ok(())
     }
@@ -422,6 +448,15 @@ impl Fusion {
             speed_mps: s.speed_mps,
             heading_rad: s.heading_rad,
         }));
+        // The guidance rows' frames, from the headings' unit vectors of this tick.
+        let frames = &mut self.caging.system.frames;
+        frames.clear();
+        frames.extend(
+            agents
+                .iter()
+                .enumerate()
+                .map(|(i, a)| AgentFrame::with_tangent(a, tangent_of(&self.tangents, i, a.heading_rad))),
+        );
         if self.rest_lengths.is_none() {
             self.rest_lengths = Some(
                 self.graph
@@ -508,7 +543,7 @@ impl Fusion {
         let ws = &mut self.caging;
         let solve = |ws: &mut CagingWorkspace, graph: &RigidGraph| {
             ws.system
-                .assemble_into(agents, view, graph, rest, &cfg.caging, !gripping)
+                .assemble_from_frames(view, graph, rest, &cfg.caging, !gripping)
                 .and_then(|()| ws.system.solve_into(cfg.solver, &mut ws.structured, &mut ws.u))
         };
         // SPEC §13: the avoidance rows that threaten at this tick (step/avoid.rs).
@@ -586,7 +621,10 @@ impl Fusion {
 /// agent 2 … n − 1 (the agents that keep their caging controls while gripping, SPEC §6), m/s².
 fn inner_demand_mps2(agents: &[AgentKin], u: &[f64]) -> f64 {
     let n = agents.len();
-    (1..n.saturating_sub(1)).map(|i| (agents[i].speed_mps * u[2 * i]).hypot(u[2 * i + 1])).fold(0.0, f64::max)
+    // √ of the sum of squares, not libm's `hypot` (an overflow gives ∞, which releases too).
+    (1..n.saturating_sub(1))
+        .map(|i| Vec2::new(agents[i].speed_mps * u[2 * i], u[2 * i + 1]).norm())
+        .fold(0.0, f64::max)
 }
 
 fn check_states(ids: &[u32], states: &[AgentState]) -> Result<(), FusionError> {
