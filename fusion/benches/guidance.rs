@@ -1,6 +1,7 @@
 //! One guidance step (assemble A U = Y, minimum-norm solve, grip laws) on the generated arc
 //! (`lasso scenario --formation arc --agents N`) facing the thesis's target, with the
-//! structured solver (n = 4 … 4096) and with the SVD (n = 4 … 64; it is O(n³)); and one
+//! structured solver (n = 4 … 4096) and with the SVD (n = 4 … 64; it is O(n³)); the same
+//! step in the thesis engagement's own geometry at t = 10 s (n = 4); and one
 //! whole fusion step in lidar closed loop at a scan tick (merge of every agent's scan,
 //! circle fit, EKF predict and update, guidance) for n = 4, 64 and 1024 (issue 12: at
 //! n = 1024 it must fit well inside the 10 ms period, goal ≤ 2 ms).
@@ -74,6 +75,58 @@ fn guidance_step(c: &mut Criterion<ThreadCpuTime>) {
     }
 }
 
+/// The thesis engagement's state at t = 10 s (tick 1000, gripping since t = 6 s), from
+/// `lasso sim --scenario scenarios/thesis.toml --csv DIR` (agents: x, y, heading, speed;
+/// the target: x, y, heading; its speed 5 m/s, a_B 0.5 m/s², R 5 m from the scenario).
+/// Unlike [`guidance_step`]'s geometry (the target 200 m off while gripping), it runs the
+/// bare grip law of SPEC §6, as every tick of the thesis engagements does.
+const THESIS_T10: [[f64; 4]; 4] = [
+    [56.85521854101368, 87.40743377114006, 35.6953362866537, 10.856170726716373],
+    [55.502396470639724, 77.56036139096891, 41.36175858714066, 9.879351186131142],
+    [72.30302519942761, 73.90383167821857, 42.71153612302731, 10.205809723742028],
+    [77.81653575571659, 82.18195243936987, 47.519734227683884, 10.036804151690658],
+];
+const THESIS_T10_TARGET: [f64; 3] = [107.92645075960371, 127.01511529340857, 237.29577951307962];
+
+/// One guidance step of the thesis scenario (n = 4) in its own geometry at t = 10 s.
+fn guidance_step_thesis(c: &mut Criterion<ThreadCpuTime>) {
+    let s = Scenario::from_toml_str(include_str!("../../scenarios/thesis.toml"), "scenarios/thesis.toml")
+        .unwrap();
+    let states: Vec<AgentState> = THESIS_T10
+        .iter()
+        .enumerate()
+        .map(|(i, &[x, y, heading_deg, speed])| AgentState {
+            header: Header::new((i + 1) as u32, 0, 1000, 0),
+            position_m: [x, y],
+            speed_mps: speed,
+            heading_rad: heading_deg.to_radians(),
+            ..AgentState::default()
+        })
+        .collect();
+    let [x, y, heading_deg] = THESIS_T10_TARGET;
+    let view = TargetView {
+        position: Vec2::new(x, y),
+        velocity: Vec2::from_angle(heading_deg.to_radians()) * s.target.speed_mps,
+        lateral_accel_mps2: s.target.lateral_accel_mps2,
+        radius_m: s.target.radius_m,
+    };
+    let mut group = c.benchmark_group("guidance_step_thesis");
+    for solver in [SolverKind::Structured, SolverKind::Svd] {
+        let mut cfg = FusionConfig::from_scenario(&s, 0);
+        cfg.solver = solver;
+        let mut fusion = Fusion::new(cfg);
+        let mut out = FusionOutput::empty();
+        let name = if solver == SolverKind::Svd { "svd" } else { "structured" };
+        group.bench_function(BenchmarkId::new(name, 4), |b| {
+            b.iter(|| {
+                fusion.step_with_view_into(1000, black_box(&states), Some(&view), 0, &mut out).unwrap();
+                black_box(&out);
+            })
+        });
+    }
+    group.finish();
+}
+
 /// A whole fusion step in lidar closed loop (the thesis-lidar settings) at a scan tick: the
 /// target 60 m inside the arc from its middle agent, so that the agents within lidar range
 /// of it (all of them at n = 4 and 64, about a fifth at n = 1024) see it.
@@ -131,6 +184,6 @@ fn fusion_step(c: &mut Criterion<ThreadCpuTime>) {
 criterion_group! {
     name = benches;
     config = Criterion::default().with_measurement(ThreadCpuTime { wall: WallTime });
-    targets = guidance_step, fusion_step
+    targets = guidance_step, guidance_step_thesis, fusion_step
 }
 criterion_main!(benches);

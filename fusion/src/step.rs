@@ -529,7 +529,13 @@ impl Fusion {
 /// agent 2 … n − 1 (the agents that keep their caging controls while gripping, SPEC §6), m/s².
 fn inner_demand_mps2(agents: &[AgentKin], u: &[f64]) -> f64 {
     let n = agents.len();
-    (1..n.saturating_sub(1)).map(|i| (agents[i].speed_mps * u[2 * i]).hypot(u[2 * i + 1])).fold(0.0, f64::max)
+    // The largest square, then one square root (no hypot per agent: the controls are
+    // finite, checked by the solve, and far from overflow).
+    let square = |i: usize| {
+        let (a, b) = (agents[i].speed_mps * u[2 * i], u[2 * i + 1]);
+        a * a + b * b
+    };
+    (1..n.saturating_sub(1)).map(square).fold(0.0, f64::max).sqrt()
 }
 
 fn check_states(ids: &[u32], states: &[AgentState]) -> Result<(), FusionError> {

@@ -79,10 +79,12 @@ pub fn cone_coef_frame(cone: &Cone, f: &AgentFrame, e: Vec2, weight: f64) -> [f6
 }
 
 /// The pair (i, j) of frames: d = p_j − p_i, its length r, unit vectors e_r and e_θ, and
-/// the relative velocity's components V_r, V_θ (SPEC §2), with one square root.
+/// the relative velocity's components V_r, V_θ (SPEC §2), with one square root and one
+/// division (1 / r).
 struct Pair {
     d: Vec2,
     r: f64,
+    inv_r: f64,
     e_r: Vec2,
     v_r: f64,
     v_t: f64,
@@ -91,10 +93,11 @@ struct Pair {
 fn pair_frames(a: &AgentFrame, b: &AgentFrame) -> Pair {
     let d = b.position - a.position;
     let r = d.dot(d).sqrt();
-    let e_r = d * (1.0 / r);
+    let inv_r = 1.0 / r;
+    let e_r = d * inv_r;
     let e_t = Vec2::new(-e_r.y, e_r.x);
     let dv = b.velocity - a.velocity;
-    Pair { d, r, e_r, v_r: dv.dot(e_r), v_t: dv.dot(e_t) }
+    Pair { d, r, inv_r, e_r, v_r: dv.dot(e_r), v_t: dv.dot(e_t) }
 }
 
 /// [`link_row`] from the agents' frames.
@@ -106,7 +109,7 @@ pub fn link_row_frames(frames: &[AgentFrame], i: usize, j: usize, stab: Option<L
         [-f.speed_mps * s, c]
     };
     let (ri, rj) = (radial(fi), radial(fj));
-    let mut rhs = -p.v_t * p.v_t / p.r;
+    let mut rhs = -p.v_t * p.v_t * p.inv_r;
     if let Some(s) = stab {
         rhs += -s.kd * p.v_r - s.kp * (p.r - s.rest_length_m);
     }

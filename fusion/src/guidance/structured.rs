@@ -1,72 +1,110 @@
 //! The minimum-norm solution of the caging system A U = Y (SPEC §5) in O(n) time and
-//! memory, exact for this A (not an approximation): a banded QR of Aᵀ with the two border
-//! rows folded in.
+//! memory, exact for this A (not an approximation): a banded QR of Aᵀ in two independent
+//! halves, with the separator and the two border rows folded in by a small dense QR.
 //!
 //! # The structure
 //!
-//! A is (2n − 1) × 2n. Its 2n − 3 rigid-link rows each touch two agents, i and i+1 (chain)
-//! or i and i+2 (braces), so four columns of U. Ordered by their first agent, chain before
-//! brace — (1,2), (1,3), (2,3), (2,4), … — the link rows form a block B whose transpose
-//! Bᵀ (2n × (2n − 3)) is banded: column c = 2i (the chain link of agent i) has its
-//! non-zeros in rows 2i … 2i+3, column c = 2i + 1 (the brace) in rows 2i, 2i+1, 2i+4,
-//! 2i+5; every column c lives in rows c − 1 … c + 4. The cone row is dense (X is a weighted
-//! mean of every agent) and the open-end row couples agents 1 and n: A is banded with a
-//! border of two rows, Aᵀ = [Bᵀ | C] with C the two border columns.
+//! A is (2n − 1) × 2n (SPEC §5: one cone row, 2n − 3 rigid-link rows, one open-end row).
+//! Its rigid-link rows each touch two agents, i and i+1 (chain) or i and i+2 (braces),
+//! so four columns of U. Ordered by their first agent, chain before brace — (1,2), (1,3),
+//! (2,3), (2,4), … — the link rows form a block B whose transpose Bᵀ (2n × (2n − 3)) is
+//! banded: column c = 2i (the chain link of agent i) has its non-zeros in rows 2i … 2i+3,
+//! column c = 2i + 1 (the brace) in rows 2i, 2i+1, 2i+4, 2i+5; every column c lives in rows
+//! c − 1 … c + 4. The cone row is dense (X is a weighted mean of every agent, SPEC §4) and
+//! the open-end row couples agents 1 and n: A is banded with a border of two rows.
 //!
 //! # The method
 //!
-//! U = A⁺ Y is the minimum-norm solution, and for a full-row-rank A it is
+//! U = A⁺ Y is the minimum-norm solution (SPEC §5), and for a full-row-rank A it is
 //! U = Q R⁻ᵀ Y where Aᵀ = Q R is the thin QR factorisation of Aᵀ: U = Q z with Rᵀ z = Y
 //! lies in the range of Aᵀ (so it is orthogonal to the null space of A, hence minimum norm)
-//! and A U = Rᵀ Qᵀ Q z = Rᵀ z = Y. Aᵀ itself is factored, never A Aᵀ: the normal equations
-//! square the condition number, and the SVD's cut-off of 1e-10 σ_max would become 1e-20 on
-//! the pivots of A Aᵀ, below f64's resolution. Householder QR is backward stable, so the
-//! computed U is the exact minimum-norm solution of a system within a few ulps of A —
-//! the same guarantee the SVD gives.
+//! and A U = Rᵀ Qᵀ Q z = Rᵀ z = Y. The same holds for the QR of Π Aᵀ P, for any
+//! permutation Π of U's entries and P of A's rows: renumbering the rows of A U = Y and the
+//! unknowns does not change the minimum-norm solution, only where its entries are kept, so
+//! U = Πᵀ Q z with Rᵀ z = Pᵀ Y. Aᵀ itself is factored, never A Aᵀ: the
+//! normal equations square the condition number, and the SVD's cut-off of 1e-10 σ_max
+//! would become 1e-20 on the pivots of A Aᵀ, below f64's resolution. Householder QR is
+//! backward stable, so the computed U is the exact minimum-norm solution of a system within
+//! a few ulps of A — the same guarantee the SVD gives.
 //!
-//! The factorisation runs in two stages, and together they are the Householder QR of
-//! Aᵀ P (P the row order above, links first, then cone, then open end):
+//! ## The split (n ≥ [`SPLIT_FROM`])
 //!
-//! 1. Householder QR of the banded Bᵀ = Q₁ [R₁; 0]. The reflector of column c acts on rows
-//!    c … c + 4 (below that, every later column is zero), so it has at most 5 entries and
-//!    touches at most columns c … c + 5; fill-in stays above the diagonal within 5 rows,
-//!    R₁ has upper bandwidth 5. Cost O(n), storage a window of 10 rows per column.
-//! 2. The border, folded in by the same reflectors: Q₁ᵀ C = [C₁; C₂] with C₁ the top
-//!    2n − 3 rows and C₂ the last 3 rows (O(n): each reflector touches 5 rows of each
-//!    border column). A 3 × 2 Householder QR of C₂ = Q₂ R₂ finishes it:
-//!    Aᵀ P = Q₁ diag(I, Q₂) [[R₁, C₁], [0, R₂], [0, 0]].
+//! A sequential Householder QR of the band is a chain of 2n − 3 dependent columns (each
+//! reflector needs the previous one's update of its column: a sum of squares, a square
+//! root, a division, a dot product), about 60 cycles each; at n = 1024 that chain alone was
+//! half the step. So the link block is cut at a separator: with m = ⌊n/2⌋, the links among
+//! agents 1 … m (2m − 3 of them) touch only those agents' 2m unknowns, the links among
+//! agents m + 1 … n (2(n − m) − 3) only theirs, and exactly three links cross the cut:
+//! (m−1, m+1), (m, m+1), (m, m+2) (1-based). Order Aᵀ's columns as [left links, right links,
+//! the three separators, cone, open end] and its rows as [the left agents' unknowns, the
+//! right agents' unknowns numbered from agent n backwards]. Then
 //!
-//! Then Rᵀ z = P Y is a forward substitution (R₁ᵀ banded, then two dense border rows) and
-//! U = Q₁ diag(I, Q₂) [z; 0] applies the reflectors in reverse order, both O(n).
+//! ```text
+//! Π Aᵀ P = [ B_L   0    S_L  C_L ]      B_L: 2m × (2m − 3),  B_R: 2(n−m) × (2(n−m) − 3),
+//!          [ 0    B_R   S_R  C_R ]      S: the separators, C: cone and open end.
+//! ```
+//!
+//! B_L and B_R are each the band of a chain with braces (the right one read from agent n,
+//! which is again one: link (j, j+δ) becomes (j', j'+δ) with j' = n − 1 − j − δ), so
+//!
+//! 1. Householder QR of each half, B_L = Q_L [R_L; 0] and B_R = Q_R [R_R; 0], with Q_Lᵀ
+//!    applied to [S_L C_L] and Q_Rᵀ to [S_R C_R]. The two halves share no row: they are two
+//!    independent dependency chains, and the loop runs them side by side, one column of
+//!    each per iteration, so the CPU overlaps their latencies. In a half's local numbering
+//!    the separators are the links to the two agents beyond the cut (truncated to the
+//!    half's rows): they have the band's shape, are stored as three more band columns and
+//!    updated by the same reflectors (only the last few touch them). The reflector of
+//!    column c acts on rows c … c + 4 (below that, every later column is zero), so it has
+//!    at most 5 entries and touches at most columns c … c + 5; fill-in stays above the
+//!    diagonal within 5 rows. Cost O(n), storage a window of 10 rows per column.
+//! 2. Each half has 2a rows and 2a − 3 pivots: 3 rows are left over in each, and on them
+//!    the five remaining columns (three separators, cone, open end) form a 6 × 5 matrix M.
+//!    Its dense Householder QR M = Q₂ [R₂; 0] finishes the factorisation:
+//!    Π Aᵀ P = diag(Q_L, Q_R) Q₂ [[R_L, 0, S₁ᴸ, C₁ᴸ], [0, R_R, S₁ᴿ, C₁ᴿ], [0, 0, R₂], [0, 0, 0]]
+//!    (Q₂ acting on the leftover rows; S₁, C₁ the rows of Q_Lᵀ S_L … above them).
+//!
+//! Then Rᵀ z = P Y is a forward substitution (R_Lᵀ and R_Rᵀ, banded, again two independent
+//! chains side by side; then the five dense rows) and U = Πᵀ diag(Q_L, Q_R) Q₂ [z; 0]
+//! applies the reflectors in reverse order, the two halves side by side, all O(n).
+//!
+//! Below [`SPLIT_FROM`] agents the link block is one band (one "half" of all n agents, no
+//! separator) and the final stage is the 3 × 2 QR of the border's leftover rows: the same
+//! code with one chain, the stage 2 of the unsplit factorisation.
 //!
 //! # What is kept from the SVD path
 //!
 //! - **Row normalisation** (SPEC §5): each row of A and its right side are scaled to unit
 //!   norm first, which leaves the minimum-norm solution of a full-row-rank system unchanged
 //!   (SPEC §5: the cone row's norm is about 1250 against 2–14 for the others at t = 0).
-//! - **The rank test**, now on R's diagonal: |R_kk| ≤ [`RELATIVE_CUTOFF`] × max |R_kk| means
-//!   rank deficiency, reported as [`SolveError::RankDeficient`] with rank = the number of
-//!   diagonal entries above the cut-off and `sigma_ratio` = min |R_kk| / max |R_kk|. For the
-//!   normalised A (unit columns of Aᵀ) min |R_kk| bounds σ_min from above and max |R_kk| ≤ 1
-//!   ≤ σ_max, so an exactly dependent set of rows gives a diagonal entry at rounding level,
-//!   as it gives the SVD a singular value at rounding level; the property tests check that
-//!   both solvers reject the same systems.
-//! - **The residual check**: ‖A U − Y‖ ≤ [`RESIDUAL_TOLERANCE`] ‖Y‖ (plus the same tiny
-//!   absolute floor) on the unscaled rows, in O(n).
+//! - **The rank test**, on R's diagonal (both halves' and R₂'s): |R_kk| ≤
+//!   [`RELATIVE_CUTOFF`] × max |R_kk| means rank deficiency, reported as
+//!   [`SolveError::RankDeficient`] with rank = the number of diagonal entries above the
+//!   cut-off and `sigma_ratio` = min |R_kk| / max |R_kk|. For the normalised A (unit
+//!   columns of Aᵀ) min |R_kk| bounds σ_min from above and max |R_kk| ≤ 1 ≤ σ_max, whatever
+//!   the column order, so an exactly dependent set of rows gives a diagonal entry at
+//!   rounding level, as it gives the SVD a singular value at rounding level; the property
+//!   tests check that both solvers reject the same systems.
+//! - **The residual check** (SPEC §5): ‖A U − Y‖ ≤ [`RESIDUAL_TOLERANCE`] ‖Y‖ (plus the
+//!   same tiny absolute floor) on the unscaled rows, in O(n).
 //!
 //! Every buffer lives in a [`StructuredWorkspace`] that is reused from step to step: no
 //! allocation once it has grown to the formation's size.
 //!
 //! # How it is made fast (issue 12: ≤ 1 µs at n = 4, ≤ 100 µs at n = 1024)
 //!
+//! - The split above: two dependency chains instead of one in the factorisation, the
+//!   forward substitution and the application of Q.
 //! - Every array is padded (5 zero rows and columns past the end, 5 in front of the
 //!   solution), so every reflector is exactly 5 long and every loop has a fixed length:
 //!   no bounds checks, no short tails, and the compiler unrolls them.
 //! - A reflector is kept as H = I + d u uᵀ with u = x − β e₁ and d = 1 / (β u₀) (since
 //!   uᵀu = −2 β u₀): u's tail is column c's own tail, left in place, and the factorisation's
 //!   chain of dependent operations is one square root and one division per column.
-//! - One pass assembles the windows, the norms and the finite check; the border columns
-//!   are two plain arrays.
+//! - Zeros known from the structure are skipped, to the bit: a chain link's reflector has 4
+//!   entries and reaches 3 later columns, a brace's has 5 and reaches 4 (`Half::factor`).
+//! - One pass assembles the windows, the norms and the finite check.
+//! - The back substitution applies the reflectors through their precomputed overlaps (one
+//!   multiply-add per column on the chain).
 //! - Refinement ([`REFINE_ABOVE`]) runs only when the first solution's residual is above
 //!   10⁻¹² ‖Y‖; the residual it computes is the check's.
 
@@ -151,26 +189,7 @@ fn pair_norm2(p: &PairRow) -> (f64, bool) {
     (a * a + b * b + c * c + d * d, finite)
 }
 
-/// The Householder reflector of x (x₀ first) in the form H = I + d u uᵀ, u = x − β e₁:
-/// returns (β, u₀, d) with H x = β e₁; u's tail is x's. A zero x gives d = 0 (H = I).
-#[inline(always)]
-fn house<const N: usize>(x: &[f64; N]) -> (f64, f64, f64) {
-    let norm = x.iter().map(|v| v * v).sum::<f64>().sqrt();
-    // No hypot: the columns are normalised (entries at most 1), nothing can overflow.
-    let beta = if x[0] >= 0.0 { -norm } else { norm };
-    let u0 = x[0] - beta;
-    let bu = beta * u0;
-    (beta, u0, if bu != 0.0 { 1.0 / bu } else { 0.0 })
-}
-
-/// y ← (I + d u uᵀ) y.
-#[inline(always)]
-fn apply<const N: usize>(u: &[f64; N], d: f64, y: &mut [f64; N]) {
-    let f = d * u.iter().zip(y.iter()).map(|(a, b)| a * b).sum::<f64>();
-    y.iter_mut().zip(u).for_each(|(yi, ui)| *yi += f * ui);
-}
-
-/// [`apply`] for the link block's 5-entry reflectors, the u₀-free sums first: the
+/// y ← (I + d u uᵀ) y for the link block's 5-entry reflectors, the u₀-free sums first: the
 /// tail's dot product (u's tail is the column's own, known before β) is summed as a tree
 /// and only u₀ y₀ waits for the square root, which shortens the factorisation's chain of
 /// dependent operations (the next column's reflector waits on this one's update).
@@ -181,7 +200,10 @@ fn apply5(u: &[f64; REFLECTOR], d: f64, y: &mut [f64; REFLECTOR]) {
     y.iter_mut().zip(u).for_each(|(yi, ui)| *yi += f * ui);
 }
 
-/// [`house`] for 5 entries, the sum of squares as a tree.
+/// The Householder reflector of x (x₀ first) in the form H = I + d u uᵀ, u = x − β e₁:
+/// returns (β, u₀, d) with H x = β e₁; u's tail is x's. A zero x gives d = 0 (H = I). The
+/// sum of squares is a tree; no hypot: the columns are normalised (entries at most 1),
+/// nothing can overflow.
 #[inline(always)]
 fn house5(x: &[f64; REFLECTOR]) -> (f64, f64, f64) {
     let norm2 = (x[0] * x[0] + x[1] * x[1]) + ((x[2] * x[2] + x[3] * x[3]) + x[4] * x[4]);
@@ -198,104 +220,187 @@ fn five(v: &mut [f64], start: usize) -> &mut [f64; REFLECTOR] {
     (&mut v[start..start + REFLECTOR]).try_into().expect("5 entries")
 }
 
-/// The buffers of [`solve_structured`], reused from step to step.
-#[derive(Debug, Clone, Default)]
-pub struct StructuredWorkspace {
-    /// The link block Bᵀ column by column, as windows of rows c − 5 … c + 4 (5 zero columns
-    /// of padding at the end); after the factorisation, R₁ above and on the diagonal and
-    /// the reflectors' tails below it.
-    band: Vec<[f64; WINDOW]>,
-    /// (u₀, d) of each link-block reflector.
-    refl: Vec<[f64; 2]>,
-    /// 1 / R_kk of each link column.
-    inv_diag: Vec<f64>,
-    /// The cone column of Aᵀ, normalised, over all 2n rows (+ 5 rows of padding).
-    cone: Vec<f64>,
-    /// The open-end column of Aᵀ, likewise.
-    open: Vec<f64>,
-    /// Right sides in the factorisation's row order (links banded, cone, open end).
-    rhs: Vec<f64>,
-    /// 5 zeros, then z, then U (2n) and 5 zeros of padding; then each refinement's
-    /// correction.
-    w: Vec<f64>,
-    /// The graph index of the link in each banded column.
-    edge: Vec<usize>,
-    /// 1 / the norm of each row, in the factorisation's row order.
-    inv_norm: Vec<f64>,
-    /// R₂ and the two stage-2 reflectors: r00, r01, r11, u₀ and d of the first (its tail
-    /// is C₂'s first column's, kept in `c2_tail`), u₀, d and the tail of the second.
-    stage2: [f64; 8],
-    /// The tail of the first stage-2 reflector.
-    c2_tail: [f64; 2],
-    /// G_{c,k}, the overlaps of reflector c with reflectors c + 1 … c + 4.
-    overlap: Vec<[f64; 4]>,
-    /// Each link reflector's u (scratch of `overlaps`, 5 zero rows of padding).
-    u: Vec<[f64; REFLECTOR]>,
-    /// The multipliers f_c of the link reflectors in [`StructuredWorkspace::substitute`]
-    /// (5 zeros of padding).
-    f: Vec<f64>,
+/// [`apply5`] for a reflector whose last entry is zero (a chain link's): the same
+/// arithmetic with the zero products left out, so the same result to the bit.
+#[inline(always)]
+fn apply4(u: &[f64; REFLECTOR], d: f64, y: &mut [f64; REFLECTOR]) {
+    let tail = (u[1] * y[1] + u[2] * y[2]) + u[3] * y[3];
+    let f = d * (u[0] * y[0] + tail);
+    y[..4].iter_mut().zip(u).for_each(|(yi, ui)| *yi += f * ui);
 }
 
-impl StructuredWorkspace {
-    /// w[5..5 + 2n] = Q R⁻ᵀ rhs (the minimum-norm solution for the normalised rows).
-    fn substitute(&mut self, rhs: &[f64]) {
-        let links = self.refl.len();
-        let cols = links + 3;
-        let [r00, r01, r11, u0a, da, u0b, db, ub1] = self.stage2;
-        let p = REFLECTOR;
-        self.w.clear();
-        self.w.resize(p + cols + p, 0.0);
-        let w = &mut self.w[..];
-        // Rᵀ z = rhs: row k of Rᵀ is R's column k, rows k − 5 … k in band[k][0..=5].
-        for (k, (&y, col)) in rhs[..links].iter().zip(&self.band).enumerate() {
-            let prev: &[f64; 5] = w[k..k + 5].try_into().expect("5 entries");
-            let acc = y
-                - (col[0] * prev[0] + col[1] * prev[1] + col[2] * prev[2] + col[3] * prev[3])
-                - col[4] * prev[4];
-            w[p + k] = acc * self.inv_diag[k];
+/// [`house5`] for an x whose last entry is zero, to the bit.
+#[inline(always)]
+fn house4(x: &[f64; REFLECTOR]) -> (f64, f64, f64) {
+    let norm2 = (x[0] * x[0] + x[1] * x[1]) + (x[2] * x[2] + x[3] * x[3]);
+    let norm = norm2.sqrt();
+    let beta = if x[0] >= 0.0 { -norm } else { norm };
+    let u0 = x[0] - beta;
+    let bu = beta * u0;
+    (beta, u0, if bu != 0.0 { 1.0 / bu } else { 0.0 })
+}
+
+/// Formations of at least this many agents are factored in two halves (module
+/// documentation, "The split"); below it the link block is one chain.
+pub const SPLIT_FROM: usize = 16;
+
+/// Rows left below a half's factor: a agents give 2a rows and 2a − 3 pivots.
+const LEFTOVER: usize = 3;
+/// Separator links of the split: (m−1, m+1), (m, m+1), (m, m+2) in 1-based agents.
+const SEPARATORS: usize = 3;
+/// The final dense stage's largest size: 3 rows per half; the separators and the border.
+const FINAL_ROWS: usize = 2 * LEFTOVER;
+const FINAL_COLS: usize = SEPARATORS + 2;
+
+/// One half of the link block (or all of it when unsplit): the chain-with-braces of its
+/// a agents in local order (the right half numbered from agent n backwards), its own
+/// 2a − 3 links factored here, the separators' and the border's parts carried along.
+#[derive(Debug, Clone, Default)]
+struct Half {
+    /// a, this half's agents.
+    agents: usize,
+    /// 2a − 3, the link columns factored in this half.
+    own: usize,
+    /// The half's columns as windows of rows c − 5 … c + 4: its own links, then (split) the
+    /// separators' parts, then 5 zero columns of padding; after the factorisation, R above
+    /// and on the diagonal and the reflectors' tails below it.
+    band: Vec<[f64; WINDOW]>,
+    /// (u₀, d) of each reflector.
+    refl: Vec<[f64; 2]>,
+    /// 1 / R_kk of each own column.
+    inv_diag: Vec<f64>,
+    /// The cone column of Aᵀ, normalised, over the half's 2a rows (+ 5 rows of padding).
+    cone: Vec<f64>,
+    /// The open-end column, likewise.
+    open: Vec<f64>,
+    /// G_{c,k}, the overlaps of reflector c with reflectors c + 1 … c + 4.
+    overlap: Vec<[f64; 4]>,
+    /// Each reflector's u (scratch of `overlaps`, 5 zero rows of padding).
+    u: Vec<[f64; REFLECTOR]>,
+    /// The multipliers f_c of the reflectors in `back` (5 zeros of padding).
+    f: Vec<f64>,
+    /// 5 zeros, then z (own pivots) and the 3 leftover rows, which `back` turns into the
+    /// half's part of U (2a), then 5 zeros.
+    w: Vec<f64>,
+    /// Smallest and largest |R_kk| of the own columns.
+    d_min: f64,
+    d_max: f64,
+}
+
+impl Half {
+    fn reset(&mut self, agents: usize, separators: usize) {
+        let own = 2 * agents - 3;
+        self.agents = agents;
+        self.own = own;
+        // Every own and separator column is written whole by the assembly (each holds one
+        // link); only the padding needs clearing.
+        self.band.resize(own + separators + REFLECTOR, [0.0; WINDOW]);
+        self.band[own + separators..].fill([0.0; WINDOW]);
+        self.refl.clear();
+        self.refl.resize(own, [0.0; 2]);
+        self.inv_diag.clear();
+        self.inv_diag.resize(own, 0.0);
+        self.cone.clear();
+        self.cone.resize(2 * agents + REFLECTOR, 0.0);
+        self.open.clear();
+        self.open.resize(2 * agents + REFLECTOR, 0.0);
+        (self.d_min, self.d_max) = (f64::INFINITY, 0.0);
+    }
+
+    /// Householder step of own column c: its reflector, applied to the columns whose
+    /// windows hold non-zeros in its rows and to the border. The band's pattern decides
+    /// which (zeros skipped, so the same result to the bit as the full 5 × 5 update): a
+    /// chain link (even c = 2i, rows 2i … 2i+3 before its step; row 2i + 4 is first filled
+    /// by the brace after it) has a 4-entry reflector, and of the columns c + 1 … c + 5 only
+    /// c + 1 … c + 3 have non-zeros in its rows; a brace (odd c) has 5 entries and reaches
+    /// c + 1 … c + 4 (column c + 5 starts below row c + 4).
+    #[inline(always)]
+    fn factor(&mut self, c: usize) {
+        let x: [f64; REFLECTOR] = self.band[c][DIAG..].try_into().expect("5 entries");
+        let chain = c.is_multiple_of(2);
+        let (beta, u0, d) = if chain { house4(&x) } else { house5(&x) };
+        self.band[c][DIAG] = beta;
+        self.refl[c] = [u0, d];
+        // 1 / β = u₀ d (d = 1 / (β u₀)): no second division on the divider, which the
+        // square roots and the other division keep busy.
+        self.inv_diag[c] = u0 * d;
+        (self.d_min, self.d_max) = (self.d_min.min(beta.abs()), self.d_max.max(beta.abs()));
+        let u = [u0, x[1], x[2], x[3], x[4]];
+        let later = &mut self.band[c + 1..c + 1 + REFLECTOR];
+        if chain {
+            for (k, col) in later[..3].iter_mut().enumerate() {
+                apply4(&u, d, five(col, DIAG - 1 - k));
+            }
+            apply4(&u, d, five(&mut self.cone, c));
+            apply4(&u, d, five(&mut self.open, c));
+        } else {
+            for (k, col) in later[..4].iter_mut().enumerate() {
+                apply5(&u, d, five(col, DIAG - 1 - k));
+            }
+            apply5(&u, d, five(&mut self.cone, c));
+            apply5(&u, d, five(&mut self.open, c));
         }
-        let z = &w[p..p + links];
-        let s0 = rhs[links] - self.cone[..links].iter().zip(z).map(|(a, b)| a * b).sum::<f64>();
-        let s1 = rhs[links + 1] - self.open[..links].iter().zip(z).map(|(a, b)| a * b).sum::<f64>();
-        let z0 = s0 / r00;
-        w[p + links] = z0;
-        w[p + links + 1] = (s1 - r01 * z0) / r11;
-        // U = Q₁ diag(I, Q₂) [z; 0]: the reflectors in reverse order.
-        let tail: &mut [f64; 2] = (&mut w[p + links + 1..p + links + 3]).try_into().expect("2");
-        apply(&[u0b, ub1], db, tail);
-        let [t1, t2] = self.c2_tail;
-        let tail: &mut [f64; 3] = (&mut w[p + links..p + links + 3]).try_into().expect("3");
-        apply(&[u0a, t1, t2], da, tail);
-        // The link reflectors, c = L − 1 … 0, each w ← w + f_c u_c with
-        // f_c = d_c u_c · w (w as reflectors c + 1 … c + 4 left it). Written out,
-        // f_c = d_c (u_c · w⁰ + Σ_k f_{c+k} G_{c,k}) with w⁰ the vector before any of them
-        // and G the reflectors' overlaps (`StructuredWorkspace::overlaps`): the chain of
-        // dependent operations is one multiply-add per column instead of a dot product;
-        // then w⁰ + Σ f_c u_c in one pass.
+    }
+
+    /// Row k of Rᵀ z = rhs (the own columns): R's column k, rows k − 5 … k, is band[k][0..=5].
+    #[inline(always)]
+    fn forward(&mut self, k: usize, y: f64) {
+        let col = &self.band[k];
+        let prev: &[f64; 5] = self.w[k..k + 5].try_into().expect("5 entries");
+        let acc = y
+            - (col[0] * prev[0] + col[1] * prev[1] + col[2] * prev[2] + col[3] * prev[3])
+            - col[4] * prev[4];
+        self.w[REFLECTOR + k] = acc * self.inv_diag[k];
+    }
+
+    /// R's column `c` (a separator's) times z over the own rows: window entries 0 … `top`
+    /// (rows c − 5 … c − 5 + top − 1, all below `own`).
+    fn column_dot(&self, c: usize, top: usize) -> f64 {
+        self.band[c][..top].iter().zip(&self.w[c..c + top]).map(|(a, b)| a * b).sum()
+    }
+
+    /// A border column (cone or open end) times z over the own rows.
+    fn border_dot(&self, col: &[f64]) -> f64 {
+        col[..self.own].iter().zip(&self.w[REFLECTOR..REFLECTOR + self.own]).map(|(a, b)| a * b).sum()
+    }
+
+    /// Reflector c applied in `back`'s order. f_c = d_c u_c · w, with w as reflectors
+    /// c + 1 … c + 4 left it; written out, f_c = d_c (u_c · w⁰ + Σ_k f_{c+k} G_{c,k}) with w⁰
+    /// the vector before any of them and G the overlaps (`overlaps`): the chain of
+    /// dependent operations is one multiply-add per column instead of a dot product.
+    #[inline(always)]
+    fn back(&mut self, c: usize) {
+        let b = &self.band[c];
+        let [u0, d] = self.refl[c];
+        let y: &[f64; 5] = self.w[REFLECTOR + c..REFLECTOR + c + 5].try_into().expect("5 entries");
+        let g = &self.overlap[c];
         let f = &mut self.f;
-        f.clear();
-        f.resize(links + REFLECTOR, 0.0);
-        for c in (0..links).rev() {
-            let b = &self.band[c];
-            let [u0, d] = self.refl[c];
-            let y: &[f64; 5] = w[p + c..p + c + 5].try_into().expect("5 entries");
-            let g = &self.overlap[c];
-            let dot = (u0 * y[0] + b[DIAG + 1] * y[1])
-                + (b[DIAG + 2] * y[2] + (b[DIAG + 3] * y[3] + b[DIAG + 4] * y[4]));
-            let early = d * (dot + (g[1] * f[c + 2] + (g[2] * f[c + 3] + g[3] * f[c + 4])));
-            f[c] = early + (d * g[0]) * f[c + 1];
-        }
-        for (c, ((b, r), &fc)) in self.band.iter().zip(&self.refl).zip(f.iter()).enumerate() {
-            let y = five(w, p + c);
+        let dot = (u0 * y[0] + b[DIAG + 1] * y[1])
+            + (b[DIAG + 2] * y[2] + (b[DIAG + 3] * y[3] + b[DIAG + 4] * y[4]));
+        let early = d * (dot + (g[1] * f[c + 2] + (g[2] * f[c + 3] + g[3] * f[c + 4])));
+        f[c] = early + (d * g[0]) * f[c + 1];
+    }
+
+    /// Clears the multipliers of `back`.
+    fn start_back(&mut self) {
+        self.f.clear();
+        self.f.resize(self.own + REFLECTOR, 0.0);
+    }
+
+    /// w⁰ + Σ f_c u_c in one pass, after `back` has run for every own column.
+    fn finish_back(&mut self) {
+        let w = &mut self.w[..];
+        for (c, ((b, r), &fc)) in self.band.iter().zip(&self.refl).zip(self.f.iter()).enumerate() {
+            let y = five(w, REFLECTOR + c);
             y[0] += fc * r[0];
             y[1..].iter_mut().zip(&b[DIAG + 1..]).for_each(|(yi, ui)| *yi += fc * ui);
         }
     }
 
     /// G_{c,k} = u_c[k..] · u_{c+k}[..5 − k] for k = 1 … 4: the overlaps of reflector c with
-    /// the next four (zero past the last), for [`StructuredWorkspace::substitute`].
+    /// the next four (zero past the last), for `back`.
     fn overlaps(&mut self) {
-        let links = self.refl.len();
+        let own = self.own;
         // u_c in rows: (u₀, the tail); the padding columns are zero.
         let mut u = std::mem::take(&mut self.u);
         u.clear();
@@ -305,9 +410,9 @@ impl StructuredWorkspace {
                 .zip(&self.refl)
                 .map(|(b, r)| [r[0], b[DIAG + 1], b[DIAG + 2], b[DIAG + 3], b[DIAG + 4]]),
         );
-        u.resize(links + REFLECTOR, [0.0; REFLECTOR]);
+        u.resize(own + REFLECTOR, [0.0; REFLECTOR]);
         self.overlap.clear();
-        self.overlap.resize(links, [0.0; 4]);
+        self.overlap.resize(own, [0.0; 4]);
         for (c, g) in self.overlap.iter_mut().enumerate() {
             let (a, b1, b2, b3, b4) = (&u[c], &u[c + 1], &u[c + 2], &u[c + 3], &u[c + 4]);
             g[0] = (a[1] * b1[0] + a[2] * b1[1]) + (a[3] * b1[2] + a[4] * b1[3]);
@@ -317,12 +422,164 @@ impl StructuredWorkspace {
         }
         self.u = u;
     }
+}
 
-    /// The residuals of U = w[5..5 + 2n]: into `rhs` the normalised ones (factorisation
-    /// order); returns ‖A U − Y‖² and ‖Y‖² on the unscaled rows.
-    fn residual(&mut self, sys: &BorderedSystem) -> (f64, f64) {
-        let links = self.refl.len();
-        let u = &self.w[REFLECTOR..REFLECTOR + links + 3];
+/// The local row of the right half that holds global unknown `g` (and back: the map is its
+/// own inverse): agent j is local agent n − 1 − j, its (u_α, u_V) order kept.
+#[inline(always)]
+fn mirrored(n: usize, g: usize) -> usize {
+    2 * n - 1 - (g ^ 1)
+}
+
+/// The buffers of [`solve_structured`], reused from step to step.
+#[derive(Debug, Clone, Default)]
+pub struct StructuredWorkspace {
+    /// The left half (agents 1 … m; all of them when unsplit) and the right one
+    /// (agents n … m + 1, numbered from agent n).
+    halves: [Half; 2],
+    /// Whether this solve is split.
+    split: bool,
+    /// Right sides in the factorisation's order of A's rows ("slots"): the left half's own
+    /// links, the right half's, the separators, the cone, the open end.
+    rhs: Vec<f64>,
+    /// 1 / the norm of each row, in slot order.
+    inv_norm: Vec<f64>,
+    /// The graph index of the link in each slot.
+    edge: Vec<usize>,
+    /// The final dense stage, column by column (separators, cone, open end) over the
+    /// halves' leftover rows; after its QR, R₂ on and above the diagonal and the reflectors'
+    /// tails below.
+    fin: [[f64; FINAL_ROWS]; FINAL_COLS],
+    /// (u₀, d) of the final stage's reflectors.
+    fin_refl: [[f64; 2]; FINAL_COLS],
+    /// Rows and columns of the final stage (3 × 2 unsplit, 6 × 5 split).
+    fin_rows: usize,
+    fin_cols: usize,
+    /// A refinement's correction, 2n.
+    corr: Vec<f64>,
+}
+
+impl StructuredWorkspace {
+    /// Dense Householder QR of the final stage; returns its smallest and largest |R_kk|.
+    fn factor_final(&mut self) -> (f64, f64) {
+        let (rows, cols) = (self.fin_rows, self.fin_cols);
+        let (mut d_min, mut d_max) = (f64::INFINITY, 0.0f64);
+        for j in 0..cols {
+            let x = &self.fin[j];
+            let norm = x[j..rows].iter().map(|v| v * v).sum::<f64>().sqrt();
+            let beta = if x[j] >= 0.0 { -norm } else { norm };
+            let u0 = x[j] - beta;
+            let bu = beta * u0;
+            let d = if bu != 0.0 { 1.0 / bu } else { 0.0 };
+            self.fin_refl[j] = [u0, d];
+            self.fin[j][j] = beta;
+            (d_min, d_max) = (d_min.min(beta.abs()), d_max.max(beta.abs()));
+            let (done, later) = self.fin.split_at_mut(j + 1);
+            let tail = &done[j][j + 1..rows];
+            for y in later[..cols - j - 1].iter_mut() {
+                let f = d * (u0 * y[j] + tail.iter().zip(&y[j + 1..rows]).map(|(a, b)| a * b).sum::<f64>());
+                y[j] += f * u0;
+                y[j + 1..rows].iter_mut().zip(tail).for_each(|(yi, ui)| *yi += f * ui);
+            }
+        }
+        (d_min, d_max)
+    }
+
+    /// The halves' w = Q R⁻ᵀ rhs (the minimum-norm solution for the normalised rows, in the
+    /// halves' local rows; `gather` puts it in U's order).
+    fn substitute(&mut self, rhs: &[f64]) {
+        let p = REFLECTOR;
+        let halves = if self.split { 2 } else { 1 };
+        for h in &mut self.halves[..halves] {
+            h.w.clear();
+            h.w.resize(p + 2 * h.agents + p, 0.0);
+        }
+        let [left, right] = &mut self.halves;
+        let own_l = left.own;
+        // Rᵀ z = rhs on each half's own columns: two independent chains, interleaved.
+        if self.split {
+            let own_r = right.own;
+            let (rhs_l, rhs_r) = (&rhs[..own_l], &rhs[own_l..own_l + own_r]);
+            for (k, (&yl, &yr)) in rhs_l.iter().zip(rhs_r).enumerate() {
+                left.forward(k, yl);
+                right.forward(k, yr);
+            }
+            for (k, &yr) in rhs_r.iter().enumerate().skip(own_l) {
+                right.forward(k, yr);
+            }
+        } else {
+            for (k, &y) in rhs[..own_l].iter().enumerate() {
+                left.forward(k, y);
+            }
+        }
+        // The final stage's rows of Rᵀ: each column's R entries in the halves' own rows,
+        // then R₂ᵀ, lower triangular.
+        let (rows, cols) = (self.fin_rows, self.fin_cols);
+        let first = rhs.len() - cols;
+        let seps = cols - 2;
+        let mut z = [0.0; FINAL_ROWS];
+        for j in 0..cols {
+            let mut s = rhs[first + j];
+            if j < seps {
+                s -= left.column_dot(own_l + j, DIAG - j) + right.column_dot(right.own + 2 - j, DIAG - 2 + j);
+            } else {
+                let cone = j == seps;
+                let dot = |h: &Half| h.border_dot(if cone { &h.cone } else { &h.open });
+                s -= dot(left) + if self.split { dot(right) } else { 0.0 };
+            }
+            s -= (0..j).map(|i| self.fin[j][i] * z[i]).sum::<f64>();
+            z[j] = s / self.fin[j][j];
+        }
+        // The final stage's reflectors in reverse order, on [z; 0].
+        for j in (0..cols).rev() {
+            let [u0, d] = self.fin_refl[j];
+            let tail = &self.fin[j][j + 1..rows];
+            let f = d * (u0 * z[j] + tail.iter().zip(&z[j + 1..rows]).map(|(a, b)| a * b).sum::<f64>());
+            z[j] += f * u0;
+            z[j + 1..rows].iter_mut().zip(tail).for_each(|(zi, ui)| *zi += f * ui);
+        }
+        left.w[p + own_l..p + own_l + LEFTOVER].copy_from_slice(&z[..LEFTOVER]);
+        // Then each half's reflectors in reverse order: interleaved too.
+        left.start_back();
+        if self.split {
+            let own_r = right.own;
+            right.w[p + own_r..p + own_r + LEFTOVER].copy_from_slice(&z[LEFTOVER..2 * LEFTOVER]);
+            right.start_back();
+            for c in (own_l..own_r).rev() {
+                right.back(c);
+            }
+            for c in (0..own_l).rev() {
+                left.back(c);
+                right.back(c);
+            }
+            right.finish_back();
+        } else {
+            for c in (0..own_l).rev() {
+                left.back(c);
+            }
+        }
+        left.finish_back();
+    }
+
+    /// The halves' solution in U's order, into `out` (2n).
+    fn gather(&self, n: usize, out: &mut Vec<f64>) {
+        let p = REFLECTOR;
+        let left = &self.halves[0];
+        out.clear();
+        out.extend_from_slice(&left.w[p..p + 2 * left.agents]);
+        if self.split {
+            let right = &self.halves[1];
+            out.resize(2 * n, 0.0);
+            for (r, &v) in right.w[p..p + 2 * right.agents].iter().enumerate() {
+                out[mirrored(n, r)] = v;
+            }
+        }
+    }
+
+    /// The residuals of U: into `rhs` the normalised ones (slot order); returns
+    /// ‖A U − Y‖² and ‖Y‖² on the unscaled rows.
+    fn residual(&mut self, sys: &BorderedSystem, u: &[f64]) -> (f64, f64) {
+        let links = sys.links.len();
         let (mut res2, mut y2) = (0.0, 0.0);
         for ((r, &e), &inv) in self.rhs[..links].iter_mut().zip(&self.edge).zip(&self.inv_norm) {
             let p = &sys.links[e];
@@ -353,7 +610,6 @@ pub fn solve_structured(
     let cols = 2 * n;
     let links = sys.links.len();
     let rows = links + 2;
-    let pad = REFLECTOR;
     if n < 2 || links + 3 != cols {
         return Err(SolveError::NotBanded { row: 0 });
     }
@@ -371,24 +627,32 @@ pub fn solve_structured(
     if cone2 <= tiny2 {
         return fail(sys, SolveError::ZeroRow { row: 0 });
     }
-    // One pass over the link rows: banded order (the chain link of agent i is column 2i,
-    // its brace column 2i + 1), norms, the finite check, the windows.
-    ws.band.clear();
-    ws.band.resize(links + pad, [0.0; WINDOW]);
+    // The split: agents 0 … m − 1 on the left, m … n − 1 on the right (numbered from n − 1).
+    let split = n >= SPLIT_FROM;
+    ws.split = split;
+    let m = if split { n / 2 } else { n };
+    let seps = if split { SEPARATORS } else { 0 };
+    ws.halves[0].reset(m, seps);
+    if split {
+        ws.halves[1].reset(n - m, seps);
+    }
+    let own_l = ws.halves[0].own;
+    let own_r = if split { ws.halves[1].own } else { 0 };
     ws.rhs.clear();
     ws.rhs.resize(rows, 0.0);
     ws.inv_norm.clear();
     ws.inv_norm.resize(rows, 0.0);
     ws.edge.clear();
     ws.edge.resize(links, usize::MAX);
+    // One pass over the link rows: norms, the finite check, the windows. Link (i, j),
+    // i < j = i + δ, is column 2i + δ − 1 of the left half if i < m (with agent i's
+    // coefficients, and j's if j < m too), and column 2j' + δ − 1 of the right half, j' =
+    // n − 1 − j, if j ≥ m; a link with both parts is a separator.
+    let [left, right] = &mut ws.halves;
     for (e, p) in sys.links.iter().enumerate() {
         let (i, j) = (p.i.min(p.j), p.i.max(p.j));
-        let c = match j - i {
-            1 => 2 * i,
-            2 => 2 * i + 1,
-            _ => usize::MAX,
-        };
-        if j >= n || c >= links || ws.edge[c] != usize::MAX {
+        let delta = j - i;
+        if j >= n || !(delta == 1 || delta == 2) {
             return fail(sys, SolveError::NotBanded { row: 1 + e });
         }
         let (norm2, finite_row) = pair_norm2(p);
@@ -397,15 +661,44 @@ pub fn solve_structured(
             return fail(sys, SolveError::ZeroRow { row: 1 + e });
         }
         let inv = 1.0 / norm2.sqrt();
-        let col = &mut ws.band[c];
-        // Row 2·agent + k of column c sits at window index 2·agent + k + DIAG − c.
-        for (agent, coef) in [(p.i, p.coef_i), (p.j, p.coef_j)] {
-            col[2 * agent + DIAG - c] += coef[0] * inv;
-            col[2 * agent + 1 + DIAG - c] += coef[1] * inv;
+        let (mut c_left, mut c_right) = (usize::MAX, usize::MAX);
+        if i < m {
+            let c = 2 * i + delta - 1;
+            let mut col = [0.0; WINDOW];
+            // Row 2·agent + k of column c sits at window index 2·agent + k + DIAG − c.
+            for (agent, coef) in [(p.i, p.coef_i), (p.j, p.coef_j)] {
+                if agent < m {
+                    col[2 * agent + DIAG - c] = coef[0] * inv;
+                    col[2 * agent + 1 + DIAG - c] = coef[1] * inv;
+                }
+            }
+            left.band[c] = col;
+            c_left = c;
         }
-        ws.rhs[c] = p.rhs * inv;
-        ws.inv_norm[c] = inv;
-        ws.edge[c] = e;
+        if j >= m {
+            let c = 2 * (n - 1 - j) + delta - 1;
+            let mut col = [0.0; WINDOW];
+            for (agent, coef) in [(p.i, p.coef_i), (p.j, p.coef_j)] {
+                if agent >= m {
+                    let r = mirrored(n, 2 * agent);
+                    col[r + DIAG - c] = coef[0] * inv;
+                    col[r + 1 + DIAG - c] = coef[1] * inv;
+                }
+            }
+            right.band[c] = col;
+            c_right = c;
+        }
+        let slot = match (c_left != usize::MAX, c_right != usize::MAX) {
+            (true, true) => own_l + own_r + (c_left - own_l),
+            (true, false) => c_left,
+            _ => own_l + c_right,
+        };
+        if ws.edge[slot] != usize::MAX {
+            return fail(sys, SolveError::NotBanded { row: 1 + e });
+        }
+        ws.rhs[slot] = p.rhs * inv;
+        ws.inv_norm[slot] = inv;
+        ws.edge[slot] = e;
     }
     let (open2, finite_open) = pair_norm2(&sys.open_end);
     if !(finite & finite_open) {
@@ -419,79 +712,90 @@ pub fn solve_structured(
     ws.rhs[links + 1] = sys.open_end.rhs * open_inv;
     ws.inv_norm[links] = cone_inv;
     ws.inv_norm[links + 1] = open_inv;
-    ws.cone.clear();
-    ws.cone.extend(sys.cone.iter().map(|v| v * cone_inv));
-    ws.cone.resize(cols + pad, 0.0);
-    ws.open.clear();
-    ws.open.resize(cols + pad, 0.0);
+    left.cone[..2 * m].iter_mut().zip(&sys.cone).for_each(|(c, v)| *c = v * cone_inv);
+    if split {
+        for (r, c) in right.cone[..2 * (n - m)].iter_mut().enumerate() {
+            *c = sys.cone[mirrored(n, r)] * cone_inv;
+        }
+    }
     let o = &sys.open_end;
     for (agent, coef) in [(o.i, o.coef_i), (o.j, o.coef_j)] {
-        ws.open[2 * agent] += coef[0] * open_inv;
-        ws.open[2 * agent + 1] += coef[1] * open_inv;
-    }
-    // Stage 1: Householder QR of the banded link block, the border columns carried along.
-    ws.refl.clear();
-    ws.refl.resize(links, [0.0; 2]);
-    ws.inv_diag.clear();
-    ws.inv_diag.resize(links, 0.0);
-    let (mut d_min, mut d_max) = (f64::INFINITY, 0.0f64);
-    for c in 0..links {
-        let x: [f64; REFLECTOR] = ws.band[c][DIAG..].try_into().expect("5 entries");
-        let (beta, u0, d) = house5(&x);
-        ws.band[c][DIAG] = beta;
-        ws.refl[c] = [u0, d];
-        ws.inv_diag[c] = 1.0 / beta;
-        (d_min, d_max) = (d_min.min(beta.abs()), d_max.max(beta.abs()));
-        let u = [u0, x[1], x[2], x[3], x[4]];
-        // Later link columns whose window holds rows c … c + 4: c + 1 … c + 5 (padded).
-        let later = &mut ws.band[c + 1..c + 1 + REFLECTOR];
-        for (k, col) in later.iter_mut().enumerate() {
-            apply5(&u, d, five(col, DIAG - 1 - k));
+        if agent < m {
+            left.open[2 * agent] += coef[0] * open_inv;
+            left.open[2 * agent + 1] += coef[1] * open_inv;
+        } else {
+            let r = mirrored(n, 2 * agent);
+            right.open[r] += coef[0] * open_inv;
+            right.open[r + 1] += coef[1] * open_inv;
         }
-        apply5(&u, d, five(&mut ws.cone, c));
-        apply5(&u, d, five(&mut ws.open, c));
     }
-    // Stage 2: QR of the last 3 rows of the border, C₂ = Q₂ R₂.
-    let c0 = [ws.cone[links], ws.cone[links + 1], ws.cone[links + 2]];
-    let (r00, u0a, da) = house(&c0);
-    let mut c1 = [ws.open[links], ws.open[links + 1], ws.open[links + 2]];
-    apply(&[u0a, c0[1], c0[2]], da, &mut c1);
-    let (r11, u0b, db) = house(&[c1[1], c1[2]]);
-    let r01 = c1[0];
+    // Stage 1: Householder QR of each half's own links, the separators and the border
+    // carried along; the two halves' chains are independent, and interleaved.
+    if split {
+        for c in 0..own_l {
+            left.factor(c);
+            right.factor(c);
+        }
+        for c in own_l..own_r {
+            right.factor(c);
+        }
+    } else {
+        for c in 0..own_l {
+            left.factor(c);
+        }
+    }
+    // Stage 2: the halves' leftover rows of the separators and the border, a dense QR.
+    let (fin_rows, fin_cols) = (LEFTOVER * (1 + usize::from(split)), seps + 2);
+    ws.fin = [[0.0; FINAL_ROWS]; FINAL_COLS];
+    (ws.fin_rows, ws.fin_cols) = (fin_rows, fin_cols);
+    for t in 0..LEFTOVER {
+        for s in 0..seps {
+            // Separator s is left column own_l + s and right column own_r + 2 − s.
+            ws.fin[s][t] = left.band[own_l + s][DIAG + t - s];
+            ws.fin[s][LEFTOVER + t] = right.band[own_r + 2 - s][DIAG + t + s - 2];
+        }
+        ws.fin[seps][t] = left.cone[own_l + t];
+        ws.fin[seps + 1][t] = left.open[own_l + t];
+        if split {
+            ws.fin[seps][LEFTOVER + t] = right.cone[own_r + t];
+            ws.fin[seps + 1][LEFTOVER + t] = right.open[own_r + t];
+        }
+    }
+    let (f_min, f_max) = ws.factor_final();
     // Rank test on R's diagonal.
-    for d in [r00.abs(), r11.abs()] {
-        (d_min, d_max) = (d_min.min(d), d_max.max(d));
-    }
+    let halves = &ws.halves[..1 + usize::from(split)];
+    let d_min = halves.iter().fold(f_min, |a, h| a.min(h.d_min));
+    let d_max = halves.iter().fold(f_max, |a, h| a.max(h.d_max));
     if d_max.is_nan() || d_min.is_nan() {
         return Err(SolveError::NonFinite);
     }
     let cutoff = RELATIVE_CUTOFF * d_max;
     if d_min <= cutoff {
-        let above = |d: f64| usize::from(d > cutoff);
-        let rank = ws.band[..links].iter().map(|col| above(col[DIAG].abs())).sum::<usize>()
-            + above(r00.abs())
-            + above(r11.abs());
+        let above = |d: f64| usize::from(d.abs() > cutoff);
+        let rank = halves.iter().flat_map(|h| &h.band[..h.own]).map(|col| above(col[DIAG])).sum::<usize>()
+            + (0..fin_cols).map(|j| above(ws.fin[j][j])).sum::<usize>();
         return Err(SolveError::RankDeficient { rank, rows, sigma_ratio: d_min / d_max });
     }
-    ws.stage2 = [r00, r01, r11, u0a, da, u0b, db, c1[2]];
-    ws.overlaps();
-    ws.c2_tail = [c0[1], c0[2]];
+    for h in &mut ws.halves[..1 + usize::from(split)] {
+        h.overlaps();
+    }
     // Rᵀ z = P Y by forward substitution, U = Q z (StructuredWorkspace::substitute).
     let rhs = std::mem::take(&mut ws.rhs);
     ws.substitute(&rhs);
     ws.rhs = rhs;
-    let (mut res2, y2) = ws.residual(sys);
-    u.clear();
-    u.extend_from_slice(&ws.w[pad..pad + cols]);
+    ws.gather(n, u);
+    let (mut res2, y2) = ws.residual(sys, u);
     // Iterative refinement with the same factors, as the SVD path does, where the first
     // solution needs it: the residual of the normalised rows, solved again, added.
     if res2 > REFINE_ABOVE * REFINE_ABOVE * y2 {
         let r = std::mem::take(&mut ws.rhs);
         ws.substitute(&r);
         ws.rhs = r;
-        u.iter_mut().zip(&ws.w[pad..]).for_each(|(ui, di)| *ui += di);
-        ws.w[pad..pad + cols].copy_from_slice(u);
-        res2 = ws.residual(sys).0;
+        let mut corr = std::mem::take(&mut ws.corr);
+        ws.gather(n, &mut corr);
+        u.iter_mut().zip(&corr).for_each(|(ui, di)| *ui += di);
+        ws.corr = corr;
+        res2 = ws.residual(sys, u).0;
     }
     // The residual on the unscaled rows (SPEC §5).
     let (residual, scale) = (res2.sqrt(), y2.sqrt());
