@@ -307,50 +307,91 @@ impl Half {
         (self.d_min, self.d_max) = (f64::INFINITY, 0.0);
     }
 
-    /// Householder step of own column c: its reflector, applied to the columns whose
-    /// windows hold non-zeros in its rows and to the border. The band's pattern decides
-    /// which (zeros skipped, so the same result to the bit as the full 5 × 5 update): a
-    /// chain link (even c = 2i, rows 2i … 2i+3 before its step; row 2i + 4 is first filled
-    /// by the brace after it) has a 4-entry reflector, and of the columns c + 1 … c + 5 only
-    /// c + 1 … c + 3 have non-zeros in its rows; a brace (odd c) has 5 entries and reaches
-    /// c + 1 … c + 4 (column c + 5 starts below row c + 4).
+    /// Householder step of own column c, in three parts (so that the loop can put the two
+    /// halves' square roots and divisions next to each other: the CPU's reorder window
+    /// holds both chains only if their dependent operations are close in program order).
+    /// [`Half::reflect`] makes column c's reflector from `x`, its rows c … c + 4 as the
+    /// previous step left them; [`Half::next`] applies it to column c + 1 and returns that
+    /// column's rows c + 1 … c + 5, the next `x` (passed in registers: stored and loaded
+    /// back at a one-row shift they would make a store-forwarding stall on the chain);
+    /// [`Half::rest`] applies it to the other columns that hold non-zeros in its rows and
+    /// to the border. The band's pattern decides which (zeros skipped, so the same result
+    /// to the bit as the full 5 × 5 update): a chain link (even c = 2i, rows 2i … 2i+3
+    /// before its step; row 2i + 4 is first filled by the brace after it) has a 4-entry
+    /// reflector, and of the columns c + 1 … c + 5 only c + 1 … c + 3 have non-zeros in its
+    /// rows; a brace (odd c) has 5 entries and reaches c + 1 … c + 4 (column c + 5 starts
+    /// below row c + 4).
     #[inline(always)]
-    fn factor(&mut self, c: usize) {
-        let x: [f64; REFLECTOR] = self.band[c][DIAG..].try_into().expect("5 entries");
-        let chain = c.is_multiple_of(2);
-        let (beta, u0, d) = if chain { house4(&x) } else { house5(&x) };
+    fn reflect(&mut self, c: usize, x: [f64; REFLECTOR]) -> ([f64; REFLECTOR], f64) {
+        let (beta, u0, d) = if c.is_multiple_of(2) { house4(&x) } else { house5(&x) };
         self.band[c][DIAG] = beta;
         self.refl[c] = [u0, d];
         // 1 / β = u₀ d (d = 1 / (β u₀)): no second division on the divider, which the
         // square roots and the other division keep busy.
         self.inv_diag[c] = u0 * d;
         (self.d_min, self.d_max) = (self.d_min.min(beta.abs()), self.d_max.max(beta.abs()));
-        let u = [u0, x[1], x[2], x[3], x[4]];
-        let later = &mut self.band[c + 1..c + 1 + REFLECTOR];
-        if chain {
-            for (k, col) in later[..3].iter_mut().enumerate() {
-                apply4(&u, d, five(col, DIAG - 1 - k));
-            }
-            apply4(&u, d, five(&mut self.cone, c));
-            apply4(&u, d, five(&mut self.open, c));
+        ([u0, x[1], x[2], x[3], x[4]], d)
+    }
+
+    /// Reflector c on column c + 1; returns its rows c + 1 … c + 5 ([`Half::reflect`]).
+    #[inline(always)]
+    fn next(&mut self, c: usize, u: &[f64; REFLECTOR], d: f64) -> [f64; REFLECTOR] {
+        let col = &mut self.band[c + 1];
+        let y = five(col, DIAG - 1);
+        if c.is_multiple_of(2) {
+            apply4(u, d, y)
         } else {
-            for (k, col) in later[..4].iter_mut().enumerate() {
-                apply5(&u, d, five(col, DIAG - 1 - k));
+            apply5(u, d, y)
+        }
+        [y[1], y[2], y[3], y[4], col[DIAG + 4]]
+    }
+
+    /// Reflector c on columns c + 2 … c + 3 (chain) or c + 4 (brace) and the border
+    /// ([`Half::reflect`]).
+    #[inline(always)]
+    fn rest(&mut self, c: usize, u: &[f64; REFLECTOR], d: f64) {
+        let later = &mut self.band[c + 2..c + REFLECTOR];
+        if c.is_multiple_of(2) {
+            for (k, col) in later[..2].iter_mut().enumerate() {
+                apply4(u, d, five(col, DIAG - 2 - k));
             }
-            apply5(&u, d, five(&mut self.cone, c));
-            apply5(&u, d, five(&mut self.open, c));
+            apply4(u, d, five(&mut self.cone, c));
+            apply4(u, d, five(&mut self.open, c));
+        } else {
+            for (k, col) in later[..3].iter_mut().enumerate() {
+                apply5(u, d, five(col, DIAG - 2 - k));
+            }
+            apply5(u, d, five(&mut self.cone, c));
+            apply5(u, d, five(&mut self.open, c));
         }
     }
 
-    /// Row k of Rᵀ z = rhs (the own columns): R's column k, rows k − 5 … k, is band[k][0..=5].
+    /// The whole step of column c ([`Half::reflect`]).
     #[inline(always)]
-    fn forward(&mut self, k: usize, y: f64) {
+    fn factor(&mut self, c: usize, x: [f64; REFLECTOR]) -> [f64; REFLECTOR] {
+        let (u, d) = self.reflect(c, x);
+        let next = self.next(c, &u, d);
+        self.rest(c, &u, d);
+        next
+    }
+
+    /// Column 0's rows 0 … 4, the first `x` of [`Half::factor`].
+    fn first(&self) -> [f64; REFLECTOR] {
+        self.band[0][DIAG..].try_into().expect("5 entries")
+    }
+
+    /// Row k of Rᵀ z = rhs (the own columns): R's column k, rows k − 5 … k, is band[k][0..=5].
+    /// `prev` is z's entries k − 5 … k − 1, carried in registers (as [`Half::factor`]'s
+    /// column); returns entries k − 4 … k.
+    #[inline(always)]
+    fn forward(&mut self, k: usize, y: f64, prev: [f64; 5]) -> [f64; 5] {
         let col = &self.band[k];
-        let prev: &[f64; 5] = self.w[k..k + 5].try_into().expect("5 entries");
         let acc = y
             - (col[0] * prev[0] + col[1] * prev[1] + col[2] * prev[2] + col[3] * prev[3])
             - col[4] * prev[4];
-        self.w[REFLECTOR + k] = acc * self.inv_diag[k];
+        let z = acc * self.inv_diag[k];
+        self.w[REFLECTOR + k] = z;
+        [prev[1], prev[2], prev[3], prev[4], z]
     }
 
     /// R's column `c` (a separator's) times z over the own rows: window entries 0 … `top`
@@ -368,17 +409,19 @@ impl Half {
     /// c + 1 … c + 4 left it; written out, f_c = d_c (u_c · w⁰ + Σ_k f_{c+k} G_{c,k}) with w⁰
     /// the vector before any of them and G the overlaps (`overlaps`): the chain of
     /// dependent operations is one multiply-add per column instead of a dot product.
+    /// `fs` is f_{c+1} … f_{c+4}, carried in registers; returns f_c … f_{c+3}.
     #[inline(always)]
-    fn back(&mut self, c: usize) {
+    fn back(&mut self, c: usize, fs: [f64; 4]) -> [f64; 4] {
         let b = &self.band[c];
         let [u0, d] = self.refl[c];
         let y: &[f64; 5] = self.w[REFLECTOR + c..REFLECTOR + c + 5].try_into().expect("5 entries");
         let g = &self.overlap[c];
-        let f = &mut self.f;
         let dot = (u0 * y[0] + b[DIAG + 1] * y[1])
             + (b[DIAG + 2] * y[2] + (b[DIAG + 3] * y[3] + b[DIAG + 4] * y[4]));
-        let early = d * (dot + (g[1] * f[c + 2] + (g[2] * f[c + 3] + g[3] * f[c + 4])));
-        f[c] = early + (d * g[0]) * f[c + 1];
+        let early = d * (dot + (g[1] * fs[1] + (g[2] * fs[2] + g[3] * fs[3])));
+        let fc = early + (d * g[0]) * fs[0];
+        self.f[c] = fc;
+        [fc, fs[0], fs[1], fs[2]]
     }
 
     /// Clears the multipliers of `back`.
@@ -500,16 +543,18 @@ impl StructuredWorkspace {
         if self.split {
             let own_r = right.own;
             let (rhs_l, rhs_r) = (&rhs[..own_l], &rhs[own_l..own_l + own_r]);
+            let (mut zl, mut zr) = ([0.0; 5], [0.0; 5]);
             for (k, (&yl, &yr)) in rhs_l.iter().zip(rhs_r).enumerate() {
-                left.forward(k, yl);
-                right.forward(k, yr);
+                zl = left.forward(k, yl, zl);
+                zr = right.forward(k, yr, zr);
             }
             for (k, &yr) in rhs_r.iter().enumerate().skip(own_l) {
-                right.forward(k, yr);
+                zr = right.forward(k, yr, zr);
             }
         } else {
+            let mut z = [0.0; 5];
             for (k, &y) in rhs[..own_l].iter().enumerate() {
-                left.forward(k, y);
+                z = left.forward(k, y, z);
             }
         }
         // The final stage's rows of Rᵀ: each column's R entries in the halves' own rows,
@@ -545,17 +590,19 @@ impl StructuredWorkspace {
             let own_r = right.own;
             right.w[p + own_r..p + own_r + LEFTOVER].copy_from_slice(&z[LEFTOVER..2 * LEFTOVER]);
             right.start_back();
+            let (mut fl, mut fr) = ([0.0; 4], [0.0; 4]);
             for c in (own_l..own_r).rev() {
-                right.back(c);
+                fr = right.back(c, fr);
             }
             for c in (0..own_l).rev() {
-                left.back(c);
-                right.back(c);
+                fl = left.back(c, fl);
+                fr = right.back(c, fr);
             }
             right.finish_back();
         } else {
+            let mut f = [0.0; 4];
             for c in (0..own_l).rev() {
-                left.back(c);
+                f = left.back(c, f);
             }
         }
         left.finish_back();
@@ -664,7 +711,10 @@ pub fn solve_structured(
         let (mut c_left, mut c_right) = (usize::MAX, usize::MAX);
         if i < m {
             let c = 2 * i + delta - 1;
-            let mut col = [0.0; WINDOW];
+            // Cleared and written in place (a window built aside and copied would be read
+            // back by wide loads from narrow stores: a store-forwarding stall per link).
+            let col = &mut left.band[c];
+            *col = [0.0; WINDOW];
             // Row 2·agent + k of column c sits at window index 2·agent + k + DIAG − c.
             for (agent, coef) in [(p.i, p.coef_i), (p.j, p.coef_j)] {
                 if agent < m {
@@ -672,12 +722,12 @@ pub fn solve_structured(
                     col[2 * agent + 1 + DIAG - c] = coef[1] * inv;
                 }
             }
-            left.band[c] = col;
             c_left = c;
         }
         if j >= m {
             let c = 2 * (n - 1 - j) + delta - 1;
-            let mut col = [0.0; WINDOW];
+            let col = &mut right.band[c];
+            *col = [0.0; WINDOW];
             for (agent, coef) in [(p.i, p.coef_i), (p.j, p.coef_j)] {
                 if agent >= m {
                     let r = mirrored(n, 2 * agent);
@@ -685,7 +735,6 @@ pub fn solve_structured(
                     col[r + 1 + DIAG - c] = coef[1] * inv;
                 }
             }
-            right.band[c] = col;
             c_right = c;
         }
         let slot = match (c_left != usize::MAX, c_right != usize::MAX) {
@@ -732,16 +781,22 @@ pub fn solve_structured(
     // Stage 1: Householder QR of each half's own links, the separators and the border
     // carried along; the two halves' chains are independent, and interleaved.
     if split {
+        let (mut xl, mut xr) = (left.first(), right.first());
         for c in 0..own_l {
-            left.factor(c);
-            right.factor(c);
+            let (ul, dl) = left.reflect(c, xl);
+            let (ur, dr) = right.reflect(c, xr);
+            xl = left.next(c, &ul, dl);
+            xr = right.next(c, &ur, dr);
+            left.rest(c, &ul, dl);
+            right.rest(c, &ur, dr);
         }
         for c in own_l..own_r {
-            right.factor(c);
+            xr = right.factor(c, xr);
         }
     } else {
+        let mut x = left.first();
         for c in 0..own_l {
-            left.factor(c);
+            x = left.factor(c, x);
         }
     }
     // Stage 2: the halves' leftover rows of the separators and the border, a dense QR.
