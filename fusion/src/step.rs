@@ -6,7 +6,7 @@ use crate::estimator::{Estimator, EstimatorConfig, Observation};
 use crate::guidance::rows::OpenEndGains;
 use crate::guidance::{
     AgentKin, CagingParams, CagingWorkspace, GripParams, GuidanceError, RigidGraph, TargetView,
-    grip_end_agent,
+    grip_end_agent_framed,
 };
 use lasso_core::Vec2;
 use lasso_core::kinematics::weighted_sum;
@@ -505,7 +505,9 @@ impl Fusion {
             for (end, (k, m)) in [(0, 1), (n - 1, n - 2)].into_iter().enumerate() {
                 // The neighbour's caging controls (SPEC §6), never a grip result.
                 let u_m = [u[2 * m], u[2 * m + 1]];
-                let grip = grip_end_agent(agents, view, k, m, u_m, &self.cfg.grip).ok();
+                // The caging assembly's frames of these agents: no sine or cosine in the link row.
+                let frames = Some(&ws.system.frames[..]);
+                let grip = grip_end_agent_framed(agents, frames, view, k, m, u_m, &self.cfg.grip).ok();
                 let avoided = self.cfg.avoid.is_some().then_some(()).and_then(|()| {
                     Self::avoid_grip(&mut self.avoid, &self.cfg.grip, agents, view, k, m, u_m, grip)
                 });

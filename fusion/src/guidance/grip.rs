@@ -6,7 +6,7 @@
 //! side). This is what the thesis's eqs. 2.3.3–2.3.14 solve in closed form; the direct solve
 //! detects the singular case (heading straight at the centre) instead of dividing by zero.
 
-use super::rows::{cone_coef, cone_target_term, link_row};
+use super::rows::{AgentFrame, cone_coef, cone_target_term, link_row_frames};
 use super::{AgentKin, GuidanceError, TargetView};
 use lasso_core::cone::Cone;
 use lasso_core::kinematics::RelativeState;
@@ -54,7 +54,23 @@ pub fn grip_end_agent(
     u_m: [f64; 2],
     params: &GripParams,
 ) -> Result<[f64; 2], GuidanceError> {
-    let (c, y) = grip_rows(agents, target, k, m, u_m, params)?;
+    grip_end_agent_framed(agents, None, target, k, m, u_m, params)
+}
+
+/// [`grip_end_agent`] with the agents' frames already made (`frames[i]` =
+/// [`AgentFrame::of`] of agent i, as the caging assembly leaves them): the link row then
+/// needs no sine or cosine, and the result is the same to the bit. `None`, or frames of
+/// another length, makes them here.
+pub fn grip_end_agent_framed(
+    agents: &[AgentKin],
+    frames: Option<&[AgentFrame]>,
+    target: &TargetView,
+    k: usize,
+    m: usize,
+    u_m: [f64; 2],
+    params: &GripParams,
+) -> Result<[f64; 2], GuidanceError> {
+    let (c, y) = grip_rows_framed(agents, frames, target, k, m, u_m, params)?;
     let u = solve_grip_2x2(agents[k].speed_mps, c, y, params)
         .map_err(|ratio| GuidanceError::GripSingular { agent: k + 1, ratio })?;
     if u.iter().all(|v| v.is_finite()) {
@@ -76,12 +92,27 @@ pub fn grip_rows(
     u_m: [f64; 2],
     params: &GripParams,
 ) -> Result<([[f64; 2]; 2], [f64; 2]), GuidanceError> {
+    grip_rows_framed(agents, None, target, k, m, u_m, params)
+}
+
+/// [`grip_rows`] with the agents' frames ([`grip_end_agent_framed`]).
+fn grip_rows_framed(
+    agents: &[AgentKin],
+    frames: Option<&[AgentFrame]>,
+    target: &TargetView,
+    k: usize,
+    m: usize,
+    u_m: [f64; 2],
+    params: &GripParams,
+) -> Result<([[f64; 2]; 2], [f64; 2]), GuidanceError> {
     let ag = &agents[k];
     let rel = RelativeState::between(ag.position, ag.velocity(), target.position, target.velocity);
     let cone = Cone::evaluate(&rel, target.radius_m)?;
     // Heading straight at the centre (V_θ → 0) makes the graze row vanish like V_θ while its
     // right side stays near −k_g R²: the controls would grow like 1/V_θ.
-    let v_rel = rel.v_r_mps.hypot(rel.v_theta_mps);
+    // A plain square root, not hypot: the speeds are finite (the cone checked them) and far
+    // from overflow, and this only decides the singular case.
+    let v_rel = (rel.v_r_mps * rel.v_r_mps + rel.v_theta_mps * rel.v_theta_mps).sqrt();
     if rel.v_theta_mps.abs() <= GRIP_SINGULAR_RATIO * v_rel {
         return Err(GuidanceError::GripSingular { agent: k + 1, ratio: rel.v_theta_mps.abs() / v_rel });
     }
@@ -89,7 +120,11 @@ pub fn grip_rows(
     let c1 = cone_coef(&cone, ag, rel.theta_rad, 1.0);
     let y1 = params.k_grip * cone.y_m2 + cone_target_term(&cone, target, rel.theta_rad);
     // Row 2: keep r_km, no stabiliser in the gripping phase.
-    let link = link_row(agents, k, m, None);
+    let pair = match frames {
+        Some(f) if f.len() == agents.len() => [f[k], f[m]],
+        _ => [AgentFrame::of(ag), AgentFrame::of(&agents[m])],
+    };
+    let link = link_row_frames(&pair, 0, 1, None);
     let c2 = link.coef_i;
     let y2 = link.rhs - (link.coef_j[0] * u_m[0] + link.coef_j[1] * u_m[1]);
     Ok(([c1, c2], [y1, y2]))
@@ -150,7 +185,11 @@ pub fn solve_grip_2x2(
     params: &GripParams,
 ) -> Result<[f64; 2], f64> {
     let det = c[0][0] * c[1][1] - c[0][1] * c[1][0];
-    let scale = (c[0][0].hypot(c[0][1])) * (c[1][0].hypot(c[1][1]));
+    // Plain square roots, not hypot, where a norm only decides (the singular test, the
+    // demand's threshold): the rows are far from overflow, and a non-finite one is caught
+    // either way (NaN ratio: singular; an infinite demand: damped).
+    let norm = |a: f64, b: f64| (a * a + b * b).sqrt();
+    let scale = norm(c[0][0], c[0][1]) * norm(c[1][0], c[1][1]);
     let ratio = if scale > 0.0 { det.abs() / scale } else { 0.0 };
     let singular = ratio.is_nan() || ratio <= GRIP_SINGULAR_RATIO;
     let bare = (!singular)
@@ -163,7 +202,7 @@ pub fn solve_grip_2x2(
     let (a0, a1) = (accel(c[0]), accel(c[1]));
     let (n0, n1) = (a0[0].hypot(a0[1]), a1[0].hypot(a1[1]));
     let sine = if n0 > 0.0 && n1 > 0.0 { (a0[0] * a1[1] - a0[1] * a1[0]).abs() / (n0 * n1) } else { 0.0 };
-    let demand = bare.map_or(f64::INFINITY, |u| (speed_mps * u[0]).hypot(u[1]));
+    let demand = bare.map_or(f64::INFINITY, |u| norm(speed_mps * u[0], u[1]));
     if sine >= params.damping_below && demand <= params.damping_above_mps2 {
         // Well posed: the bare law, to the bit.
         return bare.ok_or(ratio);

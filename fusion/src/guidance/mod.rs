@@ -21,7 +21,7 @@ use thiserror::Error;
 
 pub use caging::{CagingParams, CagingSystem, CagingWorkspace};
 pub use graph::RigidGraph;
-pub use grip::{GripParams, grip_end_agent};
+pub use grip::{GripParams, grip_end_agent, grip_end_agent_framed};
 pub use lasso_core::scenario::SolverKind;
 pub use solver::{SolveError, solve_min_norm};
 pub use structured::{BorderedSystem, StructuredWorkspace, solve_structured};

@@ -27,9 +27,13 @@ pub fn tangential_coef(a: &AgentKin, theta_rad: f64) -> [f64; 2] {
 /// Coefficients (u_α, u_V) of one agent's acceleration in ẏ of a cone seen from an observer
 /// it belongs to with weight `weight` (SPEC §5 cone row; SPEC §6 with weight 1):
 /// weight · (∂y/∂V_θ a·e_θ + ∂y/∂V_r a·e_r). ẏ = target term − this · u.
+/// One sin_cos of φ for both gains ([`Cone::lateral_gain`] and [`Cone::longitudinal_gain`]
+/// written out with the same arithmetic, so the same result to the bit).
 pub fn cone_coef(cone: &Cone, a: &AgentKin, theta_rad: f64, weight: f64) -> [f64; 2] {
-    let phi = a.heading_rad - theta_rad;
-    [weight * a.speed_mps * cone.lateral_gain(phi), weight * cone.longitudinal_gain(phi)]
+    let (s, c) = (a.heading_rad - theta_rad).sin_cos();
+    let lateral = cone.dy_dvtheta * c - cone.dy_dvr * s;
+    let longitudinal = cone.dy_dvtheta * s + cone.dy_dvr * c;
+    [weight * a.speed_mps * lateral, weight * longitudinal]
 }
 
 /// The target's known lateral acceleration in ẏ: a_B [∂y/∂V_θ cos(β−θ) − ∂y/∂V_r sin(β−θ)].

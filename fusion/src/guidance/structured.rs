@@ -296,12 +296,13 @@ impl Half {
         // link); only the padding needs clearing.
         self.band.resize(own + separators + REFLECTOR, [0.0; WINDOW]);
         self.band[own + separators..].fill([0.0; WINDOW]);
-        self.refl.clear();
+        // Written whole by the factorisation (every own column) before any read: resized
+        // only, no clearing (a memset per array per step at n = 1024).
         self.refl.resize(own, [0.0; 2]);
-        self.inv_diag.clear();
         self.inv_diag.resize(own, 0.0);
-        self.cone.clear();
+        // The cone column's 2a rows are written by the assembly; its padding is cleared.
         self.cone.resize(2 * agents + REFLECTOR, 0.0);
+        self.cone[2 * agents..].fill(0.0);
         self.open.clear();
         self.open.resize(2 * agents + REFLECTOR, 0.0);
         (self.d_min, self.d_max) = (f64::INFINITY, 0.0);
@@ -424,9 +425,8 @@ impl Half {
         [fc, fs[0], fs[1], fs[2]]
     }
 
-    /// Clears the multipliers of `back`.
+    /// Sizes the multipliers of `back` (each written by `back` before `finish_back` reads it).
     fn start_back(&mut self) {
-        self.f.clear();
         self.f.resize(self.own + REFLECTOR, 0.0);
     }
 
@@ -500,6 +500,10 @@ pub struct StructuredWorkspace {
     fin_cols: usize,
     /// A refinement's correction, 2n.
     corr: Vec<f64>,
+    /// Σ v² of each link row, in graph order.
+    link_norm2: Vec<f64>,
+    /// 1 / the norm of each link row, in graph order.
+    link_inv: Vec<f64>,
 }
 
 impl StructuredWorkspace {
@@ -534,8 +538,12 @@ impl StructuredWorkspace {
         let p = REFLECTOR;
         let halves = if self.split { 2 } else { 1 };
         for h in &mut self.halves[..halves] {
-            h.w.clear();
-            h.w.resize(p + 2 * h.agents + p, 0.0);
+            // Rows p … p + 2a are all written below (z by the forward substitution, the
+            // leftover rows from the final stage); only the padding is cleared.
+            let rows = 2 * h.agents;
+            h.w.resize(p + rows + p, 0.0);
+            h.w[..p].fill(0.0);
+            h.w[p + rows..].fill(0.0);
         }
         let [left, right] = &mut self.halves;
         let own_l = left.own;
@@ -685,12 +693,26 @@ pub fn solve_structured(
     }
     let own_l = ws.halves[0].own;
     let own_r = if split { ws.halves[1].own } else { 0 };
-    ws.rhs.clear();
+    // Every slot of `rhs` and `inv_norm` is written below before any read (a link's slot
+    // once, as `edge` checks, then the cone's and the open end's): resized only.
     ws.rhs.resize(rows, 0.0);
-    ws.inv_norm.clear();
     ws.inv_norm.resize(rows, 0.0);
     ws.edge.clear();
     ws.edge.resize(links, usize::MAX);
+    // The link rows' squared norms, then 1 / their norms in a loop of its own, which the
+    // compiler vectorises (packed square roots and divisions, correctly rounded lane by
+    // lane, so the same values to the bit): in the assembly loop below, a square root and
+    // a division per link on the way to its window's stores held that loop up.
+    ws.link_norm2.clear();
+    ws.link_norm2.extend(sys.links.iter().map(|p| {
+        let (norm2, finite_row) = pair_norm2(p);
+        finite &= finite_row;
+        norm2
+    }));
+    ws.link_inv.resize(links, 0.0);
+    for (inv, &norm2) in ws.link_inv.iter_mut().zip(&ws.link_norm2) {
+        *inv = 1.0 / norm2.sqrt();
+    }
     // One pass over the link rows: norms, the finite check, the windows. Link (i, j),
     // i < j = i + δ, is column 2i + δ − 1 of the left half if i < m (with agent i's
     // coefficients, and j's if j < m too), and column 2j' + δ − 1 of the right half, j' =
@@ -702,12 +724,10 @@ pub fn solve_structured(
         if j >= n || !(delta == 1 || delta == 2) {
             return fail(sys, SolveError::NotBanded { row: 1 + e });
         }
-        let (norm2, finite_row) = pair_norm2(p);
-        finite &= finite_row;
-        if norm2 <= tiny2 {
+        if ws.link_norm2[e] <= tiny2 {
             return fail(sys, SolveError::ZeroRow { row: 1 + e });
         }
-        let inv = 1.0 / norm2.sqrt();
+        let inv = ws.link_inv[e];
         let (mut c_left, mut c_right) = (usize::MAX, usize::MAX);
         if i < m {
             let c = 2 * i + delta - 1;
