@@ -59,10 +59,20 @@ pub struct AgentFrame {
     pub speed_mps: f64,
 }
 
+/// `x.sin_cos()`, returned in registers. Inlined into [`AgentFrame::of`], libm's sincos
+/// wrote sine and cosine straight into the frame being built, 8 bytes each, and the
+/// velocity's packed multiply read them back in one 16-byte load: a store-forwarding stall
+/// per agent (`perf annotate` of the caging assembly at n = 1024). Out of line, the two are
+/// read back one by one. The same values to the bit.
+#[inline(never)]
+fn sin_cos_in_registers(x: f64) -> (f64, f64) {
+    x.sin_cos()
+}
+
 impl AgentFrame {
     /// The frame of `a`: one sin_cos.
     pub fn of(a: &AgentKin) -> AgentFrame {
-        let (s, c) = a.heading_rad.sin_cos();
+        let (s, c) = sin_cos_in_registers(a.heading_rad);
         let tangent = Vec2::new(c, s);
         AgentFrame { position: a.position, velocity: tangent * a.speed_mps, tangent, speed_mps: a.speed_mps }
     }
@@ -105,6 +115,11 @@ fn pair_frames(a: &AgentFrame, b: &AgentFrame) -> Pair {
 }
 
 /// [`link_row`] from the agents' frames.
+///
+/// Inlined: called out of line, it returned its row through the stack field by field, and
+/// the caller's push read it back in 16-byte loads, a store-forwarding stall per link (the
+/// largest single cost of the caging assembly at n = 1024 in `perf annotate`).
+#[inline(always)]
 pub fn link_row_frames(frames: &[AgentFrame], i: usize, j: usize, stab: Option<LinkStabiliser>) -> PairRow {
     let (fi, fj) = (&frames[i], &frames[j]);
     let p = pair_frames(fi, fj);
