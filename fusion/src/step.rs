@@ -6,7 +6,7 @@ use crate::estimator::{Estimator, EstimatorConfig, Observation};
 use crate::guidance::rows::{AgentFrame, OpenEndGains};
 use crate::guidance::{
     AgentKin, CagingParams, CagingWorkspace, GripParams, GuidanceError, RigidGraph, TargetView,
-    grip_end_agent,
+    grip_end_agent_framed,
 };
 use lasso_core::Vec2;
 use lasso_core::kinematics::weighted_sum;
@@ -597,7 +597,9 @@ impl Fusion {
             for (end, (k, m)) in [(0, 1), (n - 1, n - 2)].into_iter().enumerate() {
                 // The neighbour's caging controls (SPEC §6), never a grip result.
                 let u_m = [u[2 * m], u[2 * m + 1]];
-                let grip = grip_end_agent(agents, view, k, m, u_m, &self.cfg.grip).ok();
+                // The caging assembly's frames of these agents: no sine or cosine in the link row.
+                let frames = Some(&ws.system.frames[..]);
+                let grip = grip_end_agent_framed(agents, frames, view, k, m, u_m, &self.cfg.grip).ok();
                 let avoided = self.cfg.avoid.is_some().then_some(()).and_then(|()| {
                     Self::avoid_grip(&mut self.avoid, &self.cfg.grip, agents, view, k, m, u_m, grip)
                 });
@@ -621,10 +623,13 @@ impl Fusion {
 /// agent 2 … n − 1 (the agents that keep their caging controls while gripping, SPEC §6), m/s².
 fn inner_demand_mps2(agents: &[AgentKin], u: &[f64]) -> f64 {
     let n = agents.len();
-    // √ of the sum of squares, not libm's `hypot` (an overflow gives ∞, which releases too).
-    (1..n.saturating_sub(1))
-        .map(|i| Vec2::new(agents[i].speed_mps * u[2 * i], u[2 * i + 1]).norm())
-        .fold(0.0, f64::max)
+    // The largest square, then one square root (no hypot per agent: the controls are
+    // finite, checked by the solve, and far from overflow).
+    let square = |i: usize| {
+        let (a, b) = (agents[i].speed_mps * u[2 * i], u[2 * i + 1]);
+        a * a + b * b
+    };
+    (1..n.saturating_sub(1)).map(square).fold(0.0, f64::max).sqrt()
 }
 
 fn check_states(ids: &[u32], states: &[AgentState]) -> Result<(), FusionError> {

@@ -27,9 +27,13 @@ pub fn tangential_coef(a: &AgentKin, theta_rad: f64) -> [f64; 2] {
 /// Coefficients (u_α, u_V) of one agent's acceleration in ẏ of a cone seen from an observer
 /// it belongs to with weight `weight` (SPEC §5 cone row; SPEC §6 with weight 1):
 /// weight · (∂y/∂V_θ a·e_θ + ∂y/∂V_r a·e_r). ẏ = target term − this · u.
+/// One sin_cos of φ for both gains ([`Cone::lateral_gain`] and [`Cone::longitudinal_gain`]
+/// written out with the same arithmetic, so the same result to the bit).
 pub fn cone_coef(cone: &Cone, a: &AgentKin, theta_rad: f64, weight: f64) -> [f64; 2] {
-    let phi = a.heading_rad - theta_rad;
-    [weight * a.speed_mps * cone.lateral_gain(phi), weight * cone.longitudinal_gain(phi)]
+    let (s, c) = (a.heading_rad - theta_rad).sin_cos();
+    let lateral = cone.dy_dvtheta * c - cone.dy_dvr * s;
+    let longitudinal = cone.dy_dvtheta * s + cone.dy_dvr * c;
+    [weight * a.speed_mps * lateral, weight * longitudinal]
 }
 
 /// The target's known lateral acceleration in ẏ: a_B [∂y/∂V_θ cos(β−θ) − ∂y/∂V_r sin(β−θ)].
@@ -70,10 +74,20 @@ pub struct AgentFrame {
     pub speed_mps: f64,
 }
 
+/// `x.sin_cos()`, returned in registers. Inlined into [`AgentFrame::of`], libm's sincos
+/// wrote sine and cosine straight into the frame being built, 8 bytes each, and the
+/// velocity's packed multiply read them back in one 16-byte load: a store-forwarding stall
+/// per agent (`perf annotate` of the caging assembly at n = 1024). Out of line, the two are
+/// read back one by one. The same values to the bit.
+#[inline(never)]
+fn sin_cos_in_registers(x: f64) -> (f64, f64) {
+    x.sin_cos()
+}
+
 impl AgentFrame {
     /// The frame of `a`: one sin_cos.
     pub fn of(a: &AgentKin) -> AgentFrame {
-        let (s, c) = a.heading_rad.sin_cos();
+        let (s, c) = sin_cos_in_registers(a.heading_rad);
         AgentFrame::with_tangent(a, Vec2::new(c, s))
     }
 
@@ -98,10 +112,12 @@ pub fn cone_coef_frame(cone: &Cone, f: &AgentFrame, e: Vec2, weight: f64) -> [f6
 }
 
 /// The pair (i, j) of frames: d = p_j − p_i, its length r, unit vectors e_r and e_θ, and
-/// the relative velocity's components V_r, V_θ (SPEC §2), with one square root.
+/// the relative velocity's components V_r, V_θ (SPEC §2), with one square root and one
+/// division (1 / r).
 struct Pair {
     d: Vec2,
     r: f64,
+    inv_r: f64,
     e_r: Vec2,
     v_r: f64,
     v_t: f64,
@@ -110,13 +126,19 @@ struct Pair {
 fn pair_frames(a: &AgentFrame, b: &AgentFrame) -> Pair {
     let d = b.position - a.position;
     let r = d.dot(d).sqrt();
-    let e_r = d * (1.0 / r);
+    let inv_r = 1.0 / r;
+    let e_r = d * inv_r;
     let e_t = Vec2::new(-e_r.y, e_r.x);
     let dv = b.velocity - a.velocity;
-    Pair { d, r, e_r, v_r: dv.dot(e_r), v_t: dv.dot(e_t) }
+    Pair { d, r, inv_r, e_r, v_r: dv.dot(e_r), v_t: dv.dot(e_t) }
 }
 
 /// [`link_row`] from the agents' frames.
+///
+/// Inlined: called out of line, it returned its row through the stack field by field, and
+/// the caller's push read it back in 16-byte loads, a store-forwarding stall per link (the
+/// largest single cost of the caging assembly at n = 1024 in `perf annotate`).
+#[inline(always)]
 pub fn link_row_frames(frames: &[AgentFrame], i: usize, j: usize, stab: Option<LinkStabiliser>) -> PairRow {
     let (fi, fj) = (&frames[i], &frames[j]);
     let p = pair_frames(fi, fj);
@@ -125,7 +147,7 @@ pub fn link_row_frames(frames: &[AgentFrame], i: usize, j: usize, stab: Option<L
         [-f.speed_mps * s, c]
     };
     let (ri, rj) = (radial(fi), radial(fj));
-    let mut rhs = -p.v_t * p.v_t / p.r;
+    let mut rhs = -p.v_t * p.v_t * p.inv_r;
     if let Some(s) = stab {
         rhs += -s.kd * p.v_r - s.kp * (p.r - s.rest_length_m);
     }
