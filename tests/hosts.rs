@@ -1,5 +1,6 @@
 //! Hosts (issue 13): a lockstep run spread over per-agent hosts — each an iceoryx2 domain of
 //! its own, joined by one zenoh link process per host — reproduces `lasso sim` bit for bit,
+//! also when the links lose frames (recovered end to end) or a link is killed (restarted),
 //! and leaves no link process, no host's shared memory and no run directory behind.
 
 mod common;
@@ -7,16 +8,26 @@ mod common;
 use common::*;
 use lasso_core::scenario::Scenario;
 use lasso_core::transport::file_prefix;
+use lasso_processes::faults::{FaultPlan, Kill, OnDeath, Victim};
 use lasso_processes::hosts::Placement;
 use lasso_processes::launch::{LaunchOptions, Mode, run_dir, run_swarm};
 use lasso_world::Engine;
 use std::time::Duration;
 
 fn per_agent_matches_sim(s: &Scenario) {
+    per_agent_with_faults_matches_sim(s, FaultPlan::default());
+}
+
+/// A lockstep run over per-agent hosts with `faults` equals `sim`: hash, outcome, contact
+/// time and agent, steps, and no message rejected.
+fn per_agent_with_faults_matches_sim(
+    s: &Scenario,
+    faults: FaultPlan,
+) -> lasso_processes::launch::SwarmReport {
     let _one = serial();
     let sim = Engine::new(s, 0).run(|_| {});
     let place = Placement::parse("per-agent", s.n_agents()).unwrap();
-    let opts = LaunchOptions { hosts: Some(place.clone()), ..opts(Mode::Lockstep) };
+    let opts = LaunchOptions { hosts: Some(place.clone()), faults, ..opts(Mode::Lockstep) };
     let report = run_swarm(s, &opts, &mut |_| {}).expect("the swarm runs over hosts");
     let run = &report.summary;
     assert_eq!(run.trajectory_hash, sim.trajectory_hash, "{}: hosts {run:?} vs sim {sim:?}", s.scenario.name);
@@ -29,6 +40,45 @@ fn per_agent_matches_sim(s: &Scenario) {
     assert_eq!(report.link_pids.len(), place.hosts as usize, "one link per host");
     assert_eq!(report.latency.len(), s.n_agents(), "every remote agent's report crossed its link");
     assert_clean(&report);
+    report
+}
+
+/// Every link drops every 29th frame it sends of the tick data (states, scans, commands,
+/// truth): without the end-to-end recovery the run stalls at the first drop and ends
+/// aborted ("lost on a link"); with it the supervisor asks again and the run equals sim.
+fn dropping_links_are_recovered(s: &Scenario) {
+    let faults = FaultPlan { link_drop_every: Some(29), ..FaultPlan::default() };
+    let report = per_agent_with_faults_matches_sim(s, faults);
+    assert!(report.resends > 0, "frames were dropped, so the supervisor asked again");
+    assert!(report.summary.faults.is_empty(), "{:?}", report.summary.faults);
+}
+
+#[test]
+fn links_that_drop_every_29th_frame_are_recovered_end_to_end_and_the_run_equals_sim() {
+    dropping_links_are_recovered(&Scenario::default());
+}
+
+#[test]
+fn links_that_drop_scans_commands_and_truth_are_recovered_and_the_lidar_run_equals_sim() {
+    dropping_links_are_recovered(&scenario_file("thesis-lidar.toml"));
+}
+
+#[test]
+fn a_link_killed_in_lockstep_is_restarted_the_swarm_waits_and_the_run_equals_sim() {
+    let kill = Kill { victim: Victim::Link(2), at_s: 5.0 };
+    let report = per_agent_with_faults_matches_sim(
+        &Scenario::default(),
+        FaultPlan { kills: vec![kill], ..FaultPlan::default() },
+    );
+    let [f] = &report.summary.faults[..] else { panic!("one fault: {:?}", report.summary.faults) };
+    assert_eq!(
+        (f.process.as_str(), f.detected_by.as_str(), f.cause.as_str()),
+        ("link:2", "link", "scheduled")
+    );
+    assert_eq!(f.tick, 500);
+    assert!(f.action.starts_with("restarted as pid"), "{}", f.action);
+    assert!(f.recovered_after_ms.is_some(), "the swarm went on after the restart");
+    assert!(!report.link_pids.contains(&f.pid), "host 2 runs the replacement link");
 }
 
 #[test]
@@ -47,6 +97,32 @@ fn per_agent_hosts_reproduce_sim_bit_for_bit_for_six_agents() {
 }
 
 #[test]
+fn a_real_time_partition_of_one_agents_host_for_two_seconds_ends_in_contact_with_the_fault_reported() {
+    let _one = serial();
+    let s = Scenario::default();
+    let place = Placement::parse("per-agent", s.n_agents()).unwrap();
+    let cut = lasso_processes::faults::Partition { host: 2, from_s: 3.0, to_s: 5.0 };
+    let faults = FaultPlan { partitions: vec![cut], ..FaultPlan::default() };
+    let opts =
+        LaunchOptions { hosts: Some(place), faults, ..opts(Mode::RealTime { hold_ms: 500, spin_us: 1000 }) };
+    let report = run_swarm(&s, &opts, &mut |_| {}).expect("the swarm runs in real time over hosts");
+    let run = &report.summary;
+    assert_eq!(run.outcome, "contact", "{run:?}");
+    let [f] = &run.faults[..] else { panic!("one fault: {:?}", run.faults) };
+    assert_eq!(
+        (f.process.as_str(), f.cause.as_str(), f.detected_by.as_str()),
+        ("link:2", "partition", "link")
+    );
+    assert_eq!(f.tick, 300);
+    assert!(f.recovered_after_ms.is_some(), "agent 2 rejoined: {f:?}");
+    // Cut off, agent 2 held its last command and then flew straight; the others did not.
+    let agent = |id: u32| report.latency.iter().find(|r| r.header.sender_id == id).expect("its report");
+    assert!(agent(2).straight_ticks > 0, "agent 2 flew straight while cut off");
+    assert_eq!(agent(1).straight_ticks, 0);
+    assert_clean(&report);
+}
+
+#[test]
 fn a_malformed_hosts_spec_is_bad_input_naming_it() {
     for (spec, names) in [("fusion,target | agent:9", "agent 9"), ("fusion | agent:1,drone", "drone")] {
         let out =
@@ -54,6 +130,20 @@ fn a_malformed_hosts_spec_is_bad_input_naming_it() {
         assert_eq!(out.status.code(), Some(2), "{spec}");
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(err.contains(names), "{spec}: {err}");
+    }
+    // Faults that need hosts, or other hosts than the run has, or real time.
+    for (args, names) in [
+        (&["--hosts", "per-agent", "--kill", "link:5@1"][..], "hosts 0..=4"),
+        (&["--kill", "link:1@1"][..], "no hosts"),
+        (&["--hosts", "per-agent", "--kill", "agent:2@1"][..], "host 2"),
+        (&["--hosts", "per-agent", "--partition", "2@1-3"][..], "real time"),
+        (&["--hosts", "per-agent", "--mode", "realtime", "--partition", "0@1-3"][..], "host 0"),
+        (&["--hosts", "per-agent", "--mode", "realtime", "--partition", "2@3-1"][..], "end after"),
+    ] {
+        let out = std::process::Command::new(exe()).args(["run", "--no-record"]).args(args).output().unwrap();
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(names), "{args:?}: {err}");
     }
 }
 
@@ -101,11 +191,12 @@ fn sigkilling_a_supervisor_over_hosts_takes_its_links_with_it_and_clean_removes_
 }
 
 #[test]
-fn a_link_killed_mid_run_ends_the_run_aborted_naming_it_and_leaves_nothing_behind() {
+fn a_link_that_dies_under_policy_abort_ends_the_run_aborted_naming_it_and_leaves_nothing_behind() {
     let _one = serial();
     let s = Scenario::default();
     let place = Placement::parse("per-agent", s.n_agents()).unwrap();
-    let opts = LaunchOptions { hosts: Some(place), ..opts(Mode::Lockstep) };
+    let faults = FaultPlan { on_death: OnDeath::Abort, ..FaultPlan::default() };
+    let opts = LaunchOptions { hosts: Some(place), faults, ..opts(Mode::Lockstep) };
     let me = std::process::id();
     let mut killed = None;
     let report = run_swarm(&s, &opts, &mut |r| {
@@ -137,6 +228,11 @@ fn a_link_killed_mid_run_ends_the_run_aborted_naming_it_and_leaves_nothing_behin
     assert_eq!(report.summary.outcome, "aborted");
     let detail = report.summary.outcome_detail.clone().unwrap_or_default();
     assert!(detail.contains("link:2 exited"), "{detail}");
+    let f = &report.summary.faults[0];
+    assert_eq!(
+        (f.process.as_str(), f.cause.as_str(), f.detected_by.as_str()),
+        ("link:2", "unexpected", "link")
+    );
     assert_clean(&report);
 }
 
@@ -145,4 +241,34 @@ fn children_of_task(pid: u32, task: &str) -> Vec<u32> {
     std::fs::read_to_string(format!("/proc/{pid}/task/{task}/children"))
         .map(|c| c.split_whitespace().filter_map(|p| p.parse().ok()).collect())
         .unwrap_or_default()
+}
+
+#[test]
+fn lasso_clean_kills_a_stale_runs_leftover_link_and_removes_its_hosts_files() {
+    // A run whose supervisor is gone (its pid is a reaped child's) with host 1's link still
+    // up: started here, so no parent-death signal takes it down.
+    let id = lasso_processes::launch::new_run_id();
+    let dir = run_dir(id);
+    std::fs::create_dir_all(&dir).unwrap();
+    let mut gone = std::process::Command::new("true").spawn().unwrap();
+    let dead_pid = gone.id();
+    gone.wait().unwrap();
+    std::fs::write(dir.join("supervisor.pid"), dead_pid.to_string()).unwrap();
+    let hex = format!("{id:016x}");
+    let mut link = std::process::Command::new(exe())
+        .args(["link", "--run-dir", &dir.display().to_string(), "--run-id", &hex, "--host", "1"])
+        .args(["--listen", "tcp/127.0.0.1:0", "--service", "agent/1/state", "--local-role", "agent/1"])
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let host1 = lasso_core::transport::host_file_prefix(id, 1);
+    wait_until("the link's shared memory", Duration::from_secs(30), || !shm_files(&host1).is_empty());
+    let out = std::process::Command::new(exe()).arg("clean").output().unwrap();
+    assert!(out.status.success());
+    wait_until("lasso clean kills the leftover link", Duration::from_secs(10), || {
+        link.try_wait().ok().flatten().is_some()
+    });
+    assert!(!dir.exists(), "lasso clean left the run directory");
+    let left = shm_files(&file_prefix(id));
+    assert!(left.is_empty(), "lasso clean left host 1's shared memory: {left:?}");
 }

@@ -177,6 +177,7 @@ fn two_runs_in_parallel_do_not_interfere() {
             tick_us_p50_p99: None,
             latency: Vec::new(),
             link_pids: Vec::new(),
+            resends: 0,
         });
     }
 }

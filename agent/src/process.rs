@@ -86,6 +86,8 @@ pub fn run_lockstep(
     // The last command applied: a duplicate of it (a restarted fusion re-sends what it
     // cannot know was delivered) is dropped silently.
     let mut last_cmd: Option<Command> = None;
+    // The newest state published (what a Resend re-publishes while the next waits for truth).
+    let mut last_sent = state;
     loop {
         if !published
             && let (Some(pubr), Some(sub), Some(cfg)) = (&scan_pub, &truth_sub, &lidar_cfg)
@@ -95,12 +97,20 @@ pub fn run_lockstep(
             let got = waiter.wait(PATIENCE, || {
                 while let Ok(Some(t)) = sub.receive() {
                     match check(&*t, ctx.run_id, TARGET_ID, None) {
-                        Ok(()) => truth = Some(*t),
+                        // The newest: a truth re-sent across hosts may arrive late.
+                        Ok(()) if truth.is_none_or(|u| t.header.tick >= u.header.tick) => truth = Some(*t),
+                        Ok(()) => {}
                         Err(r) => count(&mut rejected, r),
                     }
                 }
                 if stop() {
                     return Some(None);
+                }
+                // Across hosts: the supervisor asks again for what a link lost. The newest
+                // state published is re-published (readers drop an exact duplicate).
+                if control.take_resend(id).is_some() && state.header.tick > 0 {
+                    let _ = send(&state_pub, last_sent);
+                    wakers.wake();
                 }
                 truth.filter(|t| t.header.tick == want).map(Some)
             });
@@ -128,6 +138,7 @@ pub fn run_lockstep(
             send(&state_pub, state)?;
             wakers.wake();
         }
+        last_sent = state;
         let want = state.header.tick;
         let given = handed.iter().find(|c| c.header.tick == want).copied();
         let got = waiter.wait(PATIENCE, || {
@@ -136,6 +147,20 @@ pub fn run_lockstep(
             }
             if stop() {
                 return Some(None);
+            }
+            // Across hosts: the supervisor asks again for what a link lost: this tick's
+            // state (and scan) again; every reader drops an exact duplicate.
+            if control.take_resend(id).is_some() {
+                let _ = send(&state_pub, state);
+                if let (Some(pubr), Some(t), Some(cfg)) = (&scan_pub, truth, &lidar_cfg)
+                    && want.is_multiple_of(period)
+                    && t.header.tick == want
+                {
+                    let _ = send_in_place(pubr, |scan: &mut LidarScan| {
+                        let _ = scan_target(cfg, &state, &t, &obstacles, dt, monotonic_ns(), scan);
+                    });
+                }
+                wakers.wake();
             }
             while let Ok(Some(c)) = cmd_sub.receive() {
                 let duplicate =

@@ -425,6 +425,8 @@ pub struct ControlInbox {
     stopped: std::cell::Cell<bool>,
     started: std::cell::Cell<Option<u64>>,
     lost: std::cell::RefCell<Vec<(u32, u64)>>,
+    /// The newest tick a Resend asked of each id (0: everyone), not yet taken.
+    resend: std::cell::RefCell<Vec<(u32, u64)>>,
 }
 
 impl ControlInbox {
@@ -437,6 +439,7 @@ impl ControlInbox {
             stopped: std::cell::Cell::new(false),
             started: std::cell::Cell::new(None),
             lost: std::cell::RefCell::new(Vec::new()),
+            resend: std::cell::RefCell::new(Vec::new()),
         })
     }
 
@@ -456,9 +459,32 @@ impl ControlInbox {
                         lost.push(entry);
                     }
                 }
+                Some(ControlKind::Resend) => {
+                    let mut asked = self.resend.borrow_mut();
+                    match asked.iter_mut().find(|(id, _)| *id == c.agent_id) {
+                        Some(slot) => slot.1 = slot.1.max(c.header.tick),
+                        None => asked.push((c.agent_id, c.header.tick)),
+                    }
+                }
                 None => {}
             }
         }
+    }
+
+    /// Lockstep across hosts: the tick a Resend asked of `id` (or of everyone) since the last
+    /// call, the newest if several; taken, so each request is answered once.
+    pub fn take_resend(&self, id: u32) -> Option<u64> {
+        self.drain();
+        let mut asked = self.resend.borrow_mut();
+        let mut tick = None;
+        asked.retain(|&(who, t)| {
+            let mine = who == id || who == 0;
+            if mine {
+                tick = Some(tick.map_or(t, |x: u64| x.max(t)));
+            }
+            !mine
+        });
+        tick
     }
 
     /// Drains the channel; true once Stop has been seen.

@@ -245,6 +245,10 @@ pub fn run_lockstep(
         (Fusion::new(cfg), 0)
     };
     let relayed_scans = ports.resume.as_ref().map(|(_, s)| s);
+    // The last tick's outputs, for a Resend (runs over hosts).
+    let mut last_cmds: Vec<Command> = Vec::with_capacity(n);
+    let mut last_est: Option<Estimate> = None;
+    let mut last_done: Option<TickDone> = None;
     let mut scan_used: Vec<Option<u64>> = vec![None; n];
     let period = scenario.scan_period_ticks();
     for tick in first_tick..scenario.max_steps() {
@@ -257,6 +261,23 @@ pub fn run_lockstep(
             if let Err(e) = apply_losses(&mut fusion, control, tick) {
                 failed = Some(e);
                 return Some(false);
+            }
+            // Across hosts: the supervisor asks again for what a link may have lost: the
+            // outputs of the last tick again, through the same publishers (so never after a
+            // newer one); every reader drops an exact duplicate of the newest it holds.
+            if control.take_resend(FUSION_ID).is_some()
+                && let Some(done) = last_done
+            {
+                for c in &last_cmds {
+                    let _ = send_command(cmd_pubs, c);
+                }
+                if let (Some(p), Some(e)) = (est_pub, last_est) {
+                    let _ = send(p, e);
+                }
+                if let Some(p) = tick_pub {
+                    let _ = send(p, done);
+                }
+                wakers.wake();
             }
             // Every message is checked before it is used; a rejected one is counted. A
             // replacement process re-sends the message its predecessor may have half-sent:
@@ -361,6 +382,9 @@ pub fn run_lockstep(
             send(p, done)?;
         }
         wakers.wake();
+        last_cmds.clone_from(&out.commands);
+        last_est = out.estimate;
+        last_done = Some(done);
         for (used, s) in scan_used.iter_mut().zip(scans.iter_mut()) {
             if let Some(s) = s.take() {
                 *used = Some(s.header.tick);

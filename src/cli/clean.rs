@@ -1,8 +1,12 @@
 //! `lasso clean`: remove what crashed runs left behind (run directories whose supervisor is
-//! gone, and their shared-memory files).
+//! gone, and their shared-memory files, every host's included: a host's prefix starts with
+//! its run's), and kill any process of such a run still alive — a host's link or a role
+//! process, found by the `--run-id` on its command line (they die with their supervisor by
+//! the parent-death signal; this is for what escaped it).
 
 pub(crate) fn clean() -> anyhow::Result<()> {
     let mut removed = 0;
+    let mut killed = 0;
     for e in std::fs::read_dir(std::env::temp_dir())?.flatten() {
         let name = e.file_name().to_string_lossy().to_string();
         let Some(hex) = name.strip_prefix("lasso-") else { continue };
@@ -22,10 +26,30 @@ pub(crate) fn clean() -> anyhow::Result<()> {
             None => young,
         };
         if !alive {
+            killed += kill_leftovers(hex);
             lasso_processes::launch::remove_run_files(run_id, &e.path());
             removed += 1;
         }
     }
-    eprintln!("removed {removed} stale run(s)");
+    eprintln!("removed {removed} stale run(s), killed {killed} leftover process(es)");
     Ok(())
+}
+
+/// SIGKILLs every process whose command line has `--run-id HEX` (links and roles of a run
+/// whose supervisor is gone); how many.
+fn kill_leftovers(hex: &str) -> usize {
+    let mut killed = 0;
+    let Ok(procs) = std::fs::read_dir("/proc") else { return 0 };
+    for p in procs.flatten() {
+        let Ok(pid) = p.file_name().to_string_lossy().parse::<i32>() else { continue };
+        let Ok(cmd) = std::fs::read(p.path().join("cmdline")) else { continue };
+        let args: Vec<&[u8]> = cmd.split(|&c| c == 0).collect();
+        let ours = args.windows(2).any(|w| w[0] == b"--run-id" && w[1].eq_ignore_ascii_case(hex.as_bytes()));
+        if ours && pid != std::process::id() as i32 {
+            let _ =
+                nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid), nix::sys::signal::Signal::SIGKILL);
+            killed += 1;
+        }
+    }
+    killed
 }

@@ -205,12 +205,26 @@ pub struct LinkArgs {
     /// A role on another host: the link listens to its wake-up event here. Repeatable.
     #[arg(long = "remote-role", value_name = "ROLE")]
     pub remote_roles: Vec<String>,
+    /// Tests: drop every K-th frame this link sends on each tick-data channel (states,
+    /// scans, commands, truth), as a lossy carrier would.
+    #[arg(long, value_name = "K", hide = true)]
+    pub drop_every: Option<u64>,
 }
 
 static LINK_STOP: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+/// Set by SIGUSR1 (the supervisor's `--partition` begins), cleared by SIGUSR2 (it ends).
+static LINK_CUT: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
 
 extern "C" fn on_sigterm(_: i32) {
     LINK_STOP.store(true, std::sync::atomic::Ordering::SeqCst);
+}
+
+extern "C" fn on_sigusr1(_: i32) {
+    LINK_CUT.store(true, std::sync::atomic::Ordering::SeqCst);
+}
+
+extern "C" fn on_sigusr2(_: i32) {
+    LINK_CUT.store(false, std::sync::atomic::Ordering::SeqCst);
 }
 
 /// `lasso link`: one host's link, until SIGTERM (or its supervisor dies).
@@ -219,6 +233,12 @@ pub fn link(a: &LinkArgs) -> anyhow::Result<()> {
     let action = SigAction::new(SigHandler::Handler(on_sigterm), SaFlags::empty(), SigSet::empty());
     // SAFETY: the handler only stores to an atomic, which is async-signal-safe.
     unsafe { sigaction(Signal::SIGTERM, &action) }.context("installing the SIGTERM handler")?;
+    for (sig, handler) in [(Signal::SIGUSR1, on_sigusr1 as extern "C" fn(i32)), (Signal::SIGUSR2, on_sigusr2)]
+    {
+        let action = SigAction::new(SigHandler::Handler(handler), SaFlags::empty(), SigSet::empty());
+        // SAFETY: as above, the handlers only store to an atomic.
+        unsafe { sigaction(sig, &action) }.context("installing the partition handlers")?;
+    }
     let run_id = u64::from_str_radix(&a.run_id, 16).with_context(|| format!("run id {}", a.run_id))?;
     let ctx = RunContext::for_host(run_id, &a.run_dir, Some(a.host))?;
     let plan = lasso_link::LinkPlan {
@@ -228,7 +248,14 @@ pub fn link(a: &LinkArgs) -> anyhow::Result<()> {
         services: a.services.clone(),
         local_roles: a.local_roles.clone(),
         remote_roles: a.remote_roles.clone(),
+        faults: lasso_link::Faults { drop_every: a.drop_every },
     };
-    lasso_link::run_link(&ctx, &plan, &LINK_STOP)?;
+    let stats = lasso_link::run_link(&ctx, &plan, &LINK_STOP, &LINK_CUT)?;
+    if stats.dropped > 0 || stats.partitions > 0 {
+        eprintln!(
+            "link:{}: dropped {} frames on purpose, {} partitions, {} cycles",
+            a.host, stats.dropped, stats.partitions, stats.cycles
+        );
+    }
     Ok(())
 }

@@ -41,7 +41,7 @@ pub(crate) struct RunArgs {
     /// link process (zenoh on loopback): `per-agent` (fusion, target, supervisor on host 0,
     /// agent i on host i) or groups `"fusion,target | agent:1,agent:2 | agent:3,agent:4"`
     /// (host 0 first; the supervisor is always on host 0). Default: one host, no link.
-    /// Lockstep only, without kills, for now.
+    /// Lockstep or real time; `--kill link:H@T` kills host H's link, `--partition` cuts it.
     #[arg(long, value_name = "SPEC")]
     pub(crate) hosts: Option<String>,
 }
@@ -85,6 +85,14 @@ pub(crate) struct FaultArgs {
     /// Wait before the first restart of a process, ms; doubled for each further one.
     #[arg(long, default_value_t = 10)]
     pub(crate) backoff_ms: u64,
+    /// Real time over hosts: host H's link closes its zenoh session from T1 to T2
+    /// (simulated s on the run's clock) and opens a new one after: `2@3-5`. Repeatable.
+    #[arg(long = "partition", value_name = "H@T1-T2")]
+    pub(crate) partition: Vec<String>,
+    /// Tests over hosts: every link drops every K-th frame it sends on each tick-data
+    /// channel (lockstep recovers them).
+    #[arg(long, value_name = "K", hide = true)]
+    pub(crate) link_drop_every: Option<u64>,
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -101,7 +109,9 @@ impl FaultArgs {
         &self,
         scenario: &Scenario,
     ) -> Result<lasso_processes::faults::FaultPlan, lasso_processes::faults::KillSpecError> {
-        use lasso_processes::faults::{FaultPlan, KillPhase, check_kills, parse_kill, random_kills};
+        use lasso_processes::faults::{
+            FaultPlan, KillPhase, check_kills, parse_kill, parse_partition, random_kills,
+        };
         let mut kills = self.kill.iter().map(|k| parse_kill(k)).collect::<Result<Vec<_>, _>>()?;
         let dt = scenario.scenario.dt_s;
         kills.extend(random_kills(
@@ -122,6 +132,8 @@ impl FaultArgs {
             on_death: self.on_death.into(),
             max_restarts: self.max_restarts,
             backoff: std::time::Duration::from_millis(self.backoff_ms),
+            partitions: self.partition.iter().map(|p| parse_partition(p)).collect::<Result<_, _>>()?,
+            link_drop_every: self.link_drop_every,
         })
     }
 }
@@ -299,14 +311,12 @@ pub fn run(
         .map(|h| lasso_processes::hosts::Placement::parse(h, scenario.n_agents()))
         .transpose()?
         .filter(|p| p.hosts > 1);
-    if placement.is_some() {
-        if !matches!(mode, RunMode::Lockstep) {
-            anyhow::bail!("--hosts runs in lockstep only for now (real time across hosts is not built yet)");
-        }
-        if !plan.kills.is_empty() {
-            anyhow::bail!("--hosts cannot be combined with --kill yet (restarts across hosts are not built)");
-        }
-    }
+    lasso_processes::faults::check_hosts(
+        &plan,
+        placement.as_ref(),
+        !matches!(mode, RunMode::Lockstep),
+        &scenario,
+    )?;
     install_interrupt_handler();
     let mode_opt = match mode {
         RunMode::Lockstep => Mode::Lockstep,
@@ -338,6 +348,9 @@ pub fn run(
             v["tick_us"] = json!({"p50": p50, "p99": p99});
         }
         v["hosts"] = placement.as_ref().map_or(1, |p| p.hosts).into();
+        if placement.is_some() {
+            v["link_resends"] = report.resends.into();
+        }
         v["machine"] = machine.json();
         println!("{v}");
         return Ok(());
@@ -366,8 +379,8 @@ pub fn run(
     );
     if let Some(p) = &placement {
         println!(
-            "hosts           {} (one iceoryx2 domain and one zenoh link each; supervisor on host 0)",
-            p.hosts
+            "hosts           {} (one iceoryx2 domain and one zenoh link each; supervisor on host 0); {} resends",
+            p.hosts, report.resends
         );
     }
     if let Some([p50, p99]) = report.tick_us_p50_p99 {

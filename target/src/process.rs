@@ -100,6 +100,12 @@ pub fn run_lockstep(
             if control.stopped() {
                 return Some(false);
             }
+            // Across hosts: the supervisor asks again for what a link lost; the truth of
+            // this tick again (readers drop an exact duplicate).
+            if control.take_resend(TARGET_ID).is_some() {
+                let _ = send(&truth_pub, truth);
+                wakers.wake();
+            }
             drain(&mut done_upto, &mut judged);
             done_upto.is_some_and(|d| d >= k).then_some(true)
         });

@@ -14,6 +14,10 @@ pub enum ControlKind {
     /// Degrade mode: agent `agent_id` is dead; from `header.tick` on the formation is the
     /// survivors (issue 5).
     AgentLost = 3,
+    /// Across hosts, lockstep (issue 13): something of tick `header.tick` was lost on a
+    /// link; agent `agent_id` (0: every process) publishes again what it published for that
+    /// tick, if that is its newest output. Exact duplicates are dropped by every reader.
+    Resend = 4,
 }
 
 /// A control message. Sender is [`super::SUPERVISOR_ID`].
@@ -26,7 +30,7 @@ pub struct Control {
     pub header: Header,
     /// [`ControlKind`] as its wire value.
     pub kind: u32,
-    /// AgentLost: the lost agent's id; otherwise zero.
+    /// AgentLost: the lost agent's id; Resend: the agent asked (0: everyone); otherwise zero.
     pub agent_id: u32,
     /// Real-time mode: CLOCK_MONOTONIC time of tick 0, ns.
     pub start_mono_ns: u64,
@@ -49,6 +53,7 @@ impl Control {
             1 => Some(ControlKind::Start),
             2 => Some(ControlKind::Stop),
             3 => Some(ControlKind::AgentLost),
+            4 => Some(ControlKind::Resend),
             _ => None,
         }
     }

@@ -18,6 +18,10 @@
 //!   notifies its own host's roles. It runs [`Link::discover`] every 10 ms for its first 2 s
 //!   (while the swarm connects), every 100 ms after.
 
+pub mod faulty;
+
+pub use faulty::Faults;
+use faulty::Faulty;
 use iceoryx2::port::listener::Listener;
 use iceoryx2_integrations_zenoh_link_carrier::ZenohCarrier;
 use iceoryx2_link::Link;
@@ -43,6 +47,8 @@ pub struct LinkPlan {
     /// Roles on other hosts this host's processes send to: the link listens to their
     /// wake-up events here.
     pub remote_roles: Vec<String>,
+    /// Faults to inject (tests, radio emulation).
+    pub faults: Faults,
 }
 
 /// Why a link could not run.
@@ -68,6 +74,10 @@ pub struct LinkStats {
     pub cycles: u64,
     /// Iterations woken by a frame from a peer.
     pub remote_wakes: u64,
+    /// Partitions: sessions closed on request (`cut`).
+    pub partitions: u64,
+    /// Frames dropped on purpose (`Faults`).
+    pub dropped: u64,
     /// Discovery or propagation cycles that failed (the link stays usable).
     pub errors: u64,
 }
@@ -88,33 +98,69 @@ pub fn zenoh_config(plan: &LinkPlan) -> Result<zenoh::Config, LinkError> {
     zenoh::Config::from_json5(&json).map_err(|e| LinkError::Zenoh { host: plan.host, detail: e.to_string() })
 }
 
-/// Runs the link of `plan.host` in `ctx` (the host's context) until `stop` is set.
-pub fn run_link(ctx: &RunContext, plan: &LinkPlan, stop: &AtomicBool) -> Result<LinkStats, LinkError> {
+/// Runs the link of `plan.host` in `ctx` (the host's context) until `stop` is set. While
+/// `cut` is set the link is partitioned: it drops its tunnel, which closes its zenoh session
+/// and removes its ports from the host's services, and opens a new one (a new session, a new
+/// discovery) once `cut` is cleared.
+pub fn run_link(
+    ctx: &RunContext,
+    plan: &LinkPlan,
+    stop: &AtomicBool,
+    cut: &AtomicBool,
+) -> Result<LinkStats, LinkError> {
     let host = plan.host;
-    let node = ctx.node(&format!("link-{host}"))?;
-    // Listeners and wakers on a node of their own: the link owns its node.
+    // Listeners and wakers on a node of their own: the tunnel owns its node, and they
+    // outlive a partition.
     let ports_node = ctx.node(&format!("link-{host}-wake"))?;
     let remote: Vec<Listener<Ipc>> =
         plan.remote_roles.iter().map(|r| wake_listener(&ports_node, ctx, r)).collect::<Result<_, _>>()?;
     let local = Wakers::new(&ports_node, ctx, &plan.local_roles)?;
-    let carrier = ZenohCarrier::create(zenoh_config(plan)?)
-        .map_err(|e| LinkError::Zenoh { host, detail: format!("{e:?}") })?;
     let names: Vec<String> = plan
         .services
         .iter()
         .map(|p| ctx.service_name(p).map(|n| n.as_str().to_string()))
         .collect::<Result<_, _>>()?;
-    let allow = AllowList::new(&names);
-    let mut link =
-        Link::new(node, Tunnel::new(carrier, ctx.config())).with_filter(move |n| allow.admits(n.as_str()));
+    let mut stats = LinkStats::default();
+    while !stop.load(Ordering::Relaxed) {
+        if cut.load(Ordering::Relaxed) {
+            stats.partitions += 1;
+            while cut.load(Ordering::Relaxed) && !stop.load(Ordering::Relaxed) {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+            continue;
+        }
+        session(ctx, plan, &names, &remote, &local, stop, cut, &mut stats)?;
+    }
+    stats.dropped = faulty::DROPPED.load(Ordering::Relaxed);
+    Ok(stats)
+}
+
+/// One zenoh session of the link, until `stop` or `cut`.
+#[allow(clippy::too_many_arguments)]
+fn session(
+    ctx: &RunContext,
+    plan: &LinkPlan,
+    names: &[String],
+    remote: &[Listener<Ipc>],
+    local: &Wakers,
+    stop: &AtomicBool,
+    cut: &AtomicBool,
+    stats: &mut LinkStats,
+) -> Result<(), LinkError> {
+    let host = plan.host;
+    let node = ctx.node(&format!("link-{host}"))?;
+    let carrier = ZenohCarrier::create(zenoh_config(plan)?)
+        .map_err(|e| LinkError::Zenoh { host, detail: format!("{e:?}") })?;
+    let allow = AllowList::new(names);
+    let mut link = Link::new(node, Tunnel::new(Faulty::new(carrier, plan.faults), ctx.config()))
+        .with_filter(move |n| allow.admits(n.as_str()));
     let from_peer = link
         .listener()
         .map_err(|e| LinkError::Zenoh { host, detail: format!("the carrier's wake: {e:?}") })?;
     let fds: Vec<i32> = std::iter::once(fd_of(&from_peer)).chain(remote.iter().map(fd_of)).collect();
-    let mut stats = LinkStats::default();
     let started = Instant::now();
     let mut last_discovery: Option<Instant> = None;
-    while !stop.load(Ordering::Relaxed) {
+    while !stop.load(Ordering::Relaxed) && !cut.load(Ordering::Relaxed) {
         let every = if started.elapsed() < Duration::from_secs(2) { 10 } else { 100 };
         if last_discovery.is_none_or(|t| t.elapsed() >= Duration::from_millis(every)) {
             if link.discover().is_err() {
@@ -125,7 +171,7 @@ pub fn run_link(ctx: &RunContext, plan: &LinkPlan, stop: &AtomicBool) -> Result<
         // Drain the wakes before propagating: one that fires after is seen by the next poll.
         let mut peer = false;
         let _ = from_peer.try_wait(|_| peer = true);
-        for l in &remote {
+        for l in remote {
             let _ = l.try_wait(|_| {});
         }
         if link.propagate().is_err() {
@@ -140,7 +186,7 @@ pub fn run_link(ctx: &RunContext, plan: &LinkPlan, stop: &AtomicBool) -> Result<
             .saturating_sub(last_discovery.map_or(Duration::ZERO, |t| t.elapsed()));
         block(&fds, next_discovery.max(Duration::from_micros(100)));
     }
-    Ok(stats)
+    Ok(())
 }
 
 /// Blocks in `ppoll` on `fds` (the carrier's wake and the remote roles' wake-ups) until

@@ -122,11 +122,21 @@ pub fn spawn(exe: &Path, args: &[String]) -> Result<Child, LaunchError> {
 /// The process name of child `index`: `agent:3`, `target`, `fusion`, `rogue`.
 pub fn process_name(index: usize, n: usize) -> String {
     match index {
+        i if i >= LINK_BASE => format!("link:{}", i - LINK_BASE),
         i if i < n => format!("agent:{}", i + 1),
         i if i == n => "target".into(),
         i if i == n + 1 => "fusion".into(),
         _ => "rogue".into(),
     }
+}
+
+/// The index of host H's link among the victims of faults, `LINK_BASE + H` (links are not
+/// children: agents 0..n, target n, fusion n + 1, the rogue n + 2).
+pub const LINK_BASE: usize = 1 << 20;
+
+/// The host of victim `index`, if it is a link.
+pub fn link_of(index: usize) -> Option<u32> {
+    index.checked_sub(LINK_BASE).map(|h| h as u32)
 }
 
 /// The role of child `index` (< n + 2): `agent/3`, `target`, `fusion`.

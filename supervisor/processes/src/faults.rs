@@ -27,6 +27,8 @@ pub enum Victim {
     Target,
     /// The fusion process.
     Fusion,
+    /// Host H's link process (runs over hosts, issue 13).
+    Link(u32),
 }
 
 impl fmt::Display for Victim {
@@ -35,6 +37,7 @@ impl fmt::Display for Victim {
             Victim::Agent(i) => write!(f, "agent:{i}"),
             Victim::Target => write!(f, "target"),
             Victim::Fusion => write!(f, "fusion"),
+            Victim::Link(h) => write!(f, "link:{h}"),
         }
     }
 }
@@ -94,6 +97,47 @@ pub struct FaultPlan {
     pub max_restarts: u32,
     /// Wait before the first restart of a process; doubled for each further one.
     pub backoff: Duration,
+    /// Real time over hosts: host H's link closes its zenoh session from T1 to T2.
+    pub partitions: Vec<Partition>,
+    /// Tests: every link drops every k-th frame it sends on each tick-data channel.
+    pub link_drop_every: Option<u64>,
+}
+
+/// `--partition H@T1-T2`: host H's link closes its zenoh session at T1 (simulated s, on the
+/// real-time clock) and opens a new one at T2.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Partition {
+    /// The host cut off.
+    pub host: u32,
+    /// From, s.
+    pub from_s: f64,
+    /// Until, s.
+    pub to_s: f64,
+}
+
+/// Parses `2@3-5` (host 2 from 3 s to 5 s); the host is checked against the placement by
+/// the caller.
+pub fn parse_partition(spec: &str) -> Result<Partition, KillSpecError> {
+    let bad = |why: String| KillSpecError { spec: format!("--partition {spec}"), why };
+    let (h, span) = spec.split_once('@').ok_or_else(|| bad("expected HOST@T1-T2, e.g. 2@3-5".into()))?;
+    let host: u32 = h.trim().parse().map_err(|_| bad(format!("host {h:?} is not a host number")))?;
+    let (a, b) = span.split_once('-').ok_or_else(|| bad("expected HOST@T1-T2, e.g. 2@3-5".into()))?;
+    let num = |t: &str| -> Result<f64, KillSpecError> {
+        let v: f64 = t.trim().parse().map_err(|_| bad(format!("time {t:?} is not a number of seconds")))?;
+        if v.is_finite() && v >= 0.0 {
+            Ok(v)
+        } else {
+            Err(bad(format!("time {v} s must be finite and ≥ 0")))
+        }
+    };
+    let (from_s, to_s) = (num(a)?, num(b)?);
+    if to_s <= from_s {
+        return Err(bad(format!("the partition must end after it begins ({from_s} s to {to_s} s)")));
+    }
+    if host == 0 {
+        return Err(bad("host 0 is the supervisor's: partition another host".into()));
+    }
+    Ok(Partition { host, from_s, to_s })
 }
 
 impl Default for FaultPlan {
@@ -104,6 +148,8 @@ impl Default for FaultPlan {
             on_death: OnDeath::Restart,
             max_restarts: 3,
             backoff: Duration::from_millis(10),
+            partitions: Vec::new(),
+            link_drop_every: None,
         }
     }
 }
@@ -136,12 +182,17 @@ pub fn parse_kill(spec: &str) -> Result<Kill, KillSpecError> {
     let victim = match who.trim() {
         "fusion" => Victim::Fusion,
         "target" => Victim::Target,
+        w if w.starts_with("link:") => Victim::Link(
+            w["link:".len()..]
+                .parse()
+                .map_err(|_| bad(spec, format!("host {w:?} is not link:H, H a host number")))?,
+        ),
         w => match w.strip_prefix("agent:") {
             Some(id) => Victim::Agent(
                 id.parse().map_err(|_| bad(spec, format!("agent id {id:?} is not a positive integer")))?,
             ),
             None => {
-                return Err(bad(spec, format!("unknown process {w:?}: agent:ID, target or fusion")));
+                return Err(bad(spec, format!("unknown process {w:?}: agent:ID, target, fusion or link:H")));
             }
         },
     };
@@ -162,6 +213,72 @@ pub fn check_kills(kills: &[Kill], scenario: &Scenario) -> Result<(), KillSpecEr
         if k.at_s >= t_max {
             return Err(bad(&spec, format!("the run ends at t_max_s = {t_max} s")));
         }
+    }
+    Ok(())
+}
+
+/// Checks what needs hosts against the run's placement (`None`: one host): a `link:H` kill
+/// and a partition name an existing host; a partition runs in real time (in lockstep the
+/// swarm would only wait: kill the link instead) inside the run; a dropping link needs
+/// hosts; over hosts, only processes on host 0 can be killed (a replacement elsewhere would
+/// need its resume point relayed across the link, which is not built).
+pub fn check_hosts(
+    plan: &FaultPlan,
+    place: Option<&crate::hosts::Placement>,
+    realtime: bool,
+    scenario: &Scenario,
+) -> Result<(), KillSpecError> {
+    let hosts = place.map(|p| p.hosts);
+    let exists = |spec: String, h: u32| match hosts {
+        None => Err(KillSpecError { spec, why: "there are no hosts: give --hosts".into() }),
+        Some(n) if h >= n => Err(KillSpecError { spec, why: format!("the run has hosts 0..={}", n - 1) }),
+        Some(_) => Ok(()),
+    };
+    for k in &plan.kills {
+        let spec = format!("--kill {}@{}", k.victim, k.at_s);
+        let host = |p: crate::hosts::Proc| place.map_or(0, |pl| pl.host_of(p));
+        let on = match k.victim {
+            Victim::Link(h) => {
+                exists(spec.clone(), h)?;
+                0
+            }
+            Victim::Agent(i) if place.is_some_and(|p| i as usize <= p.agents.len()) => {
+                host(crate::hosts::Proc::Agent(i))
+            }
+            Victim::Agent(_) => 0,
+            Victim::Target => host(crate::hosts::Proc::Target),
+            Victim::Fusion => host(crate::hosts::Proc::Fusion),
+        };
+        if on != 0 {
+            return Err(KillSpecError {
+                spec,
+                why: format!(
+                    "it runs on host {on}: over hosts only host 0's processes and the links can be killed"
+                ),
+            });
+        }
+    }
+    for p in &plan.partitions {
+        let spec = format!("--partition {}@{}-{}", p.host, p.from_s, p.to_s);
+        exists(spec.clone(), p.host)?;
+        if !realtime {
+            return Err(KillSpecError {
+                spec,
+                why: "a partition runs in real time (in lockstep the swarm waits: use --kill link:H)".into(),
+            });
+        }
+        if p.from_s >= scenario.scenario.t_max_s {
+            return Err(KillSpecError {
+                spec,
+                why: format!("the run ends at t_max_s = {} s", scenario.scenario.t_max_s),
+            });
+        }
+    }
+    if plan.link_drop_every.is_some() && hosts.is_none() {
+        return Err(KillSpecError {
+            spec: "--link-drop-every".into(),
+            why: "there are no hosts: give --hosts".into(),
+        });
     }
     Ok(())
 }
@@ -200,6 +317,8 @@ mod tests {
         assert_eq!(parse_kill("agent:3@5.2").unwrap(), Kill { victim: Victim::Agent(3), at_s: 5.2 });
         assert_eq!(parse_kill("fusion@8").unwrap(), Kill { victim: Victim::Fusion, at_s: 8.0 });
         assert_eq!(parse_kill("target@0").unwrap(), Kill { victim: Victim::Target, at_s: 0.0 });
+        assert_eq!(parse_kill("link:2@5").unwrap(), Kill { victim: Victim::Link(2), at_s: 5.0 });
+        assert!(parse_kill("link:x@5").unwrap_err().to_string().contains("link:H"));
         for (spec, needle) in [
             ("agent:3", "PROCESS@SECONDS"),
             ("agent:x@1", "agent id"),
@@ -221,6 +340,22 @@ mod tests {
         let e = check_kills(&[parse_kill("fusion@1e6").unwrap()], &s).unwrap_err().to_string();
         assert!(e.contains("t_max_s"), "{e}");
         assert!(check_kills(&[parse_kill("agent:4@13").unwrap()], &s).is_ok());
+    }
+
+    #[test]
+    fn partitions_parse_and_name_what_is_wrong() {
+        assert_eq!(parse_partition("2@3-5").unwrap(), Partition { host: 2, from_s: 3.0, to_s: 5.0 });
+        for (spec, needle) in [
+            ("2", "HOST@T1-T2"),
+            ("2@3", "HOST@T1-T2"),
+            ("x@3-5", "host"),
+            ("2@5-3", "end after"),
+            ("0@1-2", "host 0"),
+            ("2@a-3", "not a number"),
+        ] {
+            let e = parse_partition(spec).unwrap_err().to_string();
+            assert!(e.contains(needle), "{spec}: {e}");
+        }
     }
 
     #[test]

@@ -10,13 +10,60 @@
 //!   hosts; each host's link admits only the services its own processes publish or read
 //!   (agent i's state, scan and command, the control, the reports, and in lidar mode the
 //!   truth its lidar reads; host 0 everything its agents' hosts share with it).
-//! - **Loss.** The carrier can drop a frame (64-frame inbox, zenoh's Drop congestion
-//!   control) and a link publishes with `DiscardData`. Lockstep does not recover a lost
-//!   sample end to end: the supervisor detects the stall — no progress within
-//!   [`LINK_PATIENCE`] — and ends the run `aborted` with the reason "lost on a link: …",
-//!   naming what it waits for. Only the Start is re-sent (every 20 ms until the world of
-//!   tick 0 is complete; see `supervise::referee_run`), after the probes of [`probe_links`]. Everything that arrives over a link is a sample like any
-//!   other and passes every process's bad-input checks.
+//! - **Loss, and its recovery in lockstep.** The carrier can drop a frame (64-frame inbox,
+//!   zenoh's Drop congestion control), a link publishes with `DiscardData`, and a killed
+//!   link loses what it had taken. Lockstep recovers end to end, by the sender:
+//!   - *Detection* is the supervisor's, because it subscribes to every channel and knows
+//!     what each tick needs (its books): when nothing a tick needs has come for
+//!     [`RESEND_AFTER`], something may have been lost on a link, whatever it was.
+//!   - *The ask*: a `Resend` control (one per agent, the target and fusion), again every
+//!     `RESEND_AFTER` while the stall lasts. Control crosses every link and keeps its last
+//!     sample (history 1), so a restarted link delivers the newest ask too.
+//!   - *The answer*: each process publishes its newest output again — an agent its state
+//!     (and, on a scan tick, the scan, recomputed: the noise is keyed, so the bits are
+//!     the same), the target its truth, fusion its last tick's commands, estimate and
+//!     tick-done — **through its own publisher**, so a re-sent sample never overtakes a
+//!     newer one on any path (iceoryx2 and each zenoh channel keep one publisher's order;
+//!     a first design in which the supervisor re-published fusion's commands from its
+//!     books let a link take a newer command first, and the agents counted the old one
+//!     stale).
+//!   - *Duplicates*: every reader drops an exact duplicate of the newest it holds, as it
+//!     already did for a replacement's re-send (agents: of the last command applied;
+//!     fusion: of the state, scan and truth it has; the supervisor keeps the first of a
+//!     tick; the target takes the newest tick-done), so a resend of what was not lost
+//!     changes nothing, and no count of rejected messages moves.
+//!   - *Why not a sequence per channel*, with gaps detected by the receiver: in lockstep
+//!     every channel carries exactly one sample per tick, so the tick in the header *is*
+//!     the sequence, and a receiver waiting for tick k already knows its gap; what it
+//!     lacks is a way to tell the sender, which would need a return channel per service
+//!     across the links. The supervisor's wait sees every gap at once, and the control
+//!     channel already reaches everyone. *Why not re-send from the supervisor's books*: it
+//!     lacks what a link lost before host 0 (an agent's state), and its copies travel
+//!     another path (above).
+//!   - *Giving up*: a sample still missing after [`LINK_PATIENCE`] of asking ends the run
+//!     `aborted` with the reason "lost on a link: …", naming what it waits for.
+//!   - *Tested* with links that drop every 29th frame they send of the tick data
+//!     (`tests/hosts.rs`, `--link-drop-every`), with and without lidar: the hash equals
+//!     `sim`'s and no message is counted rejected.
+//!   - Only the Start is re-sent unasked (every 20 ms until the world of tick 0 is
+//!     complete; see `supervise::referee_run`), after the probes of [`probe_links`].
+//!     Everything that arrives over a link is a sample like any other and passes every
+//!     process's bad-input checks.
+//! - **A killed link** (`--kill link:H@T`, or one that dies): the supervisor reaps it
+//!   (reported `detected_by: "link"`, process `link:H`), removes its dead nodes from its
+//!   host's domain (a lossless publisher there must not wait on its subscriber), and
+//!   restarts it with the same arguments under every policy but `abort`; the swarm waits
+//!   and the resends fill in what the dead link took. The hash is unchanged.
+//! - **Partitions** (`--partition H@T1-T2`, real time): the supervisor sends host H's link
+//!   SIGUSR1 at T1 — it drops its tunnel, which closes its zenoh session — and SIGUSR2 at T2
+//!   — it opens a new session and discovers again. The cut-off agents hold their last
+//!   command for `--hold-ms`, then fly straight; fusion coasts them (its own 3-tick test);
+//!   they rejoin when their states arrive again. The fault (`link:H`, cause `partition`,
+//!   `detected_by: "link"`) is detected when the supervisor's books show the host's agents
+//!   [`STALE_TICKS`] behind, and recovered at the first judged tick after T2.
+//! - **Real time across hosts** is today's real time with the link's hop in every latency
+//!   (a state to host 0, its command back); publishers never block, so a lost sample is a
+//!   sample the next period replaces.
 
 use crate::children::{LaunchError, process_name};
 use lasso_core::messages::{
@@ -31,6 +78,16 @@ use std::time::{Duration, Instant};
 /// before it calls the sample lost on a link (lockstep ticks take tens of µs; a link's
 /// discovery runs every 100 ms).
 pub const LINK_PATIENCE: Duration = Duration::from_secs(3);
+
+/// Lockstep across hosts: after this long without what a tick needs, the supervisor asks
+/// again for what a link may have lost (see the module documentation), and again every
+/// `RESEND_AFTER` until it comes. A lockstep tick across hosts takes about 1 ms (its p99
+/// tens of ms on the loaded machine); a resend of what was not lost costs a few samples.
+pub const RESEND_AFTER: Duration = Duration::from_millis(50);
+
+/// Real time: an agent whose newest state the supervisor holds is this many ticks behind
+/// the newest tick is silent (a partition's detection; fusion's own test for a down agent).
+pub const STALE_TICKS: u64 = 3;
 
 /// A process of the swarm, as `--hosts` names it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -196,9 +253,10 @@ impl Placement {
         self.procs().into_iter().filter(|&p| self.host_of(p) == h).collect()
     }
 
-    /// Who publishes and reads each service of a lockstep run (the rogue and the resume
-    /// services of restarts are not part of a run over hosts).
-    pub fn services(&self, lidar: bool) -> Vec<ServiceUse> {
+    /// Who publishes and reads each service of a run (the rogue and the resume services of
+    /// restarts are not part of a run over hosts). Real time has no tick-done and no judged
+    /// tick, and the target and fusion report their periods too.
+    pub fn services(&self, lidar: bool, realtime: bool) -> Vec<ServiceUse> {
         use Proc::*;
         let n = self.agents.len() as u32;
         let agents: Vec<Proc> = (1..=n).map(Agent).collect();
@@ -216,13 +274,21 @@ impl Placement {
             truth_subs.extend(agents.iter().copied());
         }
         v.push(u(names::TRUTH.into(), vec![Target], truth_subs));
-        v.push(u(names::REPORT.into(), agents.clone(), vec![Supervisor]));
-        v.push(u(names::TICK.into(), vec![Fusion], vec![Target, Supervisor]));
+        let mut reporters = agents.clone();
+        if realtime {
+            reporters.extend([Target, Fusion]);
+        }
+        v.push(u(names::REPORT.into(), reporters, vec![Supervisor]));
+        if !realtime {
+            v.push(u(names::TICK.into(), vec![Fusion], vec![Target, Supervisor]));
+        }
         let mut all = agents;
         all.extend([Target, Fusion]);
         v.push(u(names::CONTROL.into(), vec![Supervisor], all));
         v.push(u(names::CHECKPOINT.into(), vec![Fusion], vec![Supervisor]));
-        v.push(u(names::JUDGED.into(), vec![Supervisor], vec![Target]));
+        if !realtime {
+            v.push(u(names::JUDGED.into(), vec![Supervisor], vec![Target]));
+        }
         if lidar {
             v.push(u(names::ESTIMATE.into(), vec![Fusion], vec![Supervisor]));
         }
@@ -238,12 +304,12 @@ impl Placement {
     /// What host `h`'s link is told: its allow list (the crossing services its processes
     /// use), its host's roles, the other hosts' roles, and its zenoh endpoints (host 0
     /// listens on `port`, the others connect to it).
-    pub fn link_args(&self, h: u32, lidar: bool, port: u16) -> Vec<String> {
+    pub fn link_args(&self, h: u32, lidar: bool, realtime: bool, port: u16) -> Vec<String> {
         let here = |p: &Proc| self.host_of(*p) == h;
         let mut args = vec!["--host".to_string(), h.to_string()];
         let endpoint = format!("tcp/127.0.0.1:{port}");
         args.extend([if h == 0 { "--listen" } else { "--connect" }.to_string(), endpoint]);
-        for s in self.services(lidar) {
+        for s in self.services(lidar, realtime) {
             if self.crosses(&s) && s.pubs.iter().chain(&s.subs).any(here) {
                 args.extend(["--service".to_string(), s.path]);
             }
@@ -349,10 +415,11 @@ pub fn handshake(
     children: &mut [Child],
     links: &mut [Child],
     patience: Duration,
+    realtime: bool,
 ) -> Result<(), LaunchError> {
     let n = scenario.n_agents();
     let lidar = scenario.sensing.mode == SensingMode::Lidar;
-    let services = place.services(lidar);
+    let services = place.services(lidar, realtime);
     let start = Instant::now();
     loop {
         let mut missing = Vec::new();
@@ -453,7 +520,7 @@ mod tests {
     #[test]
     fn an_agent_host_relays_only_its_own_agent_and_scans_cross_only_to_fusion() {
         let p = Placement::parse("per-agent", 3).unwrap();
-        let args = p.link_args(2, true, 7000);
+        let args = p.link_args(2, true, false, 7000);
         let services: Vec<&str> =
             args.windows(2).filter(|w| w[0] == "--service").map(|w| w[1].as_str()).collect();
         assert_eq!(
@@ -470,7 +537,7 @@ mod tests {
             ]
         );
         assert!(args.windows(2).any(|w| w[0] == "--connect" && w[1] == "tcp/127.0.0.1:7000"));
-        let host0 = p.link_args(0, true, 7000);
+        let host0 = p.link_args(0, true, false, 7000);
         for i in 1..=3 {
             assert!(host0.contains(&format!("agent/{i}/scan")));
         }

@@ -29,8 +29,12 @@ pub struct SwarmReport {
     pub tick_us_p50_p99: Option<[f64; 2]>,
     /// Real time: every agent's latency report, id order.
     pub latency: Vec<LatencyReport>,
-    /// The hosts' link processes' PIDs, host order (empty on one host).
+    /// The hosts' link processes' PIDs, host order (empty on one host); a restarted link's
+    /// replacement.
     pub link_pids: Vec<u32>,
+    /// Lockstep over hosts: how many times the supervisor asked again for what a link may
+    /// have lost (see `crate::hosts`).
+    pub resends: u64,
 }
 
 /// A fresh run id: the monotonic clock and the PID, mixed.
@@ -136,6 +140,7 @@ fn run_in(
         }
     }
     let mut links: Vec<Child> = Vec::new();
+    let mut link_args: Vec<Vec<String>> = Vec::new();
     let outcome = (|| {
         if let Some(place) = hosts {
             // The links first: host 0's listens, the others connect to it.
@@ -149,8 +154,12 @@ fn run_in(
                     "--run-id".into(),
                     format!("{run_id:016x}"),
                 ];
-                a.extend(place.link_args(h, lidar, port));
+                a.extend(place.link_args(h, lidar, opts.mode != Mode::Lockstep, port));
+                if let Some(k) = opts.faults.link_drop_every {
+                    a.extend(["--drop-every".into(), k.to_string()]);
+                }
                 links.push(spawn(&opts.exe, &a)?);
+                link_args.push(a);
             }
         }
         for a in &args {
@@ -165,6 +174,7 @@ fn run_in(
             &mut children,
             &mut links,
             args.clone(),
+            link_args.clone(),
             observe,
         )
     })();
@@ -181,8 +191,8 @@ fn run_in(
             }
         }
     }
-    let (summary, tick_us, latency) = outcome?;
-    Ok(SwarmReport { summary, run_id, child_pids, tick_us_p50_p99: tick_us, latency, link_pids })
+    let (summary, tick_us, latency, resends) = outcome?;
+    Ok(SwarmReport { summary, run_id, child_pids, tick_us_p50_p99: tick_us, latency, link_pids, resends })
 }
 
 /// Stops the hosts' links once the Stop has crossed them: Stop again (history keeps it),

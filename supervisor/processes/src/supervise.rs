@@ -39,7 +39,7 @@ use std::process::Child;
 use std::time::{Duration, Instant};
 
 /// What refereeing a run gives besides its summary.
-pub(crate) type Refereed = (RunSummary, Option<[f64; 2]>, Vec<LatencyReport>);
+pub(crate) type Refereed = (RunSummary, Option<[f64; 2]>, Vec<LatencyReport>, u64);
 
 /// Referees a started swarm to its end (see the module documentation).
 #[allow(clippy::too_many_arguments)]
@@ -51,6 +51,7 @@ pub(crate) fn referee_run(
     children: &mut Vec<Child>,
     links: &mut Vec<Child>,
     args: Vec<Vec<String>>,
+    link_args: Vec<Vec<String>>,
     observe: &mut dyn FnMut(&TickRecord<'_>),
 ) -> Result<Refereed, LaunchError> {
     let n = scenario.n_agents();
@@ -92,12 +93,15 @@ pub(crate) fn referee_run(
                     Ok::<_, LaunchError>((c, nd))
                 })
                 .collect::<Result<Vec<_>, _>>()?;
-            crate::hosts::handshake(scenario, place, &hosts, children, links, opts.patience)?;
+            crate::hosts::handshake(scenario, place, &hosts, children, links, opts.patience, realtime)?;
             crate::hosts::probe_links(&hosts, opts.patience)?;
         }
     }
-    // Real time: every process starts its clock at the same instant, a little ahead.
-    let start_mono_ns = if realtime { monotonic_ns() + 100_000_000 } else { 0 };
+    // Real time: every process starts its clock at the same instant, a little ahead (across
+    // hosts further ahead: the Start crosses a link, 300 ms late at worst in a first run
+    // with 100 ms, which made every agent miss its first 30 periods).
+    let lead_ns = if opts.hosts.is_some() { 500_000_000 } else { 100_000_000 };
+    let start_mono_ns = if realtime { monotonic_ns() + lead_ns } else { 0 };
     let mut go = Control::new(ControlKind::Start, ctx.run_id, 0, monotonic_ns());
     go.start_mono_ns = start_mono_ns;
     send(&ports.control, go)?;
@@ -125,10 +129,15 @@ pub(crate) fn referee_run(
             faults: Vec::new(),
             recovering: Vec::new(),
             last_node_scan: Instant::now(),
+            link_restarts: vec![0; links.len()],
             links,
+            link_args,
+            partitions: opts.faults.partitions.clone(),
+            cut: Vec::new(),
         },
         resume_pubs: BTreeMap::new(),
         relay_scans: None,
+        resends: 0,
     };
     if opts.hosts.is_some() {
         // Across hosts the Start can be lost on a link (the probes of the handshake made it
@@ -209,7 +218,7 @@ pub(crate) fn referee_run(
         };
         let next = b.states_at(k + 1);
         let ended = referee.tick(k, &states, &truth, &commands, &next, estimate.as_ref(), observe);
-        lp.judged();
+        lp.judged(k);
         let now = Instant::now();
         tick_times.push(now.duration_since(last).as_secs_f64() * 1e6);
         last = now;
@@ -275,6 +284,7 @@ pub(crate) fn referee_run(
     let senders: Vec<u32> =
         (1..=n as u32).chain(if realtime { vec![TARGET_ID, FUSION_ID] } else { Vec::new() }).collect();
     let mut reports: Vec<Option<LatencyReport>> = vec![None; senders.len()];
+    let resends = lp.resends;
     let Loop { env, ports, book, .. } = &mut lp;
     if let Some(sub) = &ports.report_sub {
         // Stop, then collect every report (they send it on the way out).
@@ -293,5 +303,5 @@ pub(crate) fn referee_run(
             reports.iter().enumerate().all(|(i, r)| r.is_some() || !expected(i)).then_some(())
         });
     }
-    Ok((summary, tick_us, reports.into_iter().flatten().collect()))
+    Ok((summary, tick_us, reports.into_iter().flatten().collect(), resends))
 }

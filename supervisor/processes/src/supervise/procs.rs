@@ -2,8 +2,8 @@
 //! wait, and the search for dead processes (reaped, or listed dead by iceoryx2).
 
 use super::book::Book;
-use crate::children::{LaunchOptions, node_name, process_name};
-use crate::faults::{FaultPlan, FaultReport, KillPhase, OnDeath, Victim};
+use crate::children::{LINK_BASE, LaunchOptions, link_of, node_name, process_name};
+use crate::faults::{FaultPlan, FaultReport, KillPhase, OnDeath, Partition, Victim};
 use iceoryx2::node::NodeView;
 use iceoryx2::prelude::{CallbackProgression, NodeState};
 use lasso_core::transport::{Ipc, IpcNode, RunContext, Waiter, monotonic_ns};
@@ -32,6 +32,24 @@ pub(super) struct Procs<'a> {
     pub(super) last_node_scan: Instant,
     /// The hosts' link processes (host order; empty on one host).
     pub(super) links: &'a mut Vec<Child>,
+    /// The arguments each link was started with (a restarted link gets them again).
+    pub(super) link_args: Vec<Vec<String>>,
+    pub(super) link_restarts: Vec<u32>,
+    /// Partitions not yet begun (real time).
+    pub(super) partitions: Vec<Partition>,
+    /// Partitions begun and not yet recovered from.
+    pub(super) cut: Vec<Cut>,
+}
+
+/// A partition in progress: its report, when it began, its plan, whether it has ended and
+/// whether the supervisor has seen its host's agents fall silent.
+#[derive(Debug)]
+pub(super) struct Cut {
+    pub(super) report: usize,
+    pub(super) at: Instant,
+    pub(super) plan: Partition,
+    pub(super) ended: bool,
+    pub(super) seen: bool,
 }
 
 pub(super) fn victim_index(v: Victim, n: usize) -> usize {
@@ -39,6 +57,7 @@ pub(super) fn victim_index(v: Victim, n: usize) -> usize {
         Victim::Agent(i) => i as usize - 1,
         Victim::Target => n,
         Victim::Fusion => n + 1,
+        Victim::Link(h) => LINK_BASE + h as usize,
     }
 }
 
@@ -58,7 +77,8 @@ impl Procs<'_> {
     /// Delivers the kills that are due, from inside the wait: lockstep `mid` kills when
     /// their tick's first message shows up, `boundary` kills when the books hold the whole
     /// world of their tick, real-time kills when the clock passes them.
-    pub(super) fn deliver_kills(&mut self, book: &Book, start_mono_ns: u64) {
+    pub(super) fn deliver_kills(&mut self, book: &Book, start_mono_ns: u64, dt_s: f64) {
+        self.deliver_partitions(book, start_mono_ns, dt_s);
         if self.pending.is_empty() {
             return;
         }
@@ -90,7 +110,13 @@ impl Procs<'_> {
 
     /// Sends SIGKILL to child `idx` now, and opens its fault report.
     pub(super) fn kill(&mut self, idx: usize, tick: u64, at_s: f64, policy: OnDeath) {
-        let pid = self.children[idx].id();
+        let pid = match link_of(idx) {
+            Some(h) => match self.links.get(h as usize) {
+                Some(l) => l.id(),
+                None => return,
+            },
+            None => self.children[idx].id(),
+        };
         let _ =
             nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), nix::sys::signal::Signal::SIGKILL);
         let now = Instant::now();
@@ -106,12 +132,51 @@ impl Procs<'_> {
         self.in_flight.insert(idx, (now, self.faults.len() - 1));
     }
 
-    /// A link process that has exited: its host and how.
-    pub(super) fn dead_link(&mut self) -> Option<String> {
-        self.links.iter_mut().enumerate().find_map(|(h, l)| match l.try_wait() {
-            Ok(Some(status)) => Some(format!("link:{h} exited ({status})")),
-            _ => None,
-        })
+    /// Real time over hosts: begins and ends the partitions whose time has come. A
+    /// partition is SIGUSR1 to its host's link (it closes its zenoh session), its end SIGUSR2
+    /// (it opens a new one); its report is opened when it begins.
+    fn deliver_partitions(&mut self, book: &Book, start_mono_ns: u64, dt_s: f64) {
+        let now_ns = monotonic_ns();
+        let due = |t: f64| now_ns >= start_mono_ns + (t * 1e9) as u64;
+        let signal = |links: &[Child], h: u32, sig| {
+            if let Some(l) = links.get(h as usize) {
+                let _ = nix::sys::signal::kill(nix::unistd::Pid::from_raw(l.id() as i32), sig);
+            }
+        };
+        let mut begun = Vec::new();
+        self.partitions.retain(|p| {
+            let now = book.realtime && due(p.from_s);
+            if now {
+                begun.push(*p);
+            }
+            !now
+        });
+        for p in begun {
+            signal(self.links, p.host, nix::sys::signal::Signal::SIGUSR1);
+            let pid = self.links.get(p.host as usize).map_or(0, |l| l.id());
+            let mut r = FaultReport::new(
+                format!("link:{}", p.host),
+                pid,
+                "partition",
+                p.from_s,
+                (p.from_s / dt_s).round() as u64,
+                self.plan.on_death.name(),
+                &format!("zenoh session closed from {} s to {} s", p.from_s, p.to_s),
+            );
+            r.detected_by = "link".into();
+            self.faults.push(r);
+            self.cut.push(Cut {
+                report: self.faults.len() - 1,
+                at: Instant::now(),
+                plan: p,
+                ended: false,
+                seen: false,
+            });
+        }
+        for c in self.cut.iter_mut().filter(|c| !c.ended && due(c.plan.to_s)) {
+            signal(self.links, c.plan.host, nix::sys::signal::Signal::SIGUSR2);
+            c.ended = true;
+        }
     }
 
     /// Dead children (reaped now) and children whose node iceoryx2 lists dead; each with how
@@ -124,6 +189,11 @@ impl Procs<'_> {
             }
             if let Ok(Some(_)) = c.try_wait() {
                 dead.push((i, "exit"));
+            }
+        }
+        for (h, l) in self.links.iter_mut().enumerate() {
+            if let Ok(Some(_)) = l.try_wait() {
+                dead.push((LINK_BASE + h, "link"));
             }
         }
         // iceoryx2's liveness: a SIGKILLed process leaves its node behind, seen dead by the

@@ -4,11 +4,12 @@
 
 use super::book::{Book, Ports};
 use super::procs::{Env, Procs};
-use crate::children::{process_name, role_of, spawn};
+use crate::children::{link_of, process_name, role_of, spawn};
 use crate::faults::{FaultReport, OnDeath};
 use iceoryx2::port::publisher::Publisher;
 use lasso_core::messages::{
-    Control, ControlKind, Header, LidarScan, Resume, ResumeRole, SUPERVISOR_ID, resume_flags,
+    Control, ControlKind, FUSION_ID, Header, LidarScan, Resume, ResumeRole, SUPERVISOR_ID, TARGET_ID,
+    resume_flags,
 };
 use lasso_core::transport::{self, Ipc, connections, monotonic_ns, names, publisher, send, send_in_place};
 use lasso_world::outcome::Outcome;
@@ -27,6 +28,8 @@ pub(super) struct Loop<'a, 'b> {
     /// Lazily created publishers of the replacements' resume points.
     pub(super) resume_pubs: BTreeMap<String, Publisher<Ipc, Resume, ()>>,
     pub(super) relay_scans: Option<Publisher<Ipc, LidarScan, ()>>,
+    /// Resends so far (reported on stderr at the end of a run over hosts).
+    pub(super) resends: u64,
 }
 
 impl Loop<'_, '_> {
@@ -34,6 +37,7 @@ impl Loop<'_, '_> {
     /// recovers; watches Ctrl-C and the patience.
     pub(super) fn wait_for(&mut self, what: &str, have: &dyn Fn(&Book) -> bool) -> Waited {
         let start = Instant::now();
+        let mut resent_at = start;
         loop {
             let Loop { env, ports, book, procs, .. } = self;
             let start_mono_ns = env.start_mono_ns;
@@ -48,9 +52,10 @@ impl Loop<'_, '_> {
             } else {
                 Duration::from_millis(5)
             };
+            let dt_s = env.dt_s;
             let got = env.waiter.wait(slot, || {
                 book.pump(ports);
-                procs.deliver_kills(book, start_mono_ns);
+                procs.deliver_kills(book, start_mono_ns, dt_s);
                 (have(book) || crate::children::interrupted()).then_some(())
             });
             if crate::children::interrupted() {
@@ -63,13 +68,23 @@ impl Loop<'_, '_> {
             if got.is_some() && have(&self.book) {
                 return Ok(());
             }
-            if !self.procs.in_flight.is_empty() || !self.procs.recovering.is_empty() {
+            self.watch_cuts();
+            // Across hosts, lockstep: nothing came for RESEND_AFTER, so something may have been
+            // lost on a link: ask again, and again every RESEND_AFTER (see `crate::hosts`).
+            if self.env.opts.hosts.is_some()
+                && !self.book.realtime
+                && resent_at.elapsed() >= crate::hosts::RESEND_AFTER
+            {
+                self.resend();
+                resent_at = Instant::now();
+            }
+            if !self.procs.in_flight.is_empty()
+                || !self.procs.recovering.is_empty()
+                || !self.procs.cut.is_empty()
+            {
                 continue;
             }
-            if let Some(link) = self.procs.dead_link() {
-                return Err(Outcome::Aborted { reason: format!("{link}; waiting for {what}") });
-            }
-            // Across hosts a sample a link lost is never resent: the stall is named.
+            // Across hosts a sample still missing after every resend: the stall is named.
             let (patience, lost) = match self.env.opts.hosts {
                 Some(_) => (self.env.opts.patience.min(crate::hosts::LINK_PATIENCE), "lost on a link: "),
                 None => (self.env.opts.patience, ""),
@@ -88,6 +103,9 @@ impl Loop<'_, '_> {
     /// A child died: detect, report, and recover by the policy.
     pub(super) fn on_death(&mut self, idx: usize, how: &str) -> Waited {
         let n = self.book.n;
+        if let Some(h) = link_of(idx) {
+            return self.link_died(h, idx);
+        }
         if idx > n + 1 {
             return Ok(()); // the rogue (tests) may come and go
         }
@@ -340,10 +358,125 @@ impl Loop<'_, '_> {
         Ok(())
     }
 
-    /// A tick was judged: every recovery in progress is complete.
-    pub(super) fn judged(&mut self) {
+    /// Tick `k` was judged: every recovery in progress is complete, and so is every
+    /// partition that has ended before `k`'s time (its agents are in the world again).
+    pub(super) fn judged(&mut self, k: u64) {
         for (report, at) in self.procs.recovering.drain(..) {
             self.procs.faults[report].recovered_after_ms = Some(at.elapsed().as_secs_f64() * 1e3);
         }
+        let t = k as f64 * self.env.dt_s;
+        let faults = &mut self.procs.faults;
+        self.procs.cut.retain(|c| {
+            let back = c.ended && t >= c.plan.to_s;
+            if back {
+                faults[c.report].recovered_after_ms = Some(c.at.elapsed().as_secs_f64() * 1e3);
+                let f = &mut faults[c.report];
+                f.action = format!("{}; its agents rejoined at tick {k}", f.action);
+            }
+            !back
+        });
+    }
+
+    /// Partitions in progress: the moment the supervisor's books show the cut-off host's
+    /// agents silent (their newest state `fusion`'s [`STALE_TICKS`] behind the newest tick)
+    /// is the partition's detection.
+    fn watch_cuts(&mut self) {
+        let Some(place) = &self.env.opts.hosts else { return };
+        let b = &self.book;
+        for c in self.procs.cut.iter_mut().filter(|c| !c.seen) {
+            let silent = (0..b.n).filter(|&i| place.agents[i] == c.plan.host).all(|i| {
+                b.last_state[i].is_none_or(|s| s.header.tick + crate::hosts::STALE_TICKS < b.newest_tick)
+            });
+            if silent {
+                c.seen = true;
+                self.procs.faults[c.report].detected_after_ms = c.at.elapsed().as_secs_f64() * 1e3;
+            }
+        }
+    }
+
+    /// Across hosts, lockstep: what the waiting swarm may have lost on a link, again (the
+    /// design is argued in `crate::hosts`): every agent, the target and fusion are asked
+    /// (`Resend`) to publish their newest output again — state and scan, truth, the last
+    /// tick's commands, estimate and tick-done — through their own publishers. Every reader
+    /// drops an exact duplicate of the newest it holds, so a resend of what was not lost
+    /// changes nothing.
+    pub(super) fn resend(&mut self) {
+        let (node, ctx) = (self.env.node, self.env.ctx);
+        let run = ctx.run_id;
+        self.resends += 1;
+        let ask = |who: u32| {
+            let mut c = Control::new(ControlKind::Resend, run, self.book.floor, monotonic_ns());
+            c.agent_id = who;
+            c
+        };
+        let agents =
+            (0..self.book.n).filter(|&i| self.book.live_at(i, self.book.floor)).map(|i| i as u32 + 1);
+        for who in agents.chain([TARGET_ID, FUSION_ID]) {
+            let _ = send(&self.ports.control, ask(who));
+        }
+        if let Ok(w) = transport::Wakers::new(node, ctx, &crate::children::wake_roles(self.book.n)) {
+            w.wake();
+        }
+    }
+
+    /// Host `h`'s link died (killed, or on its own): detect, report, and restart it (every
+    /// policy but abort); the swarm waits, and the resends fill in what it lost.
+    fn link_died(&mut self, h: u32, idx: usize) -> Waited {
+        let name = format!("link:{h}");
+        let (killed_at, report) = match self.procs.in_flight.remove(&idx) {
+            Some(x) => x,
+            None => {
+                let pid = self.procs.links[h as usize].id();
+                let tick = self.book.floor;
+                self.procs.faults.push(FaultReport::new(
+                    name.clone(),
+                    pid,
+                    "unexpected",
+                    tick as f64 * self.env.dt_s,
+                    tick,
+                    self.procs.plan.on_death.name(),
+                    "",
+                ));
+                (Instant::now(), self.procs.faults.len() - 1)
+            }
+        };
+        let status = self.procs.links[h as usize].wait().map_or("unknown".to_string(), |s| s.to_string());
+        {
+            let f = &mut self.procs.faults[report];
+            f.detected_after_ms = killed_at.elapsed().as_secs_f64() * 1e3;
+            f.detected_by = "link".into();
+        }
+        // The dead link's ports in its host's services go first: a lossless publisher there
+        // must not wait on its dead subscriber.
+        if let Ok(c) =
+            lasso_core::transport::RunContext::for_host(self.env.ctx.run_id, &self.env.ctx.run_dir, Some(h))
+        {
+            transport::clean_dead_nodes(&c);
+        }
+        if self.procs.plan.on_death == OnDeath::Abort {
+            self.procs.faults[report].action = "run aborted".into();
+            return Err(Outcome::Aborted { reason: format!("{name} exited ({status}); policy abort") });
+        }
+        self.procs.link_restarts[h as usize] += 1;
+        let attempt = self.procs.link_restarts[h as usize];
+        if attempt > self.procs.plan.max_restarts {
+            self.procs.faults[report].action =
+                format!("not restarted: {name} already restarted {} times", attempt - 1);
+            return Err(Outcome::Aborted {
+                reason: format!(
+                    "{name} exited ({status}) more than --max-restarts {}",
+                    self.procs.plan.max_restarts
+                ),
+            });
+        }
+        std::thread::sleep(self.procs.plan.backoff * 2u32.saturating_pow(attempt - 1));
+        let abort = |why: String| Outcome::Aborted { reason: format!("restarting {name}: {why}") };
+        let child =
+            spawn(&self.env.opts.exe, &self.procs.link_args[h as usize]).map_err(|e| abort(e.to_string()))?;
+        let pid = child.id();
+        self.procs.links[h as usize] = child;
+        self.procs.faults[report].action = format!("restarted as pid {pid}; the swarm waited");
+        self.procs.recovering.push((report, killed_at));
+        Ok(())
     }
 }
