@@ -96,13 +96,20 @@ fn per_agent_hosts_reproduce_sim_bit_for_bit_for_six_agents() {
     per_agent_matches_sim(&scenario_file("n6.toml"));
 }
 
-#[test]
-fn a_real_time_partition_of_one_agents_host_for_two_seconds_ends_in_contact_with_the_fault_reported() {
+/// A real-time run over per-agent hosts in which host `host`'s link closes its zenoh session
+/// from `from_s` to `to_s`, under `policy`: it ends in contact with the one fault reported
+/// (`link:H`, cause `partition`, detected by the link, at its tick), and nothing is left.
+fn real_time_partition(
+    host: u32,
+    from_s: f64,
+    to_s: f64,
+    policy: OnDeath,
+) -> lasso_processes::launch::SwarmReport {
     let _one = serial();
     let s = Scenario::default();
     let place = Placement::parse("per-agent", s.n_agents()).unwrap();
-    let cut = lasso_processes::faults::Partition { host: 2, from_s: 3.0, to_s: 5.0 };
-    let faults = FaultPlan { partitions: vec![cut], ..FaultPlan::default() };
+    let cut = lasso_processes::faults::Partition { host, from_s, to_s };
+    let faults = FaultPlan { partitions: vec![cut], on_death: policy, ..FaultPlan::default() };
     let opts =
         LaunchOptions { hosts: Some(place), faults, ..opts(Mode::RealTime { hold_ms: 500, spin_us: 1000 }) };
     let report = run_swarm(&s, &opts, &mut |_| {}).expect("the swarm runs in real time over hosts");
@@ -111,15 +118,42 @@ fn a_real_time_partition_of_one_agents_host_for_two_seconds_ends_in_contact_with
     let [f] = &run.faults[..] else { panic!("one fault: {:?}", run.faults) };
     assert_eq!(
         (f.process.as_str(), f.cause.as_str(), f.detected_by.as_str()),
-        ("link:2", "partition", "link")
+        (format!("link:{host}").as_str(), "partition", "link")
     );
-    assert_eq!(f.tick, 300);
+    assert_eq!(f.tick, (from_s / s.scenario.dt_s).round() as u64);
+    // Detection and the time cut off are measured and printed, never asserted.
+    eprintln!(
+        "partition of host {host} ({from_s}-{to_s} s, {}): detected after {:.1} ms, recovered after {:?} ms; {}",
+        policy.name(),
+        f.detected_after_ms,
+        f.recovered_after_ms,
+        f.action
+    );
+    assert_clean(&report);
+    report
+}
+
+#[test]
+fn a_real_time_partition_of_one_agents_host_for_two_seconds_ends_in_contact_with_the_fault_reported() {
+    let report = real_time_partition(2, 3.0, 5.0, OnDeath::Restart);
+    let f = &report.summary.faults[0];
     assert!(f.recovered_after_ms.is_some(), "agent 2 rejoined: {f:?}");
+    assert!(f.action.contains("rejoined"), "{f:?}");
     // Cut off, agent 2 held its last command and then flew straight; the others did not.
     let agent = |id: u32| report.latency.iter().find(|r| r.header.sender_id == id).expect("its report");
     assert!(agent(2).straight_ticks > 0, "agent 2 flew straight while cut off");
     assert_eq!(agent(1).straight_ticks, 0);
-    assert_clean(&report);
+}
+
+#[test]
+fn under_degrade_a_real_time_partition_drops_the_cut_off_agent_and_the_survivors_grip() {
+    // Agent 3 at 4 s, as the lockstep degrade test kills it (agent 2 at 3 s diverges in real
+    // time under degrade with one host too: `run --mode realtime --kill agent:2@3 --on-death degrade`).
+    let report = real_time_partition(3, 4.0, 6.0, OnDeath::Degrade);
+    let f = &report.summary.faults[0];
+    assert!(f.action.starts_with("agent 3: dropped from the formation"), "{f:?}");
+    assert!(f.action.contains("the agents stay out"), "the link came back and agent 3 stayed out: {f:?}");
+    assert_ne!(report.summary.contact_agent, Some(3), "a dropped agent does not grip");
 }
 
 #[test]

@@ -41,8 +41,9 @@ pub(super) struct Procs<'a> {
     pub(super) cut: Vec<Cut>,
 }
 
-/// A partition in progress: its report, when it began, its plan, whether it has ended and
-/// whether the supervisor has seen its host's agents fall silent.
+/// A partition in progress: its report, when it began, its plan, whether it has ended,
+/// whether the supervisor has seen its host's agents fall silent, and whether it dropped
+/// them (`--on-death degrade`).
 #[derive(Debug)]
 pub(super) struct Cut {
     pub(super) report: usize,
@@ -50,6 +51,7 @@ pub(super) struct Cut {
     pub(super) plan: Partition,
     pub(super) ended: bool,
     pub(super) seen: bool,
+    pub(super) degraded: bool,
 }
 
 pub(super) fn victim_index(v: Victim, n: usize) -> usize {
@@ -171,6 +173,7 @@ impl Procs<'_> {
                 plan: p,
                 ended: false,
                 seen: false,
+                degraded: false,
             });
         }
         for c in self.cut.iter_mut().filter(|c| !c.ended && due(c.plan.to_s)) {

@@ -68,7 +68,7 @@ impl Loop<'_, '_> {
             if got.is_some() && have(&self.book) {
                 return Ok(());
             }
-            self.watch_cuts();
+            self.watch_cuts()?;
             // Across hosts, lockstep: nothing came for RESEND_AFTER, so something may have been
             // lost on a link: ask again, and again every RESEND_AFTER (see `crate::hosts`).
             if self.env.opts.hosts.is_some()
@@ -80,7 +80,7 @@ impl Loop<'_, '_> {
             }
             if !self.procs.in_flight.is_empty()
                 || !self.procs.recovering.is_empty()
-                || !self.procs.cut.is_empty()
+                || self.procs.cut.iter().any(|c| !c.degraded)
             {
                 continue;
             }
@@ -368,9 +368,11 @@ impl Loop<'_, '_> {
         let faults = &mut self.procs.faults;
         self.procs.cut.retain(|c| {
             let back = c.ended && t >= c.plan.to_s;
-            if back {
-                faults[c.report].recovered_after_ms = Some(c.at.elapsed().as_secs_f64() * 1e3);
-                let f = &mut faults[c.report];
+            let f = &mut faults[c.report];
+            if back && c.degraded {
+                f.action = format!("{}; the link was back at tick {k}, the agents stay out", f.action);
+            } else if back {
+                f.recovered_after_ms = Some(c.at.elapsed().as_secs_f64() * 1e3);
                 f.action = format!("{}; its agents rejoined at tick {k}", f.action);
             }
             !back
@@ -379,19 +381,56 @@ impl Loop<'_, '_> {
 
     /// Partitions in progress: the moment the supervisor's books show the cut-off host's
     /// agents silent (their newest state `fusion`'s [`STALE_TICKS`] behind the newest tick)
-    /// is the partition's detection.
-    fn watch_cuts(&mut self) {
-        let Some(place) = &self.env.opts.hosts else { return };
+    /// is the partition's detection. Then the policy acts as for a dead agent: `restart`
+    /// waits for the link to return (a partition has nothing to restart), `degrade` drops
+    /// the host's agents from the formation (`AgentLost`, as [`Self::degrade`] does for a
+    /// dead one; the survivors re-plan and the referee stops waiting for them), `abort`
+    /// ends the run.
+    ///
+    /// [`STALE_TICKS`]: crate::hosts::STALE_TICKS
+    fn watch_cuts(&mut self) -> Waited {
+        let opts = self.env.opts;
+        let Some(place) = &opts.hosts else { return Ok(()) };
         let b = &self.book;
-        for c in self.procs.cut.iter_mut().filter(|c| !c.seen) {
+        let mut seen = Vec::new();
+        for (ci, c) in self.procs.cut.iter_mut().enumerate().filter(|(_, c)| !c.seen) {
             let silent = (0..b.n).filter(|&i| place.agents[i] == c.plan.host).all(|i| {
                 b.last_state[i].is_none_or(|s| s.header.tick + crate::hosts::STALE_TICKS < b.newest_tick)
             });
             if silent {
                 c.seen = true;
                 self.procs.faults[c.report].detected_after_ms = c.at.elapsed().as_secs_f64() * 1e3;
+                seen.push(ci);
             }
         }
+        for ci in seen {
+            let (report, at, host) = {
+                let c = &self.procs.cut[ci];
+                (c.report, c.at, c.plan.host)
+            };
+            match self.procs.plan.on_death {
+                OnDeath::Restart => {}
+                OnDeath::Abort => {
+                    self.procs.faults[report].action = "run aborted".into();
+                    return Err(Outcome::Aborted {
+                        reason: format!("link:{host} partitioned; policy abort"),
+                    });
+                }
+                OnDeath::Degrade => {
+                    let cut_off: Vec<usize> = (0..self.book.n)
+                        .filter(|&i| place.agents[i] == host && self.book.lost[i].is_none())
+                        .collect();
+                    let mut actions = Vec::new();
+                    for i in cut_off {
+                        self.degrade(i, report, at)?;
+                        actions.push(format!("agent {}: {}", i + 1, self.procs.faults[report].action));
+                    }
+                    self.procs.faults[report].action = actions.join("; ");
+                    self.procs.cut[ci].degraded = true;
+                }
+            }
+        }
+        Ok(())
     }
 
     /// Across hosts, lockstep: what the waiting swarm may have lost on a link, again (the
