@@ -394,9 +394,13 @@ impl Loop<'_, '_> {
         let b = &self.book;
         let mut seen = Vec::new();
         for (ci, c) in self.procs.cut.iter_mut().enumerate().filter(|(_, c)| !c.seen) {
-            let silent = (0..b.n).filter(|&i| place.agents[i] == c.plan.host).all(|i| {
-                b.last_state[i].is_none_or(|s| s.header.tick + crate::hosts::STALE_TICKS < b.newest_tick)
-            });
+            // Counted from the cut: an agent whose states lag across its link (a loaded
+            // machine) can be STALE_TICKS behind already when the partition begins.
+            let from_tick = (c.plan.from_s / self.env.dt_s).round() as u64;
+            let silent = b.newest_tick >= from_tick + crate::hosts::STALE_TICKS
+                && (0..b.n).filter(|&i| place.agents[i] == c.plan.host).all(|i| {
+                    b.last_state[i].is_none_or(|s| s.header.tick + crate::hosts::STALE_TICKS < b.newest_tick)
+                });
             if silent {
                 c.seen = true;
                 self.procs.faults[c.report].detected_after_ms = c.at.elapsed().as_secs_f64() * 1e3;
@@ -514,7 +518,11 @@ impl Loop<'_, '_> {
             spawn(&self.env.opts.exe, &self.procs.link_args[h as usize]).map_err(|e| abort(e.to_string()))?;
         let pid = child.id();
         self.procs.links[h as usize] = child;
-        self.procs.faults[report].action = format!("restarted as pid {pid}; the swarm waited");
+        // Lockstep waits for what the dead link took (the resends fill it in); real time goes
+        // on, the cut-off agents holding their commands until the new link is up.
+        let meanwhile =
+            if self.book.realtime { "its agents were cut off meanwhile" } else { "the swarm waited" };
+        self.procs.faults[report].action = format!("restarted as pid {pid}; {meanwhile}");
         self.procs.recovering.push((report, killed_at));
         Ok(())
     }
