@@ -169,6 +169,30 @@ fn malformed_or_impossible_kills_exit_2_naming_the_problem() {
 }
 
 #[test]
+fn bad_radio_options_exit_2_naming_the_option() {
+    let rt = ["--hosts", "per-agent", "--mode", "realtime"];
+    for (extra, option, needle) in [
+        (&rt[..], ["--link-delay-ms", "-1"], "≥ 0"),
+        (&rt[..], ["--link-delay-ms", "inf"], "finite"),
+        (&rt[..], ["--link-delay-ms", "NaN"], "finite"),
+        (&rt[..], ["--link-loss", "1"], "[0, 1)"),
+        (&rt[..], ["--link-loss", "-0.1"], "[0, 1)"),
+        (&rt[..], ["--link-loss", "NaN"], "[0, 1)"),
+        (&["--mode", "realtime"][..], ["--link-delay-ms", "10"], "--hosts"),
+        (&["--mode", "realtime"][..], ["--link-loss", "0.1"], "--hosts"),
+        (&["--hosts", "per-agent"][..], ["--link-delay-ms", "10"], "--mode realtime"),
+        (&["--hosts", "per-agent"][..], ["--link-loss", "0.1"], "--mode realtime"),
+    ] {
+        let arg = format!("{}={}", option[0], option[1]);
+        let out = lasso(&[&["run", "--no-record"][..], extra, &[arg.as_str()]].concat());
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{extra:?} {option:?}: {err}");
+        assert!(err.contains(option[0]) && err.contains(needle), "{extra:?} {option:?}: {err}");
+        assert!(!err.contains("panicked"));
+    }
+}
+
+#[test]
 fn a_generated_formation_reads_back_and_sim_takes_more_agents_than_run() {
     let dir = temp_dir("formation");
     for (n, ok_for_run) in [(5usize, true), (65, false)] {

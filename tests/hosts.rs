@@ -156,6 +156,38 @@ fn under_degrade_a_real_time_partition_drops_the_cut_off_agent_and_the_survivors
     assert_ne!(report.summary.contact_agent, Some(3), "a dropped agent does not grip");
 }
 
+/// The radio: a real-time per-agent-hosts run whose links hold every tick-data frame for
+/// 20 ms ends in contact, reports the settings, and the hop from fusion to every agent took
+/// at least the delay (a floor the link imposes, not a timing of the machine).
+#[test]
+fn a_real_time_run_over_a_radio_with_20_ms_delay_ends_in_contact_and_reports_the_delay() {
+    let _one = serial();
+    let out = std::process::Command::new(exe())
+        .args(["run", "--no-record", "--json", "--mode", "realtime", "--hosts", "per-agent"])
+        .args(["--link-delay-ms", "20"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["outcome"], "contact", "{v}");
+    assert_eq!(v["link"]["delay_ms"], 20.0);
+    assert_eq!(v["link"]["loss"], 0.0);
+    let lat = v["latency_us"].as_object().expect("per-agent latency");
+    assert_eq!(lat.len(), 4);
+    for (id, l) in lat {
+        let hop = l["hop_p50"].as_f64().unwrap();
+        assert!(hop >= 20_000.0, "agent {id}: fusion's command crossed in {hop} µs, under the 20 ms delay");
+    }
+    assert!(err.contains("delayed"), "the links held frames: {err}");
+    let run_id = u64::from_str_radix(v["run_id"].as_str().unwrap(), 16).unwrap();
+    for pid in v["child_pids"].as_array().unwrap() {
+        assert!(!alive(pid.as_u64().unwrap() as u32), "child {pid} outlived the run");
+    }
+    assert!(shm_files(&file_prefix(run_id)).is_empty(), "shared memory left behind");
+    assert!(!run_dir(run_id).exists(), "run directory left behind");
+}
+
 #[test]
 fn a_malformed_hosts_spec_is_bad_input_naming_it() {
     for (spec, names) in [("fusion,target | agent:9", "agent 9"), ("fusion | agent:1,drone", "drone")] {

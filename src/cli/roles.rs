@@ -209,6 +209,15 @@ pub struct LinkArgs {
     /// scans, commands, truth), as a lossy carrier would.
     #[arg(long, value_name = "K", hide = true)]
     pub drop_every: Option<u64>,
+    /// The radio: hold every tick-data frame this link sends for D ms.
+    #[arg(long, value_name = "D", default_value_t = 0.0)]
+    pub delay_ms: f64,
+    /// The radio: drop every tick-data frame this link sends with probability P.
+    #[arg(long, value_name = "P", default_value_t = 0.0)]
+    pub loss: f64,
+    /// The seed of the radio's loss draws (the run's).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
 }
 
 static LINK_STOP: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
@@ -248,13 +257,19 @@ pub fn link(a: &LinkArgs) -> anyhow::Result<()> {
         services: a.services.clone(),
         local_roles: a.local_roles.clone(),
         remote_roles: a.remote_roles.clone(),
-        faults: lasso_link::Faults { drop_every: a.drop_every },
+        faults: lasso_link::Faults {
+            drop_every: a.drop_every,
+            delay: std::time::Duration::try_from_secs_f64(a.delay_ms / 1e3)
+                .with_context(|| format!("--delay-ms {}", a.delay_ms))?,
+            loss: a.loss,
+            seed: a.seed,
+        },
     };
     let stats = lasso_link::run_link(&ctx, &plan, &LINK_STOP, &LINK_CUT)?;
-    if stats.dropped > 0 || stats.partitions > 0 {
+    if stats.dropped > 0 || stats.partitions > 0 || stats.delayed > 0 {
         eprintln!(
-            "link:{}: dropped {} frames on purpose, {} partitions, {} cycles",
-            a.host, stats.dropped, stats.partitions, stats.cycles
+            "link:{}: dropped {} frames on purpose, delayed {}, {} partitions, {} cycles",
+            a.host, stats.dropped, stats.delayed, stats.partitions, stats.cycles
         );
     }
     Ok(())

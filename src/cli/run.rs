@@ -93,6 +93,14 @@ pub(crate) struct FaultArgs {
     /// channel (lockstep recovers them).
     #[arg(long, value_name = "K", hide = true)]
     pub(crate) link_drop_every: Option<u64>,
+    /// Real time over hosts, a radio: every link holds each frame of the tick data (states,
+    /// scans, commands, truth) it sends for D ms, one way. Never control or reports.
+    #[arg(long, value_name = "D", default_value_t = 0.0)]
+    pub(crate) link_delay_ms: f64,
+    /// Real time over hosts, a radio: every link drops each tick-data frame it sends with
+    /// probability P in [0, 1), drawn from the scenario's seed (reproducible).
+    #[arg(long, value_name = "P", default_value_t = 0.0)]
+    pub(crate) link_loss: f64,
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -134,6 +142,8 @@ impl FaultArgs {
             backoff: std::time::Duration::from_millis(self.backoff_ms),
             partitions: self.partition.iter().map(|p| parse_partition(p)).collect::<Result<_, _>>()?,
             link_drop_every: self.link_drop_every,
+            link_delay_ms: self.link_delay_ms,
+            link_loss: self.link_loss,
         })
     }
 }
@@ -350,6 +360,7 @@ pub fn run(
         v["hosts"] = placement.as_ref().map_or(1, |p| p.hosts).into();
         if placement.is_some() {
             v["link_resends"] = report.resends.into();
+            v["link"] = json!({"delay_ms": faults.link_delay_ms, "loss": faults.link_loss});
         }
         v["machine"] = machine.json();
         println!("{v}");

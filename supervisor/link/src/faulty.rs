@@ -7,21 +7,82 @@
 //!   frame this link *sends* on each tick-data channel is not sent, as if the carrier had
 //!   lost it (its 64-frame inbox overflowing, zenoh's Drop congestion control). It is what
 //!   lockstep's end-to-end recovery (`lasso_processes::hosts`) must survive.
+//! - **Radio** (`lasso run --link-delay-ms D --link-loss P`, real time only): every frame
+//!   sent on a tick-data channel is dropped with probability P, by a keyed draw from the
+//!   run's seed, the channel's name and the frame's index on it (so a run's losses are
+//!   reproducible), and the others are held for D ms: queued with their due time and sent
+//!   by the first `send` or `receive` of the channel at or after it (the tunnel calls
+//!   `receive` on every channel at every propagate). The link's spin never waits on a
+//!   frame; it only polls again by the earliest due time ([`next_due`]).
 
 use iceoryx2_bb_elementary::generation::Generation;
 use iceoryx2_link_backend::service_description::ServiceDescriptor;
 use iceoryx2_link_backend::{Reactive, WakeHandle};
 use iceoryx2_link_carrier::{Announcement, Carrier, Channel, Frame, Offer};
+use std::collections::VecDeque;
+use std::sync::OnceLock;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::{Duration, Instant};
 
 /// Frames this process's link dropped on purpose (its stats on the way out).
 pub static DROPPED: AtomicU64 = AtomicU64::new(0);
+/// Frames this process's link delayed (its stats on the way out).
+pub static DELAYED: AtomicU64 = AtomicU64::new(0);
+/// The earliest due time of a held frame, ns after [`epoch`] (`u64::MAX`: none). The link's
+/// loop is single-threaded: it resets this before a propagate, and every channel's calls
+/// during it lower it to its queue's front.
+static NEXT_DUE_NS: AtomicU64 = AtomicU64::new(u64::MAX);
+
+fn epoch() -> Instant {
+    static EPOCH: OnceLock<Instant> = OnceLock::new();
+    *EPOCH.get_or_init(Instant::now)
+}
+
+fn ns_since_epoch(t: Instant) -> u64 {
+    u64::try_from(t.saturating_duration_since(epoch()).as_nanos()).unwrap_or(u64::MAX - 1)
+}
+
+/// Forgets the earliest due time; called by the link right before a propagate.
+pub fn reset_next_due() {
+    NEXT_DUE_NS.store(u64::MAX, Ordering::Relaxed);
+}
+
+/// How long until the earliest held frame is due (`None`: none held), after a propagate.
+pub fn next_due() -> Option<Duration> {
+    let due = NEXT_DUE_NS.load(Ordering::Relaxed);
+    (due != u64::MAX).then(|| Duration::from_nanos(due.saturating_sub(ns_since_epoch(Instant::now()))))
+}
 
 /// The faults a link injects.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Faults {
     /// Drop every k-th frame sent on each tick-data channel (`None`: none).
     pub drop_every: Option<u64>,
+    /// Radio: hold every tick-data frame this long before sending it.
+    pub delay: Duration,
+    /// Radio: the probability a tick-data frame is dropped, in [0, 1).
+    pub loss: f64,
+    /// Radio: the seed of the loss draws (the run's seed).
+    pub seed: u64,
+}
+
+/// SplitMix64's finaliser: a keyed draw's bits.
+fn mix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// FNV-1a of a channel's name, its key.
+fn name_key(name: &str) -> u64 {
+    name.bytes().fold(0xCBF2_9CE4_8422_2325, |h, b| (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01B3))
+}
+
+/// The keyed uniform draw in [0, 1) of frame `index` on the channel keyed `key`.
+pub fn loss_draw(seed: u64, key: u64, index: u64) -> f64 {
+    let bits = mix(mix(mix(seed) ^ key) ^ index);
+    (bits >> 11) as f64 / (1u64 << 53) as f64
 }
 
 /// Whether service `name` (`lasso/<id>/agent/3/state`) carries tick data.
@@ -51,6 +112,28 @@ pub struct FaultyChannel<Ch> {
     touched: bool,
     faults: Faults,
     sent: u64,
+    /// The key of the loss draws (the service's name).
+    key: u64,
+    /// Held frames (header and payload as one buffer, the header's length) and their due
+    /// time, in order: the delay is fixed, so the front is due first.
+    held: VecDeque<(Instant, Vec<u8>, usize)>,
+}
+
+impl<Ch: Channel> FaultyChannel<Ch> {
+    /// Sends the held frames that are due, then registers the front's due time.
+    fn flush(&mut self) -> Result<(), Ch::Error> {
+        let now = Instant::now();
+        while self.held.front().is_some_and(|(due, _, _)| *due <= now) {
+            if let Some((_, bytes, h)) = self.held.pop_front() {
+                let (header, payload) = bytes.split_at(h);
+                self.inner.send(Frame { header, payload })?;
+            }
+        }
+        if let Some((due, _, _)) = self.held.front() {
+            NEXT_DUE_NS.fetch_min(ns_since_epoch(*due), Ordering::Relaxed);
+        }
+        Ok(())
+    }
 }
 
 impl<C: Carrier> Carrier for Faulty<C> {
@@ -78,6 +161,8 @@ impl<C: Carrier> Carrier for Faulty<C> {
             touched,
             faults: self.faults,
             sent: 0,
+            key: name_key(descriptor.name.as_str()),
+            held: VecDeque::new(),
         })
     }
 }
@@ -98,11 +183,24 @@ impl<Ch: Channel> Channel for FaultyChannel<Ch> {
                 DROPPED.fetch_add(1, Ordering::Relaxed);
                 return Ok(());
             }
+            if self.faults.loss > 0.0 && loss_draw(self.faults.seed, self.key, self.sent) < self.faults.loss {
+                DROPPED.fetch_add(1, Ordering::Relaxed);
+                return self.flush();
+            }
+            if !self.faults.delay.is_zero() {
+                DELAYED.fetch_add(1, Ordering::Relaxed);
+                let due = Instant::now() + self.faults.delay;
+                self.held.push_back((due, frame.to_bytes(), frame.header.len()));
+                return self.flush();
+            }
         }
         self.inner.send(frame)
     }
 
     fn receive<R>(&mut self, on_frame: impl FnOnce(&[u8]) -> R) -> Result<Option<R>, Self::Error> {
+        if !self.held.is_empty() {
+            self.flush()?;
+        }
         self.inner.receive(on_frame)
     }
 }
@@ -120,5 +218,19 @@ mod tests {
         assert!(!is_tick_data("lasso/00ab/supervisor/control"));
         assert!(!is_tick_data("lasso/00ab/agents/report"));
         assert!(!is_tick_data("lasso/00ab/link/probe/2"));
+    }
+
+    #[test]
+    fn loss_draws_are_keyed_uniform_and_reproducible() {
+        let key = name_key("lasso/00ab/agent/3/state");
+        let draws: Vec<f64> = (0..20_000).map(|i| loss_draw(7, key, i)).collect();
+        assert!(draws.iter().all(|&u| (0.0..1.0).contains(&u)));
+        let mean = draws.iter().sum::<f64>() / draws.len() as f64;
+        assert!((mean - 0.5).abs() < 0.01, "mean {mean}");
+        let below = draws.iter().filter(|&&u| u < 0.1).count() as f64 / draws.len() as f64;
+        assert!((below - 0.1).abs() < 0.01, "P(u < 0.1) = {below}");
+        assert_eq!(loss_draw(7, key, 5), loss_draw(7, key, 5));
+        assert_ne!(loss_draw(7, key, 5), loss_draw(8, key, 5));
+        assert_ne!(loss_draw(7, key, 5), loss_draw(7, name_key("lasso/00ab/agent/4/state"), 5));
     }
 }

@@ -78,6 +78,8 @@ pub struct LinkStats {
     pub partitions: u64,
     /// Frames dropped on purpose (`Faults`).
     pub dropped: u64,
+    /// Frames held by the radio's delay (`Faults`).
+    pub delayed: u64,
     /// Discovery or propagation cycles that failed (the link stays usable).
     pub errors: u64,
 }
@@ -132,6 +134,7 @@ pub fn run_link(
         session(ctx, plan, &names, &remote, &local, stop, cut, &mut stats)?;
     }
     stats.dropped = faulty::DROPPED.load(Ordering::Relaxed);
+    stats.delayed = faulty::DELAYED.load(Ordering::Relaxed);
     Ok(stats)
 }
 
@@ -174,6 +177,7 @@ fn session(
         for l in remote {
             let _ = l.try_wait(|_| {});
         }
+        faulty::reset_next_due();
         if link.propagate().is_err() {
             stats.errors += 1;
         }
@@ -184,7 +188,9 @@ fn session(
         }
         let next_discovery = Duration::from_millis(every)
             .saturating_sub(last_discovery.map_or(Duration::ZERO, |t| t.elapsed()));
-        block(&fds, next_discovery.max(Duration::from_micros(100)));
+        // Held radio frames: poll again by the earliest due time.
+        let wait = faulty::next_due().map_or(next_discovery, |d| d.min(next_discovery));
+        block(&fds, wait.max(Duration::from_micros(100)));
     }
     Ok(())
 }

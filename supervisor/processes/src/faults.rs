@@ -101,6 +101,12 @@ pub struct FaultPlan {
     pub partitions: Vec<Partition>,
     /// Tests: every link drops every k-th frame it sends on each tick-data channel.
     pub link_drop_every: Option<u64>,
+    /// Real time over hosts, the radio: every link holds each tick-data frame it sends this
+    /// long, ms (`--link-delay-ms`).
+    pub link_delay_ms: f64,
+    /// Real time over hosts, the radio: every link drops each tick-data frame it sends with
+    /// this probability, drawn from the run's seed (`--link-loss`).
+    pub link_loss: f64,
 }
 
 /// `--partition H@T1-T2`: host H's link closes its zenoh session at T1 (simulated s, on the
@@ -150,6 +156,8 @@ impl Default for FaultPlan {
             backoff: Duration::from_millis(10),
             partitions: Vec::new(),
             link_drop_every: None,
+            link_delay_ms: 0.0,
+            link_loss: 0.0,
         }
     }
 }
@@ -279,6 +287,30 @@ pub fn check_hosts(
             spec: "--link-drop-every".into(),
             why: "there are no hosts: give --hosts".into(),
         });
+    }
+    for (name, v, ok, range) in [
+        (
+            "--link-delay-ms",
+            plan.link_delay_ms,
+            plan.link_delay_ms.is_finite() && plan.link_delay_ms >= 0.0,
+            "finite and ≥ 0",
+        ),
+        ("--link-loss", plan.link_loss, (0.0..1.0).contains(&plan.link_loss), "in [0, 1)"),
+    ] {
+        let spec = format!("{name} {v}");
+        if !ok {
+            return Err(KillSpecError { spec, why: format!("it must be {range}") });
+        }
+        if v != 0.0 && hosts.is_none() {
+            return Err(KillSpecError { spec, why: "the radio is the links': give --hosts".into() });
+        }
+        if v != 0.0 && !realtime {
+            return Err(KillSpecError {
+                spec,
+                why: "the radio runs in real time: give --mode realtime (lockstep waits for every frame)"
+                    .into(),
+            });
+        }
     }
     Ok(())
 }

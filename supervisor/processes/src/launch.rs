@@ -158,6 +158,13 @@ fn run_in(
                 if let Some(k) = opts.faults.link_drop_every {
                     a.extend(["--drop-every".into(), k.to_string()]);
                 }
+                if opts.faults.link_delay_ms > 0.0 {
+                    a.extend(["--delay-ms".into(), opts.faults.link_delay_ms.to_string()]);
+                }
+                if opts.faults.link_loss > 0.0 {
+                    a.extend(["--loss".into(), opts.faults.link_loss.to_string()]);
+                    a.extend(["--seed".into(), scenario.scenario.seed.to_string()]);
+                }
                 links.push(spawn(&opts.exe, &a)?);
                 link_args.push(a);
             }
