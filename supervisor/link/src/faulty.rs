@@ -220,6 +220,76 @@ mod tests {
         assert!(!is_tick_data("lasso/00ab/link/probe/2"));
     }
 
+    /// A channel that records what is sent through it.
+    #[derive(Default)]
+    struct Recorder {
+        sent: Vec<(Instant, Vec<u8>)>,
+    }
+
+    impl Channel for Recorder {
+        type Error = std::fmt::Error;
+        fn send(&mut self, frame: Frame<'_>) -> Result<(), Self::Error> {
+            self.sent.push((Instant::now(), frame.to_bytes()));
+            Ok(())
+        }
+        fn receive<R>(&mut self, _: impl FnOnce(&[u8]) -> R) -> Result<Option<R>, Self::Error> {
+            Ok(None)
+        }
+    }
+
+    fn channel(touched: bool, faults: Faults) -> FaultyChannel<Recorder> {
+        FaultyChannel {
+            inner: Recorder::default(),
+            touched,
+            faults,
+            sent: 0,
+            key: name_key("lasso/00ab/agent/1/state"),
+            held: VecDeque::new(),
+        }
+    }
+
+    #[test]
+    fn delayed_frames_are_held_until_due_then_sent_in_order_and_control_is_never_held() {
+        let delay = Duration::from_millis(30);
+        let faults = Faults { delay, ..Faults::default() };
+        let mut ch = channel(true, faults);
+        let t0 = Instant::now();
+        for b in [1u8, 2, 3] {
+            ch.send(Frame { header: &[b], payload: &[b, b] }).unwrap();
+        }
+        reset_next_due();
+        ch.receive(|_| ()).unwrap();
+        // Held, unless the machine stalled past the due time meanwhile.
+        if t0.elapsed() < delay {
+            assert!(ch.inner.sent.is_empty(), "nothing is sent before it is due");
+            assert!(next_due().is_some_and(|d| d <= delay), "the link is told when to poll again");
+        }
+        std::thread::sleep(delay);
+        ch.receive(|_| ()).unwrap();
+        let bytes: Vec<&[u8]> = ch.inner.sent.iter().map(|(_, b)| b.as_slice()).collect();
+        assert_eq!(bytes, [&[1u8, 1, 1][..], &[2, 2, 2], &[3, 3, 3]], "all sent, in order, intact");
+        assert!(ch.inner.sent.iter().all(|(t, _)| t.duration_since(t0) >= delay), "none before its due time");
+        assert!(ch.held.is_empty());
+        let mut control = channel(false, Faults { loss: 0.99, ..faults });
+        control.send(Frame { header: &[9], payload: &[] }).unwrap();
+        assert_eq!(control.inner.sent.len(), 1, "a control frame goes out at once, never lost");
+    }
+
+    #[test]
+    fn the_loss_drops_the_keyed_draws_below_p_and_no_other_frame() {
+        let faults = Faults { loss: 0.3, seed: 11, ..Faults::default() };
+        let mut ch = channel(true, faults);
+        for i in 0..1000u32 {
+            ch.send(Frame { header: &[], payload: &i.to_le_bytes() }).unwrap();
+        }
+        let kept: Vec<u32> =
+            ch.inner.sent.iter().map(|(_, b)| u32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+        let expected: Vec<u32> =
+            (0..1000u32).filter(|&i| loss_draw(11, ch.key, u64::from(i) + 1) >= 0.3).collect();
+        assert_eq!(kept, expected);
+        assert!((650..750).contains(&kept.len()), "{} of 1000 kept at P = 0.3", kept.len());
+    }
+
     #[test]
     fn loss_draws_are_keyed_uniform_and_reproducible() {
         let key = name_key("lasso/00ab/agent/3/state");
