@@ -397,6 +397,53 @@ impl AgentMissRow {
     }
 }
 
+/// The miss geometry of a point at `p` moving with `v` against obstacle `o` (§1b): what the
+/// agent rows and the formation rows share.
+struct Miss {
+    /// R̄_o, m.
+    enlarged: f64,
+    r: f64,
+    v_r: f64,
+    v2: f64,
+    /// |Δv|, m/s.
+    speed: f64,
+    /// The signed miss b = r V_θ / |V|, m.
+    b: f64,
+    /// ∂b/∂V_θ and ∂b/∂V_r.
+    db_dvt: f64,
+    db_dvr: f64,
+}
+
+impl Miss {
+    fn of(p: Vec2, v: Vec2, o: &ObstacleView, params: &AvoidParams) -> Result<Miss, AvoidError> {
+        let enlarged = o.radius_m + params.margin_m;
+        let rel = RelativeState::between(p, v, o.position, o.velocity);
+        if !rel.is_finite() || !enlarged.is_finite() {
+            return Err(AvoidError::NonFinite);
+        }
+        if rel.r_m == 0.0 {
+            return Err(AvoidError::AtCentre);
+        }
+        let (v_r, v_t, r) = (rel.v_r_mps, rel.v_theta_mps, rel.r_m);
+        let v2 = v_r * v_r + v_t * v_t;
+        if v2 == 0.0 {
+            return Err(AvoidError::NoRelativeVelocity { speed_mps: 0.0 });
+        }
+        let speed = v2.sqrt();
+        let inv3 = 1.0 / (v2 * speed);
+        Ok(Miss {
+            enlarged,
+            r,
+            v_r,
+            v2,
+            speed,
+            b: r * v_t / speed,
+            db_dvt: r * v_r * v_r * inv3,
+            db_dvr: -r * v_t * v_r * inv3,
+        })
+    }
+}
+
 /// The agent row of frame `f` against obstacle `o` on the signed miss distance, the obstacle
 /// to pass on the side of the agent that `outward` points to (§1b), whether or not it
 /// threatens. Regular at head-on (V_θ = 0), where the cone form's coefficients vanish.
@@ -406,28 +453,16 @@ pub fn agent_miss_row(
     params: &AvoidParams,
     outward: Vec2,
 ) -> Result<AgentMissRow, AvoidError> {
-    let enlarged = o.radius_m + params.margin_m;
-    let rel = RelativeState::between(f.position, f.velocity, o.position, o.velocity);
-    if !rel.is_finite() || !enlarged.is_finite() || !f.speed_mps.is_finite() || !outward.is_finite() {
+    if !f.speed_mps.is_finite() || !outward.is_finite() {
         return Err(AvoidError::NonFinite);
     }
-    if rel.r_m == 0.0 {
-        return Err(AvoidError::AtCentre);
-    }
-    let (v_r, v_t, r) = (rel.v_r_mps, rel.v_theta_mps, rel.r_m);
-    let v2 = v_r * v_r + v_t * v_t;
-    if v2 == 0.0 {
-        return Err(AvoidError::NoRelativeVelocity { speed_mps: 0.0 });
-    }
-    let speed = v2.sqrt();
-    let b = r * v_t / speed;
+    let Miss { enlarged, r, v_r, v2, speed, b, db_dvt, db_dvr } =
+        Miss::of(f.position, f.velocity, o, params)?;
     // The obstacle's position at closest approach is −b n̂ with n̂ = Δv̂ turned by +90°, so it
     // passes on `outward`'s side when σ b > 0 with σ = −sign(n̂·outward) (+1 on a tie).
     let dv = o.velocity - f.velocity;
     let n_hat = Vec2::new(-dv.y, dv.x) * (1.0 / speed);
     let sigma = if n_hat.dot(outward) > 0.0 { -1.0 } else { 1.0 };
-    let inv3 = 1.0 / (v2 * speed);
-    let (db_dvt, db_dvr) = (r * v_r * v_r * inv3, -r * v_t * v_r * inv3);
     let e_r = (o.position - f.position) * (1.0 / r);
     let (c, s) = f.phi(e_r);
     let lateral = db_dvt * c - db_dvr * s;
@@ -486,21 +521,7 @@ pub fn formation_miss_row(
         x += f.position * l;
         v_x += f.velocity * l;
     }
-    let enlarged = o.radius_m + params.margin_m;
-    let rel = RelativeState::between(x, v_x, o.position, o.velocity);
-    if !rel.is_finite() || !enlarged.is_finite() {
-        return Err(AvoidError::NonFinite);
-    }
-    if rel.r_m == 0.0 {
-        return Err(AvoidError::AtCentre);
-    }
-    let (v_r, v_t, r) = (rel.v_r_mps, rel.v_theta_mps, rel.r_m);
-    let v2 = v_r * v_r + v_t * v_t;
-    if v2 == 0.0 {
-        return Err(AvoidError::NoRelativeVelocity { speed_mps: 0.0 });
-    }
-    let speed = v2.sqrt();
-    let b = r * v_t / speed;
+    let Miss { enlarged, r, v_r, v2, speed, b, db_dvt, db_dvr } = Miss::of(x, v_x, o, params)?;
     let dv_hat = (o.velocity - v_x) * (1.0 / speed);
     // ρ₊ and ρ₋: the largest δ_i × Δv̂ on either side.
     let (mut plus, mut minus) = (0.0f64, 0.0f64);
@@ -511,8 +532,6 @@ pub fn formation_miss_row(
     }
     let (sigma, rho) = if enlarged + plus - b <= enlarged + minus + b { (1.0, plus) } else { (-1.0, minus) };
     let needed = enlarged + rho;
-    let inv3 = 1.0 / (v2 * speed);
-    let (db_dvt, db_dvr) = (r * v_r * v_r * inv3, -r * v_t * v_r * inv3);
     let e_r = (o.position - x) * (1.0 / r);
     for ((f, &l), c) in frames.iter().zip(lambda).zip(coef.chunks_exact_mut(2)) {
         let (cs, sn) = f.phi(e_r);
