@@ -270,16 +270,26 @@ impl Fusion {
         if tick >= self.cfg.grip_tick { Phase::Gripping } else { Phase::Caging }
     }
 
-    /// Extension of SPEC §6 (issue 14, `guidance.grip_range_m`): the clock's `phase` held at
-    /// caging until X is within the grip range of the target as the guidance sees it; the
-    /// first gripping tick latches the phase. Without the key (range ∞) the clock decides
-    /// alone, as the thesis does.
-    fn grip_gate(&mut self, phase: Phase, agents: &[AgentKin], view: &TargetView) -> Phase {
-        if self.grip_started || phase == Phase::Caging {
-            return phase;
+    /// The phase at `tick`, extension of SPEC §6 (issue 14, `guidance.grip_range_m`): the
+    /// clock's phase held at caging until X is within the grip range of the target as the
+    /// guidance sees it (`view`; without one the range cannot be evaluated, and a phase that
+    /// has not started stays caging); the first gripping tick latches the phase. Without the
+    /// key (range ∞) the clock decides alone, as the thesis does.
+    fn grip_gate(&mut self, tick: u64, agents: &[AgentKin], view: Option<&TargetView>) -> Phase {
+        if self.grip_started {
+            return Phase::Gripping;
         }
-        let x = weighted_sum(&self.cfg.caging.lambda, agents.iter().map(|a| a.position));
-        if (view.position - x).norm() <= self.cfg.grip_range_m {
+        if self.phase_at(tick) == Phase::Caging {
+            return Phase::Caging;
+        }
+        let within = match view {
+            None => self.cfg.grip_range_m == f64::INFINITY,
+            Some(view) => {
+                let x = weighted_sum(&self.cfg.caging.lambda, agents.iter().map(|a| a.position));
+                (view.position - x).norm() <= self.cfg.grip_range_m
+            }
+        };
+        if within {
             self.grip_started = true;
             Phase::Gripping
         } else {
@@ -466,12 +476,7 @@ impl Fusion {
                     .collect(),
             );
         }
-        // Without an estimate the gate of `grip_range_m` cannot be evaluated: a phase that
-        // has not started stays caging.
-        let mut phase = if self.grip_started { Phase::Gripping } else { self.phase_at(tick) };
-        if self.cfg.grip_range_m.is_finite() && !self.grip_started && target.is_none() {
-            phase = Phase::Caging;
-        }
+        let phase = self.grip_gate(tick, &agents, target);
         let mut flags = std::mem::take(&mut self.flags);
         flags.clear();
         flags.resize(n, 0);
@@ -483,7 +488,6 @@ impl Fusion {
                 flags.iter_mut().for_each(|f| *f |= command_flags::NO_ESTIMATE);
             }
             Some(view) => {
-                phase = self.grip_gate(phase, &agents, view);
                 self.aim_open_end(&agents, view);
                 self.guide(&agents, view, phase, &mut flags)
             }
