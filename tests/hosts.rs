@@ -338,3 +338,54 @@ fn lasso_clean_kills_a_stale_runs_leftover_link_and_removes_its_hosts_files() {
     let left = shm_files(&file_prefix(id));
     assert!(left.is_empty(), "lasso clean left host 1's shared memory: {left:?}");
 }
+
+/// Every number of a JSON value, with its path.
+fn numbers(v: &serde_json::Value, path: String, out: &mut Vec<(String, f64)>) {
+    match v {
+        serde_json::Value::Number(n) => out.push((path, n.as_f64().unwrap_or(f64::NAN))),
+        serde_json::Value::Object(m) => m.iter().for_each(|(k, v)| numbers(v, format!("{path}.{k}"), out)),
+        serde_json::Value::Array(a) => {
+            a.iter().enumerate().for_each(|(i, v)| numbers(v, format!("{path}[{i}]"), out))
+        }
+        _ => {}
+    }
+}
+
+/// A smoke test of `lasso bench ipc --hosts per-agent` with tiny counts: it runs, prints
+/// one JSON object with every figure across hosts beside the one-host ones, and every
+/// figure is a finite positive number (no timing is asserted: the goals are benchmarks).
+#[test]
+fn bench_ipc_across_per_agent_hosts_runs_with_tiny_counts_and_prints_finite_figures() {
+    let _one = serial();
+    let out = std::process::Command::new(exe())
+        .args(["bench", "ipc", "--hosts", "per-agent", "--agents", "4", "--samples", "20"])
+        .args(["--rt-seconds", "1", "--json"])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("stdout is one JSON object");
+    let size = &v["sizes"][0];
+    assert_eq!(size["n_agents"], 4);
+    let h = &size["hosts"];
+    assert_eq!((h["placement"].as_str(), h["hosts"].as_u64()), (Some("per-agent"), Some(5)));
+    for key in [
+        "raw_round_trip",
+        "raw_round_trip_2k",
+        "raw_lockstep_tick",
+        "raw_lockstep_tick_placed",
+        "pipeline_lockstep_tick",
+        "realtime_latency",
+    ] {
+        assert!(h[key]["count"].as_u64().is_some_and(|c| c >= 20), "{key}: {}", h[key]);
+    }
+    for key in ["lockstep_goal_met", "realtime_goal_met"] {
+        assert!(h[key].is_boolean(), "{key}");
+    }
+    let mut all = Vec::new();
+    numbers(size, "sizes[0]".into(), &mut all);
+    assert!(all.len() > 40, "{all:?}");
+    for (path, x) in all {
+        assert!(x.is_finite() && x >= 0.0, "{path} = {x}");
+        assert!(x > 0.0 || path.ends_with("link_resends"), "{path} = {x}");
+    }
+}

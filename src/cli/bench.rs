@@ -25,9 +25,17 @@ pub(crate) struct BenchArgs {
     /// Busy threads beside the swarm in the loaded half of the options table.
     #[arg(long, default_value_t = 2)]
     pub(crate) load: usize,
-    /// Length of each real-time run of the options table, s of the engagement.
+    /// Length of each real-time run (the pipeline's and the options table's), s of the
+    /// engagement.
     #[arg(long, default_value_t = 5.0)]
     pub(crate) rt_seconds: f64,
+    /// Also measure across hosts (issue 13): `per-agent` or groups as `lasso run --hosts`
+    /// takes them. In the same run: the raw floor of iceoryx2 → link → zenoh → link →
+    /// iceoryx2 (round trips between hosts 0 and 1; the 1 + n tick over the placement's
+    /// hosts), and the pipeline across hosts in lockstep and real time, with the ratios of
+    /// issue 13's goals.
+    #[arg(long, value_name = "PLACEMENT")]
+    pub(crate) hosts: Option<String>,
     /// Print one JSON object on stdout: {"sizes": [...], "rt_options": [...] | null}.
     #[arg(long)]
     pub(crate) json: bool,
@@ -46,7 +54,14 @@ pub(crate) fn run(a: &BenchArgs) -> anyhow::Result<()> {
     match a.what {
         BenchWhat::Ipc => {
             let table = a.rt_options.then_some((a.load, a.rt_seconds));
-            super::bench_ipc::bench_ipc(&a.agents, a.samples, a.spin_us, a.rt_spin_us, table, a.json)
+            let opts = super::bench_ipc::IpcOptions {
+                samples: a.samples,
+                spin_us: a.spin_us,
+                rt_spin_us: a.rt_spin_us,
+                rt_seconds: a.rt_seconds,
+                hosts: a.hosts.clone(),
+            };
+            super::bench_ipc::bench_ipc(&a.agents, &opts, table, a.json)
         }
         BenchWhat::Guidance => super::bench_guidance::run(&a.agents, a.json),
     }

@@ -173,7 +173,7 @@ pub fn rogue(role: &RoleArgs) -> anyhow::Result<()> {
 pub fn bench_peer(a: &BenchPeerArgs) -> anyhow::Result<()> {
     let role = &a.role;
     let run_id = u64::from_str_radix(&role.run_id, 16).with_context(|| format!("run id {}", role.run_id))?;
-    let ctx = RunContext::new(run_id, &role.run_dir)?;
+    let ctx = RunContext::for_host(run_id, &role.run_dir, role.host)?;
     lasso_lab::bench_ipc::run_peer(&ctx, &a.kind, a.id, Duration::from_micros(role.spin_us))?;
     Ok(())
 }
