@@ -389,3 +389,43 @@ fn bench_ipc_across_per_agent_hosts_runs_with_tiny_counts_and_prints_finite_figu
         assert!(x > 0.0 || path.ends_with("link_resends"), "{path} = {x}");
     }
 }
+
+/// A tiny delay campaign (2 delays × 1 real-time run over per-agent hosts, 2 s of the
+/// engagement) writes its JSON — a row per delay, every run with its seed and the command
+/// that replays it — and its plot, under a temp directory it removes.
+#[test]
+fn a_tiny_delay_campaign_writes_its_json_and_plot_with_every_runs_seed() {
+    let _one = serial();
+    let dir = TempDir::new("delay-campaign");
+    let out = std::process::Command::new(exe())
+        .args(["campaign", "delay", "--delays-ms", "0,50", "--runs-per-delay", "1", "--seed", "7"])
+        .args(["--set", "scenario.t_max_s=2", "--out"])
+        .arg(&dir.0)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(text.contains("delay ms") && text.contains("contact rate"), "{text}");
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.0.join("delay.json")).unwrap()).unwrap();
+    assert_eq!(v["delays_ms"], serde_json::json!([0.0, 50.0]));
+    let rows = v["rows"].as_array().unwrap();
+    assert_eq!(rows.iter().map(|r| r["delay_ms"].as_f64().unwrap()).collect::<Vec<_>>(), [0.0, 50.0]);
+    assert!(rows.iter().all(|r| r["runs"] == 1));
+    let results = v["results"].as_array().unwrap();
+    assert_eq!(results.len(), 2);
+    let seed = lasso_world::seed::run_seed(7, 0);
+    for r in results {
+        assert_eq!(r["seed"].as_u64(), Some(seed), "run 0 has the same seed at every delay");
+        assert!(r["error"].is_null(), "{r}");
+        let replay = r["replay"].as_str().unwrap();
+        assert!(replay.contains(&format!("--set scenario.seed={seed}")), "{replay}");
+        let d = r["delay_ms"].as_f64().unwrap();
+        assert!(replay.contains(&format!("--link-delay-ms {d}")), "{replay}");
+        assert!(r["worst_agent_p99_us"].as_f64().is_some_and(|p| p.is_finite() && p > 0.0), "{r}");
+    }
+    let png = std::fs::read(dir.0.join("delay.png")).unwrap();
+    assert!(png.len() > 1000 && png.starts_with(b"\x89PNG"), "a PNG image");
+    drop(dir);
+    assert!(!std::env::temp_dir().join(format!("lasso-test-delay-campaign-{}", std::process::id())).exists());
+}

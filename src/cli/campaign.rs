@@ -56,12 +56,31 @@ pub(crate) struct CampaignArgs {
     /// Format of the campaign plot.
     #[arg(long, value_enum, default_value_t = PlotFormat::Png)]
     pub(crate) format: PlotFormat,
+    /// `campaign delay`: the links' one-way delays, ms, comma-separated.
+    #[arg(long, value_name = "D,…", value_delimiter = ',', default_value = "0,10,30,100,200,300")]
+    pub(crate) delays_ms: Vec<f64>,
+    /// `campaign delay`: real-time runs per delay (run i has the same seed at every delay).
+    #[arg(long, value_name = "N", default_value_t = 3)]
+    pub(crate) runs_per_delay: usize,
+    /// `campaign delay`: every link also drops each tick-data frame with probability P.
+    #[arg(long, value_name = "P", default_value_t = 0.0)]
+    pub(crate) link_loss: f64,
+    /// `campaign delay`: the placement over hosts, as `lasso run --hosts` takes it.
+    #[arg(long, value_name = "PLACEMENT", default_value = "per-agent")]
+    pub(crate) hosts: String,
+    /// `campaign delay`: an agent whose commands stop holds the last this long, then flies
+    /// straight, ms.
+    #[arg(long, default_value_t = 500)]
+    pub(crate) hold_ms: u64,
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
 pub(crate) enum CampaignKind {
     /// One random kill per run against the unkilled run.
     Faults,
+    /// Real-time runs over hosts, every link a radio, for each delay of `--delays-ms`:
+    /// contact rate and contact time against the delay.
+    Delay,
 }
 
 /// `lasso campaign [faults]`.
@@ -70,6 +89,7 @@ pub(crate) fn run(a: &CampaignArgs) -> anyhow::Result<()> {
         Some(CampaignKind::Faults) => {
             fault_campaign(&a.scenario, a.on_death, a.runs, a.seed, a.json, a.out.as_ref())
         }
+        Some(CampaignKind::Delay) => delay_campaign(a),
         None => campaign(
             &a.scenario,
             a.runs,
@@ -268,6 +288,113 @@ fn fault_campaign(
         rep.results.iter().filter(|r| policy == OnDeath::Restart && !r.identical || r.outcome != "contact")
     {
         println!("  run {:3}  {:16} {:8} → {} ({})", r.run, r.kill, r.phase, r.outcome, r.trajectory_hash);
+    }
+    Ok(())
+}
+
+/// `lasso campaign delay`: real-time runs over hosts with every link a radio, one delay
+/// after another (`lasso_lab::delay_campaign`, module docs).
+fn delay_campaign(a: &CampaignArgs) -> anyhow::Result<()> {
+    use lasso_processes::faults::{FaultPlan, KillSpecError, check_hosts};
+    use lasso_processes::launch::{Mode, install_interrupt_handler};
+    let scenario = load(&a.scenario)?;
+    scenario.check_process_limit()?;
+    let placement = lasso_processes::hosts::Placement::parse(&a.hosts, scenario.n_agents())?;
+    if placement.hosts < 2 {
+        return Err(KillSpecError {
+            spec: format!("--hosts {}", a.hosts),
+            why: "the radio is the links': give two hosts or more".into(),
+        }
+        .into());
+    }
+    if a.delays_ms.is_empty() || a.runs_per_delay == 0 {
+        return Err(KillSpecError {
+            spec: "--delays-ms, --runs-per-delay".into(),
+            why: "at least one delay and one run".into(),
+        }
+        .into());
+    }
+    for &d in &a.delays_ms {
+        let plan = FaultPlan { link_delay_ms: d, link_loss: a.link_loss, ..FaultPlan::default() };
+        check_hosts(&plan, Some(&placement), true, &scenario)?;
+    }
+    install_interrupt_handler();
+    let mut opts =
+        launch_options(Mode::RealTime { hold_ms: a.hold_ms, spin_us: 1000 }, 50, Default::default())?;
+    opts.hosts = Some(placement);
+    let plan = lasso_lab::delay_campaign::DelayPlan {
+        delays_ms: a.delays_ms.clone(),
+        runs_per_delay: a.runs_per_delay,
+        link_loss: a.link_loss,
+        seed: a.seed,
+        placement: a.hosts.clone(),
+        scenario_file: a.scenario.scenario.as_ref().map(|p| p.display().to_string()),
+        set: a.scenario.set.clone(),
+        hold_ms: a.hold_ms,
+    };
+    let total = plan.delays_ms.len() * plan.runs_per_delay;
+    let bar = progress_bar(total, "{bar:40} {pos}/{len} runs, {elapsed}, eta {eta} {msg}");
+    let started = std::time::Instant::now();
+    let rep =
+        lasso_lab::delay_campaign::run_delay_campaign(&scenario, &opts, &plan, &mut |done, total, r| {
+            bar.set_position(done as u64);
+            let t = r.t_contact_s.map_or(String::new(), |t| format!(" at {t:.2} s"));
+            bar.set_message(format!("D = {} ms → {}{t}", r.delay_ms, r.outcome));
+            if bar.is_hidden() {
+                eprintln!("run {done}/{total}: D = {} ms, seed {} → {}{t}", r.delay_ms, r.seed, r.outcome);
+            }
+        });
+    bar.finish_and_clear();
+    if let Some(dir) = &a.out {
+        for f in lasso_lab::delay_campaign::write(dir, a.format.into(), &rep)? {
+            eprintln!("wrote {}", f.display());
+        }
+    }
+    if a.json {
+        println!("{}", serde_json::to_string(&rep)?);
+        return Ok(());
+    }
+    let loss = if rep.link_loss > 0.0 { format!(", loss {}", rep.link_loss) } else { String::new() };
+    println!(
+        "scenario        {} over {} hosts ({}), real time{loss}; {} runs per delay, campaign seed {}, {:.0} s",
+        rep.scenario,
+        rep.hosts,
+        rep.placement,
+        rep.runs_per_delay,
+        rep.campaign_seed,
+        started.elapsed().as_secs_f64()
+    );
+    println!(
+        "sim             {}{}",
+        rep.sim_outcome,
+        rep.sim_t_contact_s.map_or(String::new(), |t| format!(" at {t:.2} s"))
+    );
+    println!(
+        "  {:>8}  {:>12}  {:>28}  {:>16}  outcomes",
+        "delay ms", "contact rate", "contact time mean (min–max) s", "worst p99 ms"
+    );
+    let f = |v: Option<f64>, scale: f64| v.map_or("—".to_string(), |v| format!("{:.2}", v * scale));
+    for r in &rep.rows {
+        let outcomes: Vec<String> = r.outcomes.iter().map(|(k, v)| format!("{k} {v}")).collect();
+        println!(
+            "  {:>8}  {:>12}  {:>28}  {:>16}  {}",
+            r.delay_ms,
+            format!("{}/{} ({:.0} %)", r.contacts, r.runs, 100.0 * r.contact_rate),
+            format!(
+                "{} ({}–{})",
+                f(r.t_contact_mean_s, 1.0),
+                f(r.t_contact_min_s, 1.0),
+                f(r.t_contact_max_s, 1.0)
+            ),
+            f(r.worst_agent_p99_us, 1e-3),
+            outcomes.join(", ")
+        );
+    }
+    for r in rep.results.iter().filter(|r| r.error.is_some()) {
+        println!("  error at D = {} ms, run {}: {}", r.delay_ms, r.run, r.error.as_deref().unwrap_or(""));
+    }
+    if rep.interrupted {
+        println!("interrupted: the table has the runs done so far");
     }
     Ok(())
 }

@@ -8,6 +8,7 @@
 pub mod bench_ipc;
 pub mod campaign;
 pub mod csv;
+pub mod delay_campaign;
 pub mod export;
 pub mod fault_campaign;
 pub mod record;
