@@ -47,6 +47,8 @@ pub struct DelayRun {
     pub t_contact_s: Option<f64>,
     /// The agent that made contact.
     pub contact_agent: Option<u32>,
+    /// When the run ended (contact, collision, timeout, …), s of the engagement.
+    pub t_end_s: Option<f64>,
     /// The worst agent's latency p99 (newest input → its command), µs.
     pub worst_agent_p99_us: Option<f64>,
     /// The median of the agents' fusion → agent hop p50, µs.
@@ -194,6 +196,7 @@ pub fn run_delay_campaign(
                         outcome: rep.summary.outcome.clone(),
                         t_contact_s: rep.summary.t_contact_s,
                         contact_agent: rep.summary.contact_agent,
+                        t_end_s: Some(rep.summary.t_end_s),
                         worst_agent_p99_us: a.iter().map(|r| r.p99_us).reduce(f64::max),
                         hop_p50_us: median(a.iter().map(|r| r.hop_p50_us).collect()),
                         held_ticks: a.iter().map(|r| r.held_ticks).sum(),
@@ -209,6 +212,7 @@ pub fn run_delay_campaign(
                     outcome: "error".into(),
                     t_contact_s: None,
                     contact_agent: None,
+                    t_end_s: None,
                     worst_agent_p99_us: None,
                     hop_p50_us: None,
                     held_ticks: 0,
@@ -271,8 +275,9 @@ fn row(delay_ms: f64, runs: &[&DelayRun]) -> DelayRow {
     }
 }
 
-/// The campaign's figure: the contact rate against the delay, and the contact time of
-/// every contact (markers), their mean (line) and the in-process run's (dashed).
+/// The campaign's figure, against the delay: the contact rate; the contact time of every
+/// contact (markers), their mean (line) and the in-process run's (dashed); and when every
+/// run ended, coloured by outcome (a collision ends early, a timeout at `t_max_s`).
 pub fn figure(c: &DelayCampaign) -> Figure {
     let rate: Vec<(f64, f64)> = c.rows.iter().map(|r| (r.delay_ms, 100.0 * r.contact_rate)).collect();
     let rate_panel = Panel {
@@ -296,7 +301,7 @@ pub fn figure(c: &DelayCampaign) -> Figure {
         c.rows.iter().map(|r| (r.delay_ms, r.t_contact_mean_s.unwrap_or(f64::NAN))).collect();
     let mut series = vec![
         Series::markers("each contact", PALETTE[2], runs).width(4),
-        Series::line("mean of the contacts", PALETTE[3], mean),
+        Series::line("mean of the contacts", PALETTE[0], mean),
     ];
     if let (Some(t), Some(lo), Some(hi)) = (
         c.sim_t_contact_s,
@@ -306,10 +311,34 @@ pub fn figure(c: &DelayCampaign) -> Figure {
         series.push(Series::dashed(format!("sim, no radio: {t:.2} s"), INK, vec![(lo, t), (hi, t)]));
     }
     let time_panel = Panel {
-        title: "contact time".into(),
+        title: "contact time of the contacts".into(),
         x_label: "links' one-way delay D (ms)".into(),
         y_label: "contact time (s)".into(),
         series,
+        ..Panel::default()
+    };
+    // Every run's end, by outcome: where the law stops surviving, and how it fails.
+    let mut names: Vec<&str> = c.results.iter().map(|r| r.outcome.as_str()).collect();
+    names.sort_by_key(|n| (*n != "contact", n.to_string()));
+    names.dedup();
+    let ends = names
+        .iter()
+        .map(|name| {
+            let pts = c
+                .results
+                .iter()
+                .filter(|r| r.outcome == *name)
+                .filter_map(|r| Some((r.delay_ms, r.t_end_s?)))
+                .collect();
+            Series::markers(*name, crate::report::campaign::outcome_color(name), pts).width(4)
+        })
+        .collect();
+    let end_panel = Panel {
+        title: "every run: when it ended, by outcome".into(),
+        x_label: "links' one-way delay D (ms)".into(),
+        y_label: "end of the run (s)".into(),
+        series: ends,
+        y_from_zero: true,
         ..Panel::default()
     };
     let loss = if c.link_loss > 0.0 { format!(", loss {}", c.link_loss) } else { String::new() };
@@ -319,9 +348,9 @@ pub fn figure(c: &DelayCampaign) -> Figure {
             "Radio delay — {} over {} hosts ({}), real time{loss}, campaign seed {}",
             c.scenario, c.hosts, c.placement, c.campaign_seed
         ),
-        panels: vec![rate_panel, time_panel],
-        columns: 2,
-        size: (1440, 700),
+        panels: vec![rate_panel, time_panel, end_panel],
+        columns: 3,
+        size: (2160, 700),
     }
 }
 
@@ -348,6 +377,7 @@ mod tests {
             outcome: outcome.into(),
             t_contact_s: t,
             contact_agent: t.map(|_| 4),
+            t_end_s: t,
             worst_agent_p99_us: Some(p99),
             hop_p50_us: None,
             held_ticks: 0,

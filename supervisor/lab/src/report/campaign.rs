@@ -68,7 +68,7 @@ pub fn rows(results: &[RunResult], vars: &[Variation]) -> Vec<RunRow> {
         .collect()
 }
 
-fn outcome_color(name: &str) -> plotters::style::RGBColor {
+pub(crate) fn outcome_color(name: &str) -> plotters::style::RGBColor {
     match name {
         "contact" => PALETTE[2],
         "timeout" => PALETTE[7],
