@@ -1,5 +1,6 @@
 //! `lasso campaign`: Monte Carlo in-process runs of one scenario over many seeds, or
-//! (`lasso campaign faults`) multi-process runs with one random kill each.
+//! (`lasso campaign faults`) multi-process runs with one random kill each, or
+//! (`lasso campaign delay`) real-time runs over hosts for each delay of a radio.
 
 use super::common::{
     OnDeathArg, PlotFormat, ScenarioArgs, launch_options, load, process_cpu_s, progress_bar,
@@ -12,6 +13,7 @@ use std::path::PathBuf;
 pub(crate) struct CampaignArgs {
     /// `faults`: multi-process lockstep runs, each with one random kill, compared with
     /// the run without it (restart: same trajectory hash; degrade: contact rate).
+    /// `delay`: real-time runs over hosts, every link a radio, for each of `--delays-ms`.
     /// Without it: Monte Carlo in-process runs.
     pub(crate) kind: Option<CampaignKind>,
     /// `campaign faults`: the policy under test (`restart` or `degrade`).
