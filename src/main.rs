@@ -46,6 +46,10 @@ enum Command {
     /// Internal: the link of one host of a run over hosts (`run --hosts`): relays the
     /// run's services between this host's iceoryx2 domain and the others over zenoh.
     Link(cli::roles::LinkArgs),
+    /// The second computer of a run across two: connect to the first's `lasso run --listen
+    /// … --remote-agent-ids …`, shake hands (same build, the run's scenario and mode, the
+    /// clock's offset), run these agents and their link, and exit once the run is over.
+    Host(cli::roles::HostArgs),
     /// Internal: a peer of `lasso bench ipc`.
     BenchPeer(cli::roles::BenchPeerArgs),
     /// Remove what crashed runs left behind: run directories whose supervisor is gone, and
@@ -90,6 +94,7 @@ fn main() -> ExitCode {
             &a.record,
             &a.sched,
             a.hosts.as_deref(),
+            a.listen.as_deref().map(|l| (l, a.remote_agent_ids.as_slice())),
         ),
         Command::Agent(a) => run_role(&a.role, Role::Agent(a.id)),
         Command::Target(role) => run_role(role, Role::Target),
@@ -97,6 +102,7 @@ fn main() -> ExitCode {
         Command::Rogue(role) => cli::roles::rogue(role),
         Command::BenchPeer(a) => cli::roles::bench_peer(a),
         Command::Link(a) => cli::roles::link(a),
+        Command::Host(a) => cli::roles::host(a),
         Command::Bench(a) => cli::bench::run(a),
         Command::Clean => cli::clean::clean(),
         Command::Sim(a) => cli::sim::sim(&a.scenario, a.json, a.csv.as_ref(), a.record.as_ref()),

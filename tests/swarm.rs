@@ -178,6 +178,7 @@ fn two_runs_in_parallel_do_not_interfere() {
             latency: Vec::new(),
             link_pids: Vec::new(),
             resends: 0,
+            clock: None,
         });
     }
 }

@@ -135,6 +135,7 @@ pub struct RunContext {
     /// The run's directory.
     pub run_dir: PathBuf,
     config: Config,
+    host: Option<u32>,
 }
 
 impl RunContext {
@@ -166,7 +167,12 @@ impl RunContext {
         if host.is_some() {
             set_lasso_defaults(&mut config);
         }
-        Ok(RunContext { run_id, run_dir: run_dir.to_path_buf(), config })
+        Ok(RunContext { run_id, run_dir: run_dir.to_path_buf(), config, host })
+    }
+
+    /// The host this context is the domain of (0 for a one-host run).
+    pub fn host(&self) -> u32 {
+        self.host.unwrap_or(0)
     }
 
     /// The iceoryx2 configuration of this run.
@@ -188,9 +194,13 @@ impl RunContext {
         )
     }
 
-    /// The service name `lasso/<run id>/<path>`.
+    /// The service name `lasso/<run id>/<path>`; a path that starts with `/` is
+    /// run-independent, `lasso<path>` (the handshake of a remote host, [`names::OFFER`]).
     pub fn service_name(&self, path: &str) -> Result<ServiceName, TransportError> {
-        let name = format!("lasso/{:016x}/{path}", self.run_id);
+        let name = match path.strip_prefix('/') {
+            Some(fixed) => format!("lasso/{fixed}"),
+            None => format!("lasso/{:016x}/{path}", self.run_id),
+        };
         io!(ServiceName::new(&name), format!("service name {name}"))
     }
 }
@@ -223,6 +233,12 @@ pub mod names {
     pub const JUDGED: &str = "supervisor/judged";
     /// Fusion's checkpoint of every tick (to the supervisor).
     pub const CHECKPOINT: &str = "fusion/checkpoint";
+    /// Supervisor → a remote host (`lasso host`): the offer of a run, the clock's pings, the
+    /// heartbeat and the goodbye. Run-independent (`lasso/handshake/offer`): the remote
+    /// does not know the run id before the offer.
+    pub const OFFER: &str = "/handshake/offer";
+    /// A remote host → the supervisor: its acceptance or refusal, the clock's pongs, ready.
+    pub const ANSWER: &str = "/handshake/answer";
     /// Supervisor → a replacement process (`agent/3`, `target`, `fusion`): its resume point.
     pub fn resume(role: &str) -> String {
         format!("resume/{role}")
@@ -235,6 +251,9 @@ pub mod names {
     }
 }
 
+/// Subscriber buffer of the handshake services (33 KiB samples; a few in flight at once).
+pub const HANDSHAKE_BUFFER: usize = 16;
+
 fn buffer_of(path: &str) -> usize {
     if path.ends_with("/scan") {
         SCAN_BUFFER
@@ -242,6 +261,8 @@ fn buffer_of(path: &str) -> usize {
         crate::scenario::MAX_AGENTS
     } else if path.starts_with("resume/") {
         2
+    } else if path.starts_with("/handshake/") {
+        HANDSHAKE_BUFFER
     } else {
         SUBSCRIBER_BUFFER
     }

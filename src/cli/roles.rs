@@ -274,3 +274,44 @@ pub fn link(a: &LinkArgs) -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+// The flags of `lasso host` (no doc comment: the subcommand's help is its variant's in main.rs).
+#[derive(clap::Args, Debug, Clone)]
+pub(crate) struct HostArgs {
+    /// The first computer's zenoh endpoint, as its `lasso run --listen` (`tcp/192.168.1.2:7447`).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub(crate) connect: String,
+    /// The agents this computer runs, as the first's `--remote-agent-ids` (`3,4`).
+    #[arg(long, value_name = "IDS", value_delimiter = ',', required = true)]
+    pub(crate) agent_ids: Vec<u32>,
+    /// Seconds to wait for the run's offer, and that the supervisor may be silent in a run
+    /// before this host stops everything and fails.
+    #[arg(long, value_name = "S", default_value_t = 30.0)]
+    pub(crate) patience: f64,
+    /// Tests: claim this build id instead of the executable's.
+    #[arg(long, value_name = "ID", hide = true)]
+    pub(crate) pretend_build: Option<String>,
+}
+
+/// `lasso host`: the second computer's side of a run across two (`lasso_processes::remote`).
+pub(crate) fn host(a: &HostArgs) -> anyhow::Result<()> {
+    let patience = std::time::Duration::try_from_secs_f64(a.patience)
+        .with_context(|| format!("--patience {}", a.patience))?;
+    let opts = lasso_processes::remote::HostOptions {
+        connect: a.connect.clone(),
+        agent_ids: a.agent_ids.clone(),
+        patience,
+        exe: std::env::current_exe().context("locating the lasso binary")?,
+        build: a.pretend_build.clone(),
+    };
+    lasso_processes::launch::install_interrupt_handler();
+    let r = lasso_processes::remote::serve(&opts)?;
+    eprintln!(
+        "host 1: run {:016x} over; agents {:?} {}; clock offset {:+.1} µs",
+        r.run_id,
+        a.agent_ids,
+        if r.agents_ok { "exited cleanly" } else { "had to be stopped" },
+        r.clock_offset_ns as f64 / 1e3
+    );
+    Ok(())
+}

@@ -44,6 +44,14 @@ pub(crate) struct RunArgs {
     /// Lockstep or real time; `--kill link:H@T` kills host H's link, `--partition` cuts it.
     #[arg(long, value_name = "SPEC")]
     pub(crate) hosts: Option<String>,
+    /// Two computers: host 0's link listens on this zenoh endpoint (`tcp/0.0.0.0:7447`) for
+    /// a `lasso host --connect tcp/ADDR:7447 --agent-ids …` on the other computer, which runs
+    /// the agents of --remote-agent-ids as host 1; the run starts once it has shaken hands.
+    #[arg(long, value_name = "ENDPOINT", requires = "remote_agent_ids")]
+    pub(crate) listen: Option<String>,
+    /// Two computers: the agents the other computer runs (`3,4`); needs --listen.
+    #[arg(long, value_name = "IDS", value_delimiter = ',', requires = "listen")]
+    pub(crate) remote_agent_ids: Vec<u32>,
 }
 
 #[derive(Clone, Copy, Debug, clap::ValueEnum)]
@@ -312,15 +320,31 @@ pub fn run(
     record: &RunRecordArgs,
     sched: &super::roles::SchedArgs,
     hosts: Option<&str>,
+    remote: Option<(&str, &[u32])>,
 ) -> anyhow::Result<()> {
     use lasso_processes::launch::{Mode, install_interrupt_handler, run_swarm};
     let scenario = load(args)?;
     scenario.check_process_limit()?;
     let plan = faults.plan(&scenario)?;
-    let placement = hosts
-        .map(|h| lasso_processes::hosts::Placement::parse(h, scenario.n_agents()))
-        .transpose()?
-        .filter(|p| p.hosts > 1);
+    let placement = match (hosts, remote) {
+        (Some(_), Some(_)) => {
+            return Err(lasso_processes::hosts::HostsError::Options(
+                "--hosts and --listen/--remote-agent-ids do not go together (two computers are two hosts)"
+                    .into(),
+            )
+            .into());
+        }
+        (_, Some((listen, ids))) => {
+            Some(lasso_processes::hosts::Placement::remote(scenario.n_agents(), ids, listen)?)
+        }
+        (h, None) => h
+            .map(|h| lasso_processes::hosts::Placement::parse(h, scenario.n_agents()))
+            .transpose()?
+            .filter(|p| p.hosts > 1),
+    };
+    if let Some(p) = placement.as_ref().filter(|p| p.remote.is_some()) {
+        lasso_processes::remote::check_faults(&plan, p)?;
+    }
     lasso_processes::faults::check_hosts(
         &plan,
         placement.as_ref(),
@@ -358,6 +382,10 @@ pub fn run(
             v["tick_us"] = json!({"p50": p50, "p99": p99});
         }
         v["hosts"] = placement.as_ref().map_or(1, |p| p.hosts).into();
+        if let Some(c) = report.clock {
+            v["hosts_clock_offset_us"] = c.offset_us.into();
+            v["hosts_clock_rtt_us"] = c.rtt_us.into();
+        }
         if placement.is_some() {
             v["link_resends"] = report.resends.into();
             v["link"] = json!({"delay_ms": faults.link_delay_ms, "loss": faults.link_loss});
@@ -392,6 +420,12 @@ pub fn run(
         println!(
             "hosts           {} (one iceoryx2 domain and one zenoh link each; supervisor on host 0); {} resends",
             p.hosts, report.resends
+        );
+    }
+    if let Some(c) = report.clock {
+        println!(
+            "remote clock    offset {:+.1} µs (host 1 − host 0, NTP-style; its round trip {:.1} µs)",
+            c.offset_us, c.rtt_us
         );
     }
     if let Some([p50, p99]) = report.tick_us_p50_p99 {

@@ -65,6 +65,9 @@ pub enum LaunchError {
     /// The swarm did not come up.
     #[error("the swarm did not connect within {0:?}: {1}")]
     Handshake(Duration, String),
+    /// Across computers: the remote host refused the run, or never answered.
+    #[error(transparent)]
+    Remote(#[from] crate::remote::RemoteError),
 }
 
 pub(crate) fn io_err(what: impl Into<String>) -> impl FnOnce(std::io::Error) -> LaunchError {
@@ -160,7 +163,7 @@ pub fn handshake(
     scenario: &Scenario,
     ctx: &RunContext,
     node: &iceoryx2::node::Node<transport::Ipc>,
-    children: &mut [Child],
+    children: &mut [Option<Child>],
     patience: Duration,
     realtime: bool,
 ) -> Result<(), LaunchError> {
@@ -217,7 +220,7 @@ pub fn handshake(
             return Ok(());
         }
         for (i, c) in children.iter_mut().enumerate() {
-            if let Ok(Some(status)) = c.try_wait() {
+            if let Some(Ok(Some(status))) = c.as_mut().map(Child::try_wait) {
                 return Err(LaunchError::Handshake(
                     start.elapsed(),
                     format!("{} exited ({status}) before connecting", process_name(i, n)),

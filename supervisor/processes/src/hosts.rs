@@ -132,6 +132,15 @@ pub enum HostsError {
     /// An empty group.
     #[error("--hosts: host {0} has no process")]
     Empty(usize),
+    /// A remote agent id outside 1..=n.
+    #[error("--remote-agent-ids: agent {0} is not one of the scenario's agents 1..={1}")]
+    RemoteOutOfRange(u32, usize),
+    /// `--remote-agent-ids` without an id.
+    #[error("--remote-agent-ids: no agent id")]
+    NoRemoteAgents,
+    /// Options that do not go together.
+    #[error("{0}")]
+    Options(String),
 }
 
 /// Which host every process runs on.
@@ -145,6 +154,9 @@ pub struct Placement {
     pub fusion: u32,
     /// Number of hosts.
     pub hosts: u32,
+    /// Across computers (`run --listen EP --remote-agent-ids …`): host 0's link listens on
+    /// this endpoint and host 1 is a remote `lasso host` (see [`crate::remote`]).
+    pub remote: Option<String>,
 }
 
 /// One crossing-capable service: its path and who publishes and reads it.
@@ -161,7 +173,7 @@ pub struct ServiceUse {
 impl Placement {
     /// Everything on one host (the default run has no placement at all).
     pub fn one(n: usize) -> Placement {
-        Placement { agents: vec![0; n], target: 0, fusion: 0, hosts: 1 }
+        Placement { agents: vec![0; n], target: 0, fusion: 0, hosts: 1, remote: None }
     }
 
     /// Parses `--hosts` for a swarm of `n` agents: `one`, `per-agent`, or `|`-separated
@@ -175,6 +187,7 @@ impl Placement {
                     target: 0,
                     fusion: 0,
                     hosts: n as u32 + 1,
+                    remote: None,
                 });
             }
             _ => {}
@@ -217,7 +230,31 @@ impl Placement {
             target: target.ok_or_else(|| missing("target"))?,
             fusion: fusion.ok_or_else(|| missing("fusion"))?,
             hosts: groups.len() as u32,
+            remote: None,
         })
+    }
+
+    /// Two computers: the agents `ids` on host 1, a remote `lasso host`; everything else on
+    /// host 0, whose link listens on `listen` (`run --listen EP --remote-agent-ids 3,4`).
+    pub fn remote(n: usize, ids: &[u32], listen: &str) -> Result<Placement, HostsError> {
+        let mut agents = vec![0; n];
+        if ids.is_empty() {
+            return Err(HostsError::NoRemoteAgents);
+        }
+        for &id in ids {
+            if id == 0 || id as usize > n {
+                return Err(HostsError::RemoteOutOfRange(id, n));
+            }
+            if std::mem::replace(&mut agents[id as usize - 1], 1) == 1 {
+                return Err(HostsError::Twice(format!("agent:{id}")));
+            }
+        }
+        Ok(Placement { agents, target: 0, fusion: 0, hosts: 2, remote: Some(listen.to_string()) })
+    }
+
+    /// The hosts that run on this computer (all but a remote host 1).
+    pub fn local_hosts(&self) -> Vec<u32> {
+        (0..self.hosts).filter(|&h| self.remote.is_none() || h == 0).collect()
     }
 
     /// The host of `p`.
@@ -305,10 +342,19 @@ impl Placement {
     /// use), its host's roles, the other hosts' roles, and its zenoh endpoints (host 0
     /// listens on `port`, the others connect to it).
     pub fn link_args(&self, h: u32, lidar: bool, realtime: bool, port: u16) -> Vec<String> {
+        self.link_args_at(h, lidar, realtime, &format!("tcp/127.0.0.1:{port}"))
+    }
+
+    /// [`Placement::link_args`] with host 0's zenoh endpoint (`tcp/0.0.0.0:7447` to listen
+    /// on, `tcp/192.168.1.2:7447` to connect to). Across computers host 0's link also relays
+    /// the handshake and listens to the remote host's wake-up (`host/1`), see [`crate::remote`].
+    pub fn link_args_at(&self, h: u32, lidar: bool, realtime: bool, endpoint: &str) -> Vec<String> {
         let here = |p: &Proc| self.host_of(*p) == h;
         let mut args = vec!["--host".to_string(), h.to_string()];
-        let endpoint = format!("tcp/127.0.0.1:{port}");
-        args.extend([if h == 0 { "--listen" } else { "--connect" }.to_string(), endpoint]);
+        args.extend([if h == 0 { "--listen" } else { "--connect" }.to_string(), endpoint.to_string()]);
+        if h == 0 && self.remote.is_some() {
+            args.extend(crate::remote::handshake_link_args(1, false));
+        }
         for s in self.services(lidar, realtime) {
             if self.crosses(&s) && s.pubs.iter().chain(&s.subs).any(here) {
                 args.extend(["--service".to_string(), s.path]);
@@ -334,12 +380,12 @@ impl Placement {
 }
 
 /// The probe from host 0 to host `h`.
-fn probe(h: u32) -> String {
+pub(crate) fn probe(h: u32) -> String {
     format!("link/probe/{h}")
 }
 
 /// The probe from host `h` back to host 0.
-fn probe_back(h: u32) -> String {
+pub(crate) fn probe_back(h: u32) -> String {
     format!("link/probe/{h}/back")
 }
 
@@ -405,14 +451,15 @@ pub fn free_port() -> Result<u16, LaunchError> {
 }
 
 /// Waits until every port of a run over hosts is connected, checking each host's own
-/// domain (one node per host: they are all on this machine): on every host, the ports of
+/// domain (one node per host this computer runs; a remote host checks its own with this
+/// too, see [`crate::remote`]): on every host, the ports of
 /// its own processes, plus the link's publisher and subscriber on every service that
 /// crosses; and every role's wake-up listener on its host.
 pub fn handshake(
     scenario: &Scenario,
     place: &Placement,
     hosts: &[(RunContext, IpcNode)],
-    children: &mut [Child],
+    children: &mut [Option<Child>],
     links: &mut [Child],
     patience: Duration,
     realtime: bool,
@@ -423,8 +470,8 @@ pub fn handshake(
     let start = Instant::now();
     loop {
         let mut missing = Vec::new();
-        for (h, (ctx, node)) in hosts.iter().enumerate() {
-            let h = h as u32;
+        for (ctx, node) in hosts {
+            let h = ctx.host();
             for s in &services {
                 let local = |ps: &[Proc]| ps.iter().filter(|&&p| place.host_of(p) == h).count();
                 let (pubs, subs) = (local(&s.pubs), local(&s.subs));
@@ -450,9 +497,10 @@ pub fn handshake(
         if missing.is_empty() {
             return Ok(());
         }
-        let watched = children.iter_mut().enumerate().map(|(i, c)| (process_name(i, n), c));
-        let links = links.iter_mut().enumerate().map(|(h, c)| (format!("link:{h}"), c));
+        let watched = children.iter_mut().enumerate().map(|(i, c)| (process_name(i, n), c.as_mut()));
+        let links = links.iter_mut().enumerate().map(|(h, c)| (format!("link:{h}"), Some(c)));
         for (name, c) in watched.chain(links) {
+            let Some(c) = c else { continue };
             if let Ok(Some(status)) = c.try_wait() {
                 return Err(LaunchError::Handshake(
                     start.elapsed(),

@@ -23,7 +23,7 @@ pub struct SwarmReport {
     pub summary: RunSummary,
     /// The run id.
     pub run_id: u64,
-    /// The children's PIDs: agents 1..=n, then target, then fusion.
+    /// The children's PIDs: agents 1..=n, then target, then fusion (0: on a remote host).
     pub child_pids: Vec<u32>,
     /// Lockstep: median and 99th percentile of the wall time per tick, µs.
     pub tick_us_p50_p99: Option<[f64; 2]>,
@@ -35,6 +35,8 @@ pub struct SwarmReport {
     /// Lockstep over hosts: how many times the supervisor asked again for what a link may
     /// have lost (see `crate::hosts`).
     pub resends: u64,
+    /// Across computers: the remote host's clock offset, estimated in the handshake.
+    pub clock: Option<crate::remote::ClockOffset>,
 }
 
 /// A fresh run id: the monotonic clock and the PID, mixed.
@@ -66,15 +68,64 @@ pub fn run_swarm(
 
 /// Removes the run's directory and every file in /dev/shm with the run's prefix.
 pub fn remove_run_files(run_id: u64, dir: &Path) {
+    remove_files(&file_prefix(run_id), dir);
+}
+
+/// Removes `dir` and every file in /dev/shm whose name starts with `prefix`.
+pub fn remove_files(prefix: &str, dir: &Path) {
     let _ = std::fs::remove_dir_all(dir);
-    let prefix = file_prefix(run_id);
     if let Ok(entries) = std::fs::read_dir("/dev/shm") {
         for e in entries.flatten() {
-            if e.file_name().to_string_lossy().starts_with(&prefix) {
+            if e.file_name().to_string_lossy().starts_with(prefix) {
                 let _ = std::fs::remove_file(e.path());
             }
         }
     }
+}
+
+/// The arguments every role process of run `run_id` gets: its run, the spin and the mode.
+pub fn role_args(role: &str, dir: &Path, run_id: u64, spin: Duration, mode: Mode) -> Vec<String> {
+    let mut v = vec![
+        role.to_string(),
+        "--run-dir".into(),
+        dir.display().to_string(),
+        "--run-id".into(),
+        format!("{run_id:016x}"),
+        "--spin-us".into(),
+        spin.as_micros().to_string(),
+    ];
+    if let Mode::RealTime { hold_ms, spin_us } = mode {
+        v.extend([
+            "--realtime".into(),
+            "--hold-ms".into(),
+            hold_ms.to_string(),
+            "--rt-spin-us".into(),
+            spin_us.to_string(),
+        ]);
+    }
+    v
+}
+
+/// What an agent process is told besides its run and id.
+#[derive(Debug, Clone)]
+pub struct AgentOptions {
+    /// Spin budget of the hybrid wait.
+    pub spin: Duration,
+    /// Lockstep or real time.
+    pub mode: Mode,
+    /// Real-time scheduling.
+    pub sched: lasso_core::rt::RtOptions,
+}
+
+/// The arguments of agent `id` (on `host`, in a run over hosts).
+pub fn agent_args(dir: &Path, run_id: u64, opts: &AgentOptions, id: u32, host: Option<u32>) -> Vec<String> {
+    let mut a = role_args("agent", dir, run_id, opts.spin, opts.mode);
+    a.extend(["--id".into(), id.to_string()]);
+    a.extend(opts.sched.to_args());
+    if let Some(h) = host {
+        a.extend(["--host".into(), h.to_string()]);
+    }
+    a
 }
 
 fn run_in(
@@ -89,43 +140,17 @@ fn run_in(
         source: std::io::Error::other(e.to_string()),
     })?;
     let scenario_path = dir.join("scenario.toml");
-    std::fs::write(&scenario_path, text).map_err(io_err(format!("writing {}", scenario_path.display())))?;
+    std::fs::write(&scenario_path, &text).map_err(io_err(format!("writing {}", scenario_path.display())))?;
     let hosts = opts.hosts.as_ref();
     let ctx = RunContext::for_host(run_id, dir, hosts.map(|_| 0))?;
     let n = scenario.n_agents();
-    let common = |role: &str| -> Vec<String> {
-        let mut v = vec![
-            role.to_string(),
-            "--run-dir".into(),
-            dir.display().to_string(),
-            "--run-id".into(),
-            format!("{run_id:016x}"),
-            "--spin-us".into(),
-            opts.spin.as_micros().to_string(),
-        ];
-        if let Mode::RealTime { hold_ms, spin_us } = opts.mode {
-            v.extend([
-                "--realtime".into(),
-                "--hold-ms".into(),
-                hold_ms.to_string(),
-                "--rt-spin-us".into(),
-                spin_us.to_string(),
-            ]);
-        }
-        v
-    };
-    let mut children: Vec<Child> = Vec::new();
+    let common = |role: &str| role_args(role, dir, run_id, opts.spin, opts.mode);
+    let mut children: Vec<Option<Child>> = Vec::new();
+    let agent_opts = AgentOptions { spin: opts.spin, mode: opts.mode, sched: opts.sched.clone() };
     // Agents 1..=n, target, fusion (and the rogue): the arguments a replacement gets too.
-    let mut args: Vec<Vec<String>> = (1..=n)
-        .map(|i| {
-            let mut a = common("agent");
-            a.extend(["--id".into(), i.to_string()]);
-            a
-        })
+    let mut args: Vec<Vec<String>> = (1..=n as u32)
+        .map(|i| agent_args(dir, run_id, &agent_opts, i, hosts.map(|p| p.agents[i as usize - 1])))
         .collect();
-    for a in &mut args {
-        a.extend(opts.sched.to_args());
-    }
     for role in ["target", "fusion"] {
         let mut a = common(role);
         a.extend(opts.sched.to_args());
@@ -135,10 +160,11 @@ fn run_in(
         args.push(common("rogue"));
     }
     if let Some(place) = hosts {
-        for (i, a) in args.iter_mut().enumerate().take(n + 2) {
+        for (i, a) in args.iter_mut().enumerate().take(n + 2).skip(n) {
             a.extend(["--host".into(), place.host_of_child(i).to_string()]);
         }
     }
+    let mut remote: Option<crate::remote::Session> = None;
     let mut links: Vec<Child> = Vec::new();
     let mut link_args: Vec<Vec<String>> = Vec::new();
     let outcome = (|| {
@@ -146,7 +172,7 @@ fn run_in(
             // The links first: host 0's listens, the others connect to it.
             let port = crate::hosts::free_port()?;
             let lidar = scenario.sensing.mode == lasso_core::scenario::SensingMode::Lidar;
-            for h in 0..place.hosts {
+            for h in place.local_hosts() {
                 let mut a = vec![
                     "link".to_string(),
                     "--run-dir".into(),
@@ -154,7 +180,11 @@ fn run_in(
                     "--run-id".into(),
                     format!("{run_id:016x}"),
                 ];
-                a.extend(place.link_args(h, lidar, opts.mode != Mode::Lockstep, port));
+                let realtime = opts.mode != Mode::Lockstep;
+                a.extend(match &place.remote {
+                    Some(listen) => place.link_args_at(h, lidar, realtime, listen),
+                    None => place.link_args(h, lidar, realtime, port),
+                });
                 if let Some(k) = opts.faults.link_drop_every {
                     a.extend(["--drop-every".into(), k.to_string()]);
                 }
@@ -169,8 +199,12 @@ fn run_in(
                 link_args.push(a);
             }
         }
-        for a in &args {
-            children.push(spawn(&opts.exe, a)?);
+        for (i, a) in args.iter().enumerate() {
+            let elsewhere = hosts.is_some_and(|p| p.remote.is_some() && i < n + 2 && p.host_of_child(i) != 0);
+            children.push(if elsewhere { None } else { Some(spawn(&opts.exe, a)?) });
+        }
+        if let Some(place) = hosts.filter(|p| p.remote.is_some()) {
+            remote = Some(crate::remote::Session::offer(scenario, opts, place, &ctx, &text, &mut links)?);
         }
         let node = ctx.node("supervisor")?;
         crate::supervise::referee_run(
@@ -182,24 +216,38 @@ fn run_in(
             &mut links,
             args.clone(),
             link_args.clone(),
+            remote.as_mut(),
             observe,
         )
     })();
-    let child_pids: Vec<u32> = children.iter().take(n + 2).map(|c| c.id()).collect();
+    let clock = remote.as_ref().map(|r| r.clock);
+    if let Some(r) = remote.take() {
+        r.bye();
+    }
+    let child_pids: Vec<u32> = children.iter().take(n + 2).map(|c| c.as_ref().map_or(0, Child::id)).collect();
     let link_pids: Vec<u32> = links.iter().map(|c| c.id()).collect();
     if let Some(place) = hosts {
         stop_links(place, &ctx, &mut links);
     }
     shutdown(&ctx, &mut children, n);
     if let Some(place) = hosts {
-        for h in 1..place.hosts {
+        for h in place.local_hosts().into_iter().skip(1) {
             if let Ok(c) = RunContext::for_host(run_id, dir, Some(h)) {
                 transport::clean_dead_nodes(&c);
             }
         }
     }
     let (summary, tick_us, latency, resends) = outcome?;
-    Ok(SwarmReport { summary, run_id, child_pids, tick_us_p50_p99: tick_us, latency, link_pids, resends })
+    Ok(SwarmReport {
+        summary,
+        run_id,
+        child_pids,
+        tick_us_p50_p99: tick_us,
+        latency,
+        link_pids,
+        resends,
+        clock,
+    })
 }
 
 /// Stops the hosts' links once the Stop has crossed them: Stop again (history keeps it),
@@ -222,12 +270,13 @@ fn stop_links(place: &crate::hosts::Placement, ctx: &RunContext, links: &mut [Ch
             nix::sys::signal::Signal::SIGTERM,
         );
     }
-    reap_within(links, Instant::now() + Duration::from_secs(5), "link", "SIGTERM");
+    let mut links: Vec<&mut Child> = links.iter_mut().collect();
+    reap_within(&mut links, Instant::now() + Duration::from_secs(5), "link", "SIGTERM");
 }
 
 /// Waits for every process of `procs` until `deadline`; kills and reaps the rest, with a
 /// warning naming each (`what`, and the request it ignored, `after`).
-fn reap_within(procs: &mut [Child], deadline: Instant, what: &str, after: &str) {
+pub(crate) fn reap_within(procs: &mut [&mut Child], deadline: Instant, what: &str, after: &str) {
     for c in procs.iter_mut() {
         loop {
             match c.try_wait() {
@@ -247,7 +296,7 @@ fn reap_within(procs: &mut [Child], deadline: Instant, what: &str, after: &str) 
 /// Sends Stop, waits for every child (5 s), kills what is left, reaps, cleans dead nodes.
 /// The Stop publisher lives until the children are gone: a sample whose publisher has been
 /// dropped can no longer be received.
-fn shutdown(ctx: &RunContext, children: &mut [Child], n: usize) {
+fn shutdown(ctx: &RunContext, children: &mut [Option<Child>], n: usize) {
     let stop_node = ctx.node("supervisor-stop").ok();
     let stop_pub = stop_node.as_ref().and_then(|node| publisher::<Control>(node, ctx, names::CONTROL).ok());
     if let (Some(node), Some(p)) = (&stop_node, &stop_pub) {
@@ -259,7 +308,8 @@ fn shutdown(ctx: &RunContext, children: &mut [Child], n: usize) {
             w.wake();
         }
     }
-    reap_within(children, Instant::now() + Duration::from_secs(5), "child", "Stop");
+    let mut local: Vec<&mut Child> = children.iter_mut().flatten().collect();
+    reap_within(&mut local, Instant::now() + Duration::from_secs(5), "child", "Stop");
     drop(stop_pub);
     drop(stop_node);
     transport::clean_dead_nodes(ctx);

@@ -13,5 +13,6 @@ pub mod children;
 pub mod faults;
 pub mod hosts;
 pub mod launch;
+pub mod remote;
 pub mod rogue;
 mod supervise;

@@ -48,10 +48,11 @@ pub(crate) fn referee_run(
     opts: &LaunchOptions,
     ctx: &RunContext,
     node: &IpcNode,
-    children: &mut Vec<Child>,
+    children: &mut Vec<Option<Child>>,
     links: &mut Vec<Child>,
     args: Vec<Vec<String>>,
     link_args: Vec<Vec<String>>,
+    remote: Option<&mut crate::remote::Session>,
     observe: &mut dyn FnMut(&TickRecord<'_>),
 ) -> Result<Refereed, LaunchError> {
     let n = scenario.n_agents();
@@ -85,8 +86,11 @@ pub(crate) fn referee_run(
     match &opts.hosts {
         None => crate::children::handshake(scenario, ctx, node, children, opts.patience, realtime)?,
         Some(place) => {
-            // One checking node in every host's domain (they are all on this machine).
-            let hosts = (0..place.hosts)
+            // One checking node in every host's domain this computer runs; a remote host
+            // checks its own and says it is ready.
+            let hosts = place
+                .local_hosts()
+                .into_iter()
                 .map(|h| {
                     let c = RunContext::for_host(ctx.run_id, &ctx.run_dir, Some(h))?;
                     let nd = c.node("supervisor-check")?;
@@ -94,6 +98,9 @@ pub(crate) fn referee_run(
                 })
                 .collect::<Result<Vec<_>, _>>()?;
             crate::hosts::handshake(scenario, place, &hosts, children, links, opts.patience, realtime)?;
+            if let Some(r) = remote {
+                r.wait_ready(ctx, node, opts.patience)?;
+            }
             crate::hosts::probe_links(&hosts, opts.patience)?;
         }
     }

@@ -13,7 +13,8 @@ use std::time::{Duration, Instant};
 
 /// The children and what happens to them.
 pub(super) struct Procs<'a> {
-    pub(super) children: &'a mut Vec<Child>,
+    /// `None`: a remote host's agent (another computer runs it).
+    pub(super) children: &'a mut Vec<Option<Child>>,
     /// The arguments each child was started with (agents, target, fusion, rogue).
     pub(super) args: Vec<Vec<String>>,
     pub(super) n: usize,
@@ -117,7 +118,10 @@ impl Procs<'_> {
                 Some(l) => l.id(),
                 None => return,
             },
-            None => self.children[idx].id(),
+            None => match &self.children[idx] {
+                Some(c) => c.id(),
+                None => return, // refused up front (`remote::check_faults`)
+            },
         };
         let _ =
             nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), nix::sys::signal::Signal::SIGKILL);
@@ -190,7 +194,7 @@ impl Procs<'_> {
             if self.gone.get(i).copied().unwrap_or(false) {
                 continue;
             }
-            if let Ok(Some(_)) = c.try_wait() {
+            if let Some(Ok(Some(_))) = c.as_mut().map(Child::try_wait) {
                 dead.push((i, "exit"));
             }
         }

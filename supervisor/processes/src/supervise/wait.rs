@@ -112,7 +112,7 @@ impl Loop<'_, '_> {
         let (killed_at, report) = match self.procs.in_flight.remove(&idx) {
             Some(x) => x,
             None => {
-                let pid = self.procs.children[idx].id();
+                let pid = self.procs.children[idx].as_ref().map_or(0, |c| c.id());
                 let tick = self.book.floor;
                 let at_s = tick as f64 * self.env.dt_s;
                 let policy = self.procs.plan.on_death;
@@ -129,7 +129,9 @@ impl Loop<'_, '_> {
             }
         };
         // Reap it if the node list saw it first.
-        let _ = self.procs.children[idx].wait();
+        if let Some(c) = &mut self.procs.children[idx] {
+            let _ = c.wait();
+        }
         {
             let f = &mut self.procs.faults[report];
             f.detected_after_ms = killed_at.elapsed().as_secs_f64() * 1e3;
@@ -215,7 +217,7 @@ impl Loop<'_, '_> {
         args.push("--resume".into());
         let child = spawn(&self.env.opts.exe, &args).map_err(|e| abort(e.to_string()))?;
         let pid = child.id();
-        self.procs.children[idx] = child;
+        self.procs.children[idx] = Some(child);
         let resume_path = names::resume(&role);
         let start = Instant::now();
         // Its Resume subscriber is the last port it opens.
@@ -224,7 +226,7 @@ impl Loop<'_, '_> {
             if subs >= 1 {
                 break;
             }
-            if let Ok(Some(status)) = self.procs.children[idx].try_wait() {
+            if let Some(Ok(Some(status))) = self.procs.children[idx].as_mut().map(|c| c.try_wait()) {
                 return Err(abort(format!("the replacement exited ({status}) before connecting")));
             }
             if start.elapsed() > self.env.opts.patience {
