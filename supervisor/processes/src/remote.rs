@@ -141,12 +141,20 @@ impl From<LaunchError> for RemoteError {
     }
 }
 
-/// The build id: the version and an FNV-1a hash of the executable `exe`.
+/// The build id: the version and a hash of the executable `exe` (FNV-1a over its 8-byte
+/// words, then its tail: the binary with debug information is hundreds of MB).
 pub fn build_id(exe: &Path) -> Result<String, LaunchError> {
     let bytes = std::fs::read(exe).map_err(io_err(format!("reading {}", exe.display())))?;
-    let hash = bytes
-        .iter()
-        .fold(0xCBF2_9CE4_8422_2325u64, |h, &b| (h ^ u64::from(b)).wrapping_mul(0x0100_0000_01B3));
+    const PRIME: u64 = 0x0100_0000_01B3;
+    let words = bytes.chunks_exact(8);
+    let tail = words.remainder();
+    let mut hash = 0xCBF2_9CE4_8422_2325u64;
+    for w in words {
+        hash = (hash ^ u64::from_le_bytes(w.try_into().unwrap_or_default())).wrapping_mul(PRIME);
+    }
+    for &b in tail {
+        hash = (hash ^ u64::from(b)).wrapping_mul(PRIME);
+    }
     Ok(format!("lasso {} exe {hash:016x}", env!("CARGO_PKG_VERSION")))
 }
 
@@ -583,6 +591,7 @@ fn serve_in(
         std::thread::sleep(Duration::from_millis(2));
     };
     let run_id = offer.header.run_id;
+    eprintln!("host {HOST}: run {run_id:016x} offered");
     let dir = std::env::temp_dir().join(format!("lasso-{run_id:016x}-h{HOST}"));
     started.domains.push((host_file_prefix(run_id, HOST), dir.clone()));
     let checked = check_offer(&offer, &build, &o.agent_ids, &dir);
