@@ -290,3 +290,30 @@ fn campaign_over_random_obstacle_fields_counts_obstacle_collisions_on_their_own(
         assert!(err.contains(key), "{bad:?}: {err}");
     }
 }
+
+#[test]
+fn bad_two_computer_options_exit_2_naming_the_problem() {
+    let listen = ["--listen", "tcp/127.0.0.1:1"];
+    for (args, needle) in [
+        (&["--remote-agent-ids", "5"][..], "agent 5 is not one of the scenario's agents 1..=4"),
+        (&["--remote-agent-ids", "0"][..], "agent 0 is not one of"),
+        (&["--remote-agent-ids", "3,3"][..], "`agent:3` is placed twice"),
+        (&["--remote-agent-ids", "3", "--hosts", "per-agent"][..], "--hosts and --listen"),
+        (&["--remote-agent-ids", "3", "--kill", "link:1@2"][..], "host 1 is the remote host"),
+    ] {
+        let out = lasso(&[&["run", "--no-record"][..], &listen, args].concat());
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: {err}");
+        assert!(!err.contains("panicked"));
+    }
+    // Each needs the other (clap's own usage error, also exit 2).
+    for args in [&["run", "--listen", "tcp/0.0.0.0:7447"][..], &["run", "--remote-agent-ids", "3"][..]] {
+        let out = lasso(args);
+        assert_eq!(out.status.code(), Some(2), "{args:?}");
+        assert!(String::from_utf8_lossy(&out.stderr).contains("required"), "{args:?}");
+    }
+    let out = lasso(&["host", "--connect", "tcp/127.0.0.1:1"]);
+    assert_eq!(out.status.code(), Some(2), "lasso host without --agent-ids");
+    assert!(String::from_utf8_lossy(&out.stderr).contains("--agent-ids"));
+}
