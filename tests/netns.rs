@@ -114,7 +114,8 @@ fn finish(child: Child, limit: Duration, what: &str) -> Output {
     out
 }
 
-/// Every process on this machine whose command line holds `needle`.
+/// Every process on this machine whose command line (arguments joined by spaces) holds
+/// `needle`.
 fn processes_with(needle: &str) -> Vec<u32> {
     let me = std::process::id();
     std::fs::read_dir("/proc")
@@ -124,7 +125,7 @@ fn processes_with(needle: &str) -> Vec<u32> {
                 .filter(|&pid| pid != me && alive(pid))
                 .filter(|pid| {
                     std::fs::read(format!("/proc/{pid}/cmdline"))
-                        .is_ok_and(|c| String::from_utf8_lossy(&c).contains(needle))
+                        .is_ok_and(|c| String::from_utf8_lossy(&c).replace('\0', " ").contains(needle))
                 })
                 .collect()
         })
@@ -144,7 +145,18 @@ fn json(out: &Output) -> serde_json::Value {
 
 #[test]
 fn two_network_namespaces_run_lockstep_across_a_veth_and_reproduce_sim_bit_for_bit() {
-    let net = match Net::create("ls") {
+    lockstep_across_namespaces("ls", None);
+}
+
+#[test]
+fn two_network_namespaces_reproduce_sim_bit_for_bit_with_lidar_scans_crossing_the_veth() {
+    lockstep_across_namespaces("ll", Some("thesis-lidar.toml"));
+}
+
+/// A lockstep run of the shipped scenario `file` (the thesis without) with agents 3 and 4
+/// in namespace b equals `sim`, and leaves nothing behind.
+fn lockstep_across_namespaces(tag: &str, file: Option<&str>) {
+    let net = match Net::create(tag) {
         Ok(n) => n,
         Err(why) => {
             eprintln!("skipped: cannot create network namespaces here ({why})");
@@ -152,15 +164,20 @@ fn two_network_namespaces_run_lockstep_across_a_veth_and_reproduce_sim_bit_for_b
         }
     };
     let listen = format!("tcp/{ADDR_A}:17447");
-    let sup =
-        net.lasso(0, &["run", "--no-record", "--json", "--listen", &listen, "--remote-agent-ids", "3,4"]);
+    let path = file.map(|f| scenario_path(f).display().to_string());
+    let mut run = vec!["run", "--no-record", "--json", "--listen", &listen, "--remote-agent-ids", "3,4"];
+    if let Some(p) = &path {
+        run.extend(["--scenario", p]);
+    }
+    let sup = net.lasso(0, &run);
     let host = net.lasso(1, &["host", "--connect", &listen, "--agent-ids", "3,4", "--patience", "30"]);
     let sup = finish(sup, Duration::from_secs(120), "the supervisor");
     let host = finish(host, Duration::from_secs(120), "the remote host");
     let (sup_err, host_err) = (String::from_utf8_lossy(&sup.stderr), String::from_utf8_lossy(&host.stderr));
     assert!(sup.status.success() && host.status.success(), "supervisor: {sup_err}\nhost: {host_err}");
     let v = json(&sup);
-    let sim = Engine::new(&Scenario::default(), 0).run(|_| {});
+    let s = file.map_or_else(Scenario::default, scenario_file);
+    let sim = Engine::new(&s, 0).run(|_| {});
     assert_eq!(v["trajectory_hash"].as_str(), Some(sim.trajectory_hash.as_str()), "{v}");
     assert_eq!(v["outcome"].as_str(), Some(sim.outcome.as_str()));
     assert_eq!(v["t_contact_s"].as_f64(), sim.t_contact_s);
@@ -176,6 +193,62 @@ fn two_network_namespaces_run_lockstep_across_a_veth_and_reproduce_sim_bit_for_b
         assert!(!err.contains("LEFT BEHIND"), "{err}");
     }
     assert!(host_err.contains("exited cleanly"), "{host_err}");
+    assert_no_process(v["run_id"].as_str().unwrap());
+}
+
+#[test]
+fn a_real_time_run_across_namespaces_whose_veth_goes_down_for_two_seconds_ends_in_contact_with_the_outage_reported()
+ {
+    let net = match Net::create("rt") {
+        Ok(n) => n,
+        Err(why) => {
+            eprintln!("skipped: cannot create network namespaces here ({why})");
+            return;
+        }
+    };
+    let listen = format!("tcp/{ADDR_A}:17447");
+    let run = [
+        "run",
+        "--no-record",
+        "--json",
+        "--mode",
+        "realtime",
+        "--listen",
+        &listen,
+        "--remote-agent-ids",
+        "3,4",
+    ];
+    let sup = net.lasso(0, &run);
+    let host = net.lasso(1, &["host", "--connect", &listen, "--agent-ids", "3,4", "--patience", "30"]);
+    // Once the remote agents run, give the run 3 s, then cut the wire for 2 s.
+    let remote_agents =
+        || processes_with("agent").into_iter().filter(|p| processes_with("--host 1").contains(p)).count();
+    wait_until("the remote agents start", Duration::from_secs(60), || remote_agents() >= 2);
+    std::thread::sleep(Duration::from_secs(3));
+    ip(&["-n", &net.a, "link", "set", &net.veth, "down"]).unwrap();
+    std::thread::sleep(Duration::from_secs(2));
+    ip(&["-n", &net.a, "link", "set", &net.veth, "up"]).unwrap();
+    let sup = finish(sup, Duration::from_secs(120), "the supervisor");
+    let host = finish(host, Duration::from_secs(120), "the remote host");
+    let (sup_err, host_err) = (String::from_utf8_lossy(&sup.stderr), String::from_utf8_lossy(&host.stderr));
+    assert!(sup.status.success() && host.status.success(), "supervisor: {sup_err}\nhost: {host_err}");
+    let v = json(&sup);
+    assert_eq!(v["outcome"], "contact", "{v}");
+    let faults = v["faults"].as_array().unwrap();
+    let [f] = &faults[..] else { panic!("one fault: {faults:?}") };
+    assert_eq!(
+        (f["process"].as_str(), f["detected_by"].as_str(), f["cause"].as_str()),
+        (Some("link:1"), Some("link"), Some("outage"))
+    );
+    assert!(f["recovered_after_ms"].as_f64().is_some(), "the remote agents rejoined: {f}");
+    // Cut off, the remote agents held their last command, then flew straight; the others did not.
+    let straight = |id: &str| v["latency_us"][id]["straight_ticks"].as_u64().unwrap();
+    assert!(straight("3") > 0 && straight("4") > 0, "{}", v["latency_us"]);
+    assert_eq!(straight("1"), 0);
+    eprintln!("outage: {f}");
+    for err in [&sup_err, &host_err] {
+        assert!(!err.contains("LEFT BEHIND"), "{err}");
+    }
     assert_no_process(v["run_id"].as_str().unwrap());
 }
 

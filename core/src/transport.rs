@@ -136,6 +136,7 @@ pub struct RunContext {
     pub run_dir: PathBuf,
     config: Config,
     host: Option<u32>,
+    clock_offset_ns: i64,
 }
 
 impl RunContext {
@@ -167,7 +168,15 @@ impl RunContext {
         if host.is_some() {
             set_lasso_defaults(&mut config);
         }
-        Ok(RunContext { run_id, run_dir: run_dir.to_path_buf(), config, host })
+        Ok(RunContext { run_id, run_dir: run_dir.to_path_buf(), config, host, clock_offset_ns: 0 })
+    }
+
+    /// This context on a computer whose CLOCK_MONOTONIC reads `offset_ns` more than the
+    /// supervisor's (a remote host's agents, `lasso_processes::remote`): the Start's
+    /// `start_mono_ns` is read on this clock ([`ControlInbox`]).
+    pub fn with_clock_offset(mut self, offset_ns: i64) -> RunContext {
+        self.clock_offset_ns = offset_ns;
+        self
     }
 
     /// The host this context is the domain of (0 for a one-host run).
@@ -443,6 +452,7 @@ impl Wakers {
 pub struct ControlInbox {
     sub: Subscriber<Ipc, crate::messages::Control, ()>,
     run_id: u64,
+    clock_offset_ns: i64,
     stopped: std::cell::Cell<bool>,
     started: std::cell::Cell<Option<u64>>,
     lost: std::cell::RefCell<Vec<(u32, u64)>>,
@@ -457,6 +467,7 @@ impl ControlInbox {
         Ok(ControlInbox {
             sub: subscriber(node, ctx, names::CONTROL)?,
             run_id: ctx.run_id,
+            clock_offset_ns: ctx.clock_offset_ns,
             stopped: std::cell::Cell::new(false),
             started: std::cell::Cell::new(None),
             lost: std::cell::RefCell::new(Vec::new()),
@@ -471,7 +482,9 @@ impl ControlInbox {
                 continue;
             }
             match c.kind() {
-                Some(ControlKind::Start) => self.started.set(Some(c.start_mono_ns)),
+                Some(ControlKind::Start) => {
+                    self.started.set(Some(c.start_mono_ns.saturating_add_signed(self.clock_offset_ns)))
+                }
                 Some(ControlKind::Stop) => self.stopped.set(true),
                 Some(ControlKind::AgentLost) => {
                     let entry = (c.agent_id, c.header.tick);

@@ -40,6 +40,10 @@ pub struct RoleArgs {
     /// The host this process runs on, in a run over hosts (its own iceoryx2 domain).
     #[arg(long, value_name = "H")]
     pub host: Option<u32>,
+    /// Across computers: this computer's CLOCK_MONOTONIC minus the supervisor's, ns (the
+    /// handshake's estimate); real time reads the Start's time on this clock.
+    #[arg(long, value_name = "NS", default_value_t = 0, allow_negative_numbers = true)]
+    pub clock_offset_ns: i64,
 }
 
 /// Real-time scheduling of the control processes (agents, target, fusion). Each option is
@@ -75,7 +79,7 @@ pub fn role_context(role: &RoleArgs) -> anyhow::Result<(RunContext, Scenario)> {
     let run_id = u64::from_str_radix(&role.run_id, 16).with_context(|| format!("run id {}", role.run_id))?;
     let scenario = Scenario::load(Some(&role.run_dir.join("scenario.toml")), &[])?;
     scenario.check_process_limit()?;
-    let ctx = RunContext::for_host(run_id, &role.run_dir, role.host)?;
+    let ctx = RunContext::for_host(run_id, &role.run_dir, role.host)?.with_clock_offset(role.clock_offset_ns);
     Ok((ctx, scenario))
 }
 

@@ -89,6 +89,12 @@ pub const RESEND_AFTER: Duration = Duration::from_millis(50);
 /// the newest tick is silent (a partition's detection; fusion's own test for a down agent).
 pub const STALE_TICKS: u64 = 3;
 
+/// Real time across computers: the remote host's agents silent this long (their newest
+/// state this far behind the newest tick) is an outage of the network between the two
+/// (`faults` entry `link:1`, cause `outage`). Longer than [`STALE_TICKS`]: on this loaded
+/// machine 3-tick silences of 40–65 ms came and went in a run with no outage at all.
+pub const OUTAGE_AFTER: Duration = Duration::from_millis(250);
+
 /// A process of the swarm, as `--hosts` names it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Proc {

@@ -41,9 +41,10 @@
 //!   [`RemoteError::SupervisorVanished`].
 //! - **What is not done across computers**: a remote agent that dies is not restarted (the
 //!   run stalls and ends `aborted`, "lost on a link"), kills and partitions of the remote
-//!   host are refused ([`check_faults`]), and real time starts the remote agents at the
-//!   supervisor's `start_mono_ns` read on their own clock: right where both share one
-//!   (namespaces of one machine), off by the reported offset between two computers.
+//!   host are refused ([`check_faults`]). Real time starts the remote agents at the
+//!   supervisor's `start_mono_ns` shifted by the offset onto their clock
+//!   (`--clock-offset-ns`); the stamps of what crosses (a command's, in an agent's hop)
+//!   are still compared across the two clocks, off by the offset.
 //! - **Bad input**: everything arriving over the run link passes every process's checks
 //!   as on one machine; a handshake message is taken only with this protocol version, this
 //!   run id and lengths in bounds, and the scenario it carries is loaded and checked like a

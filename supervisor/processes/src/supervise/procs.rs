@@ -53,6 +53,9 @@ pub(super) struct Cut {
     pub(super) ended: bool,
     pub(super) seen: bool,
     pub(super) degraded: bool,
+    /// Nobody planned it: the remote host's agents fell silent (the network between two
+    /// computers); it ends when their states come again.
+    pub(super) unplanned: bool,
 }
 
 pub(super) fn victim_index(v: Victim, n: usize) -> usize {
@@ -178,9 +181,10 @@ impl Procs<'_> {
                 ended: false,
                 seen: false,
                 degraded: false,
+                unplanned: false,
             });
         }
-        for c in self.cut.iter_mut().filter(|c| !c.ended && due(c.plan.to_s)) {
+        for c in self.cut.iter_mut().filter(|c| !c.unplanned && !c.ended && due(c.plan.to_s)) {
             signal(self.links, c.plan.host, nix::sys::signal::Signal::SIGUSR2);
             c.ended = true;
         }

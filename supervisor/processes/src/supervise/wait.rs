@@ -65,6 +65,9 @@ impl Loop<'_, '_> {
             for (idx, how) in dead {
                 self.on_death(idx, how)?;
             }
+            if let Some(place) = &self.env.opts.hosts {
+                self.watch_outage(place);
+            }
             if got.is_some() && have(&self.book) {
                 return Ok(());
             }
@@ -437,6 +440,62 @@ impl Loop<'_, '_> {
             }
         }
         Ok(())
+    }
+
+    /// Real time across computers: an outage nobody planned (the network between them). When
+    /// every agent of the remote host is [`crate::hosts::OUTAGE_AFTER`] behind the newest
+    /// tick, a fault `link:1` (cause `outage`, detected by the link) is opened as a
+    /// partition's would be, and handled by the same policy; it ends when their states are
+    /// fresh again ([`crate::hosts::STALE_TICKS`]), and is recovered at the next judged tick.
+    fn watch_outage(&mut self, place: &crate::hosts::Placement) {
+        const HOST: u32 = 1;
+        let b = &self.book;
+        if !b.realtime || place.remote.is_none() {
+            return;
+        }
+        let stale = crate::hosts::STALE_TICKS;
+        let theirs: Vec<usize> =
+            (0..b.n).filter(|&i| place.agents[i] == HOST && b.lost[i].is_none()).collect();
+        let last = theirs.iter().filter_map(|&i| b.last_state[i].map(|s| s.header.tick)).max();
+        let fresh =
+            theirs.iter().all(|&i| b.last_state[i].is_some_and(|s| s.header.tick + stale >= b.newest_tick));
+        let dt_s = self.env.dt_s;
+        if let Some(c) = self.procs.cut.iter_mut().find(|c| c.unplanned && !c.ended) {
+            if fresh {
+                c.ended = true;
+                c.plan.to_s = b.newest_tick as f64 * dt_s;
+            }
+            return;
+        }
+        let Some(last) = last else { return }; // not started yet
+        let outage = (crate::hosts::OUTAGE_AFTER.as_secs_f64() / dt_s).ceil() as u64;
+        let silent = !theirs.is_empty()
+            && theirs.iter().all(|&i| b.last_state[i].is_none_or(|s| s.header.tick + outage < b.newest_tick));
+        if !silent || self.procs.cut.iter().any(|c| c.plan.host == HOST) {
+            return;
+        }
+        let from = last + 1;
+        let mut r = FaultReport::new(
+            format!("link:{HOST}"),
+            0,
+            "outage",
+            from as f64 * dt_s,
+            from,
+            self.procs.plan.on_death.name(),
+            "the remote host's agents fell silent (the network between the computers)",
+        );
+        r.detected_by = "link".into();
+        self.procs.faults.push(r);
+        let behind = Duration::from_secs_f64(b.newest_tick.saturating_sub(from) as f64 * dt_s);
+        self.procs.cut.push(super::procs::Cut {
+            report: self.procs.faults.len() - 1,
+            at: Instant::now().checked_sub(behind).unwrap_or_else(Instant::now),
+            plan: crate::faults::Partition { host: HOST, from_s: from as f64 * dt_s, to_s: f64::INFINITY },
+            ended: false,
+            seen: false,
+            degraded: false,
+            unplanned: true,
+        });
     }
 
     /// Across hosts, lockstep: what the waiting swarm may have lost on a link, again (the
