@@ -342,3 +342,32 @@ fn a_remote_host_whose_supervisor_vanishes_stops_everything_and_fails_by_name() 
     // The supervisor was killed: `lasso clean` removes its run; the host removed its own.
     let _ = Command::new(exe()).arg("clean").output();
 }
+
+#[test]
+fn lasso_clean_removes_a_crashed_hosts_directory_and_files_and_leaves_its_live_supervisors() {
+    let id = lasso_processes::launch::new_run_id();
+    let tmp = std::env::temp_dir();
+    // The supervisor's run (its owner alive: this test) and a remote host's of the same run
+    // on the same machine whose owner is gone.
+    let sup_dir = tmp.join(format!("lasso-{id:016x}"));
+    let host_dir = tmp.join(format!("lasso-{id:016x}-h1"));
+    std::fs::create_dir_all(&sup_dir).unwrap();
+    std::fs::create_dir_all(&host_dir).unwrap();
+    std::fs::write(sup_dir.join("supervisor.pid"), std::process::id().to_string()).unwrap();
+    let mut gone = Command::new("true").spawn().unwrap();
+    let dead = gone.id();
+    gone.wait().unwrap();
+    std::fs::write(host_dir.join("supervisor.pid"), dead.to_string()).unwrap();
+    let h0 = format!("/dev/shm/{}clean-test", lasso_core::transport::host_file_prefix(id, 0));
+    let h1 = format!("/dev/shm/{}clean-test", lasso_core::transport::host_file_prefix(id, 1));
+    std::fs::write(&h0, b"").unwrap();
+    std::fs::write(&h1, b"").unwrap();
+    let out = Command::new(exe()).arg("clean").output().unwrap();
+    let (h0_left, sup_left) = (std::path::Path::new(&h0).exists(), sup_dir.exists());
+    let _ = std::fs::remove_file(&h0);
+    let _ = std::fs::remove_dir_all(&sup_dir);
+    assert!(out.status.success());
+    assert!(!host_dir.exists(), "the crashed host's directory is removed");
+    assert!(!std::path::Path::new(&h1).exists(), "the crashed host's shared memory is removed");
+    assert!(h0_left && sup_left, "the live supervisor's run is left alone");
+}

@@ -64,6 +64,19 @@
 //! - **Real time across hosts** is today's real time with the link's hop in every latency
 //!   (a state to host 0, its command back); publishers never block, so a lost sample is a
 //!   sample the next period replaces.
+//! - **Two computers** (`run --listen EP --remote-agent-ids …` and `lasso host`, module
+//!   [`crate::remote`]): host 1 is another computer's, whose domain the supervisor cannot
+//!   open, so [`handshake`] checks only the hosts this computer runs ([`Placement::local_hosts`])
+//!   and the remote host checks its own with the same function and says it is ready. The
+//!   remote cannot know the run id before it is told, and every run service's name holds
+//!   it: so the handshake goes over two services of fixed names (`lasso/handshake/offer`,
+//!   `…/answer`), which host 0's link admits besides the run's and the remote relays with
+//!   a first link of its own; it carries the scenario, the mode, the build id and the
+//!   protocol version (a host of another build refuses by name), and the clock's
+//!   NTP-style exchanges. Why not the zenoh session itself for the handshake: that would be
+//!   a socket protocol of lasso's own beside iceoryx2's, and the link already carries
+//!   iceoryx2 samples with their types checked. Why not one link on the remote: its allow
+//!   list and domain are the run's, known only after the offer.
 
 use crate::children::{LaunchError, process_name};
 use lasso_core::messages::{
