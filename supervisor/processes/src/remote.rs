@@ -128,6 +128,9 @@ pub enum RemoteError {
     /// Host: one of its own processes failed.
     #[error("{0}")]
     Local(String),
+    /// Host: Ctrl-C.
+    #[error("interrupted")]
+    Interrupted,
 }
 
 impl From<transport::TransportError> for RemoteError {
@@ -589,6 +592,9 @@ fn serve_in(
         if start.elapsed() > o.patience {
             return Err(RemoteError::NoOffer(o.patience));
         }
+        if crate::children::interrupted() {
+            return Err(RemoteError::Interrupted);
+        }
         std::thread::sleep(Duration::from_millis(2));
     };
     let run_id = offer.header.run_id;
@@ -635,6 +641,9 @@ fn serve_in(
         }
         if last_word.elapsed() > o.patience {
             return Err(RemoteError::SupervisorVanished(o.patience));
+        }
+        if crate::children::interrupted() {
+            return Err(RemoteError::Interrupted);
         }
     };
     // The run: its link and agents in host 1's domain.
@@ -701,6 +710,9 @@ fn serve_in(
         }
         if last_word.elapsed() > o.patience {
             return Err(RemoteError::SupervisorVanished(o.patience));
+        }
+        if crate::children::interrupted() {
+            return Err(RemoteError::Interrupted);
         }
         std::thread::sleep(Duration::from_millis(1));
     }
