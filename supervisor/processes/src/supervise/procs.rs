@@ -13,7 +13,8 @@ use std::time::{Duration, Instant};
 
 /// The children and what happens to them.
 pub(super) struct Procs<'a> {
-    pub(super) children: &'a mut Vec<Child>,
+    /// `None`: a remote host's agent (another computer runs it).
+    pub(super) children: &'a mut Vec<Option<Child>>,
     /// The arguments each child was started with (agents, target, fusion, rogue).
     pub(super) args: Vec<Vec<String>>,
     pub(super) n: usize,
@@ -52,6 +53,9 @@ pub(super) struct Cut {
     pub(super) ended: bool,
     pub(super) seen: bool,
     pub(super) degraded: bool,
+    /// Nobody planned it: the remote host's agents fell silent (the network between two
+    /// computers); it ends when their states come again.
+    pub(super) unplanned: bool,
 }
 
 pub(super) fn victim_index(v: Victim, n: usize) -> usize {
@@ -117,7 +121,10 @@ impl Procs<'_> {
                 Some(l) => l.id(),
                 None => return,
             },
-            None => self.children[idx].id(),
+            None => match &self.children[idx] {
+                Some(c) => c.id(),
+                None => return, // refused up front (`remote::check_faults`)
+            },
         };
         let _ =
             nix::sys::signal::kill(nix::unistd::Pid::from_raw(pid as i32), nix::sys::signal::Signal::SIGKILL);
@@ -174,9 +181,10 @@ impl Procs<'_> {
                 ended: false,
                 seen: false,
                 degraded: false,
+                unplanned: false,
             });
         }
-        for c in self.cut.iter_mut().filter(|c| !c.ended && due(c.plan.to_s)) {
+        for c in self.cut.iter_mut().filter(|c| !c.unplanned && !c.ended && due(c.plan.to_s)) {
             signal(self.links, c.plan.host, nix::sys::signal::Signal::SIGUSR2);
             c.ended = true;
         }
@@ -190,7 +198,7 @@ impl Procs<'_> {
             if self.gone.get(i).copied().unwrap_or(false) {
                 continue;
             }
-            if let Ok(Some(_)) = c.try_wait() {
+            if let Some(Ok(Some(_))) = c.as_mut().map(Child::try_wait) {
                 dead.push((i, "exit"));
             }
         }
