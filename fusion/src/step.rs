@@ -22,7 +22,10 @@ pub use avoid::{ACTIVE_SET_ROUNDS, AvoidConfig, AvoidWorkspace, views_at};
 pub use recovery::RecoveryError;
 
 /// The most agents for which the gripping phase may release the end braces (see
-/// `FusionState::guide`): the released system is solved by the SVD, 0.5 ms at n = 32.
+/// `FusionState::guide`). The limit was set while the released system was solved by the
+/// SVD (0.5 ms at n = 32); the structured solver now takes it banded (`solve_banded`,
+/// O(n)), but `guidance.solver = "svd"` still solves it densely, and lifting the limit
+/// would change what formations above it do, so it stands.
 pub const RELEASE_MAX_AGENTS: usize = 32;
 /// Fusion's fixed configuration, derived from the scenario.
 #[derive(Debug, Clone, PartialEq)]
@@ -527,10 +530,10 @@ impl Fusion {
     /// that tick and the system solved without them; if that fails too, the SPEC outcome
     /// stands. With `grip_end_braces = false` they are released at every gripping tick.
     ///
-    /// The released graph (2n − 5 links) is not the structured solver's band, so its solve
-    /// is the SVD, O(n³): 3.9 ms at n = 64, seconds at n = 300. So the release is tried only
-    /// up to [`RELEASE_MAX_AGENTS`]; above, the SPEC outcome stands (the structured solve
-    /// of the released graph is the step that would lift this).
+    /// The released graph (2n − 5 links) is banded as well: the structured solver takes it
+    /// with `solve_banded` (O(n)); the SVD solver's dense solve is O(n³), 3.9 ms at n = 64,
+    /// seconds at n = 300. The release is tried only up to [`RELEASE_MAX_AGENTS`]; above,
+    /// the SPEC outcome stands.
     ///
     /// Obstacles (SPEC §13, `step/avoid.rs`): at a tick where an avoidance row threatens,
     /// the solution above is checked against the rows; those it violates enter the

@@ -6,8 +6,9 @@ use super::rows::{
     AgentFrame, LinkStabiliser, OpenEndGains, PairRow, cone_coef_frame, cone_target_term_frame,
     link_row_frames, open_end_row_frames,
 };
-use super::structured::{BorderedSystem, StructuredWorkspace, solve_structured};
-use super::{AgentKin, GuidanceError, TargetView, solver::solve_min_norm};
+use super::solver::{SolveError, solve_min_norm};
+use super::structured::{BorderedSystem, StructuredWorkspace, solve_banded, solve_structured};
+use super::{AgentKin, GuidanceError, TargetView};
 use lasso_core::cone::Cone;
 use lasso_core::kinematics::{RelativeState, weighted_sum};
 use lasso_core::scenario::SolverKind;
@@ -165,9 +166,10 @@ impl CagingSystem {
     /// The minimum-norm controls U (SPEC §5) with `solver`, into `u`; the structured solve
     /// reuses `ws` and allocates nothing once the buffers have grown.
     ///
-    /// The structured solve takes the full chain-with-braces graph only (2n − 3 links). A
-    /// system with fewer links — the gripping phase's graph with the end braces released
-    /// (`FusionState::guide`, issue 11 item 3), rare and brief — goes through the dense SVD.
+    /// The structured solve of the full chain-with-braces graph (2n − 3 links) is
+    /// [`solve_structured`]. A system with fewer links — the gripping phase's graph with the
+    /// end braces released (`FusionState::guide`, issue 11 item 3) — is banded too and goes
+    /// through [`solve_banded`]; only a graph that fits neither band takes the dense SVD.
     pub fn solve_into(
         &self,
         solver: SolverKind,
@@ -175,15 +177,20 @@ impl CagingSystem {
         u: &mut Vec<f64>,
     ) -> Result<(), GuidanceError> {
         let full_graph = self.rows.links.len() + 3 == 2 * self.rows.n_agents();
+        let dense = |u: &mut Vec<f64>| {
+            let (a, y) = self.dense();
+            let sol = solve_min_norm(&a, &y)?;
+            u.clear();
+            u.extend(sol.iter());
+            Ok(())
+        };
         match solver {
             SolverKind::Structured if full_graph => Ok(solve_structured(&self.rows, ws, u)?),
-            SolverKind::Structured | SolverKind::Svd => {
-                let (a, y) = self.dense();
-                let sol = solve_min_norm(&a, &y)?;
-                u.clear();
-                u.extend(sol.iter());
-                Ok(())
-            }
+            SolverKind::Structured => match solve_banded(&self.rows, ws, u) {
+                Err(SolveError::NotBanded { .. }) => dense(u),
+                r => Ok(r?),
+            },
+            SolverKind::Svd => dense(u),
         }
     }
 

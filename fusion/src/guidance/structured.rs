@@ -504,6 +504,8 @@ pub struct StructuredWorkspace {
     link_norm2: Vec<f64>,
     /// 1 / the norm of each link row, in graph order.
     link_inv: Vec<f64>,
+    /// The buffers of [`solve_banded`] (the released graph's solve).
+    banded: BandedWorkspace,
 }
 
 impl StructuredWorkspace {
@@ -882,6 +884,9 @@ pub fn solve_structured(
     }
     Ok(())
 }
+
+mod banded;
+pub use banded::{BandedWorkspace, solve_banded};
 
 #[cfg(test)]
 mod tests;

@@ -221,3 +221,133 @@ fn bad_rows_are_reported_as_the_svd_reports_them() {
     assert!(matches!(solve_structured(&twin.rows, &mut ws, &mut u), Err(SolveError::RankDeficient { .. })));
     assert!(matches!(solve_min_norm(&a, &y), Err(SolveError::RankDeficient { .. })));
 }
+
+/// [`system`] on the gripping phase's graph with the end braces released (2n − 5 links),
+/// without the stabiliser (the gripping phase has none): the system of `FusionState::guide`'s
+/// release.
+fn released_system(c: &Case) -> Result<CagingSystem, GuidanceError> {
+    let mut sys = system(&Case { stabilise: false, ..c.clone() })?;
+    let graph = RigidGraph::chain_with_braces(c.agents.len()).without_end_braces();
+    sys.rows.links.retain(|p| graph.edges.contains(&(p.i, p.j)));
+    assert_eq!(sys.rows.links.len(), graph.edges.len());
+    Ok(sys)
+}
+
+fn both_banded(sys: &CagingSystem) -> (Result<Vec<f64>, SolveError>, Result<Vec<f64>, SolveError>) {
+    let mut u = Vec::new();
+    let s = solve_banded(&sys.rows, &mut StructuredWorkspace::default(), &mut u).map(|()| u);
+    let (a, y) = sys.dense();
+    (s, solve_min_norm(&a, &y).map(|u| u.iter().copied().collect()))
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig {
+        cases: 40,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(41),
+        ..ProptestConfig::default()
+    })]
+
+    #[test]
+    fn the_released_graph_s_banded_and_svd_solutions_agree_to_1e_9(c in case(4usize..=128)) {
+        let sys = released_system(&c).unwrap();
+        match both_banded(&sys) {
+            (Ok(s), Ok(r)) => {
+                let d = max_rel_diff(&s, &r);
+                prop_assert!(d <= 1e-9, "n = {}: ‖U_s − U_svd‖∞ / ‖U_svd‖∞ = {:e}", c.agents.len(), d);
+                prop_assert!(relative_residual(&sys.rows, &s) <= 1e-9);
+            }
+            (s, r) => prop_assert!(false, "n = {}: banded {:?}, svd {:?}", c.agents.len(), s.err(), r.err()),
+        }
+        // The caging system's own dispatch takes the banded solve for the released graph.
+        let via = sys.solve(crate::guidance::SolverKind::Structured).unwrap();
+        let (Ok(s), _) = both_banded(&sys) else { unreachable!() };
+        prop_assert_eq!(via.as_slice(), &s[..]);
+    }
+
+    #[test]
+    fn on_the_full_graph_the_banded_and_the_tuned_solve_agree_to_1e_12(c in case(3usize..=128)) {
+        let sys = system(&c).unwrap();
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        solve_banded(&sys.rows, &mut StructuredWorkspace::default(), &mut a).unwrap();
+        solve_structured(&sys.rows, &mut StructuredWorkspace::default(), &mut b).unwrap();
+        let d = max_rel_diff(&a, &b);
+        prop_assert!(d <= 1e-12, "n = {}: {:e}", c.agents.len(), d);
+    }
+
+    #[test]
+    fn both_solvers_reject_a_straight_run_of_three_agents_in_the_released_graph(
+        c in case(5usize..=128),
+        at in 0.0f64..1.0,
+    ) {
+        // Agent i+1 at the midpoint of i and i+2 with the brace (i, i+2) kept (inner agents
+        // 2 … n − 1, 1-based): that brace is the sum of its two chain links.
+        let mut c = c;
+        let n = c.agents.len();
+        let i = 1 + ((n - 4) as f64 * at) as usize;
+        let i = i.min(n - 4);
+        c.agents[i + 1].position = (c.agents[i].position + c.agents[i + 2].position) * 0.5;
+        let sys = released_system(&c).unwrap();
+        let (s, r) = both_banded(&sys);
+        let rows = 2 * n - 3;
+        prop_assert!(matches!(s, Err(SolveError::RankDeficient { rank, rows: m, .. }) if m == rows && rank < rows), "banded: {:?}", s);
+        prop_assert!(matches!(r, Err(SolveError::RankDeficient { rank, rows: m, .. }) if m == rows && rank < rows), "svd: {:?}", r);
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig {
+        cases: 8,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(13),
+        ..ProptestConfig::default()
+    })]
+
+    #[test]
+    fn the_released_graph_s_banded_solve_satisfies_a_u_equals_y_up_to_4096_agents(
+        c in case(prop_oneof![Just(256usize), Just(1024), Just(4096), 129usize..4096])
+    ) {
+        let sys = released_system(&c).unwrap();
+        let mut u = Vec::new();
+        solve_banded(&sys.rows, &mut StructuredWorkspace::default(), &mut u).unwrap();
+        prop_assert_eq!(u.len(), 2 * c.agents.len());
+        let r = relative_residual(&sys.rows, &u);
+        prop_assert!(r <= 1e-9, "n = {}: relative residual {:e}", c.agents.len(), r);
+    }
+}
+
+#[test]
+fn the_banded_solve_reports_bad_rows_and_graphs_it_cannot_take() {
+    let mut runner = proptest::test_runner::TestRunner::deterministic();
+    let c = case(Just(8usize)).new_tree(&mut runner).unwrap().current();
+    let sys = released_system(&c).unwrap();
+    let mut ws = StructuredWorkspace::default();
+    let mut u = Vec::new();
+    let mut zero = sys.clone();
+    zero.rows.links[3].coef_i = [0.0; 2];
+    zero.rows.links[3].coef_j = [0.0; 2];
+    let (a, y) = zero.dense();
+    assert_eq!(solve_min_norm(&a, &y), Err(SolveError::ZeroRow { row: 4 }));
+    assert_eq!(solve_banded(&zero.rows, &mut ws, &mut u), Err(SolveError::ZeroRow { row: 4 }));
+    let mut nan = sys.clone();
+    nan.rows.open_end.rhs = f64::NAN;
+    assert_eq!(solve_banded(&nan.rows, &mut ws, &mut u), Err(SolveError::NonFinite));
+    let mut twice = sys.clone();
+    twice.rows.links[1] = twice.rows.links[0];
+    assert!(matches!(solve_banded(&twice.rows, &mut ws, &mut u), Err(SolveError::NotBanded { row: 2 })));
+    // Too sparse for the band: only the chain of 8 agents and one brace (7 + 1 links, where
+    // the envelope would need reflectors longer than 6).
+    let mut sparse = sys.clone();
+    sparse.rows.links.retain(|p| p.j == p.i + 1 || (p.i, p.j) == (1, 3));
+    assert!(matches!(solve_banded(&sparse.rows, &mut ws, &mut u), Err(SolveError::NotBanded { .. })));
+    // … which the caging system's dispatch then solves by the SVD.
+    let (a, y) = sparse.dense();
+    let svd = solve_min_norm(&a, &y).unwrap();
+    assert_eq!(sparse.solve(crate::guidance::SolverKind::Structured).unwrap(), svd);
+    // The workspace serves the full graph and the released one in turn, bit for bit.
+    let full = system(&c).unwrap();
+    let mut fresh = Vec::new();
+    for s in [&sys, &full, &sys] {
+        solve_banded(&s.rows, &mut ws, &mut u).unwrap();
+        solve_banded(&s.rows, &mut StructuredWorkspace::default(), &mut fresh).unwrap();
+        assert_eq!(u, fresh);
+    }
+}
