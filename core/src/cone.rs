@@ -38,10 +38,19 @@ pub const MIN_RELATIVE_SPEED_MPS: f64 = 1e-9;
 impl Cone {
     /// Evaluates y and its partials for the object of radius `radius_m` (SPEC §3).
     pub fn evaluate(rel: &RelativeState, radius_m: f64) -> Result<Cone, ConeError> {
-        if !rel.is_finite() || !radius_m.is_finite() {
+        if !rel.theta_rad.is_finite() {
             return Err(ConeError::NonFinite);
         }
-        let (r, vr, vt) = (rel.r_m, rel.v_r_mps, rel.v_theta_mps);
+        Cone::of_components(rel.r_m, rel.v_r_mps, rel.v_theta_mps, radius_m)
+    }
+
+    /// [`Cone::evaluate`] from r, V_r and V_θ alone (the cone does not depend on the bearing
+    /// θ): for a caller that holds the line of sight's unit vector instead of θ. The same
+    /// result to the bit.
+    pub fn of_components(r: f64, vr: f64, vt: f64, radius_m: f64) -> Result<Cone, ConeError> {
+        if !(r.is_finite() && vr.is_finite() && vt.is_finite() && radius_m.is_finite()) {
+            return Err(ConeError::NonFinite);
+        }
         let v2 = vt * vt + vr * vr;
         if v2.sqrt() < MIN_RELATIVE_SPEED_MPS {
             return Err(ConeError::NoRelativeVelocity { speed_mps: v2.sqrt() });

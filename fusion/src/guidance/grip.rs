@@ -6,9 +6,12 @@
 //! side). This is what the thesis's eqs. 2.3.3–2.3.14 solve in closed form; the direct solve
 //! detects the singular case (heading straight at the centre) instead of dividing by zero.
 
-use super::rows::{AgentFrame, cone_coef, cone_target_term, link_row_frames};
+use super::rows::{
+    AgentFrame, cone_coef, cone_coef_frame, cone_target_term, cone_target_term_frame, link_row_frames,
+};
 use super::{AgentKin, GuidanceError, TargetView};
-use lasso_core::cone::Cone;
+use lasso_core::Vec2;
+use lasso_core::cone::{Cone, ConeError};
 use lasso_core::kinematics::RelativeState;
 
 /// The grip law's gain and the extension that takes over where the bare law fails.
@@ -58,9 +61,11 @@ pub fn grip_end_agent(
 }
 
 /// [`grip_end_agent`] with the agents' frames already made (`frames[i]` =
-/// [`AgentFrame::of`] of agent i, as the caging assembly leaves them): the link row then
-/// needs no sine or cosine, and the result is the same to the bit. `None`, or frames of
-/// another length, makes them here.
+/// [`AgentFrame::of`] of agent i, as the caging assembly leaves them): neither the rows
+/// nor the velocity then need a sine or cosine of their own (the graze row's angles are the
+/// frame's dot and cross products with the line of sight's unit vector, SPEC §2 identity),
+/// which moves the result by rounding only (tested). `None`, or frames of another length,
+/// computes the rows from the angles as SPEC §6 writes them.
 pub fn grip_end_agent_framed(
     agents: &[AgentKin],
     frames: Option<&[AgentFrame]>,
@@ -106,28 +111,76 @@ fn grip_rows_framed(
     params: &GripParams,
 ) -> Result<([[f64; 2]; 2], [f64; 2]), GuidanceError> {
     let ag = &agents[k];
-    let rel = RelativeState::between(ag.position, ag.velocity(), target.position, target.velocity);
-    let cone = Cone::evaluate(&rel, target.radius_m)?;
+    // The frames, when given, serve the velocity (the same bits as `ag.velocity()`: both
+    // are V (cos α, sin α) from one sin_cos), the rows' angles (cos and sin of α − θ as dot
+    // and cross products with the line of sight's unit vector, SPEC §2 identity) and the
+    // link row: no sine or cosine of its own here.
+    let pair = match frames {
+        Some(f) if f.len() == agents.len() => Some([f[k], f[m]]),
+        _ => None,
+    };
+    // The line of sight from the agent to the target: with the frames, r, V_r, V_θ and
+    // e_r = d / r without the bearing θ (no atan2; the cone does not depend on θ).
+    let (r, v_r, v_t, e_r, theta) = match &pair {
+        Some(p) => {
+            let (r, v_r, v_t, e_r) =
+                line_of_sight(ag.position, p[0].velocity, target.position, target.velocity);
+            (r, v_r, v_t, e_r, None)
+        }
+        None => {
+            let (rel, e_r) = RelativeState::between_with_frame(
+                ag.position,
+                ag.velocity(),
+                target.position,
+                target.velocity,
+            );
+            (rel.r_m, rel.v_r_mps, rel.v_theta_mps, e_r, Some(rel.theta_rad))
+        }
+    };
+    if theta.is_some_and(|t| !t.is_finite()) {
+        return Err(ConeError::NonFinite.into());
+    }
+    let cone = Cone::of_components(r, v_r, v_t, target.radius_m)?;
     // Heading straight at the centre (V_θ → 0) makes the graze row vanish like V_θ while its
     // right side stays near −k_g R²: the controls would grow like 1/V_θ.
     // A plain square root, not hypot: the speeds are finite (the cone checked them) and far
     // from overflow, and this only decides the singular case.
-    let v_rel = (rel.v_r_mps * rel.v_r_mps + rel.v_theta_mps * rel.v_theta_mps).sqrt();
-    if rel.v_theta_mps.abs() <= GRIP_SINGULAR_RATIO * v_rel {
-        return Err(GuidanceError::GripSingular { agent: k + 1, ratio: rel.v_theta_mps.abs() / v_rel });
+    let v_rel = (v_r * v_r + v_t * v_t).sqrt();
+    if v_t.abs() <= GRIP_SINGULAR_RATIO * v_rel {
+        return Err(GuidanceError::GripSingular { agent: k + 1, ratio: v_t.abs() / v_rel });
     }
-    // Row 1: graze, w = 0.
-    let c1 = cone_coef(&cone, ag, rel.theta_rad, 1.0);
-    let y1 = params.k_grip * cone.y_m2 + cone_target_term(&cone, target, rel.theta_rad);
-    // Row 2: keep r_km, no stabiliser in the gripping phase.
-    let pair = match frames {
-        Some(f) if f.len() == agents.len() => [f[k], f[m]],
-        _ => [AgentFrame::of(ag), AgentFrame::of(&agents[m])],
+    // Row 1: graze, w = 0. With the frames, from e_r = d / r (r > 0: the cone is defined)
+    // instead of θ's sine and cosine; without, from θ as SPEC §6 writes it.
+    let (c1, target_term) = match (&pair, theta) {
+        (Some(p), _) => (cone_coef_frame(&cone, &p[0], e_r, 1.0), cone_target_term_frame(&cone, target, e_r)),
+        (None, theta) => {
+            let theta = theta.unwrap_or_default();
+            (cone_coef(&cone, ag, theta, 1.0), cone_target_term(&cone, target, theta))
+        }
     };
+    let y1 = params.k_grip * cone.y_m2 + target_term;
+    // Row 2: keep r_km, no stabiliser in the gripping phase.
+    let pair = pair.unwrap_or_else(|| [AgentFrame::of(ag), AgentFrame::of(&agents[m])]);
     let link = link_row_frames(&pair, 0, 1, None);
     let c2 = link.coef_i;
     let y2 = link.rhs - (link.coef_j[0] * u_m[0] + link.coef_j[1] * u_m[1]);
     Ok(([c1, c2], [y1, y2]))
+}
+
+/// r, V_r, V_θ and e_r of the target seen from the agent (SPEC §2), exactly as
+/// [`RelativeState::between_with_frame`] computes them (the same bits), without θ.
+fn line_of_sight(p_o: Vec2, v_o: Vec2, p_t: Vec2, v_t: Vec2) -> (f64, f64, f64, Vec2) {
+    let d = p_t - p_o;
+    let dv = v_t - v_o;
+    let r = d.norm();
+    // At r = 0 the frame of θ = atan2(0, 0) = 0, as `between_with_frame` takes it.
+    let (e_r, e_t) = if r > 0.0 {
+        let e_r = d * (1.0 / r);
+        (e_r, Vec2::new(-e_r.y, e_r.x))
+    } else {
+        (Vec2::new(1.0, 0.0), Vec2::new(-0.0, 1.0))
+    };
+    (r, dv.dot(e_r), dv.dot(e_t), e_r)
 }
 
 /// Saturates the graze row's right side `y` so that the row, on its own, asks for at most
@@ -200,7 +253,7 @@ pub fn solve_grip_2x2(
     // Row-angle sine and the bare demand in acceleration space (the u_α column times V).
     let accel = |row: [f64; 2]| [row[0] / speed_mps, row[1]];
     let (a0, a1) = (accel(c[0]), accel(c[1]));
-    let (n0, n1) = (a0[0].hypot(a0[1]), a1[0].hypot(a1[1]));
+    let (n0, n1) = (norm(a0[0], a0[1]), norm(a1[0], a1[1]));
     let sine = if n0 > 0.0 && n1 > 0.0 { (a0[0] * a1[1] - a0[1] * a1[0]).abs() / (n0 * n1) } else { 0.0 };
     let demand = bare.map_or(f64::INFINITY, |u| norm(speed_mps * u[0], u[1]));
     if sine >= params.damping_below && demand <= params.damping_above_mps2 {
@@ -258,7 +311,10 @@ pub fn demand_damping(cross: f64, b: [f64; 2], limit: f64) -> f64 {
     if demand2(0.0).is_nan() || demand2(0.0) <= limit2 {
         return 0.0;
     }
-    let mut l2 = 0.0f64;
+    // Start at a lower bound of the root instead of 0: |a(λ²)|² ≥ (cp + cm) / (g_max + λ²)²,
+    // so the root λ*² ≥ √(cp + cm) / limit − g_max, where ψ ≤ 0 still; Newton then climbs
+    // from there as from 0 (monotonically), in fewer steps when the demand is large.
+    let mut l2 = ((cp + cm).sqrt() / limit - gp.max(gm)).max(0.0);
     for _ in 0..DEMAND_NEWTON_STEPS {
         let (ep, em) = (1.0 / (gp + l2), 1.0 / (gm + l2));
         let (tp, tm) = (cp * ep * ep, cm * em * em);
@@ -272,7 +328,10 @@ pub fn demand_damping(cross: f64, b: [f64; 2], limit: f64) -> f64 {
             break;
         }
         l2 = next;
-        if step <= f64::EPSILON * l2 {
+        // Quadratic convergence: after a step below 10⁻⁹ λ² the error left is of order
+        // (10⁻⁹)² λ², below rounding; another step would not move λ² (the test below
+        // compares with the bisection).
+        if step <= DEMAND_NEWTON_TOLERANCE * l2 {
             break;
         }
     }
@@ -281,6 +340,9 @@ pub fn demand_damping(cross: f64, b: [f64; 2], limit: f64) -> f64 {
 
 /// Most Newton steps of [`demand_damping`] (it converges in at most about 10).
 pub const DEMAND_NEWTON_STEPS: usize = 50;
+
+/// [`demand_damping`] stops once a Newton step is below this fraction of λ².
+pub const DEMAND_NEWTON_TOLERANCE: f64 = 1e-9;
 
 #[cfg(test)]
 mod tests {
@@ -425,6 +487,49 @@ mod tests {
         // Three times beyond: brought back to the limit.
         let far = solve_grip_2x2(speed, c, y_of(3.0 * at_limit), &defaults()).unwrap();
         assert!((accel(far) - 10.0).abs() < 1e-6, "|a| = {}", accel(far));
+    }
+
+    #[test]
+    fn the_framed_grip_law_equals_the_angle_form_to_rounding_level() {
+        use crate::guidance::AgentKin;
+        use lasso_core::Vec2;
+        let mut worst = 0.0f64;
+        for step in 0..400 {
+            let t = step as f64 * 0.37;
+            let agents: Vec<AgentKin> = (0..4)
+                .map(|i| AgentKin {
+                    position: Vec2::new(
+                        50.0 + 7.0 * i as f64 + 3.0 * (t + i as f64).sin(),
+                        80.0 - 4.0 * i as f64,
+                    ),
+                    speed_mps: 9.0 + (0.3 * t + i as f64).cos(),
+                    heading_rad: 0.7 + 0.4 * (0.11 * t * (1 + i) as f64).sin(),
+                })
+                .collect();
+            let target = TargetView {
+                position: Vec2::new(100.0 + 40.0 * (0.05 * t).cos(), 125.0 + 30.0 * (0.07 * t).sin()),
+                velocity: Vec2::from_angle(4.0 + 0.1 * t) * 5.0,
+                lateral_accel_mps2: 0.5 * (0.2 * t).cos(),
+                radius_m: 5.0,
+            };
+            let frames: Vec<AgentFrame> = agents.iter().map(AgentFrame::of).collect();
+            for params in [GripParams::exact(1.0), defaults()] {
+                for (k, m) in [(0, 1), (3, 2)] {
+                    let u_m = [0.01 * t.sin(), 0.3 * t.cos()];
+                    let plain = grip_end_agent(&agents, &target, k, m, u_m, &params);
+                    let framed = grip_end_agent_framed(&agents, Some(&frames), &target, k, m, u_m, &params);
+                    match (plain, framed) {
+                        (Ok(a), Ok(b)) => {
+                            let scale = a[0].abs().max(a[1].abs()).max(1e-3);
+                            worst = worst.max((a[0] - b[0]).abs().max((a[1] - b[1]).abs()) / scale);
+                        }
+                        (a, b) => assert_eq!(a.is_ok(), b.is_ok(), "step {step}: {a:?} against {b:?}"),
+                    }
+                }
+            }
+        }
+        assert!(worst <= 1e-11, "largest relative difference {worst:e}");
+        assert!(worst > 0.0, "the two forms round differently somewhere");
     }
 
     #[test]
