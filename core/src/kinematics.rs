@@ -29,17 +29,17 @@ impl RelativeState {
     /// [`RelativeState::between`] with its line-of-sight unit vector e_r = d / r (the
     /// frame of θ = 0 where r = 0), so that a caller needs no `sin_cos` of θ for it.
     pub fn between_with_frame(p_o: Vec2, v_o: Vec2, p_t: Vec2, v_t: Vec2) -> (Self, Vec2) {
-        let d = p_t - p_o;
-        let theta = d.angle();
-        let dv = v_t - v_o;
-        let r = d.norm();
-        let (e_r, e_t) = if r > 0.0 {
-            let e_r = d * (1.0 / r);
-            (e_r, Vec2::new(-e_r.y, e_r.x))
-        } else {
-            los_frame(theta)
-        };
-        (RelativeState { r_m: r, theta_rad: theta, v_r_mps: dv.dot(e_r), v_theta_mps: dv.dot(e_t) }, e_r)
+        let los = LineOfSight::between(p_o, v_o, p_t, v_t);
+        let theta = (p_t - p_o).angle();
+        (
+            RelativeState {
+                r_m: los.r_m,
+                theta_rad: theta,
+                v_r_mps: los.v_r_mps,
+                v_theta_mps: los.v_theta_mps,
+            },
+            los.e_r,
+        )
     }
 
     /// The unit vectors (e_r, e_θ) of this line of sight.
@@ -65,6 +65,38 @@ impl RelativeState {
             && self.theta_rad.is_finite()
             && self.v_r_mps.is_finite()
             && self.v_theta_mps.is_finite()
+    }
+}
+
+/// [`RelativeState`] without the bearing θ: r, V_r, V_θ and the unit vector e_r = d / r,
+/// for the callers that need no angle (the collision cone does not depend on θ, and a row's
+/// angles are dot and cross products with e_r, SPEC §2 identity): no `atan2`. The same bits
+/// as [`RelativeState::between_with_frame`], which is built on it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct LineOfSight {
+    /// r = |p_T − p_O|, metres.
+    pub r_m: f64,
+    /// V_r = (v_T − v_O)·e_r, m/s.
+    pub v_r_mps: f64,
+    /// V_θ = (v_T − v_O)·e_θ, m/s.
+    pub v_theta_mps: f64,
+    /// e_r = d / r (where r = 0, the frame of θ = atan2(d), as `between` takes it).
+    pub e_r: Vec2,
+}
+
+impl LineOfSight {
+    /// The line of sight of T (p_t, v_t) from O (p_o, v_o).
+    pub fn between(p_o: Vec2, v_o: Vec2, p_t: Vec2, v_t: Vec2) -> Self {
+        let d = p_t - p_o;
+        let dv = v_t - v_o;
+        let r = d.norm();
+        let (e_r, e_t) = if r > 0.0 {
+            let e_r = d * (1.0 / r);
+            (e_r, Vec2::new(-e_r.y, e_r.x))
+        } else {
+            los_frame(d.angle())
+        };
+        LineOfSight { r_m: r, v_r_mps: dv.dot(e_r), v_theta_mps: dv.dot(e_t), e_r }
     }
 }
 

@@ -10,7 +10,7 @@ use super::solver::{SolveError, solve_min_norm};
 use super::structured::{BorderedSystem, StructuredWorkspace, solve_banded, solve_structured};
 use super::{AgentKin, GuidanceError, TargetView};
 use lasso_core::cone::Cone;
-use lasso_core::kinematics::{RelativeState, weighted_sum};
+use lasso_core::kinematics::{LineOfSight, weighted_sum};
 use lasso_core::scenario::SolverKind;
 use nalgebra::{DMatrix, DVector};
 
@@ -44,8 +44,8 @@ fn put_pair(a: &mut DMatrix<f64>, y: &mut DVector<f64>, row: usize, p: &PairRow)
 pub struct CagingSystem {
     /// The rows in structured form: cone, links (graph order), open end.
     pub rows: BorderedSystem,
-    /// Relative state of the target from X.
-    pub rel_x: RelativeState,
+    /// The line of sight from X to the target (r, V_r, V_θ, e_r; no bearing).
+    pub los_x: LineOfSight,
     /// The cone of X.
     pub cone_x: Cone,
     /// The agents' frames (scratch: one sin_cos per agent per step).
@@ -117,9 +117,11 @@ impl CagingSystem {
         let frames = &self.frames;
         let p_x = weighted_sum(&params.lambda, frames.iter().map(|f| f.position));
         let v_x = weighted_sum(&params.lambda, frames.iter().map(|f| f.velocity));
-        // e_x = d / r from the relative state itself, not (cos θ, sin θ) of its atan2.
-        let (rel_x, e_x) = RelativeState::between_with_frame(p_x, v_x, target.position, target.velocity);
-        let cone_x = Cone::evaluate(&rel_x, target.radius_m)?;
+        // e_x = d / r from the line of sight itself, not (cos θ, sin θ) of an atan2; the
+        // cone needs no θ (the same cone, to the bit, as from the relative state).
+        let los = LineOfSight::between(p_x, v_x, target.position, target.velocity);
+        let e_x = los.e_r;
+        let cone_x = Cone::of_components(los.r_m, los.v_r_mps, los.v_theta_mps, target.radius_m)?;
         let rows = &mut self.rows;
         // Row 0: the cone of X, ė = −K e with e = y_X − w (SPEC §5.1).
         rows.cone.clear();
@@ -140,7 +142,7 @@ impl CagingSystem {
         }
         // Last row: the open end (SPEC §5.3).
         rows.open_end = open_end_row_frames(frames, &params.open_end);
-        self.rel_x = rel_x;
+        self.los_x = los;
         self.cone_x = cone_x;
         Ok(())
     }

@@ -10,9 +10,8 @@ use super::rows::{
     AgentFrame, cone_coef, cone_coef_frame, cone_target_term, cone_target_term_frame, link_row_frames,
 };
 use super::{AgentKin, GuidanceError, TargetView};
-use lasso_core::Vec2;
 use lasso_core::cone::{Cone, ConeError};
-use lasso_core::kinematics::RelativeState;
+use lasso_core::kinematics::{LineOfSight, RelativeState};
 
 /// The grip law's gain and the extension that takes over where the bare law fails.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -123,9 +122,8 @@ fn grip_rows_framed(
     // e_r = d / r without the bearing θ (no atan2; the cone does not depend on θ).
     let (r, v_r, v_t, e_r, theta) = match &pair {
         Some(p) => {
-            let (r, v_r, v_t, e_r) =
-                line_of_sight(ag.position, p[0].velocity, target.position, target.velocity);
-            (r, v_r, v_t, e_r, None)
+            let los = LineOfSight::between(ag.position, p[0].velocity, target.position, target.velocity);
+            (los.r_m, los.v_r_mps, los.v_theta_mps, los.e_r, None)
         }
         None => {
             let (rel, e_r) = RelativeState::between_with_frame(
@@ -165,22 +163,6 @@ fn grip_rows_framed(
     let c2 = link.coef_i;
     let y2 = link.rhs - (link.coef_j[0] * u_m[0] + link.coef_j[1] * u_m[1]);
     Ok(([c1, c2], [y1, y2]))
-}
-
-/// r, V_r, V_θ and e_r of the target seen from the agent (SPEC §2), exactly as
-/// [`RelativeState::between_with_frame`] computes them (the same bits), without θ.
-fn line_of_sight(p_o: Vec2, v_o: Vec2, p_t: Vec2, v_t: Vec2) -> (f64, f64, f64, Vec2) {
-    let d = p_t - p_o;
-    let dv = v_t - v_o;
-    let r = d.norm();
-    // At r = 0 the frame of θ = atan2(0, 0) = 0, as `between_with_frame` takes it.
-    let (e_r, e_t) = if r > 0.0 {
-        let e_r = d * (1.0 / r);
-        (e_r, Vec2::new(-e_r.y, e_r.x))
-    } else {
-        (Vec2::new(1.0, 0.0), Vec2::new(-0.0, 1.0))
-    };
-    (r, dv.dot(e_r), dv.dot(e_t), e_r)
 }
 
 /// Saturates the graze row's right side `y` so that the row, on its own, asks for at most
@@ -314,14 +296,17 @@ pub fn demand_damping(cross: f64, b: [f64; 2], limit: f64) -> f64 {
     // Start at a lower bound of the root instead of 0: |a(λ²)|² ≥ (cp + cm) / (g_max + λ²)²,
     // so the root λ*² ≥ √(cp + cm) / limit − g_max, where ψ ≤ 0 still; Newton then climbs
     // from there as from 0 (monotonically), in fewer steps when the demand is large.
-    let mut l2 = ((cp + cm).sqrt() / limit - gp.max(gm)).max(0.0);
+    let inv_limit = 1.0 / limit;
+    let mut l2 = ((cp + cm).sqrt() * inv_limit - gp.max(gm)).max(0.0);
     for _ in 0..DEMAND_NEWTON_STEPS {
         let (ep, em) = (1.0 / (gp + l2), 1.0 / (gm + l2));
         let (tp, tm) = (cp * ep * ep, cm * em * em);
         let f = tp + tm;
         // d|a|²/dλ² = −2 Σ g b² / (g + λ²)³; the Newton step −ψ / ψ' = 2 f (|a| / limit − 1) / (−f').
         let slope = 2.0 * (tp * ep + tm * em);
-        let step = 2.0 * f * (f.sqrt() / limit - 1.0) / slope;
+        // 1 / slope and the square root side by side, 1 / limit taken once: two
+        // divisions fewer on the loop's chain of dependent operations.
+        let step = (2.0 * f / slope) * (f.sqrt() * inv_limit - 1.0);
         let next = l2 + step;
         // No progress (or a NaN): converged.
         if next.is_nan() || next <= l2 {
