@@ -188,6 +188,8 @@ pub struct Fusion {
     /// λ of every agent of the scenario (the survivors' are renormalised from these).
     base_lambda: Vec<f64>,
     graph: RigidGraph,
+    /// `graph` without the end braces (the gripping phase's release), made once.
+    released: RigidGraph,
     rest_lengths: Option<Vec<f64>>,
     last: Vec<[f64; 2]>,
     estimator: Estimator,
@@ -232,6 +234,7 @@ impl Fusion {
             ids: (1..=n as u32).collect(),
             base_lambda: cfg.caging.lambda.clone(),
             graph: RigidGraph::chain_with_braces(n),
+            released: RigidGraph::chain_with_braces(n).without_end_braces(),
             rest_lengths: None,
             last: vec![[0.0; 2]; n],
             estimator: Estimator::new(cfg.estimator),
@@ -562,7 +565,7 @@ impl Fusion {
         let caging = if !gripping {
             solve(ws, &self.graph)
         } else if !cfg.grip_end_braces {
-            solve(ws, &self.graph.without_end_braces())
+            solve(ws, &self.released)
         } else {
             let spec = solve(ws, &self.graph);
             let well_posed = spec.is_ok() && inner_demand_mps2(agents, &ws.u) <= cfg.brace_release_mps2;
@@ -574,7 +577,7 @@ impl Fusion {
             } else if n > RELEASE_MAX_AGENTS || well_posed {
                 spec
             } else {
-                match solve(ws, &self.graph.without_end_braces()) {
+                match solve(ws, &self.released) {
                     Ok(()) => Ok(()),
                     // Released, it fails too: the SPEC outcome stands (solved again, so that
                     // the workspace holds it; this costs a solve only where both fail).

@@ -111,6 +111,7 @@ impl Fusion {
         self.cfg.caging.lambda = weights_of(&self.base_lambda, &ids);
         self.cfg.n_agents = ids.len();
         self.graph = RigidGraph::chain_with_braces(ids.len());
+        self.released = self.graph.without_end_braces();
         self.ids = ids;
     }
 
