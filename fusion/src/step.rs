@@ -22,7 +22,10 @@ pub use avoid::{ACTIVE_SET_ROUNDS, AvoidConfig, AvoidWorkspace, views_at};
 pub use recovery::RecoveryError;
 
 /// The most agents for which the gripping phase may release the end braces (see
-/// `FusionState::guide`): the released system is solved by the SVD, 0.5 ms at n = 32.
+/// `FusionState::guide`). The limit was set while the released system was solved by the
+/// SVD (0.5 ms at n = 32); the structured solver now takes it banded (`solve_banded`,
+/// O(n)), but `guidance.solver = "svd"` still solves it densely, and lifting the limit
+/// would change what formations above it do, so it stands.
 pub const RELEASE_MAX_AGENTS: usize = 32;
 /// Fusion's fixed configuration, derived from the scenario.
 #[derive(Debug, Clone, PartialEq)]
@@ -185,6 +188,8 @@ pub struct Fusion {
     /// λ of every agent of the scenario (the survivors' are renormalised from these).
     base_lambda: Vec<f64>,
     graph: RigidGraph,
+    /// `graph` without the end braces (the gripping phase's release), made once.
+    released: RigidGraph,
     rest_lengths: Option<Vec<f64>>,
     last: Vec<[f64; 2]>,
     estimator: Estimator,
@@ -229,6 +234,7 @@ impl Fusion {
             ids: (1..=n as u32).collect(),
             base_lambda: cfg.caging.lambda.clone(),
             graph: RigidGraph::chain_with_braces(n),
+            released: RigidGraph::chain_with_braces(n).without_end_braces(),
             rest_lengths: None,
             last: vec![[0.0; 2]; n],
             estimator: Estimator::new(cfg.estimator),
@@ -527,10 +533,10 @@ impl Fusion {
     /// that tick and the system solved without them; if that fails too, the SPEC outcome
     /// stands. With `grip_end_braces = false` they are released at every gripping tick.
     ///
-    /// The released graph (2n − 5 links) is not the structured solver's band, so its solve
-    /// is the SVD, O(n³): 3.9 ms at n = 64, seconds at n = 300. So the release is tried only
-    /// up to [`RELEASE_MAX_AGENTS`]; above, the SPEC outcome stands (the structured solve
-    /// of the released graph is the step that would lift this).
+    /// The released graph (2n − 5 links) is banded as well: the structured solver takes it
+    /// with `solve_banded` (O(n)); the SVD solver's dense solve is O(n³), 3.9 ms at n = 64,
+    /// seconds at n = 300. The release is tried only up to [`RELEASE_MAX_AGENTS`]; above,
+    /// the SPEC outcome stands.
     ///
     /// Obstacles (SPEC §13, `step/avoid.rs`): at a tick where an avoidance row threatens,
     /// the solution above is checked against the rows; those it violates enter the
@@ -559,7 +565,7 @@ impl Fusion {
         let caging = if !gripping {
             solve(ws, &self.graph)
         } else if !cfg.grip_end_braces {
-            solve(ws, &self.graph.without_end_braces())
+            solve(ws, &self.released)
         } else {
             let spec = solve(ws, &self.graph);
             let well_posed = spec.is_ok() && inner_demand_mps2(agents, &ws.u) <= cfg.brace_release_mps2;
@@ -571,7 +577,7 @@ impl Fusion {
             } else if n > RELEASE_MAX_AGENTS || well_posed {
                 spec
             } else {
-                match solve(ws, &self.graph.without_end_braces()) {
+                match solve(ws, &self.released) {
                     Ok(()) => Ok(()),
                     // Released, it fails too: the SPEC outcome stands (solved again, so that
                     // the workspace holds it; this costs a solve only where both fail).

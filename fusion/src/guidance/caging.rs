@@ -6,10 +6,11 @@ use super::rows::{
     AgentFrame, LinkStabiliser, OpenEndGains, PairRow, cone_coef_frame, cone_target_term_frame,
     link_row_frames, open_end_row_frames,
 };
-use super::structured::{BorderedSystem, StructuredWorkspace, solve_structured};
-use super::{AgentKin, GuidanceError, TargetView, solver::solve_min_norm};
+use super::solver::{SolveError, solve_min_norm};
+use super::structured::{BorderedSystem, StructuredWorkspace, solve_banded, solve_structured};
+use super::{AgentKin, GuidanceError, TargetView};
 use lasso_core::cone::Cone;
-use lasso_core::kinematics::{RelativeState, weighted_sum};
+use lasso_core::kinematics::{LineOfSight, weighted_sum};
 use lasso_core::scenario::SolverKind;
 use nalgebra::{DMatrix, DVector};
 
@@ -43,8 +44,8 @@ fn put_pair(a: &mut DMatrix<f64>, y: &mut DVector<f64>, row: usize, p: &PairRow)
 pub struct CagingSystem {
     /// The rows in structured form: cone, links (graph order), open end.
     pub rows: BorderedSystem,
-    /// Relative state of the target from X.
-    pub rel_x: RelativeState,
+    /// The line of sight from X to the target (r, V_r, V_θ, e_r; no bearing).
+    pub los_x: LineOfSight,
     /// The cone of X.
     pub cone_x: Cone,
     /// The agents' frames (scratch: one sin_cos per agent per step).
@@ -116,9 +117,11 @@ impl CagingSystem {
         let frames = &self.frames;
         let p_x = weighted_sum(&params.lambda, frames.iter().map(|f| f.position));
         let v_x = weighted_sum(&params.lambda, frames.iter().map(|f| f.velocity));
-        // e_x = d / r from the relative state itself, not (cos θ, sin θ) of its atan2.
-        let (rel_x, e_x) = RelativeState::between_with_frame(p_x, v_x, target.position, target.velocity);
-        let cone_x = Cone::evaluate(&rel_x, target.radius_m)?;
+        // e_x = d / r from the line of sight itself, not (cos θ, sin θ) of an atan2; the
+        // cone needs no θ (the same cone, to the bit, as from the relative state).
+        let los = LineOfSight::between(p_x, v_x, target.position, target.velocity);
+        let e_x = los.e_r;
+        let cone_x = Cone::of_components(los.r_m, los.v_r_mps, los.v_theta_mps, target.radius_m)?;
         let rows = &mut self.rows;
         // Row 0: the cone of X, ė = −K e with e = y_X − w (SPEC §5.1).
         rows.cone.clear();
@@ -139,7 +142,7 @@ impl CagingSystem {
         }
         // Last row: the open end (SPEC §5.3).
         rows.open_end = open_end_row_frames(frames, &params.open_end);
-        self.rel_x = rel_x;
+        self.los_x = los;
         self.cone_x = cone_x;
         Ok(())
     }
@@ -165,9 +168,10 @@ impl CagingSystem {
     /// The minimum-norm controls U (SPEC §5) with `solver`, into `u`; the structured solve
     /// reuses `ws` and allocates nothing once the buffers have grown.
     ///
-    /// The structured solve takes the full chain-with-braces graph only (2n − 3 links). A
-    /// system with fewer links — the gripping phase's graph with the end braces released
-    /// (`FusionState::guide`, issue 11 item 3), rare and brief — goes through the dense SVD.
+    /// The structured solve of the full chain-with-braces graph (2n − 3 links) is
+    /// [`solve_structured`]. A system with fewer links — the gripping phase's graph with the
+    /// end braces released (`FusionState::guide`, issue 11 item 3) — is banded too and goes
+    /// through [`solve_banded`]; only a graph that fits neither band takes the dense SVD.
     pub fn solve_into(
         &self,
         solver: SolverKind,
@@ -175,15 +179,20 @@ impl CagingSystem {
         u: &mut Vec<f64>,
     ) -> Result<(), GuidanceError> {
         let full_graph = self.rows.links.len() + 3 == 2 * self.rows.n_agents();
+        let dense = |u: &mut Vec<f64>| {
+            let (a, y) = self.dense();
+            let sol = solve_min_norm(&a, &y)?;
+            u.clear();
+            u.extend(sol.iter());
+            Ok(())
+        };
         match solver {
             SolverKind::Structured if full_graph => Ok(solve_structured(&self.rows, ws, u)?),
-            SolverKind::Structured | SolverKind::Svd => {
-                let (a, y) = self.dense();
-                let sol = solve_min_norm(&a, &y)?;
-                u.clear();
-                u.extend(sol.iter());
-                Ok(())
-            }
+            SolverKind::Structured => match solve_banded(&self.rows, ws, u) {
+                Err(SolveError::NotBanded { .. }) => dense(u),
+                r => Ok(r?),
+            },
+            SolverKind::Svd => dense(u),
         }
     }
 
