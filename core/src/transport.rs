@@ -127,6 +127,16 @@ pub fn set_lasso_defaults(config: &mut Config) {
 /// does not run the role, which forwards what is published there.
 pub const WAKE_LISTENERS: usize = 2;
 
+/// The longest path a Unix socket may have (`sun_path` holds 108 bytes with its NUL).
+pub const MAX_SOCKET_PATH: usize = 107;
+
+/// The longest path of an iceoryx2 event socket under `root` (ending in `/`) with file
+/// prefix `prefix`: iceoryx2 0.10 names it `<root><prefix><id>.event`, with `id` a
+/// `UniqueSystemId` printed as a decimal u128 (at most 39 digits).
+pub fn longest_socket_path(root: &str, prefix: &str) -> usize {
+    root.len() + prefix.len() + u128::MAX.to_string().len() + ".event".len()
+}
+
 /// One run's isolation: its id, its directory (scenario, iceoryx2 root) and the iceoryx2
 /// configuration with the run's own root and file prefix.
 pub struct RunContext {
@@ -147,23 +157,39 @@ impl RunContext {
 
     /// The context of run `run_id` on host `host` (`None`: the one-host run of
     /// [`RunContext::new`]). A host is an iceoryx2 domain of its own: its root is
-    /// `<run dir>/h<H>/iox2`, its file prefix [`host_file_prefix`], so no iceoryx2 resource
+    /// `<run dir>/h<H>`, its file prefix [`host_file_prefix`], so no iceoryx2 resource
     /// is shared with another host; the hosts' links relay the services between them. Its
     /// configuration makes lasso's service settings the defaults ([`set_lasso_defaults`]):
     /// a link mirrors a remote service with the defaults, and lasso must still open it.
+    ///
+    /// Fails, naming the path, where the root is too long for iceoryx2's event sockets
+    /// ([`MAX_SOCKET_PATH`]): a long TMPDIR would otherwise fail later, and only for some
+    /// ports, with iceoryx2's `ResourceCreationFailed`.
     pub fn for_host(run_id: u64, run_dir: &StdPath, host: Option<u32>) -> Result<RunContext, TransportError> {
         let root = match host {
             None => run_dir.join("iox2"),
-            Some(h) => run_dir.join(format!("h{h}")).join("iox2"),
+            Some(h) => run_dir.join(format!("h{h}")),
         };
-        io!(std::fs::create_dir_all(&root), format!("creating {}", root.display()))?;
-        let mut config = Config::default();
         let root_str = format!("{}/", root.display());
-        config.global.set_root_path(&io!(Path::new(root_str.as_bytes()), format!("root path {root_str}"))?);
         let prefix = match host {
             None => file_prefix(run_id),
             Some(h) => host_file_prefix(run_id, h),
         };
+        let longest = longest_socket_path(&root_str, &prefix);
+        if longest > MAX_SOCKET_PATH {
+            return Err(TransportError {
+                what: format!("iceoryx2's root {root_str}"),
+                detail: format!(
+                    "too long: its event sockets' paths would reach {longest} bytes, and a Unix \
+                     socket's path holds at most {MAX_SOCKET_PATH}; set TMPDIR to a shorter directory \
+                     (at most {} bytes here, e.g. /tmp)",
+                    std::env::temp_dir().as_os_str().len().saturating_sub(longest - MAX_SOCKET_PATH)
+                ),
+            });
+        }
+        io!(std::fs::create_dir_all(&root), format!("creating {}", root.display()))?;
+        let mut config = Config::default();
+        config.global.set_root_path(&io!(Path::new(root_str.as_bytes()), format!("root path {root_str}"))?);
         config.global.prefix = io!(FileName::new(prefix.as_bytes()), "file prefix")?;
         if host.is_some() {
             set_lasso_defaults(&mut config);
@@ -621,4 +647,59 @@ pub fn send_report(
         subscribers.map_or(Some(()), |(_, subs)| (subs == 0).then_some(()))
     });
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sockets_under(dir: &StdPath) -> Vec<PathBuf> {
+        use std::os::unix::fs::FileTypeExt;
+        let mut out = Vec::new();
+        for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+            let path = e.path();
+            match e.file_type() {
+                Ok(t) if t.is_dir() => out.extend(sockets_under(&path)),
+                Ok(t) if t.is_socket() => out.push(path),
+                _ => {}
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn a_root_too_long_for_the_event_sockets_is_refused_by_name_and_the_bound_holds_for_a_real_listener() {
+        let pid = std::process::id();
+        let run_id = 0x5a00_0000_0000_0000 | u64::from(pid);
+        let base = std::env::temp_dir().join(format!("lst{pid}"));
+        let long = base.join("x".repeat(80));
+        let err =
+            RunContext::for_host(run_id, &long, Some(1)).err().expect("a root of 100+ bytes is refused");
+        let text = err.to_string();
+        assert!(text.contains("too long") && text.contains(&MAX_SOCKET_PATH.to_string()), "{text}");
+        assert!(!long.exists(), "nothing is created for a refused root");
+
+        let ctx = RunContext::for_host(run_id, &base, Some(1)).unwrap();
+        let node = ctx.node("socket-bound").unwrap();
+        let service =
+            node.service_builder(&ctx.service_name("wake/test").unwrap()).event().open_or_create().unwrap();
+        let listener = service.listener_builder().create().unwrap();
+        let sockets = sockets_under(&base);
+        let root = format!("{}/", base.join("h1").display());
+        let bound = longest_socket_path(&root, &host_file_prefix(run_id, 1));
+        drop((listener, service, node, ctx));
+        let _ = std::fs::remove_dir_all(&base);
+        // What iceoryx2 keeps of a node after it is dropped (its global management file),
+        // removed as a run's cleanup removes it (`lasso_processes::launch`).
+        for e in std::fs::read_dir("/dev/shm").into_iter().flatten().flatten() {
+            if e.file_name().to_string_lossy().starts_with(&file_prefix(run_id)) {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+        assert!(!sockets.is_empty(), "the listener made no socket under {}", base.display());
+        for s in sockets {
+            assert!(s.as_os_str().len() <= bound, "{} is longer than the bound {bound}", s.display());
+            assert!(s.starts_with(&root), "{} outside the host's root", s.display());
+        }
+    }
 }
