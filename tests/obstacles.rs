@@ -238,3 +238,42 @@ fn with_a_grip_range_the_gripping_law_waits_for_the_formation_to_come_within_it(
     let r = run(&s);
     assert_eq!((r.outcome.as_str(), r.contact_by_end_agent), ("contact", Some(true)), "{r:?}");
 }
+
+/// At the first gripping tick: t, and y_X − w (SPEC §3–§5) there and at the tick before.
+fn grip_start_cone(s: &Scenario) -> (f64, f64, f64) {
+    let lambda = s.lambda_weights();
+    let (mut start, mut prev) = (None, f64::NAN);
+    Engine::new(s, 0).run(|r| {
+        let x = lasso_core::kinematics::weighted_sum(&lambda, r.states.iter().map(|a| a.position()));
+        let v_x = lasso_core::kinematics::weighted_sum(&lambda, r.states.iter().map(|a| a.velocity()));
+        let rel =
+            lasso_core::kinematics::RelativeState::between(x, v_x, r.truth.position(), r.truth.velocity());
+        let e = lasso_core::cone::Cone::evaluate(&rel, r.truth.radius_m).unwrap().y_m2 - s.guidance.w;
+        if start.is_none() && r.phase == lasso_core::messages::Phase::Gripping {
+            start = Some((r.t_s, e, prev));
+        }
+        prev = e;
+    });
+    start.expect("the gripping phase starts")
+}
+
+#[test]
+fn with_a_cone_gate_the_gripping_law_waits_for_the_cage_and_the_end_agents_no_longer_meet() {
+    // A field of the 3-obstacle campaign (issue 14's replay seed) where the formation rows
+    // hold the cone row back: at the 80 m grip range X is still far off its cone
+    // (y_X − w ≈ 110 m²), and the grip closed the open end short of the target, end agents 1
+    // and 4 meeting 20 m from it.
+    let s = campaign_field("thesis-obstacles.toml", 7_048_330_478_196_480_187);
+    let gate = s.guidance.grip_cone_gate_m2;
+    assert!(gate.is_finite());
+    let (t, e, before) = grip_start_cone(&s);
+    assert!(e <= gate && before > gate, "it starts on the tick the cage forms: {before} → {e} m² at {t} s");
+    let r = run(&s);
+    assert_eq!(r.outcome, "contact", "{r:?}");
+    let mut off = s.clone();
+    off.guidance.grip_cone_gate_m2 = f64::INFINITY;
+    let (t_off, e_off, _) = grip_start_cone(&off);
+    assert!(t_off < t && e_off > gate, "without the gate it starts at {t_off} s with y_X − w = {e_off} m²");
+    let r = run(&off);
+    assert_eq!(r.outcome, "agent_collision", "without the gate: {r:?}");
+}

@@ -208,6 +208,12 @@ pub struct GuidanceSpec {
     /// `t_grip_s` where X is within this range of the target's centre, m (> 0; `inf`, the
     /// default, starts it at `t_grip_s` as the thesis does). Once started it stays on.
     pub grip_range_m: f64,
+    /// Extension of SPEC §6 (issue 14): the gripping law waits, in addition, for the cage to
+    /// have formed, y_X − w ≤ this, m² (> 0; `inf`, the default: no wait). SPEC §6 takes
+    /// over from a converged caging law (y_X at w, the open end facing the target); gripping
+    /// before that closes the open end while the target is still outside it. Once started it
+    /// stays on.
+    pub grip_cone_gate_m2: f64,
     /// Gripper reach: contact when an agent is within R + reach of the centre, m.
     pub reach_m: f64,
     /// `"centroid"` or a list of weights.
@@ -403,6 +409,7 @@ impl Default for GuidanceSpec {
             k_grip: 1.0,
             t_grip_s: 6.0,
             grip_range_m: f64::INFINITY,
+            grip_cone_gate_m2: f64::INFINITY,
             reach_m: 0.05,
             lambda: Lambda::Named("centroid".into()),
             link_kp: 1.0,

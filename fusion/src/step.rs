@@ -41,6 +41,8 @@ pub struct FusionConfig {
     pub grip_tick: u64,
     /// The gripping law waits for X within this range of the target, m (∞: the clock alone).
     pub grip_range_m: f64,
+    /// The gripping law waits, in addition, for y_X − w at most this, m² (∞: no wait).
+    pub grip_cone_gate_m2: f64,
     /// `Some(offset)`: the open end's desired bearing is θ_XB + offset (line-of-sight frame).
     pub open_end_los_offset_rad: Option<f64>,
     /// Keep the braces to the end agents in the caging system while gripping
@@ -100,6 +102,7 @@ impl FusionConfig {
             solver: g.solver,
             grip_tick: s.tick_at(g.t_grip_s),
             grip_range_m: g.grip_range_m,
+            grip_cone_gate_m2: g.grip_cone_gate_m2,
             open_end_los_offset_rad: (g.open_end_frame == lasso_core::scenario::OpenEndFrame::LineOfSight)
                 .then(|| g.open_end_deg.to_radians()),
             grip_end_braces: g.grip_end_braces,
@@ -270,9 +273,10 @@ impl Fusion {
         if tick >= self.cfg.grip_tick { Phase::Gripping } else { Phase::Caging }
     }
 
-    /// The phase at `tick`, extension of SPEC §6 (issue 14, `guidance.grip_range_m`): the
-    /// clock's phase held at caging until X is within the grip range of the target as the
-    /// guidance sees it (`view`; without one the range cannot be evaluated, and a phase that
+    /// The phase at `tick`, extension of SPEC §6 (issue 14, `guidance.grip_range_m` and
+    /// `guidance.grip_cone_gate_m2`): the clock's phase held at caging until X is within the
+    /// grip range of the target and the cage has formed (y_X − w at most the gate, SPEC §3–§5:
+    /// X on its cone, so that the target will be inside the open end) as the guidance sees it (`view`; without one the range cannot be evaluated, and a phase that
     /// has not started stays caging); the first gripping tick latches the phase. Without the
     /// key (range ∞) the clock decides alone, as the thesis does.
     fn grip_gate(&mut self, tick: u64, agents: &[AgentKin], view: Option<&TargetView>) -> Phase {
@@ -282,11 +286,25 @@ impl Fusion {
         if self.phase_at(tick) == Phase::Caging {
             return Phase::Caging;
         }
+        let (range, gate) = (self.cfg.grip_range_m, self.cfg.grip_cone_gate_m2);
         let within = match view {
-            None => self.cfg.grip_range_m == f64::INFINITY,
+            None => range == f64::INFINITY && gate == f64::INFINITY,
             Some(view) => {
-                let x = weighted_sum(&self.cfg.caging.lambda, agents.iter().map(|a| a.position));
-                (view.position - x).norm() <= self.cfg.grip_range_m
+                let lambda = &self.cfg.caging.lambda;
+                let x = weighted_sum(lambda, agents.iter().map(|a| a.position));
+                (view.position - x).norm() <= range
+                    && (gate == f64::INFINITY || {
+                        // y_X of SPEC §3–§4 (X against the target's disc); undefined: not formed.
+                        let v_x = weighted_sum(lambda, agents.iter().map(|a| a.velocity()));
+                        let rel = lasso_core::kinematics::RelativeState::between(
+                            x,
+                            v_x,
+                            view.position,
+                            view.velocity,
+                        );
+                        lasso_core::cone::Cone::evaluate(&rel, view.radius_m)
+                            .is_ok_and(|c| c.y_m2 - self.cfg.caging.w <= gate)
+                    })
             }
         };
         if within {

@@ -349,6 +349,9 @@ fn the_avoidance_keys_are_validated_and_name_themselves() {
         ("guidance.obstacle_formation_k", "0"),
         ("guidance.grip_range_m", "0"),
         ("guidance.grip_range_m", "nan"),
+        ("guidance.grip_cone_gate_m2", "0"),
+        ("guidance.grip_cone_gate_m2", "-5"),
+        ("guidance.grip_cone_gate_m2", "nan"),
     ] {
         let mut s = Scenario::default();
         let err = s.apply_overrides(&[format!("{key}={value}")]).and_then(|()| s.validate()).unwrap_err();
@@ -380,6 +383,7 @@ fn the_open_end_frame_is_world_by_default_or_the_line_of_sight_and_names_itself_
     let g = Scenario::default().guidance;
     assert_eq!(g.open_end_frame, OpenEndFrame::World);
     assert_eq!((g.grip_range_m, g.obstacle_formation_horizon_s), (f64::INFINITY, 0.0));
+    assert_eq!(g.grip_cone_gate_m2, f64::INFINITY);
     let s = Scenario::from_toml_str("[guidance]\nopen_end_frame = \"line_of_sight\"\n", "f").unwrap();
     assert_eq!(s.guidance.open_end_frame, OpenEndFrame::LineOfSight);
     let e = Scenario::from_toml_str("[guidance]\nopen_end_frame = \"body\"\n", "f").unwrap_err().to_string();

@@ -91,6 +91,7 @@ impl Scenario {
             ("guidance.obstacle_max_accel_mps2", g.obstacle_max_accel_mps2),
             ("guidance.obstacle_formation_k", g.obstacle_formation_k),
             ("guidance.grip_range_m", g.grip_range_m),
+            ("guidance.grip_cone_gate_m2", g.grip_cone_gate_m2),
         ] {
             positive(k, v)?;
         }

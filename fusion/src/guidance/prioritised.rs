@@ -63,6 +63,17 @@
 //! 1 and 2 have at most n + 1 + k rows, which fit in 2n unknowns unless k ≥ n − 1 rows
 //! entered at once.
 //!
+//! **One-sided rows** (A·U ≤ y, [`PrioritisedSystem::push_upper`]; the formation rows of
+//! `avoid.rs` §3, whose miss may grow faster than asked). At its turn row k is satisfied
+//! by the rows before it when Σ_j c_j z_j ≤ y_k / |a_k| (the current a_k·U, normalised); it
+//! is then passed over, fixing no direction, instead of being met as an equality, which
+//! would pull U back onto its boundary (two nearly parallel rows asking for the same
+//! motion at different rates: the second, as an equality, undoes the first's surplus
+//! through the small remainder r, at controls up to |y_k − Σ c_j z_j| / (2λ)). A row passed
+//! over that the finished U breaks is held as an equality in a new pass, at most
+//! [`UPPER_PASSES`] passes in all: an active set that only grows. With equality rows alone
+//! the solve is the single pass above, to the bit.
+//!
 //! # Structure and cost
 //!
 //! An avoidance row touches one agent's two columns (agent row) or two adjacent agents'
@@ -76,6 +87,13 @@
 /// A row whose part outside the accepted rows' span has at most this norm (the rows are
 /// unit vectors) is dependent on them and dropped.
 pub const DEPENDENT: f64 = 1e-9;
+
+/// Passes of [`PrioritisedSystem::solve`] at most: one, and one more per round of
+/// one-sided rows that a pass broke.
+pub const UPPER_PASSES: usize = 3;
+
+/// A one-sided row counts as broken when A·U − y exceeds this share of max(|y|, 1).
+pub const UPPER_TOLERANCE: f64 = 1e-9;
 
 /// λ of the damped step along each new direction (see the module documentation).
 pub const DAMPING: f64 = 0.02;
@@ -102,6 +120,8 @@ pub struct PrioritisedReport {
     pub accepted: usize,
     /// Rows dropped as dependent on higher ones (or a zero row).
     pub dropped: usize,
+    /// One-sided rows passed over because the rows before them already satisfied them.
+    pub passed: usize,
 }
 
 /// The buffers of [`PrioritisedSystem::solve`], and the rows being assembled; reused from
@@ -112,6 +132,10 @@ pub struct PrioritisedSystem {
     /// Row-major rows as pushed, `cols` each.
     rows: Vec<f64>,
     rhs: Vec<f64>,
+    /// Per row: whether it is one-sided (A·U ≤ y, [`PrioritisedSystem::push_upper`]), and
+    /// whether the solve has had to hold it as an equality (see [`PrioritisedSystem::solve`]).
+    upper: Vec<bool>,
+    held: Vec<bool>,
     /// The accepted orthonormal directions, `cols` each.
     q: Vec<f64>,
     /// The solution's coordinates along each accepted direction.
@@ -127,6 +151,8 @@ impl PrioritisedSystem {
         self.cols = cols;
         self.rows.clear();
         self.rhs.clear();
+        self.upper.clear();
+        self.held.clear();
     }
 
     /// Makes room for `rows` rows of `cols` unknowns, so that no push or solve of a system
@@ -135,6 +161,8 @@ impl PrioritisedSystem {
         let grow = |v: &mut Vec<f64>, len: usize| v.reserve(len.saturating_sub(v.len()));
         grow(&mut self.rows, rows * cols);
         grow(&mut self.rhs, rows);
+        self.upper.reserve(rows.saturating_sub(self.upper.len()));
+        self.held.reserve(rows.saturating_sub(self.held.len()));
         grow(&mut self.q, cols * cols);
         grow(&mut self.z, cols);
         grow(&mut self.c, cols);
@@ -157,7 +185,29 @@ impl PrioritisedSystem {
         let start = self.rows.len();
         self.rows.resize(start + self.cols, 0.0);
         self.rhs.push(rhs);
+        self.upper.push(false);
+        self.held.push(false);
         &mut self.rows[start..]
+    }
+
+    /// [`PrioritisedSystem::push`] for a one-sided row A·U ≤ `rhs` (see
+    /// [`PrioritisedSystem::solve`]).
+    pub fn push_upper(&mut self, rhs: f64) -> &mut [f64] {
+        let start = self.rows.len();
+        self.rows.resize(start + self.cols, 0.0);
+        self.rhs.push(rhs);
+        self.upper.push(true);
+        self.held.push(false);
+        &mut self.rows[start..]
+    }
+
+    /// [`PrioritisedSystem::push_pair`] for a one-sided row A·U ≤ `rhs`.
+    pub fn push_pair_upper(&mut self, i: usize, coef_i: [f64; 2], j: usize, coef_j: [f64; 2], rhs: f64) {
+        let row = self.push_upper(rhs);
+        row[2 * i] += coef_i[0];
+        row[2 * i + 1] += coef_i[1];
+        row[2 * j] += coef_j[0];
+        row[2 * j + 1] += coef_j[1];
     }
 
     /// Appends a row over the controls (u_α, u_V) of agents `i` and `j` (pass the same
@@ -171,11 +221,41 @@ impl PrioritisedSystem {
     }
 
     /// Solves the rows in priority order (module documentation) into `u` (`cols` entries).
+    ///
+    /// A one-sided row (A·U ≤ y) that the rows before it already satisfy is passed over:
+    /// its direction is not fixed, so it neither pulls the solution back to its boundary nor
+    /// uses up a degree of freedom. If the finished solution breaks a passed-over row, that
+    /// row is held as an equality and the pass repeated, at most [`UPPER_PASSES`] times
+    /// (an active set that only grows, as the caller's); after the last pass the solution
+    /// stands as it is.
     pub fn solve(&mut self, u: &mut Vec<f64>) -> Result<PrioritisedReport, PrioritisedError> {
-        let cols = self.cols;
         if self.rows.iter().chain(&self.rhs).any(|v| !v.is_finite()) {
             return Err(PrioritisedError::NonFinite);
         }
+        self.held.iter_mut().for_each(|h| *h = false);
+        let mut report = self.pass(u)?;
+        for _ in 1..UPPER_PASSES {
+            let mut any = false;
+            for k in 0..self.rhs.len() {
+                if self.upper[k]
+                    && !self.held[k]
+                    && self.residual(k, u) > UPPER_TOLERANCE * self.rhs[k].abs().max(1.0)
+                {
+                    self.held[k] = true;
+                    any = true;
+                }
+            }
+            if !any {
+                break;
+            }
+            report = self.pass(u)?;
+        }
+        Ok(report)
+    }
+
+    /// One ordered orthogonalisation over the rows (module documentation).
+    fn pass(&mut self, u: &mut Vec<f64>) -> Result<PrioritisedReport, PrioritisedError> {
+        let cols = self.cols;
         self.q.clear();
         self.z.clear();
         self.r.clear();
@@ -207,13 +287,18 @@ impl PrioritisedSystem {
                 continue;
             }
             let met: f64 = self.c.iter().zip(&self.z).map(|(c, z)| c * z).sum();
+            // One-sided and already satisfied by the rows before it: passed over (`solve`).
+            if self.upper[k] && !self.held[k] && met <= y * inv {
+                report.passed += 1;
+                continue;
+            }
             let z = (y * inv - met) * rho / (rho * rho + DAMPING * DAMPING);
             let inv_rho = 1.0 / rho;
             self.q.extend(self.r.iter().map(|v| v * inv_rho));
             self.z.push(z);
             report.accepted += 1;
         }
-        if report.accepted == 0 {
+        if report.accepted == 0 && report.passed == 0 {
             return Err(PrioritisedError::Empty);
         }
         u.clear();
@@ -273,7 +358,7 @@ mod tests {
             }
             let mut u = Vec::new();
             let rep = system(&rows, &rhs).solve(&mut u).unwrap();
-            assert_eq!(rep, PrioritisedReport { accepted: m, dropped: 0 });
+            assert_eq!(rep, PrioritisedReport { accepted: m, dropped: 0, passed: 0 });
             // The undamped minimum-norm solution, by the SVD solve of SPEC §5.
             let exact = crate::guidance::solve_min_norm(&a, &DVector::from_column_slice(&rhs)).unwrap();
             let diff = exact.iter().zip(&u).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
@@ -290,7 +375,7 @@ mod tests {
         let rows = vec![vec![1.0, 1.0], vec![2.0, 2.0], vec![1.0, -1.0]];
         let mut u = Vec::new();
         let rep = system(&rows, &[1.0, 10.0, 0.0]).solve(&mut u).unwrap();
-        assert_eq!(rep, PrioritisedReport { accepted: 2, dropped: 1 });
+        assert_eq!(rep, PrioritisedReport { accepted: 2, dropped: 1, passed: 0 });
         assert!((u[0] + u[1] - 1.0).abs() < 1e-3, "{u:?}");
         assert!((u[0] - u[1]).abs() < 1e-9, "{u:?}");
     }
@@ -303,12 +388,61 @@ mod tests {
             let mut s = system(&rows, &rhs);
             let mut u = Vec::new();
             let rep = s.solve(&mut u).unwrap();
-            assert_eq!(rep.accepted + rep.dropped, 9);
+            assert_eq!(rep.accepted + rep.dropped + rep.passed, 9);
             assert!(rep.accepted <= 6);
             // The first row is met to the damping's share at most.
             let norm = rows[0].iter().map(|v| v * v).sum::<f64>().sqrt();
             assert!(s.residual(0, &u).abs() <= 1e-3 * rhs[0].abs() + 1e-9 * norm, "{}", s.residual(0, &u));
         }
+    }
+
+    #[test]
+    fn a_one_sided_row_already_satisfied_is_passed_over_and_a_broken_one_is_held() {
+        // Two unknowns. Level 1: u₀ ≤ −3 (one-sided); level 2: 2 u₀ + 0.2 u₁ ≤ −1 (one-sided,
+        // nearly the same direction, less demanding); level 3: u₀ + u₁ = 4.
+        let rows = [[1.0, 0.0], [2.0, 0.2], [1.0, 1.0]];
+        let mut s = PrioritisedSystem::default();
+        s.begin(2);
+        s.push_upper(-3.0).copy_from_slice(&rows[0]);
+        s.push_upper(-1.0).copy_from_slice(&rows[1]);
+        s.push(4.0).copy_from_slice(&rows[2]);
+        let mut u = Vec::new();
+        let rep = s.solve(&mut u).unwrap();
+        // The first is met (to the damping's share), the second is satisfied by it and passed
+        // over, so the third is met in what is left (to the damping's share, λ²/ρ² with
+        // ρ = 1/√2), and the second still holds.
+        assert_eq!(rep, PrioritisedReport { accepted: 2, dropped: 0, passed: 1 });
+        assert!((u[0] + 3.0).abs() < 1.5e-3, "{u:?}");
+        assert!((u[0] + u[1] - 4.0).abs() < 0.01, "{u:?}");
+        assert!(s.residual(1, &u) < -3.0, "{u:?}");
+        // Held as an equality the second pulls the solution back onto its boundary (to within
+        // the damping, λ²/ρ² ≈ 4 % with ρ ≈ 0.1), through the small part of its row outside
+        // the first's, at a large control, and the third is given up.
+        let mut e = PrioritisedSystem::default();
+        e.begin(2);
+        e.push(-3.0).copy_from_slice(&rows[0]);
+        e.push(-1.0).copy_from_slice(&rows[1]);
+        e.push(4.0).copy_from_slice(&rows[2]);
+        let mut ue = Vec::new();
+        assert_eq!(e.solve(&mut ue).unwrap(), PrioritisedReport { accepted: 2, dropped: 1, passed: 0 });
+        assert!(e.residual(1, &ue).abs() < 0.25 && ue[1] > 20.0, "{ue:?}");
+        // A one-sided row that the first pass satisfies at its turn but a lower row then
+        // breaks is held in the next pass: level 1 u₀ ≤ 1, level 2 u₀ = 5 (equality).
+        let mut b = PrioritisedSystem::default();
+        b.begin(2);
+        b.push_upper(1.0).copy_from_slice(&[1.0, 0.0]);
+        b.push(5.0).copy_from_slice(&[1.0, 0.0]);
+        let rep = b.solve(&mut u).unwrap();
+        assert!(b.residual(0, &u) <= 1e-3, "{u:?}");
+        assert_eq!(rep, PrioritisedReport { accepted: 1, dropped: 1, passed: 0 });
+        // A one-sided row that no control at all breaks is passed over from the start.
+        let mut p = PrioritisedSystem::default();
+        p.begin(2);
+        p.push_upper(5.0).copy_from_slice(&[1.0, 0.0]);
+        p.push(1.0).copy_from_slice(&[0.0, 1.0]);
+        let rep = p.solve(&mut u).unwrap();
+        assert_eq!(rep, PrioritisedReport { accepted: 1, dropped: 0, passed: 1 });
+        assert_eq!(u, vec![0.0, 1.0 / (1.0 + DAMPING * DAMPING)]);
     }
 
     #[test]

@@ -18,8 +18,20 @@
 //!
 //! The rows that pass both enter the prioritised solve as equalities; rows that the new
 //! solution violates enter too, for at most [`ACTIVE_SET_ROUNDS`] rounds (an active set that
-//! only grows). A tick where no row enters is solved exactly as without obstacles, so a
-//! file without obstacles, or with none threatening, keeps its trajectory to the bit.
+//! only grows). The formation rows (below) enter **one-sided**
+//! (`PrioritisedSystem::push_upper`: a row that the rows before it already satisfy is
+//! passed over, and held as an equality only when the finished solution breaks it), the
+//! most demanding first (right side over norm, most negative first). Held as equalities,
+//! two formation rows of obstacles on the same side of X, nearly parallel, fought: the less
+//! demanding one, met first, held X's miss of the other to its own rate, and the formation
+//! went too slowly round the nearer obstacle (issue 14's 3-obstacle campaign: agent 4 into
+//! an obstacle during the first hard turn, 5 of the 6 obstacle collisions; none with the
+//! one-sided rows). Making the agent and link rows one-sided as well was tried and not
+//! kept: the campaigns moved by a run or two either way (perfect state 91.0 against
+//! 93.0 %, lidar 93.0 against 92.5 %), and `obstacle-field.toml` then grips by inner agent
+//! 3 at 17.52 s instead of end agent 1 at 15.34 s. A tick where no row enters is solved
+//! exactly as without obstacles, so a file without obstacles, or with none threatening,
+//! keeps its trajectory to the bit.
 //!
 //! **The side.** An agent's row is the miss-distance form (`avoid.rs` §1b): the obstacle is
 //! to pass on the side of the agent away from the formation's virtual point X, outside the
@@ -43,8 +55,8 @@
 //! carries the `AVOIDING` flag.
 //!
 //! The levels, first to last: (1) the entered agent and link rows and the rigid links of
-//! neighbours; (2) the entered formation rows, the cone row (unless a formation row has
-//! entered) and the open end; (3) the braces, except those of the agents an entered agent
+//! neighbours; (2) the entered formation rows (one-sided), the cone row (unless a formation
+//! row has entered) and the open end; (3) the braces, except those of the agents an entered agent
 //! row touches.
 //!
 //! **Gripping**: the inner agents avoid through the caging system as while caging; each
@@ -146,6 +158,8 @@ pub struct AvoidWorkspace {
     formation_coef: Vec<f64>,
     /// Their right sides and whether each has entered.
     formation: Vec<(f64, bool)>,
+    /// The entered formation rows in the order they are pushed.
+    order: Vec<usize>,
 }
 
 /// Scratch compares equal (see `CagingWorkspace`).
@@ -326,6 +340,7 @@ impl Fusion {
         avoid.candidates.reserve(most.saturating_sub(avoid.candidates.len()));
         avoid.system.reserve(most + avoid.views.len() + 2 * n, 2 * n);
         avoid.formation_coef.reserve((2 * n * avoid.views.len()).saturating_sub(avoid.formation_coef.len()));
+        avoid.order.reserve(avoid.views.len().saturating_sub(avoid.order.len()));
         avoid.gather(agents, x, lambda, target, cfg);
         !(avoid.candidates.is_empty() && avoid.formation.is_empty())
     }
@@ -372,10 +387,17 @@ impl Fusion {
                 sys.push_pair(p.i, p.coef_i, p.j, p.coef_j, p.rhs);
             }
             // Level 2: the formation rows that entered, the cone row and the open end.
-            for (row, (rhs, _)) in
-                avoid.formation_coef.chunks_exact(2 * n).zip(&avoid.formation).filter(|(_, f)| f.1)
-            {
-                sys.push(*rhs).copy_from_slice(row);
+            // One-sided, the most demanding first (module documentation).
+            avoid.order.clear();
+            avoid.order.extend((0..avoid.formation.len()).filter(|&k| avoid.formation[k].1));
+            let demand = |k: usize| {
+                let row = &avoid.formation_coef[2 * n * k..2 * n * (k + 1)];
+                avoid.formation[k].0 / row.iter().map(|v| v * v).sum::<f64>().sqrt()
+            };
+            avoid.order.sort_by(|&a, &b| demand(a).total_cmp(&demand(b)));
+            for &k in &avoid.order {
+                sys.push_upper(avoid.formation[k].0)
+                    .copy_from_slice(&avoid.formation_coef[2 * n * k..2 * n * (k + 1)]);
             }
             // The cone row waits while a formation row has entered (module documentation).
             if !avoid.formation.iter().any(|f| f.1) {
