@@ -170,7 +170,7 @@ fn a_fusion_step_avoiding_obstacles_allocates_nothing_once_warm() {
 
 /// The same with the formation rows (`fusion/src/guidance/avoid.rs` §3), the line-of-sight
 /// open end and the grip range of `thesis-obstacles.toml`, on a 3-obstacle campaign field
-/// where the formation rows enter (contact at 13.57 s).
+/// where the formation rows enter (contact at 14.00 s; 13.57 s before the grip cone gate).
 #[test]
 fn a_fusion_step_with_formation_rows_allocates_nothing_once_warm() {
     let field = lasso_core::obstacle_field::RandomObstacles { count: 3, radius_m: 2.0 };
