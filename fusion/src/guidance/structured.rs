@@ -636,21 +636,35 @@ impl StructuredWorkspace {
     /// The residuals of U: into `rhs` the normalised ones (slot order); returns
     /// ‖A U − Y‖² and ‖Y‖² on the unscaled rows.
     fn residual(&mut self, sys: &BorderedSystem, u: &[f64]) -> (f64, f64) {
-        let links = sys.links.len();
-        let (mut res2, mut y2) = (0.0, 0.0);
-        for ((r, &e), &inv) in self.rhs[..links].iter_mut().zip(&self.edge).zip(&self.inv_norm) {
-            let p = &sys.links[e];
-            let res = p.rhs - pair_dot(p, u);
-            (res2, y2) = (res2 + res * res, y2 + p.rhs * p.rhs);
-            *r = res * inv;
-        }
-        let cone = sys.cone_rhs - sys.cone.iter().zip(u).map(|(a, b)| a * b).sum::<f64>();
-        let open = sys.open_end.rhs - pair_dot(&sys.open_end, u);
-        self.rhs[links] = cone * self.inv_norm[links];
-        self.rhs[links + 1] = open * self.inv_norm[links + 1];
-        let rhs2 = sys.cone_rhs * sys.cone_rhs + sys.open_end.rhs * sys.open_end.rhs;
-        (res2 + cone * cone + open * open, y2 + rhs2)
+        bordered_residual(sys, u, &self.edge, &self.inv_norm, &mut self.rhs)
     }
+}
+
+/// The residuals of U for the link rows `edge` (indices into `sys.links`, in the order of
+/// the factor's rows) followed by the cone and the open end: into `rhs` each scaled by its
+/// `inv_norm` (the row normalisation); returns ‖A U − Y‖² and ‖Y‖² on the unscaled rows.
+/// The refinement step of both structured solves (this one and `banded`'s).
+pub(super) fn bordered_residual(
+    sys: &BorderedSystem,
+    u: &[f64],
+    edge: &[usize],
+    inv_norm: &[f64],
+    rhs: &mut [f64],
+) -> (f64, f64) {
+    let m = edge.len();
+    let (mut res2, mut y2) = (0.0, 0.0);
+    for ((r, &e), &inv) in rhs[..m].iter_mut().zip(edge).zip(inv_norm) {
+        let p = &sys.links[e];
+        let res = p.rhs - pair_dot(p, u);
+        (res2, y2) = (res2 + res * res, y2 + p.rhs * p.rhs);
+        *r = res * inv;
+    }
+    let cone = sys.cone_rhs - sys.cone.iter().zip(u).map(|(a, b)| a * b).sum::<f64>();
+    let open = sys.open_end.rhs - pair_dot(&sys.open_end, u);
+    rhs[m] = cone * inv_norm[m];
+    rhs[m + 1] = open * inv_norm[m + 1];
+    let rhs2 = sys.cone_rhs * sys.cone_rhs + sys.open_end.rhs * sys.open_end.rhs;
+    (res2 + cone * cone + open * open, y2 + rhs2)
 }
 
 /// Solves the caging system for the minimum-norm U by the banded QR of the row-normalised

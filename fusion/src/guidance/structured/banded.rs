@@ -47,7 +47,7 @@
 //! that does not fit the band is [`SolveError::NotBanded`]; the caller may then take the
 //! SVD. No allocation once the workspace has grown.
 
-use super::{BorderedSystem, REFINE_ABOVE, pair_dot, pair_norm2};
+use super::{BorderedSystem, REFINE_ABOVE, pair_norm2};
 use crate::guidance::solver::{RELATIVE_CUTOFF, RESIDUAL_TOLERANCE, SolveError};
 
 /// Entries of every reflector (rows k … k + L − 1), and the padding of every array.
@@ -145,20 +145,7 @@ impl BandedWorkspace {
     /// The residuals of U: into `rhs` the normalised ones (column order); returns
     /// ‖A U − Y‖² and ‖Y‖² on the unscaled rows.
     fn residual(&mut self, sys: &BorderedSystem, u: &[f64]) -> (f64, f64) {
-        let m = self.edge.len();
-        let (mut res2, mut y2) = (0.0, 0.0);
-        for ((r, &e), &inv) in self.rhs[..m].iter_mut().zip(&self.edge).zip(&self.inv_norm) {
-            let p = &sys.links[e];
-            let res = p.rhs - pair_dot(p, u);
-            (res2, y2) = (res2 + res * res, y2 + p.rhs * p.rhs);
-            *r = res * inv;
-        }
-        let cone = sys.cone_rhs - sys.cone.iter().zip(u).map(|(a, b)| a * b).sum::<f64>();
-        let open = sys.open_end.rhs - pair_dot(&sys.open_end, u);
-        self.rhs[m] = cone * self.inv_norm[m];
-        self.rhs[m + 1] = open * self.inv_norm[m + 1];
-        let rhs2 = sys.cone_rhs * sys.cone_rhs + sys.open_end.rhs * sys.open_end.rhs;
-        (res2 + cone * cone + open * open, y2 + rhs2)
+        super::bordered_residual(sys, u, &self.edge, &self.inv_norm, &mut self.rhs)
     }
 }
 
