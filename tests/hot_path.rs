@@ -258,7 +258,7 @@ fn iceoryx2_timed_wait_under_a_microsecond_blocks_until_notified() {
 /// deadline under a microsecond away ends the wait (a watchdog thread reports a hang).
 #[test]
 fn a_deadline_under_a_microsecond_away_never_blocks_the_waiter() {
-    let dir = common::TempDir::new("sub-us-deadline");
+    let dir = common::TempDir::new("sub-us");
     let run_id = lasso_processes::launch::new_run_id();
     let ctx = RunContext::new(run_id, &dir.0).unwrap();
     let node = ctx.node("sub-us").unwrap();

@@ -130,11 +130,17 @@ pub const WAKE_LISTENERS: usize = 2;
 /// The longest path a Unix socket may have (`sun_path` holds 108 bytes with its NUL).
 pub const MAX_SOCKET_PATH: usize = 107;
 
+/// The most decimal digits of the id in an iceoryx2 socket's name that lasso allows for:
+/// iceoryx2 0.10's `UniqueSystemId` is a u128 whose top 32 bits are a per-process counter
+/// of ids made (then pid, nanoseconds, seconds), so below 2^20 ids in one process it stays
+/// under 2^116 ≈ 8.3e34: 35 digits (seen: 30–31; the u128 maximum would be 39).
+pub const SOCKET_ID_DIGITS: usize = 35;
+
 /// The longest path of an iceoryx2 event socket under `root` (ending in `/`) with file
 /// prefix `prefix`: iceoryx2 0.10 names it `<root><prefix><id>.event`, with `id` a
-/// `UniqueSystemId` printed as a decimal u128 (at most 39 digits).
+/// `UniqueSystemId` printed in decimal ([`SOCKET_ID_DIGITS`]).
 pub fn longest_socket_path(root: &str, prefix: &str) -> usize {
-    root.len() + prefix.len() + u128::MAX.to_string().len() + ".event".len()
+    root.len() + prefix.len() + SOCKET_ID_DIGITS + ".event".len()
 }
 
 /// One run's isolation: its id, its directory (scenario, iceoryx2 root) and the iceoryx2
@@ -180,10 +186,11 @@ impl RunContext {
             return Err(TransportError {
                 what: format!("iceoryx2's root {root_str}"),
                 detail: format!(
-                    "too long: its event sockets' paths would reach {longest} bytes, and a Unix \
-                     socket's path holds at most {MAX_SOCKET_PATH}; set TMPDIR to a shorter directory \
-                     (at most {} bytes here, e.g. /tmp)",
-                    std::env::temp_dir().as_os_str().len().saturating_sub(longest - MAX_SOCKET_PATH)
+                    "too long: its event sockets' paths could reach {longest} bytes, {} more than a \
+                     Unix socket's path holds ({MAX_SOCKET_PATH}); use a TMPDIR at least that much \
+                     shorter than {} (e.g. /tmp)",
+                    longest - MAX_SOCKET_PATH,
+                    std::env::temp_dir().display()
                 ),
             });
         }
