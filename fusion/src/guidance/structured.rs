@@ -888,7 +888,13 @@ pub fn solve_structured(
         ws.corr = corr;
         res2 = ws.residual(sys, u).0;
     }
-    // The residual on the unscaled rows (SPEC §5).
+    accept(res2, y2, u)
+}
+
+/// The last checks of a structured solve (this one and `banded`'s): the residual on the
+/// unscaled rows (SPEC §5), ‖A U − Y‖² = `res2` against ‖Y‖² = `y2`, within
+/// [`RESIDUAL_TOLERANCE`], and a finite U.
+pub(super) fn accept(res2: f64, y2: f64, u: &[f64]) -> Result<(), SolveError> {
     let (residual, scale) = (res2.sqrt(), y2.sqrt());
     if residual.is_nan() || (residual > RESIDUAL_TOLERANCE * scale && residual > 1e-12) {
         return Err(SolveError::Residual { relative: residual / scale.max(f64::MIN_POSITIVE) });

@@ -48,7 +48,7 @@
 //! SVD. No allocation once the workspace has grown.
 
 use super::{BorderedSystem, REFINE_ABOVE, pair_norm2};
-use crate::guidance::solver::{RELATIVE_CUTOFF, RESIDUAL_TOLERANCE, SolveError};
+use crate::guidance::solver::{RELATIVE_CUTOFF, SolveError};
 
 /// Entries of every reflector (rows k … k + L − 1), and the padding of every array.
 pub const L: usize = 6;
@@ -296,12 +296,5 @@ pub fn solve_banded(
         ws.corr = corr;
         res2 = ws.residual(sys, u).0;
     }
-    let (residual, scale) = (res2.sqrt(), y2.sqrt());
-    if residual.is_nan() || (residual > RESIDUAL_TOLERANCE * scale && residual > 1e-12) {
-        return Err(SolveError::Residual { relative: residual / scale.max(f64::MIN_POSITIVE) });
-    }
-    if u.iter().any(|v| !v.is_finite()) {
-        return Err(SolveError::NonFinite);
-    }
-    Ok(())
+    super::accept(res2, y2, u)
 }
