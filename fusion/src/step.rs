@@ -629,7 +629,7 @@ impl Fusion {
                 let frames = Some(&ws.system.frames[..]);
                 let grip = grip_end_agent_framed(agents, frames, view, k, m, u_m, &self.cfg.grip).ok();
                 let avoided = self.cfg.avoid.is_some().then_some(()).and_then(|()| {
-                    Self::avoid_grip(&mut self.avoid, &self.cfg.grip, agents, view, k, m, u_m, grip)
+                    Self::avoid_grip(&mut self.avoid, &self.cfg.grip, agents, frames, view, k, m, u_m, grip)
                 });
                 match (avoided, grip) {
                     (Some(uk), _) => {

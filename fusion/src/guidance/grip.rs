@@ -87,20 +87,10 @@ pub fn grip_end_agent_framed(
 /// The two rows of end agent `k`'s grip system (SPEC §6), coefficients of (u_α, u_V) and
 /// right sides: the graze row first, then the link to `m` with the neighbour's controls
 /// `u_m` moved to the right side. Errors where [`grip_end_agent`] would (the cone, and
-/// heading straight at the centre).
-pub fn grip_rows(
-    agents: &[AgentKin],
-    target: &TargetView,
-    k: usize,
-    m: usize,
-    u_m: [f64; 2],
-    params: &GripParams,
-) -> Result<([[f64; 2]; 2], [f64; 2]), GuidanceError> {
-    grip_rows_framed(agents, None, target, k, m, u_m, params)
-}
-
-/// [`grip_rows`] with the agents' frames ([`grip_end_agent_framed`]).
-fn grip_rows_framed(
+/// heading straight at the centre). With the agents' frames as [`grip_end_agent_framed`]
+/// takes them (`None`: from the angles): the rows that function solves, for a caller that
+/// adds rows of its own (the avoiding grip).
+pub fn grip_rows_framed(
     agents: &[AgentKin],
     frames: Option<&[AgentFrame]>,
     target: &TargetView,

@@ -69,7 +69,7 @@ use super::Fusion;
 use crate::guidance::avoid::{
     AvoidParams, LinkFoot, ObstacleView, agent_miss_row, formation_miss_row, link_obstacle_row,
 };
-use crate::guidance::grip::{grip_rows, saturate_graze};
+use crate::guidance::grip::{grip_rows_framed, saturate_graze};
 use crate::guidance::prioritised::PrioritisedSystem;
 use crate::guidance::rows::AgentFrame;
 use crate::guidance::{AgentKin, CagingWorkspace, TargetView};
@@ -439,12 +439,14 @@ impl Fusion {
 
     /// End agent `k`'s grip command `uk` (its neighbour `m` with caging controls `u_m`)
     /// made to respect its avoidance rows (module documentation); `None` when none is
-    /// violated (or none can be formed), so the grip law stands.
+    /// violated (or none can be formed), so the grip law stands. `frames` are the ones the
+    /// grip law was given, so its rows here are the very rows `uk` solved.
     #[allow(clippy::too_many_arguments)]
     pub(super) fn avoid_grip(
         avoid: &mut AvoidWorkspace,
         grip: &crate::guidance::GripParams,
         agents: &[AgentKin],
+        frames: Option<&[AgentFrame]>,
         view: &TargetView,
         k: usize,
         m: usize,
@@ -470,7 +472,7 @@ impl Fusion {
         if !any {
             return None;
         }
-        let (rows, y) = grip_rows(agents, view, k, m, u_m, grip).ok()?;
+        let (rows, y) = grip_rows_framed(agents, frames, view, k, m, u_m, grip).ok()?;
         let speed = agents[k].speed_mps;
         let sys = &mut avoid.system;
         sys.begin(2);
