@@ -170,7 +170,13 @@ pub fn grip_rows_framed(
 /// a bare solution meets the graze row, so it asks at least |y| / |c|, and a row asking
 /// more than the cap engages the damping already when the cap is above a₀.
 pub fn saturate_graze(c: [f64; 2], y: f64, speed_mps: f64, max_accel: f64) -> f64 {
-    let norm = (c[0] / speed_mps).hypot(c[1]);
+    saturate_graze_norm((c[0] / speed_mps).hypot(c[1]), y, max_accel)
+}
+
+/// [`saturate_graze`] for the row's norm |c| in acceleration space already at hand (the
+/// damped branch of [`solve_grip_2x2`] has it as its square root of the sum of squares,
+/// a rounding away from the hypot, which would be a second libm call on its chain).
+fn saturate_graze_norm(norm: f64, y: f64, max_accel: f64) -> f64 {
     let cap = max_accel * norm;
     if norm.is_finite() && y.abs() > cap { cap.copysign(y) } else { y }
 }
@@ -235,7 +241,8 @@ pub fn solve_grip_2x2(
     if !(n0 > 0.0 && n1 > 0.0 && n0.is_finite() && n1.is_finite()) {
         return Err(ratio);
     }
-    let y0 = saturate_graze(c[0], y[0], speed_mps, params.max_graze_accel_mps2);
+    // n0 is |c₀| in acceleration space, finite (checked above).
+    let y0 = saturate_graze_norm(n0, y[0], params.max_graze_accel_mps2);
     let (r0, r1) = ([a0[0] / n0, a0[1] / n0], [a1[0] / n1, a1[1] / n1]);
     let (b0, b1) = (y0 / n0, y[1] / n1);
     let cross = r0[0] * r1[0] + r0[1] * r1[1];
@@ -283,11 +290,18 @@ pub fn demand_damping(cross: f64, b: [f64; 2], limit: f64) -> f64 {
     if demand2(0.0).is_nan() || demand2(0.0) <= limit2 {
         return 0.0;
     }
-    // Start at a lower bound of the root instead of 0: |a(λ²)|² ≥ (cp + cm) / (g_max + λ²)²,
-    // so the root λ*² ≥ √(cp + cm) / limit − g_max, where ψ ≤ 0 still; Newton then climbs
-    // from there as from 0 (monotonically), in fewer steps when the demand is large.
+    // Start at a lower bound of the root instead of 0, where ψ ≤ 0 still; Newton then
+    // climbs from there as from 0 (monotonically), in fewer steps. Three bounds, the
+    // largest taken: |a(λ²)|² ≥ (cp + cm) / (g_max + λ²)², so λ*² ≥ √(cp + cm) / limit −
+    // g_max; and each term alone is at most limit² at the root, so λ*² ≥ √cp / limit − g₊
+    // and λ*² ≥ √cm / limit − g₋ (the root itself when the other term vanishes). Near the
+    // singular geometry one term dominates (g₊ or g₋ near 0), and its bound is within a
+    // few percent of the root: one Newton step fewer (three instead of four in the
+    // guidance bench's arc at n = 4).
     let inv_limit = 1.0 / limit;
-    let mut l2 = ((cp + cm).sqrt() * inv_limit - gp.max(gm)).max(0.0);
+    let by_sum = (cp + cm).sqrt() * inv_limit - gp.max(gm);
+    let by_terms = (cp.sqrt() * inv_limit - gp).max(cm.sqrt() * inv_limit - gm);
+    let mut l2 = by_sum.max(by_terms).max(0.0);
     for _ in 0..DEMAND_NEWTON_STEPS {
         let (ep, em) = (1.0 / (gp + l2), 1.0 / (gm + l2));
         let (tp, tm) = (cp * ep * ep, cm * em * em);
