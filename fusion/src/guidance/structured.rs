@@ -94,6 +94,10 @@
 //!
 //! - The split above: two dependency chains instead of one in the factorisation, the
 //!   forward substitution and the application of Q.
+//!   Measured at n = 1024 (README, "Guidance step: how many chains"): one chain 171–176
+//!   µs a step, two 164–169 µs; the two-chain loop is held by its instructions per column
+//!   (the reorder window), not by the chains' latency, so more chains (a second level of
+//!   separators) would not buy much more.
 //! - Every array is padded (5 zero rows and columns past the end, 5 in front of the
 //!   solution), so every reflector is exactly 5 long and every loop has a fixed length:
 //!   no bounds checks, no short tails, and the compiler unrolls them.
