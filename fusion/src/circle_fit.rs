@@ -58,11 +58,20 @@ pub struct FitOptions {
     pub step_tolerance_m: f64,
     /// Initial damping λ, relative to the mean curvature tr(JᵀJ)/2.
     pub initial_damping: f64,
+    /// Start from the algebraic circle when it is near SPEC §8's start (see
+    /// [`initial_centre`]; the default), or from SPEC §8's start itself (`false`). The
+    /// minimum is the same; the algebraic start reaches it in fewer iterations.
+    pub algebraic_start: bool,
 }
 
 impl Default for FitOptions {
     fn default() -> Self {
-        FitOptions { max_iterations: 100, step_tolerance_m: 1e-6, initial_damping: 1e-3 }
+        FitOptions {
+            max_iterations: 100,
+            step_tolerance_m: 1e-6,
+            initial_damping: 1e-3,
+            algebraic_start: true,
+        }
     }
 }
 
@@ -112,6 +121,49 @@ pub fn fit_circle_with(
     range_sigma_m: f64,
     opts: &FitOptions,
 ) -> Result<CircleFit, FitError> {
+    fit::<false>(points, &[], radius_m, range_sigma_m, opts).map(|(fit, _)| fit)
+}
+
+/// A 2 × 2 covariance, row-major, m².
+pub type Covariance2 = [[f64; 2]; 2];
+
+/// As [`fit_circle`], and the centre's covariance under noise along each beam (SPEC §7–8):
+/// `beams[k]` is the unit direction of the beam that measured `points[k]`. A beam's range
+/// noise σ moves its residual |q − c| − R by σ (u·d), u the circle's outward normal at the
+/// point and d the beam, so the first-order covariance of the least-squares centre is
+/// A⁻¹ M A⁻¹ with A = Σ u uᵀ (= JᵀJ) and M = Σ σ² (u·d)² u uᵀ. Grazing beams (u ⊥ d)
+/// carry little information about the centre; the radial model of [`CircleFit::covariance`]
+/// overstates it by about 1.7 in the thesis geometry.
+///
+/// M is summed in the fit's own passes over the cloud (the same unit vectors u), so it
+/// costs no pass of its own: A and M are those of the last accepted centre, within the
+/// step tolerance (1 µm) of the returned one. `None` for the beam covariance when A is too
+/// ill-conditioned to invert, or `beams` does not match `points` in length; `beam_sigma_m`
+/// scales M.
+pub fn fit_circle_beam_noise(
+    points: &[Vec2],
+    beams: &[Vec2],
+    radius_m: f64,
+    range_sigma_m: f64,
+    beam_sigma_m: f64,
+) -> Result<(CircleFit, Option<Covariance2>), FitError> {
+    if beams.len() != points.len() {
+        return fit_circle(points, radius_m, range_sigma_m).map(|f| (f, None));
+    }
+    let (fit, at_c) = fit::<true>(points, beams, radius_m, range_sigma_m, &FitOptions::default())?;
+    Ok((fit, beam_noise_covariance(at_c.jtj, at_c.m, beam_sigma_m)))
+}
+
+/// The Levenberg–Marquardt iteration of SPEC §8 from [`initial_centre`]; with `BEAMS`, each
+/// pass also sums [`AtCentre::m`] over `beams` (as long as `points`). Returns the fit and the
+/// sums of the last accepted centre.
+fn fit<const BEAMS: bool>(
+    points: &[Vec2],
+    beams: &[Vec2],
+    radius_m: f64,
+    range_sigma_m: f64,
+    opts: &FitOptions,
+) -> Result<(CircleFit, AtCentre), FitError> {
     if !(radius_m.is_finite() && radius_m > 0.0) {
         return Err(FitError::InvalidParameter { name: "radius_m", value: radius_m });
     }
@@ -124,8 +176,9 @@ pub fn fit_circle_with(
     if !points.iter().all(|p| p.is_finite()) {
         return Err(FitError::NonFiniteInput);
     }
-    let mut c = initial_centre(points, radius_m)?;
-    let mut at_c = evaluate(points, c, radius_m);
+    let beams = if BEAMS { &beams[..points.len()] } else { beams };
+    let mut c = initial_centre(points, radius_m, opts.algebraic_start)?;
+    let mut at_c = evaluate::<BEAMS>(points, beams, c, radius_m);
     let mut lambda = opts.initial_damping;
     for iteration in 1..=opts.max_iterations {
         let mu = lambda * 0.5 * (at_c.jtj[0] + at_c.jtj[2]);
@@ -137,12 +190,12 @@ pub fn fit_circle_with(
         // shorter than the tolerance), and the covariance is that of the normal equations
         // at the centre it started from, at most the tolerance away.
         if step.norm() <= opts.step_tolerance_m.max(4.0 * f64::EPSILON * c.norm()) {
-            return finish(points.len(), c, step, &at_c, range_sigma_m, iteration);
+            return finish(points.len(), c, step, &at_c, range_sigma_m, iteration).map(|f| (f, at_c));
         }
         let trial = c + step;
         // One pass over the cloud per iteration: the trial's cost, and its normal
         // equations for the next iteration should it be accepted.
-        let at_trial = evaluate(points, trial, radius_m);
+        let at_trial = evaluate::<BEAMS>(points, beams, trial, radius_m);
         if at_trial.cost < at_c.cost {
             (c, at_c) = (trial, at_trial);
             lambda = (lambda * 0.1).max(1e-12);
@@ -151,6 +204,32 @@ pub fn fit_circle_with(
         }
     }
     Err(FitError::NoConvergence { iterations: opts.max_iterations })
+}
+
+/// σ² A⁻¹ M A⁻¹ for symmetric 2 × 2 A and M stored as (xx, xy, yy) (see
+/// [`fit_circle_beam_noise`]); `None` when A is too ill-conditioned to invert.
+fn beam_noise_covariance(a: [f64; 3], m: [f64; 3], sigma_m: f64) -> Option<[[f64; 2]; 2]> {
+    let s2 = sigma_m * sigma_m;
+    let m = [s2 * m[0], s2 * m[1], s2 * m[2]];
+    let det = a[0] * a[2] - a[1] * a[1];
+    if !(det.is_finite() && det > 1e-12 * (a[0] + a[2]).powi(2)) {
+        return None;
+    }
+    let inv = [a[2] / det, -a[1] / det, a[0] / det];
+    let mul = |p: [f64; 3], q: [f64; 3]| {
+        [
+            [p[0] * q[0] + p[1] * q[1], p[0] * q[1] + p[1] * q[2]],
+            [p[1] * q[0] + p[2] * q[1], p[1] * q[1] + p[2] * q[2]],
+        ]
+    };
+    let im = mul(inv, m);
+    let c = [
+        [im[0][0] * inv[0] + im[0][1] * inv[1], im[0][0] * inv[1] + im[0][1] * inv[2]],
+        [im[1][0] * inv[0] + im[1][1] * inv[1], im[1][0] * inv[1] + im[1][1] * inv[2]],
+    ];
+    let sym = 0.5 * (c[0][1] + c[1][0]);
+    let cov = [[c[0][0], sym], [sym, c[1][1]]];
+    cov.iter().flatten().all(|v| v.is_finite()).then_some(cov)
 }
 
 /// Solves the symmetric positive definite 2 × 2 system [[a, b], [b, d]] x = y by Cholesky;
@@ -174,25 +253,42 @@ fn solve_spd2([a, b, d]: [f64; 3], y: [f64; 2]) -> Option<Vec2> {
     x.is_finite().then_some(x)
 }
 
-/// SPEC §8: the cloud's mean pushed outward by R along the line of sight from X (the
-/// visible arc faces X, so the centre lies beyond it).
-fn initial_centre(points: &[Vec2], radius_m: f64) -> Result<Vec2, FitError> {
+/// The start of the iteration. SPEC §8's is the cloud's mean pushed outward by R along the
+/// line of sight from X (the visible arc faces X, so the centre lies beyond it); the
+/// algebraic (Kåsa) circle through the cloud is closer, and is taken when it lies within R
+/// of SPEC's start (on the same side of the arc, so the iteration reaches the same
+/// minimum). Both come from the same two passes (the mean; the scatter and the third
+/// moments about it): the minimum is SPEC §8's, only fewer iterations reach it (the
+/// algebraic centre is within the noise of the minimum, where SPEC's start is about
+/// 0.36 R beyond it on a half-circle arc; 2–3 iterations instead of 4–5).
+fn initial_centre(points: &[Vec2], radius_m: f64, algebraic_start: bool) -> Result<Vec2, FitError> {
     let n = points.len() as f64;
     let mean = points.iter().fold(Vec2::ZERO, |a, p| a + *p) * (1.0 / n);
     // The scatter matrix's eigenvalue ratio measures collinearity (λ_min = det / λ_max).
-    let (mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0);
+    let (mut sxx, mut sxy, mut syy, mut sxz, mut syz) = (0.0, 0.0, 0.0, 0.0, 0.0);
     for p in points {
         let d = *p - mean;
+        let z = d.x * d.x + d.y * d.y;
         (sxx, sxy, syy) = (sxx + d.x * d.x, sxy + d.x * d.y, syy + d.y * d.y);
+        (sxz, syz) = (sxz + d.x * z, syz + d.y * z);
     }
     let half_trace = 0.5 * (sxx + syy);
     let lambda_max = half_trace + (0.25 * (sxx - syy).powi(2) + sxy * sxy).sqrt();
-    let lambda_min = (sxx * syy - sxy * sxy) / lambda_max;
+    let det = sxx * syy - sxy * sxy;
+    let lambda_min = det / lambda_max;
     let distance = mean.norm();
     if !(lambda_max > 0.0 && lambda_min > 1e-12 * lambda_max && distance > 0.0) {
         return Err(FitError::Degenerate);
     }
-    Ok(mean + mean * (radius_m / distance))
+    let pushed = mean + mean * (radius_m / distance);
+    // Kåsa: minimise Σ (|u|² + D u_x + E u_y + F)² over (D, E, F), u = q − mean. Σ u = 0
+    // splits the normal equations: S (D, E)ᵀ = −(Σ u_x |u|², Σ u_y |u|²)ᵀ with S the
+    // scatter (positive definite here), and the centre is mean − (D, E)/2.
+    let (gx, gy) = (-sxz, -syz);
+    let (dd, ee) = ((syy * gx - sxy * gy) / det, (sxx * gy - sxy * gx) / det);
+    let algebraic = mean - Vec2::new(dd, ee) * 0.5;
+    let near = algebraic.is_finite() && (algebraic - pushed).norm() <= radius_m;
+    Ok(if algebraic_start && near { algebraic } else { pushed })
 }
 
 /// The cost and the normal equations at one centre.
@@ -203,45 +299,57 @@ struct AtCentre {
     jtj: [f64; 3],
     /// Jᵀr.
     jtr: [f64; 2],
+    /// Σ (u_k·d_k)² u_k u_kᵀ as (xx, xy, yy), d_k the beam of point k (zero unless the
+    /// pass was given the beams).
+    m: [f64; 3],
 }
 
 /// The cost Σ (|q_k − c| − R)² with JᵀJ and Jᵀr in one pass: the gradient of r_k in c is
 /// the unit vector from q_k to c, the distance's own quotient. A point at c contributes
-/// no gradient (the residual is not differentiable there).
+/// no gradient (the residual is not differentiable there). With `BEAMS`, also
+/// [`AtCentre::m`] from the same unit vectors and `beams[k]`.
 ///
 /// The sums run in [`LANES`] interleaved partial sums (point k into lane k mod 4, the
 /// lanes added in order at the end), so that the CPU overlaps the points' square roots and
 /// divisions instead of waiting on one chain of additions; the totals differ from one
 /// running sum by rounding only.
-fn evaluate(points: &[Vec2], c: Vec2, radius_m: f64) -> AtCentre {
-    // Per lane: cost, JᵀJ (xx, xy, yy), Jᵀr (x, y).
-    let mut acc = [[0.0f64; LANES]; 6];
-    let term = |q: &Vec2| {
-        let d = c - *q;
+fn evaluate<const BEAMS: bool>(points: &[Vec2], beams: &[Vec2], c: Vec2, radius_m: f64) -> AtCentre {
+    // Per lane: cost, JᵀJ (xx, xy, yy), Jᵀr (x, y), M (xx, xy, yy).
+    let mut acc = [[0.0f64; LANES]; 9];
+    let width = if BEAMS { 9 } else { 6 };
+    let term = |k: usize| {
+        let q = points[k];
+        let d = c - q;
         let dist = d.norm();
         let r = dist - radius_m;
         let inv = if dist > 0.0 { 1.0 / dist } else { 0.0 };
         let u = d * inv;
-        [r * r, u.x * u.x, u.x * u.y, u.y * u.y, u.x * r, u.y * r]
+        let (xx, xy, yy) = (u.x * u.x, u.x * u.y, u.y * u.y);
+        let w = if BEAMS {
+            let ud = u.dot(beams[k]);
+            ud * ud
+        } else {
+            0.0
+        };
+        [r * r, xx, xy, yy, u.x * r, u.y * r, w * xx, w * xy, w * yy]
     };
-    let chunks = points.chunks_exact(LANES);
-    let rest = chunks.remainder();
-    for chunk in chunks {
-        for (lane, q) in chunk.iter().enumerate() {
-            let t = term(q);
-            for (a, v) in acc.iter_mut().zip(t) {
+    let full = points.len() - points.len() % LANES;
+    for base in (0..full).step_by(LANES) {
+        for lane in 0..LANES {
+            let t = term(base + lane);
+            for (a, v) in acc.iter_mut().zip(t).take(width) {
                 a[lane] += v;
             }
         }
     }
-    for (lane, q) in rest.iter().enumerate() {
-        let t = term(q);
-        for (a, v) in acc.iter_mut().zip(t) {
+    for (lane, k) in (full..points.len()).enumerate() {
+        let t = term(k);
+        for (a, v) in acc.iter_mut().zip(t).take(width) {
             a[lane] += v;
         }
     }
-    let [cost, xx, xy, yy, rx, ry] = acc.map(|a| (a[0] + a[1]) + (a[2] + a[3]));
-    AtCentre { cost, jtj: [xx, xy, yy], jtr: [rx, ry] }
+    let [cost, xx, xy, yy, rx, ry, mxx, mxy, myy] = acc.map(|a| (a[0] + a[1]) + (a[2] + a[3]));
+    AtCentre { cost, jtj: [xx, xy, yy], jtr: [rx, ry], m: [mxx, mxy, myy] }
 }
 
 /// Interleaved partial sums of [`evaluate`].
@@ -573,5 +681,55 @@ mod tests {
         let line: Vec<Vec2> = (0..10).map(|k| Vec2::new(k as f64, 2.0 * k as f64)).collect();
         assert!(fit_circle_free(&line, 0.01).map_or(true, |f| f.radius_m > 1e6));
         assert_eq!(fit_circle_free(&pts[..2], 0.01).unwrap_err(), FitError::TooFewPoints { got: 2 });
+    }
+
+    /// The covariance of [`fit_circle_beam_noise`] computed apart, at the fitted centre,
+    /// as the estimator did before it was folded into the fit's passes.
+    fn beam_covariance_at(cloud: &[Vec2], beams: &[Vec2], centre: Vec2, sigma: f64) -> [[f64; 2]; 2] {
+        let (mut a, mut m) = ([0.0; 3], [0.0; 3]);
+        for (q, d) in cloud.iter().zip(beams) {
+            let u = (*q - centre) * (1.0 / (*q - centre).norm());
+            let w = u.dot(*d).powi(2);
+            let t = [u.x * u.x, u.x * u.y, u.y * u.y];
+            for i in 0..3 {
+                a[i] += t[i];
+                m[i] += w * t[i];
+            }
+        }
+        beam_noise_covariance(a, m, sigma).unwrap()
+    }
+
+    proptest! {
+        #[test]
+        fn the_algebraic_start_reaches_spec_s_minimum_in_fewer_iterations(
+            range in 8.0..210.0f64, bearing in -3.2..3.2f64, sigma in 0.001..0.1f64, seed in any::<u64>(),
+        ) {
+            let r = 5.0;
+            let centre = Vec2::from_angle(bearing) * range;
+            let mut rng = Xoshiro256PlusPlus::seed_from_u64(seed);
+            let cloud = visible_arc(centre, r, sigma, &mut rng);
+            prop_assume!(cloud.len() >= 3);
+            let spec = FitOptions { algebraic_start: false, ..FitOptions::default() };
+            let (a, b) = (fit_circle(&cloud, r, sigma).unwrap(), fit_circle_with(&cloud, r, sigma, &spec).unwrap());
+            prop_assert!((a.centre - b.centre).norm() < 1e-8, "{:?} against {:?}", a, b);
+            prop_assert!(a.iterations <= b.iterations, "{} against {}", a.iterations, b.iterations);
+            // The beams of the arc: the points' own directions from the lidar at X.
+            let beams: Vec<Vec2> = cloud.iter().map(|q| *q * (1.0 / q.norm())).collect();
+            let (f, cov) = fit_circle_beam_noise(&cloud, &beams, r, sigma, sigma).unwrap();
+            prop_assert_eq!(f, a);
+            let (cov, want) = (cov.unwrap(), beam_covariance_at(&cloud, &beams, f.centre, sigma));
+            for (g, w) in cov.iter().flatten().zip(want.iter().flatten()) {
+                prop_assert!((g - w).abs() <= 1e-5 * want[0][0].max(want[1][1]), "{:?} against {:?}", cov, want);
+            }
+        }
+    }
+
+    #[test]
+    fn mismatched_beams_fall_back_to_the_radial_covariance() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(4);
+        let cloud = visible_arc(Vec2::new(60.0, 10.0), 5.0, 0.02, &mut rng);
+        let (f, cov) = fit_circle_beam_noise(&cloud, &cloud[1..], 5.0, 0.02, 0.02).unwrap();
+        assert_eq!(f, fit_circle(&cloud, 5.0, 0.02).unwrap());
+        assert_eq!(cov, None);
     }
 }

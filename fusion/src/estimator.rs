@@ -41,7 +41,7 @@
 //! runs and finds a single target cluster that holds the whole cloud, that cluster is the
 //! cloud in its own order ([`crate::cluster`]), so the fit is again the same.
 
-use crate::circle_fit::{fit_circle, fit_circle_free};
+use crate::circle_fit::{fit_circle_beam_noise, fit_circle_free};
 use crate::cluster::{Clusters, LINK_BEAMS, MIN_LINK_M};
 use crate::ekf::{Ekf, EkfConfig, EkfError, InitSigmas, KnownTargetAccel, RangeBearing};
 use crate::guidance::TargetView;
@@ -502,10 +502,10 @@ const MAX_OBSTACLE_FIXES: usize = 256;
 /// measurement floors: the target's measurement, or `None`.
 fn target_fix(cfg: &EstimatorConfig, cloud: &[Vec2], beams: &[Vec2]) -> Option<RangeBearing> {
     let sigma = cfg.range_noise_m;
-    fit_circle(cloud, cfg.radius_m, sigma.max(1e-6))
+    fit_circle_beam_noise(cloud, beams, cfg.radius_m, sigma.max(1e-6), sigma)
         .ok()
-        .map(|mut f| {
-            if let Some(c) = beam_noise_covariance(cloud, beams, f.centre, sigma) {
+        .map(|(mut f, beam_cov)| {
+            if let Some(c) = beam_cov {
                 f.covariance = c;
             }
             f
@@ -552,72 +552,6 @@ fn gate_d2(ekf: &Ekf, z: &RangeBearing) -> Option<f64> {
     }
     let d2 = (d * nu[0] * nu[0] - 2.0 * b * nu[0] * nu[1] + a * nu[1] * nu[1]) / det;
     d2.is_finite().then_some(d2)
-}
-
-/// The first-order covariance of the least-squares centre when the noise is along each
-/// beam, not radial (SPEC §7–8): a beam's range noise σ moves its residual
-/// |q − c| − R by σ (u·d), with u the circle's outward normal at the point and d the beam
-/// direction, so Cov = A⁻¹ M A⁻¹ with A = Σ u uᵀ and M = Σ σ² (u·d)² u uᵀ. Grazing beams
-/// (u ⊥ d) carry little information about the centre; treating their noise as radial
-/// overstates the covariance by about 1.7 in the thesis geometry. `None` when A is singular.
-fn beam_noise_covariance(
-    cloud: &[Vec2],
-    beams: &[Vec2],
-    centre: Vec2,
-    sigma_m: f64,
-) -> Option<[[f64; 2]; 2]> {
-    // Σ u uᵀ and Σ (u·d)² u uᵀ in four interleaved partial sums (point k into lane k mod 4,
-    // added in order at the end) so that the points' square roots and divisions overlap;
-    // σ² multiplies M once.
-    let term = |q: &Vec2, d: &Vec2| {
-        let off = *q - centre;
-        let u = off * (1.0 / off.norm().max(f64::MIN_POSITIVE));
-        let ud = u.dot(*d);
-        let w = ud * ud;
-        [u.x * u.x, u.x * u.y, u.y * u.y, w * (u.x * u.x), w * (u.x * u.y), w * (u.y * u.y)]
-    };
-    let n = cloud.len().min(beams.len());
-    let (cloud, beams) = (&cloud[..n], &beams[..n]);
-    let mut acc = [[0.0f64; 4]; 6];
-    let (qs, ds) = (cloud.chunks_exact(4), beams.chunks_exact(4));
-    let (q_rest, d_rest) = (qs.remainder(), ds.remainder());
-    for (qc, dc) in qs.zip(ds) {
-        for lane in 0..4 {
-            let t = term(&qc[lane], &dc[lane]);
-            for (a, v) in acc.iter_mut().zip(t) {
-                a[lane] += v;
-            }
-        }
-    }
-    for (lane, (q, d)) in q_rest.iter().zip(d_rest).enumerate() {
-        let t = term(q, d);
-        for (a, v) in acc.iter_mut().zip(t) {
-            a[lane] += v;
-        }
-    }
-    let sum = acc.map(|l| (l[0] + l[1]) + (l[2] + l[3]));
-    let a = [sum[0], sum[1], sum[2]];
-    let s2 = sigma_m * sigma_m;
-    let m = [s2 * sum[3], s2 * sum[4], s2 * sum[5]];
-    let det = a[0] * a[2] - a[1] * a[1];
-    if !(det.is_finite() && det > 1e-12 * (a[0] + a[2]).powi(2)) {
-        return None;
-    }
-    let inv = [a[2] / det, -a[1] / det, a[0] / det];
-    // A⁻¹ M A⁻¹ for symmetric 2 × 2 matrices stored as (xx, xy, yy).
-    let mul = |p: [f64; 3], q: [f64; 3]| {
-        [
-            [p[0] * q[0] + p[1] * q[1], p[0] * q[1] + p[1] * q[2]],
-            [p[1] * q[0] + p[2] * q[1], p[1] * q[1] + p[2] * q[2]],
-        ]
-    };
-    let im = mul(inv, m);
-    let c = [
-        [im[0][0] * inv[0] + im[0][1] * inv[1], im[0][0] * inv[1] + im[0][1] * inv[2]],
-        [im[1][0] * inv[0] + im[1][1] * inv[1], im[1][0] * inv[1] + im[1][1] * inv[2]],
-    ];
-    let sym = 0.5 * (c[0][1] + c[1][0]);
-    Some([[c[0][0], sym], [sym, c[1][1]]])
 }
 
 #[cfg(test)]
