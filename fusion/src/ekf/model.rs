@@ -78,13 +78,17 @@ pub(super) fn model_in_frame(
         (a_r, a_t) = (a_r - k.accel_mps2 * s, a_t + k.accel_mps2 * c);
         (d_vr_dtheta, d_vt_dtheta) = (d_vr_dtheta + k.accel_mps2 * c, d_vt_dtheta + k.accel_mps2 * s);
     }
-    let mut f = [vr, vt / r, vt * vt / r + a_r, -vt * vr / r + a_t, 0.0];
-    let r2 = r * r;
+    // One division for every 1/r and 1/r² of f and F (each a product with 1/r instead of
+    // a quotient: rounding only; the model is evaluated at four RK4 stages every tick).
+    let inv_r = 1.0 / r;
+    let inv_r2 = inv_r * inv_r;
+    let (vt_r, vr_r) = (vt * inv_r, vr * inv_r);
+    let mut f = [vr, vt_r, vt * vt_r + a_r, -vt * vr_r + a_t, 0.0];
     let mut jac = [
         [0.0, 0.0, 1.0, 0.0, 0.0],
-        [-vt / r2, 0.0, 0.0, 1.0 / r, 0.0],
-        [-vt * vt / r2, d_vr_dtheta, 0.0, 2.0 * vt / r, 0.0],
-        [vt * vr / r2, d_vt_dtheta, -vt / r, -vr / r, 0.0],
+        [-vt * inv_r2, 0.0, 0.0, inv_r, 0.0],
+        [-vt * vt * inv_r2, d_vr_dtheta, 0.0, 2.0 * vt_r, 0.0],
+        [vt * vr * inv_r2, d_vt_dtheta, -vt_r, -vr_r, 0.0],
         [0.0; 5],
     ];
     if let Some(v_x) = v_x {
@@ -93,16 +97,20 @@ pub(super) fn model_in_frame(
         let (dvbr, dvbt) = ([0.0, q, 1.0, 0.0], [0.0, -p, 0.0, 1.0]);
         let s = Vec2::new(vbr, vbt).norm();
         if s >= MIN_TARGET_SPEED_MPS {
-            f[2] -= a_b * vbt / s;
-            f[3] += a_b * vbr / s;
+            // 1/s once: the quotients below are products with it (rounding only).
+            let inv_s = 1.0 / s;
+            let a_inv_s2 = a_b * (inv_s * inv_s);
+            let (nbr, nbt) = (vbr * inv_s, vbt * inv_s);
+            f[2] -= a_b * nbt;
+            f[3] += a_b * nbr;
             for j in 0..4 {
-                let ds = (vbr * dvbr[j] + vbt * dvbt[j]) / s;
+                let ds = (vbr * dvbr[j] + vbt * dvbt[j]) * inv_s;
                 // ∂(−a v_Bθ / s) and ∂(a v_Br / s).
-                jac[2][j] -= a_b * (dvbt[j] * s - vbt * ds) / (s * s);
-                jac[3][j] += a_b * (dvbr[j] * s - vbr * ds) / (s * s);
+                jac[2][j] -= (dvbt[j] * s - vbt * ds) * a_inv_s2;
+                jac[3][j] += (dvbr[j] * s - vbr * ds) * a_inv_s2;
             }
-            jac[2][4] = -vbt / s;
-            jac[3][4] = vbr / s;
+            jac[2][4] = -nbt;
+            jac[3][4] = nbr;
         }
     }
     (f, jac)
