@@ -277,3 +277,21 @@ fn with_a_cone_gate_the_gripping_law_waits_for_the_cage_and_the_end_agents_no_lo
     let r = run(&off);
     assert_eq!(r.outcome, "agent_collision", "without the gate: {r:?}");
 }
+
+#[test]
+fn the_closing_row_gives_back_the_speed_a_detour_cost_and_the_swarm_grips() {
+    // A field of the 3-obstacle campaign (run seed from `campaign.json`) where the swarm
+    // braked to under 1 m/s among the obstacles and, without the closing row, trailed the
+    // target at its own speed to the timeout (X's V_r ≥ 0 for the last 15 s).
+    let seed = 2_377_033_212_663_059_921;
+    let s = campaign_field("thesis-obstacles.toml", seed);
+    assert!(s.guidance.obstacle_closing_speed_mps > 0.0);
+    let r = run(&s);
+    assert_eq!(r.outcome, "contact", "{r:?}");
+    assert_eq!(r.contact_by_end_agent, Some(true), "{r:?}");
+    assert!(r.min_obstacle_clearance_m.is_some_and(|c| c > 0.0), "{r:?}");
+    let mut off = s.clone();
+    off.guidance.obstacle_closing_speed_mps = 0.0;
+    let r = run(&off);
+    assert_eq!(r.outcome, "timeout", "without the closing row: {r:?}");
+}

@@ -271,6 +271,11 @@ pub struct GuidanceSpec {
     pub obstacle_formation_horizon_s: f64,
     /// K_f of the formation row, σ ḃ_X ≥ −K_f (σ b_X − b*), 1/s (> 0).
     pub obstacle_formation_k: f64,
+    /// V_c of the closing row (fusion `guidance/avoid.rs` §4: while caging among obstacles,
+    /// X closes on the target at least this fast, V_r,X ≤ −V_c), m/s (≥ 0; 0 switches it off).
+    pub obstacle_closing_speed_mps: f64,
+    /// K_c of the closing row, V̇_r,X ≤ −K_c (V_r,X + V_c), 1/s (> 0).
+    pub obstacle_closing_k: f64,
 }
 
 /// The frame of `guidance.open_end_deg`.
@@ -429,6 +434,8 @@ impl Default for GuidanceSpec {
             obstacle_max_accel_mps2: 20.0,
             obstacle_formation_horizon_s: 0.0,
             obstacle_formation_k: 4.0,
+            obstacle_closing_speed_mps: 0.0,
+            obstacle_closing_k: 1.0,
         }
     }
 }

@@ -90,6 +90,7 @@ impl Scenario {
             ("guidance.obstacle_link_k", g.obstacle_link_k),
             ("guidance.obstacle_max_accel_mps2", g.obstacle_max_accel_mps2),
             ("guidance.obstacle_formation_k", g.obstacle_formation_k),
+            ("guidance.obstacle_closing_k", g.obstacle_closing_k),
             ("guidance.grip_range_m", g.grip_range_m),
             ("guidance.grip_cone_gate_m2", g.grip_cone_gate_m2),
         ] {
@@ -103,6 +104,7 @@ impl Scenario {
             ("guidance.grip_damping", g.grip_damping),
             ("guidance.obstacle_margin_m", g.obstacle_margin_m),
             ("guidance.obstacle_formation_horizon_s", g.obstacle_formation_horizon_s),
+            ("guidance.obstacle_closing_speed_mps", g.obstacle_closing_speed_mps),
         ] {
             if v < 0.0 {
                 return Err(invalid(k, format!("must be ≥ 0, got {v}")));
@@ -317,6 +319,8 @@ impl Scenario {
             ("guidance.obstacle_max_accel_mps2".into(), g.obstacle_max_accel_mps2),
             ("guidance.obstacle_formation_horizon_s".into(), g.obstacle_formation_horizon_s),
             ("guidance.obstacle_formation_k".into(), g.obstacle_formation_k),
+            ("guidance.obstacle_closing_speed_mps".into(), g.obstacle_closing_speed_mps),
+            ("guidance.obstacle_closing_k".into(), g.obstacle_closing_k),
             ("limits.min_speed_mps".into(), l.min_speed_mps),
             ("limits.max_speed_mps".into(), l.max_speed_mps),
             ("limits.max_accel_mps2".into(), l.max_accel_mps2),

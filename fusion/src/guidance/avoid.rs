@@ -225,6 +225,39 @@
 //!   a_X along two directions, and the rigid links carry it to every agent. The
 //!   finite-difference test checks −σ ḃ = A·U on X's true motion.
 //!
+//! # 4. X closing on the target (what gives back the speed a detour cost)
+//!
+//! The cone row of X (SPEC §5.1) sets only the *direction* of X's relative velocity: it
+//! drives y_X to w < 0, which SPEC §3 reads as a collision course only together with
+//! V_r,X < 0. Its minimum-norm solution asks for no more speed than that direction needs.
+//! In the empty world the agents start at twice the target's speed and never lose it; a
+//! formation that has braked round obstacles (a link row against an obstacle broadside to
+//! it is met by braking, and the rigid links carry that to every agent) keeps whatever
+//! speed it has left, and y_X can sit at w with V_r,X ≈ 0 or > 0: X trailing the target
+//! at its speed, or falling behind (issue 14's 3-obstacle campaign: 7 of the 8 timeouts
+//! of the perfect-state base, the agents at 4.3–5.0 m/s against the target's 5 for the
+//! last 15 s, V_r,X between −0.1 and +1.0 m/s). This row asks X to close at least at V_c:
+//!
+//! - **Threat**: V_r,X > −V_c, while caging and while gripping. While gripping the end
+//!   agents follow their own law (SPEC §6), so the row acts through the inner agents, which
+//!   keep their caging controls, and the end agents' link rows to their neighbours carry it
+//!   on. In the empty world X closes at 13–15 m/s up to contact (thesis-obstacles.toml,
+//!   13.75 s), so a V_c of a few m/s never binds there.
+//! - **Row**: V̇_r,X ≤ −K_c (V_r,X + V_c), one-sided. By SPEC §2 with O = X, T = B,
+//!   V̇_r,X = V_θ,X² / r_X + (a_B − a_X)·e_r, a_X = Σ λ_i a_i (SPEC §4) and
+//!   a_i·e_r = u_V,i cos(α_i − θ_X) − V_i u_α,i sin(α_i − θ_X) (SPEC §2 identity); the
+//!   target's a_B·e_r = −a_B sin(β − θ_X). So with A·U = −a_X·e_r:
+//!   - coefficient of u_α,i: λ_i V_i sin(α_i − θ_X);
+//!   - coefficient of u_V,i: −λ_i cos(α_i − θ_X);
+//!   - right side: −K_c (V_r,X + V_c) − V_θ,X² / r_X + a_B sin(β − θ_X),
+//!
+//!   and A·U ≤ rhs ⟺ V̇_r,X ≤ −K_c (V_r,X + V_c). The finite-difference test checks
+//!   V̇_r,X = V_θ,X² / r_X + a_B·e_r + A·U on the true motion of the agents and the target.
+//!   It is dense, as the cone row is, and it stands beside it at level 2: with the cone
+//!   row it fixes a_X along e_r and, through ẏ_X, along e_θ, which the caging rows leave
+//!   to the spare degree of freedom (2n − 1 rows for 2n unknowns, SPEC §5); every agent
+//!   gets the same acceleration along the line of sight through the rigid links.
+//!
 
 use super::rows::AgentFrame;
 use lasso_core::Vec2;
@@ -550,6 +583,70 @@ pub fn formation_miss_row(
         time_to_closest_s: -r * v_r / v2,
         r_m: r,
     })
+}
+
+/// The closing row of X on the target (§4 of the module docs), its coefficients written to
+/// a slice of 2n.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ClosingRow {
+    /// Right side −K_c (V_r,X + V_c) − V_θ,X² / r_X − a_B·e_r; A·U = −a_X·e_r.
+    pub rhs: f64,
+    /// V_r,X, m/s.
+    pub v_r_mps: f64,
+    /// V_c, m/s.
+    pub closing_speed_mps: f64,
+}
+
+impl ClosingRow {
+    /// X closes on the target more slowly than V_c.
+    pub fn threatens(&self) -> bool {
+        self.v_r_mps > -self.closing_speed_mps
+    }
+}
+
+/// The closing row (§4) of `frames` with weights `lambda` on the target `target`, with
+/// V_c = `closing_speed_mps` and K_c = `k_closing` (1/s), whether or not it threatens;
+/// `coef` (length 2 n) receives the coefficients (u_α,1, u_V,1, …).
+pub fn closing_row(
+    frames: &[AgentFrame],
+    lambda: &[f64],
+    target: &super::TargetView,
+    closing_speed_mps: f64,
+    k_closing: f64,
+    coef: &mut [f64],
+) -> Result<ClosingRow, AvoidError> {
+    debug_assert!(frames.len() == lambda.len() && coef.len() == 2 * frames.len());
+    let (mut x, mut v_x) = (Vec2::ZERO, Vec2::ZERO);
+    for (f, &l) in frames.iter().zip(lambda) {
+        x += f.position * l;
+        v_x += f.velocity * l;
+    }
+    let d = target.position - x;
+    let r = d.norm();
+    if r == 0.0 {
+        return Err(AvoidError::AtCentre);
+    }
+    let e_r = d * (1.0 / r);
+    let dv = target.velocity - v_x;
+    let (v_r, v_t) = (dv.dot(e_r), e_r.cross(dv));
+    // a_B·e_r: a_B normal to the target's velocity, to its left (SPEC §1).
+    let speed_b = target.velocity.norm();
+    let a_b_r = if speed_b > 0.0 {
+        let n_b = Vec2::new(-target.velocity.y, target.velocity.x) * (1.0 / speed_b);
+        target.lateral_accel_mps2 * n_b.dot(e_r)
+    } else {
+        0.0
+    };
+    for ((f, &l), c) in frames.iter().zip(lambda).zip(coef.chunks_exact_mut(2)) {
+        let (cs, sn) = f.phi(e_r);
+        c[0] = l * f.speed_mps * sn;
+        c[1] = -l * cs;
+    }
+    let rhs = -k_closing * (v_r + closing_speed_mps) - v_t * v_t / r - a_b_r;
+    if !rhs.is_finite() || !coef.iter().all(|c| c.is_finite()) {
+        return Err(AvoidError::NonFinite);
+    }
+    Ok(ClosingRow { rhs, v_r_mps: v_r, closing_speed_mps })
 }
 
 /// The chain-link-against-obstacle row (§2 of the module docs) with its geometry.

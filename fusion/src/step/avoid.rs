@@ -54,10 +54,23 @@
 //! the cone row waiting, other settings equal). Every agent of a formation under such a row
 //! carries the `AVOIDING` flag.
 //!
+//! **The closing row** (`avoid.rs` §4, `guidance.obstacle_closing_speed_mps` = V_c > 0, off
+//! by default): X is to close on the target at least at V_c, V̇_r,X ≤ −K_c (V_r,X + V_c). It is
+//! offered whenever V_r,X > −V_c (caging or gripping) in a world with obstacles, and enters as
+//! the others do (the solution without it breaks it), one-sided, last of level 2. The cone row
+//! sets only the direction of X's relative velocity (SPEC §3–§5), and a swarm that braked round
+//! obstacles kept the speed it had left: in issue 14's 3-obstacle campaign 7 of the 8 timeouts
+//! trailed the target at its own speed (V_r,X from −0.1 to +1 m/s for the last 15 s); with
+//! V_c = 4 m/s none timed out (93.0 → 96.5 % contact, perfect state). While gripping it acts
+//! through the inner agents, whose caging controls the end agents' link rows follow (SPEC §6);
+//! applied while caging only, 7 of the 8 timeouts remained (93.5 %), the formation slowing to
+//! the target's speed after the grip started 80 m off. A world without obstacles never sees
+//! it, so its hashes stay.
+//!
 //! The levels, first to last: (1) the entered agent and link rows and the rigid links of
 //! neighbours; (2) the entered formation rows (one-sided), the cone row (unless a formation
-//! row has entered) and the open end; (3) the braces, except those of the agents an entered agent
-//! row touches.
+//! row has entered), the open end and the entered closing row (one-sided); (3) the braces,
+//! except those of the agents an entered agent row touches.
 //!
 //! **Gripping**: the inner agents avoid through the caging system as while caging; each
 //! end agent's 2 × 2 grip system (graze, keep the link to its neighbour) becomes a
@@ -67,7 +80,7 @@
 
 use super::Fusion;
 use crate::guidance::avoid::{
-    AvoidParams, LinkFoot, ObstacleView, agent_miss_row, formation_miss_row, link_obstacle_row,
+    AvoidParams, LinkFoot, ObstacleView, agent_miss_row, closing_row, formation_miss_row, link_obstacle_row,
 };
 use crate::guidance::grip::{grip_rows_framed, saturate_graze};
 use crate::guidance::prioritised::PrioritisedSystem;
@@ -98,6 +111,10 @@ pub struct AvoidConfig {
     pub formation_horizon_s: f64,
     /// K_f of the formation rows, 1/s.
     pub formation_k: f64,
+    /// V_c of the closing row (`avoid.rs` §4), m/s; 0: no closing row.
+    pub closing_speed_mps: f64,
+    /// K_c of the closing row, 1/s.
+    pub closing_k: f64,
 }
 
 impl AvoidConfig {
@@ -118,6 +135,8 @@ impl AvoidConfig {
             max_accel_mps2: g.obstacle_max_accel_mps2,
             formation_horizon_s: g.obstacle_formation_horizon_s,
             formation_k: g.obstacle_formation_k,
+            closing_speed_mps: g.obstacle_closing_speed_mps,
+            closing_k: g.obstacle_closing_k,
         })
     }
 }
@@ -160,6 +179,10 @@ pub struct AvoidWorkspace {
     formation: Vec<(f64, bool)>,
     /// The entered formation rows in the order they are pushed.
     order: Vec<usize>,
+    /// The closing row (`avoid.rs` §4) when it threatens: 2 n coefficients.
+    closing_coef: Vec<f64>,
+    /// Its right side and whether it has entered.
+    closing: Option<(f64, bool)>,
 }
 
 /// Scratch compares equal (see `CagingWorkspace`).
@@ -197,8 +220,33 @@ impl AvoidWorkspace {
         self.frames.extend(agents.iter().map(AgentFrame::of));
         self.candidates.clear();
         self.formation.clear();
+        self.closing = None;
         let (max, params) = (cfg.max_accel_mps2, &cfg.params);
         let n = agents.len();
+        if cfg.closing_speed_mps > 0.0 {
+            self.closing_coef.resize(2 * n, 0.0);
+            if let Ok(row) = closing_row(
+                &self.frames,
+                lambda,
+                target,
+                cfg.closing_speed_mps,
+                cfg.closing_k,
+                &mut self.closing_coef,
+            ) && row.threatens()
+            {
+                // Capped as every row is: the row alone asks at most `max` of X.
+                let norm = self
+                    .closing_coef
+                    .chunks_exact(2)
+                    .zip(&self.frames)
+                    .map(|(c, f)| (c[0] / f.speed_mps).hypot(c[1]))
+                    .fold(0.0, f64::hypot);
+                let rhs = cap(row.rhs, norm, max);
+                if rhs.is_finite() {
+                    self.closing = Some((rhs, false));
+                }
+            }
+        }
         let target_edge_m = (target.position - x).norm() - target.radius_m;
         for o in self.views.iter() {
             if cfg.formation_horizon_s > 0.0 && (o.position - x).norm() < target_edge_m {
@@ -275,15 +323,24 @@ fn offer(candidates: &mut Vec<Candidate>, c: Candidate) {
     }
 }
 
-/// Marks the candidates and formation rows that `u` violates; returns whether any was newly
-/// marked.
+/// Marks the candidates, formation rows and the closing row that `u` violates; returns
+/// whether any was newly marked.
 fn mark_violated(
     candidates: &mut [Candidate],
     formation: &mut [(f64, bool)],
     coef: &[f64],
+    closing: &mut Option<(f64, bool)>,
+    closing_coef: &[f64],
     u: &[f64],
 ) -> bool {
     let mut any = false;
+    if let Some((rhs, active)) = closing
+        && !*active
+        && closing_coef.iter().zip(u).map(|(a, b)| a * b).sum::<f64>() > *rhs
+    {
+        *active = true;
+        any = true;
+    }
     for c in candidates.iter_mut().filter(|c| !c.active) {
         if c.lhs(u) > c.rhs {
             c.active = true;
@@ -330,6 +387,7 @@ impl Fusion {
     ) -> bool {
         avoid.candidates.clear();
         avoid.formation.clear();
+        avoid.closing = None;
         let n = agents.len();
         if avoid.views.is_empty() || n > crate::guidance::prioritised::AVOID_MAX_AGENTS {
             return false;
@@ -341,8 +399,9 @@ impl Fusion {
         avoid.system.reserve(most + avoid.views.len() + 2 * n, 2 * n);
         avoid.formation_coef.reserve((2 * n * avoid.views.len()).saturating_sub(avoid.formation_coef.len()));
         avoid.order.reserve(avoid.views.len().saturating_sub(avoid.order.len()));
+        avoid.closing_coef.reserve((2 * n).saturating_sub(avoid.closing_coef.len()));
         avoid.gather(agents, x, lambda, target, cfg);
-        !(avoid.candidates.is_empty() && avoid.formation.is_empty())
+        !(avoid.candidates.is_empty() && avoid.formation.is_empty() && avoid.closing.is_none())
     }
 
     /// The caging solution in `caging.u` (`free_ok`: whether it was solved) made to respect
@@ -358,18 +417,27 @@ impl Fusion {
         force: bool,
         flags: &mut [u32],
     ) -> bool {
-        if avoid.candidates.is_empty() && avoid.formation.is_empty() {
+        if avoid.candidates.is_empty() && avoid.formation.is_empty() && avoid.closing.is_none() {
             return false;
         }
         if free_ok {
-            if !mark_violated(&mut avoid.candidates, &mut avoid.formation, &avoid.formation_coef, &caging.u)
-                && !force
+            if !mark_violated(
+                &mut avoid.candidates,
+                &mut avoid.formation,
+                &avoid.formation_coef,
+                &mut avoid.closing,
+                &avoid.closing_coef,
+                &caging.u,
+            ) && !force
             {
                 return false;
             }
         } else {
             avoid.candidates.iter_mut().for_each(|c| c.active = true);
             avoid.formation.iter_mut().for_each(|f| f.1 = true);
+            if let Some(c) = avoid.closing.as_mut() {
+                c.1 = true;
+            }
         }
         let rows = &caging.system.rows;
         if rows.n_agents() != n {
@@ -405,6 +473,11 @@ impl Fusion {
             }
             let o = &rows.open_end;
             sys.push_pair(o.i, o.coef_i, o.j, o.coef_j, o.rhs);
+            // The closing row (`avoid.rs` §4), one-sided, last of level 2: it takes the
+            // degree of freedom the rows above leave.
+            if let Some((rhs, true)) = avoid.closing {
+                sys.push_upper(rhs).copy_from_slice(&avoid.closing_coef);
+            }
             // Level 3: the braces, except those of the agents an entered agent row touches: they
             // are released (virtual rows, as the grip phase releases its end braces), so
             // that the avoiding agent can give way without moving the whole rigid formation.
@@ -418,7 +491,14 @@ impl Fusion {
                 break;
             }
             solved = true;
-            if !mark_violated(&mut avoid.candidates, &mut avoid.formation, &avoid.formation_coef, &avoid.u) {
+            if !mark_violated(
+                &mut avoid.candidates,
+                &mut avoid.formation,
+                &avoid.formation_coef,
+                &mut avoid.closing,
+                &avoid.closing_coef,
+                &avoid.u,
+            ) {
                 break;
             }
         }
@@ -431,7 +511,7 @@ impl Fusion {
             flags[c.i] |= command_flags::AVOIDING;
             flags[c.j] |= command_flags::AVOIDING;
         }
-        if avoid.formation.iter().any(|f| f.1) {
+        if avoid.formation.iter().any(|f| f.1) || matches!(avoid.closing, Some((_, true))) {
             flags.iter_mut().for_each(|f| *f |= command_flags::AVOIDING);
         }
         true

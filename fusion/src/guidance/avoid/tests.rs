@@ -2,7 +2,7 @@
 //! random geometries with fixed seeds, and the threat and look-ahead gates.
 
 use super::*;
-use crate::guidance::AgentKin;
+use crate::guidance::{AgentKin, TargetView};
 use lasso_core::obstacle::segment_point_distance_m;
 use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
@@ -646,4 +646,93 @@ fn the_agent_row_alone_steers_an_agent_clear_of_an_obstacle_on_its_path() {
     assert!(without < 0.0, "the uncontrolled agent hits the disc (gap {without} m)");
     let with = pass_obstacle(true);
     assert!(with > 0.5 * params().margin_m, "the avoiding agent keeps most of the margin (gap {with} m)");
+}
+
+/// V_r of the target seen from X = Σ λ_i p_i, both on their true motion at `t`.
+fn closing_speed_at(movers: &[Mover], lambda: &[f64], target: &Mover, t: f64) -> f64 {
+    let (x, v_x) = formation_at(movers, lambda, t);
+    let (p_b, v_b) = target.at(t);
+    let d = p_b - x;
+    (v_b - v_x).dot(d * (1.0 / d.norm()))
+}
+
+#[test]
+fn the_closing_row_matches_a_finite_difference_of_x_s_closing_speed_over_random_formations() {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(17);
+    let (mut checked, mut threats, mut worst) = (0, 0, 0.0f64);
+    for k in 0..2000u32 {
+        let n = rng.random_range(3..9);
+        let centre = Vec2::new(rng.random_range(-30.0..30.0), rng.random_range(-30.0..30.0));
+        let heading = rng.random_range(-PI..PI);
+        let movers: Vec<Mover> = (0..n)
+            .map(|_| {
+                let p = centre + Vec2::new(rng.random_range(-15.0..15.0), rng.random_range(-15.0..15.0));
+                let mut m = random_mover(&mut rng, p);
+                m.heading_rad = heading + rng.random_range(-0.6..0.6);
+                m
+            })
+            .collect();
+        let raw: Vec<f64> = (0..n).map(|_| rng.random_range(0.2..1.0)).collect();
+        let total: f64 = raw.iter().sum();
+        let lambda: Vec<f64> = raw.iter().map(|w| w / total).collect();
+        let frames: Vec<AgentFrame> = movers.iter().map(Mover::frame).collect();
+        // The target: constant speed, turning at a_B / V_B (SPEC §1), 10 to 200 m off.
+        let (x, _) = formation_at(&movers, &lambda, 0.0);
+        let speed_b = rng.random_range(1.0..10.0);
+        let a_b = if k.is_multiple_of(3) { 0.0 } else { rng.random_range(-2.0..2.0) };
+        let target = Mover {
+            p: x + Vec2::from_angle(rng.random_range(-PI..PI)) * rng.random_range(10.0..200.0),
+            speed_mps: speed_b,
+            heading_rad: rng.random_range(-PI..PI),
+            u: [a_b / speed_b, 0.0],
+        };
+        let (p_b, v_b) = target.at(0.0);
+        let view = TargetView { position: p_b, velocity: v_b, lateral_accel_mps2: a_b, radius_m: 5.0 };
+        let mut coef = vec![0.0; 2 * n];
+        // K_c = 0, V_c = 0: the right side is −(V_θ² / r + a_B·e_r), the drift of V̇_r.
+        let row = closing_row(&frames, &lambda, &view, 0.0, 0.0, &mut coef).expect("a regular geometry");
+        let v_r0 = closing_speed_at(&movers, &lambda, &target, 0.0);
+        assert!((row.v_r_mps - v_r0).abs() <= 1e-9 * (1.0 + v_r0.abs()), "case {k}");
+        // V̇_r = V_θ² / r + a_B·e_r + A·U on the true motion.
+        let accel_x = movers.iter().zip(&lambda).map(|(m, l)| l * accel(m)).sum::<f64>() + a_b.abs();
+        let rel = (v_b - formation_at(&movers, &lambda, 0.0).1).norm();
+        let h = H * (rel / (accel_x + 1e-9)).min(1.0);
+        let fd = fd1(h, |t| closing_speed_at(&movers, &lambda, &target, t));
+        let au: f64 = coef.chunks_exact(2).zip(&movers).map(|(c, m)| c[0] * m.u[0] + c[1] * m.u[1]).sum();
+        let scale: f64 = coef
+            .chunks_exact(2)
+            .zip(&movers)
+            .map(|(c, m)| (c[0] * m.u[0]).abs() + (c[1] * m.u[1]).abs())
+            .sum::<f64>()
+            + row.rhs.abs();
+        let rounding = 1e-14 * (1.0 + v_r0.abs()) / h;
+        let err = (au - row.rhs - fd).abs() / (scale + rounding).max(1e-12);
+        assert!(err <= TOL_MISS, "case {k}: A·U − rhs = {} but V̇_r = {fd} (relative {err:e})", au - row.rhs);
+        worst = worst.max(err);
+        // With K_c and V_c the right side moves by −K_c (V_r + V_c), nothing else.
+        let (v_c, k_c) = (rng.random_range(0.0..8.0), rng.random_range(0.1..3.0));
+        let mut coef2 = vec![0.0; 2 * n];
+        let gated = closing_row(&frames, &lambda, &view, v_c, k_c, &mut coef2).expect("a regular geometry");
+        assert_eq!(coef, coef2, "case {k}");
+        let expected = row.rhs - k_c * (v_r0 + v_c);
+        assert!((gated.rhs - expected).abs() <= 1e-12 * (1.0 + expected.abs()), "case {k}");
+        assert_eq!(gated.threatens(), v_r0 > -v_c, "case {k}");
+        threats += usize::from(gated.threatens());
+        checked += 1;
+    }
+    eprintln!("closing row: {checked} formations, {threats} threats, worst relative error {worst:e}");
+    assert!(checked == 2000 && (300..=1900).contains(&threats), "{checked} checked, {threats} threats");
+}
+
+#[test]
+fn the_closing_row_refuses_x_on_the_target_s_centre() {
+    let m = Mover { p: Vec2::new(1.0, 2.0), speed_mps: 5.0, heading_rad: 0.3, u: [0.0; 2] };
+    let view = TargetView {
+        position: Vec2::new(1.0, 2.0),
+        velocity: Vec2::new(5.0, 0.0),
+        lateral_accel_mps2: 0.1,
+        radius_m: 5.0,
+    };
+    let mut coef = vec![0.0; 2];
+    assert_eq!(closing_row(&[m.frame()], &[1.0], &view, 3.0, 1.0, &mut coef), Err(AvoidError::AtCentre));
 }
