@@ -188,7 +188,10 @@ fn the_formation_rows_take_the_swarm_round_a_field_that_the_agent_rows_alone_do_
     // link rows alone do not get the swarm through (a timeout with `thesis-obstacles.toml`'s
     // other keys; agent 4 meets obstacle 3 with the thesis's).
     let seed = 6_171_588_188_964_279_465;
-    let s = campaign_field("thesis-obstacles.toml", seed);
+    let mut s = campaign_field("thesis-obstacles.toml", seed);
+    // The comparison this test was written for, before the closing row and the open-end
+    // floor (which get this field through without the formation rows too).
+    (s.guidance.obstacle_closing_speed_mps, s.guidance.grip_mouth_min_m) = (0.0, 0.0);
     assert!(s.guidance.obstacle_formation_horizon_s > 0.0);
     let (r, whole) = run_counting_whole_formation_avoiding(&s);
     assert_eq!(r.outcome, "contact", "{r:?}");
@@ -263,7 +266,9 @@ fn with_a_cone_gate_the_gripping_law_waits_for_the_cage_and_the_end_agents_no_lo
     // hold the cone row back: at the 80 m grip range X is still far off its cone
     // (y_X − w ≈ 110 m²), and the grip closed the open end short of the target, end agents 1
     // and 4 meeting 20 m from it.
-    let s = campaign_field("thesis-obstacles.toml", 7_048_330_478_196_480_187);
+    let mut s = campaign_field("thesis-obstacles.toml", 7_048_330_478_196_480_187);
+    // Without the open-end floor, which keeps these end agents apart without the gate too.
+    s.guidance.grip_mouth_min_m = 0.0;
     let gate = s.guidance.grip_cone_gate_m2;
     assert!(gate.is_finite());
     let (t, e, before) = grip_start_cone(&s);
@@ -281,9 +286,9 @@ fn with_a_cone_gate_the_gripping_law_waits_for_the_cage_and_the_end_agents_no_lo
 #[test]
 fn the_closing_row_gives_back_the_speed_a_detour_cost_and_the_swarm_grips() {
     // A field of the 3-obstacle campaign (run seed from `campaign.json`) where the swarm
-    // braked to under 1 m/s among the obstacles and, without the closing row, trailed the
-    // target at its own speed to the timeout (X's V_r ≥ 0 for the last 15 s).
-    let seed = 2_377_033_212_663_059_921;
+    // braked to 3–4 m/s among the obstacles and, without the closing row, trailed the
+    // target at its own speed to the timeout (X's V_r from −1 to +1 m/s for the last 18 s).
+    let seed = 9_011_209_950_440_093_829;
     let s = campaign_field("thesis-obstacles.toml", seed);
     assert!(s.guidance.obstacle_closing_speed_mps > 0.0);
     let r = run(&s);
@@ -294,4 +299,22 @@ fn the_closing_row_gives_back_the_speed_a_detour_cost_and_the_swarm_grips() {
     off.guidance.obstacle_closing_speed_mps = 0.0;
     let r = run(&off);
     assert_eq!(r.outcome, "timeout", "without the closing row: {r:?}");
+}
+
+#[test]
+fn the_open_end_floor_keeps_the_end_agents_apart_until_the_target_comes_in() {
+    // A field of the 3-obstacle campaign (run seed from `campaign.json`): the formation
+    // brakes for an obstacle while gripping and, without the floor, end agents 1 and 4 close
+    // the open end and meet with the target still about 20 m off.
+    let seed = 5_237_994_294_074_320_934;
+    let s = campaign_field("thesis-obstacles.toml", seed);
+    assert!(s.guidance.grip_mouth_min_m > 0.0);
+    let r = run(&s);
+    assert_eq!(r.outcome, "contact", "{r:?}");
+    assert!(r.min_obstacle_clearance_m.is_some_and(|c| c > 0.0), "{r:?}");
+    let mut off = s.clone();
+    off.guidance.grip_mouth_min_m = 0.0;
+    let r = run(&off);
+    assert_eq!(r.outcome, "agent_collision", "without the floor: {r:?}");
+    assert!(r.outcome_detail.as_deref().is_some_and(|d| d.contains("agents 1 and 4")), "{r:?}");
 }

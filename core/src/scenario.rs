@@ -276,6 +276,10 @@ pub struct GuidanceSpec {
     pub obstacle_closing_speed_mps: f64,
     /// K_c of the closing row, V̇_r,X ≤ −K_c (V_r,X + V_c), 1/s (> 0).
     pub obstacle_closing_k: f64,
+    /// r_min of the open-end floor (fusion `guidance/avoid.rs` §5: while gripping among
+    /// obstacles the end agents keep the open end at least this wide while the target's
+    /// centre is farther than this from its midpoint), m (≥ 0; 0 switches it off).
+    pub grip_mouth_min_m: f64,
 }
 
 /// The frame of `guidance.open_end_deg`.
@@ -436,6 +440,7 @@ impl Default for GuidanceSpec {
             obstacle_formation_k: 4.0,
             obstacle_closing_speed_mps: 0.0,
             obstacle_closing_k: 1.0,
+            grip_mouth_min_m: 0.0,
         }
     }
 }

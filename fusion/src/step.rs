@@ -628,8 +628,19 @@ impl Fusion {
                 // The caging assembly's frames of these agents: no sine or cosine in the link row.
                 let frames = Some(&ws.system.frames[..]);
                 let grip = grip_end_agent_framed(agents, frames, view, k, m, u_m, &self.cfg.grip).ok();
-                let avoided = self.cfg.avoid.is_some().then_some(()).and_then(|()| {
-                    Self::avoid_grip(&mut self.avoid, &self.cfg.grip, agents, frames, view, k, m, u_m, grip)
+                let avoided = self.cfg.avoid.as_ref().and_then(|acfg| {
+                    Self::avoid_grip(
+                        &mut self.avoid,
+                        acfg,
+                        &self.cfg.grip,
+                        agents,
+                        frames,
+                        view,
+                        k,
+                        m,
+                        u_m,
+                        grip,
+                    )
                 });
                 match (avoided, grip) {
                     (Some(uk), _) => {

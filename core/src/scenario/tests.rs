@@ -350,6 +350,8 @@ fn the_avoidance_keys_are_validated_and_name_themselves() {
         ("guidance.obstacle_closing_speed_mps", "-1"),
         ("guidance.obstacle_closing_speed_mps", "nan"),
         ("guidance.obstacle_closing_k", "0"),
+        ("guidance.grip_mouth_min_m", "-1"),
+        ("guidance.grip_mouth_min_m", "inf"),
         ("guidance.grip_range_m", "0"),
         ("guidance.grip_range_m", "nan"),
         ("guidance.grip_cone_gate_m2", "0"),

@@ -105,6 +105,7 @@ impl Scenario {
             ("guidance.obstacle_margin_m", g.obstacle_margin_m),
             ("guidance.obstacle_formation_horizon_s", g.obstacle_formation_horizon_s),
             ("guidance.obstacle_closing_speed_mps", g.obstacle_closing_speed_mps),
+            ("guidance.grip_mouth_min_m", g.grip_mouth_min_m),
         ] {
             if v < 0.0 {
                 return Err(invalid(k, format!("must be ≥ 0, got {v}")));
@@ -321,6 +322,7 @@ impl Scenario {
             ("guidance.obstacle_formation_k".into(), g.obstacle_formation_k),
             ("guidance.obstacle_closing_speed_mps".into(), g.obstacle_closing_speed_mps),
             ("guidance.obstacle_closing_k".into(), g.obstacle_closing_k),
+            ("guidance.grip_mouth_min_m".into(), g.grip_mouth_min_m),
             ("limits.min_speed_mps".into(), l.min_speed_mps),
             ("limits.max_speed_mps".into(), l.max_speed_mps),
             ("limits.max_accel_mps2".into(), l.max_accel_mps2),

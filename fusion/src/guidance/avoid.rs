@@ -258,6 +258,39 @@
 //!   to the spare degree of freedom (2n − 1 rows for 2n unknowns, SPEC §5); every agent
 //!   gets the same acceleration along the line of sight through the rigid links.
 //!
+//! # 5. The open end kept open while the target is still off (gripping among obstacles)
+//!
+//! From t_grip on each end agent grazes the target (SPEC §6) and the open end (1, n) closes
+//! at a rate set by the end agents' turn, not by the range. A formation that brakes for an
+//! obstacle while gripping (the rigid chain carries a link row's braking to every agent)
+//! keeps closing its open end while the target is still 20–35 m off, and the end agents meet
+//! short of it (issue 14's campaign: all 5 agent collisions of the perfect-state base were
+//! agents 1 and n). A roped cage that closes before the target is in it has failed, so the
+//! end agents are to keep the open end at least r_min wide while the target's centre is
+//! farther than r_min from the open end's midpoint: a one-sided second-order row, the
+//! link row's law (§2) on the open end's length, shared half and half by the two end agents
+//! (each solves its own 2 × 2 system, SPEC §6, without the other's command).
+//!
+//! With D = p_n − p_1, r = |D|, e = D / r, V_r = e·(v_n − v_1), V_θ = e × (v_n − v_1),
+//! SPEC §2 gives r̈ = V_θ² / r + e·(a_n − a_1). Asking r̈ ≥ −K₁ V_r − K₂ (r − r_min) of the
+//! pair, each end agent takes half:
+//!
+//! ```text
+//!   agent 1:   e·a_1 ≤ ½ (K₁ V_r + K₂ (r − r_min) + V_θ² / r)
+//!   agent n:  −e·a_n ≤ ½ (K₁ V_r + K₂ (r − r_min) + V_θ² / r)
+//! ```
+//!
+//! and the two together give the pair's law. With a_k·e = u_V,k cos(α_k − θ_1n)
+//! − V_k u_α,k sin(α_k − θ_1n) (SPEC §2 identity): agent 1's coefficients are
+//! (−V_1 sin(α_1 − θ_1n), cos(α_1 − θ_1n)), agent n's (V_n sin(α_n − θ_1n),
+//! −cos(α_n − θ_1n)), both with the right side above. The finite-difference test checks
+//! r̈ = V_θ² / r − (A_1·U_1 + A_n·U_n). **Threat**, as the link row's (§2): the target's
+//! centre farther than r_min from the midpoint, and closing (V_r < 0) with
+//! (r − r_min) / (−V_r) inside the horizon (≤ 0 once narrower than r_min), and sooner than
+//! the target's centre comes within r_min of the midpoint at its present rate ρ̇ (the open
+//! end may close as fast as the target comes in, not faster): (r − r_min)(−ρ̇) <
+//! (ρ − r_min)(−V_r), ρ the distance; always when the target does not come in (ρ̇ ≥ 0) or
+//! the open end is already narrower than r_min.
 
 use super::rows::AgentFrame;
 use lasso_core::Vec2;
@@ -647,6 +680,79 @@ pub fn closing_row(
         return Err(AvoidError::NonFinite);
     }
     Ok(ClosingRow { rhs, v_r_mps: v_r, closing_speed_mps })
+}
+
+/// The open-end floor rows (§5 of the module docs): one per end agent.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MouthRows {
+    /// Coefficients (u_α, u_V) of agent 1.
+    pub coef_first: [f64; 2],
+    /// Coefficients (u_α, u_V) of agent n.
+    pub coef_last: [f64; 2],
+    /// The right side of each, ½ (K₁ V_r + K₂ (r − r_min) + V_θ² / r), m/s².
+    pub rhs: f64,
+    /// The open end's length r, m.
+    pub length_m: f64,
+    /// V_r of the pair, m/s.
+    pub rate_mps: f64,
+    /// The target's centre to the open end's midpoint, m.
+    pub target_to_mouth_m: f64,
+    /// The rate of that distance, m/s (< 0: the target comes in).
+    pub target_to_mouth_rate_mps: f64,
+}
+
+impl MouthRows {
+    /// The target's centre farther than `min_m` from the midpoint, and the open end closing
+    /// on `min_m` within `horizon_s` at its present rate, and sooner than the target comes
+    /// within `min_m` of the midpoint at its present rate.
+    pub fn threatens(&self, min_m: f64, horizon_s: f64) -> bool {
+        let (gap, approach) = (self.length_m - min_m, self.target_to_mouth_m - min_m);
+        approach > 0.0
+            && self.rate_mps < 0.0
+            && gap <= -self.rate_mps * horizon_s
+            && (gap < 0.0
+                || self.target_to_mouth_rate_mps >= 0.0
+                || gap * -self.target_to_mouth_rate_mps < approach * -self.rate_mps)
+    }
+}
+
+/// The open-end floor rows (§5) of end agents `first` (1) and `last` (n) with floor `min_m`,
+/// gains `k1` (1/s) and `k2` (1/s²), against the target's centre `target`.
+pub fn mouth_rows(
+    first: &AgentFrame,
+    last: &AgentFrame,
+    target: &super::TargetView,
+    min_m: f64,
+    k1: f64,
+    k2: f64,
+) -> Result<MouthRows, AvoidError> {
+    let d = last.position - first.position;
+    let r = d.norm();
+    if r == 0.0 {
+        return Err(AvoidError::DegenerateLink);
+    }
+    let e = d * (1.0 / r);
+    let dv = last.velocity - first.velocity;
+    let (v_r, v_t) = (e.dot(dv), e.cross(dv));
+    let (c1, s1) = first.phi(e);
+    let (cn, sn) = last.phi(e);
+    let mid = first.position + d * 0.5;
+    let to_b = target.position - mid;
+    let rows = MouthRows {
+        coef_first: [-first.speed_mps * s1, c1],
+        coef_last: [last.speed_mps * sn, -cn],
+        rhs: 0.5 * (k1 * v_r + k2 * (r - min_m) + v_t * v_t / r),
+        length_m: r,
+        rate_mps: v_r,
+        target_to_mouth_m: (target.position - mid).norm(),
+        target_to_mouth_rate_mps: if to_b.norm() > 0.0 {
+            (target.velocity - (first.velocity + last.velocity) * 0.5).dot(to_b * (1.0 / to_b.norm()))
+        } else {
+            0.0
+        },
+    };
+    let finite = rows.coef_first.iter().chain(&rows.coef_last).chain([&rows.rhs]).all(|v| v.is_finite());
+    if finite { Ok(rows) } else { Err(AvoidError::NonFinite) }
 }
 
 /// The chain-link-against-obstacle row (§2 of the module docs) with its geometry.

@@ -77,10 +77,24 @@
 //! prioritised one over its own two controls — its avoidance rows and the link first, the
 //! graze row second — whenever its grip command violates one of its rows. The end agent
 //! grazes the target again as soon as the obstacle no longer threatens.
+//!
+//! **The open-end floor** (`avoid.rs` §5, `guidance.grip_mouth_min_m` = r_min > 0, off by
+//! default; only in a world with obstacles): each end agent's half of the row that keeps the
+//! open end at least r_min wide enters that prioritised system, after the link and before
+//! the graze row, when it threatens (the open end closing on r_min within the horizon and
+//! sooner than the target's centre comes within r_min of its midpoint) and the grip command
+//! breaks it. All 5 agent collisions of the 3-obstacle campaign's perfect-state base (with
+//! the closing row) were end agents 1 and n meeting 20–35 m short of the target after the
+//! formation braked for an obstacle while gripping; with r_min = 10 m (the target's
+//! diameter in the campaign bases) none remained (96.5 → 98.5 %; r_min 6 / 8 / 12 / 15 m:
+//! 99.0 / 98.5 / 98.5 / 98.5 %). A first gate without the comparison with the target's
+//! approach (only the closing within the horizon) held the open end in ordinary approaches
+//! too and gave 87–90 % for r_min ≥ 10 m (divergences of the 3-row grip system).
 
 use super::Fusion;
 use crate::guidance::avoid::{
     AvoidParams, LinkFoot, ObstacleView, agent_miss_row, closing_row, formation_miss_row, link_obstacle_row,
+    mouth_rows,
 };
 use crate::guidance::grip::{grip_rows_framed, saturate_graze};
 use crate::guidance::prioritised::PrioritisedSystem;
@@ -115,6 +129,8 @@ pub struct AvoidConfig {
     pub closing_speed_mps: f64,
     /// K_c of the closing row, 1/s.
     pub closing_k: f64,
+    /// r_min of the open-end floor while gripping (`avoid.rs` §5), m; 0: none.
+    pub mouth_min_m: f64,
 }
 
 impl AvoidConfig {
@@ -137,6 +153,7 @@ impl AvoidConfig {
             formation_k: g.obstacle_formation_k,
             closing_speed_mps: g.obstacle_closing_speed_mps,
             closing_k: g.obstacle_closing_k,
+            mouth_min_m: g.grip_mouth_min_m,
         })
     }
 }
@@ -524,6 +541,7 @@ impl Fusion {
     #[allow(clippy::too_many_arguments)]
     pub(super) fn avoid_grip(
         avoid: &mut AvoidWorkspace,
+        cfg: &AvoidConfig,
         grip: &crate::guidance::GripParams,
         agents: &[AgentKin],
         frames: Option<&[AgentFrame]>,
@@ -549,7 +567,19 @@ impl Fusion {
             c.active = c.touches(k) && violated(c);
             any |= c.active;
         }
-        if !any {
+        // The open-end floor (`avoid.rs` §5): k's half, when it threatens and `uk` breaks it.
+        let n = agents.len();
+        let mouth = (cfg.mouth_min_m > 0.0 && n >= 3)
+            .then(|| {
+                let (first, last) = (AgentFrame::of(&agents[0]), AgentFrame::of(&agents[n - 1]));
+                let p = &cfg.params;
+                mouth_rows(&first, &last, view, cfg.mouth_min_m, p.k1_link, p.k2_link).ok()
+            })
+            .flatten()
+            .filter(|m| m.threatens(cfg.mouth_min_m, cfg.params.horizon_s))
+            .map(|m| (if k == 0 { m.coef_first } else { m.coef_last }, m.rhs))
+            .filter(|(c, rhs)| uk.is_none_or(|u| c[0] * u[0] + c[1] * u[1] > *rhs));
+        if !any && mouth.is_none() {
             return None;
         }
         let (rows, y) = grip_rows_framed(agents, frames, view, k, m, u_m, grip).ok()?;
@@ -561,6 +591,9 @@ impl Fusion {
             sys.push_pair(0, own, 0, [0.0; 2], rhs);
         }
         sys.push_pair(0, rows[1], 0, [0.0; 2], y[1]);
+        if let Some((coef, rhs)) = mouth {
+            sys.push_pair(0, coef, 0, [0.0; 2], rhs);
+        }
         let graze = saturate_graze(rows[0], y[0], speed, grip.max_graze_accel_mps2);
         sys.push_pair(0, rows[0], 0, [0.0; 2], graze);
         sys.solve(&mut avoid.u).ok()?;

@@ -736,3 +736,77 @@ fn the_closing_row_refuses_x_on_the_target_s_centre() {
     let mut coef = vec![0.0; 2];
     assert_eq!(closing_row(&[m.frame()], &[1.0], &view, 3.0, 1.0, &mut coef), Err(AvoidError::AtCentre));
 }
+
+#[test]
+fn the_open_end_floor_rows_match_a_finite_difference_of_the_open_end_s_length() {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(18);
+    let (mut checked, mut threats, mut worst) = (0, 0, 0.0f64);
+    let length = |a: &Mover, b: &Mover, t: f64| (b.at(t).0 - a.at(t).0).norm();
+    for k in 0..4000u32 {
+        let p1 = Vec2::new(rng.random_range(-20.0..20.0), rng.random_range(-20.0..20.0));
+        let first = random_mover(&mut rng, p1);
+        let pn = p1 + Vec2::from_angle(rng.random_range(-PI..PI)) * rng.random_range(2.0..40.0);
+        let last = random_mover(&mut rng, pn);
+        let view = TargetView {
+            position: first.p + Vec2::new(rng.random_range(-60.0..60.0), rng.random_range(-60.0..60.0)),
+            velocity: Vec2::from_angle(rng.random_range(-PI..PI)) * rng.random_range(0.0..8.0),
+            lateral_accel_mps2: 0.0,
+            radius_m: 5.0,
+        };
+        let (min_m, k1, k2) =
+            (rng.random_range(2.0..15.0), rng.random_range(0.5..3.0), rng.random_range(0.2..2.0));
+        let rows = mouth_rows(&first.frame(), &last.frame(), &view, min_m, k1, k2).expect("a regular pair");
+        // The geometry against its definitions.
+        let r0 = length(&first, &last, 0.0);
+        assert!((rows.length_m - r0).abs() <= 1e-12 * r0, "case {k}");
+        let mid = |t: f64| (first.at(t).0 + last.at(t).0) * 0.5;
+        let rho = |t: f64| (view.position + view.velocity * t - mid(t)).norm();
+        assert!((rows.target_to_mouth_m - rho(0.0)).abs() <= 1e-9 * (1.0 + rho(0.0)), "case {k}");
+        let tau = (last.at(0.0).1 - first.at(0.0).1).norm() / (accel(&first) + accel(&last) + 1e-9);
+        let h = step_for(tau.min(0.1));
+        let rate = fd1(h, |t| length(&first, &last, t));
+        assert!(
+            (rows.rate_mps - rate).abs() <= 1e-7 * (1.0 + rate.abs()),
+            "case {k}: {} vs {rate}",
+            rows.rate_mps
+        );
+        let rho_rate = fd1(h, rho);
+        assert!(
+            (rows.target_to_mouth_rate_mps - rho_rate).abs() <= 1e-6 * (1.0 + rho_rate.abs()),
+            "case {k}"
+        );
+        // r̈ = V_θ² / r − (A_1·U_1 + A_n·U_n) on the true motion.
+        let second = fd2(h, |t| length(&first, &last, t));
+        let au = rows.coef_first[0] * first.u[0]
+            + rows.coef_first[1] * first.u[1]
+            + rows.coef_last[0] * last.u[0]
+            + rows.coef_last[1] * last.u[1];
+        let v_t2 = 2.0 * rows.rhs - k1 * rows.rate_mps - k2 * (rows.length_m - min_m);
+        let scale = accel(&first) + accel(&last) + v_t2.abs();
+        let rounding = 1e-15 * (1.0 + r0) / (h * h / 4.0);
+        let err = (v_t2 - au - second).abs() / (scale + rounding);
+        assert!(
+            err <= TOL_LINK,
+            "case {k}: V_θ²/r − A·U = {} but r̈ = {second} (relative {err:e})",
+            v_t2 - au
+        );
+        worst = worst.max(err);
+        // V_θ² / r from the definition: the right side holds the pair's law and nothing else.
+        let dv = last.at(0.0).1 - first.at(0.0).1;
+        let e = (last.p - first.p) * (1.0 / r0);
+        let v_t = e.cross(dv);
+        assert!((v_t2 - v_t * v_t / r0).abs() <= 1e-9 * (1.0 + v_t2.abs()), "case {k}");
+        // The threat: the target farther than r_min, the open end closing on r_min within the
+        // horizon, and sooner than the target comes in.
+        let (gap, approach) = (r0 - min_m, rho(0.0) - min_m);
+        let sooner = rows.target_to_mouth_rate_mps >= 0.0
+            || gap / -rows.rate_mps < approach / -rows.target_to_mouth_rate_mps;
+        let expected =
+            approach > 0.0 && rows.rate_mps < 0.0 && gap <= -rows.rate_mps * 4.0 && (gap < 0.0 || sooner);
+        assert_eq!(rows.threatens(min_m, 4.0), expected, "case {k}: {rows:?}");
+        threats += usize::from(expected);
+        checked += 1;
+    }
+    eprintln!("open-end floor: {checked} pairs, {threats} threats, worst relative error {worst:e}");
+    assert!(checked == 4000 && threats >= 200, "{checked} checked, {threats} threats");
+}
