@@ -238,7 +238,11 @@
 //! of the perfect-state base, the agents at 4.3–5.0 m/s against the target's 5 for the
 //! last 15 s, V_r,X between −0.1 and +1.0 m/s). This row asks X to close at least at V_c:
 //!
-//! - **Threat**: V_r,X > −V_c, while caging and while gripping. While gripping the end
+//! - **Threat**: V_r,X > −V_c, while the target lies outside the disc round X that holds
+//!   the formation, r_X > R + max_i |p_i − X| (inside it the cage is closing round the
+//!   target, and X on the target's centre has no line of sight: there the row asked X on
+//!   through the centre, and two runs of the campaign diverged at r_X < 1 m with the open end
+//!   torn to 60–170 m), while caging and while gripping. While gripping the end
 //!   agents follow their own law (SPEC §6), so the row acts through the inner agents, which
 //!   keep their caging controls, and the end agents' link rows to their neighbours carry it
 //!   on. In the empty world X closes at 13–15 m/s up to contact (thesis-obstacles.toml,

@@ -56,7 +56,8 @@
 //!
 //! **The closing row** (`avoid.rs` §4, `guidance.obstacle_closing_speed_mps` = V_c > 0, off
 //! by default): X is to close on the target at least at V_c, V̇_r,X ≤ −K_c (V_r,X + V_c). It is
-//! offered whenever V_r,X > −V_c (caging or gripping) in a world with obstacles, and enters as
+//! offered whenever V_r,X > −V_c (caging or gripping) in a world with obstacles while the
+//! target lies outside the disc round X that holds the formation, and enters as
 //! the others do (the solution without it breaks it), one-sided, last of level 2. The cone row
 //! sets only the direction of X's relative velocity (SPEC §3–§5), and a swarm that braked round
 //! obstacles kept the speed it had left: in issue 14's 3-obstacle campaign 7 of the 8 timeouts
@@ -87,7 +88,8 @@
 //! the closing row) were end agents 1 and n meeting 20–35 m short of the target after the
 //! formation braked for an obstacle while gripping; with r_min = 10 m (the target's
 //! diameter in the campaign bases) none remained (96.5 → 98.5 %; r_min 6 / 8 / 12 / 15 m:
-//! 99.0 / 98.5 / 98.5 / 98.5 %). A first gate without the comparison with the target's
+//! 99.0 / 98.5 / 98.5 / 98.5 %). The closing row's gate on the formation's disc then took
+//! two of the three remaining divergences (99.5 %; lidar 99.0 → 98.5 %, one new divergence). A first gate without the comparison with the target's
 //! approach (only the closing within the horizon) held the open end in ordinary approaches
 //! too and gave 87–90 % for r_min ≥ 10 m (divergences of the 3-row grip system).
 
@@ -240,7 +242,10 @@ impl AvoidWorkspace {
         self.closing = None;
         let (max, params) = (cfg.max_accel_mps2, &cfg.params);
         let n = agents.len();
-        if cfg.closing_speed_mps > 0.0 {
+        // The closing row only while the target is outside the disc round X that holds the
+        // formation (`avoid.rs` §4): inside it the grip closes the cage.
+        let reach = self.frames.iter().map(|f| (f.position - x).norm()).fold(0.0, f64::max);
+        if cfg.closing_speed_mps > 0.0 && (target.position - x).norm() > target.radius_m + reach {
             self.closing_coef.resize(2 * n, 0.0);
             if let Ok(row) = closing_row(
                 &self.frames,
