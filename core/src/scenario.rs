@@ -271,6 +271,15 @@ pub struct GuidanceSpec {
     pub obstacle_formation_horizon_s: f64,
     /// K_f of the formation row, σ ḃ_X ≥ −K_f (σ b_X − b*), 1/s (> 0).
     pub obstacle_formation_k: f64,
+    /// V_c of the closing row (fusion `guidance/avoid.rs` §4: while caging among obstacles,
+    /// X closes on the target at least this fast, V_r,X ≤ −V_c), m/s (≥ 0; 0 switches it off).
+    pub obstacle_closing_speed_mps: f64,
+    /// K_c of the closing row, V̇_r,X ≤ −K_c (V_r,X + V_c), 1/s (> 0).
+    pub obstacle_closing_k: f64,
+    /// r_min of the open-end floor (fusion `guidance/avoid.rs` §5: while gripping among
+    /// obstacles the end agents keep the open end at least this wide while the target's
+    /// centre is farther than this from its midpoint), m (≥ 0; 0 switches it off).
+    pub grip_mouth_min_m: f64,
 }
 
 /// The frame of `guidance.open_end_deg`.
@@ -429,6 +438,9 @@ impl Default for GuidanceSpec {
             obstacle_max_accel_mps2: 20.0,
             obstacle_formation_horizon_s: 0.0,
             obstacle_formation_k: 4.0,
+            obstacle_closing_speed_mps: 0.0,
+            obstacle_closing_k: 1.0,
+            grip_mouth_min_m: 0.0,
         }
     }
 }

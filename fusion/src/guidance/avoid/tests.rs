@@ -2,7 +2,7 @@
 //! random geometries with fixed seeds, and the threat and look-ahead gates.
 
 use super::*;
-use crate::guidance::AgentKin;
+use crate::guidance::{AgentKin, TargetView};
 use lasso_core::obstacle::segment_point_distance_m;
 use rand::rngs::Xoshiro256PlusPlus;
 use rand::{RngExt, SeedableRng};
@@ -646,4 +646,167 @@ fn the_agent_row_alone_steers_an_agent_clear_of_an_obstacle_on_its_path() {
     assert!(without < 0.0, "the uncontrolled agent hits the disc (gap {without} m)");
     let with = pass_obstacle(true);
     assert!(with > 0.5 * params().margin_m, "the avoiding agent keeps most of the margin (gap {with} m)");
+}
+
+/// V_r of the target seen from X = Σ λ_i p_i, both on their true motion at `t`.
+fn closing_speed_at(movers: &[Mover], lambda: &[f64], target: &Mover, t: f64) -> f64 {
+    let (x, v_x) = formation_at(movers, lambda, t);
+    let (p_b, v_b) = target.at(t);
+    let d = p_b - x;
+    (v_b - v_x).dot(d * (1.0 / d.norm()))
+}
+
+#[test]
+fn the_closing_row_matches_a_finite_difference_of_x_s_closing_speed_over_random_formations() {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(17);
+    let (mut checked, mut threats, mut worst) = (0, 0, 0.0f64);
+    for k in 0..2000u32 {
+        let n = rng.random_range(3..9);
+        let centre = Vec2::new(rng.random_range(-30.0..30.0), rng.random_range(-30.0..30.0));
+        let heading = rng.random_range(-PI..PI);
+        let movers: Vec<Mover> = (0..n)
+            .map(|_| {
+                let p = centre + Vec2::new(rng.random_range(-15.0..15.0), rng.random_range(-15.0..15.0));
+                let mut m = random_mover(&mut rng, p);
+                m.heading_rad = heading + rng.random_range(-0.6..0.6);
+                m
+            })
+            .collect();
+        let raw: Vec<f64> = (0..n).map(|_| rng.random_range(0.2..1.0)).collect();
+        let total: f64 = raw.iter().sum();
+        let lambda: Vec<f64> = raw.iter().map(|w| w / total).collect();
+        let frames: Vec<AgentFrame> = movers.iter().map(Mover::frame).collect();
+        // The target: constant speed, turning at a_B / V_B (SPEC §1), 10 to 200 m off.
+        let (x, _) = formation_at(&movers, &lambda, 0.0);
+        let speed_b = rng.random_range(1.0..10.0);
+        let a_b = if k.is_multiple_of(3) { 0.0 } else { rng.random_range(-2.0..2.0) };
+        let target = Mover {
+            p: x + Vec2::from_angle(rng.random_range(-PI..PI)) * rng.random_range(10.0..200.0),
+            speed_mps: speed_b,
+            heading_rad: rng.random_range(-PI..PI),
+            u: [a_b / speed_b, 0.0],
+        };
+        let (p_b, v_b) = target.at(0.0);
+        let view = TargetView { position: p_b, velocity: v_b, lateral_accel_mps2: a_b, radius_m: 5.0 };
+        let mut coef = vec![0.0; 2 * n];
+        // K_c = 0, V_c = 0: the right side is −(V_θ² / r + a_B·e_r), the drift of V̇_r.
+        let row = closing_row(&frames, &lambda, &view, 0.0, 0.0, &mut coef).expect("a regular geometry");
+        let v_r0 = closing_speed_at(&movers, &lambda, &target, 0.0);
+        assert!((row.v_r_mps - v_r0).abs() <= 1e-9 * (1.0 + v_r0.abs()), "case {k}");
+        // V̇_r = V_θ² / r + a_B·e_r + A·U on the true motion.
+        let accel_x = movers.iter().zip(&lambda).map(|(m, l)| l * accel(m)).sum::<f64>() + a_b.abs();
+        let rel = (v_b - formation_at(&movers, &lambda, 0.0).1).norm();
+        let h = H * (rel / (accel_x + 1e-9)).min(1.0);
+        let fd = fd1(h, |t| closing_speed_at(&movers, &lambda, &target, t));
+        let au: f64 = coef.chunks_exact(2).zip(&movers).map(|(c, m)| c[0] * m.u[0] + c[1] * m.u[1]).sum();
+        let scale: f64 = coef
+            .chunks_exact(2)
+            .zip(&movers)
+            .map(|(c, m)| (c[0] * m.u[0]).abs() + (c[1] * m.u[1]).abs())
+            .sum::<f64>()
+            + row.rhs.abs();
+        let rounding = 1e-14 * (1.0 + v_r0.abs()) / h;
+        let err = (au - row.rhs - fd).abs() / (scale + rounding).max(1e-12);
+        assert!(err <= TOL_MISS, "case {k}: A·U − rhs = {} but V̇_r = {fd} (relative {err:e})", au - row.rhs);
+        worst = worst.max(err);
+        // With K_c and V_c the right side moves by −K_c (V_r + V_c), nothing else.
+        let (v_c, k_c) = (rng.random_range(0.0..8.0), rng.random_range(0.1..3.0));
+        let mut coef2 = vec![0.0; 2 * n];
+        let gated = closing_row(&frames, &lambda, &view, v_c, k_c, &mut coef2).expect("a regular geometry");
+        assert_eq!(coef, coef2, "case {k}");
+        let expected = row.rhs - k_c * (v_r0 + v_c);
+        assert!((gated.rhs - expected).abs() <= 1e-12 * (1.0 + expected.abs()), "case {k}");
+        assert_eq!(gated.threatens(), v_r0 > -v_c, "case {k}");
+        threats += usize::from(gated.threatens());
+        checked += 1;
+    }
+    eprintln!("closing row: {checked} formations, {threats} threats, worst relative error {worst:e}");
+    assert!(checked == 2000 && (300..=1900).contains(&threats), "{checked} checked, {threats} threats");
+}
+
+#[test]
+fn the_closing_row_refuses_x_on_the_target_s_centre() {
+    let m = Mover { p: Vec2::new(1.0, 2.0), speed_mps: 5.0, heading_rad: 0.3, u: [0.0; 2] };
+    let view = TargetView {
+        position: Vec2::new(1.0, 2.0),
+        velocity: Vec2::new(5.0, 0.0),
+        lateral_accel_mps2: 0.1,
+        radius_m: 5.0,
+    };
+    let mut coef = vec![0.0; 2];
+    assert_eq!(closing_row(&[m.frame()], &[1.0], &view, 3.0, 1.0, &mut coef), Err(AvoidError::AtCentre));
+}
+
+#[test]
+fn the_open_end_floor_rows_match_a_finite_difference_of_the_open_end_s_length() {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(18);
+    let (mut checked, mut threats, mut worst) = (0, 0, 0.0f64);
+    let length = |a: &Mover, b: &Mover, t: f64| (b.at(t).0 - a.at(t).0).norm();
+    for k in 0..4000u32 {
+        let p1 = Vec2::new(rng.random_range(-20.0..20.0), rng.random_range(-20.0..20.0));
+        let first = random_mover(&mut rng, p1);
+        let pn = p1 + Vec2::from_angle(rng.random_range(-PI..PI)) * rng.random_range(2.0..40.0);
+        let last = random_mover(&mut rng, pn);
+        let view = TargetView {
+            position: first.p + Vec2::new(rng.random_range(-60.0..60.0), rng.random_range(-60.0..60.0)),
+            velocity: Vec2::from_angle(rng.random_range(-PI..PI)) * rng.random_range(0.0..8.0),
+            lateral_accel_mps2: 0.0,
+            radius_m: 5.0,
+        };
+        let (min_m, k1, k2) =
+            (rng.random_range(2.0..15.0), rng.random_range(0.5..3.0), rng.random_range(0.2..2.0));
+        let rows = mouth_rows(&first.frame(), &last.frame(), &view, min_m, k1, k2).expect("a regular pair");
+        // The geometry against its definitions.
+        let r0 = length(&first, &last, 0.0);
+        assert!((rows.length_m - r0).abs() <= 1e-12 * r0, "case {k}");
+        let mid = |t: f64| (first.at(t).0 + last.at(t).0) * 0.5;
+        let rho = |t: f64| (view.position + view.velocity * t - mid(t)).norm();
+        assert!((rows.target_to_mouth_m - rho(0.0)).abs() <= 1e-9 * (1.0 + rho(0.0)), "case {k}");
+        let tau = (last.at(0.0).1 - first.at(0.0).1).norm() / (accel(&first) + accel(&last) + 1e-9);
+        let h = step_for(tau.min(0.1));
+        let rate = fd1(h, |t| length(&first, &last, t));
+        assert!(
+            (rows.rate_mps - rate).abs() <= 1e-7 * (1.0 + rate.abs()),
+            "case {k}: {} vs {rate}",
+            rows.rate_mps
+        );
+        let rho_rate = fd1(h, rho);
+        assert!(
+            (rows.target_to_mouth_rate_mps - rho_rate).abs() <= 1e-6 * (1.0 + rho_rate.abs()),
+            "case {k}"
+        );
+        // r̈ = V_θ² / r − (A_1·U_1 + A_n·U_n) on the true motion.
+        let second = fd2(h, |t| length(&first, &last, t));
+        let au = rows.coef_first[0] * first.u[0]
+            + rows.coef_first[1] * first.u[1]
+            + rows.coef_last[0] * last.u[0]
+            + rows.coef_last[1] * last.u[1];
+        let v_t2 = 2.0 * rows.rhs - k1 * rows.rate_mps - k2 * (rows.length_m - min_m);
+        let scale = accel(&first) + accel(&last) + v_t2.abs();
+        let rounding = 1e-15 * (1.0 + r0) / (h * h / 4.0);
+        let err = (v_t2 - au - second).abs() / (scale + rounding);
+        assert!(
+            err <= TOL_LINK,
+            "case {k}: V_θ²/r − A·U = {} but r̈ = {second} (relative {err:e})",
+            v_t2 - au
+        );
+        worst = worst.max(err);
+        // V_θ² / r from the definition: the right side holds the pair's law and nothing else.
+        let dv = last.at(0.0).1 - first.at(0.0).1;
+        let e = (last.p - first.p) * (1.0 / r0);
+        let v_t = e.cross(dv);
+        assert!((v_t2 - v_t * v_t / r0).abs() <= 1e-9 * (1.0 + v_t2.abs()), "case {k}");
+        // The threat: the target farther than r_min, the open end closing on r_min within the
+        // horizon, and sooner than the target comes in.
+        let (gap, approach) = (r0 - min_m, rho(0.0) - min_m);
+        let sooner = rows.target_to_mouth_rate_mps >= 0.0
+            || gap / -rows.rate_mps < approach / -rows.target_to_mouth_rate_mps;
+        let expected =
+            approach > 0.0 && rows.rate_mps < 0.0 && gap <= -rows.rate_mps * 4.0 && (gap < 0.0 || sooner);
+        assert_eq!(rows.threatens(min_m, 4.0), expected, "case {k}: {rows:?}");
+        threats += usize::from(expected);
+        checked += 1;
+    }
+    eprintln!("open-end floor: {checked} pairs, {threats} threats, worst relative error {worst:e}");
+    assert!(checked == 4000 && threats >= 200, "{checked} checked, {threats} threats");
 }
