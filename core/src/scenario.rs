@@ -280,6 +280,10 @@ pub struct GuidanceSpec {
     /// obstacles the end agents keep the open end at least this wide while the target's
     /// centre is farther than this from its midpoint), m (≥ 0; 0 switches it off).
     pub grip_mouth_min_m: f64,
+    /// K₂ of the distance floor (fusion `guidance/avoid.rs` §6: an agent within the enlarged
+    /// disc's reach keeps d̈ ≥ −K₁ ḋ − K₂ d on its distance d to the enlarged disc's edge,
+    /// K₁ = 2 √K₂, one-sided), 1/s² (≥ 0; 0 switches it off).
+    pub obstacle_distance_k: f64,
 }
 
 /// The frame of `guidance.open_end_deg`.
@@ -441,6 +445,7 @@ impl Default for GuidanceSpec {
             obstacle_closing_speed_mps: 0.0,
             obstacle_closing_k: 1.0,
             grip_mouth_min_m: 0.0,
+            obstacle_distance_k: 0.0,
         }
     }
 }

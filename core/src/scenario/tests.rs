@@ -352,6 +352,8 @@ fn the_avoidance_keys_are_validated_and_name_themselves() {
         ("guidance.obstacle_closing_k", "0"),
         ("guidance.grip_mouth_min_m", "-1"),
         ("guidance.grip_mouth_min_m", "inf"),
+        ("guidance.obstacle_distance_k", "-1"),
+        ("guidance.obstacle_distance_k", "nan"),
         ("guidance.grip_range_m", "0"),
         ("guidance.grip_range_m", "nan"),
         ("guidance.grip_cone_gate_m2", "0"),

@@ -106,6 +106,7 @@ impl Scenario {
             ("guidance.obstacle_formation_horizon_s", g.obstacle_formation_horizon_s),
             ("guidance.obstacle_closing_speed_mps", g.obstacle_closing_speed_mps),
             ("guidance.grip_mouth_min_m", g.grip_mouth_min_m),
+            ("guidance.obstacle_distance_k", g.obstacle_distance_k),
         ] {
             if v < 0.0 {
                 return Err(invalid(k, format!("must be ≥ 0, got {v}")));
@@ -323,6 +324,7 @@ impl Scenario {
             ("guidance.obstacle_closing_speed_mps".into(), g.obstacle_closing_speed_mps),
             ("guidance.obstacle_closing_k".into(), g.obstacle_closing_k),
             ("guidance.grip_mouth_min_m".into(), g.grip_mouth_min_m),
+            ("guidance.obstacle_distance_k".into(), g.obstacle_distance_k),
             ("limits.min_speed_mps".into(), l.min_speed_mps),
             ("limits.max_speed_mps".into(), l.max_speed_mps),
             ("limits.max_accel_mps2".into(), l.max_accel_mps2),

@@ -295,6 +295,57 @@
 //! end may close as fast as the target comes in, not faster): (r − r_min)(−ρ̇) <
 //! (ρ − r_min)(−V_r), ρ the distance; always when the target does not come in (ρ̇ ≥ 0) or
 //! the open end is already narrower than r_min.
+//!
+//! # 6. The distance floor (what keeps a slow agent out of the margin)
+//!
+//! The agent row of §1b sets the *direction* of the agent's motion relative to the
+//! obstacle, through the miss b; it has no term in the distance itself, and its threat
+//! gate is the time to closest approach. A swarm that has braked to a crawl beside an
+//! obstacle (issue 14's 3-obstacle campaign, `--seed 3`: 5 of 7 obstacle collisions in the
+//! caging phase, every agent below 1–4 m/s) defeats both: at 0.2 m/s the closest approach
+//! of an agent 1 m from the enlarged disc is 5 s or more off (outside the horizon), and
+//! once the agent is inside R̄_o the miss |b| ≤ r < R̄_o < b* can never reach the
+//! reference, so the row asks its cap of a turn that, at V_i → 0, is a turn rate of
+//! tens of rad/s (the lateral coefficient is V_i times b's partials) and little motion:
+//! the agent chatters in heading and creeps in; when the formation accelerates again it is
+//! already past the margin. What is missing is a law on the distance, the point limit
+//! (μ → 0) of the link row of §2. With q = p_o − p_i, ρ = |q|, ν = q / ρ (towards the
+//! obstacle), the distance to the enlarged disc d = ρ − R̄_o, and V_r, V_θ of the obstacle
+//! seen from the agent (SPEC §2, O = agent i, T = obstacle o, a_o = 0):
+//!
+//! ```text
+//!   ḋ = V_r,   d̈ = V_θ² / ρ + ν·(a_o − a_i) = V_θ² / ρ − ν·a_i.
+//! ```
+//!
+//! The link row's second-order law, as a floor, d̈ ≥ −K₁ ḋ − K₂ (d − d_ref) (K₁ = 2 √K₂,
+//! critically damped, so that d never undershoots d_ref from a state that honours it),
+//! reads
+//!
+//! ```text
+//!   ν·a_i ≤ V_θ² / ρ + K₁ V_r + K₂ (d − d_ref),
+//! ```
+//!
+//! with ν·a_i = u_V,i (t_i·ν) + V_i u_α,i (t_i × ν) (SPEC §2 identity): coefficient of
+//! u_α,i V_i (t_i × ν) = −V_i sin(α_i − θ_io), of u_V,i t_i·ν = cos(α_i − θ_io); right
+//! side V_θ² / ρ + K₁ V_r + K₂ (d − d_ref). So A·U = V_θ² / ρ − d̈ (the finite-difference
+//! test checks d̈ = V_θ² / ρ − A·U). Unlike §1b's lateral coefficient the longitudinal
+//! one does not vanish with V_i: a crawling agent that heads in is made to brake, one that
+//! heads out to speed up, and one broadside to turn. d_ref = 0, the enlarged disc's edge.
+//!
+//! - **Threat**: the agent inside d_ref, i.e. inside the enlarged disc (d_ref = 0): the
+//!   floor is the backstop for the margin, and outside it the agent row of §1b, which
+//!   looks ahead and turns rather than brakes, does the avoiding alone. The caller takes it
+//!   one-sided: it enters only when the command without it breaks the floor, and then
+//!   beside the agent row, at level 1 (a far agent is never pulled towards the obstacle).
+//!   The link row's gate (closing on d_ref within the horizon) was tried and not kept: the
+//!   floor then binds on every approach, brakes the formation at the rigid links and
+//!   releases braces (issue 14's 3-obstacle campaign, seeds 1–5: 52–57 % contact with
+//!   K₂ = 1, 66–73 % with K₂ = 4, 86–93 % with K₂ = 36, against 93–99.5 % without the
+//!   floor), and so was a band d < 0.3 m or 1 m beyond the enlarged disc (fewer contacts,
+//!   no fewer collisions). K₂ is `guidance.obstacle_distance_k` (0, off, by default).
+//! - **Not kept either**: dropping the agent row of §1b inside the enlarged disc, where its
+//!   reference cannot be reached (seeds 1–5: 7–8 obstacle collisions against 3 with it).
+//! - **Degenerate**: ρ = 0 ([`AvoidError::AtCentre`], a collision already).
 
 use super::rows::AgentFrame;
 use lasso_core::Vec2;
@@ -544,6 +595,58 @@ pub fn agent_miss_row(
         y_m2: b * b - enlarged * enlarged,
         v_r_mps: v_r,
         time_to_closest_s: -r * v_r / v2,
+    })
+}
+
+/// The distance floor of an agent against an obstacle (§6 of the module docs).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AgentDistanceRow {
+    /// Coefficients (u_α, u_V) of the agent.
+    pub coef: [f64; 2],
+    /// Right side V_θ² / ρ + K₁ V_r + K₂ (d − d_ref); A·U = V_θ² / ρ − d̈, kept as A·U ≤ rhs.
+    pub rhs: f64,
+    /// d = ρ − R̄_o, m.
+    pub distance_m: f64,
+    /// ḋ = V_r, m/s.
+    pub distance_rate_mps: f64,
+    /// V_θ² / ρ, the part of d̈ the controls do not set, m/s².
+    pub drift_mps2: f64,
+}
+
+impl AgentDistanceRow {
+    /// Inside d_ref (§6: the floor is the backstop inside the margin; outside it the agent
+    /// row looks ahead).
+    pub fn threatens(&self, ref_m: f64) -> bool {
+        self.distance_m < ref_m
+    }
+}
+
+/// The distance floor of frame `f` against obstacle `o` (§6), with gains K₁, K₂ and the
+/// reference d_ref, whether or not it threatens.
+pub fn agent_distance_row(
+    f: &AgentFrame,
+    o: &ObstacleView,
+    params: &AvoidParams,
+    k1: f64,
+    k2: f64,
+) -> Result<AgentDistanceRow, AvoidError> {
+    let enlarged = o.radius_m + params.margin_m;
+    let rel = RelativeState::between(f.position, f.velocity, o.position, o.velocity);
+    if !rel.is_finite() || !enlarged.is_finite() || !f.speed_mps.is_finite() || !(k1 + k2).is_finite() {
+        return Err(AvoidError::NonFinite);
+    }
+    if rel.r_m == 0.0 {
+        return Err(AvoidError::AtCentre);
+    }
+    let nu = (o.position - f.position) * (1.0 / rel.r_m);
+    let distance = rel.r_m - enlarged;
+    let drift = rel.v_theta_mps * rel.v_theta_mps / rel.r_m;
+    Ok(AgentDistanceRow {
+        coef: [f.speed_mps * f.tangent.cross(nu), f.tangent.dot(nu)],
+        rhs: drift + k1 * rel.v_r_mps + k2 * (distance - params.link_clearance_ref_m),
+        distance_m: distance,
+        distance_rate_mps: rel.v_r_mps,
+        drift_mps2: drift,
     })
 }
 

@@ -68,6 +68,17 @@
 //! the target's speed after the grip started 80 m off. A world without obstacles never sees
 //! it, so its hashes stay.
 //!
+//! **The distance floor** (`avoid.rs` §6, `guidance.obstacle_distance_k` = K₂ > 0, off by
+//! default): an agent inside the enlarged disc is offered d̈ ≥ −K₁ ḋ − K₂ d on its distance
+//! d to the disc's edge (K₁ = 2 √K₂), just before its agent row, and it enters as the agent
+//! rows do (the solution without it breaks it), at level 1; its braces are released as for
+//! an agent row. The agent row sets only the direction of the relative motion: a swarm
+//! crawling beside an obstacle (issue 14's 3-obstacle campaign, `--seed 3`: 5 of the 7
+//! obstacle collisions, every agent below 1–4 m/s) asked its capped turn of an agent whose
+//! lateral coefficient V_i had nearly vanished and crept through the margin. With K₂ = 36
+//! (the campaign bases) obstacle collisions on seeds 1–5 fell from 14 to 3 (perfect state)
+//! and from 9 to 5 (lidar), contact 96.3 → 96.6 % and 96.0 → 96.4 % on average.
+//!
 //! The levels, first to last: (1) the entered agent and link rows and the rigid links of
 //! neighbours; (2) the entered formation rows (one-sided), the cone row (unless a formation
 //! row has entered), the open end and the entered closing row (one-sided); (3) the braces,
@@ -95,8 +106,8 @@
 
 use super::Fusion;
 use crate::guidance::avoid::{
-    AvoidParams, LinkFoot, ObstacleView, agent_miss_row, closing_row, formation_miss_row, link_obstacle_row,
-    mouth_rows,
+    AvoidParams, LinkFoot, ObstacleView, agent_distance_row, agent_miss_row, closing_row, formation_miss_row,
+    link_obstacle_row, mouth_rows,
 };
 use crate::guidance::grip::{grip_rows_framed, saturate_graze};
 use crate::guidance::prioritised::PrioritisedSystem;
@@ -133,6 +144,8 @@ pub struct AvoidConfig {
     pub closing_k: f64,
     /// r_min of the open-end floor while gripping (`avoid.rs` §5), m; 0: none.
     pub mouth_min_m: f64,
+    /// K₂ of the agents' distance floor (`avoid.rs` §6), 1/s² (K₁ = 2 √K₂); 0: none.
+    pub distance_k: f64,
 }
 
 impl AvoidConfig {
@@ -156,6 +169,7 @@ impl AvoidConfig {
             closing_speed_mps: g.obstacle_closing_speed_mps,
             closing_k: g.obstacle_closing_k,
             mouth_min_m: g.grip_mouth_min_m,
+            distance_k: g.obstacle_distance_k,
         })
     }
 }
@@ -296,6 +310,25 @@ impl AvoidWorkspace {
                 let outward = if away.norm() > 0.0 { away * (1.0 / away.norm()) } else { Vec2::ZERO };
                 // Moving with the obstacle (no approach), at its centre (the referee has
                 // called the collision), non-finite: no row.
+                // The distance floor (`avoid.rs` §6), beside the agent row.
+                if cfg.distance_k > 0.0
+                    && let Ok(row) =
+                        agent_distance_row(f, o, params, 2.0 * cfg.distance_k.sqrt(), cfg.distance_k)
+                    && row.threatens(params.link_clearance_ref_m)
+                {
+                    let norm = (row.coef[0] / f.speed_mps).hypot(row.coef[1]);
+                    offer(
+                        &mut self.candidates,
+                        Candidate {
+                            i,
+                            j: i,
+                            coef_i: row.coef,
+                            coef_j: [0.0; 2],
+                            rhs: cap(row.rhs, norm, max),
+                            active: false,
+                        },
+                    );
+                }
                 let Ok(row) = agent_miss_row(f, o, params, outward) else { continue };
                 if !row.threatens(params.horizon_s) {
                     continue;

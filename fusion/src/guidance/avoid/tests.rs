@@ -810,3 +810,81 @@ fn the_open_end_floor_rows_match_a_finite_difference_of_the_open_end_s_length() 
     eprintln!("open-end floor: {checked} pairs, {threats} threats, worst relative error {worst:e}");
     assert!(checked == 4000 && threats >= 200, "{checked} checked, {threats} threats");
 }
+
+/// The distance floor (§6): ḋ = V_r and d̈ = V_θ² / ρ − A·U on the true unicycle motion,
+/// against finite differences of d = |p_o − p_i| − R̄_o, over random geometries; the right
+/// side holds the floor's law and nothing else; and the threat is "inside the enlarged disc".
+#[test]
+fn the_distance_floor_matches_finite_differences_of_the_distance_over_random_geometries() {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(19);
+    let p = params();
+    let (mut checked, mut inside, mut worst) = (0, 0, 0.0f64);
+    for k in 0..4000u32 {
+        let (m, o) = random_agent_case(&mut rng, k as usize);
+        let (k1, k2) = (rng.random_range(0.5..12.0), rng.random_range(0.2..36.0));
+        let row = agent_distance_row(&m.frame(), &o, &p, k1, k2).expect("a regular geometry");
+        let dist = |t: f64| (obstacle_at(&o, t) - m.at(t).0).norm() - (o.radius_m + p.margin_m);
+        let d0 = dist(0.0);
+        assert!((row.distance_m - d0).abs() <= 1e-12 * (1.0 + d0.abs()), "case {k}");
+        let rel_speed = (o.velocity - m.frame().velocity).norm();
+        let rho = d0 + o.radius_m + p.margin_m;
+        let h = step_for((rho / (rel_speed + 1e-9)).min(m.speed_mps / (accel(&m) + 1e-9)));
+        let rate = fd1(h, dist);
+        assert!(
+            (row.distance_rate_mps - rate).abs() <= 1e-7 * (1.0 + rel_speed),
+            "case {k}: ḋ = {} but finite difference {rate}",
+            row.distance_rate_mps
+        );
+        let second = fd2(h, dist);
+        let terms = [row.coef[0] * m.u[0], row.coef[1] * m.u[1]];
+        let au: f64 = terms.iter().sum();
+        // The rounding of a Richardson second difference of a distance ρ: about 21 ε ρ / h²
+        // at worst, 4e-7 m/s² for ρ = 80 m at h = 1 ms (the obstacle 2–100 m off).
+        let rounding = 21.0 * f64::EPSILON * (1.0 + rho) / (h * h);
+        let scale = terms.iter().map(|x| x.abs()).sum::<f64>() + row.drift_mps2.abs();
+        let err = ((row.drift_mps2 - au - second).abs() - rounding).max(0.0) / scale;
+        assert!(
+            err <= TOL_LINK,
+            "case {k}: V_θ²/ρ − A·U = {} but d̈ = {second} (relative {err:e})",
+            row.drift_mps2 - au
+        );
+        worst = worst.max((row.drift_mps2 - au - second).abs() / (scale + rounding));
+        // The right side is the floor's law: A·U ≤ rhs ⟺ d̈ ≥ −K₁ ḋ − K₂ (d − d_ref).
+        let law = row.drift_mps2 + k1 * rate + k2 * (d0 - p.link_clearance_ref_m);
+        assert!((row.rhs - law).abs() <= 1e-6 * (1.0 + law.abs()), "case {k}: {} vs {law}", row.rhs);
+        assert_eq!(row.threatens(p.link_clearance_ref_m), d0 < p.link_clearance_ref_m, "case {k}");
+        inside += usize::from(row.threatens(p.link_clearance_ref_m));
+        checked += 1;
+    }
+    eprintln!("distance floor: {checked} geometries, {inside} inside, worst relative error d̈ {worst:e}");
+    assert!(inside >= 20, "{inside} geometries inside the enlarged disc");
+}
+
+/// Controls that hold the floor as an equality give its law on the true motion, and a wrong
+/// sign of the coefficients breaks it: d̈ = −K₁ ḋ − K₂ (d − d_ref) for the minimum-norm U.
+#[test]
+fn controls_on_the_distance_floor_give_its_second_order_law() {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(20);
+    let p = params();
+    let (k1, k2) = (12.0, 36.0);
+    for k in 0..500u32 {
+        let (mut m, o) = random_agent_case(&mut rng, 2 * k as usize);
+        let row = agent_distance_row(&m.frame(), &o, &p, k1, k2).expect("a regular geometry");
+        let n2 = row.coef[0] * row.coef[0] + row.coef[1] * row.coef[1];
+        m.u = [row.coef[0] * row.rhs / n2, row.coef[1] * row.rhs / n2];
+        let dist = |m: &Mover, t: f64| (obstacle_at(&o, t) - m.at(t).0).norm() - (o.radius_m + p.margin_m);
+        let rel_speed = (o.velocity - m.frame().velocity).norm();
+        let rho = row.distance_m + o.radius_m + p.margin_m;
+        let h = step_for((rho / (rel_speed + 1e-9)).min(m.speed_mps / (accel(&m) + 1e-9)));
+        let (d, rate, second) = (dist(&m, 0.0), fd1(h, |t| dist(&m, t)), fd2(h, |t| dist(&m, t)));
+        let want = -k1 * rate - k2 * (d - p.link_clearance_ref_m);
+        let scale = 1.0 + want.abs() + accel(&m) + 32.0 * f64::EPSILON * (1.0 + rho) / (h * h);
+        assert!((second - want).abs() <= 1e-5 * scale, "case {k}: d̈ = {second}, law {want}");
+        let mut wrong = m;
+        wrong.u = [-m.u[0], -m.u[1]];
+        let second = fd2(h, |t| dist(&wrong, t));
+        if row.rhs.abs() > 1.0 {
+            assert!((second - want).abs() > 1e-3 * scale, "case {k}: a flipped sign also gave the law");
+        }
+    }
+}
