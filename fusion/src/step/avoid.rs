@@ -238,6 +238,18 @@ fn cap(rhs: f64, norm_accel: f64, max_accel: f64) -> f64 {
     if norm_accel.is_finite() && rhs.abs() > limit { limit.copysign(rhs) } else { rhs }
 }
 
+/// The norm in acceleration space of a row's coefficients on the agents of `frames`
+/// (coefficients in (u_α, u_v) per agent: u_α's scaled by 1 / V_i), what [`cap`] takes.
+fn accel_norm(coef: &[f64], frames: &[AgentFrame]) -> f64 {
+    coef.chunks_exact(2).zip(frames).map(|(c, f)| (c[0] / f.speed_mps).hypot(c[1])).fold(0.0, f64::hypot)
+}
+
+/// A row on agent `i` alone (coefficients `coef` on its (u_α, u_v)), capped as every row is.
+fn single_agent_candidate(i: usize, f: &AgentFrame, coef: [f64; 2], rhs: f64, max_accel: f64) -> Candidate {
+    let rhs = cap(rhs, accel_norm(&coef, std::slice::from_ref(f)), max_accel);
+    Candidate { i, j: i, coef_i: coef, coef_j: [0.0; 2], rhs, active: false }
+}
+
 impl AvoidWorkspace {
     /// The threatening rows at this instant into `self.candidates`; `x` is the formation's
     /// virtual point (an agent's obstacle is to pass on the side away from it).
@@ -271,13 +283,7 @@ impl AvoidWorkspace {
             ) && row.threatens()
             {
                 // Capped as every row is: the row alone asks at most `max` of X.
-                let norm = self
-                    .closing_coef
-                    .chunks_exact(2)
-                    .zip(&self.frames)
-                    .map(|(c, f)| (c[0] / f.speed_mps).hypot(c[1]))
-                    .fold(0.0, f64::hypot);
-                let rhs = cap(row.rhs, norm, max);
+                let rhs = cap(row.rhs, accel_norm(&self.closing_coef, &self.frames), max);
                 if rhs.is_finite() {
                     self.closing = Some((rhs, false));
                 }
@@ -293,12 +299,7 @@ impl AvoidWorkspace {
                     && row.threatens(cfg.formation_horizon_s)
                 {
                     // Capped as every row is: the row alone asks at most `max` of X.
-                    let norm = coef
-                        .chunks_exact(2)
-                        .zip(&self.frames)
-                        .map(|(c, f)| (c[0] / f.speed_mps).hypot(c[1]))
-                        .fold(0.0, f64::hypot);
-                    let rhs = cap(row.rhs, norm, max);
+                    let rhs = cap(row.rhs, accel_norm(coef, &self.frames), max);
                     if rhs.is_finite() {
                         self.formation.push((rhs, false));
                     }
@@ -308,43 +309,21 @@ impl AvoidWorkspace {
             for (i, f) in self.frames.iter().enumerate() {
                 let away = f.position - x;
                 let outward = if away.norm() > 0.0 { away * (1.0 / away.norm()) } else { Vec2::ZERO };
-                // Moving with the obstacle (no approach), at its centre (the referee has
-                // called the collision), non-finite: no row.
                 // The distance floor (`avoid.rs` §6), beside the agent row.
                 if cfg.distance_k > 0.0
                     && let Ok(row) =
                         agent_distance_row(f, o, params, 2.0 * cfg.distance_k.sqrt(), cfg.distance_k)
                     && row.threatens(params.link_clearance_ref_m)
                 {
-                    let norm = (row.coef[0] / f.speed_mps).hypot(row.coef[1]);
-                    offer(
-                        &mut self.candidates,
-                        Candidate {
-                            i,
-                            j: i,
-                            coef_i: row.coef,
-                            coef_j: [0.0; 2],
-                            rhs: cap(row.rhs, norm, max),
-                            active: false,
-                        },
-                    );
+                    offer(&mut self.candidates, single_agent_candidate(i, f, row.coef, row.rhs, max));
                 }
+                // Moving with the obstacle (no approach), at its centre (the referee has
+                // called the collision), non-finite: no row.
                 let Ok(row) = agent_miss_row(f, o, params, outward) else { continue };
                 if !row.threatens(params.horizon_s) {
                     continue;
                 }
-                let norm = (row.coef[0] / f.speed_mps).hypot(row.coef[1]);
-                offer(
-                    &mut self.candidates,
-                    Candidate {
-                        i,
-                        j: i,
-                        coef_i: row.coef,
-                        coef_j: [0.0; 2],
-                        rhs: cap(row.rhs, norm, max),
-                        active: false,
-                    },
-                );
+                offer(&mut self.candidates, single_agent_candidate(i, f, row.coef, row.rhs, max));
             }
             for (i, w) in self.frames.windows(2).enumerate() {
                 // A foot outside the link is its end agent's (§2), the centre on the rope a
@@ -353,9 +332,8 @@ impl AvoidWorkspace {
                 if !row.threatens(params.link_clearance_ref_m, params.horizon_s) {
                     continue;
                 }
-                let norm = (row.coef_i[0] / w[0].speed_mps)
-                    .hypot(row.coef_i[1])
-                    .hypot((row.coef_j[0] / w[1].speed_mps).hypot(row.coef_j[1]));
+                let coef = [row.coef_i[0], row.coef_i[1], row.coef_j[0], row.coef_j[1]];
+                let norm = accel_norm(&coef, w);
                 offer(
                     &mut self.candidates,
                     Candidate {

@@ -254,6 +254,27 @@ fn the_miss_distance_row_matches_a_finite_difference_of_the_miss_over_random_geo
     assert!(checked >= 3900 && threats >= 900 && head_on >= 390, "{checked} checked, {threats} threats");
 }
 
+/// A random formation of 3 to 8 agents flying roughly one way, as a caging swarm does, with
+/// random weights λ summing to 1, and its agents' frames.
+fn random_formation(rng: &mut Xoshiro256PlusPlus) -> (Vec<Mover>, Vec<f64>, Vec<AgentFrame>) {
+    let n = rng.random_range(3..9);
+    let centre = Vec2::new(rng.random_range(-30.0..30.0), rng.random_range(-30.0..30.0));
+    let heading = rng.random_range(-PI..PI);
+    let movers: Vec<Mover> = (0..n)
+        .map(|_| {
+            let p = centre + Vec2::new(rng.random_range(-15.0..15.0), rng.random_range(-15.0..15.0));
+            let mut m = random_mover(rng, p);
+            m.heading_rad = heading + rng.random_range(-0.6..0.6);
+            m
+        })
+        .collect();
+    let raw: Vec<f64> = (0..n).map(|_| rng.random_range(0.2..1.0)).collect();
+    let total: f64 = raw.iter().sum();
+    let lambda: Vec<f64> = raw.iter().map(|w| w / total).collect();
+    let frames: Vec<AgentFrame> = movers.iter().map(Mover::frame).collect();
+    (movers, lambda, frames)
+}
+
 /// X = Σ λ_i p_i and v_X = Σ λ_i v_i of `movers` at `t` under their true motion.
 fn formation_at(movers: &[Mover], lambda: &[f64], t: f64) -> (Vec2, Vec2) {
     movers.iter().zip(lambda).fold((Vec2::ZERO, Vec2::ZERO), |(x, v), (m, &l)| {
@@ -275,22 +296,7 @@ fn the_formation_row_matches_a_finite_difference_of_x_s_miss_over_random_formati
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(16);
     let (mut checked, mut threats, mut worst) = (0, 0, 0.0f64);
     for k in 0..2000u32 {
-        let n = rng.random_range(3..9);
-        let centre = Vec2::new(rng.random_range(-30.0..30.0), rng.random_range(-30.0..30.0));
-        // A formation flying roughly one way, as a caging swarm does.
-        let heading = rng.random_range(-PI..PI);
-        let movers: Vec<Mover> = (0..n)
-            .map(|_| {
-                let p = centre + Vec2::new(rng.random_range(-15.0..15.0), rng.random_range(-15.0..15.0));
-                let mut m = random_mover(&mut rng, p);
-                m.heading_rad = heading + rng.random_range(-0.6..0.6);
-                m
-            })
-            .collect();
-        let raw: Vec<f64> = (0..n).map(|_| rng.random_range(0.2..1.0)).collect();
-        let total: f64 = raw.iter().sum();
-        let lambda: Vec<f64> = raw.iter().map(|w| w / total).collect();
-        let frames: Vec<AgentFrame> = movers.iter().map(Mover::frame).collect();
+        let (movers, lambda, frames) = random_formation(&mut rng);
         let (x, v_x) = formation_at(&movers, &lambda, 0.0);
         let velocity = Vec2::new(rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0));
         let radius_m = rng.random_range(0.5..5.0);
@@ -303,7 +309,7 @@ fn the_formation_row_matches_a_finite_difference_of_x_s_miss_over_random_formati
             x + Vec2::from_angle(rng.random_range(-PI..PI)) * rng.random_range(20.0..120.0)
         };
         let o = ObstacleView { position, velocity, radius_m };
-        let mut coef = vec![0.0; 2 * n];
+        let mut coef = vec![0.0; 2 * movers.len()];
         let row = match formation_miss_row(&frames, &lambda, &o, &params(), 4.0, &mut coef) {
             Ok(row) => row,
             Err(AvoidError::NoRelativeVelocity { .. }) => continue,
@@ -661,21 +667,7 @@ fn the_closing_row_matches_a_finite_difference_of_x_s_closing_speed_over_random_
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(17);
     let (mut checked, mut threats, mut worst) = (0, 0, 0.0f64);
     for k in 0..2000u32 {
-        let n = rng.random_range(3..9);
-        let centre = Vec2::new(rng.random_range(-30.0..30.0), rng.random_range(-30.0..30.0));
-        let heading = rng.random_range(-PI..PI);
-        let movers: Vec<Mover> = (0..n)
-            .map(|_| {
-                let p = centre + Vec2::new(rng.random_range(-15.0..15.0), rng.random_range(-15.0..15.0));
-                let mut m = random_mover(&mut rng, p);
-                m.heading_rad = heading + rng.random_range(-0.6..0.6);
-                m
-            })
-            .collect();
-        let raw: Vec<f64> = (0..n).map(|_| rng.random_range(0.2..1.0)).collect();
-        let total: f64 = raw.iter().sum();
-        let lambda: Vec<f64> = raw.iter().map(|w| w / total).collect();
-        let frames: Vec<AgentFrame> = movers.iter().map(Mover::frame).collect();
+        let (movers, lambda, frames) = random_formation(&mut rng);
         // The target: constant speed, turning at a_B / V_B (SPEC §1), 10 to 200 m off.
         let (x, _) = formation_at(&movers, &lambda, 0.0);
         let speed_b = rng.random_range(1.0..10.0);
@@ -688,7 +680,7 @@ fn the_closing_row_matches_a_finite_difference_of_x_s_closing_speed_over_random_
         };
         let (p_b, v_b) = target.at(0.0);
         let view = TargetView { position: p_b, velocity: v_b, lateral_accel_mps2: a_b, radius_m: 5.0 };
-        let mut coef = vec![0.0; 2 * n];
+        let mut coef = vec![0.0; 2 * movers.len()];
         // K_c = 0, V_c = 0: the right side is −(V_θ² / r + a_B·e_r), the drift of V̇_r.
         let row = closing_row(&frames, &lambda, &view, 0.0, 0.0, &mut coef).expect("a regular geometry");
         let v_r0 = closing_speed_at(&movers, &lambda, &target, 0.0);
@@ -711,7 +703,7 @@ fn the_closing_row_matches_a_finite_difference_of_x_s_closing_speed_over_random_
         worst = worst.max(err);
         // With K_c and V_c the right side moves by −K_c (V_r + V_c), nothing else.
         let (v_c, k_c) = (rng.random_range(0.0..8.0), rng.random_range(0.1..3.0));
-        let mut coef2 = vec![0.0; 2 * n];
+        let mut coef2 = vec![0.0; 2 * movers.len()];
         let gated = closing_row(&frames, &lambda, &view, v_c, k_c, &mut coef2).expect("a regular geometry");
         assert_eq!(coef, coef2, "case {k}");
         let expected = row.rhs - k_c * (v_r0 + v_c);
