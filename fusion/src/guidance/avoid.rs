@@ -347,10 +347,10 @@
 //!   reference cannot be reached (seeds 1–5: 7–8 obstacle collisions against 3 with it).
 //! - **Degenerate**: ρ = 0 ([`AvoidError::AtCentre`], a collision already).
 
-use super::rows::AgentFrame;
+use super::rows::{AgentFrame, LinkStabiliser, link_row_frames};
 use lasso_core::Vec2;
 use lasso_core::cone::{Cone, ConeError};
-use lasso_core::kinematics::RelativeState;
+use lasso_core::kinematics::{LineOfSight, RelativeState, weighted_sum};
 use lasso_core::obstacle::Obstacle;
 use thiserror::Error;
 
@@ -689,11 +689,8 @@ pub fn formation_miss_row(
     coef: &mut [f64],
 ) -> Result<FormationMissRow, AvoidError> {
     debug_assert!(frames.len() == lambda.len() && coef.len() == 2 * frames.len());
-    let (mut x, mut v_x) = (Vec2::ZERO, Vec2::ZERO);
-    for (f, &l) in frames.iter().zip(lambda) {
-        x += f.position * l;
-        v_x += f.velocity * l;
-    }
+    let x = weighted_sum(lambda, frames.iter().map(|f| f.position));
+    let v_x = weighted_sum(lambda, frames.iter().map(|f| f.velocity));
     let Miss { enlarged, r, v_r, v2, speed, b, db_dvt, db_dvr } = Miss::of(x, v_x, o, params)?;
     let dv_hat = (o.velocity - v_x) * (1.0 / speed);
     // ρ₊ and ρ₋: the largest δ_i × Δv̂ on either side.
@@ -756,19 +753,13 @@ pub fn closing_row(
     coef: &mut [f64],
 ) -> Result<ClosingRow, AvoidError> {
     debug_assert!(frames.len() == lambda.len() && coef.len() == 2 * frames.len());
-    let (mut x, mut v_x) = (Vec2::ZERO, Vec2::ZERO);
-    for (f, &l) in frames.iter().zip(lambda) {
-        x += f.position * l;
-        v_x += f.velocity * l;
-    }
-    let d = target.position - x;
-    let r = d.norm();
-    if r == 0.0 {
+    let x = weighted_sum(lambda, frames.iter().map(|f| f.position));
+    let v_x = weighted_sum(lambda, frames.iter().map(|f| f.velocity));
+    let los = LineOfSight::between(x, v_x, target.position, target.velocity);
+    if los.r_m == 0.0 {
         return Err(AvoidError::AtCentre);
     }
-    let e_r = d * (1.0 / r);
-    let dv = target.velocity - v_x;
-    let (v_r, v_t) = (dv.dot(e_r), e_r.cross(dv));
+    let (r, e_r, v_r, v_t) = (los.r_m, los.e_r, los.v_r_mps, los.v_theta_mps);
     // a_B·e_r: a_B normal to the target's velocity, to its left (SPEC §1).
     let speed_b = target.velocity.norm();
     let a_b_r = if speed_b > 0.0 {
@@ -833,25 +824,24 @@ pub fn mouth_rows(
     k1: f64,
     k2: f64,
 ) -> Result<MouthRows, AvoidError> {
-    let d = last.position - first.position;
-    let r = d.norm();
-    if r == 0.0 {
+    let los = LineOfSight::between(first.position, first.velocity, last.position, last.velocity);
+    if los.r_m == 0.0 {
         return Err(AvoidError::DegenerateLink);
     }
-    let e = d * (1.0 / r);
-    let dv = last.velocity - first.velocity;
-    let (v_r, v_t) = (e.dot(dv), e.cross(dv));
-    let (c1, s1) = first.phi(e);
-    let (cn, sn) = last.phi(e);
-    let mid = first.position + d * 0.5;
+    // The chain link's second-order row (SPEC §5, `rows::link_row_frames`) on the pair
+    // (1, n) with rest length r_min: A·U = r̈'s demand −K₁ ṙ − K₂ (r − r_min). The floor is
+    // that row as an upper bound on its negation, halved between the two end agents.
+    let stab = LinkStabiliser { kp: k2, kd: k1, rest_length_m: min_m };
+    let link = link_row_frames(&[*first, *last], 0, 1, Some(stab));
+    let mid = first.position + (last.position - first.position) * 0.5;
     let to_b = target.position - mid;
     let rows = MouthRows {
-        coef_first: [-first.speed_mps * s1, c1],
-        coef_last: [last.speed_mps * sn, -cn],
-        rhs: 0.5 * (k1 * v_r + k2 * (r - min_m) + v_t * v_t / r),
-        length_m: r,
-        rate_mps: v_r,
-        target_to_mouth_m: (target.position - mid).norm(),
+        coef_first: [-link.coef_i[0], -link.coef_i[1]],
+        coef_last: [-link.coef_j[0], -link.coef_j[1]],
+        rhs: -0.5 * link.rhs,
+        length_m: los.r_m,
+        rate_mps: los.v_r_mps,
+        target_to_mouth_m: to_b.norm(),
         target_to_mouth_rate_mps: if to_b.norm() > 0.0 {
             (target.velocity - (first.velocity + last.velocity) * 0.5).dot(to_b * (1.0 / to_b.norm()))
         } else {
