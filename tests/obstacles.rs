@@ -289,7 +289,11 @@ fn the_closing_row_gives_back_the_speed_a_detour_cost_and_the_swarm_grips() {
     // braked to 3–4 m/s among the obstacles and, without the closing row, trailed the
     // target at its own speed to the timeout (X's V_r from −1 to +1 m/s for the last 18 s).
     let seed = 9_011_209_950_440_093_829;
-    let s = campaign_field("thesis-obstacles.toml", seed);
+    let mut s = campaign_field("thesis-obstacles.toml", seed);
+    // The comparison this test was written for, before the one-sided rows and the links'
+    // stopping gain (with which this field also reaches contact without the closing row,
+    // at 29.21 s against 25.93 s with it).
+    (s.guidance.obstacle_rows_one_sided, s.guidance.obstacle_link_stop) = (0.0, 0.0);
     assert!(s.guidance.obstacle_closing_speed_mps > 0.0);
     let r = run(&s);
     assert_eq!(r.outcome, "contact", "{r:?}");
@@ -317,4 +321,43 @@ fn the_open_end_floor_keeps_the_end_agents_apart_until_the_target_comes_in() {
     let r = run(&off);
     assert_eq!(r.outcome, "agent_collision", "without the floor: {r:?}");
     assert!(r.outcome_detail.as_deref().is_some_and(|d| d.contains("agents 1 and 4")), "{r:?}");
+}
+
+#[test]
+fn one_sided_rows_let_the_most_demanding_turn_through_and_the_agent_misses_the_obstacle() {
+    // A field of the 3-obstacle campaign (`--seed 8`, run seed from `campaign.json`): agent 1
+    // runs head-on at 12 m/s into obstacle 3 while another obstacle's row also asks it to
+    // turn; both miss rows set only u_α, and as equalities the less demanding one, met first,
+    // held the turn (`step/avoid.rs`, one-sided rows).
+    let seed = 6_204_663_063_227_959_517;
+    let s = campaign_field("thesis-obstacles.toml", seed);
+    assert_eq!(s.guidance.obstacle_rows_one_sided, 1.0);
+    let r = run(&s);
+    assert_eq!(r.outcome, "contact", "{r:?}");
+    assert!(r.min_obstacle_clearance_m.is_some_and(|c| c > 0.0), "{r:?}");
+    let mut off = s.clone();
+    off.guidance.obstacle_rows_one_sided = 0.0;
+    let r = run(&off);
+    assert_eq!(r.outcome, "obstacle_collision", "as equalities: {r:?}");
+    assert!(r.outcome_detail.as_deref().is_some_and(|d| d.starts_with("agent 1 and obstacle 3")), "{r:?}");
+}
+
+#[test]
+fn the_stopping_gain_keeps_a_link_that_sweeps_onto_an_obstacle_out_of_its_disc() {
+    // A field of the 3-obstacle campaign (`--seed 3`, run seed from `campaign.json`): the
+    // foot of link (3, 4) slides in from beyond agent 4 at 7.44 s, 0.47 m from the margin
+    // and closing at 3.6 m/s; §2's fixed gain (K₂ = 1) overshoots by 1 m into the obstacle
+    // (`guidance/avoid.rs` §7). Compared with the rows as equalities, as before the keys.
+    let seed = 6_214_589_042_339_750_664;
+    let mut s = campaign_field("thesis-obstacles.toml", seed);
+    assert_eq!(s.guidance.obstacle_link_stop, 1.0);
+    s.guidance.obstacle_rows_one_sided = 0.0;
+    let r = run(&s);
+    assert_eq!(r.outcome, "contact", "{r:?}");
+    assert!(r.min_obstacle_clearance_m.is_some_and(|c| c > 0.0), "{r:?}");
+    let mut off = s.clone();
+    off.guidance.obstacle_link_stop = 0.0;
+    let r = run(&off);
+    assert_eq!(r.outcome, "obstacle_collision", "with the fixed gain: {r:?}");
+    assert!(r.outcome_detail.as_deref().is_some_and(|d| d.starts_with("link (3, 4)")), "{r:?}");
 }

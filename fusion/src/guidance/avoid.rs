@@ -346,6 +346,44 @@
 //! - **Not kept either**: dropping the agent row of §1b inside the enlarged disc, where its
 //!   reference cannot be reached (seeds 1–5: 7–8 obstacle collisions against 3 with it).
 //! - **Degenerate**: ρ = 0 ([`AvoidError::AtCentre`], a collision already).
+//!
+//! # 7. The link row's stopping gain (what keeps a link that enters fast out of the margin)
+//!
+//! The link row of §2 exists only while the foot of the perpendicular lies inside the
+//! segment. A link that pivots about an end agent that has just passed an obstacle sweeps
+//! onto it: its foot slides in from beyond the end (μ from > 1 down through 1) with the link
+//! already near the enlarged disc and closing fast. Issue 14's 3-obstacle campaign, `--seed
+//! 3`, run 6214589042339750664: the foot of link (3, 4) enters at 7.44 s with d = 0.47 m and
+//! ḋ ≈ −3.6 m/s. The row then asks exactly its law, d̈ = −K₁ ḋ − K₂ d with K₂ = 1, K₁ = 2,
+//! whose solution from there, e(t) = (e₀ + (ė₀ + ω e₀) t) e^(−ωt) (e = d − d_ref, ω = √K₂),
+//! has its least value at t = ė₀ / (ė₀ + ω e₀) = 1.15 s, e = −0.99 m: the referee's collision
+//! at 8.25 s, d = −1.00 m, to the centimetre. The law holds; its gain is too low for the state
+//! it is entered in.
+//!
+//! The critically damped law never carries e below 0 from (e₀ > 0, ė₀ < 0) exactly when
+//! ė₀ + ω e₀ ≥ 0 (then both terms of e(t) stay ≥ 0), that is ω ≥ −ė₀ / e₀. So the row takes
+//!
+//! ```text
+//!   ω = max(√K₂, c (−ḋ) / (d − d_ref))   while closing outside d_ref (ḋ < 0, d > d_ref),
+//!   ω = max(√K₂, √K₂,floor)              inside d_ref (d ≤ d_ref),
+//!   ω = √K₂                               otherwise,
+//!   right side  σ κ + 2 ω ḋ + ω² (d − d_ref)    (§2's with K₁ = 2 ω, K₂ = ω²),
+//! ```
+//!
+//! re-evaluated every tick, with c = `guidance.obstacle_link_stop` (0 keeps §2's gains) and
+//! K₂,floor the distance floor's gain (§6; inside the margin the link is held as firmly as
+//! an agent). Where the stopping term is the larger, ë = −2ωė − ω² e = (2c − c²) ė²/e, so
+//! r = ė/e obeys ṙ = (ë e − ė²)/e² = −(c − 1)² r². With c = 1, r and so ω stay constant: e
+//! decays like e^(−ωt) and d reaches d_ref only asymptotically, the demanded relative
+//! acceleration ė²/e being twice the constant deceleration that stops exactly at d_ref.
+//! With c ≠ 1, r runs off to −∞ in a finite time T, e ∝ (T − t)^(1/(c−1)²) reaches d_ref
+//! then, with a vanishing rate only for 1 < c < 2 and crossing it for c ≥ 2 (c = 2: ë = 0,
+//! the link coasts into the margin). So c = 1 is the value the derivation gives (the
+//! campaign: c = 1 / 1.5 / 2 with the one-sided rows, perfect state, seeds 1–8: 2 / 1 / 5
+//! obstacle collisions, 1567 / 1563 / 1562 contacts; lidar c = 1 / 1.5: 3 / 4, 1560 / 1554). The coefficients are §2's, unchanged (the gain
+//! enters only the right side), so §2's finite-difference test covers the row; the test of
+//! this section integrates the law from random entry states and checks that with c = 1 it
+//! never passes d_ref, and that with c = 2.5 it does. The cap of every row (`obstacle_max_accel_mps2`) still bounds the demand.
 
 use super::rows::{AgentFrame, LinkStabiliser, link_row_frames};
 use lasso_core::Vec2;
@@ -871,7 +909,31 @@ pub struct LinkObstacleRow {
     pub foot_fraction: f64,
 }
 
+/// ω of the link row's stopping gain (§7): `k2` is §2's K₂, `stop` the factor c (0: §2's
+/// gain), `k2_inside` the gain inside d_ref (the distance floor's), `e` = d − d_ref and
+/// `e_rate` = ḋ.
+pub fn link_stop_omega(k2: f64, stop: f64, k2_inside: f64, e: f64, e_rate: f64) -> f64 {
+    let base = k2.sqrt();
+    if stop <= 0.0 {
+        base
+    } else if e <= 0.0 {
+        base.max(k2_inside.sqrt())
+    } else if e_rate < 0.0 {
+        base.max(stop * (-e_rate) / e)
+    } else {
+        base
+    }
+}
+
 impl LinkObstacleRow {
+    /// The right side with the stopping gain of §7 (`stop` = c > 0; see [`link_stop_omega`]):
+    /// σ κ + 2 ω ḋ + ω² (d − d_ref).
+    pub fn stop_rhs(&self, k2: f64, stop: f64, k2_inside: f64, clearance_ref_m: f64) -> f64 {
+        let e = self.clearance_m - clearance_ref_m;
+        let w = link_stop_omega(k2, stop, k2_inside, e, self.clearance_rate_mps);
+        self.drift_mps2 + 2.0 * w * self.clearance_rate_mps + w * w * e
+    }
+
     /// Closing (ḋ < 0) with (d − d_ref) / (−ḋ) inside the horizon.
     pub fn threatens(&self, clearance_ref_m: f64, horizon_s: f64) -> bool {
         self.clearance_rate_mps < 0.0

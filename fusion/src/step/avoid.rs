@@ -79,6 +79,40 @@
 //! (the campaign bases) obstacle collisions on seeds 1–5 fell from 14 to 3 (perfect state)
 //! and from 9 to 5 (lidar), contact 96.3 → 96.6 % and 96.0 → 96.4 % on average.
 //!
+//! **One-sided agent and link rows** (`guidance.obstacle_rows_one_sided` = 1, 0 by
+//! default): the agent, distance-floor and link rows enter level 1 one-sided
+//! (`push_pair_upper`), the most demanding first, as the formation rows do. An agent's miss
+//! rows (§1b) have no speed coefficient (the miss of a static obstacle does not change with
+//! the speed along the heading), so two of them on one agent are the same direction, u_α:
+//! held as equalities the first fixes u_α and the second is dropped as dependent, even when
+//! it asks for more turn on the same side (issue 14's 3-obstacle campaign, `--seed 8`, run
+//! 6204663063227959517: agent 1 head-on at 12 m/s into obstacle 3, commanded
+//! u_α ≈ −0.1 rad/s from 4.5 s on, the turn an earlier obstacle's row asked, while obstacle
+//! 3's row, dropped as dependent, asked −1.8 rad/s at the last ticks; 0.04 m inside the disc
+//! at 5.28 s). One-sided, the most demanding is met and the less demanding one, already
+//! satisfied, is passed over. Measured with the links' stopping gain
+//! (`avoid.rs` §7, `guidance.obstacle_link_stop = 1`), the pair the campaign bases set:
+//! issue 14's 3-obstacle campaign, seeds 1–8 (1600 runs), perfect state 1545 → 1567
+//! contacts, obstacle collisions 5 → 2, divergences 38 → 18; lidar 1548 → 1560, 6 → 3,
+//! 33 → 23. Alone, the one-sided rows give 1557 contacts and 5 obstacle collisions (perfect),
+//! 1553 and 4 (lidar); the stopping gain alone 1552 and 3 (perfect), 1547 and 7 (lidar).
+//!
+//! **The acceleration guard** (`guidance.obstacle_round_max_accel_mps2` = a_g > 0, off by
+//! default): a round of the active set whose solution asks an agent for more than a_g
+//! (√((V_i u_α,i)² + u_V,i²)) is refused, and the last accepted round's solution stands (the
+//! free solution if the first round is refused). In issue 14's 3-obstacle campaign the last
+//! tick of several divergences is a round that a newly entered row made square and nearly
+//! singular: 3372629630858211625 (`--seed 3`, 17.51 s), the closing row entering beside a
+//! formation row, from ≤ 40 m/s² to 3 · 10³; 439344803247237886 (`--seed 2`, 18.04 s), the
+//! closing row again, from 22 to 546 m/s². A round refused this way leaves the rows it would
+//! have met unmet at that tick (their agents keep the `AVOIDING` flag). Measured and **not
+//! kept** (perfect state, seeds 1–8, 1600 runs; without it 1545 contacts, 5 obstacle
+//! collisions, 38 divergences): a_g 100 / 200 / 400 m/s² gives 1511 / 1543 / 1553 contacts,
+//! 30 / 18 / 10 obstacle collisions, 52 / 31 / 26 divergences; with the one-sided rows and
+//! the stopping gain below, a_g = 800 changes nothing (1567 contacts, 2 collisions, 18
+//! divergences). Refusing a round leaves the avoidance rows it entered unmet, and the agent
+//! then drives on into the obstacle.
+//!
 //! The levels, first to last: (1) the entered agent and link rows and the rigid links of
 //! neighbours; (2) the entered formation rows (one-sided), the cone row (unless a formation
 //! row has entered), the open end and the entered closing row (one-sided); (3) the braces,
@@ -146,6 +180,14 @@ pub struct AvoidConfig {
     pub mouth_min_m: f64,
     /// K₂ of the agents' distance floor (`avoid.rs` §6), 1/s² (K₁ = 2 √K₂); 0: none.
     pub distance_k: f64,
+    /// c of the link rows' stopping gain (`avoid.rs` §7); 0: §2's fixed gain.
+    pub link_stop: f64,
+    /// The prioritised solve's conditioning guard (`prioritised.rs`); 0: none.
+    pub solve_min_rho: f64,
+    /// The active set's acceleration guard (module documentation), m/s²; 0: none.
+    pub round_max_accel_mps2: f64,
+    /// Whether the agent, floor and link rows enter one-sided, most demanding first.
+    pub rows_one_sided: bool,
 }
 
 impl AvoidConfig {
@@ -170,6 +212,10 @@ impl AvoidConfig {
             closing_k: g.obstacle_closing_k,
             mouth_min_m: g.grip_mouth_min_m,
             distance_k: g.obstacle_distance_k,
+            link_stop: g.obstacle_link_stop,
+            solve_min_rho: g.obstacle_solve_min_rho,
+            round_max_accel_mps2: g.obstacle_round_max_accel_mps2,
+            rows_one_sided: g.obstacle_rows_one_sided == 1.0,
         })
     }
 }
@@ -216,6 +262,14 @@ pub struct AvoidWorkspace {
     closing_coef: Vec<f64>,
     /// Its right side and whether it has entered.
     closing: Option<(f64, bool)>,
+    /// The active set's acceleration guard of this tick (`AvoidConfig::round_max_accel_mps2`).
+    round_max_accel_mps2: f64,
+    /// The last round's solution that the guard accepted.
+    best: Vec<f64>,
+    /// Whether this tick's agent, floor and link rows enter one-sided.
+    one_sided: bool,
+    /// The entered level-1 rows in the order they are pushed when one-sided.
+    level1: Vec<usize>,
 }
 
 /// Scratch compares equal (see `CagingWorkspace`).
@@ -334,6 +388,12 @@ impl AvoidWorkspace {
                 }
                 let coef = [row.coef_i[0], row.coef_i[1], row.coef_j[0], row.coef_j[1]];
                 let norm = accel_norm(&coef, w);
+                // The stopping gain (`avoid.rs` §7), when configured.
+                let rhs = if cfg.link_stop > 0.0 {
+                    row.stop_rhs(params.k2_link, cfg.link_stop, cfg.distance_k, params.link_clearance_ref_m)
+                } else {
+                    row.rhs
+                };
                 offer(
                     &mut self.candidates,
                     Candidate {
@@ -341,7 +401,7 @@ impl AvoidWorkspace {
                         j: i + 1,
                         coef_i: row.coef_i,
                         coef_j: row.coef_j,
-                        rhs: cap(row.rhs, norm, max),
+                        rhs: cap(rhs, norm, max),
                         active: false,
                     },
                 );
@@ -433,6 +493,11 @@ impl Fusion {
         avoid.formation_coef.reserve((2 * n * avoid.views.len()).saturating_sub(avoid.formation_coef.len()));
         avoid.order.reserve(avoid.views.len().saturating_sub(avoid.order.len()));
         avoid.closing_coef.reserve((2 * n).saturating_sub(avoid.closing_coef.len()));
+        avoid.best.reserve((2 * n).saturating_sub(avoid.best.len()));
+        avoid.system.set_min_rho(cfg.solve_min_rho);
+        avoid.round_max_accel_mps2 = cfg.round_max_accel_mps2;
+        avoid.one_sided = cfg.rows_one_sided;
+        avoid.level1.reserve(most.saturating_sub(avoid.level1.len()));
         avoid.gather(agents, x, lambda, target, cfg);
         !(avoid.candidates.is_empty() && avoid.formation.is_empty() && avoid.closing.is_none())
     }
@@ -481,8 +546,25 @@ impl Fusion {
             let sys = &mut avoid.system;
             sys.begin(2 * n);
             // Level 1: the avoidance rows that entered, and the chain links.
-            for c in avoid.candidates.iter().filter(|c| c.active) {
-                sys.push_pair(c.i, c.coef_i, c.j, c.coef_j, c.rhs);
+            if avoid.one_sided {
+                // One-sided, the most demanding first (right side over norm, most negative
+                // first), as the formation rows (module documentation).
+                avoid.level1.clear();
+                avoid.level1.extend((0..avoid.candidates.len()).filter(|&k| avoid.candidates[k].active));
+                let demand = |k: usize| {
+                    let c = &avoid.candidates[k];
+                    let norm = c.coef_i.iter().chain(&c.coef_j).map(|v| v * v).sum::<f64>().sqrt();
+                    c.rhs / norm
+                };
+                avoid.level1.sort_by(|&a, &b| demand(a).total_cmp(&demand(b)));
+                for &k in &avoid.level1 {
+                    let c = &avoid.candidates[k];
+                    sys.push_pair_upper(c.i, c.coef_i, c.j, c.coef_j, c.rhs);
+                }
+            } else {
+                for c in avoid.candidates.iter().filter(|c| c.active) {
+                    sys.push_pair(c.i, c.coef_i, c.j, c.coef_j, c.rhs);
+                }
             }
             for p in rows.links.iter().filter(|p| p.i.abs_diff(p.j) == 1) {
                 sys.push_pair(p.i, p.coef_i, p.j, p.coef_j, p.rhs);
@@ -520,10 +602,23 @@ impl Fusion {
             for p in rows.links.iter().filter(|p| p.i.abs_diff(p.j) != 1 && !touched(p)) {
                 sys.push_pair(p.i, p.coef_i, p.j, p.coef_j, p.rhs);
             }
-            if sys.solve(&mut avoid.u).is_err() {
+            let rep = sys.solve(&mut avoid.u);
+            // The acceleration guard (module documentation): a round that asks an agent for
+            // more than the guard is refused; the previous round's solution stands.
+            let guard = avoid.round_max_accel_mps2;
+            let refused = rep.is_ok()
+                && guard > 0.0
+                && avoid
+                    .frames
+                    .iter()
+                    .enumerate()
+                    .any(|(i, f)| (f.speed_mps * avoid.u[2 * i]).hypot(avoid.u[2 * i + 1]) > guard);
+            if rep.is_err() || refused {
                 break;
             }
             solved = true;
+            avoid.best.clear();
+            avoid.best.extend_from_slice(&avoid.u);
             if !mark_violated(
                 &mut avoid.candidates,
                 &mut avoid.formation,
@@ -539,7 +634,7 @@ impl Fusion {
             return false;
         }
         caging.u.clear();
-        caging.u.extend_from_slice(&avoid.u);
+        caging.u.extend_from_slice(&avoid.best);
         for c in avoid.candidates.iter().filter(|c| c.active) {
             flags[c.i] |= command_flags::AVOIDING;
             flags[c.j] |= command_flags::AVOIDING;

@@ -880,3 +880,54 @@ fn controls_on_the_distance_floor_give_its_second_order_law() {
         }
     }
 }
+
+/// The stopping gain (§7): integrating d̈ = −2ω ḋ − ω² (d − d_ref), ω re-evaluated at every
+/// step as the row does, from random entry states (outside d_ref, closing) never carries d
+/// below d_ref with c = 1, and does with c = 2.5 (§7: c ≥ 2 crosses); §2's fixed gain
+/// follows its closed form, on the campaign's state too (run 6214589042339750664: e = 0.47 m,
+/// ė = −3.6 m/s: e_min ≈ −0.99 m).
+#[test]
+fn the_stopping_gain_never_carries_a_closing_link_past_its_reference() {
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(21);
+    let least = |k2: f64, stop: f64, e0: f64, v0: f64| {
+        let (mut e, mut v, dt) = (e0, v0, 1e-4);
+        let mut min = e;
+        for _ in 0..200_000 {
+            let w = link_stop_omega(k2, stop, 36.0, e, v);
+            // Semi-implicit Euler on the law the row asks.
+            v += dt * (-2.0 * w * v - w * w * e);
+            e += dt * v;
+            min = min.min(e);
+        }
+        min
+    };
+    let fixed = least(1.0, 0.0, 0.47, -3.6);
+    assert!((fixed + 0.99).abs() < 0.01, "§2's gain from the campaign's state: {fixed}");
+    assert!(least(1.0, 1.0, 0.47, -3.6) >= -1e-3, "the stopping gain from the campaign's state");
+    for k in 0..200 {
+        let e0 = rng.random_range(0.05..3.0);
+        let v0 = -rng.random_range(0.1..8.0);
+        let k2 = rng.random_range(0.25..16.0);
+        let min = least(k2, 1.0, e0, v0);
+        // The integration's own error: O(dt) of the state, far below a centimetre.
+        assert!(min >= -1e-3 * (1.0 + e0), "case {k}: e₀ {e0}, ė₀ {v0}, K₂ {k2}: e_min {min}");
+        // Where the stopping term binds from the start (ω₀ = −ė₀/e₀ > √K₂), c = 2.5 crosses.
+        if -v0 / e0 > 2.0 * k2.sqrt() {
+            assert!(least(k2, 2.5, e0, v0) < -1e-2, "case {k}: c = 2.5 should cross d_ref");
+        }
+        // §2's fixed gain against its closed form: e_min = (a / ω) e^(−1 + ω e₀ / a) with
+        // a = ė₀ + ω e₀ < 0, none below 0 otherwise.
+        let (w, a) = (k2.sqrt(), v0 + k2.sqrt() * e0);
+        let fixed = least(k2, 0.0, e0, v0);
+        if a < 0.0 {
+            let closed = (a / w) * (-1.0 + w * e0 / a).exp();
+            assert!((fixed - closed).abs() <= 1e-3 * (1.0 + e0), "case {k}: {fixed} against {closed}");
+        } else {
+            assert!(fixed >= -1e-3 * (1.0 + e0), "case {k}: {fixed}");
+        }
+    }
+    // Opening or inside d_ref: §2's gain, or the floor's inside.
+    assert_eq!(link_stop_omega(4.0, 1.0, 36.0, 1.0, 0.5), 2.0);
+    assert_eq!(link_stop_omega(4.0, 1.0, 36.0, -0.1, -0.5), 6.0);
+    assert_eq!(link_stop_omega(4.0, 0.0, 36.0, -0.1, -0.5), 2.0);
+}
