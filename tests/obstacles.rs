@@ -293,7 +293,7 @@ fn the_closing_row_gives_back_the_speed_a_detour_cost_and_the_swarm_grips() {
     // The comparison this test was written for, before the one-sided rows and the links'
     // stopping gain (with which this field also reaches contact without the closing row,
     // at 29.21 s against 25.93 s with it).
-    (s.guidance.obstacle_rows_one_sided, s.guidance.obstacle_link_stop) = (0.0, 0.0);
+    (s.guidance.obstacle_rows_one_sided, s.guidance.obstacle_link_stop) = (false, 0.0);
     assert!(s.guidance.obstacle_closing_speed_mps > 0.0);
     let r = run(&s);
     assert_eq!(r.outcome, "contact", "{r:?}");
@@ -331,12 +331,12 @@ fn one_sided_rows_let_the_most_demanding_turn_through_and_the_agent_misses_the_o
     // held the turn (`step/avoid.rs`, one-sided rows).
     let seed = 6_204_663_063_227_959_517;
     let s = campaign_field("thesis-obstacles.toml", seed);
-    assert_eq!(s.guidance.obstacle_rows_one_sided, 1.0);
+    assert!(s.guidance.obstacle_rows_one_sided);
     let r = run(&s);
     assert_eq!(r.outcome, "contact", "{r:?}");
     assert!(r.min_obstacle_clearance_m.is_some_and(|c| c > 0.0), "{r:?}");
     let mut off = s.clone();
-    off.guidance.obstacle_rows_one_sided = 0.0;
+    off.guidance.obstacle_rows_one_sided = false;
     let r = run(&off);
     assert_eq!(r.outcome, "obstacle_collision", "as equalities: {r:?}");
     assert!(r.outcome_detail.as_deref().is_some_and(|d| d.starts_with("agent 1 and obstacle 3")), "{r:?}");
@@ -351,7 +351,7 @@ fn the_stopping_gain_keeps_a_link_that_sweeps_onto_an_obstacle_out_of_its_disc()
     let seed = 6_214_589_042_339_750_664;
     let mut s = campaign_field("thesis-obstacles.toml", seed);
     assert_eq!(s.guidance.obstacle_link_stop, 1.0);
-    s.guidance.obstacle_rows_one_sided = 0.0;
+    s.guidance.obstacle_rows_one_sided = false;
     let r = run(&s);
     assert_eq!(r.outcome, "contact", "{r:?}");
     assert!(r.min_obstacle_clearance_m.is_some_and(|c| c > 0.0), "{r:?}");

@@ -291,19 +291,10 @@ pub struct GuidanceSpec {
     /// carry it past d_ref from its present state, and inside d_ref the distance floor's K₂
     /// when that is larger (0 switches it off).
     pub obstacle_link_stop: f64,
-    /// The prioritised solve's conditioning guard (fusion `guidance/prioritised.rs`): a row
-    /// whose part outside the rows before it has a norm below this (the rows are unit
-    /// vectors) is dropped as dependent, in (0, 1) (0 switches it off: only 1e-9 is).
-    pub obstacle_solve_min_rho: f64,
-    /// The active set's acceleration guard (fusion `step/avoid.rs`): a round of the
-    /// avoidance's active set whose solution asks an agent for more than this acceleration
-    /// is refused, and the previous round's solution stands (the free solution if it is the
-    /// first), m/s² (≥ 0; 0 switches it off).
-    pub obstacle_round_max_accel_mps2: f64,
     /// Whether the agent, distance-floor and link rows enter the prioritised solve one-sided
     /// (A·U ≤ y, the most demanding first, as the formation rows do; fusion `step/avoid.rs`)
-    /// instead of as equalities: 1 on, 0 off (the default).
-    pub obstacle_rows_one_sided: f64,
+    /// instead of as equalities (false, the default).
+    pub obstacle_rows_one_sided: bool,
 }
 
 /// The frame of `guidance.open_end_deg`.
@@ -467,9 +458,7 @@ impl Default for GuidanceSpec {
             grip_mouth_min_m: 0.0,
             obstacle_distance_k: 0.0,
             obstacle_link_stop: 0.0,
-            obstacle_solve_min_rho: 0.0,
-            obstacle_round_max_accel_mps2: 0.0,
-            obstacle_rows_one_sided: 0.0,
+            obstacle_rows_one_sided: false,
         }
     }
 }

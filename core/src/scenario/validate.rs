@@ -108,23 +108,10 @@ impl Scenario {
             ("guidance.grip_mouth_min_m", g.grip_mouth_min_m),
             ("guidance.obstacle_distance_k", g.obstacle_distance_k),
             ("guidance.obstacle_link_stop", g.obstacle_link_stop),
-            ("guidance.obstacle_round_max_accel_mps2", g.obstacle_round_max_accel_mps2),
         ] {
             if v < 0.0 {
                 return Err(invalid(k, format!("must be ≥ 0, got {v}")));
             }
-        }
-        if g.obstacle_rows_one_sided != 0.0 && g.obstacle_rows_one_sided != 1.0 {
-            return Err(invalid(
-                "guidance.obstacle_rows_one_sided",
-                format!("must be 0 or 1, got {}", g.obstacle_rows_one_sided),
-            ));
-        }
-        if !(0.0..1.0).contains(&g.obstacle_solve_min_rho) {
-            return Err(invalid(
-                "guidance.obstacle_solve_min_rho",
-                format!("must be in [0, 1), got {}", g.obstacle_solve_min_rho),
-            ));
         }
         let e = &self.estimation;
         if e.estimate_target_accel && e.known_target_accel {
@@ -340,9 +327,6 @@ impl Scenario {
             ("guidance.grip_mouth_min_m".into(), g.grip_mouth_min_m),
             ("guidance.obstacle_distance_k".into(), g.obstacle_distance_k),
             ("guidance.obstacle_link_stop".into(), g.obstacle_link_stop),
-            ("guidance.obstacle_solve_min_rho".into(), g.obstacle_solve_min_rho),
-            ("guidance.obstacle_round_max_accel_mps2".into(), g.obstacle_round_max_accel_mps2),
-            ("guidance.obstacle_rows_one_sided".into(), g.obstacle_rows_one_sided),
             ("limits.min_speed_mps".into(), l.min_speed_mps),
             ("limits.max_speed_mps".into(), l.max_speed_mps),
             ("limits.max_accel_mps2".into(), l.max_accel_mps2),

@@ -57,25 +57,22 @@
 //! put last in an order the caller chooses (those the threatened agents use go last, so
 //! they are the ones given up).
 //!
-//! **Conditioning guard** (`guidance.obstacle_solve_min_rho` = ρ_min, 0 by default: off).
-//! Damping bounds a nearly dependent row's step by |y_k − Σ c_j z_j| / (2λ), 25 times its
-//! normalised residual, and in control space: a row whose remainder r lies along an agent's
-//! u_V with a small coefficient (a link row whose foot is near one end, μ ≈ 0.9, asks the
-//! far agent's speed with the weight 1 − μ) turns that bound into tens of m/s² more
-//! for that agent, and the chain link after it, left with no room, is dropped: issue 14's
-//! 3-obstacle campaign, `--seed 3`, run 6722022056017115219: agent 2 fixed by its distance
-//! floor and agent row, agent 1 by its agent row (u_α) and the link row of (1, 2)
-//! (coefficient −0.11 on u_V,1 against 5.4 on u_α,2), u_V,1 from 60 to 120 m/s² over 0.6 s
-//! while the link (1, 2) stretched 9.9 → 11.1 m, then 1086 m/s². With ρ_min > 0 a row whose
-//! remainder is at most ρ_min is dropped as dependent, as the truncated QR drops a column of
-//! small |R_kk|: the lexicographic answer for a higher level that already fixes that row to
-//! within ρ_min of its direction. The solve then stays as well conditioned as 1 / ρ_min
-//! allows, at the cost of giving up such a row entirely (a link row given up this way is met
-//! again at the next tick where the other rows leave room). Measured and **not kept** (issue
-//! 14's 3-obstacle campaign, perfect state, seeds 1–8, 1600 runs; without it 1545 contacts,
-//! 5 obstacle collisions, 38 divergences): ρ_min 0.05 / 0.1 / 0.2 gives 1543 / 1433 / 1350
-//! contacts, 14 / 18 / 27 obstacle collisions, 23 / 89 / 193 divergences. A row given up is
-//! most often an avoidance row, and the agent drives into the obstacle instead of diverging.
+//! **Tried and not kept: a conditioning guard.** Damping bounds a nearly dependent row's
+//! step by |y_k − Σ c_j z_j| / (2λ), 25 times its normalised residual, and in control space:
+//! a row whose remainder r lies along an agent's u_V with a small coefficient (a link row
+//! whose foot is near one end, μ ≈ 0.9, asks the far agent's speed with the weight 1 − μ)
+//! turns that bound into tens of m/s² more for that agent, and the chain link after it, left
+//! with no room, is dropped: issue 14's 3-obstacle campaign, `--seed 3`, run
+//! 6722022056017115219: agent 2 fixed by its distance floor and agent row, agent 1 by its
+//! agent row (u_α) and the link row of (1, 2) (coefficient −0.11 on u_V,1 against 5.4 on
+//! u_α,2), u_V,1 from 60 to 120 m/s² over 0.6 s while the link (1, 2) stretched 9.9 → 11.1 m,
+//! then 1086 m/s² (the one-sided rows of `step/avoid.rs` remove this run's divergence). A
+//! guard dropping as dependent every row whose remainder is at most ρ_min, as the truncated
+//! QR drops a column of small |R_kk|, was measured (perfect state, seeds 1–8, 1600 runs;
+//! without it 1545 contacts, 5 obstacle collisions, 38 divergences): ρ_min 0.05 / 0.1 / 0.2
+//! gave 1543 / 1433 / 1350 contacts, 14 / 18 / 27 obstacle collisions, 23 / 89 / 193
+//! divergences. A row given up is most often an avoidance row, and the agent drives into the
+//! obstacle instead of diverging.
 //!
 //! **Within a level** the rows are met in the order given, each exactly while the space
 //! allows, rather than sharing a least-squares error. For level 3 (virtual rows) that is
@@ -149,9 +146,6 @@ pub struct PrioritisedReport {
 #[derive(Debug, Clone, Default)]
 pub struct PrioritisedSystem {
     cols: usize,
-    /// The conditioning guard: a row with ρ at or below this is dropped as dependent
-    /// ([`DEPENDENT`] unless [`PrioritisedSystem::set_min_rho`] raised it).
-    min_rho: f64,
     /// Row-major rows as pushed, `cols` each.
     rows: Vec<f64>,
     rhs: Vec<f64>,
@@ -169,14 +163,6 @@ pub struct PrioritisedSystem {
 }
 
 impl PrioritisedSystem {
-    /// The conditioning guard (module documentation, "Conditioning guard"): rows whose part
-    /// outside the rows before them has a norm at or below `min_rho` (the rows are unit
-    /// vectors) are dropped as dependent; a value at or below [`DEPENDENT`] keeps
-    /// [`DEPENDENT`], the solve without the guard, to the bit.
-    pub fn set_min_rho(&mut self, min_rho: f64) {
-        self.min_rho = if min_rho.is_finite() { min_rho.max(DEPENDENT) } else { DEPENDENT };
-    }
-
     /// Starts a system of `cols` unknowns with no rows.
     pub fn begin(&mut self, cols: usize) {
         self.cols = cols;
@@ -313,7 +299,7 @@ impl PrioritisedSystem {
                 }
             }
             let rho = self.r.iter().map(|v| v * v).sum::<f64>().sqrt();
-            if rho <= self.min_rho.max(DEPENDENT) {
+            if rho <= DEPENDENT {
                 report.dropped += 1;
                 continue;
             }
@@ -474,35 +460,6 @@ mod tests {
         let rep = p.solve(&mut u).unwrap();
         assert_eq!(rep, PrioritisedReport { accepted: 1, dropped: 0, passed: 1 });
         assert_eq!(u, vec![0.0, 1.0 / (1.0 + DAMPING * DAMPING)]);
-    }
-
-    #[test]
-    fn the_conditioning_guard_drops_a_nearly_dependent_row_that_damping_alone_would_meet_at_a_large_control()
-    {
-        // Level 1: u₀ = 1; level 2: u₀ + 0.01 u₁ = 2, whose remainder outside the first row is
-        // ρ ≈ 0.01: damped it asks u₁ ≈ 20 (|y − met| ρ / (ρ² + λ²) along the new direction).
-        let build = |min_rho: f64| {
-            let mut s = PrioritisedSystem::default();
-            s.set_min_rho(min_rho);
-            s.begin(2);
-            s.push(1.0).copy_from_slice(&[1.0, 0.0]);
-            s.push(2.0).copy_from_slice(&[1.0, 0.01]);
-            s
-        };
-        let mut u = Vec::new();
-        let rep = build(0.0).solve(&mut u).unwrap();
-        assert_eq!(rep, PrioritisedReport { accepted: 2, dropped: 0, passed: 0 });
-        assert!(u[1] > 10.0, "{u:?}");
-        let rep = build(0.05).solve(&mut u).unwrap();
-        assert_eq!(rep, PrioritisedReport { accepted: 1, dropped: 1, passed: 0 });
-        assert!((u[0] - 1.0).abs() < 1e-3 && u[1] == 0.0, "{u:?}");
-        // At or below DEPENDENT, and not finite, the guard is the solve without it.
-        let (mut a, mut b) = (Vec::new(), Vec::new());
-        build(1e-12).solve(&mut a).unwrap();
-        build(f64::NAN).solve(&mut b).unwrap();
-        assert_eq!(a, b);
-        build(0.0).solve(&mut b).unwrap();
-        assert_eq!(a, b);
     }
 
     #[test]

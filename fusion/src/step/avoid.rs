@@ -79,7 +79,7 @@
 //! (the campaign bases) obstacle collisions on seeds 1–5 fell from 14 to 3 (perfect state)
 //! and from 9 to 5 (lidar), contact 96.3 → 96.6 % and 96.0 → 96.4 % on average.
 //!
-//! **One-sided agent and link rows** (`guidance.obstacle_rows_one_sided` = 1, 0 by
+//! **One-sided agent and link rows** (`guidance.obstacle_rows_one_sided = true`, false by
 //! default): the agent, distance-floor and link rows enter level 1 one-sided
 //! (`push_pair_upper`), the most demanding first, as the formation rows do. An agent's miss
 //! rows (§1b) have no speed coefficient (the miss of a static obstacle does not change with
@@ -97,21 +97,19 @@
 //! 33 → 23. Alone, the one-sided rows give 1557 contacts and 5 obstacle collisions (perfect),
 //! 1553 and 4 (lidar); the stopping gain alone 1552 and 3 (perfect), 1547 and 7 (lidar).
 //!
-//! **The acceleration guard** (`guidance.obstacle_round_max_accel_mps2` = a_g > 0, off by
-//! default): a round of the active set whose solution asks an agent for more than a_g
-//! (√((V_i u_α,i)² + u_V,i²)) is refused, and the last accepted round's solution stands (the
-//! free solution if the first round is refused). In issue 14's 3-obstacle campaign the last
-//! tick of several divergences is a round that a newly entered row made square and nearly
-//! singular: 3372629630858211625 (`--seed 3`, 17.51 s), the closing row entering beside a
-//! formation row, from ≤ 40 m/s² to 3 · 10³; 439344803247237886 (`--seed 2`, 18.04 s), the
-//! closing row again, from 22 to 546 m/s². A round refused this way leaves the rows it would
-//! have met unmet at that tick (their agents keep the `AVOIDING` flag). Measured and **not
-//! kept** (perfect state, seeds 1–8, 1600 runs; without it 1545 contacts, 5 obstacle
-//! collisions, 38 divergences): a_g 100 / 200 / 400 m/s² gives 1511 / 1543 / 1553 contacts,
-//! 30 / 18 / 10 obstacle collisions, 52 / 31 / 26 divergences; with the one-sided rows and
-//! the stopping gain below, a_g = 800 changes nothing (1567 contacts, 2 collisions, 18
-//! divergences). Refusing a round leaves the avoidance rows it entered unmet, and the agent
-//! then drives on into the obstacle.
+//! **Tried and not kept: an acceleration guard.** A round of the active set whose solution
+//! asked an agent for more than a_g (√((V_i u_α,i)² + u_V,i²)) was refused and the last
+//! accepted round's solution stood. In issue 14's 3-obstacle campaign the last tick of several
+//! divergences is a round that a newly entered row made square and nearly singular:
+//! 3372629630858211625 (`--seed 3`, 17.51 s), the closing row entering beside a formation row,
+//! from ≤ 40 m/s² to 3 · 10³; 439344803247237886 (`--seed 2`, 18.04 s), the closing row again,
+//! from 22 to 546 m/s². Perfect state, seeds 1–8, 1600 runs (without it 1545 contacts, 5
+//! obstacle collisions, 38 divergences): a_g 100 / 200 / 400 m/s² gave 1511 / 1543 / 1553
+//! contacts, 30 / 18 / 10 obstacle collisions, 52 / 31 / 26 divergences; with the one-sided
+//! rows and the stopping gain, a_g = 800 changed nothing (1567, 2, 18). Refusing a round
+//! leaves the avoidance rows it entered unmet, and the agent drives on into the obstacle.
+//! What is kept of it: when a round's solve fails, the last solved round's solution stands
+//! (the free solution if none), not what the failed solve left behind.
 //!
 //! The levels, first to last: (1) the entered agent and link rows and the rigid links of
 //! neighbours; (2) the entered formation rows (one-sided), the cone row (unless a formation
@@ -182,10 +180,6 @@ pub struct AvoidConfig {
     pub distance_k: f64,
     /// c of the link rows' stopping gain (`avoid.rs` §7); 0: §2's fixed gain.
     pub link_stop: f64,
-    /// The prioritised solve's conditioning guard (`prioritised.rs`); 0: none.
-    pub solve_min_rho: f64,
-    /// The active set's acceleration guard (module documentation), m/s²; 0: none.
-    pub round_max_accel_mps2: f64,
     /// Whether the agent, floor and link rows enter one-sided, most demanding first.
     pub rows_one_sided: bool,
 }
@@ -213,9 +207,7 @@ impl AvoidConfig {
             mouth_min_m: g.grip_mouth_min_m,
             distance_k: g.obstacle_distance_k,
             link_stop: g.obstacle_link_stop,
-            solve_min_rho: g.obstacle_solve_min_rho,
-            round_max_accel_mps2: g.obstacle_round_max_accel_mps2,
-            rows_one_sided: g.obstacle_rows_one_sided == 1.0,
+            rows_one_sided: g.obstacle_rows_one_sided,
         })
     }
 }
@@ -262,9 +254,8 @@ pub struct AvoidWorkspace {
     closing_coef: Vec<f64>,
     /// Its right side and whether it has entered.
     closing: Option<(f64, bool)>,
-    /// The active set's acceleration guard of this tick (`AvoidConfig::round_max_accel_mps2`).
-    round_max_accel_mps2: f64,
-    /// The last round's solution that the guard accepted.
+    /// The last round's solution that solved (module documentation, end of "Tried and not
+    /// kept").
     best: Vec<f64>,
     /// Whether this tick's agent, floor and link rows enter one-sided.
     one_sided: bool,
@@ -494,8 +485,6 @@ impl Fusion {
         avoid.order.reserve(avoid.views.len().saturating_sub(avoid.order.len()));
         avoid.closing_coef.reserve((2 * n).saturating_sub(avoid.closing_coef.len()));
         avoid.best.reserve((2 * n).saturating_sub(avoid.best.len()));
-        avoid.system.set_min_rho(cfg.solve_min_rho);
-        avoid.round_max_accel_mps2 = cfg.round_max_accel_mps2;
         avoid.one_sided = cfg.rows_one_sided;
         avoid.level1.reserve(most.saturating_sub(avoid.level1.len()));
         avoid.gather(agents, x, lambda, target, cfg);
@@ -602,18 +591,7 @@ impl Fusion {
             for p in rows.links.iter().filter(|p| p.i.abs_diff(p.j) != 1 && !touched(p)) {
                 sys.push_pair(p.i, p.coef_i, p.j, p.coef_j, p.rhs);
             }
-            let rep = sys.solve(&mut avoid.u);
-            // The acceleration guard (module documentation): a round that asks an agent for
-            // more than the guard is refused; the previous round's solution stands.
-            let guard = avoid.round_max_accel_mps2;
-            let refused = rep.is_ok()
-                && guard > 0.0
-                && avoid
-                    .frames
-                    .iter()
-                    .enumerate()
-                    .any(|(i, f)| (f.speed_mps * avoid.u[2 * i]).hypot(avoid.u[2 * i + 1]) > guard);
-            if rep.is_err() || refused {
+            if sys.solve(&mut avoid.u).is_err() {
                 break;
             }
             solved = true;
