@@ -273,7 +273,9 @@ impl Ekf {
         };
         let q = self.config.process_noise_mps2.powi(2);
         let h = dt_s / substeps.max(1.0);
-        let (mut x, mut p) = (self.x, self.p);
+        // P is exactly symmetric (every commit stores a symmetrised matrix), and so is every
+        // RK4 stage's: 15 distinct entries carry the propagation (`symmetric`).
+        let (mut x, mut p) = (self.x, from_m5(&self.p));
         for n in 0..substeps as usize {
             let t0 = n as f64 * h;
             // The substep's bearing and its (sin, cos): each stage's frame is this one
@@ -289,14 +291,14 @@ impl Ekf {
             };
             let (k1x, k1p) = model(t0).derivative(&x, &p)?;
             let (k2x, k2p) =
-                model(t0 + h / 2.0).derivative(&(x + k1x * (h / 2.0)), &(p + k1p * (h / 2.0)))?;
+                model(t0 + h / 2.0).derivative(&(x + k1x * (h / 2.0)), &stage(&p, &k1p, h / 2.0))?;
             let (k3x, k3p) =
-                model(t0 + h / 2.0).derivative(&(x + k2x * (h / 2.0)), &(p + k2p * (h / 2.0)))?;
-            let (k4x, k4p) = model(t0 + h).derivative(&(x + k3x * h), &(p + k3p * h))?;
+                model(t0 + h / 2.0).derivative(&(x + k2x * (h / 2.0)), &stage(&p, &k2p, h / 2.0))?;
+            let (k4x, k4p) = model(t0 + h).derivative(&(x + k3x * h), &stage(&p, &k3p, h))?;
             x += (k1x + k2x * 2.0 + k3x * 2.0 + k4x) * (h / 6.0);
-            p = symmetrise(&(p + (k1p + k2p * 2.0 + k3p * 2.0 + k4p) * (h / 6.0)));
+            p = rk4_step(&p, [&k1p, &k2p, &k3p, &k4p], h / 6.0);
         }
-        self.commit(x, p)
+        self.commit(x, Matrix5::from_fn(|i, j| p[i][j]))
     }
 
     /// Updates with a fix, H = [I₂ 0]: bearing innovation wrapped to (−π, π], Joseph-form
@@ -419,11 +421,7 @@ impl Model {
     }
 
     /// (ẋ, Ṗ) at (x, P); refuses r ≤ 0 (also at intermediate RK4 stages).
-    fn derivative(
-        &self,
-        x: &Vector5<f64>,
-        p: &Matrix5<f64>,
-    ) -> Result<(Vector5<f64>, Matrix5<f64>), EkfError> {
+    fn derivative(&self, x: &Vector5<f64>, p: &M5) -> Result<(Vector5<f64>, M5), EkfError> {
         if x[0].is_nan() || x[0] <= 0.0 {
             return Err(EkfError::RangeNotPositive { r_m: x[0] });
         }
@@ -432,23 +430,63 @@ impl Model {
         let (x_dot, f) = model::model_in_frame(&xs, self.frame(xs[1]), self.a_x, v_x, self.known);
         // P is symmetric at every stage, so PFᵀ = (FP)ᵀ: one product, and Ṗ exactly symmetric.
         // F's rows 0, 1 and 4 are sparse (ṙ = V_r, θ̇ = V_θ/r, ȧ_B = 0; see `model`), so FP
-        // is written out: the rows of P they pick, and two full rows.
-        let mut fp = Matrix5::zeros();
+        // is written out: the rows of P they pick, two full rows, and a zero row.
+        let mut fp = [[0.0f64; 5]; 5];
         for j in 0..5 {
-            fp[(0, j)] = p[(2, j)];
-            fp[(1, j)] = f[1][0] * p[(0, j)] + f[1][3] * p[(3, j)];
+            fp[0][j] = p[2][j];
+            fp[1][j] = f[1][0] * p[0][j] + f[1][3] * p[3][j];
             for i in 2..4 {
-                fp[(i, j)] = (0..5).fold(0.0, |acc, k| acc + f[i][k] * p[(k, j)]);
+                fp[i][j] = (0..5).fold(0.0, |acc, k| acc + f[i][k] * p[k][j]);
             }
         }
-        let mut p_dot = fp + fp.transpose();
-        p_dot[(2, 2)] += self.q;
-        p_dot[(3, 3)] += self.q;
+        // Ṗ = FP + (FP)ᵀ + GQGᵀ on the upper triangle, mirrored (`symmetric`).
+        let mut p_dot = symmetric(|i, j| fp[i][j] + fp[j][i]);
+        p_dot[2][2] += self.q;
+        p_dot[3][3] += self.q;
         if let Some((_, qj)) = self.estimated {
-            p_dot[(4, 4)] += qj;
+            p_dot[4][4] += qj;
         }
         Ok((Vector5::from(x_dot), p_dot))
     }
+}
+
+/// A 5 × 5 matrix, row-major: the covariance during a prediction.
+type M5 = [[f64; 5]; 5];
+
+/// The symmetric matrix whose upper triangle (i ≤ j) is `entry(i, j)`, mirrored.
+///
+/// The filter's P is exactly symmetric (every commit stores a symmetrised matrix);
+/// Ṗ = FP + (FP)ᵀ + GQGᵀ is exactly symmetric entry by entry ((FP)_ij + (FP)_ji has the
+/// bits of (FP)_ji + (FP)_ij), and so is every RK4 stage P + c k built from them. So the
+/// upper triangle is computed, 15 of 25 entries, with the bits of the full matrices'.
+#[inline(always)]
+fn symmetric(mut entry: impl FnMut(usize, usize) -> f64) -> M5 {
+    let mut out = [[0.0; 5]; 5];
+    for i in 0..5 {
+        for j in i..5 {
+            let v = entry(i, j);
+            out[i][j] = v;
+            out[j][i] = v;
+        }
+    }
+    out
+}
+
+/// P + c k (an RK4 stage's input), both symmetric.
+#[inline(always)]
+fn stage(p: &M5, k: &M5, c: f64) -> M5 {
+    symmetric(|i, j| p[i][j] + k[i][j] * c)
+}
+
+/// The RK4 step P + (k₁ + 2k₂ + 2k₃ + k₄)·(h/6) (`h6` = h/6), in the order of operations
+/// of the full-matrix expression, symmetrised as the full matrix was, (a + a)·0.5: the
+/// bits of a, or ∞ where a + a overflows, as before.
+#[inline(always)]
+fn rk4_step(p: &M5, [k1, k2, k3, k4]: [&M5; 4], h6: f64) -> M5 {
+    symmetric(|i, j| {
+        let a = p[i][j] + (k1[i][j] + k2[i][j] * 2.0 + k3[i][j] * 2.0 + k4[i][j]) * h6;
+        (a + a) * 0.5
+    })
 }
 
 fn validate_config(c: &EkfConfig) -> Result<(), EkfError> {
