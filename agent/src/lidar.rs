@@ -315,6 +315,16 @@ impl Seen {
         }
         self.c / (disc.sqrt() - b)
     }
+
+    /// [`Seen::hit`] without a branch: the root is computed for every beam (NaN or a
+    /// meaningless value for a miss) and ∞ selected for a miss, the same bits.
+    #[inline]
+    fn hit_unbranched(&self, d: Vec2) -> f64 {
+        let b = d.dot(self.w);
+        let disc = b * b - self.c;
+        let root = self.c / (disc.sqrt() - b);
+        if b >= 0.0 || disc < 0.0 { f64::INFINITY } else { root }
+    }
 }
 
 /// The disc's beam ranges: its window, or all beams for the brute-force reference; none
@@ -375,15 +385,25 @@ fn cast(
             // without obstacles (and the bits of every scan before issue 14).
             // The window's noise is drawn a block at a time (`KeyedNormal::fill`, the bits
             // of one draw per beam), before its beams are cast.
+            // The block's directions (a chain of rotations) and its roots (a square root and
+            // a division each, independent) are passes of their own, so the roots overlap
+            // instead of waiting on the chain: the bits of `Seen::hit` beam by beam.
             let mut z = [0.0f64; NOISE_BLOCK];
+            let mut dirs = [Vec2::ZERO; NOISE_BLOCK];
+            let mut hits = [0.0f64; NOISE_BLOCK];
             for (lo, hi) in target_seen.ranges {
                 let mut k0 = lo;
                 while k0 <= hi {
                     let m = ((hi - k0) as usize + 1).min(NOISE_BLOCK);
                     noise.fill(agent_id, tick, k0, &mut z[..m]);
-                    for (k, &zk) in (k0..).zip(&z[..m]) {
-                        let d = beams.direction(k);
-                        acc.cast_with(cfg, zk, d, target_seen.hit(d), false, out);
+                    for (k, d) in (k0..).zip(&mut dirs[..m]) {
+                        *d = beams.direction(k);
+                    }
+                    for (d, s) in dirs[..m].iter().zip(&mut hits[..m]) {
+                        *s = target_seen.hit_unbranched(*d);
+                    }
+                    for ((&zk, &d), &s) in z[..m].iter().zip(&dirs[..m]).zip(&hits[..m]) {
+                        acc.cast_with(cfg, zk, d, s, false, out);
                     }
                     k0 += m as u32;
                 }
@@ -745,6 +765,26 @@ mod tests {
         // Going back, or skipping ahead, gives the same bits.
         assert_eq!(ascending.direction(5), fresh(5));
         assert_eq!(ascending.direction(700), fresh(700));
+    }
+
+    #[test]
+    fn the_unbranched_root_has_the_bits_of_the_branched_one_for_hits_and_misses() {
+        let cfg = LidarConfig::thesis(3);
+        let mut beams = Beams::new(&cfg);
+        let (mut hits, mut misses) = (0, 0);
+        for (w, radius) in
+            [(Vec2::new(12.0, -3.0), 5.0), (Vec2::new(-40.0, 20.0), 2.5), (Vec2::new(0.3, 6.1), 6.0)]
+        {
+            let seen = Seen { w, c: w.norm_sq() - radius * radius, ranges: [(0, 1082), (1, 0), (1, 0)] };
+            for k in 0..1083 {
+                let d = beams.direction(k);
+                let (a, b) = (seen.hit(d), seen.hit_unbranched(d));
+                assert_eq!(a.to_bits(), b.to_bits(), "beam {k}");
+                hits += usize::from(a.is_finite());
+                misses += usize::from(a.is_infinite());
+            }
+        }
+        assert!(hits > 0 && misses > 0);
     }
 
     #[test]
