@@ -363,16 +363,26 @@ const LN2_LO: f64 = f64::from_bits(0x3dea_39ef_3579_3c76);
 
 /// e^t for t ∈ [−700, 0], from IEEE basic operations only (so bit-identical everywhere,
 /// unlike `f64::exp`). t = k ln 2 + s with k = ⌈t/ln 2 − ½⌉, |s| ≤ ½ ln 2 + 2⁻⁴⁰ (ln 2
-/// split as in `portable_ln`, k ln 2_hi exact); e^s by its Taylor series to s¹³
+/// split as in `portable_ln`, k ln 2_hi exact); e^s by its Taylor series to s¹³ in Horner form
 /// (truncation below 3e-18 relative), times 2ᵏ by its bits. Accurate to a few ulp; the
 /// ziggurat's wedges pass t ∈ [−6.7, 0].
 fn portable_exp(t: f64) -> f64 {
     let k = (t * std::f64::consts::LOG2_E - 0.5) as i64; // truncation: ⌈·⌉ for t ≤ 0
     let kf = k as f64;
     let s = (t - kf * LN2_HI) - kf * LN2_LO;
+    // 1 + s(1 + s/2(1 + s/3(… (1 + s/13)))), with the reciprocals 1/n as constants.
+    const RECIPROCALS: [f64; 14] = {
+        let mut r = [0.0; 14];
+        let mut n = 1;
+        while n < 14 {
+            r[n] = 1.0 / n as f64;
+            n += 1;
+        }
+        r
+    };
     let mut series = 1.0;
     for n in (1..14).rev() {
-        series = 1.0 + series * s / f64::from(n);
+        series = 1.0 + series * s * RECIPROCALS[n];
     }
     series * f64::from_bits(((1023 + k) as u64) << 52)
 }
