@@ -460,6 +460,7 @@ type M5 = [[f64; 5]; 5];
 /// bits of (FP)_ji + (FP)_ij), and so is every RK4 stage P + c k built from them. So the
 /// upper triangle is computed, 15 of 25 entries, with the bits of the full matrices'.
 #[inline(always)]
+#[allow(clippy::needless_range_loop)] // (i, j) and its mirror (j, i) are both written
 fn symmetric(mut entry: impl FnMut(usize, usize) -> f64) -> M5 {
     let mut out = [[0.0; 5]; 5];
     for i in 0..5 {
