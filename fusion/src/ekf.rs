@@ -275,7 +275,8 @@ impl Ekf {
         let h = dt_s / substeps.max(1.0);
         // P is exactly symmetric (every commit stores a symmetrised matrix), and so is every
         // RK4 stage's: 15 distinct entries carry the propagation (`symmetric`).
-        let (mut x, mut p) = (self.x, from_m5(&self.p));
+        // nalgebra's column arrays are P's rows, P being symmetric: a plain copy.
+        let (mut x, mut p): (_, M5) = (self.x, self.p.into());
         for n in 0..substeps as usize {
             let t0 = n as f64 * h;
             // The substep's bearing and its (sin, cos): each stage's frame is this one
@@ -298,7 +299,7 @@ impl Ekf {
             x += (k1x + k2x * 2.0 + k3x * 2.0 + k4x) * (h / 6.0);
             p = rk4_step(&p, [&k1p, &k2p, &k3p, &k4p], h / 6.0);
         }
-        self.commit(x, Matrix5::from_fn(|i, j| p[i][j]))
+        self.commit(x, Matrix5::from(p))
     }
 
     /// Updates with a fix, H = [I₂ 0]: bearing innovation wrapped to (−π, π], Joseph-form
