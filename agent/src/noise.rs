@@ -19,7 +19,7 @@
 //!    top 52 bits a signed uniform u ∈ (−1, 1), u = (k + ½)·2⁻⁵¹ − 1 for k = h >> 12
 //!    (exact, never ±1; disjoint bits, so layer and abscissa are independent, the defect
 //!    Doornik 2005 found in the original, which took both from one word). x = u·xᵢ is
-//!    returned when |x| < xᵢ₊₁, the part of the layer under the curve: 98.8 % of the keys,
+//!    returned when |x| < xᵢ₊₁, the part of the layer under the curve: 98.5 % of the keys,
 //!    a table load, a product and a comparison. Otherwise the draw continues on further
 //!    words of the key's own stream, `mix(h + k γ)` for k = 1, 2, … (still a pure function
 //!    of the key): the wedge of layer i ≥ 1 accepts x when a uniform height in
