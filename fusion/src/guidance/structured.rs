@@ -233,6 +233,35 @@ fn apply4(u: &[f64; REFLECTOR], d: f64, y: &mut [f64; REFLECTOR]) {
     y[..4].iter_mut().zip(u).for_each(|(yi, ui)| *yi += f * ui);
 }
 
+/// The 5 rows `start..start + 5` of the border pairs `v` as an array.
+#[inline(always)]
+fn five_pairs(v: &mut [[f64; 2]], start: usize) -> &mut [[f64; 2]; REFLECTOR] {
+    (&mut v[start..start + REFLECTOR]).try_into().expect("5 rows")
+}
+
+/// [`apply5`] on both border columns at once, lane by lane: the same operations in the
+/// same order on each column, so the same bits as two calls (two-lane packed arithmetic).
+#[inline(always)]
+fn apply5_pair(u: &[f64; REFLECTOR], d: f64, y: &mut [[f64; 2]; REFLECTOR]) {
+    let m = |k: usize| [u[k] * y[k][0], u[k] * y[k][1]];
+    let add = |a: [f64; 2], b: [f64; 2]| [a[0] + b[0], a[1] + b[1]];
+    let tail = add(add(m(1), m(2)), add(m(3), m(4)));
+    let s = add(m(0), tail);
+    let f = [d * s[0], d * s[1]];
+    y.iter_mut().zip(u).for_each(|(yi, &ui)| *yi = [yi[0] + f[0] * ui, yi[1] + f[1] * ui]);
+}
+
+/// [`apply4`] on both border columns at once ([`apply5_pair`]).
+#[inline(always)]
+fn apply4_pair(u: &[f64; REFLECTOR], d: f64, y: &mut [[f64; 2]; REFLECTOR]) {
+    let m = |k: usize| [u[k] * y[k][0], u[k] * y[k][1]];
+    let add = |a: [f64; 2], b: [f64; 2]| [a[0] + b[0], a[1] + b[1]];
+    let tail = add(add(m(1), m(2)), m(3));
+    let s = add(m(0), tail);
+    let f = [d * s[0], d * s[1]];
+    y[..4].iter_mut().zip(u).for_each(|(yi, &ui)| *yi = [yi[0] + f[0] * ui, yi[1] + f[1] * ui]);
+}
+
 /// [`house5`] for an x whose last entry is zero, to the bit.
 #[inline(always)]
 fn house4(x: &[f64; REFLECTOR]) -> (f64, f64, f64) {
@@ -273,14 +302,12 @@ struct Half {
     refl: Vec<[f64; 2]>,
     /// 1 / R_kk of each own column.
     inv_diag: Vec<f64>,
-    /// The cone column of Aᵀ, normalised, over the half's 2a rows (+ 5 rows of padding).
-    cone: Vec<f64>,
-    /// The open-end column, likewise.
-    open: Vec<f64>,
+    /// The border columns of Aᵀ, normalised, as pairs row by row: [cone, open end], over
+    /// the half's 2a rows (+ 5 rows of padding). Kept side by side, both are updated by
+    /// one pass of each reflector, lane by lane (the same arithmetic as two passes).
+    border: Vec<[f64; 2]>,
     /// G_{c,k}, the overlaps of reflector c with reflectors c + 1 … c + 4.
     overlap: Vec<[f64; 4]>,
-    /// Each reflector's u (scratch of `overlaps`, 5 zero rows of padding).
-    u: Vec<[f64; REFLECTOR]>,
     /// The multipliers f_c of the reflectors in `back` (5 zeros of padding).
     f: Vec<f64>,
     /// 5 zeros, then z (own pivots) and the 3 leftover rows, which `back` turns into the
@@ -304,11 +331,10 @@ impl Half {
         // only, no clearing (a memset per array per step at n = 1024).
         self.refl.resize(own, [0.0; 2]);
         self.inv_diag.resize(own, 0.0);
-        // The cone column's 2a rows are written by the assembly; its padding is cleared.
-        self.cone.resize(2 * agents + REFLECTOR, 0.0);
-        self.cone[2 * agents..].fill(0.0);
-        self.open.clear();
-        self.open.resize(2 * agents + REFLECTOR, 0.0);
+        // The border's 2a rows are written whole by the assembly (the cone's value, the open
+        // end's zero, then its two agents' entries); its padding is cleared.
+        self.border.resize(2 * agents + REFLECTOR, [0.0; 2]);
+        self.border[2 * agents..].fill([0.0; 2]);
         (self.d_min, self.d_max) = (f64::INFINITY, 0.0);
     }
 
@@ -360,14 +386,12 @@ impl Half {
             for (k, col) in later[..2].iter_mut().enumerate() {
                 apply4(u, d, five(col, DIAG - 2 - k));
             }
-            apply4(u, d, five(&mut self.cone, c));
-            apply4(u, d, five(&mut self.open, c));
+            apply4_pair(u, d, five_pairs(&mut self.border, c));
         } else {
             for (k, col) in later[..3].iter_mut().enumerate() {
                 apply5(u, d, five(col, DIAG - 2 - k));
             }
-            apply5(u, d, five(&mut self.cone, c));
-            apply5(u, d, five(&mut self.open, c));
+            apply5_pair(u, d, five_pairs(&mut self.border, c));
         }
     }
 
@@ -405,9 +429,14 @@ impl Half {
         self.band[c][..top].iter().zip(&self.w[c..c + top]).map(|(a, b)| a * b).sum()
     }
 
-    /// A border column (cone or open end) times z over the own rows.
-    fn border_dot(&self, col: &[f64]) -> f64 {
-        col[..self.own].iter().zip(&self.w[REFLECTOR..REFLECTOR + self.own]).map(|(a, b)| a * b).sum()
+    /// The border columns (cone, open end) times z over the own rows, both in one pass,
+    /// each summed in order from −0.0 as `Iterator::sum` does (the same bits).
+    fn border_dot(&self) -> [f64; 2] {
+        let mut s = [-0.0f64; 2];
+        for (b, &z) in self.border[..self.own].iter().zip(&self.w[REFLECTOR..REFLECTOR + self.own]) {
+            s = [s[0] + b[0] * z, s[1] + b[1] * z];
+        }
+        s
     }
 
     /// Reflector c applied in `back`'s order. f_c = d_c u_c · w, with w as reflectors
@@ -448,26 +477,36 @@ impl Half {
     /// the next four (zero past the last), for `back`.
     fn overlaps(&mut self) {
         let own = self.own;
-        // u_c in rows: (u₀, the tail); the padding columns are zero.
-        let mut u = std::mem::take(&mut self.u);
-        u.clear();
-        u.extend(
-            self.band
-                .iter()
-                .zip(&self.refl)
-                .map(|(b, r)| [r[0], b[DIAG + 1], b[DIAG + 2], b[DIAG + 3], b[DIAG + 4]]),
-        );
-        u.resize(own + REFLECTOR, [0.0; REFLECTOR]);
-        self.overlap.clear();
+        // u_c = (u₀, the tail) read in place (no copy of the reflectors); past the last own
+        // column, zero.
+        let (band, refl) = (&self.band, &self.refl);
+        let u = |c: usize| -> [f64; REFLECTOR] {
+            if c < own {
+                let b = &band[c];
+                [refl[c][0], b[DIAG + 1], b[DIAG + 2], b[DIAG + 3], b[DIAG + 4]]
+            } else {
+                [0.0; REFLECTOR]
+            }
+        };
+        let g = |a: &[f64; REFLECTOR],
+                 b1: &[f64; REFLECTOR],
+                 b2: &[f64; REFLECTOR],
+                 b3: &[f64; REFLECTOR],
+                 b4: &[f64; REFLECTOR]| {
+            [
+                (a[1] * b1[0] + a[2] * b1[1]) + (a[3] * b1[2] + a[4] * b1[3]),
+                (a[2] * b2[0] + a[3] * b2[1]) + a[4] * b2[2],
+                a[3] * b3[0] + a[4] * b3[1],
+                a[4] * b4[0],
+            ]
+        };
         self.overlap.resize(own, [0.0; 4]);
-        for (c, g) in self.overlap.iter_mut().enumerate() {
-            let (a, b1, b2, b3, b4) = (&u[c], &u[c + 1], &u[c + 2], &u[c + 3], &u[c + 4]);
-            g[0] = (a[1] * b1[0] + a[2] * b1[1]) + (a[3] * b1[2] + a[4] * b1[3]);
-            g[1] = (a[2] * b2[0] + a[3] * b2[1]) + a[4] * b2[2];
-            g[2] = a[3] * b3[0] + a[4] * b3[1];
-            g[3] = a[4] * b4[0];
+        // u_c … u_{c+4} carried along, one new one read per column.
+        let mut w = [u(0), u(1), u(2), u(3), u(4)];
+        for (c, o) in self.overlap.iter_mut().enumerate() {
+            *o = g(&w[0], &w[1], &w[2], &w[3], &w[4]);
+            w = [w[1], w[2], w[3], w[4], u(c + 5)];
         }
-        self.u = u;
     }
 }
 
@@ -577,14 +616,15 @@ impl StructuredWorkspace {
         let first = rhs.len() - cols;
         let seps = cols - 2;
         let mut z = [0.0; FINAL_ROWS];
+        let border_l = left.border_dot();
+        let border_r = if self.split { right.border_dot() } else { [0.0; 2] };
         for j in 0..cols {
             let mut s = rhs[first + j];
             if j < seps {
                 s -= left.column_dot(own_l + j, DIAG - j) + right.column_dot(right.own + 2 - j, DIAG - 2 + j);
             } else {
-                let cone = j == seps;
-                let dot = |h: &Half| h.border_dot(if cone { &h.cone } else { &h.open });
-                s -= dot(left) + if self.split { dot(right) } else { 0.0 };
+                let b = j - seps;
+                s -= border_l[b] + if self.split { border_r[b] } else { 0.0 };
             }
             s -= (0..j).map(|i| self.fin[j][i] * z[i]).sum::<f64>();
             z[j] = s / self.fin[j][j];
@@ -801,21 +841,21 @@ pub fn solve_structured(
     ws.rhs[links + 1] = sys.open_end.rhs * open_inv;
     ws.inv_norm[links] = cone_inv;
     ws.inv_norm[links + 1] = open_inv;
-    left.cone[..2 * m].iter_mut().zip(&sys.cone).for_each(|(c, v)| *c = v * cone_inv);
+    left.border[..2 * m].iter_mut().zip(&sys.cone).for_each(|(b, v)| *b = [v * cone_inv, 0.0]);
     if split {
-        for (r, c) in right.cone[..2 * (n - m)].iter_mut().enumerate() {
-            *c = sys.cone[mirrored(n, r)] * cone_inv;
+        for (r, b) in right.border[..2 * (n - m)].iter_mut().enumerate() {
+            *b = [sys.cone[mirrored(n, r)] * cone_inv, 0.0];
         }
     }
     let o = &sys.open_end;
     for (agent, coef) in [(o.i, o.coef_i), (o.j, o.coef_j)] {
         if agent < m {
-            left.open[2 * agent] += coef[0] * open_inv;
-            left.open[2 * agent + 1] += coef[1] * open_inv;
+            left.border[2 * agent][1] += coef[0] * open_inv;
+            left.border[2 * agent + 1][1] += coef[1] * open_inv;
         } else {
             let r = mirrored(n, 2 * agent);
-            right.open[r] += coef[0] * open_inv;
-            right.open[r + 1] += coef[1] * open_inv;
+            right.border[r][1] += coef[0] * open_inv;
+            right.border[r + 1][1] += coef[1] * open_inv;
         }
     }
     // Stage 1: Householder QR of each half's own links, the separators and the border
@@ -849,11 +889,9 @@ pub fn solve_structured(
             ws.fin[s][t] = left.band[own_l + s][DIAG + t - s];
             ws.fin[s][LEFTOVER + t] = right.band[own_r + 2 - s][DIAG + t + s - 2];
         }
-        ws.fin[seps][t] = left.cone[own_l + t];
-        ws.fin[seps + 1][t] = left.open[own_l + t];
+        [ws.fin[seps][t], ws.fin[seps + 1][t]] = left.border[own_l + t];
         if split {
-            ws.fin[seps][LEFTOVER + t] = right.cone[own_r + t];
-            ws.fin[seps + 1][LEFTOVER + t] = right.open[own_r + t];
+            [ws.fin[seps][LEFTOVER + t], ws.fin[seps + 1][LEFTOVER + t]] = right.border[own_r + t];
         }
     }
     let (f_min, f_max) = ws.factor_final();
