@@ -510,6 +510,49 @@ impl Half {
     }
 }
 
+/// The final stage of [`StructuredWorkspace::substitute`] for a final stage of `ROWS` ×
+/// `COLS` (3 × 2 unsplit, 6 × 5 split; fixed bounds, unrolled): its rows of Rᵀ z = rhs,
+/// then its reflectors on [z; 0]; returns the halves' leftover rows (left's, then right's).
+#[inline(always)]
+fn final_stage<const ROWS: usize, const COLS: usize>(
+    fin: &[[f64; FINAL_ROWS]; FINAL_COLS],
+    fin_refl: &[[f64; 2]; FINAL_COLS],
+    rhs: &[f64],
+    left: &Half,
+    right: &Half,
+    split: bool,
+) -> [f64; FINAL_ROWS] {
+    // The final stage's rows of Rᵀ: each column's R entries in the halves' own rows,
+    // then R₂ᵀ, lower triangular.
+    let (rows, cols) = (ROWS, COLS);
+    let own_l = left.own;
+    let first = rhs.len() - cols;
+    let seps = cols - 2;
+    let mut z = [0.0; FINAL_ROWS];
+    let border_l = left.border_dot();
+    let border_r = if split { right.border_dot() } else { [0.0; 2] };
+    for j in 0..cols {
+        let mut s = rhs[first + j];
+        if j < seps {
+            s -= left.column_dot(own_l + j, DIAG - j) + right.column_dot(right.own + 2 - j, DIAG - 2 + j);
+        } else {
+            let b = j - seps;
+            s -= border_l[b] + if split { border_r[b] } else { 0.0 };
+        }
+        s -= (0..j).map(|i| fin[j][i] * z[i]).sum::<f64>();
+        z[j] = s / fin[j][j];
+    }
+    // The final stage's reflectors in reverse order, on [z; 0].
+    for j in (0..cols).rev() {
+        let [u0, d] = fin_refl[j];
+        let tail = &fin[j][j + 1..rows];
+        let f = d * (u0 * z[j] + tail.iter().zip(&z[j + 1..rows]).map(|(a, b)| a * b).sum::<f64>());
+        z[j] += f * u0;
+        z[j + 1..rows].iter_mut().zip(tail).for_each(|(zi, ui)| *zi += f * ui);
+    }
+    z
+}
+
 /// The local row of the right half that holds global unknown `g` (and back: the map is its
 /// own inverse): agent j is local agent n − 1 − j, its (u_α, u_V) order kept.
 #[inline(always)]
@@ -538,9 +581,6 @@ pub struct StructuredWorkspace {
     fin: [[f64; FINAL_ROWS]; FINAL_COLS],
     /// (u₀, d) of the final stage's reflectors.
     fin_refl: [[f64; 2]; FINAL_COLS],
-    /// Rows and columns of the final stage (3 × 2 unsplit, 6 × 5 split).
-    fin_rows: usize,
-    fin_cols: usize,
     /// A refinement's correction, 2n.
     corr: Vec<f64>,
     /// Σ v² of each link row, in graph order.
@@ -554,7 +594,18 @@ pub struct StructuredWorkspace {
 impl StructuredWorkspace {
     /// Dense Householder QR of the final stage; returns its smallest and largest |R_kk|.
     fn factor_final(&mut self) -> (f64, f64) {
-        let (rows, cols) = (self.fin_rows, self.fin_cols);
+        if self.split {
+            self.factor_final_of::<FINAL_ROWS, FINAL_COLS>()
+        } else {
+            self.factor_final_of::<LEFTOVER, 2>()
+        }
+    }
+
+    /// [`StructuredWorkspace::factor_final`] for a final stage of `ROWS` × `COLS` (3 × 2
+    /// unsplit, 6 × 5 split): the same loops with fixed bounds, which the compiler unrolls.
+    #[inline(always)]
+    fn factor_final_of<const ROWS: usize, const COLS: usize>(&mut self) -> (f64, f64) {
+        let (rows, cols) = (ROWS, COLS);
         let (mut d_min, mut d_max) = (f64::INFINITY, 0.0f64);
         for j in 0..cols {
             let x = &self.fin[j];
@@ -610,33 +661,11 @@ impl StructuredWorkspace {
                 z = left.forward(k, y, z);
             }
         }
-        // The final stage's rows of Rᵀ: each column's R entries in the halves' own rows,
-        // then R₂ᵀ, lower triangular.
-        let (rows, cols) = (self.fin_rows, self.fin_cols);
-        let first = rhs.len() - cols;
-        let seps = cols - 2;
-        let mut z = [0.0; FINAL_ROWS];
-        let border_l = left.border_dot();
-        let border_r = if self.split { right.border_dot() } else { [0.0; 2] };
-        for j in 0..cols {
-            let mut s = rhs[first + j];
-            if j < seps {
-                s -= left.column_dot(own_l + j, DIAG - j) + right.column_dot(right.own + 2 - j, DIAG - 2 + j);
-            } else {
-                let b = j - seps;
-                s -= border_l[b] + if self.split { border_r[b] } else { 0.0 };
-            }
-            s -= (0..j).map(|i| self.fin[j][i] * z[i]).sum::<f64>();
-            z[j] = s / self.fin[j][j];
-        }
-        // The final stage's reflectors in reverse order, on [z; 0].
-        for j in (0..cols).rev() {
-            let [u0, d] = self.fin_refl[j];
-            let tail = &self.fin[j][j + 1..rows];
-            let f = d * (u0 * z[j] + tail.iter().zip(&z[j + 1..rows]).map(|(a, b)| a * b).sum::<f64>());
-            z[j] += f * u0;
-            z[j + 1..rows].iter_mut().zip(tail).for_each(|(zi, ui)| *zi += f * ui);
-        }
+        let z = if self.split {
+            final_stage::<FINAL_ROWS, FINAL_COLS>(&self.fin, &self.fin_refl, rhs, left, right, true)
+        } else {
+            final_stage::<LEFTOVER, 2>(&self.fin, &self.fin_refl, rhs, left, right, false)
+        };
         left.w[p + own_l..p + own_l + LEFTOVER].copy_from_slice(&z[..LEFTOVER]);
         // Then each half's reflectors in reverse order: interleaved too.
         left.start_back();
@@ -880,9 +909,8 @@ pub fn solve_structured(
         }
     }
     // Stage 2: the halves' leftover rows of the separators and the border, a dense QR.
-    let (fin_rows, fin_cols) = (LEFTOVER * (1 + usize::from(split)), seps + 2);
+    let fin_cols = seps + 2;
     ws.fin = [[0.0; FINAL_ROWS]; FINAL_COLS];
-    (ws.fin_rows, ws.fin_cols) = (fin_rows, fin_cols);
     for t in 0..LEFTOVER {
         for s in 0..seps {
             // Separator s is left column own_l + s and right column own_r + 2 − s.
