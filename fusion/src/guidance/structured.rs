@@ -945,10 +945,12 @@ pub fn solve_structured(
     ws.substitute(&rhs);
     ws.rhs = rhs;
     ws.gather(n, u);
-    let (mut res2, y2) = ws.residual(sys, u);
+    let (mut res2, y2) = residual_norms(sys, u);
     // Iterative refinement with the same factors, as the SVD path does, where the first
-    // solution needs it: the residual of the normalised rows, solved again, added.
+    // solution needs it: the residual of the normalised rows (in slot order, computed only
+    // here), solved again, added.
     if res2 > REFINE_ABOVE * REFINE_ABOVE * y2 {
+        ws.residual(sys, u);
         let r = std::mem::take(&mut ws.rhs);
         ws.substitute(&r);
         ws.rhs = r;
@@ -956,9 +958,28 @@ pub fn solve_structured(
         ws.gather(n, &mut corr);
         u.iter_mut().zip(&corr).for_each(|(ui, di)| *ui += di);
         ws.corr = corr;
-        res2 = ws.residual(sys, u).0;
+        res2 = residual_norms(sys, u).0;
     }
     accept(res2, y2, u)
+}
+
+/// ‖A U − Y‖² and ‖Y‖² on the unscaled rows, in one streaming pass over the rows in their
+/// own order (links in graph order, cone, open end) and nothing written: the residual
+/// check's and the refinement test's figures. [`bordered_residual`] sums the same squares
+/// in the factor's slot order; the two sums differ by rounding only (a few ulps of a sum
+/// of squares), which can move a verdict only for a residual within rounding of
+/// [`REFINE_ABOVE`] or [`RESIDUAL_TOLERANCE`] — thresholds that are decades apart from
+/// rounding level for every system either accepts.
+fn residual_norms(sys: &BorderedSystem, u: &[f64]) -> (f64, f64) {
+    let (mut res2, mut y2) = (0.0, 0.0);
+    for p in &sys.links {
+        let res = p.rhs - pair_dot(p, u);
+        (res2, y2) = (res2 + res * res, y2 + p.rhs * p.rhs);
+    }
+    let cone = sys.cone_rhs - sys.cone.iter().zip(u).map(|(a, b)| a * b).sum::<f64>();
+    let open = sys.open_end.rhs - pair_dot(&sys.open_end, u);
+    let rhs2 = sys.cone_rhs * sys.cone_rhs + sys.open_end.rhs * sys.open_end.rhs;
+    (res2 + cone * cone + open * open, y2 + rhs2)
 }
 
 /// The last checks of a structured solve (this one and `banded`'s): the residual on the
