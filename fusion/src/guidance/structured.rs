@@ -85,7 +85,11 @@
 //!   rounding level, as it gives the SVD a singular value at rounding level; the property
 //!   tests check that both solvers reject the same systems.
 //! - **The residual check** (SPEC §5): ‖A U − Y‖ ≤ [`RESIDUAL_TOLERANCE`] ‖Y‖ (plus the
-//!   same tiny absolute floor) on the unscaled rows, in O(n).
+//!   same tiny absolute floor) on the unscaled rows, in O(n): one streaming pass over the
+//!   rows in their own order (`residual_norms`), nothing written; the normalised residuals
+//!   in the factor's order are formed only when a refinement step runs. Summed in that
+//!   order instead of the factor's, ‖A U − Y‖² differs by rounding only, and a verdict
+//!   (refine, accept) could move only for a residual within a few ulps of its threshold.
 //!
 //! Every buffer lives in a [`StructuredWorkspace`] that is reused from step to step: no
 //! allocation once it has grown to the formation's size.
@@ -107,6 +111,11 @@
 //! - Zeros known from the structure are skipped, to the bit: a chain link's reflector has 4
 //!   entries and reaches 3 later columns, a brace's has 5 and reaches 4 (`Half::factor`).
 //! - One pass assembles the windows, the norms and the finite check.
+//! - The cone and open-end columns, which every reflector updates, are one array of pairs
+//!   (`Half::border`, [cone, open end] row by row): one two-lane pass per reflector
+//!   (`apply5_pair`), the same operations lane by lane as two passes, so the same bits.
+//! - The final dense stage has fixed bounds (3 × 2 unsplit, 6 × 5 split, const generics):
+//!   the same loops, unrolled (its runtime-sized loops were a fixed cost at n = 4).
 //! - The back substitution applies the reflectors through their precomputed overlaps (one
 //!   multiply-add per column on the chain).
 //! - Refinement ([`REFINE_ABOVE`]) runs only when the first solution's residual is above
