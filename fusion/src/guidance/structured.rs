@@ -85,7 +85,11 @@
 //!   rounding level, as it gives the SVD a singular value at rounding level; the property
 //!   tests check that both solvers reject the same systems.
 //! - **The residual check** (SPEC §5): ‖A U − Y‖ ≤ [`RESIDUAL_TOLERANCE`] ‖Y‖ (plus the
-//!   same tiny absolute floor) on the unscaled rows, in O(n).
+//!   same tiny absolute floor) on the unscaled rows, in O(n): one streaming pass over the
+//!   rows in their own order (`residual_norms`), nothing written; the normalised residuals
+//!   in the factor's order are formed only when a refinement step runs. Summed in that
+//!   order instead of the factor's, ‖A U − Y‖² differs by rounding only, and a verdict
+//!   (refine, accept) could move only for a residual within a few ulps of its threshold.
 //!
 //! Every buffer lives in a [`StructuredWorkspace`] that is reused from step to step: no
 //! allocation once it has grown to the formation's size.
@@ -107,6 +111,11 @@
 //! - Zeros known from the structure are skipped, to the bit: a chain link's reflector has 4
 //!   entries and reaches 3 later columns, a brace's has 5 and reaches 4 (`Half::factor`).
 //! - One pass assembles the windows, the norms and the finite check.
+//! - The cone and open-end columns, which every reflector updates, are one array of pairs
+//!   (`Half::border`, [cone, open end] row by row): one two-lane pass per reflector
+//!   (`apply5_pair`), the same operations lane by lane as two passes, so the same bits.
+//! - The final dense stage has fixed bounds (3 × 2 unsplit, 6 × 5 split, const generics):
+//!   the same loops, unrolled (its runtime-sized loops were a fixed cost at n = 4).
 //! - The back substitution applies the reflectors through their precomputed overlaps (one
 //!   multiply-add per column on the chain).
 //! - Refinement ([`REFINE_ABOVE`]) runs only when the first solution's residual is above
@@ -233,6 +242,35 @@ fn apply4(u: &[f64; REFLECTOR], d: f64, y: &mut [f64; REFLECTOR]) {
     y[..4].iter_mut().zip(u).for_each(|(yi, ui)| *yi += f * ui);
 }
 
+/// The 5 rows `start..start + 5` of the border pairs `v` as an array.
+#[inline(always)]
+fn five_pairs(v: &mut [[f64; 2]], start: usize) -> &mut [[f64; 2]; REFLECTOR] {
+    (&mut v[start..start + REFLECTOR]).try_into().expect("5 rows")
+}
+
+/// [`apply5`] on both border columns at once, lane by lane: the same operations in the
+/// same order on each column, so the same bits as two calls (two-lane packed arithmetic).
+#[inline(always)]
+fn apply5_pair(u: &[f64; REFLECTOR], d: f64, y: &mut [[f64; 2]; REFLECTOR]) {
+    let m = |k: usize| [u[k] * y[k][0], u[k] * y[k][1]];
+    let add = |a: [f64; 2], b: [f64; 2]| [a[0] + b[0], a[1] + b[1]];
+    let tail = add(add(m(1), m(2)), add(m(3), m(4)));
+    let s = add(m(0), tail);
+    let f = [d * s[0], d * s[1]];
+    y.iter_mut().zip(u).for_each(|(yi, &ui)| *yi = [yi[0] + f[0] * ui, yi[1] + f[1] * ui]);
+}
+
+/// [`apply4`] on both border columns at once ([`apply5_pair`]).
+#[inline(always)]
+fn apply4_pair(u: &[f64; REFLECTOR], d: f64, y: &mut [[f64; 2]; REFLECTOR]) {
+    let m = |k: usize| [u[k] * y[k][0], u[k] * y[k][1]];
+    let add = |a: [f64; 2], b: [f64; 2]| [a[0] + b[0], a[1] + b[1]];
+    let tail = add(add(m(1), m(2)), m(3));
+    let s = add(m(0), tail);
+    let f = [d * s[0], d * s[1]];
+    y[..4].iter_mut().zip(u).for_each(|(yi, &ui)| *yi = [yi[0] + f[0] * ui, yi[1] + f[1] * ui]);
+}
+
 /// [`house5`] for an x whose last entry is zero, to the bit.
 #[inline(always)]
 fn house4(x: &[f64; REFLECTOR]) -> (f64, f64, f64) {
@@ -273,14 +311,12 @@ struct Half {
     refl: Vec<[f64; 2]>,
     /// 1 / R_kk of each own column.
     inv_diag: Vec<f64>,
-    /// The cone column of Aᵀ, normalised, over the half's 2a rows (+ 5 rows of padding).
-    cone: Vec<f64>,
-    /// The open-end column, likewise.
-    open: Vec<f64>,
+    /// The border columns of Aᵀ, normalised, as pairs row by row: [cone, open end], over
+    /// the half's 2a rows (+ 5 rows of padding). Kept side by side, both are updated by
+    /// one pass of each reflector, lane by lane (the same arithmetic as two passes).
+    border: Vec<[f64; 2]>,
     /// G_{c,k}, the overlaps of reflector c with reflectors c + 1 … c + 4.
     overlap: Vec<[f64; 4]>,
-    /// Each reflector's u (scratch of `overlaps`, 5 zero rows of padding).
-    u: Vec<[f64; REFLECTOR]>,
     /// The multipliers f_c of the reflectors in `back` (5 zeros of padding).
     f: Vec<f64>,
     /// 5 zeros, then z (own pivots) and the 3 leftover rows, which `back` turns into the
@@ -304,11 +340,10 @@ impl Half {
         // only, no clearing (a memset per array per step at n = 1024).
         self.refl.resize(own, [0.0; 2]);
         self.inv_diag.resize(own, 0.0);
-        // The cone column's 2a rows are written by the assembly; its padding is cleared.
-        self.cone.resize(2 * agents + REFLECTOR, 0.0);
-        self.cone[2 * agents..].fill(0.0);
-        self.open.clear();
-        self.open.resize(2 * agents + REFLECTOR, 0.0);
+        // The border's 2a rows are written whole by the assembly (the cone's value, the open
+        // end's zero, then its two agents' entries); its padding is cleared.
+        self.border.resize(2 * agents + REFLECTOR, [0.0; 2]);
+        self.border[2 * agents..].fill([0.0; 2]);
         (self.d_min, self.d_max) = (f64::INFINITY, 0.0);
     }
 
@@ -360,14 +395,12 @@ impl Half {
             for (k, col) in later[..2].iter_mut().enumerate() {
                 apply4(u, d, five(col, DIAG - 2 - k));
             }
-            apply4(u, d, five(&mut self.cone, c));
-            apply4(u, d, five(&mut self.open, c));
+            apply4_pair(u, d, five_pairs(&mut self.border, c));
         } else {
             for (k, col) in later[..3].iter_mut().enumerate() {
                 apply5(u, d, five(col, DIAG - 2 - k));
             }
-            apply5(u, d, five(&mut self.cone, c));
-            apply5(u, d, five(&mut self.open, c));
+            apply5_pair(u, d, five_pairs(&mut self.border, c));
         }
     }
 
@@ -405,9 +438,14 @@ impl Half {
         self.band[c][..top].iter().zip(&self.w[c..c + top]).map(|(a, b)| a * b).sum()
     }
 
-    /// A border column (cone or open end) times z over the own rows.
-    fn border_dot(&self, col: &[f64]) -> f64 {
-        col[..self.own].iter().zip(&self.w[REFLECTOR..REFLECTOR + self.own]).map(|(a, b)| a * b).sum()
+    /// The border columns (cone, open end) times z over the own rows, both in one pass,
+    /// each summed in order from −0.0 as `Iterator::sum` does (the same bits).
+    fn border_dot(&self) -> [f64; 2] {
+        let mut s = [-0.0f64; 2];
+        for (b, &z) in self.border[..self.own].iter().zip(&self.w[REFLECTOR..REFLECTOR + self.own]) {
+            s = [s[0] + b[0] * z, s[1] + b[1] * z];
+        }
+        s
     }
 
     /// Reflector c applied in `back`'s order. f_c = d_c u_c · w, with w as reflectors
@@ -448,27 +486,80 @@ impl Half {
     /// the next four (zero past the last), for `back`.
     fn overlaps(&mut self) {
         let own = self.own;
-        // u_c in rows: (u₀, the tail); the padding columns are zero.
-        let mut u = std::mem::take(&mut self.u);
-        u.clear();
-        u.extend(
-            self.band
-                .iter()
-                .zip(&self.refl)
-                .map(|(b, r)| [r[0], b[DIAG + 1], b[DIAG + 2], b[DIAG + 3], b[DIAG + 4]]),
-        );
-        u.resize(own + REFLECTOR, [0.0; REFLECTOR]);
-        self.overlap.clear();
+        // u_c = (u₀, the tail) read in place (no copy of the reflectors); past the last own
+        // column, zero.
+        let (band, refl) = (&self.band, &self.refl);
+        let u = |c: usize| -> [f64; REFLECTOR] {
+            if c < own {
+                let b = &band[c];
+                [refl[c][0], b[DIAG + 1], b[DIAG + 2], b[DIAG + 3], b[DIAG + 4]]
+            } else {
+                [0.0; REFLECTOR]
+            }
+        };
+        let g = |a: &[f64; REFLECTOR],
+                 b1: &[f64; REFLECTOR],
+                 b2: &[f64; REFLECTOR],
+                 b3: &[f64; REFLECTOR],
+                 b4: &[f64; REFLECTOR]| {
+            [
+                (a[1] * b1[0] + a[2] * b1[1]) + (a[3] * b1[2] + a[4] * b1[3]),
+                (a[2] * b2[0] + a[3] * b2[1]) + a[4] * b2[2],
+                a[3] * b3[0] + a[4] * b3[1],
+                a[4] * b4[0],
+            ]
+        };
         self.overlap.resize(own, [0.0; 4]);
-        for (c, g) in self.overlap.iter_mut().enumerate() {
-            let (a, b1, b2, b3, b4) = (&u[c], &u[c + 1], &u[c + 2], &u[c + 3], &u[c + 4]);
-            g[0] = (a[1] * b1[0] + a[2] * b1[1]) + (a[3] * b1[2] + a[4] * b1[3]);
-            g[1] = (a[2] * b2[0] + a[3] * b2[1]) + a[4] * b2[2];
-            g[2] = a[3] * b3[0] + a[4] * b3[1];
-            g[3] = a[4] * b4[0];
+        // u_c … u_{c+4} carried along, one new one read per column.
+        let mut w = [u(0), u(1), u(2), u(3), u(4)];
+        for (c, o) in self.overlap.iter_mut().enumerate() {
+            *o = g(&w[0], &w[1], &w[2], &w[3], &w[4]);
+            w = [w[1], w[2], w[3], w[4], u(c + 5)];
         }
-        self.u = u;
     }
+}
+
+/// The final stage of [`StructuredWorkspace::substitute`] for a final stage of `ROWS` ×
+/// `COLS` (3 × 2 unsplit, 6 × 5 split; fixed bounds, unrolled): its rows of Rᵀ z = rhs,
+/// then its reflectors on [z; 0]; returns the halves' leftover rows (left's, then right's).
+#[inline(always)]
+fn final_stage<const ROWS: usize, const COLS: usize>(
+    fin: &[[f64; FINAL_ROWS]; FINAL_COLS],
+    fin_refl: &[[f64; 2]; FINAL_COLS],
+    rhs: &[f64],
+    left: &Half,
+    right: &Half,
+    split: bool,
+) -> [f64; FINAL_ROWS] {
+    // The final stage's rows of Rᵀ: each column's R entries in the halves' own rows,
+    // then R₂ᵀ, lower triangular.
+    let (rows, cols) = (ROWS, COLS);
+    let own_l = left.own;
+    let first = rhs.len() - cols;
+    let seps = cols - 2;
+    let mut z = [0.0; FINAL_ROWS];
+    let border_l = left.border_dot();
+    let border_r = if split { right.border_dot() } else { [0.0; 2] };
+    for j in 0..cols {
+        let mut s = rhs[first + j];
+        if j < seps {
+            s -= left.column_dot(own_l + j, DIAG - j) + right.column_dot(right.own + 2 - j, DIAG - 2 + j);
+        } else {
+            let b = j - seps;
+            s -= border_l[b] + if split { border_r[b] } else { 0.0 };
+        }
+        s -= (0..j).map(|i| fin[j][i] * z[i]).sum::<f64>();
+        z[j] = s / fin[j][j];
+    }
+    // The final stage's reflectors in reverse order, on [z; 0].
+    for j in (0..cols).rev() {
+        let [u0, d] = fin_refl[j];
+        let tail = &fin[j][j + 1..rows];
+        let f = d * (u0 * z[j] + tail.iter().zip(&z[j + 1..rows]).map(|(a, b)| a * b).sum::<f64>());
+        z[j] += f * u0;
+        z[j + 1..rows].iter_mut().zip(tail).for_each(|(zi, ui)| *zi += f * ui);
+    }
+    z
 }
 
 /// The local row of the right half that holds global unknown `g` (and back: the map is its
@@ -499,9 +590,6 @@ pub struct StructuredWorkspace {
     fin: [[f64; FINAL_ROWS]; FINAL_COLS],
     /// (u₀, d) of the final stage's reflectors.
     fin_refl: [[f64; 2]; FINAL_COLS],
-    /// Rows and columns of the final stage (3 × 2 unsplit, 6 × 5 split).
-    fin_rows: usize,
-    fin_cols: usize,
     /// A refinement's correction, 2n.
     corr: Vec<f64>,
     /// Σ v² of each link row, in graph order.
@@ -515,7 +603,18 @@ pub struct StructuredWorkspace {
 impl StructuredWorkspace {
     /// Dense Householder QR of the final stage; returns its smallest and largest |R_kk|.
     fn factor_final(&mut self) -> (f64, f64) {
-        let (rows, cols) = (self.fin_rows, self.fin_cols);
+        if self.split {
+            self.factor_final_of::<FINAL_ROWS, FINAL_COLS>()
+        } else {
+            self.factor_final_of::<LEFTOVER, 2>()
+        }
+    }
+
+    /// [`StructuredWorkspace::factor_final`] for a final stage of `ROWS` × `COLS` (3 × 2
+    /// unsplit, 6 × 5 split): the same loops with fixed bounds, which the compiler unrolls.
+    #[inline(always)]
+    fn factor_final_of<const ROWS: usize, const COLS: usize>(&mut self) -> (f64, f64) {
+        let (rows, cols) = (ROWS, COLS);
         let (mut d_min, mut d_max) = (f64::INFINITY, 0.0f64);
         for j in 0..cols {
             let x = &self.fin[j];
@@ -571,32 +670,11 @@ impl StructuredWorkspace {
                 z = left.forward(k, y, z);
             }
         }
-        // The final stage's rows of Rᵀ: each column's R entries in the halves' own rows,
-        // then R₂ᵀ, lower triangular.
-        let (rows, cols) = (self.fin_rows, self.fin_cols);
-        let first = rhs.len() - cols;
-        let seps = cols - 2;
-        let mut z = [0.0; FINAL_ROWS];
-        for j in 0..cols {
-            let mut s = rhs[first + j];
-            if j < seps {
-                s -= left.column_dot(own_l + j, DIAG - j) + right.column_dot(right.own + 2 - j, DIAG - 2 + j);
-            } else {
-                let cone = j == seps;
-                let dot = |h: &Half| h.border_dot(if cone { &h.cone } else { &h.open });
-                s -= dot(left) + if self.split { dot(right) } else { 0.0 };
-            }
-            s -= (0..j).map(|i| self.fin[j][i] * z[i]).sum::<f64>();
-            z[j] = s / self.fin[j][j];
-        }
-        // The final stage's reflectors in reverse order, on [z; 0].
-        for j in (0..cols).rev() {
-            let [u0, d] = self.fin_refl[j];
-            let tail = &self.fin[j][j + 1..rows];
-            let f = d * (u0 * z[j] + tail.iter().zip(&z[j + 1..rows]).map(|(a, b)| a * b).sum::<f64>());
-            z[j] += f * u0;
-            z[j + 1..rows].iter_mut().zip(tail).for_each(|(zi, ui)| *zi += f * ui);
-        }
+        let z = if self.split {
+            final_stage::<FINAL_ROWS, FINAL_COLS>(&self.fin, &self.fin_refl, rhs, left, right, true)
+        } else {
+            final_stage::<LEFTOVER, 2>(&self.fin, &self.fin_refl, rhs, left, right, false)
+        };
         left.w[p + own_l..p + own_l + LEFTOVER].copy_from_slice(&z[..LEFTOVER]);
         // Then each half's reflectors in reverse order: interleaved too.
         left.start_back();
@@ -801,21 +879,21 @@ pub fn solve_structured(
     ws.rhs[links + 1] = sys.open_end.rhs * open_inv;
     ws.inv_norm[links] = cone_inv;
     ws.inv_norm[links + 1] = open_inv;
-    left.cone[..2 * m].iter_mut().zip(&sys.cone).for_each(|(c, v)| *c = v * cone_inv);
+    left.border[..2 * m].iter_mut().zip(&sys.cone).for_each(|(b, v)| *b = [v * cone_inv, 0.0]);
     if split {
-        for (r, c) in right.cone[..2 * (n - m)].iter_mut().enumerate() {
-            *c = sys.cone[mirrored(n, r)] * cone_inv;
+        for (r, b) in right.border[..2 * (n - m)].iter_mut().enumerate() {
+            *b = [sys.cone[mirrored(n, r)] * cone_inv, 0.0];
         }
     }
     let o = &sys.open_end;
     for (agent, coef) in [(o.i, o.coef_i), (o.j, o.coef_j)] {
         if agent < m {
-            left.open[2 * agent] += coef[0] * open_inv;
-            left.open[2 * agent + 1] += coef[1] * open_inv;
+            left.border[2 * agent][1] += coef[0] * open_inv;
+            left.border[2 * agent + 1][1] += coef[1] * open_inv;
         } else {
             let r = mirrored(n, 2 * agent);
-            right.open[r] += coef[0] * open_inv;
-            right.open[r + 1] += coef[1] * open_inv;
+            right.border[r][1] += coef[0] * open_inv;
+            right.border[r + 1][1] += coef[1] * open_inv;
         }
     }
     // Stage 1: Householder QR of each half's own links, the separators and the border
@@ -840,20 +918,17 @@ pub fn solve_structured(
         }
     }
     // Stage 2: the halves' leftover rows of the separators and the border, a dense QR.
-    let (fin_rows, fin_cols) = (LEFTOVER * (1 + usize::from(split)), seps + 2);
+    let fin_cols = seps + 2;
     ws.fin = [[0.0; FINAL_ROWS]; FINAL_COLS];
-    (ws.fin_rows, ws.fin_cols) = (fin_rows, fin_cols);
     for t in 0..LEFTOVER {
         for s in 0..seps {
             // Separator s is left column own_l + s and right column own_r + 2 − s.
             ws.fin[s][t] = left.band[own_l + s][DIAG + t - s];
             ws.fin[s][LEFTOVER + t] = right.band[own_r + 2 - s][DIAG + t + s - 2];
         }
-        ws.fin[seps][t] = left.cone[own_l + t];
-        ws.fin[seps + 1][t] = left.open[own_l + t];
+        [ws.fin[seps][t], ws.fin[seps + 1][t]] = left.border[own_l + t];
         if split {
-            ws.fin[seps][LEFTOVER + t] = right.cone[own_r + t];
-            ws.fin[seps + 1][LEFTOVER + t] = right.open[own_r + t];
+            [ws.fin[seps][LEFTOVER + t], ws.fin[seps + 1][LEFTOVER + t]] = right.border[own_r + t];
         }
     }
     let (f_min, f_max) = ws.factor_final();
@@ -879,10 +954,12 @@ pub fn solve_structured(
     ws.substitute(&rhs);
     ws.rhs = rhs;
     ws.gather(n, u);
-    let (mut res2, y2) = ws.residual(sys, u);
+    let (mut res2, y2) = residual_norms(sys, u);
     // Iterative refinement with the same factors, as the SVD path does, where the first
-    // solution needs it: the residual of the normalised rows, solved again, added.
+    // solution needs it: the residual of the normalised rows (in slot order, computed only
+    // here), solved again, added.
     if res2 > REFINE_ABOVE * REFINE_ABOVE * y2 {
+        ws.residual(sys, u);
         let r = std::mem::take(&mut ws.rhs);
         ws.substitute(&r);
         ws.rhs = r;
@@ -890,9 +967,28 @@ pub fn solve_structured(
         ws.gather(n, &mut corr);
         u.iter_mut().zip(&corr).for_each(|(ui, di)| *ui += di);
         ws.corr = corr;
-        res2 = ws.residual(sys, u).0;
+        res2 = residual_norms(sys, u).0;
     }
     accept(res2, y2, u)
+}
+
+/// ‖A U − Y‖² and ‖Y‖² on the unscaled rows, in one streaming pass over the rows in their
+/// own order (links in graph order, cone, open end) and nothing written: the residual
+/// check's and the refinement test's figures. [`bordered_residual`] sums the same squares
+/// in the factor's slot order; the two sums differ by rounding only (a few ulps of a sum
+/// of squares), which can move a verdict only for a residual within rounding of
+/// [`REFINE_ABOVE`] or [`RESIDUAL_TOLERANCE`] — thresholds that are decades apart from
+/// rounding level for every system either accepts.
+fn residual_norms(sys: &BorderedSystem, u: &[f64]) -> (f64, f64) {
+    let (mut res2, mut y2) = (0.0, 0.0);
+    for p in &sys.links {
+        let res = p.rhs - pair_dot(p, u);
+        (res2, y2) = (res2 + res * res, y2 + p.rhs * p.rhs);
+    }
+    let cone = sys.cone_rhs - sys.cone.iter().zip(u).map(|(a, b)| a * b).sum::<f64>();
+    let open = sys.open_end.rhs - pair_dot(&sys.open_end, u);
+    let rhs2 = sys.cone_rhs * sys.cone_rhs + sys.open_end.rhs * sys.open_end.rhs;
+    (res2 + cone * cone + open * open, y2 + rhs2)
 }
 
 /// The last checks of a structured solve (this one and `banded`'s): the residual on the
