@@ -361,3 +361,45 @@ fn the_stopping_gain_keeps_a_link_that_sweeps_onto_an_obstacle_out_of_its_disc()
     assert_eq!(r.outcome, "obstacle_collision", "with the fixed gain: {r:?}");
     assert!(r.outcome_detail.as_deref().is_some_and(|d| d.starts_with("link (3, 4)")), "{r:?}");
 }
+
+/// The largest |r − r₀| of chain link (i, i+1) (0-based i) over the gripping phase, m, and
+/// the run's summary.
+fn chain_stretch_while_gripping(s: &Scenario, i: usize) -> (f64, RunSummary) {
+    let (mut rest, mut worst) = (None, 0.0f64);
+    let summary = Engine::new(s, 0).run(|r| {
+        let len = (r.states[i + 1].position() - r.states[i].position()).norm();
+        let r0 = *rest.get_or_insert(len);
+        if r.phase == lasso_core::messages::Phase::Gripping {
+            worst = worst.max((len - r0).abs());
+        }
+    });
+    (worst, summary)
+}
+
+#[test]
+fn with_the_link_exact_and_the_chain_stabilised_the_grip_keeps_the_rope_link_rigid() {
+    // A field of the 3-obstacle campaign (`--seed 8`, run seed from `campaign.json`): agents
+    // braking to the 0.1 m/s speed floor at 8.7 s and agent 1's damped grip solve (9.19 to
+    // 9.63 s) leave link (1, 2) a rate V_r that no row corrects while gripping (SPEC §5:
+    // no stabiliser); held at 1.757 m/s from 10 s, the link stretches from 10 m to 32 m and
+    // sweeps into obstacle 3 at 15.59 s.
+    let seed = 2_126_407_748_628_490_604;
+    let s = campaign_field("thesis-obstacles.toml", seed);
+    assert!(!s.guidance.grip_link_exact && !s.guidance.grip_chain_stabilise);
+    let (stretch, r) = chain_stretch_while_gripping(&s, 0);
+    assert_eq!(r.outcome, "obstacle_collision", "{r:?}");
+    assert!(stretch > 15.0, "without the keys link (1, 2) stretches {stretch} m");
+    let mut on = s.clone();
+    (on.guidance.grip_link_exact, on.guidance.grip_chain_stabilise) = (true, true);
+    let (stretch, r) = chain_stretch_while_gripping(&on, 0);
+    assert_eq!(r.outcome, "contact", "{r:?}");
+    assert!(stretch < 1.2, "with them it stays within {stretch} m of its rest length");
+    // Each alone is not enough on this field: the exact link leaves the speed floor's rate,
+    // the stabiliser alone lets the link stretch by 3 m.
+    let mut exact = s.clone();
+    exact.guidance.grip_link_exact = true;
+    assert!(chain_stretch_while_gripping(&exact, 0).0 > 10.0);
+    let mut stab = s.clone();
+    stab.guidance.grip_chain_stabilise = true;
+    assert!(chain_stretch_while_gripping(&stab, 0).0 > 2.0);
+}

@@ -295,6 +295,16 @@ pub struct GuidanceSpec {
     /// (A·U ≤ y, the most demanding first, as the formation rows do; fusion `step/avoid.rs`)
     /// instead of as equalities (false, the default).
     pub obstacle_rows_one_sided: bool,
+    /// Whether the chain links (i, i+1), which carry the rope, keep the link stabiliser
+    /// −k_d V_r − k_p (r − r₀) (`link_kp`, `link_kd`) in the gripping phase too, in the
+    /// caging system of the inner agents and in the end agents' grip law (fusion
+    /// `guidance/grip.rs`); false (the default): SPEC §5, no stabiliser while gripping, so a
+    /// link rate V_r that a tick's solve leaves (a row given up, a saturated command) stays.
+    pub grip_chain_stabilise: bool,
+    /// Whether the end agents' damped grip solve (`grip_damping` > 0, fusion
+    /// `guidance/grip.rs`) meets the link row to the neighbour exactly and damps only the
+    /// graze row (false, the default: both rows damped together, in least squares).
+    pub grip_link_exact: bool,
 }
 
 /// The frame of `guidance.open_end_deg`.
@@ -459,6 +469,8 @@ impl Default for GuidanceSpec {
             obstacle_distance_k: 0.0,
             obstacle_link_stop: 0.0,
             obstacle_rows_one_sided: false,
+            grip_chain_stabilise: false,
+            grip_link_exact: false,
         }
     }
 }

@@ -3,7 +3,7 @@
 
 use crate::ekf::KnownTargetAccel;
 use crate::estimator::{Estimator, EstimatorConfig, Observation};
-use crate::guidance::rows::{AgentFrame, OpenEndGains};
+use crate::guidance::rows::{AgentFrame, LinkStabiliser, OpenEndGains};
 use crate::guidance::{
     AgentKin, CagingParams, CagingWorkspace, GripParams, GuidanceError, RigidGraph, TargetView,
     grip_end_agent_framed,
@@ -51,6 +51,9 @@ pub struct FusionConfig {
     /// Keep the braces to the end agents in the caging system while gripping
     /// (`guidance.grip_end_braces`; see [`RigidGraph::without_end_braces`]).
     pub grip_end_braces: bool,
+    /// Whether the chain links keep their stabiliser while gripping
+    /// (`guidance.grip_chain_stabilise`).
+    pub grip_chain_stabilise: bool,
     /// While gripping, the inner agents' demand above which the end braces are released
     /// (`guidance.grip_brace_release_mps2`; see `FusionState::guide`), m/s².
     pub brace_release_mps2: f64,
@@ -101,6 +104,7 @@ impl FusionConfig {
                 damping_below: g.grip_damping_below,
                 damping_above_mps2: g.grip_damping_above_mps2,
                 max_graze_accel_mps2: g.grip_max_graze_accel_mps2,
+                link_exact: g.grip_link_exact,
             },
             solver: g.solver,
             grip_tick: s.tick_at(g.t_grip_s),
@@ -109,6 +113,7 @@ impl FusionConfig {
             open_end_los_offset_rad: (g.open_end_frame == lasso_core::scenario::OpenEndFrame::LineOfSight)
                 .then(|| g.open_end_deg.to_radians()),
             grip_end_braces: g.grip_end_braces,
+            grip_chain_stabilise: g.grip_chain_stabilise,
             brace_release_mps2: g.grip_brace_release_mps2,
             dt_s: s.scenario.dt_s,
             mode: s.sensing.mode,
@@ -571,7 +576,14 @@ impl Fusion {
         let ws = &mut self.caging;
         let solve = |ws: &mut CagingWorkspace, graph: &RigidGraph| {
             ws.system
-                .assemble_from_frames(view, graph, rest, &cfg.caging, !gripping)
+                .assemble_from_frames_with(
+                    view,
+                    graph,
+                    rest,
+                    &cfg.caging,
+                    !gripping,
+                    gripping && cfg.grip_chain_stabilise,
+                )
                 .and_then(|()| ws.system.solve_into(cfg.solver, &mut ws.structured, &mut ws.u))
         };
         // SPEC §13: the avoidance rows that threaten at this tick (step/avoid.rs).
@@ -627,7 +639,16 @@ impl Fusion {
                 let u_m = [u[2 * m], u[2 * m + 1]];
                 // The caging assembly's frames of these agents: no sine or cosine in the link row.
                 let frames = Some(&ws.system.frames[..]);
-                let grip = grip_end_agent_framed(agents, frames, view, k, m, u_m, &self.cfg.grip).ok();
+                // `guidance.grip_chain_stabilise`: the chain link (k, m), edge min(k, m) of
+                // the chain, keeps its stabiliser (SPEC §5) while gripping.
+                let stab = (self.cfg.grip_chain_stabilise).then(|| rest.get(k.min(m))).flatten().map(
+                    |&rest_length_m| LinkStabiliser {
+                        kp: self.cfg.caging.link_kp,
+                        kd: self.cfg.caging.link_kd,
+                        rest_length_m,
+                    },
+                );
+                let grip = grip_end_agent_framed(agents, frames, view, k, m, u_m, &self.cfg.grip, stab).ok();
                 let avoided = self.cfg.avoid.as_ref().and_then(|acfg| {
                     Self::avoid_grip(
                         &mut self.avoid,
@@ -640,6 +661,7 @@ impl Fusion {
                         m,
                         u_m,
                         grip,
+                        stab,
                     )
                 });
                 match (avoided, grip) {

@@ -114,6 +114,23 @@ impl CagingSystem {
         params: &CagingParams,
         stabilise: bool,
     ) -> Result<(), GuidanceError> {
+        self.assemble_from_frames_with(target, graph, rest_lengths, params, stabilise, false)
+    }
+
+    /// [`CagingSystem::assemble_from_frames`], with the stabiliser also on the chain links
+    /// (i, i+1), the graph's first `n_chain` edges, when `stabilise_chain` is set
+    /// (`guidance.grip_chain_stabilise` while gripping: the links that carry the rope keep
+    /// their length; the braces, which give way, stay without). `rest_lengths[e]` is edge
+    /// e's rest length for the chain edges of every graph (they come first in each).
+    pub fn assemble_from_frames_with(
+        &mut self,
+        target: &TargetView,
+        graph: &RigidGraph,
+        rest_lengths: &[f64],
+        params: &CagingParams,
+        stabilise: bool,
+        stabilise_chain: bool,
+    ) -> Result<(), GuidanceError> {
         let frames = &self.frames;
         let p_x = weighted_sum(&params.lambda, frames.iter().map(|f| f.position));
         let v_x = weighted_sum(&params.lambda, frames.iter().map(|f| f.velocity));
@@ -133,7 +150,8 @@ impl CagingSystem {
         // Rows 1..=2n−3: the rigid links (SPEC §5.2).
         rows.links.clear();
         for (e, &(i, j)) in graph.edges.iter().enumerate() {
-            let stab = stabilise.then(|| LinkStabiliser {
+            let on = stabilise || (stabilise_chain && e < graph.n_chain && e < rest_lengths.len());
+            let stab = on.then(|| LinkStabiliser {
                 kp: params.link_kp,
                 kd: params.link_kd,
                 rest_length_m: rest_lengths[e],

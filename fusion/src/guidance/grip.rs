@@ -7,7 +7,8 @@
 //! detects the singular case (heading straight at the centre) instead of dividing by zero.
 
 use super::rows::{
-    AgentFrame, cone_coef, cone_coef_frame, cone_target_term, cone_target_term_frame, link_row_frames,
+    AgentFrame, LinkStabiliser, cone_coef, cone_coef_frame, cone_target_term, cone_target_term_frame,
+    link_row_frames,
 };
 use super::{AgentKin, GuidanceError, TargetView};
 use lasso_core::cone::{Cone, ConeError};
@@ -28,6 +29,9 @@ pub struct GripParams {
     /// Largest acceleration the graze row alone may ask for once the bare law has failed,
     /// m/s² (∞: unsaturated).
     pub max_graze_accel_mps2: f64,
+    /// Whether the damped solve keeps the link row exact and damps the graze row alone
+    /// (`guidance.grip_link_exact`; false: both rows damped, [`solve_grip_2x2`]).
+    pub link_exact: bool,
 }
 
 impl GripParams {
@@ -39,6 +43,7 @@ impl GripParams {
             damping_below: 1.0,
             damping_above_mps2: f64::INFINITY,
             max_graze_accel_mps2: f64::INFINITY,
+            link_exact: false,
         }
     }
 }
@@ -56,7 +61,7 @@ pub fn grip_end_agent(
     u_m: [f64; 2],
     params: &GripParams,
 ) -> Result<[f64; 2], GuidanceError> {
-    grip_end_agent_framed(agents, None, target, k, m, u_m, params)
+    grip_end_agent_framed(agents, None, target, k, m, u_m, params, None)
 }
 
 /// [`grip_end_agent`] with the agents' frames already made (`frames[i]` =
@@ -65,6 +70,7 @@ pub fn grip_end_agent(
 /// frame's dot and cross products with the line of sight's unit vector, SPEC §2 identity),
 /// which moves the result by rounding only (tested). `None`, or frames of another length,
 /// computes the rows from the angles as SPEC §6 writes them.
+#[allow(clippy::too_many_arguments)]
 pub fn grip_end_agent_framed(
     agents: &[AgentKin],
     frames: Option<&[AgentFrame]>,
@@ -73,8 +79,9 @@ pub fn grip_end_agent_framed(
     m: usize,
     u_m: [f64; 2],
     params: &GripParams,
+    stab: Option<LinkStabiliser>,
 ) -> Result<[f64; 2], GuidanceError> {
-    let (c, y) = grip_rows_framed(agents, frames, target, k, m, u_m, params)?;
+    let (c, y) = grip_rows_framed(agents, frames, target, k, m, u_m, params, stab)?;
     let u = solve_grip_2x2(agents[k].speed_mps, c, y, params)
         .map_err(|ratio| GuidanceError::GripSingular { agent: k + 1, ratio })?;
     if u.iter().all(|v| v.is_finite()) {
@@ -89,7 +96,10 @@ pub fn grip_end_agent_framed(
 /// `u_m` moved to the right side. Errors where [`grip_end_agent`] would (the cone, and
 /// heading straight at the centre). With the agents' frames as [`grip_end_agent_framed`]
 /// takes them (`None`: from the angles): the rows that function solves, for a caller that
-/// adds rows of its own (the avoiding grip).
+/// adds rows of its own (the avoiding grip). `stab`: the link row's stabiliser
+/// −k_d V_r − k_p (r − r₀) (SPEC §5; `None`, as SPEC §6 has it: none while gripping), which
+/// `guidance.grip_chain_stabilise` keeps on the chain link (k, m) that carries the rope.
+#[allow(clippy::too_many_arguments)]
 pub fn grip_rows_framed(
     agents: &[AgentKin],
     frames: Option<&[AgentFrame]>,
@@ -98,6 +108,7 @@ pub fn grip_rows_framed(
     m: usize,
     u_m: [f64; 2],
     params: &GripParams,
+    stab: Option<LinkStabiliser>,
 ) -> Result<([[f64; 2]; 2], [f64; 2]), GuidanceError> {
     let ag = &agents[k];
     // The frames, when given, serve the velocity (the same bits as `ag.velocity()`: both
@@ -147,9 +158,9 @@ pub fn grip_rows_framed(
         }
     };
     let y1 = params.k_grip * cone.y_m2 + target_term;
-    // Row 2: keep r_km, no stabiliser in the gripping phase.
+    // Row 2: keep r_km; no stabiliser in the gripping phase (SPEC §6) unless `stab`.
     let pair = pair.unwrap_or_else(|| [AgentFrame::of(ag), AgentFrame::of(&agents[m])]);
-    let link = link_row_frames(&pair, 0, 1, None);
+    let link = link_row_frames(&pair, 0, 1, stab);
     let c2 = link.coef_i;
     let y2 = link.rhs - (link.coef_j[0] * u_m[0] + link.coef_j[1] * u_m[1]);
     Ok(([c1, c2], [y1, y2]))
@@ -260,6 +271,22 @@ pub fn solve_grip_2x2(
     if m_det.is_nan() || m_det <= 0.0 {
         return Err(ratio);
     }
+    if params.link_exact {
+        // `guidance.grip_link_exact`: the link carries the rope and cannot stretch, so it is
+        // met exactly, a = b₁ r̂₁ + t n̂ with n̂ ⟂ r̂₁, and the graze row is damped along n̂
+        // alone: t minimises (r̂₀·a − b₀)² + λ² t², t = g (b₀ − c b₁) / (g² + λ²) with
+        // g = r̂₀·n̂ (|g| the rows' sine, c their cosine). Held as equals in the damped
+        // solve above, the graze took part of the link's place at every damped tick, and
+        // without the stabiliser while gripping (SPEC §5) the link rate V_r so made stays.
+        let nn = [-r1[1], r1[0]];
+        let g = r0[0] * nn[0] + r0[1] * nn[1];
+        let t = g * (b0 - cross * b1) / (g * g + lambda2);
+        if !t.is_finite() {
+            return Err(ratio);
+        }
+        let a = [b1 * r1[0] + t * nn[0], b1 * r1[1] + t * nn[1]];
+        return Ok([a[0] / speed_mps, a[1]]);
+    }
     let w0 = (d * b0 - cross * b1) / m_det;
     let w1 = (d * b1 - cross * b0) / m_det;
     let a = [r0[0] * w0 + r1[0] * w1, r0[1] * w0 + r1[1] * w1];
@@ -353,6 +380,7 @@ mod tests {
             damping_below: 0.3,
             damping_above_mps2: f64::INFINITY,
             max_graze_accel_mps2: f64::INFINITY,
+            link_exact: false,
         }
     }
 
@@ -364,7 +392,33 @@ mod tests {
             damping_below: 0.02,
             damping_above_mps2: 10.0,
             max_graze_accel_mps2: 50.0,
+            link_exact: false,
         }
+    }
+
+    #[test]
+    fn with_the_link_exact_the_damped_solve_meets_the_link_row_and_damps_the_graze_alone() {
+        // A demand above a₀ (the link row asks 40 m/s² of its own) and rows near parallel:
+        // both damping branches engage.
+        let (speed, y) = (7.0, [120.0, 40.0]);
+        let exact_link = GripParams { link_exact: true, ..defaults() };
+        for psi in [0.01f64, -0.05, 0.3, 1.0, 2.5] {
+            let c = rows(speed, psi);
+            let link = |u: [f64; 2]| c[1][0] * u[0] + c[1][1] * u[1] - y[1];
+            let both = solve_grip_2x2(speed, c, y, &defaults()).unwrap();
+            let kept = solve_grip_2x2(speed, c, y, &exact_link).unwrap();
+            assert!(link(both).abs() > 1e-3, "ψ = {psi}: the damped solve gives up part of the link");
+            assert!(link(kept).abs() < 1e-9 * y[1].abs(), "ψ = {psi}: {}", link(kept));
+            // The graze row's residual is no larger than the link-free damping allows: its
+            // acceleration along the link's normal is bounded by the undamped one.
+            let graze = |u: [f64; 2]| c[0][0] * u[0] + c[0][1] * u[1] - y[0];
+            let bare = solve_grip_2x2(speed, c, y, &GripParams::exact(1.0)).unwrap();
+            assert!(graze(bare).abs() < 1e-6 * y[0].abs());
+            assert!((speed * kept[0]).hypot(kept[1]) <= (speed * bare[0]).hypot(bare[1]) + 1e-9);
+        }
+        // Well posed (demand ≤ a₀, rows apart): the bare law to the bit, either way.
+        let (c, y) = (rows(9.0, 1.0), [12.0, -0.7]);
+        assert_eq!(solve_grip_2x2(9.0, c, y, &exact_link), solve_grip_2x2(9.0, c, y, &defaults()));
     }
 
     #[test]
@@ -506,7 +560,8 @@ mod tests {
                 for (k, m) in [(0, 1), (3, 2)] {
                     let u_m = [0.01 * t.sin(), 0.3 * t.cos()];
                     let plain = grip_end_agent(&agents, &target, k, m, u_m, &params);
-                    let framed = grip_end_agent_framed(&agents, Some(&frames), &target, k, m, u_m, &params);
+                    let framed =
+                        grip_end_agent_framed(&agents, Some(&frames), &target, k, m, u_m, &params, None);
                     match (plain, framed) {
                         (Ok(a), Ok(b)) => {
                             let scale = a[0].abs().max(a[1].abs()).max(1e-3);

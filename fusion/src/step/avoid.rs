@@ -135,6 +135,28 @@
 //! two of the three remaining divergences (99.5 %; lidar 99.0 → 98.5 %, one new divergence). A first gate without the comparison with the target's
 //! approach (only the closing within the horizon) held the open end in ordinary approaches
 //! too and gave 87–90 % for r_min ≥ 10 m (divergences of the 3-row grip system).
+//!
+//! **The rope link while gripping** (`guidance.grip_link_exact`, `guidance.grip_chain_stabilise`,
+//! both false by default and in the campaign bases). While gripping no link row has position
+//! or rate feedback (SPEC §5 switches the stabiliser off), so a rate V_r that one tick's solve
+//! leaves on a chain link stays for good. Issue 14's 3-obstacle campaign, `--seed 8`, run
+//! 2126407748628490604: all four agents braking at −45 m/s² reach the 0.1 m/s speed floor at
+//! 8.71 s (caging), the floor clips u_V and link (1, 2) gets V_r = +0.8 m/s, which the caging
+//! stabiliser brings to 0.49 m/s by the grip start at 9.17 s; then at the ticks where end
+//! agent 1's grip law runs without an avoidance row (9.19, 9.22, 9.26, 9.32, 9.33, 9.37 s) its
+//! bare solution asks 32–180 m/s², above a₀ = `grip_damping_above_mps2` = 10, and the damped
+//! least squares meets the link row only in least squares (V̇_r,12 off by 9–47 m/s² a tick):
+//! V_r,12 = 2.73 m/s at 9.41 s, then the link row holds V̇_r = 0 and V_r,12 = 1.757 m/s from 10 s
+//! on; the link stretches from 10 to 32 m (link (2, 3), the inner agents' caging rows, shrinks
+//! at 2.2 m/s) and sweeps into obstacle 3 at 15.59 s. `grip_link_exact` meets the link row
+//! exactly in the damped solve and damps the graze alone (`grip.rs`); `grip_chain_stabilise`
+//! keeps the stabiliser on the chain links while gripping. Alone each leaves the link to
+//! stretch on that field (28 m, 3 m); together it stays within 0.95 m and the run ends in
+//! contact. Measured (200 runs, 3 obstacles, contacts / obstacle collisions), without → with
+//! both: perfect state seeds 1–8 1567 / 2 → 1565 / 1, lidar 1560 / 3 → 1563 / 1; held-out
+//! seeds 9–12 perfect 786 / 2 → 781 / 2, lidar 771 / 5 → 773 / 4. The stabiliser alone:
+//! 1567 / 3, 1563 / 1, 785 / 2, 773 / 5; the exact link alone (perfect, 1–8) 1556 / 2. Not
+//! in the bases: contact drops in perfect state.
 
 use super::Fusion;
 use crate::guidance::avoid::{
@@ -639,6 +661,7 @@ impl Fusion {
         m: usize,
         u_m: [f64; 2],
         uk: Option<[f64; 2]>,
+        stab: Option<crate::guidance::rows::LinkStabiliser>,
     ) -> Option<[f64; 2]> {
         // The rows touching k, with the neighbour's controls on the right side.
         let moved = |c: &Candidate| {
@@ -671,7 +694,7 @@ impl Fusion {
         if !any && mouth.is_none() {
             return None;
         }
-        let (rows, y) = grip_rows_framed(agents, frames, view, k, m, u_m, grip).ok()?;
+        let (rows, y) = grip_rows_framed(agents, frames, view, k, m, u_m, grip, stab).ok()?;
         let speed = agents[k].speed_mps;
         let sys = &mut avoid.system;
         sys.begin(2);
