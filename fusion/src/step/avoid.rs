@@ -429,6 +429,19 @@ fn offer(candidates: &mut Vec<Candidate>, c: Candidate) {
     }
 }
 
+/// The one-sided rows `entered` in the order they are pushed into the prioritised solve:
+/// the most demanding first, by `demand` = right side over the row's norm, most negative
+/// first (module documentation). A stable sort: ties keep the rows' own order.
+fn most_demanding_first(
+    order: &mut Vec<usize>,
+    entered: impl Iterator<Item = usize>,
+    demand: impl Fn(usize) -> f64,
+) {
+    order.clear();
+    order.extend(entered);
+    order.sort_by(|&a, &b| demand(a).total_cmp(&demand(b)));
+}
+
 /// Marks the candidates, formation rows and the closing row that `u` violates; returns
 /// whether any was newly marked.
 fn mark_violated(
@@ -560,14 +573,15 @@ impl Fusion {
             if avoid.one_sided {
                 // One-sided, the most demanding first (right side over norm, most negative
                 // first), as the formation rows (module documentation).
-                avoid.level1.clear();
-                avoid.level1.extend((0..avoid.candidates.len()).filter(|&k| avoid.candidates[k].active));
-                let demand = |k: usize| {
-                    let c = &avoid.candidates[k];
-                    let norm = c.coef_i.iter().chain(&c.coef_j).map(|v| v * v).sum::<f64>().sqrt();
-                    c.rhs / norm
-                };
-                avoid.level1.sort_by(|&a, &b| demand(a).total_cmp(&demand(b)));
+                let candidates = &avoid.candidates;
+                most_demanding_first(
+                    &mut avoid.level1,
+                    (0..candidates.len()).filter(|&k| candidates[k].active),
+                    |k| {
+                        let c = &candidates[k];
+                        c.rhs / c.coef_i.iter().chain(&c.coef_j).map(|v| v * v).sum::<f64>().sqrt()
+                    },
+                );
                 for &k in &avoid.level1 {
                     let c = &avoid.candidates[k];
                     sys.push_pair_upper(c.i, c.coef_i, c.j, c.coef_j, c.rhs);
@@ -582,13 +596,11 @@ impl Fusion {
             }
             // Level 2: the formation rows that entered, the cone row and the open end.
             // One-sided, the most demanding first (module documentation).
-            avoid.order.clear();
-            avoid.order.extend((0..avoid.formation.len()).filter(|&k| avoid.formation[k].1));
-            let demand = |k: usize| {
-                let row = &avoid.formation_coef[2 * n * k..2 * n * (k + 1)];
-                avoid.formation[k].0 / row.iter().map(|v| v * v).sum::<f64>().sqrt()
-            };
-            avoid.order.sort_by(|&a, &b| demand(a).total_cmp(&demand(b)));
+            let (formation, formation_coef) = (&avoid.formation, &avoid.formation_coef);
+            most_demanding_first(&mut avoid.order, (0..formation.len()).filter(|&k| formation[k].1), |k| {
+                let row = &formation_coef[2 * n * k..2 * n * (k + 1)];
+                formation[k].0 / row.iter().map(|v| v * v).sum::<f64>().sqrt()
+            });
             for &k in &avoid.order {
                 sys.push_upper(avoid.formation[k].0)
                     .copy_from_slice(&avoid.formation_coef[2 * n * k..2 * n * (k + 1)]);
