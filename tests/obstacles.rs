@@ -294,6 +294,9 @@ fn the_closing_row_gives_back_the_speed_a_detour_cost_and_the_swarm_grips() {
     // stopping gain (with which this field also reaches contact without the closing row,
     // at 29.21 s against 25.93 s with it).
     (s.guidance.obstacle_rows_one_sided, s.guidance.obstacle_link_stop) = (false, 0.0);
+    // And before the formation rows' common side (§3b), with which it reaches contact at
+    // 14.44 s without the closing row.
+    s.guidance.obstacle_formation_common_side = false;
     assert!(s.guidance.obstacle_closing_speed_mps > 0.0);
     let r = run(&s);
     assert_eq!(r.outcome, "contact", "{r:?}");
@@ -330,8 +333,11 @@ fn one_sided_rows_let_the_most_demanding_turn_through_and_the_agent_misses_the_o
     // turn; both miss rows set only u_α, and as equalities the less demanding one, met first,
     // held the turn (`step/avoid.rs`, one-sided rows).
     let seed = 6_204_663_063_227_959_517;
-    let s = campaign_field("thesis-obstacles.toml", seed);
+    let mut s = campaign_field("thesis-obstacles.toml", seed);
     assert!(s.guidance.obstacle_rows_one_sided);
+    // The comparison this test was written for, before the formation rows' common side
+    // (§3b), with which the rows as equalities reach contact too (14.85 s).
+    s.guidance.obstacle_formation_common_side = false;
     let r = run(&s);
     assert_eq!(r.outcome, "contact", "{r:?}");
     assert!(r.min_obstacle_clearance_m.is_some_and(|c| c > 0.0), "{r:?}");
@@ -352,6 +358,9 @@ fn the_stopping_gain_keeps_a_link_that_sweeps_onto_an_obstacle_out_of_its_disc()
     let mut s = campaign_field("thesis-obstacles.toml", seed);
     assert_eq!(s.guidance.obstacle_link_stop, 1.0);
     s.guidance.obstacle_rows_one_sided = false;
+    // And before the formation rows' common side (§3b), with which the fixed gain reaches
+    // contact too (27.41 s, 0.69 m the smallest clearance).
+    s.guidance.obstacle_formation_common_side = false;
     let r = run(&s);
     assert_eq!(r.outcome, "contact", "{r:?}");
     assert!(r.min_obstacle_clearance_m.is_some_and(|c| c > 0.0), "{r:?}");
@@ -360,6 +369,27 @@ fn the_stopping_gain_keeps_a_link_that_sweeps_onto_an_obstacle_out_of_its_disc()
     let r = run(&off);
     assert_eq!(r.outcome, "obstacle_collision", "with the fixed gain: {r:?}");
     assert!(r.outcome_detail.as_deref().is_some_and(|d| d.starts_with("link (3, 4)")), "{r:?}");
+}
+
+#[test]
+fn obstacles_the_formation_cannot_pass_between_are_passed_on_one_side() {
+    // A field of the 3-obstacle campaign (`--seed 8`, run seed from `campaign.json`):
+    // obstacles 2 and 3, their enlarged discs 9 m apart, lie on either side of X's path with
+    // the formation 27 m wide; each formation row on its own side asks a_X the other way,
+    // the two win on alternate ticks and agent 4 drives on into obstacle 2 at 7 m/s
+    // (`guidance/avoid.rs` §3b). With one side for both, the run grips.
+    let seed = 3_024_104_289_975_408_929;
+    let s = campaign_field("thesis-obstacles.toml", seed);
+    assert!(s.guidance.obstacle_formation_common_side);
+    let r = run(&s);
+    assert_eq!(r.outcome, "contact", "{r:?}");
+    assert_eq!(r.contact_by_end_agent, Some(true), "{r:?}");
+    assert!(r.min_obstacle_clearance_m.is_some_and(|c| c > 0.0), "{r:?}");
+    let mut off = s.clone();
+    off.guidance.obstacle_formation_common_side = false;
+    let r = run(&off);
+    assert_eq!(r.outcome, "obstacle_collision", "each on its own side: {r:?}");
+    assert!(r.outcome_detail.as_deref().is_some_and(|d| d.starts_with("agent 4 and obstacle 2")), "{r:?}");
 }
 
 /// The largest |r − r₀| of chain link (i, i+1) (0-based i) over the gripping phase, m, and

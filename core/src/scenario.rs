@@ -295,6 +295,11 @@ pub struct GuidanceSpec {
     /// (A·U ≤ y, the most demanding first, as the formation rows do; fusion `step/avoid.rs`)
     /// instead of as equalities (false, the default).
     pub obstacle_rows_one_sided: bool,
+    /// Whether the formation rows (fusion `guidance/avoid.rs` §3) of obstacles that the
+    /// formation cannot pass between (the gap between their enlarged discs narrower than its
+    /// width) all pass on one side, the one whose largest deficit is the least (§3b), instead
+    /// of each on the side that asks it the least (false, the default).
+    pub obstacle_formation_common_side: bool,
     /// Whether the chain links (i, i+1), which carry the rope, keep the link stabiliser
     /// −k_d V_r − k_p (r − r₀) (`link_kp`, `link_kd`) in the gripping phase too, in the
     /// caging system of the inner agents and in the end agents' grip law (fusion
@@ -469,6 +474,7 @@ impl Default for GuidanceSpec {
             obstacle_distance_k: 0.0,
             obstacle_link_stop: 0.0,
             obstacle_rows_one_sided: false,
+            obstacle_formation_common_side: false,
             grip_chain_stabilise: false,
             grip_link_exact: false,
         }

@@ -225,6 +225,59 @@
 //!   a_X along two directions, and the rigid links carry it to every agent. The
 //!   finite-difference test checks −σ ḃ = A·U on X's true motion.
 //!
+//! # 3b. One side for obstacles the formation cannot pass between
+//!
+//! `guidance.obstacle_formation_common_side` (false by default, on in the campaign bases). Each
+//! formation row of §3 picks the side that asks *it* the least. Two obstacles that lie on
+//! either side of X's path then get opposite sides, σ_o = +1 and σ_p = −1: the rows ask σ_o ḃ_o
+//! ≥ … and σ_p ḃ_p ≥ …, and while the two obstacles are seen from X along nearly the same
+//! relative path (static obstacles: the same Δv̂), ḃ_o ≈ ḃ_p, so the two rows ask a_X in
+//! opposite directions. One-sided and most demanding first (`step/avoid.rs`), the row met first
+//! is the more demanding one, its solution breaks the other, and when the demands are close the
+//! order swaps from tick to tick. Issue 14's 3-obstacle campaign, `--seed 8`, run
+//! 3024104289975408929: obstacles 2 and 3 (centres 15.0 m apart, their enlarged discs' gap 9 m,
+//! far less than the formation's width, ≈ 25 m) on either side of X's path; from 4.6 s the two
+//! formation rows (right sides −31.4 and −27.1 at 6.00 s) win on alternate ticks, the solution
+//! swings between u_α,1 = +3.3 and −4.1 rad/s, agent 4's u_α alternates between about +1.5 and
+//! −1.1 rad/s, and over 4.6–6.6 s its heading turns by 37° only, nearly head-on into obstacle 2
+//! at 7.5 m/s (V_r −7.3 m/s); from 6.65 s, 2.8 m from the enlarged disc, u_α,4 holds +1.0–1.6
+//! rad/s, too late: 0.002 m inside the disc at 7.40 s.
+//!
+//! A formation of width W = ρ₊ + ρ₋ (across Δv̂, §3) passes between two discs of radii R̄_o
+//! and R̄_p only through their gap across its path, and that gap is at most the gap between
+//! the discs, g = |p_o − p_p| − R̄_o − R̄_p. So when g < W (W the larger of the two rows'
+//! widths) no way between exists and the formation has to pass both on one side. The
+//! members are the obstacles that §3 would consider (nearer to X than the target's edge)
+//! and that X closes on within the formation's horizon (V_r < 0, −r V_r / |V|² ≤ T_f),
+//! *whatever their deficit*; joining such pairs (transitively) gives groups, and a group
+//! takes the one side σ_g that asks the least of its members together, the side whose
+//! largest deficit is the smallest:
+//!
+//! ```text
+//!   σ_g = argmin_σ max_{o ∈ g} (R̄_o + ρ_σ,o − σ b_o)      (ties +1, as §3's)
+//! ```
+//!
+//! Every member short of its miss on σ_g (deficit on σ_g > 0: §3's threat on that side)
+//! gets §3's row on side σ_g (coefficients times σ_g, right side K_f (σ_g b_o − b*_o) with
+//! b*_o from ρ_σg,o); a member already clear on σ_g gets none. A member whose own side was
+//! the other one still threatens: on σ_g its deficit is the larger of its two, so still
+//! positive. As the rows act, σ_g b_o grows for the members (alike for obstacles seen from
+//! X along nearly one Δv̂, as static ones are), so the deficits on σ_g fall and those on
+//! −σ_g grow: the choice does not flip back (§3's argument, for the group's maximum). A member alone in its group keeps §3's row and side, so the key changes
+//! nothing where no two obstacles that X closes on are nearer each other than the
+//! formation's width.
+//!
+//! Why members regardless of their deficit: with only the threatening obstacles (a
+//! positive deficit on their own side) as members, an obstacle that the formation is just clearing
+//! enters and leaves the group from tick to tick, and with it the group's side (run
+//! 9068444049632341199, `--seed 4`: obstacles 1, 2, 3 pairwise closer than the formation's
+//! 25 m width; obstacle 2's deficit on its own side σ = −1 is 0.02–0.21 m on the ticks it
+//! threatens; with it the group's largest deficits are 30.9 m (σ = +1) against 27.7 m
+//! (σ = −1), without it 10.2 against 27.4 m, so the side swung tick by tick (2.96–3.03 s,
+//! the solution's u_α,1 +0.8 / −1.1 rad/s) and agent 1 met obstacle 1 at 4.90 s). X's
+//! closing within the horizon does not depend on the side, and a member clear on σ_g adds
+//! no row, so the group and its side change only as X's relative path does.
+//!
 //! # 4. X closing on the target (what gives back the speed a detour cost)
 //!
 //! The cone row of X (SPEC §5.1) sets only the *direction* of X's relative velocity: it
@@ -706,6 +759,10 @@ pub struct FormationMissRow {
     pub time_to_closest_s: f64,
     /// r from X to the obstacle's centre, m.
     pub r_m: f64,
+    /// The deficits R̄_o + ρ_σ − σ b on either side, [σ = +1, σ = −1], m (§3b).
+    pub deficits_m: [f64; 2],
+    /// ρ₊ + ρ₋: the formation's width across its path relative to the obstacle, m (§3b).
+    pub width_m: f64,
 }
 
 impl FormationMissRow {
@@ -726,6 +783,20 @@ pub fn formation_miss_row(
     k_formation: f64,
     coef: &mut [f64],
 ) -> Result<FormationMissRow, AvoidError> {
+    formation_miss_row_on(frames, lambda, o, params, k_formation, None, coef)
+}
+
+/// [`formation_miss_row`] on the side `side` (σ = ±1, §3b) instead of the side that asks
+/// the least (`None`).
+pub fn formation_miss_row_on(
+    frames: &[AgentFrame],
+    lambda: &[f64],
+    o: &ObstacleView,
+    params: &AvoidParams,
+    k_formation: f64,
+    side: Option<f64>,
+    coef: &mut [f64],
+) -> Result<FormationMissRow, AvoidError> {
     debug_assert!(frames.len() == lambda.len() && coef.len() == 2 * frames.len());
     let x = weighted_sum(lambda, frames.iter().map(|f| f.position));
     let v_x = weighted_sum(lambda, frames.iter().map(|f| f.velocity));
@@ -738,7 +809,13 @@ pub fn formation_miss_row(
         plus = plus.max(w);
         minus = minus.max(-w);
     }
-    let (sigma, rho) = if enlarged + plus - b <= enlarged + minus + b { (1.0, plus) } else { (-1.0, minus) };
+    let deficits_m = [enlarged + plus - b, enlarged + minus + b];
+    let (sigma, rho) = match side {
+        Some(s) if s > 0.0 => (1.0, plus),
+        Some(_) => (-1.0, minus),
+        None if deficits_m[0] <= deficits_m[1] => (1.0, plus),
+        None => (-1.0, minus),
+    };
     let needed = enlarged + rho;
     let e_r = (o.position - x) * (1.0 / r);
     for ((f, &l), c) in frames.iter().zip(lambda).zip(coef.chunks_exact_mut(2)) {
@@ -757,6 +834,8 @@ pub fn formation_miss_row(
         v_r_mps: v_r,
         time_to_closest_s: -r * v_r / v2,
         r_m: r,
+        deficits_m,
+        width_m: plus + minus,
     })
 }
 

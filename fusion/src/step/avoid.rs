@@ -97,6 +97,22 @@
 //! 33 → 23. Alone, the one-sided rows give 1557 contacts and 5 obstacle collisions (perfect),
 //! 1553 and 4 (lidar); the stopping gain alone 1552 and 3 (perfect), 1547 and 7 (lidar).
 //!
+//! **One side for obstacles the formation cannot pass between**
+//! (`guidance.obstacle_formation_common_side = true`, false by default; `avoid.rs` §3b): the
+//! formation rows of obstacles whose enlarged discs are nearer each other than the formation's
+//! width take one side, the group's, instead of each its own. Each on its own side, two such
+//! rows asked a_X in opposite directions and, one-sided and most demanding first, won on
+//! alternate ticks: the swarm drove on between them (run 3024104289975408929, `--seed 8`: agent
+//! 4 into obstacle 2 at 7.40 s; test
+//! `obstacles_the_formation_cannot_pass_between_are_passed_on_one_side`). Measured (200 runs, 3
+//! obstacles, contacts / obstacle collisions, without → with): perfect state seeds 1–8 1567 / 2
+//! → 1582 / 2, lidar 1559 / 6 → 1585 / 0; held-out seeds 9–12 perfect 786 / 2 → 793 / 0, lidar
+//! 768 / 2 → 791 / 0. The two perfect-state collisions left on seeds 1–8 are in the grip phase
+//! (2126407748628490604, `--seed 8`, link (1, 2), the chain stretched while gripping, module
+//! documentation below; 6684930540908748242, `--seed 2`, link (2, 3) at 20.83 s after the swarm
+//! passed the target gripping, links (1, 2) and (2, 3) stretched to 20 and 23 m, a timeout
+//! without the key): the chain lost while gripping, not the formation's side.
+//!
 //! **Tried and not kept: an acceleration guard.** A round of the active set whose solution
 //! asked an agent for more than a_g (√((V_i u_α,i)² + u_V,i²)) was refused and the last
 //! accepted round's solution stood. In issue 14's 3-obstacle campaign the last tick of several
@@ -160,8 +176,8 @@
 
 use super::Fusion;
 use crate::guidance::avoid::{
-    AvoidParams, LinkFoot, ObstacleView, agent_distance_row, agent_miss_row, closing_row, formation_miss_row,
-    link_obstacle_row, mouth_rows,
+    AvoidParams, FormationMissRow, LinkFoot, ObstacleView, agent_distance_row, agent_miss_row, closing_row,
+    formation_miss_row, formation_miss_row_on, link_obstacle_row, mouth_rows,
 };
 use crate::guidance::grip::{grip_rows_framed, saturate_graze};
 use crate::guidance::prioritised::PrioritisedSystem;
@@ -204,6 +220,9 @@ pub struct AvoidConfig {
     pub link_stop: f64,
     /// Whether the agent, floor and link rows enter one-sided, most demanding first.
     pub rows_one_sided: bool,
+    /// Whether formation rows of obstacles the formation cannot pass between take one side
+    /// (`avoid.rs` §3b).
+    pub formation_common_side: bool,
 }
 
 impl AvoidConfig {
@@ -230,6 +249,7 @@ impl AvoidConfig {
             distance_k: g.obstacle_distance_k,
             link_stop: g.obstacle_link_stop,
             rows_one_sided: g.obstacle_rows_one_sided,
+            formation_common_side: g.obstacle_formation_common_side,
         })
     }
 }
@@ -281,6 +301,11 @@ pub struct AvoidWorkspace {
     best: Vec<f64>,
     /// Whether this tick's agent, floor and link rows enter one-sided.
     one_sided: bool,
+    /// With `formation_common_side`: the members (`avoid.rs` §3b), each an obstacle (index
+    /// into `views`) and its formation row on its own side.
+    formation_rows: Vec<(usize, FormationMissRow)>,
+    /// The members' group labels (§3b).
+    groups: Vec<usize>,
     /// The entered level-1 rows in the order they are pushed when one-sided.
     level1: Vec<usize>,
 }
@@ -357,22 +382,30 @@ impl AvoidWorkspace {
             }
         }
         let target_edge_m = (target.position - x).norm() - target.radius_m;
-        for o in self.views.iter() {
-            if cfg.formation_horizon_s > 0.0 && (o.position - x).norm() < target_edge_m {
-                let k = self.formation.len();
-                self.formation_coef.resize(2 * n * (k + 1), 0.0);
-                let coef = &mut self.formation_coef[2 * n * k..];
-                if let Ok(row) = formation_miss_row(&self.frames, lambda, o, params, cfg.formation_k, coef)
-                    && row.threatens(cfg.formation_horizon_s)
-                {
-                    // Capped as every row is: the row alone asks at most `max` of X.
-                    let rhs = cap(row.rhs, accel_norm(coef, &self.frames), max);
-                    if rhs.is_finite() {
-                        self.formation.push((rhs, false));
+        self.formation_rows.clear();
+        if cfg.formation_common_side {
+            self.common_side_rows(lambda, x, target_edge_m, cfg);
+        } else {
+            for o in self.views.iter() {
+                if cfg.formation_horizon_s > 0.0 && (o.position - x).norm() < target_edge_m {
+                    let k = self.formation.len();
+                    self.formation_coef.resize(2 * n * (k + 1), 0.0);
+                    let coef = &mut self.formation_coef[2 * n * k..];
+                    if let Ok(row) =
+                        formation_miss_row(&self.frames, lambda, o, params, cfg.formation_k, coef)
+                        && row.threatens(cfg.formation_horizon_s)
+                    {
+                        // Capped as every row is: the row alone asks at most `max` of X.
+                        let rhs = cap(row.rhs, accel_norm(coef, &self.frames), max);
+                        if rhs.is_finite() {
+                            self.formation.push((rhs, false));
+                        }
                     }
+                    self.formation_coef.truncate(2 * n * self.formation.len());
                 }
-                self.formation_coef.truncate(2 * n * self.formation.len());
             }
+        }
+        for o in self.views.iter() {
             for (i, f) in self.frames.iter().enumerate() {
                 let away = f.position - x;
                 let outward = if away.norm() > 0.0 { away * (1.0 / away.norm()) } else { Vec2::ZERO };
@@ -419,6 +452,99 @@ impl AvoidWorkspace {
                     },
                 );
             }
+        }
+    }
+}
+
+impl AvoidWorkspace {
+    /// The formation rows with `guidance.obstacle_formation_common_side` (`avoid.rs` §3b):
+    /// every obstacle nearer to X than the target's edge (`target_edge_m`) that X closes on
+    /// within the formation's horizon is a member; members that the formation cannot pass
+    /// between (the gap between their enlarged discs narrower than its width across its
+    /// path) are joined, pair by pair, into groups; a group of two or more takes the side
+    /// whose largest deficit is the least (ties +1), and each of its members short of its
+    /// miss on that side gets §3's row on that side. A member alone keeps §3's row: its own
+    /// side, when it threatens.
+    fn common_side_rows(&mut self, lambda: &[f64], x: Vec2, target_edge_m: f64, cfg: &AvoidConfig) {
+        let (max, params, horizon) = (cfg.max_accel_mps2, &cfg.params, cfg.formation_horizon_s);
+        let n = self.frames.len();
+        if horizon <= 0.0 {
+            return;
+        }
+        // The members, their rows on their own sides (coefficients formed again below).
+        self.formation_coef.resize(2 * n, 0.0);
+        for (index, o) in self.views.iter().enumerate() {
+            if (o.position - x).norm() < target_edge_m
+                && let Ok(row) = formation_miss_row(
+                    &self.frames,
+                    lambda,
+                    o,
+                    params,
+                    cfg.formation_k,
+                    &mut self.formation_coef[..2 * n],
+                )
+                && row.v_r_mps < 0.0
+                && row.time_to_closest_s <= horizon
+            {
+                self.formation_rows.push((index, row));
+            }
+        }
+        let count = self.formation_rows.len();
+        // Group labels: each member starts in its own group; joining relabels (a handful).
+        self.groups.clear();
+        self.groups.extend(0..count);
+        for a in 0..count {
+            for b in a + 1..count {
+                let (oa, ra) = &self.formation_rows[a];
+                let (ob, rb) = &self.formation_rows[b];
+                let (va, vb) = (&self.views[*oa], &self.views[*ob]);
+                let gap = (va.position - vb.position).norm()
+                    - (va.radius_m + params.margin_m)
+                    - (vb.radius_m + params.margin_m);
+                if gap < ra.width_m.max(rb.width_m) {
+                    let (from, to) = (self.groups[b], self.groups[a]);
+                    if from != to {
+                        self.groups.iter_mut().filter(|g| **g == from).for_each(|g| *g = to);
+                    }
+                }
+            }
+        }
+        self.formation_coef.clear();
+        for k in 0..count {
+            let group = self.groups[k];
+            let (mut size, mut worst) = (0usize, [f64::NEG_INFINITY; 2]);
+            for (g, (_, row)) in self.groups.iter().zip(&self.formation_rows) {
+                if *g == group {
+                    size += 1;
+                    worst = [worst[0].max(row.deficits_m[0]), worst[1].max(row.deficits_m[1])];
+                }
+            }
+            let (index, own) = self.formation_rows[k];
+            let sigma = if size < 2 {
+                own.sigma
+            } else if worst[0] <= worst[1] {
+                1.0
+            } else {
+                -1.0
+            };
+            // Short of its miss on that side (§3's threat, the closing already checked).
+            if own.deficits_m[if sigma > 0.0 { 0 } else { 1 }] <= 0.0 {
+                continue;
+            }
+            let o = self.views[index];
+            let at = self.formation.len();
+            self.formation_coef.resize(2 * n * (at + 1), 0.0);
+            let coef = &mut self.formation_coef[2 * n * at..];
+            if let Ok(row) =
+                formation_miss_row_on(&self.frames, lambda, &o, params, cfg.formation_k, Some(sigma), coef)
+            {
+                // Capped as every row is: the row alone asks at most `max` of X.
+                let rhs = cap(row.rhs, accel_norm(coef, &self.frames), max);
+                if rhs.is_finite() {
+                    self.formation.push((rhs, false));
+                }
+            }
+            self.formation_coef.truncate(2 * n * self.formation.len());
         }
     }
 }
@@ -522,6 +648,8 @@ impl Fusion {
         avoid.best.reserve((2 * n).saturating_sub(avoid.best.len()));
         avoid.one_sided = cfg.rows_one_sided;
         avoid.level1.reserve(most.saturating_sub(avoid.level1.len()));
+        avoid.formation_rows.reserve(avoid.views.len().saturating_sub(avoid.formation_rows.len()));
+        avoid.groups.reserve(avoid.views.len().saturating_sub(avoid.groups.len()));
         avoid.gather(agents, x, lambda, target, cfg);
         !(avoid.candidates.is_empty() && avoid.formation.is_empty() && avoid.closing.is_none())
     }

@@ -351,6 +351,75 @@ fn the_formation_row_matches_a_finite_difference_of_x_s_miss_over_random_formati
     assert!(checked >= 1950 && threats >= 300, "{checked} checked, {threats} threats");
 }
 
+#[test]
+fn the_formation_row_on_a_given_side_matches_a_finite_difference_of_x_s_miss_on_that_side() {
+    // §3b: the row on the side a group takes, here always the side that asks it the more,
+    // against −σ ḃ on X's true motion; the deficits and width against the definitions.
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(17);
+    let (mut checked, mut flipped_threats, mut worst) = (0, 0, 0.0f64);
+    for k in 0..2000u32 {
+        let (movers, lambda, frames) = random_formation(&mut rng);
+        let (x, v_x) = formation_at(&movers, &lambda, 0.0);
+        let velocity = Vec2::new(rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0));
+        let radius_m = rng.random_range(0.5..5.0);
+        let rel_v = v_x - velocity;
+        let side = Vec2::new(-rel_v.y, rel_v.x) * (1.0 / rel_v.norm());
+        let position = x + rel_v * rng.random_range(0.5..6.0) + side * rng.random_range(-20.0..20.0);
+        let o = ObstacleView { position, velocity, radius_m };
+        let n = movers.len();
+        let (mut own_coef, mut coef) = (vec![0.0; 2 * n], vec![0.0; 2 * n]);
+        let own = match formation_miss_row(&frames, &lambda, &o, &params(), 4.0, &mut own_coef) {
+            Ok(row) => row,
+            Err(AvoidError::NoRelativeVelocity { .. }) => continue,
+            Err(e) => panic!("case {k}: {e}"),
+        };
+        let sigma = -own.sigma;
+        let row =
+            formation_miss_row_on(&frames, &lambda, &o, &params(), 4.0, Some(sigma), &mut coef).unwrap();
+        assert_eq!(row.sigma, sigma, "case {k}");
+        // The same side as asked of the free row gives the free row, to the bit.
+        let mut same = vec![0.0; 2 * n];
+        let again =
+            formation_miss_row_on(&frames, &lambda, &o, &params(), 4.0, Some(own.sigma), &mut same).unwrap();
+        assert_eq!((again, &same), (own, &own_coef), "case {k}");
+        // Deficits and width from the geometry.
+        let b0 = formation_miss(&movers, &lambda, &o, 0.0);
+        let dv_hat = (o.velocity - v_x) * (1.0 / (o.velocity - v_x).norm());
+        let plus = movers.iter().map(|m| (m.p - x).cross(dv_hat)).fold(0.0f64, f64::max);
+        let minus = movers.iter().map(|m| -(m.p - x).cross(dv_hat)).fold(0.0f64, f64::max);
+        let enlarged = radius_m + params().margin_m;
+        let tol = 1e-9 * (1.0 + enlarged + plus + minus + b0.abs());
+        assert!((row.deficits_m[0] - (enlarged + plus - b0)).abs() <= tol, "case {k}");
+        assert!((row.deficits_m[1] - (enlarged + minus + b0)).abs() <= tol, "case {k}");
+        assert!((row.width_m - (plus + minus)).abs() <= tol, "case {k}");
+        let rho = if sigma > 0.0 { plus } else { minus };
+        assert!((row.needed_m - (enlarged + rho)).abs() <= tol, "case {k}");
+        assert!((row.miss_m - sigma * b0).abs() <= tol, "case {k}");
+        // On the other side the deficit is the larger: a threat of the free row stays one.
+        if own.threatens(8.0) {
+            assert!(row.threatens(8.0), "case {k}: {own:?} {row:?}");
+            flipped_threats += 1;
+        }
+        // A·U = −σ ḃ on X's true motion.
+        let accel_x = movers.iter().zip(&lambda).map(|(m, l)| l * accel(m)).sum::<f64>();
+        let h = H * ((o.velocity - v_x).norm() / (accel_x + 1e-9)).min(1.0);
+        let fd = fd1(h, |t| formation_miss(&movers, &lambda, &o, t));
+        let au: f64 = coef.chunks_exact(2).zip(&movers).map(|(c, m)| c[0] * m.u[0] + c[1] * m.u[1]).sum();
+        let scale: f64 = coef
+            .chunks_exact(2)
+            .zip(&movers)
+            .map(|(c, m)| (c[0] * m.u[0]).abs() + (c[1] * m.u[1]).abs())
+            .sum();
+        let rounding = 1e-14 * (1.0 + b0.abs()) / h;
+        let err = (au + sigma * fd).abs() / (scale + rounding).max(1e-12);
+        assert!(err <= TOL_MISS, "case {k}: A·U = {au} but −σ ḃ = {} (relative {err:e})", -sigma * fd);
+        worst = worst.max(err);
+        checked += 1;
+    }
+    eprintln!("formation row on a side: {checked} formations, {flipped_threats} threats, worst {worst:e}");
+    assert!(checked >= 1950 && flipped_threats >= 300, "{checked} checked, {flipped_threats} threats");
+}
+
 /// A random link (foot strictly inside, |h| ≥ 0.5 m) and an obstacle.
 fn random_link_case(rng: &mut Xoshiro256PlusPlus) -> (Mover, Mover, ObstacleView) {
     let pi = Vec2::new(rng.random_range(-30.0..30.0), rng.random_range(-30.0..30.0));
