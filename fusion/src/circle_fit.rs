@@ -7,6 +7,27 @@
 //! (no LM crate supports nalgebra 0.35, NOTES.md). Each iteration makes one pass over the
 //! cloud: the trial centre's cost and, in the same loop, its normal equations, which the
 //! next iteration uses if the trial is accepted.
+//!
+//! # When to stop (issue 12, fourth throughput round)
+//!
+//! The iteration stops when the centre it returns is within the step tolerance (1 µm) of
+//! the minimum, which it can tell in two ways. Either the step just solved for is itself
+//! shorter than the tolerance (SPEC §8's plain rule), or the steps contract: from the
+//! algebraic start the accepted steps shrink geometrically, each about ρ ≈ 10⁻³ times the
+//! one before (the damping λ, 10⁻³ then 10⁻⁴ of the mean curvature, leaves that fraction
+//! of each Gauss–Newton step untaken; thesis clouds: 1–75 mm, then 2–95 µm, then
+//! 0.2–120 nm). With the ratio ρ = |s_k| / |s_{k−1}| of the last two steps (the previous one
+//! accepted), a linearly converging iteration that takes s_k is left
+//! |s_k| ρ / (1 − ρ) from its limit, and the fit stops when that is within the tolerance
+//! (with ρ ≤ 0.1, so only a contracting iteration stops, and |s_k| ≤ 100 × the tolerance, so
+//! the normal equations of the covariance are those of a centre at most 0.1 mm from the
+//! returned one: relative 2·10⁻⁵ on a 5 m circle). On the thesis-lidar run that is 2 passes
+//! over the cloud per fit instead of 2.9 (every fit stops after its second step, which the
+//! old rule followed by a third pass to try a step of 0.2–120 nm); the returned centre moves
+//! by that last step, at most 0.12 µm there, against the centre's σ of millimetres and the
+//! fix covariance's floor of 1 mm. Measured (the ratio of the step the old rule took next to
+//! the predicted distance): at most 2.5 on the thesis-lidar, -far, -obstacles and clutter
+//! runs, so the returned centre is within a few tolerances of the minimum in the worst case.
 
 use crate::ekf::RangeBearing;
 use lasso_core::Vec2;
@@ -50,12 +71,15 @@ pub enum FitError {
 pub struct FitOptions {
     /// Iteration limit (each tried step counts, accepted or not).
     pub max_iterations: usize,
-    /// Converged once a step is shorter than this, m. The default, 1 µm, is three orders
-    /// below the centre's σ of a thesis lidar fix (mm) and below the fix covariance's floor
-    /// (`meas_noise_range_m`, 1 mm). Taking the last, shorter step leaves the centre within
-    /// 1e-9 m of the minimum on thesis clouds of 31–504 points, in 4–5 iterations (a
-    /// tolerance of 1e-10 m took 5–8).
+    /// Converged once a step is shorter than this, m, or (with `contraction_stop`) once the
+    /// contraction of the steps puts the centre within this of the minimum (module docs).
+    /// The default, 1 µm, is three orders below the centre's σ of a thesis lidar fix (mm)
+    /// and below the fix covariance's floor (`meas_noise_range_m`, 1 mm).
     pub step_tolerance_m: f64,
+    /// Stop when the steps' contraction predicts the remaining distance to the minimum
+    /// within `step_tolerance_m` (the default; module docs), or only when a step is shorter
+    /// than it (`false`: one more pass over the cloud on a typical fit).
+    pub contraction_stop: bool,
     /// Initial damping λ, relative to the mean curvature tr(JᵀJ)/2.
     pub initial_damping: f64,
     /// Start from the algebraic circle when it is near SPEC §8's start (see
@@ -69,6 +93,7 @@ impl Default for FitOptions {
         FitOptions {
             max_iterations: 100,
             step_tolerance_m: 1e-6,
+            contraction_stop: true,
             initial_damping: 1e-3,
             algebraic_start: true,
         }
@@ -136,8 +161,8 @@ pub type Covariance2 = [[f64; 2]; 2];
 /// overstates it by about 1.7 in the thesis geometry.
 ///
 /// M is summed in the fit's own passes over the cloud (the same unit vectors u), so it
-/// costs no pass of its own: A and M are those of the last accepted centre, within the
-/// step tolerance (1 µm) of the returned one. `None` for the beam covariance when A is too
+/// costs no pass of its own: A and M are those of the last accepted centre, within 100
+/// step tolerances (0.1 mm) of the returned one (module docs). `None` for the beam covariance when A is too
 /// ill-conditioned to invert, or `beams` does not match `points` in length; `beam_sigma_m`
 /// scales M.
 pub fn fit_circle_beam_noise(
@@ -180,6 +205,8 @@ fn fit<const BEAMS: bool>(
     let mut c = initial_centre(points, radius_m, opts.algebraic_start)?;
     let mut at_c = evaluate::<BEAMS>(points, beams, c, radius_m);
     let mut lambda = opts.initial_damping;
+    // The length of the step that led to c, when it was accepted in the iteration before.
+    let mut last_accepted: Option<f64> = None;
     for iteration in 1..=opts.max_iterations {
         let mu = lambda * 0.5 * (at_c.jtj[0] + at_c.jtj[2]);
         let damped = [at_c.jtj[0] + mu, at_c.jtj[1], at_c.jtj[2] + mu];
@@ -187,9 +214,17 @@ fn fit<const BEAMS: bool>(
             return Err(FitError::Degenerate);
         };
         // Converged: the step is taken without another pass over the cloud to try it (it is
-        // shorter than the tolerance), and the covariance is that of the normal equations
-        // at the centre it started from, at most the tolerance away.
-        if step.norm() <= opts.step_tolerance_m.max(4.0 * f64::EPSILON * c.norm()) {
+        // shorter than the tolerance, or the steps' contraction puts c + step within the
+        // tolerance of the minimum; module docs), and the covariance is that of the normal
+        // equations at the centre it started from, at most 100 tolerances away.
+        let tolerance = opts.step_tolerance_m.max(4.0 * f64::EPSILON * c.norm());
+        let length = step.norm();
+        let contracted = opts.contraction_stop
+            && last_accepted.is_some_and(|before| {
+                let rho = length / before;
+                rho <= 0.1 && length <= 100.0 * tolerance && length * rho <= tolerance * (1.0 - rho)
+            });
+        if length <= tolerance || contracted {
             return finish(points.len(), c, step, &at_c, range_sigma_m, iteration).map(|f| (f, at_c));
         }
         let trial = c + step;
@@ -199,8 +234,12 @@ fn fit<const BEAMS: bool>(
         if at_trial.cost < at_c.cost {
             (c, at_c) = (trial, at_trial);
             lambda = (lambda * 0.1).max(1e-12);
+            last_accepted = Some(length);
         } else {
+            // A rejected trial: the next step is shortened by the damping, not by
+            // convergence, so its ratio to this one says nothing.
             lambda *= 10.0;
+            last_accepted = None;
         }
     }
     Err(FitError::NoConvergence { iterations: opts.max_iterations })
@@ -711,17 +750,54 @@ mod tests {
             prop_assume!(cloud.len() >= 3);
             let spec = FitOptions { algebraic_start: false, ..FitOptions::default() };
             let (a, b) = (fit_circle(&cloud, r, sigma).unwrap(), fit_circle_with(&cloud, r, sigma, &spec).unwrap());
-            prop_assert!((a.centre - b.centre).norm() < 1e-8, "{:?} against {:?}", a, b);
+            // The minimum itself: SPEC §8's plain rule with a tolerance of 1e-12 m.
+            let tight = FitOptions { contraction_stop: false, step_tolerance_m: 1e-12, ..FitOptions::default() };
+            let min = fit_circle_with(&cloud, r, sigma, &tight).unwrap();
+            // Both starts end within a few step tolerances (1 µm) of the minimum (module docs).
+            let tol = FitOptions::default().step_tolerance_m;
+            prop_assert!((a.centre - min.centre).norm() <= 4.0 * tol, "{:?} against {:?}", a, min);
+            prop_assert!((b.centre - min.centre).norm() <= 4.0 * tol, "{:?} against {:?}", b, min);
             prop_assert!(a.iterations <= b.iterations, "{} against {}", a.iterations, b.iterations);
+            // The contraction stop never takes more iterations than the plain rule.
+            let plain = FitOptions { contraction_stop: false, ..FitOptions::default() };
+            let p = fit_circle_with(&cloud, r, sigma, &plain).unwrap();
+            prop_assert!(a.iterations <= p.iterations, "{} against {}", a.iterations, p.iterations);
             // The beams of the arc: the points' own directions from the lidar at X.
             let beams: Vec<Vec2> = cloud.iter().map(|q| *q * (1.0 / q.norm())).collect();
             let (f, cov) = fit_circle_beam_noise(&cloud, &beams, r, sigma, sigma).unwrap();
             prop_assert_eq!(f, a);
             let (cov, want) = (cov.unwrap(), beam_covariance_at(&cloud, &beams, f.centre, sigma));
+            // A and M come from a centre at most 0.1 mm from the returned one (module docs):
+            // relative 2e-5 on this 5 m circle.
             for (g, w) in cov.iter().flatten().zip(want.iter().flatten()) {
-                prop_assert!((g - w).abs() <= 1e-5 * want[0][0].max(want[1][1]), "{:?} against {:?}", cov, want);
+                prop_assert!((g - w).abs() <= 1e-4 * want[0][0].max(want[1][1]), "{:?} against {:?}", cov, want);
             }
         }
+    }
+
+    #[test]
+    fn the_contraction_stop_saves_a_pass_and_stays_within_the_tolerance() {
+        // Thesis-like arcs: R = 5 m at 20–200 m, σ = 5 cm. The plain rule's last pass tries a
+        // step far below the tolerance; the contraction stop takes it untried.
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(12);
+        let tight = FitOptions { contraction_stop: false, step_tolerance_m: 1e-12, ..FitOptions::default() };
+        let plain = FitOptions { contraction_stop: false, ..FitOptions::default() };
+        let (mut fewer, mut runs) = (0, 0);
+        for k in 0..40 {
+            let centre = Vec2::from_angle(0.7 + 0.13 * f64::from(k)) * (20.0 + 4.5 * f64::from(k));
+            let cloud = visible_arc(centre, 5.0, 0.05, &mut rng);
+            let (f, p, min) = (
+                fit_circle(&cloud, 5.0, 0.05).unwrap(),
+                fit_circle_with(&cloud, 5.0, 0.05, &plain).unwrap(),
+                fit_circle_with(&cloud, 5.0, 0.05, &tight).unwrap(),
+            );
+            assert!((f.centre - min.centre).norm() <= 1e-6, "{f:?} against {min:?}");
+            assert!((p.centre - min.centre).norm() <= 1e-8, "{p:?} against {min:?}");
+            assert!(f.iterations <= p.iterations);
+            fewer += usize::from(f.iterations < p.iterations);
+            runs += 1;
+        }
+        assert!(fewer * 2 > runs, "{fewer} of {runs} fits saved a pass");
     }
 
     #[test]
