@@ -351,17 +351,17 @@ struct AtCentre {
 /// The sums run in [`LANES`] interleaved partial sums (point k into lane k mod 4, the
 /// lanes added in order at the end), so that the CPU overlaps the points' square roots and
 /// divisions instead of waiting on one chain of additions; the totals differ from one
-/// running sum by rounding only.
+/// running sum by rounding only. The distances and their reciprocals of a block of four
+/// points are taken two at a time ([`roots2`]: on x86-64 one packed square root and one
+/// packed division per pair, SSE2 being in every x86-64 CPU), the bits of the scalar
+/// [`root`]'s, so the sums are those of the scalar pass.
 fn evaluate<const BEAMS: bool>(points: &[Vec2], beams: &[Vec2], c: Vec2, radius_m: f64) -> AtCentre {
     // Per lane: cost, JᵀJ (xx, xy, yy), Jᵀr (x, y), M (xx, xy, yy).
     let mut acc = [[0.0f64; LANES]; 9];
     let width = if BEAMS { 9 } else { 6 };
-    let term = |k: usize| {
-        let q = points[k];
-        let d = c - q;
-        let dist = d.norm();
+    // Point k's terms from d = c − q_k, |d| and 1/|d| (0 at d = 0).
+    let term = |k: usize, d: Vec2, dist: f64, inv: f64| {
         let r = dist - radius_m;
-        let inv = if dist > 0.0 { 1.0 / dist } else { 0.0 };
         let u = d * inv;
         let (xx, xy, yy) = (u.x * u.x, u.x * u.y, u.y * u.y);
         let w = if BEAMS {
@@ -374,21 +374,64 @@ fn evaluate<const BEAMS: bool>(points: &[Vec2], beams: &[Vec2], c: Vec2, radius_
     };
     let full = points.len() - points.len() % LANES;
     for base in (0..full).step_by(LANES) {
+        let d: [Vec2; LANES] = std::array::from_fn(|lane| c - points[base + lane]);
+        let (d01, i01) = roots2([d[0].norm_sq(), d[1].norm_sq()]);
+        let (d23, i23) = roots2([d[2].norm_sq(), d[3].norm_sq()]);
+        let (dist, inv) = ([d01[0], d01[1], d23[0], d23[1]], [i01[0], i01[1], i23[0], i23[1]]);
         for lane in 0..LANES {
-            let t = term(base + lane);
+            let t = term(base + lane, d[lane], dist[lane], inv[lane]);
             for (a, v) in acc.iter_mut().zip(t).take(width) {
                 a[lane] += v;
             }
         }
     }
     for (lane, k) in (full..points.len()).enumerate() {
-        let t = term(k);
+        let d = c - points[k];
+        let (dist, inv) = root(d.norm_sq());
+        let t = term(k, d, dist, inv);
         for (a, v) in acc.iter_mut().zip(t).take(width) {
             a[lane] += v;
         }
     }
     let [cost, xx, xy, yy, rx, ry, mxx, mxy, myy] = acc.map(|a| (a[0] + a[1]) + (a[2] + a[3]));
     AtCentre { cost, jtj: [xx, xy, yy], jtr: [rx, ry], m: [mxx, mxy, myy] }
+}
+
+/// (√s, 1/√s), the reciprocal 0 unless √s > 0 (a point at the centre has no gradient; NaN
+/// gives 0 too).
+#[inline(always)]
+fn root(norm_sq: f64) -> (f64, f64) {
+    let dist = norm_sq.sqrt();
+    (dist, if dist > 0.0 { 1.0 / dist } else { 0.0 })
+}
+
+/// [`root`] of two values at once: on x86-64 one `sqrtpd` and one `divpd` (IEEE 754's
+/// correctly rounded square root and quotient, lane by lane: the bits of `sqrtsd` and
+/// `divsd`), the reciprocal masked to 0 where √s > 0 fails, as [`root`]'s branch does;
+/// elsewhere [`root`] twice.
+#[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
+#[inline(always)]
+fn roots2(norm_sq: [f64; 2]) -> ([f64; 2], [f64; 2]) {
+    use std::arch::x86_64::{
+        __m128d, _mm_and_pd, _mm_cmpgt_pd, _mm_cvtsd_f64, _mm_div_pd, _mm_set_pd, _mm_set1_pd,
+        _mm_setzero_pd, _mm_sqrt_pd, _mm_unpackhi_pd,
+    };
+    // SAFETY: these intrinsics only need SSE2, which this cfg guarantees (every x86-64
+    // target has it); they take no pointers.
+    unsafe {
+        let dist = _mm_sqrt_pd(_mm_set_pd(norm_sq[1], norm_sq[0]));
+        let inv = _mm_and_pd(_mm_div_pd(_mm_set1_pd(1.0), dist), _mm_cmpgt_pd(dist, _mm_setzero_pd()));
+        let lanes = |v: __m128d| [_mm_cvtsd_f64(v), _mm_cvtsd_f64(_mm_unpackhi_pd(v, v))];
+        (lanes(dist), lanes(inv))
+    }
+}
+
+/// [`root`] of two values (targets without SSE2's packed forms).
+#[cfg(not(all(target_arch = "x86_64", target_feature = "sse2")))]
+#[inline(always)]
+fn roots2(norm_sq: [f64; 2]) -> ([f64; 2], [f64; 2]) {
+    let ((d0, i0), (d1, i1)) = (root(norm_sq[0]), root(norm_sq[1]));
+    ([d0, d1], [i0, i1])
 }
 
 /// Interleaved partial sums of [`evaluate`].
@@ -771,6 +814,30 @@ mod tests {
             // relative 2e-5 on this 5 m circle.
             for (g, w) in cov.iter().flatten().zip(want.iter().flatten()) {
                 prop_assert!((g - w).abs() <= 1e-4 * want[0][0].max(want[1][1]), "{:?} against {:?}", cov, want);
+            }
+        }
+    }
+
+    #[test]
+    fn the_paired_roots_have_the_bits_of_the_scalar_ones() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(13);
+        let special =
+            [0.0, -0.0, f64::MIN_POSITIVE, 5e-324, 1.0, 2.0, f64::MAX, f64::INFINITY, f64::NAN, -1.0];
+        let mut values: Vec<f64> = special.to_vec();
+        values.extend((0..20_000).map(|_| {
+            let n: f64 = StandardNormal.sample(&mut rng);
+            (n * 12.0).exp2() * 40_000.0
+        }));
+        let bits = |(a, b): (f64, f64)| (a.to_bits(), b.to_bits());
+        for pair in values.windows(2) {
+            let (dist, inv) = roots2([pair[0], pair[1]]);
+            for lane in 0..2 {
+                let (sd, si) = root(pair[lane]);
+                if sd.is_nan() {
+                    assert!(dist[lane].is_nan() && inv[lane] == 0.0, "{pair:?}");
+                } else {
+                    assert_eq!(bits((dist[lane], inv[lane])), bits((sd, si)), "{pair:?}");
+                }
             }
         }
     }
