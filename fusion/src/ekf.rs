@@ -152,6 +152,10 @@ pub struct Ekf {
     x: Vector5<f64>,
     p: Matrix5<f64>,
     config: EkfConfig,
+    /// (sin θ, cos θ) of the committed bearing x[1], set by every commit: the next
+    /// prediction's first frame and the guidance's line-of-sight frame ([`Ekf::los_frame`])
+    /// share this one `sin_cos` (the bits of `x[1].sin_cos()`, as both computed it before).
+    sin_cos: (f64, f64),
 }
 
 impl Ekf {
@@ -227,7 +231,7 @@ impl Ekf {
             }
             p[(4, 4)] = 1.0;
         }
-        let mut ekf = Ekf { x: Vector5::zeros(), p: Matrix5::identity(), config };
+        let mut ekf = Ekf { x: Vector5::zeros(), p: Matrix5::identity(), config, sin_cos: (0.0, 1.0) };
         ekf.commit(x, symmetrise(&p))?;
         Ok(ekf)
     }
@@ -280,8 +284,9 @@ impl Ekf {
         for n in 0..substeps as usize {
             let t0 = n as f64 * h;
             // The substep's bearing and its (sin, cos): each stage's frame is this one
-            // rotated by the stage's small change of bearing (`Model::frame`).
-            let base = (x[1], x[1].sin_cos());
+            // rotated by the stage's small change of bearing (`Model::frame`). The first
+            // substep starts from the committed bearing, whose (sin, cos) the commit kept.
+            let base = (x[1], if n == 0 { self.sin_cos } else { x[1].sin_cos() });
             // X's velocity at time τ of the interval (for the estimated a_B only).
             let model = |tau: f64| Model {
                 a_x,
@@ -368,6 +373,13 @@ impl Ekf {
         [0, 1, 2, 3].map(|i| self.p[(i, i)].sqrt())
     }
 
+    /// The line-of-sight frame (e_r, e_θ) of the mean's bearing: `los_frame(θ̂)`, from the
+    /// (sin θ̂, cos θ̂) the last commit computed.
+    pub fn los_frame(&self) -> (Vec2, Vec2) {
+        let (s, c) = self.sin_cos;
+        (Vec2::new(c, s), Vec2::new(-s, c))
+    }
+
     /// The mean as a [`RelativeState`] of the target from X.
     pub fn relative_state(&self) -> RelativeState {
         RelativeState { r_m: self.x[0], theta_rad: self.x[1], v_r_mps: self.x[2], v_theta_mps: self.x[3] }
@@ -390,7 +402,7 @@ impl Ekf {
             return Err(EkfError::NotPositiveDefinite { which: "state" });
         }
         x[1] = wrap_angle(x[1]);
-        (self.x, self.p) = (x, p);
+        (self.x, self.p, self.sin_cos) = (x, p, x[1].sin_cos());
         Ok(())
     }
 }

@@ -49,7 +49,6 @@ use crate::guidance::avoid::ObstacleView;
 use crate::merge::merge_into;
 use crate::tracks::{ObstacleFix, Tracks};
 use lasso_core::Vec2;
-use lasso_core::kinematics::los_frame;
 use lasso_core::messages::{LidarScan, MAX_SCAN_POINTS};
 use lasso_core::scenario::Scenario;
 
@@ -473,8 +472,8 @@ impl Estimator {
     /// The target as the guidance sees it from the estimate (SPEC §9): p̂_B = X + r̂ e_r,
     /// v̂_B = v_X + V̂_r e_r + V̂_θ e_θ; a_B as given (0 unless known).
     pub fn view(&self, x: Vec2, v_x: Vec2, lateral_accel_mps2: f64) -> Option<TargetView> {
-        let rel = self.ekf.as_ref()?.relative_state();
-        let (e_r, e_t) = los_frame(rel.theta_rad);
+        let ekf = self.ekf.as_ref()?;
+        let (rel, (e_r, e_t)) = (ekf.relative_state(), ekf.los_frame());
         Some(TargetView {
             position: x + e_r * rel.r_m,
             velocity: v_x + e_r * rel.v_r_mps + e_t * rel.v_theta_mps,

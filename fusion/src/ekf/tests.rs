@@ -416,3 +416,24 @@ fn the_stage_frame_from_the_substeps_bearing_is_within_a_few_ulp_of_los_frame() 
     }
     assert!(worst <= 6.7e-16, "{worst:e}");
 }
+
+#[test]
+fn the_kept_frame_is_the_frame_of_the_committed_bearing() {
+    // Every commit keeps sin_cos of the bearing it stores: after a first fix, predictions
+    // over one and several substeps (the bearing wrapping past ±π) and updates, the frame
+    // has the bits of los_frame(θ̂).
+    let config = EkfConfig { target_accel_noise_mps3: Some(0.02), ..EkfConfig::default() };
+    let z = fix(40.0, 3.1, 0.05, 0.002);
+    let mut ekf = Ekf::from_first_fix(&z, Vec2::new(-2.0, 9.0), &InitSigmas::default(), config).unwrap();
+    let bits = |(a, b): (Vec2, Vec2)| [a.x, a.y, b.x, b.y].map(f64::to_bits);
+    for k in 0..200 {
+        assert_eq!(bits(ekf.los_frame()), bits(los_frame(ekf.mean()[1])), "step {k}");
+        let dt = if k % 7 == 0 { 0.035 } else { 0.01 };
+        ekf.predict_moving(dt, Vec2::new(0.3, -0.2), Some(Vec2::new(-2.0, 9.0)), None).unwrap();
+        if k % 5 == 0 {
+            let m = ekf.mean();
+            ekf.update(&fix(m[0] + 0.01, m[1] - 0.001, 0.05, 0.002)).unwrap();
+        }
+    }
+    assert!(ekf.mean()[1] < 0.0, "the bearing wrapped past π: {:?}", ekf.mean());
+}
