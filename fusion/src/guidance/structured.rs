@@ -519,6 +519,29 @@ impl Half {
     }
 }
 
+/// Stage 1 of the split factorisation for the left half's own columns of both halves
+/// (the right one may have two more, left to the caller); returns the right half's next
+/// `x`. On x86-64 the two halves run in the two lanes of one SSE2 register (`lanes`, the
+/// same bits), unless `scalar`; elsewhere, and when `scalar`, the scalar path: the two
+/// chains interleaved column by column.
+fn factor_halves(left: &mut Half, right: &mut Half, scalar: bool) -> [f64; REFLECTOR] {
+    #[cfg(target_arch = "x86_64")]
+    if !scalar {
+        return lanes::factor_halves(left, right);
+    }
+    let _ = scalar;
+    let (mut xl, mut xr) = (left.first(), right.first());
+    for c in 0..left.own {
+        let (ul, dl) = left.reflect(c, xl);
+        let (ur, dr) = right.reflect(c, xr);
+        xl = left.next(c, &ul, dl);
+        xr = right.next(c, &ur, dr);
+        left.rest(c, &ul, dl);
+        right.rest(c, &ur, dr);
+    }
+    xr
+}
+
 /// The final stage of [`StructuredWorkspace::substitute`] for a final stage of `ROWS` ×
 /// `COLS` (3 × 2 unsplit, 6 × 5 split; fixed bounds, unrolled): its rows of Rᵀ z = rhs,
 /// then its reflectors on [z; 0]; returns the halves' leftover rows (left's, then right's).
@@ -598,6 +621,9 @@ pub struct StructuredWorkspace {
     link_inv: Vec<f64>,
     /// The buffers of [`solve_banded`] (the released graph's solve).
     banded: BandedWorkspace,
+    /// Take the scalar path where the two-lane one exists (`lanes`): the reference, for
+    /// the tests that compare the two to the bit.
+    scalar: bool,
 }
 
 impl StructuredWorkspace {
@@ -899,15 +925,7 @@ pub fn solve_structured(
     // Stage 1: Householder QR of each half's own links, the separators and the border
     // carried along; the two halves' chains are independent, and interleaved.
     if split {
-        let (mut xl, mut xr) = (left.first(), right.first());
-        for c in 0..own_l {
-            let (ul, dl) = left.reflect(c, xl);
-            let (ur, dr) = right.reflect(c, xr);
-            xl = left.next(c, &ul, dl);
-            xr = right.next(c, &ur, dr);
-            left.rest(c, &ul, dl);
-            right.rest(c, &ur, dr);
-        }
+        let mut xr = factor_halves(left, right, ws.scalar);
         for c in own_l..own_r {
             xr = right.factor(c, xr);
         }
@@ -1006,6 +1024,8 @@ pub(super) fn accept(res2: f64, y2: f64, u: &[f64]) -> Result<(), SolveError> {
 }
 
 mod banded;
+#[cfg(target_arch = "x86_64")]
+mod lanes;
 pub use banded::{BandedWorkspace, solve_banded};
 
 #[cfg(test)]

@@ -351,3 +351,40 @@ fn the_banded_solve_reports_bad_rows_and_graphs_it_cannot_take() {
         assert_eq!(u, fresh);
     }
 }
+
+/// The solve's result (U's bits, or the error) on the scalar path (the reference) and on
+/// the default path (the two-lane one on x86-64, `lanes`).
+fn scalar_and_default(sys: &BorderedSystem) -> [Result<Vec<u64>, SolveError>; 2] {
+    [true, false].map(|scalar| {
+        let mut ws = StructuredWorkspace { scalar, ..StructuredWorkspace::default() };
+        let mut u = Vec::new();
+        solve_structured(sys, &mut ws, &mut u).map(|()| u.iter().map(|v| v.to_bits()).collect())
+    })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig {
+        cases: 40,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(42),
+        ..ProptestConfig::default()
+    })]
+
+    #[test]
+    fn the_two_lane_factorisation_gives_the_scalar_path_s_bits(
+        c in case(prop_oneof![SPLIT_FROM..=64usize, 65usize..=1100]),
+        straight in proptest::option::weighted(0.3, 0.0f64..1.0),
+    ) {
+        // Some with a straight run of three agents (rank-deficient: the same error, rank
+        // and σ ratio on both paths).
+        let mut c = c;
+        let n = c.agents.len();
+        if let Some(at) = straight {
+            let i = ((n - 2) as f64 * at) as usize;
+            c.agents[i + 1].position = (c.agents[i].position + c.agents[i + 2].position) * 0.5;
+        }
+        let sys = system(&c).unwrap();
+        let [scalar, lanes] = scalar_and_default(&sys.rows);
+        prop_assert_eq!(&scalar, &lanes, "n = {}", n);
+        prop_assert_eq!(straight.is_some(), matches!(scalar, Err(SolveError::RankDeficient { .. })), "n = {}", n);
+    }
+}

@@ -1,0 +1,241 @@
+//! The split factorisation's two halves in the two lanes of one SSE2 register (x86-64):
+//! lane 0 the left half, lane 1 the right half, column c of both in one pass
+//! (`factor_halves`; module documentation of [`super`], "How it is made fast").
+//!
+//! # Why the same bits
+//!
+//! Each lane runs exactly the operations of the scalar [`super::Half::reflect`],
+//! [`super::Half::next`] and [`super::Half::rest`] on its half, in the same order, with the
+//! same parenthesisation: packed `addpd`, `subpd`, `mulpd`, `divpd` and `sqrtpd` are IEEE
+//! 754 operations, correctly rounded lane by lane as their scalar forms are, and nothing is
+//! contracted into a fused multiply-add (Rust never contracts; the intrinsics are separate
+//! instructions). The two branches of the scalar code become masks:
+//! - β = −‖x‖ if x₀ ≥ 0 else ‖x‖: `cmpgepd` (ordered, false for a NaN, as `>=` is) selects
+//!   between the two (a sign flip is an exact xor of the sign bit, as `-` is);
+//! - d = 1 / (β u₀) if β u₀ ≠ 0 else 0: `cmpneqpd` (true for a NaN, as `!=` is) masks the
+//!   quotient, and a masked-out lane is +0.0, the scalar's `0.0`;
+//! - the parity of c (chain link or brace) is the same in both lanes: a branch.
+//!
+//! The extremes of |R_kk| for the rank test: `minpd(|β|, m)` and `maxpd(|β|, m)` return
+//! their second operand when either is a NaN, as `m.min(|β|)` and `m.max(|β|)` do for an m
+//! that is not a NaN (m starts at +∞ and 0 and only ever takes the value of an operand
+//! that is not a NaN). So the factors, the diagonal's extremes and every later step are
+//! those of the scalar path to the bit; `tests.rs` checks it on random formations (both
+//! paths, U's bits and the errors compared).
+//!
+//! The scalar path stays the reference and the portable one (other targets, the unsplit
+//! factorisation, the right half's extra columns when n is odd).
+
+use super::{DIAG, Half, REFLECTOR};
+use core::arch::x86_64::{
+    __m128d, _mm_add_pd, _mm_and_pd, _mm_andnot_pd, _mm_cmpge_pd, _mm_cmpneq_pd, _mm_cvtsd_f64, _mm_div_pd,
+    _mm_max_pd, _mm_min_pd, _mm_mul_pd, _mm_or_pd, _mm_set_pd, _mm_set1_pd, _mm_setzero_pd, _mm_sqrt_pd,
+    _mm_sub_pd, _mm_unpackhi_pd, _mm_xor_pd,
+};
+use core::ops::{Add, Mul, Sub};
+
+/// Two f64 lanes: [left half, right half].
+#[derive(Clone, Copy)]
+struct F2(__m128d);
+
+// SAFETY (every `unsafe` block below): the intrinsics are SSE2 instructions on values in
+// registers (no memory access), and SSE2 is part of the x86-64 baseline, so every x86-64
+// CPU has it: their only precondition, the target feature, always holds.
+impl F2 {
+    #[inline(always)]
+    fn new(left: f64, right: f64) -> Self {
+        F2(unsafe { _mm_set_pd(right, left) })
+    }
+    #[inline(always)]
+    fn left(self) -> f64 {
+        unsafe { _mm_cvtsd_f64(self.0) }
+    }
+    #[inline(always)]
+    fn right(self) -> f64 {
+        unsafe { _mm_cvtsd_f64(_mm_unpackhi_pd(self.0, self.0)) }
+    }
+    #[inline(always)]
+    fn sqrt(self) -> Self {
+        F2(unsafe { _mm_sqrt_pd(self.0) })
+    }
+    /// −self where `x` ≥ 0 (ordered: false for a NaN, as `>=`), self elsewhere.
+    #[inline(always)]
+    fn negated_where_nonneg(self, x: F2) -> Self {
+        F2(unsafe {
+            let nonneg = _mm_cmpge_pd(x.0, _mm_setzero_pd());
+            let negated = _mm_xor_pd(self.0, _mm_set1_pd(-0.0));
+            _mm_or_pd(_mm_and_pd(nonneg, negated), _mm_andnot_pd(nonneg, self.0))
+        })
+    }
+    /// 1 / self where self ≠ 0 (true for a NaN, as `!=`), +0.0 elsewhere.
+    #[inline(always)]
+    fn recip_or_zero(self) -> Self {
+        F2(unsafe {
+            let nonzero = _mm_cmpneq_pd(self.0, _mm_setzero_pd());
+            _mm_and_pd(nonzero, _mm_div_pd(_mm_set1_pd(1.0), self.0))
+        })
+    }
+    /// |self| (the sign bit cleared, as `f64::abs`).
+    #[inline(always)]
+    fn abs(self) -> Self {
+        F2(unsafe { _mm_andnot_pd(_mm_set1_pd(-0.0), self.0) })
+    }
+    /// `m.min(self)` lane by lane for an `m` that is not a NaN (module documentation).
+    #[inline(always)]
+    fn min_into(self, m: F2) -> Self {
+        F2(unsafe { _mm_min_pd(self.0, m.0) })
+    }
+    /// `m.max(self)` lane by lane for an `m` that is not a NaN (module documentation).
+    #[inline(always)]
+    fn max_into(self, m: F2) -> Self {
+        F2(unsafe { _mm_max_pd(self.0, m.0) })
+    }
+}
+
+impl Add for F2 {
+    type Output = F2;
+    #[inline(always)]
+    fn add(self, o: F2) -> F2 {
+        F2(unsafe { _mm_add_pd(self.0, o.0) })
+    }
+}
+impl Sub for F2 {
+    type Output = F2;
+    #[inline(always)]
+    fn sub(self, o: F2) -> F2 {
+        F2(unsafe { _mm_sub_pd(self.0, o.0) })
+    }
+}
+impl Mul for F2 {
+    type Output = F2;
+    #[inline(always)]
+    fn mul(self, o: F2) -> F2 {
+        F2(unsafe { _mm_mul_pd(self.0, o.0) })
+    }
+}
+
+/// Entry `k` of column `c`'s window in both halves.
+#[inline(always)]
+fn load(left: &Half, right: &Half, c: usize, k: usize) -> F2 {
+    F2::new(left.band[c][k], right.band[c][k])
+}
+
+/// Stores `v` into entry `k` of column `c`'s window of both halves.
+#[inline(always)]
+fn store(left: &mut Half, right: &mut Half, c: usize, k: usize, v: F2) {
+    left.band[c][k] = v.left();
+    right.band[c][k] = v.right();
+}
+
+/// y ← (I + d u uᵀ) y on window entries `top … top + 5` of column `col`, both halves:
+/// [`super::apply5`] (`FIVE`) or [`super::apply4`] (not `FIVE`) lane by lane.
+#[inline(always)]
+fn apply_col<const FIVE: bool>(
+    left: &mut Half,
+    right: &mut Half,
+    col: usize,
+    top: usize,
+    u: &[F2; 5],
+    d: F2,
+) {
+    let y: [F2; 5] = core::array::from_fn(|k| load(left, right, col, top + k));
+    let y = apply::<FIVE>(u, d, y);
+    for (k, &v) in y.iter().enumerate().take(if FIVE { 5 } else { 4 }) {
+        store(left, right, col, top + k, v);
+    }
+}
+
+/// [`super::apply5`] / [`super::apply4`] on values in registers, lane by lane.
+#[inline(always)]
+fn apply<const FIVE: bool>(u: &[F2; 5], d: F2, mut y: [F2; 5]) -> [F2; 5] {
+    let tail = if FIVE {
+        (u[1] * y[1] + u[2] * y[2]) + (u[3] * y[3] + u[4] * y[4])
+    } else {
+        (u[1] * y[1] + u[2] * y[2]) + u[3] * y[3]
+    };
+    let f = d * (u[0] * y[0] + tail);
+    for (yi, &ui) in y.iter_mut().zip(u).take(if FIVE { 5 } else { 4 }) {
+        *yi = *yi + f * ui;
+    }
+    y
+}
+
+/// [`super::apply5_pair`] / [`super::apply4_pair`] on both halves' border rows c … c + 4:
+/// the cone column of both halves in one register, the open end's in another.
+#[inline(always)]
+fn apply_border<const FIVE: bool>(left: &mut Half, right: &mut Half, c: usize, u: &[F2; 5], d: F2) {
+    for b in 0..2 {
+        let y: [F2; 5] = core::array::from_fn(|k| F2::new(left.border[c + k][b], right.border[c + k][b]));
+        let y = apply::<FIVE>(u, d, y);
+        for (k, &v) in y.iter().enumerate().take(if FIVE { 5 } else { 4 }) {
+            left.border[c + k][b] = v.left();
+            right.border[c + k][b] = v.right();
+        }
+    }
+}
+
+/// Column c of both halves ([`super::Half::factor`] lane by lane): the reflector of `x`
+/// (rows c … c + 4 as the previous step left them), applied to the later columns and the
+/// border; returns column c + 1's rows c + 1 … c + 5, the next `x`.
+#[inline(always)]
+fn step<const FIVE: bool>(
+    left: &mut Half,
+    right: &mut Half,
+    c: usize,
+    x: [F2; 5],
+    extremes: &mut (F2, F2),
+) -> [F2; 5] {
+    // house5 / house4.
+    let norm2 = if FIVE {
+        (x[0] * x[0] + x[1] * x[1]) + ((x[2] * x[2] + x[3] * x[3]) + x[4] * x[4])
+    } else {
+        (x[0] * x[0] + x[1] * x[1]) + (x[2] * x[2] + x[3] * x[3])
+    };
+    let beta = norm2.sqrt().negated_where_nonneg(x[0]);
+    let u0 = x[0] - beta;
+    let d = (beta * u0).recip_or_zero();
+    store(left, right, c, DIAG, beta);
+    left.refl[c] = [u0.left(), d.left()];
+    right.refl[c] = [u0.right(), d.right()];
+    let inv = u0 * d;
+    left.inv_diag[c] = inv.left();
+    right.inv_diag[c] = inv.right();
+    let abs = beta.abs();
+    *extremes = (abs.min_into(extremes.0), abs.max_into(extremes.1));
+    let u = [u0, x[1], x[2], x[3], x[4]];
+    // Column c + 1 (Half::next), its rows c + 1 … c + 5 kept for the next step.
+    let y: [F2; 5] = core::array::from_fn(|k| load(left, right, c + 1, DIAG - 1 + k));
+    let y = apply::<FIVE>(&u, d, y);
+    for (k, &v) in y.iter().enumerate().take(if FIVE { 5 } else { 4 }) {
+        store(left, right, c + 1, DIAG - 1 + k, v);
+    }
+    let next = [y[1], y[2], y[3], y[4], load(left, right, c + 1, DIAG + 4)];
+    // The other columns with non-zeros in its rows, and the border (Half::rest).
+    for k in 0..if FIVE { 3 } else { 2 } {
+        apply_col::<FIVE>(left, right, c + 2 + k, DIAG - 2 - k, &u, d);
+    }
+    apply_border::<FIVE>(left, right, c, &u, d);
+    next
+}
+
+/// Stage 1 of the split factorisation for the left half's own columns 0 … own_l − 1 of
+/// both halves, side by side in the two lanes; returns the right half's next `x` (its
+/// column own_l's rows, for its remaining columns on the scalar path). The halves' d_min
+/// and d_max are updated as the scalar path updates them.
+pub(super) fn factor_halves(left: &mut Half, right: &mut Half) -> [f64; REFLECTOR] {
+    let own = left.own;
+    debug_assert!(right.own >= own && own % 2 == 1);
+    let (xl, xr) = (left.first(), right.first());
+    let mut x: [F2; 5] = core::array::from_fn(|k| F2::new(xl[k], xr[k]));
+    let mut extremes = (F2::new(left.d_min, right.d_min), F2::new(left.d_max, right.d_max));
+    // Columns in pairs (chain link, then brace), the last one (own is odd, a chain link)
+    // alone: the parity is then a constant in each step.
+    for c in (0..own - 1).step_by(2) {
+        x = step::<false>(left, right, c, x, &mut extremes);
+        x = step::<true>(left, right, c + 1, x, &mut extremes);
+    }
+    x = step::<false>(left, right, own - 1, x, &mut extremes);
+    (left.d_min, right.d_min) = (extremes.0.left(), extremes.0.right());
+    (left.d_max, right.d_max) = (extremes.1.left(), extremes.1.right());
+    core::array::from_fn(|k| x[k].right())
+}
