@@ -102,6 +102,17 @@
 //!   µs a step, two 164–169 µs; the two-chain loop is held by its instructions per column
 //!   (the reorder window), not by the chains' latency, so more chains (a second level of
 //!   separators) would not buy much more.
+//! - On x86-64 the split factorisation's two halves run in the two lanes of one SSE2
+//!   register (`lanes`): column c of both halves in one pass, the square roots and the
+//!   divisions of both chains in one instruction each, about half the arithmetic
+//!   instructions per column (the loop's limit, above). Each lane runs the scalar
+//!   operations in the scalar order (packed IEEE operations are correctly rounded lane by
+//!   lane; the two branches become masks), so the bits are the scalar path's: it stays the
+//!   reference, the portable path (other targets), the unsplit factorisation's and the
+//!   right half's two extra columns when n is odd; a property test compares both paths'
+//!   U to the bit and their errors. The substitution and the back pass in two lanes were
+//!   tried and not kept: their loads from two arrays into one register cost what the
+//!   halved arithmetic saved (the same time in the same session).
 //! - Every array is padded (5 zero rows and columns past the end, 5 in front of the
 //!   solution), so every reflector is exactly 5 long and every loop has a fixed length:
 //!   no bounds checks, no short tails, and the compiler unrolls them.

@@ -16,6 +16,11 @@
 //!   quotient, and a masked-out lane is +0.0, the scalar's `0.0`;
 //! - the parity of c (chain link or brace) is the same in both lanes: a branch.
 //!
+//! The link columns' window entries are loaded from the two halves' arrays into one
+//! register and stored back lane by lane; the border (cone, open end) is already a pair per
+//! row in each half, so there a row is one 16-byte load and store, the half's reflector
+//! broadcast to both lanes (the same operations on each column as [`super::apply5_pair`]).
+//!
 //! The extremes of |R_kk| for the rank test: `minpd(|β|, m)` and `maxpd(|β|, m)` return
 //! their second operand when either is a NaN, as `m.min(|β|)` and `m.max(|β|)` do for an m
 //! that is not a NaN (m starts at +∞ and 0 and only ever takes the value of an operand
@@ -29,8 +34,8 @@
 use super::{DIAG, Half, REFLECTOR};
 use core::arch::x86_64::{
     __m128d, _mm_add_pd, _mm_and_pd, _mm_andnot_pd, _mm_cmpge_pd, _mm_cmpneq_pd, _mm_cvtsd_f64, _mm_div_pd,
-    _mm_max_pd, _mm_min_pd, _mm_mul_pd, _mm_or_pd, _mm_set_pd, _mm_set1_pd, _mm_setzero_pd, _mm_sqrt_pd,
-    _mm_sub_pd, _mm_unpackhi_pd, _mm_xor_pd,
+    _mm_loadu_pd, _mm_max_pd, _mm_min_pd, _mm_mul_pd, _mm_or_pd, _mm_set_pd, _mm_set1_pd, _mm_setzero_pd,
+    _mm_sqrt_pd, _mm_storeu_pd, _mm_sub_pd, _mm_unpackhi_pd, _mm_unpacklo_pd, _mm_xor_pd,
 };
 use core::ops::{Add, Mul, Sub};
 
@@ -39,7 +44,7 @@ use core::ops::{Add, Mul, Sub};
 struct F2(__m128d);
 
 // SAFETY (every `unsafe` block below): the intrinsics are SSE2 instructions on values in
-// registers (no memory access), and SSE2 is part of the x86-64 baseline, so every x86-64
+// registers (no memory access, but for the two noted), and SSE2 is part of the x86-64 baseline, so every x86-64
 // CPU has it: their only precondition, the target feature, always holds.
 impl F2 {
     #[inline(always)]
@@ -53,6 +58,28 @@ impl F2 {
     #[inline(always)]
     fn right(self) -> f64 {
         unsafe { _mm_cvtsd_f64(_mm_unpackhi_pd(self.0, self.0)) }
+    }
+    /// A [f64; 2] in memory, lane 0 first (one 16-byte load).
+    #[inline(always)]
+    fn from_pair(pair: &[f64; 2]) -> Self {
+        // SAFETY: `pair` is 16 valid bytes (unaligned load); SSE2 as above.
+        F2(unsafe { _mm_loadu_pd(pair.as_ptr()) })
+    }
+    /// Into a [f64; 2] in memory, lane 0 first (one 16-byte store).
+    #[inline(always)]
+    fn store_pair(self, pair: &mut [f64; 2]) {
+        // SAFETY: `pair` is 16 valid, writable bytes (unaligned store); SSE2 as above.
+        unsafe { _mm_storeu_pd(pair.as_mut_ptr(), self.0) }
+    }
+    /// The left lane in both lanes.
+    #[inline(always)]
+    fn splat_left(self) -> Self {
+        F2(unsafe { _mm_unpacklo_pd(self.0, self.0) })
+    }
+    /// The right lane in both lanes.
+    #[inline(always)]
+    fn splat_right(self) -> Self {
+        F2(unsafe { _mm_unpackhi_pd(self.0, self.0) })
     }
     #[inline(always)]
     fn sqrt(self) -> Self {
@@ -160,17 +187,23 @@ fn apply<const FIVE: bool>(u: &[F2; 5], d: F2, mut y: [F2; 5]) -> [F2; 5] {
     y
 }
 
-/// [`super::apply5_pair`] / [`super::apply4_pair`] on both halves' border rows c … c + 4:
-/// the cone column of both halves in one register, the open end's in another.
+/// [`super::apply5_pair`] / [`super::apply4_pair`] on each half's border rows c … c + 4:
+/// a row's [cone, open end] pair is one register (one load, one store), the half's
+/// reflector entries broadcast to both lanes.
 #[inline(always)]
 fn apply_border<const FIVE: bool>(left: &mut Half, right: &mut Half, c: usize, u: &[F2; 5], d: F2) {
-    for b in 0..2 {
-        let y: [F2; 5] = core::array::from_fn(|k| F2::new(left.border[c + k][b], right.border[c + k][b]));
-        let y = apply::<FIVE>(u, d, y);
-        for (k, &v) in y.iter().enumerate().take(if FIVE { 5 } else { 4 }) {
-            left.border[c + k][b] = v.left();
-            right.border[c + k][b] = v.right();
-        }
+    border_half::<FIVE>(left, c, u.map(F2::splat_left), d.splat_left());
+    border_half::<FIVE>(right, c, u.map(F2::splat_right), d.splat_right());
+}
+
+/// [`apply_border`] on one half, its reflector's entries in both lanes.
+#[inline(always)]
+fn border_half<const FIVE: bool>(half: &mut Half, c: usize, u: [F2; 5], d: F2) {
+    let rows: &mut [[f64; 2]; 5] = super::five_pairs(&mut half.border, c);
+    let y: [F2; 5] = core::array::from_fn(|k| F2::from_pair(&rows[k]));
+    let y = apply::<FIVE>(&u, d, y);
+    for (row, v) in rows.iter_mut().zip(y).take(if FIVE { 5 } else { 4 }) {
+        v.store_pair(row);
     }
 }
 
