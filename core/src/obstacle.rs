@@ -35,6 +35,52 @@ impl Obstacle {
     }
 }
 
+/// One of fusion's obstacle tracks at one tick, as the recordings and exports carry it
+/// (issue 14 item 3; the filter is `lasso_fusion::tracks`). Not a wire message: only the
+/// in-process engine sees fusion's tracks.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct TrackSnapshot {
+    /// The track's number, 1-based, in the order tracks were started.
+    pub id: u64,
+    /// Shown to the guidance (measured often enough).
+    pub confirmed: bool,
+    /// Measurements taken.
+    pub hits: u32,
+    /// Time since the last measurement, s.
+    pub unseen_s: f64,
+    /// Estimated centre, m.
+    pub centre_m: [f64; 2],
+    /// Estimated velocity, m/s.
+    pub velocity_mps: [f64; 2],
+    /// Estimated radius R̂, m.
+    pub radius_m: f64,
+    /// Standard deviations: centre x, centre y (m), v_x, v_y (m/s), radius (m).
+    pub sigmas: [f64; 5],
+    /// The radius the guidance avoids: R̂ widened by the track's uncertainty, m (the
+    /// guidance's margin `obstacle_margin_m` is kept beyond it).
+    pub view_radius_m: f64,
+}
+
+impl TrackSnapshot {
+    /// The centre as a vector.
+    pub fn centre(&self) -> Vec2 {
+        Vec2::new(self.centre_m[0], self.centre_m[1])
+    }
+
+    /// The track nearest obstacle `o` at `t_s` whose centre lies within the obstacle's disc
+    /// (or 2 m of its centre, for a small one): the track of that obstacle, if any.
+    pub fn of_obstacle<'a>(tracks: &'a [TrackSnapshot], o: &Obstacle, t_s: f64) -> Option<&'a TrackSnapshot> {
+        let c = o.centre_at(t_s);
+        let reach = o.radius_m.max(2.0);
+        tracks
+            .iter()
+            .map(|t| ((t.centre() - c).norm(), t))
+            .filter(|(d, _)| *d <= reach)
+            .min_by(|a, b| a.0.total_cmp(&b.0).then(b.1.confirmed.cmp(&a.1.confirmed)))
+            .map(|(_, t)| t)
+    }
+}
+
 /// The distance from `p` to the segment `a`–`b`: to its nearest point, which is the foot of
 /// the perpendicular when that lies inside the segment (SPEC §13: |(p − a) × e_ab|), else the
 /// nearer end.

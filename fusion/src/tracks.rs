@@ -29,6 +29,7 @@
 
 use crate::guidance::avoid::ObstacleView;
 use lasso_core::Vec2;
+use lasso_core::obstacle::TrackSnapshot;
 use nalgebra::{Matrix2, Matrix4, Matrix4x2, Vector2, Vector4};
 
 /// The most obstacle tracks kept.
@@ -68,6 +69,8 @@ pub struct Track {
     hits: u32,
     unseen_s: f64,
     claimed: bool,
+    /// 1-based, in the order tracks were started (for the recordings; no effect on the filter).
+    id: u64,
 }
 
 impl Track {
@@ -100,6 +103,23 @@ impl Track {
     /// Shown to the guidance.
     pub fn confirmed(&self) -> bool {
         self.hits >= CONFIRM_HITS
+    }
+
+    /// The track as the recordings carry it ([`TrackSnapshot`]): its state, its
+    /// uncertainty and the widened radius the guidance avoids.
+    pub fn snapshot(&self) -> TrackSnapshot {
+        let s = self.sigmas();
+        TrackSnapshot {
+            id: self.id,
+            confirmed: self.confirmed(),
+            hits: self.hits,
+            unseen_s: self.unseen_s,
+            centre_m: [self.x[0], self.x[1]],
+            velocity_mps: [self.x[2], self.x[3]],
+            radius_m: self.radius_m,
+            sigmas: s,
+            view_radius_m: self.view().radius_m,
+        }
     }
 
     fn view(&self) -> ObstacleView {
@@ -252,6 +272,7 @@ impl Tracks {
                     hits: 1,
                     unseen_s: 0.0,
                     claimed: true,
+                    id: self.started + 1,
                 });
                 self.started += 1;
             }
@@ -304,6 +325,17 @@ mod tests {
         assert!((tr.velocity() - Vec2::new(2.0, -3.0)).norm() < 0.05, "{tr:?}");
         let v = t.views()[0];
         assert!(v.radius_m > 3.0 && v.radius_m < 3.3, "{v:?}");
+        // The recordings' snapshot is the track and the view the guidance gets.
+        let snap = tr.snapshot();
+        assert_eq!((snap.id, snap.hits, snap.confirmed), (1, 200, true));
+        assert_eq!(
+            (snap.centre(), snap.radius_m, snap.view_radius_m),
+            (v.position, tr.radius_m(), v.radius_m)
+        );
+        assert_eq!(
+            (Vec2::new(snap.velocity_mps[0], snap.velocity_mps[1]), snap.sigmas),
+            (v.velocity, tr.sigmas())
+        );
         // Unseen, it coasts, its view widens, and it is dropped after DROP_AFTER_S.
         let r0 = v.radius_m;
         for _ in 0..10 {
@@ -320,6 +352,7 @@ mod tests {
         t.update(&fix(0.0, 0.0, 1.0));
         t.update(&fix(30.0, 0.0, 1.0));
         assert_eq!(t.tracks().len(), 2);
+        assert_eq!(t.tracks().iter().map(|x| x.snapshot().id).collect::<Vec<_>>(), [2, 3]);
         assert!(!t.update(&ObstacleFix { radius_m: f64::NAN, ..fix(0.0, 0.0, 1.0) }));
     }
 }

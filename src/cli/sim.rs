@@ -5,6 +5,7 @@ use super::common::{ScenarioArgs, load, print_human};
 use anyhow::Context;
 use lasso_lab::csv::CsvWriter;
 use lasso_world::Engine;
+use std::io::Write;
 use std::path::PathBuf;
 
 // The flags of `lasso sim` (no doc comment: the subcommand's help is its variant's in main.rs).
@@ -51,15 +52,39 @@ pub(crate) fn sim(
             let path = dir.join("timeseries.csv");
             let file =
                 std::fs::File::create(&path).with_context(|| format!("cannot create {}", path.display()))?;
-            let mut w = CsvWriter::new(std::io::BufWriter::new(file), scenario.n_agents())?;
+            let tracked = lasso_lab::csv::tracked_obstacles(&scenario);
+            let margin = scenario.guidance.obstacle_margin_m;
+            let mut w =
+                CsvWriter::with_tracks(std::io::BufWriter::new(file), scenario.n_agents(), &tracked, margin)?;
+            // Fusion's obstacle tracks, one row per track and tick, with lidar and obstacles.
+            let tracks_path = dir.join("tracks.csv");
+            let mut tracks_out = if tracked.is_empty() {
+                None
+            } else {
+                let f = std::fs::File::create(&tracks_path)
+                    .with_context(|| format!("cannot create {}", tracks_path.display()))?;
+                let mut b = std::io::BufWriter::new(f);
+                writeln!(b, "{}", lasso_lab::csv::TRACKS_HEADER)?;
+                Some(b)
+            };
             let mut err = None;
             let summary = engine.run(|r| {
                 rec_tick(r);
                 if err.is_none() {
                     err = w.row(r).err();
                 }
+                if let (None, Some(b)) = (&err, tracks_out.as_mut()) {
+                    err = lasso_lab::csv::track_rows(r, &tracked)
+                        .iter()
+                        .try_for_each(|l| writeln!(b, "{l}"))
+                        .err();
+                }
             });
             w.finish()?;
+            if let Some(mut b) = tracks_out {
+                b.flush()?;
+                eprintln!("wrote {}", tracks_path.display());
+            }
             if let Some(e) = err {
                 return Err(e).with_context(|| format!("writing {}", path.display()));
             }

@@ -2,6 +2,7 @@
 //! One row per tick; later exports extend it with more columns at the end.
 
 use lasso_core::messages::AgentState;
+use lasso_core::obstacle::{Obstacle, TrackSnapshot};
 use lasso_world::TickRecord;
 use std::io::{self, Write};
 
@@ -121,22 +122,150 @@ pub fn row_fields(r: &TickRecord<'_>) -> Vec<String> {
     v
 }
 
+/// Per obstacle, the columns of fusion's track of it (after [`track_block_header`]'s doc).
+const TRACK_COLUMNS: [&str; 16] = [
+    "track_id",
+    "track_confirmed",
+    "track_x_m",
+    "track_y_m",
+    "track_vx_mps",
+    "track_vy_mps",
+    "track_radius_m",
+    "track_x_sigma_m",
+    "track_y_sigma_m",
+    "track_vx_sigma_mps",
+    "track_vy_sigma_mps",
+    "track_radius_sigma_m",
+    "track_view_radius_m",
+    "track_keep_out_m",
+    "track_centre_error_m",
+    "track_radius_error_m",
+];
+
+/// The columns of fusion's obstacle tracks (lidar with obstacles; issue 14 item 3), after
+/// every other: per scenario obstacle k, the track of it ([`TrackSnapshot::of_obstacle`]:
+/// the nearest whose centre lies within the obstacle's disc, blank when fusion has none):
+/// its number, whether the guidance sees it (1/0), centre, velocity, radius R̂, their
+/// standard deviations, the widened radius the guidance avoids (`view_radius`), the
+/// distance from the estimated centre that the guidance keeps clear (`keep_out` = that
+/// radius + `obstacle_margin_m`), and the errors of centre and radius against the truth;
+/// then the number of tracks and of confirmed tracks.
+pub fn track_block_header(n_obstacles: usize) -> String {
+    let mut cols: Vec<String> = Vec::new();
+    for k in 1..=n_obstacles {
+        cols.extend(TRACK_COLUMNS.iter().map(|c| format!("obstacle{k}_{c}")));
+    }
+    cols.extend(["tracks".to_string(), "tracks_confirmed".to_string()]);
+    cols.join(",")
+}
+
+/// The fields of [`track_block_header`] for one tick (margin `margin_m`).
+pub fn track_block_fields(r: &TickRecord<'_>, obstacles: &[Obstacle], margin_m: f64) -> Vec<String> {
+    let mut v = Vec::with_capacity(obstacles.len() * TRACK_COLUMNS.len() + 2);
+    for o in obstacles {
+        match TrackSnapshot::of_obstacle(r.tracks, o, r.t_s) {
+            Some(t) => {
+                v.push(t.id.to_string());
+                v.push(u8::from(t.confirmed).to_string());
+                let err = (t.centre() - o.centre_at(r.t_s)).norm();
+                v.extend(
+                    [t.centre_m[0], t.centre_m[1], t.velocity_mps[0], t.velocity_mps[1], t.radius_m]
+                        .into_iter()
+                        .chain(t.sigmas)
+                        .chain([t.view_radius_m, t.view_radius_m + margin_m, err, t.radius_m - o.radius_m])
+                        .map(|x| format!("{x}")),
+                );
+            }
+            None => v.extend(std::iter::repeat_n(String::new(), TRACK_COLUMNS.len())),
+        }
+    }
+    v.push(r.tracks.len().to_string());
+    v.push(r.tracks.iter().filter(|t| t.confirmed).count().to_string());
+    v
+}
+
+/// The obstacles whose tracks a run's CSV shows: the scenario's, with lidar (fusion tracks
+/// them); none in perfect-state mode (fusion knows them exactly).
+pub fn tracked_obstacles(s: &lasso_core::scenario::Scenario) -> Vec<Obstacle> {
+    match s.sensing.mode {
+        lasso_core::scenario::SensingMode::Lidar => s.obstacles(),
+        lasso_core::scenario::SensingMode::Perfect => Vec::new(),
+    }
+}
+
+/// The header of `tracks.csv`: one row per track and tick (every track, the unconfirmed and
+/// those of no obstacle too: clutter, an obstacle split or merged by the clustering).
+pub const TRACKS_HEADER: &str = "t_s,tick,id,confirmed,hits,unseen_s,x_m,y_m,vx_mps,vy_mps,radius_m,x_sigma_m,y_sigma_m,vx_sigma_mps,vy_sigma_mps,radius_sigma_m,view_radius_m,obstacle,centre_error_m";
+
+/// The rows of `tracks.csv` for one tick; `obstacle` is the 1-based scenario obstacle whose
+/// track it is ([`TrackSnapshot::of_obstacle`]), blank for none.
+pub fn track_rows(r: &TickRecord<'_>, obstacles: &[Obstacle]) -> Vec<String> {
+    r.tracks
+        .iter()
+        .map(|t| {
+            let mine = obstacles
+                .iter()
+                .enumerate()
+                .find(|(_, o)| TrackSnapshot::of_obstacle(r.tracks, o, r.t_s).is_some_and(|m| m.id == t.id));
+            let mut f: Vec<String> = vec![
+                format!("{}", r.t_s),
+                r.tick.to_string(),
+                t.id.to_string(),
+                u8::from(t.confirmed).to_string(),
+                t.hits.to_string(),
+            ];
+            f.extend(
+                [t.unseen_s, t.centre_m[0], t.centre_m[1], t.velocity_mps[0], t.velocity_mps[1], t.radius_m]
+                    .into_iter()
+                    .chain(t.sigmas)
+                    .chain([t.view_radius_m])
+                    .map(|x| format!("{x}")),
+            );
+            match mine {
+                Some((k, o)) => {
+                    f.push((k + 1).to_string());
+                    f.push(format!("{}", (t.centre() - o.centre_at(r.t_s)).norm()));
+                }
+                None => f.extend([String::new(), String::new()]),
+            }
+            f.join(",")
+        })
+        .collect()
+}
+
 /// Writes the CSV rows of a run.
 pub struct CsvWriter<W: Write> {
     out: W,
+    /// The obstacles whose tracks get columns (none: no track columns).
+    obstacles: Vec<Obstacle>,
+    margin_m: f64,
 }
 
 impl<W: Write> CsvWriter<W> {
     /// Writes the header for `n` agents.
-    pub fn new(mut out: W, n: usize) -> io::Result<Self> {
-        writeln!(out, "{}", header(n))?;
-        Ok(CsvWriter { out })
+    pub fn new(out: W, n: usize) -> io::Result<Self> {
+        Self::with_tracks(out, n, &[], 0.0)
+    }
+
+    /// Writes the header for `n` agents and, when `obstacles` is not empty, the columns of
+    /// fusion's tracks of them ([`track_block_header`]; margin `margin_m`).
+    pub fn with_tracks(mut out: W, n: usize, obstacles: &[Obstacle], margin_m: f64) -> io::Result<Self> {
+        if obstacles.is_empty() {
+            writeln!(out, "{}", header(n))?;
+        } else {
+            writeln!(out, "{},{}", header(n), track_block_header(obstacles.len()))?;
+        }
+        Ok(CsvWriter { out, obstacles: obstacles.to_vec(), margin_m })
     }
 
     /// Writes one tick. u_α and u_V are the controls the agents applied over the step (after
     /// their local limits); the accelerations are V u_α (lateral) and u_V (longitudinal).
     pub fn row(&mut self, r: &TickRecord<'_>) -> io::Result<()> {
-        writeln!(self.out, "{}", row_fields(r).join(","))
+        let mut f = row_fields(r);
+        if !self.obstacles.is_empty() {
+            f.extend(track_block_fields(r, &self.obstacles, self.margin_m));
+        }
+        writeln!(self.out, "{}", f.join(","))
     }
 
     /// Flushes and returns the writer.

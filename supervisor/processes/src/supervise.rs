@@ -224,7 +224,7 @@ pub(crate) fn referee_run(
             ((0..n).filter(|&i| b.live_at(i, k)).filter_map(|i| d.commands[i]).collect(), d.estimate)
         };
         let next = b.states_at(k + 1);
-        let ended = referee.tick(k, &states, &truth, &commands, &next, estimate.as_ref(), observe);
+        let ended = referee.tick(k, &states, &truth, &commands, &next, estimate.as_ref(), &[], observe);
         lp.judged(k);
         let now = Instant::now();
         tick_times.push(now.duration_since(last).as_secs_f64() * 1e6);

@@ -69,6 +69,7 @@ impl Engine {
         let mut referee = Referee::new(&self.scenario);
         let mut out = FusionOutput::empty();
         let mut next: Vec<AgentState> = Vec::with_capacity(self.states.len());
+        let mut tracks: Vec<lasso_core::obstacle::TrackSnapshot> = Vec::new();
         let outcome = loop {
             if let Some(o) = referee.before_tick(self.tick, &self.states, &self.truth) {
                 break o;
@@ -92,6 +93,10 @@ impl Engine {
             if let Err(e) = self.fusion.step_into(&input, &mut out) {
                 break Outcome::Diverged { reason: format!("fusion: {e}") };
             }
+            tracks.clear();
+            if self.lidar.is_some() {
+                tracks.extend(self.fusion.estimator().tracks().tracks().iter().map(|t| t.snapshot()));
+            }
             next.clear();
             next.extend(
                 self.states
@@ -106,6 +111,7 @@ impl Engine {
                 &out.commands,
                 &next,
                 out.estimate.as_ref(),
+                &tracks,
                 &mut observe,
             );
             if let Some(o) = ended {

@@ -72,7 +72,8 @@ impl Referee {
         .or_else(|| (tick >= self.max_steps).then_some(Outcome::Timeout))
     }
 
-    /// Tick k as it happened; `observe` sees its record. Returns the outcome if the commands
+    /// Tick k as it happened (`tracks`: fusion's obstacle tracks, where known); `observe`
+    /// sees its record. Returns the outcome if the commands
     /// themselves diverged.
     #[allow(clippy::too_many_arguments)]
     pub fn tick(
@@ -83,6 +84,7 @@ impl Referee {
         commands: &[Command],
         next_states: &[AgentState],
         estimate: Option<&Estimate>,
+        tracks: &[lasso_core::obstacle::TrackSnapshot],
         observe: &mut dyn FnMut(&TickRecord<'_>),
     ) -> Option<Outcome> {
         let phase = commands.first().and_then(|c| Phase::from_wire(c.phase)).unwrap_or(Phase::Caging);
@@ -97,6 +99,7 @@ impl Referee {
             commands,
             next_states,
             estimate,
+            tracks,
             diag,
         };
         self.summary.add(&rec);

@@ -24,6 +24,9 @@ pub struct TickRecord<'a> {
     pub next_states: &'a [AgentState],
     /// Fusion's estimate after tick k (lidar mode).
     pub estimate: Option<&'a Estimate>,
+    /// Fusion's obstacle tracks after tick k, every one, confirmed or not (lidar mode with
+    /// clustering, in-process engine only; empty otherwise).
+    pub tracks: &'a [lasso_core::obstacle::TrackSnapshot],
     /// Diagnostics of the world at k.
     pub diag: Diagnostics,
     /// The NEES of a valid estimate against the truth seen from X (SPEC §9), computed once

@@ -27,7 +27,9 @@ fn extra_columns(n: usize) -> Vec<String> {
     cols
 }
 
-/// The header of the exported CSV for `n` agents: `sim --csv`'s, then the extra columns.
+/// The header of the exported CSV for `n` agents: `sim --csv`'s, then the extra columns
+/// (without obstacles; with them, fusion's track columns follow `sim --csv`'s with lidar, and
+/// each obstacle's centre and radius come last).
 pub fn extended_header(n: usize) -> String {
     format!("{},{}", crate::csv::header(n), extra_columns(n).join(","))
 }
@@ -72,10 +74,24 @@ pub fn write_csv(rec: &Recording, dir: &Path) -> Result<PathBuf, ExportError> {
     let obstacles = scenario.obstacles();
     let obstacle_cols =
         (1..=obstacles.len()).flat_map(|k| ["x_m", "y_m", "radius_m"].map(|c| format!(",obstacle{k}_{c}")));
-    writeln!(out, "{}{}", extended_header(n), obstacle_cols.collect::<String>()).map_err(io)?;
+    // With lidar, fusion's track of each (`crate::csv::track_block_header`), right after
+    // sim --csv's own columns, as `sim --csv` writes them.
+    let tracked = crate::csv::tracked_obstacles(&scenario);
+    let margin = scenario.guidance.obstacle_margin_m;
+    let sim_header = if tracked.is_empty() {
+        crate::csv::header(n)
+    } else {
+        format!("{},{}", crate::csv::header(n), crate::csv::track_block_header(tracked.len()))
+    };
+    writeln!(out, "{sim_header},{}{}", extra_columns(n).join(","), obstacle_cols.collect::<String>())
+        .map_err(io)?;
     for f in rec.ticks.iter().filter(|f| f.states.len() == n) {
         let msgs = f.to_messages(rec.header.run_id);
-        let mut fields = crate::csv::row_fields(&msgs.record(&lambda));
+        let r = msgs.record(&lambda);
+        let mut fields = crate::csv::row_fields(&r);
+        if !tracked.is_empty() {
+            fields.extend(crate::csv::track_block_fields(&r, &tracked, margin));
+        }
         fields.extend(extra_fields(f));
         for o in &obstacles {
             let c = o.centre_at(f.t_s);

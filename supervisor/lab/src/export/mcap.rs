@@ -1,5 +1,5 @@
 //! MCAP: one JSON channel per agent and kind (`/agent/1/state`, `/agent/1/command`, …),
-//! the target's truth, fusion's estimate, the diagnostics the thesis plots, and the run's
+//! the target's truth, fusion's estimate and obstacle tracks (`/fusion/track/<id>`), the diagnostics the thesis plots, and the run's
 //! latency reports, faults and summary; every channel has a JSON schema. Log time is the
 //! simulated time (tick · dt). The header and scenario are an MCAP metadata record
 //! `recording`. JSON has no NaN: a non-finite value is `null`.
@@ -34,6 +34,18 @@ pub struct ObstacleMsg {
     pub velocity_mps: [f64; 2],
     /// Radius R_o, m.
     pub radius_m: f64,
+}
+
+/// One of fusion's obstacle tracks at one tick (lidar; issue 14 item 3), on
+/// `/fusion/track/<id>`: the recorded track and the distance from its centre that the
+/// guidance keeps clear.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TrackMsg {
+    /// The track as recorded.
+    #[serde(flatten)]
+    pub track: lasso_core::obstacle::TrackSnapshot,
+    /// `view_radius_m` + `guidance.obstacle_margin_m`, m.
+    pub keep_out_m: f64,
 }
 
 /// The diagnostics of one tick (the thesis's plotted quantities), from the truth.
@@ -220,6 +232,22 @@ pub fn schemas() -> BTreeMap<&'static str, Value> {
             ("radius_m", num()),
         ],
     );
+    let track = object(
+        "lasso.ObstacleTrack",
+        true,
+        vec![
+            ("id", int()),
+            ("confirmed", boolean()),
+            ("hits", int()),
+            ("unseen_s", num()),
+            ("centre_m", numbers(Some(2))),
+            ("velocity_mps", numbers(Some(2))),
+            ("radius_m", num()),
+            ("sigmas", numbers(Some(5))),
+            ("view_radius_m", num()),
+            ("keep_out_m", num()),
+        ],
+    );
     // The summary grows fields over time: an open object.
     let summary = json!({"$schema": "https://json-schema.org/draft/2020-12/schema", "title": "lasso.RunSummary",
         "type": "object", "description": "the run summary, the fields of `lasso sim --json`"});
@@ -232,6 +260,7 @@ pub fn schemas() -> BTreeMap<&'static str, Value> {
         ("lasso.LatencyReport", latency),
         ("lasso.Fault", fault),
         ("lasso.Obstacle", obstacle),
+        ("lasso.ObstacleTrack", track),
         ("lasso.RunSummary", summary),
     ])
 }
@@ -284,6 +313,7 @@ pub fn write_mcap(rec: &Recording, path: &Path) -> Result<(), ExportError> {
     let scenario = rec.scenario()?;
     let lambda = scenario.lambda_weights();
     let obstacles = scenario.obstacles();
+    let margin_m = scenario.guidance.obstacle_margin_m;
     let merr = |message: String| ExportError::Mcap { path: path.display().to_string(), message };
     let file = std::fs::File::create(path)
         .map_err(|source| ExportError::Io { path: path.display().to_string(), source })?;
@@ -361,6 +391,11 @@ pub fn write_mcap(rec: &Recording, path: &Path) -> Result<(), ExportError> {
             out.write(&format!("/obstacle/{}", i + 1), "lasso.Obstacle", ns, &stamped(k, t, &msg))
                 .map_err(merr)?;
         }
+        for tr in &f.tracks {
+            let msg = TrackMsg { track: *tr, keep_out_m: tr.view_radius_m + margin_m };
+            out.write(&format!("/fusion/track/{}", tr.id), "lasso.ObstacleTrack", ns, &stamped(k, t, &msg))
+                .map_err(merr)?;
+        }
     }
     for l in &rec.latency {
         out.write("/run/latency", "lasso.LatencyReport", last_ns, l).map_err(merr)?;
@@ -384,6 +419,8 @@ pub type CommandMsg = Stamped<CommandRecord>;
 pub type TruthMsg = Stamped<TruthRecord>;
 /// See [`StateMsg`].
 pub type EstimateMsg = Stamped<EstimateRecord>;
+/// See [`StateMsg`].
+pub type ObstacleTrackMsg = Stamped<TrackMsg>;
 
 #[cfg(test)]
 mod tests {
@@ -481,6 +518,11 @@ mod tests {
         check(&s["lasso.Fault"], &serde_json::to_value(&f).unwrap());
         let o = ObstacleMsg { obstacle: 1, position_m: [1.0, 2.0], velocity_mps: [0.0, 0.5], radius_m: 2.0 };
         check(&s["lasso.Obstacle"], &serde_json::to_value(stamped(3, 0.03, &o)).unwrap());
+        let tr = TrackMsg {
+            track: lasso_core::obstacle::TrackSnapshot { id: 2, confirmed: true, ..Default::default() },
+            keep_out_m: 3.0,
+        };
+        check(&s["lasso.ObstacleTrack"], &serde_json::to_value(stamped(3, 0.03, &tr)).unwrap());
         let l = crate::record::LatencyRecord::from(&lasso_core::messages::LatencyReport::default());
         check(&s["lasso.LatencyReport"], &serde_json::to_value(l).unwrap());
     }

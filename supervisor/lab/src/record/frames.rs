@@ -3,6 +3,7 @@
 
 use lasso_core::messages::{AgentState, Command, Estimate, Header, LatencyReport, Phase, TargetTruth};
 use lasso_core::messages::{FUSION_ID, TARGET_ID};
+use lasso_core::obstacle::TrackSnapshot;
 use lasso_world::TickRecord;
 use lasso_world::diagnostics::Diagnostics;
 use serde::{Deserialize, Serialize};
@@ -125,6 +126,22 @@ pub struct TickFrame {
     pub next_states: Vec<AgentRecord>,
     /// Fusion's estimate after k (lidar mode).
     pub estimate: Option<EstimateRecord>,
+    /// Fusion's obstacle tracks after k (lidar mode with clustering, `sim` only). Not in the
+    /// tick's own frame: a [`TracksFrame`] after it carries them when there are any, so a
+    /// recording without tracks is byte for byte what it was before they were recorded, and
+    /// an older reader skips their frames.
+    #[serde(skip)]
+    pub tracks: Vec<TrackSnapshot>,
+}
+
+/// The obstacle tracks of one tick ([`super::Kind::Tracks`]), written right after its
+/// [`TickFrame`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TracksFrame {
+    /// k, the tick they belong to.
+    pub tick: u64,
+    /// Every track after tick k.
+    pub tracks: Vec<TrackSnapshot>,
 }
 
 /// One control process's timing report (a [`LatencyReport`]), µs.
@@ -364,6 +381,7 @@ impl TickFrame {
             commands: r.commands.iter().map(CommandRecord::from).collect(),
             next_states: r.next_states.iter().map(AgentRecord::from).collect(),
             estimate: r.estimate.map(EstimateRecord::from),
+            tracks: r.tracks.to_vec(),
         }
     }
 
@@ -379,6 +397,7 @@ impl TickFrame {
             commands: self.commands.iter().map(|c| c.to_message(run_id, k)).collect(),
             next_states: self.next_states.iter().map(|s| s.to_message(run_id, k + 1)).collect(),
             estimate: self.estimate.map(|e| e.to_message(run_id, k)),
+            tracks: self.tracks.clone(),
         }
     }
 }
@@ -394,6 +413,7 @@ pub struct TickMessages {
     commands: Vec<Command>,
     next_states: Vec<AgentState>,
     estimate: Option<Estimate>,
+    tracks: Vec<TrackSnapshot>,
 }
 
 impl TickMessages {
@@ -411,6 +431,7 @@ impl TickMessages {
             commands: &self.commands,
             next_states: &self.next_states,
             estimate: self.estimate.as_ref(),
+            tracks: &self.tracks,
             diag,
         }
     }

@@ -9,7 +9,8 @@
 //! frame  = payload_len:u32le kind:u8 crc32(kind ‖ payload):u32le payload
 //! ```
 //!
-//! The first frame is the [`RecordingHeader`]; then one [`TickFrame`] per tick; at the end
+//! The first frame is the [`RecordingHeader`]; then one [`TickFrame`] per tick, each followed
+//! by a [`TracksFrame`] when fusion had obstacle tracks after it (lidar with clustering); at the end
 //! the latency reports (real time), any faults ([`lasso_processes::faults::FaultReport`]) and the summary (its JSON text, so
 //! that fields added to the summary need no change here). Payloads are bincode
 //! ([`codec`]). Every frame is written whole with one `write` (no user-space buffer), so a
@@ -24,7 +25,7 @@ mod writer;
 
 pub use frames::{
     AgentRecord, CommandRecord, EstimateRecord, LatencyRecord, RecordingHeader, TickFrame, TickMessages,
-    TruthRecord,
+    TracksFrame, TruthRecord,
 };
 pub use reader::{End, ReadError, Recording, read, read_bytes};
 pub use writer::{Recorder, RunRecorder};
@@ -52,11 +53,13 @@ pub enum Kind {
     Fault = 4,
     /// The run summary as JSON text.
     Summary = 5,
+    /// [`TracksFrame`]: fusion's obstacle tracks of the tick just before.
+    Tracks = 6,
 }
 
 impl Kind {
     fn from_byte(b: u8) -> Option<Kind> {
-        [Kind::Header, Kind::Tick, Kind::Latency, Kind::Fault, Kind::Summary]
+        [Kind::Header, Kind::Tick, Kind::Latency, Kind::Fault, Kind::Summary, Kind::Tracks]
             .into_iter()
             .find(|k| *k as u8 == b)
     }

@@ -1,7 +1,7 @@
 //! Reading a recording back, to its last complete frame.
 
 use super::codec;
-use super::frames::{LatencyRecord, RecordingHeader, TickFrame};
+use super::frames::{LatencyRecord, RecordingHeader, TickFrame, TracksFrame};
 use super::{FORMAT_VERSION, FRAME_HEAD_BYTES, Kind, MAGIC, PREAMBLE_BYTES, checksum};
 use lasso_core::scenario::{Scenario, ScenarioError};
 use lasso_processes::faults::FaultReport;
@@ -150,6 +150,21 @@ pub fn read_bytes(bytes: &[u8]) -> Result<Recording, ReadError> {
             Some(Kind::Header) if header.is_some() => Err("a second header".into()),
             Some(Kind::Header) => codec::decode(payload).map(|h| header = Some(h)).map_err(|e| e.to_string()),
             Some(Kind::Tick) => codec::decode(payload).map(|t| rec.ticks.push(t)).map_err(|e| e.to_string()),
+            Some(Kind::Tracks) => {
+                codec::decode::<TracksFrame>(payload).map_err(|e| e.to_string()).and_then(|f| {
+                    match rec.ticks.last_mut() {
+                        Some(t) if t.tick == f.tick => {
+                            t.tracks = f.tracks;
+                            Ok(())
+                        }
+                        last => Err(format!(
+                            "tracks of tick {} after {}",
+                            f.tick,
+                            last.map_or("no tick".to_string(), |t| format!("tick {}", t.tick))
+                        )),
+                    }
+                })
+            }
             Some(Kind::Latency) => codec::decode(payload).map(|l| rec.latency = l).map_err(|e| e.to_string()),
             Some(Kind::Fault) => {
                 codec::decode(payload).map(|f| rec.faults.push(f)).map_err(|e| e.to_string())

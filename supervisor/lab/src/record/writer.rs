@@ -2,7 +2,7 @@
 //! [`RunRecorder`] for `lasso run`, which learns the run id from the first tick.
 
 use super::codec;
-use super::frames::{LatencyRecord, RecordingHeader, TickFrame};
+use super::frames::{LatencyRecord, RecordingHeader, TickFrame, TracksFrame};
 use super::{FORMAT_VERSION, Kind, MAGIC, checksum};
 use lasso_core::scenario::Scenario;
 use lasso_processes::faults::FaultReport;
@@ -74,6 +74,10 @@ impl Recorder {
     pub fn tick(&mut self, r: &TickRecord<'_>) {
         if self.error.is_none() {
             self.error = self.encoded(Kind::Tick, &TickFrame::of(r)).err();
+        }
+        if self.error.is_none() && !r.tracks.is_empty() {
+            let frame = TracksFrame { tick: r.tick, tracks: r.tracks.to_vec() };
+            self.error = self.encoded(Kind::Tracks, &frame).err();
         }
     }
 

@@ -9,6 +9,8 @@ use lasso_world::summary::ESTIMATION_SETTLE_S;
 
 const TARGET_CIRCLE: plotters::style::RGBColor = plotters::style::RGBColor(140, 86, 75);
 const OBSTACLE: plotters::style::RGBColor = plotters::style::RGBColor(60, 60, 60);
+/// Fusion's obstacle tracks.
+const TRACK: plotters::style::RGBColor = plotters::style::RGBColor(0, 150, 200);
 /// The obstacle and formation at the run's smallest clearance.
 const NEAREST: plotters::style::RGBColor = plotters::style::RGBColor(230, 0, 230);
 const WIDE: (u32, u32) = (1200, 720);
@@ -85,6 +87,12 @@ pub fn all(
         out.push((estimate(h, ctx), "thesis figs. 23, 33: EKF estimate vs truth".into()));
         out.push((estimate_error(h, ctx), "thesis figs. 23, 33: estimate error with ±3σ bounds".into()));
     }
+    if h.has_tracks() && !ctx.obstacles.is_empty() {
+        out.push((
+            tracks(h, ctx),
+            "fusion's obstacle tracks against the truth: centre error, radius, margin widening".into(),
+        ));
+    }
     if !latency.is_empty() {
         out.push((latency_histograms(ctx, latency), "per-process latency distributions".into()));
         out.push((latency_over_time(ctx, latency, kills_s), "latency and lateness over time".into()));
@@ -99,6 +107,9 @@ pub fn omitted(h: &Histories, latency: &[LatencyRecord]) -> Vec<(&'static str, &
         for name in ["lidar_range", "lidar_bearing", "estimate", "estimate_error"] {
             v.push((name, "n/a: perfect-state run (no lidar, no estimate)"));
         }
+    }
+    if !h.has_tracks() {
+        v.push(("tracks", "n/a: no obstacle tracks recorded (perfect state, no obstacles, or not sim)"));
     }
     if latency.is_empty() {
         v.push(("latency", "n/a: no latency reports (sim, or a run that ended before them)"));
@@ -132,6 +143,7 @@ pub fn trajectories(h: &Histories, ctx: &Context) -> Figure {
         }
         snaps.push(last);
     }
+    let mut first_track_snapshot: Option<(usize, usize)> = None;
     for (j, &k) in snaps.iter().enumerate() {
         let first = j == 0;
         let pos: Vec<(f64, f64)> = (0..h.n).map(|i| h.agent_xy[i][k]).collect();
@@ -161,6 +173,28 @@ pub fn trajectories(h: &Histories, ctx: &Context) -> Figure {
                 )
                 .width(1);
                 series.push(if first && o == 0 { kept } else { kept.unlabeled() });
+            }
+        }
+        // Fusion's confirmed tracks as the guidance avoids them: the widened radius and,
+        // dashed, the clearance kept beyond it.
+        for (j2, tr) in h.tracks.get(k).into_iter().flatten().filter(|t| t.confirmed).enumerate() {
+            let label = first_track_snapshot.is_none() || first_track_snapshot == Some((j, j2));
+            first_track_snapshot.get_or_insert((j, j2));
+            let disc = Series::line(
+                "fusion's track: R̂ widened by its uncertainty",
+                TRACK,
+                circle((tr.centre_m[0], tr.centre_m[1]), tr.view_radius_m),
+            )
+            .width(1);
+            series.push(if label { disc } else { disc.unlabeled() });
+            if let Some(m) = ctx.obstacle_margin_m {
+                let kept = Series::dashed(
+                    format!("clearance the guidance keeps from the track (+ {m} m)"),
+                    TRACK,
+                    circle((tr.centre_m[0], tr.centre_m[1]), tr.view_radius_m + m),
+                )
+                .width(1);
+                series.push(if label { kept } else { kept.unlabeled() });
             }
         }
         for (i, p) in pos.iter().enumerate() {
@@ -456,6 +490,70 @@ pub fn estimate(h: &Histories, ctx: &Context) -> Figure {
         columns: 2,
         size: GRID,
     }
+}
+
+/// Fusion's track of each obstacle against the truth (issue 14 items 3–4): the centre's
+/// error with its 3σ (λ_max of the centre's covariance is bounded by the larger σ), the
+/// estimated radius R̂ against the true one, and the widening 3√(σ_R² + λ_max) that the
+/// guidance adds to R̂; each sample is the track nearest the obstacle's centre within its
+/// disc ([`lasso_core::obstacle::TrackSnapshot::of_obstacle`]), unconfirmed tracks included.
+pub fn tracks(h: &Histories, ctx: &Context) -> Figure {
+    use lasso_core::obstacle::TrackSnapshot;
+    let n_o = ctx.obstacles.len();
+    let (mut err, mut err3, mut rad, mut widen) =
+        (vec![Vec::new(); n_o], vec![Vec::new(); n_o], vec![Vec::new(); n_o], vec![Vec::new(); n_o]);
+    for (k, ts) in h.tracks.iter().enumerate() {
+        let t = h.t_s[k];
+        for (o, ob) in ctx.obstacles.iter().enumerate() {
+            let Some(tr) = TrackSnapshot::of_obstacle(ts, ob, t) else { continue };
+            err[o].push((t, (tr.centre() - ob.centre_at(t)).norm()));
+            err3[o].push((t, 3.0 * tr.sigmas[0].max(tr.sigmas[1])));
+            rad[o].push((t, tr.radius_m));
+            widen[o].push((t, tr.view_radius_m - tr.radius_m));
+        }
+    }
+    let color = |o: usize| PALETTE[o % PALETTE.len()];
+    let mut p1 = Vec::new();
+    let mut p2 = Vec::new();
+    let mut p3 = Vec::new();
+    for o in 0..n_o {
+        p1.push(
+            Series::line(format!("obstacle {}: |ĉ − c|", o + 1), color(o), std::mem::take(&mut err[o]))
+                .width(1),
+        );
+        p1.push(
+            Series::dashed(format!("obstacle {}: 3σ", o + 1), color(o), std::mem::take(&mut err3[o]))
+                .width(1),
+        );
+        p2.push(
+            Series::line(format!("obstacle {}: R̂", o + 1), color(o), std::mem::take(&mut rad[o])).width(1),
+        );
+        let r = ctx.obstacles[o].radius_m;
+        let span = [h.t_s[0], h.t_s[h.len() - 1]].map(|t| (t, r)).to_vec();
+        p2.push(Series::dashed(format!("obstacle {}: R_o", o + 1), color(o), span).width(1));
+        p3.push(
+            Series::line(format!("obstacle {}", o + 1), color(o), std::mem::take(&mut widen[o])).width(1),
+        );
+    }
+    let confirmed: Vec<(f64, f64)> = h
+        .tracks
+        .iter()
+        .zip(&h.t_s)
+        .map(|(ts, &t)| (t, ts.iter().filter(|x| x.confirmed).count() as f64))
+        .collect();
+    let panels = vec![
+        time_panel(h, "centre error of each obstacle's track", "m", p1),
+        time_panel(h, "estimated radius R̂ and the true R_o", "m", p2),
+        time_panel(h, "margin widening 3√(σ_R² + λ_max(P_c)) added to R̂", "m", p3),
+        time_panel(
+            h,
+            "confirmed tracks (the guidance avoids each)",
+            "tracks",
+            vec![Series::line("confirmed tracks", INK, confirmed).width(1)],
+        ),
+    ];
+    let t = title(ctx, "Obstacle tracks against the truth", "issue 14");
+    Figure { name: "tracks".into(), title: t, panels, columns: 2, size: GRID }
 }
 
 /// Figures 23, 33: the estimate's error with its ±3σ bounds, from the filter's first second on.

@@ -62,6 +62,8 @@ pub struct Histories {
     pub estimate: Vec<Option<EstimateRecord>>,
     /// Time the gripping phase began, s.
     pub grip_start_s: Option<f64>,
+    /// Fusion's obstacle tracks after each tick (lidar with clustering; empty otherwise).
+    pub tracks: Vec<Vec<lasso_core::obstacle::TrackSnapshot>>,
 }
 
 impl Histories {
@@ -101,6 +103,7 @@ impl Histories {
             }
             h.theta_1n_deg.push(r.diag.theta_1n_rad.to_degrees());
             h.estimate.push(frame.estimate);
+            h.tracks.push(frame.tracks.clone());
             if h.grip_start_s.is_none() && r.phase == lasso_core::messages::Phase::Gripping {
                 h.grip_start_s = Some(r.t_s);
             }
@@ -121,6 +124,11 @@ impl Histories {
     /// `values` against time.
     pub fn against_t(&self, values: &[f64]) -> Vec<(f64, f64)> {
         self.t_s.iter().copied().zip(values.iter().copied()).collect()
+    }
+
+    /// Whether any tick carries obstacle tracks.
+    pub fn has_tracks(&self) -> bool {
+        self.tracks.iter().any(|t| !t.is_empty())
     }
 
     /// Whether any tick carries an estimate (a lidar run).
