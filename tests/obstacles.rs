@@ -403,3 +403,31 @@ fn with_the_link_exact_and_the_chain_stabilised_the_grip_keeps_the_rope_link_rig
     stab.guidance.grip_chain_stabilise = true;
     assert!(chain_stretch_while_gripping(&stab, 0).0 > 2.0);
 }
+
+#[test]
+fn with_lidar_static_obstacles_shown_static_until_moving_the_default_field_is_passed() {
+    // The default lidar campaign's (`--seed 1`) one obstacle collision, run seed from
+    // `campaign.json`: every obstacle stands still, but at 1.65 s two agents see obstacle 3
+    // as two arcs and the second starts a track of its own, whose first fixes give it
+    // 1.4–1.5 m/s (σ_v starts at 10 m/s); shown to the guidance with that velocity (and
+    // the others with their centimetres per second), the guidance speeds the whole swarm
+    // up from 2.1 s (u_V of 18–25 m/s² on every agent, 12–18 m/s by 2.6 s, against 6–11
+    // in perfect state) and link (1, 2) cuts obstacle 1 at 3.38 s. Shown static until its velocity is significant, the run grips.
+    let seed = 8_006_167_913_676_198_587;
+    let mut s = campaign_field("thesis-lidar-obstacles.toml", seed);
+    s.scenario.seed = seed; // the lidar noise's seed, as the campaign runs it
+    assert!(s.obstacles.iter().all(|o| o.velocity_mps == [0.0, 0.0]));
+    assert!(!s.estimation.obstacle_static_until_moving, "the key is off in the campaign base");
+    let mut fastest: f64 = 0.0;
+    let r = Engine::new(&s, 0).run(|r| {
+        for t in r.tracks.iter().filter(|t| t.confirmed) {
+            fastest = fastest.max(Vec2::new(t.velocity_mps[0], t.velocity_mps[1]).norm());
+        }
+    });
+    assert_eq!(r.outcome, "obstacle_collision", "{r:?}");
+    assert!(fastest > 1.0, "a confirmed track of a static obstacle reached only {fastest} m/s");
+    s.estimation.obstacle_static_until_moving = true;
+    let r = run(&s);
+    assert_eq!(r.outcome, "contact", "{r:?}");
+    assert!(r.min_obstacle_clearance_m.unwrap() > 0.9, "{r:?}");
+}

@@ -411,6 +411,12 @@ pub struct EstimationSpec {
     pub target_accel_noise_mps3: f64,
     /// Initial σ of the estimated a_B about 0, m/s².
     pub init_sigma_target_accel_mps2: f64,
+    /// Obstacle tracks (issue 14 item 3) are shown to the guidance as static until their
+    /// velocity is significant: v̂ᵀ P_v⁻¹ v̂ above χ²₂ at 99 % (`lasso_fusion::tracks`).
+    /// Off: the filter's v̂ is shown from confirmation on. Off in every shipped file: over
+    /// the 3-obstacle lidar campaigns it took obstacle collisions on seeds 1–8 from 6 to 3
+    /// (contacts 1559 both) but on the held-out seeds 9–12 from 2 to 4 (contacts 768 → 777).
+    pub obstacle_static_until_moving: bool,
 }
 
 impl Default for Meta {
@@ -510,6 +516,7 @@ impl Default for EstimationSpec {
             estimate_target_accel: false,
             target_accel_noise_mps3: 0.02,
             init_sigma_target_accel_mps2: 1.0,
+            obstacle_static_until_moving: false,
         }
     }
 }

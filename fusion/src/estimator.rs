@@ -70,6 +70,9 @@ pub struct EstimatorConfig {
     pub clustering: bool,
     /// The lidar's azimuth step Δ, rad (the clusters' linking distance).
     pub azimuth_step_rad: f64,
+    /// Obstacle tracks shown static until their velocity is significant
+    /// (`estimation.obstacle_static_until_moving`, [`crate::tracks`]).
+    pub obstacle_static_until_moving: bool,
 }
 
 /// A target-like cluster's radius may differ from R by this fraction of R (plus 3 σ_R).
@@ -146,6 +149,7 @@ impl EstimatorConfig {
             radius_m: s.target.radius_m,
             clustering: !s.obstacles.is_empty() || s.sensing.clutter_per_scan > 0,
             azimuth_step_rad: s.sensing.azimuth_step_deg.to_radians(),
+            obstacle_static_until_moving: e.obstacle_static_until_moving,
         }
     }
 }
@@ -204,7 +208,7 @@ impl Estimator {
             sub_cloud: Vec::with_capacity(room),
             sub_beams: Vec::with_capacity(room),
             obstacle_fixes: Vec::with_capacity(MAX_OBSTACLE_FIXES),
-            tracks: Tracks::new(cfg.init.v_r_mps),
+            tracks: Tracks::new(cfg.init.v_r_mps).static_until_moving(cfg.obstacle_static_until_moving),
             cluster_counters: ClusterCounters::default(),
             fixes: 0,
             missed_fixes: 0,

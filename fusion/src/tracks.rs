@@ -25,6 +25,17 @@
 //! worst direction and of the radius, combined), so the guidance's margin
 //! (`obstacle_margin_m`) is kept beyond the obstacle's uncertain edge.
 //!
+//! **Static until moving** (`estimation.obstacle_static_until_moving`, off by default): a
+//! track starts with v = 0 and σ_v = `init_sigma_velocity_mps` (10 m/s in the shipped
+//! files), so its first fixes, a few centimetres apart, give it a velocity of decimetres to
+//! metres per second (a second track of a static obstacle, seen as two arcs by two agents,
+//! had 1.5 m/s after two fixes), which the guidance then extrapolates over its look-ahead
+//! (4 s: metres) though the obstacle stands still. With the key, the view's velocity is 0
+//! until v̂ is significant against its own covariance P_v, v̂ᵀ P_v⁻¹ v̂ > [`MOVING_CHI2`]
+//! (χ²₂ at 99 %: a static obstacle's track passes it one tick in a hundred); a moving
+//! obstacle passes it once σ_v has fallen below about a third of its speed (within a few
+//! scans for 1 m/s and more). The filter itself is unchanged; only the view is.
+//!
 //! Everything lives in vectors of fixed capacity: nothing allocates once built.
 
 use crate::guidance::avoid::ObstacleView;
@@ -44,6 +55,9 @@ pub const CONFIRM_HITS: u32 = 3;
 pub const DROP_AFTER_S: f64 = 3.0;
 /// Standard deviations by which a view's radius is widened.
 pub const WIDEN_SIGMAS: f64 = 3.0;
+/// A track's velocity reaches its view, with `static_until_moving`, above this
+/// v̂ᵀ P_v⁻¹ v̂ (χ²₂ at 99 %).
+pub const MOVING_CHI2: f64 = 9.21;
 
 /// One obstacle measurement: a cluster's circle, global frame.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -118,16 +132,23 @@ impl Track {
             velocity_mps: [self.x[2], self.x[3]],
             radius_m: self.radius_m,
             sigmas: s,
-            view_radius_m: self.view().radius_m,
+            view_radius_m: self.view(false).radius_m,
         }
     }
 
-    fn view(&self) -> ObstacleView {
+    /// Whether the velocity is significant: v̂ᵀ P_v⁻¹ v̂ > [`MOVING_CHI2`] (module docs).
+    pub fn moving(&self) -> bool {
+        let pv = self.p.fixed_view::<2, 2>(2, 2).into_owned();
+        let v = Vector2::new(self.x[2], self.x[3]);
+        pv.cholesky().is_some_and(|c| v.dot(&c.solve(&v)) > MOVING_CHI2)
+    }
+
+    fn view(&self, static_until_moving: bool) -> ObstacleView {
         let (a, b, d) = (self.p[(0, 0)], self.p[(0, 1)], self.p[(1, 1)]);
         let lambda_max = 0.5 * (a + d) + (0.25 * (a - d) * (a - d) + b * b).sqrt();
         ObstacleView {
             position: self.centre(),
-            velocity: self.velocity(),
+            velocity: if static_until_moving && !self.moving() { Vec2::ZERO } else { self.velocity() },
             radius_m: self.radius_m + WIDEN_SIGMAS * (self.radius_var_m2 + lambda_max).sqrt(),
         }
     }
@@ -139,6 +160,7 @@ pub struct Tracks {
     tracks: Vec<Track>,
     views: Vec<ObstacleView>,
     init_sigma_velocity_mps: f64,
+    static_until_moving: bool,
     /// Tracks started.
     pub started: u64,
     /// Tracks dropped (unseen for [`DROP_AFTER_S`]).
@@ -154,10 +176,17 @@ impl Tracks {
             tracks: Vec::with_capacity(MAX_TRACKS),
             views: Vec::with_capacity(MAX_TRACKS),
             init_sigma_velocity_mps,
+            static_until_moving: false,
             started: 0,
             dropped: 0,
             overflow: 0,
         }
+    }
+
+    /// Views static until the track's velocity is significant (module docs).
+    pub fn static_until_moving(mut self, on: bool) -> Tracks {
+        self.static_until_moving = on;
+        self
     }
 
     /// Every track, confirmed or not.
@@ -288,7 +317,8 @@ impl Tracks {
 
     fn refresh_views(&mut self) {
         self.views.clear();
-        self.views.extend(self.tracks.iter().filter(|t| t.confirmed()).map(Track::view));
+        let s = self.static_until_moving;
+        self.views.extend(self.tracks.iter().filter(|t| t.confirmed()).map(|t| t.view(s)));
     }
 }
 
@@ -354,5 +384,43 @@ mod tests {
         assert_eq!(t.tracks().len(), 2);
         assert_eq!(t.tracks().iter().map(|x| x.snapshot().id).collect::<Vec<_>>(), [2, 3]);
         assert!(!t.update(&ObstacleFix { radius_m: f64::NAN, ..fix(0.0, 0.0, 1.0) }));
+    }
+
+    #[test]
+    fn static_until_moving_shows_a_static_obstacle_still_and_a_moving_one_moving() {
+        let dt = 0.05;
+        // A static obstacle whose first fixes scatter by a few centimetres (partial arcs).
+        let jitter = [0.0, 0.04, -0.03, 0.05, -0.02, 0.03, -0.04, 0.02];
+        let run = |on: bool, speed: f64| {
+            let mut t = Tracks::new(10.0).static_until_moving(on);
+            let mut shown = Vec::new();
+            for (k, j) in jitter.iter().cycle().take(40).enumerate() {
+                if k > 0 {
+                    t.predict(dt);
+                }
+                t.begin_scan();
+                let time = k as f64 * dt;
+                assert!(t.update(&fix(20.0 + speed * time + j, 5.0 - j, 2.0)));
+                t.end_scan();
+                shown.push(t.views().first().map(|v| v.velocity));
+            }
+            (t, shown)
+        };
+        // Without the key the guidance is shown the filter's velocity, decimetres per second
+        // at confirmation; with it, a still obstacle.
+        let (off, shown_off) = run(false, 0.0);
+        let first = shown_off[CONFIRM_HITS as usize - 1].unwrap();
+        assert!(first.norm() > 0.1, "{first:?}");
+        assert!(!off.tracks()[0].moving());
+        let (_, shown_on) = run(true, 0.0);
+        assert!(shown_on.iter().flatten().all(|v| *v == Vec2::ZERO), "{shown_on:?}");
+        // An obstacle at 2 m/s is shown moving within a few scans of confirmation, and from
+        // then on with the filter's velocity.
+        let (moving, shown) = run(true, 2.0);
+        let from = shown.iter().position(|v| v.is_some_and(|v| v != Vec2::ZERO)).unwrap();
+        assert!(from <= CONFIRM_HITS as usize + 3, "shown moving only at scan {from}");
+        let last = shown.last().unwrap().unwrap();
+        assert!((last - Vec2::new(2.0, 0.0)).norm() < 0.3, "{last:?}");
+        assert_eq!(last, moving.tracks()[0].velocity());
     }
 }
