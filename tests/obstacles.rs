@@ -314,8 +314,12 @@ fn the_open_end_floor_keeps_the_end_agents_apart_until_the_target_comes_in() {
     // brakes for an obstacle while gripping and, without the floor, end agents 1 and 4 close
     // the open end and meet with the target still about 20 m off.
     let seed = 5_237_994_294_074_320_934;
-    let s = campaign_field("thesis-obstacles.toml", seed);
+    let mut s = campaign_field("thesis-obstacles.toml", seed);
     assert!(s.guidance.grip_mouth_min_m > 0.0);
+    // Written before the bases had the grip keys (stop 22): with them, the run without the
+    // floor ends in contact by inner agent 2 at 17.65 s instead of the end agents meeting,
+    // so the mechanism is tested with them off, as it was found.
+    (s.guidance.grip_link_exact, s.guidance.grip_chain_stabilise) = (false, false);
     let r = run(&s);
     assert_eq!(r.outcome, "contact", "{r:?}");
     assert!(r.min_obstacle_clearance_m.is_some_and(|c| c > 0.0), "{r:?}");
@@ -414,8 +418,10 @@ fn with_the_link_exact_and_the_chain_stabilised_the_grip_keeps_the_rope_link_rig
     // no stabiliser); held at 1.757 m/s from 10 s, the link stretches from 10 m to 32 m and
     // sweeps into obstacle 3 at 15.59 s.
     let seed = 2_126_407_748_628_490_604;
-    let s = campaign_field("thesis-obstacles.toml", seed);
-    assert!(!s.guidance.grip_link_exact && !s.guidance.grip_chain_stabilise);
+    let mut s = campaign_field("thesis-obstacles.toml", seed);
+    // The campaign bases ship both keys on (stop 22); the run without them switches them off.
+    assert!(s.guidance.grip_link_exact && s.guidance.grip_chain_stabilise);
+    (s.guidance.grip_link_exact, s.guidance.grip_chain_stabilise) = (false, false);
     let (stretch, r) = chain_stretch_while_gripping(&s, 0);
     assert_eq!(r.outcome, "obstacle_collision", "{r:?}");
     assert!(stretch > 15.0, "without the keys link (1, 2) stretches {stretch} m");
@@ -454,10 +460,15 @@ fn with_lidar_static_obstacles_shown_static_until_moving_the_default_field_is_pa
             fastest = fastest.max(Vec2::new(t.velocity_mps[0], t.velocity_mps[1]).norm());
         }
     });
-    assert_eq!(r.outcome, "obstacle_collision", "{r:?}");
+    // On the build it was found on, link (1, 2) cut obstacle 1 (0.016 m inside); since the
+    // fit's contraction stop (stop 22, fixes moved by under a micrometre) the run is just
+    // past that knife edge: it loses 0.30 m of the 1 m margin and ends at 33.30 s in
+    // contact by inner agent 3. Either way the margin is not kept.
+    assert!(r.min_obstacle_clearance_m.unwrap() < 0.9, "{r:?}");
     assert!(fastest > 1.0, "a confirmed track of a static obstacle reached only {fastest} m/s");
     s.estimation.obstacle_static_until_moving = true;
     let r = run(&s);
     assert_eq!(r.outcome, "contact", "{r:?}");
+    assert_eq!(r.contact_by_end_agent, Some(true), "{r:?}");
     assert!(r.min_obstacle_clearance_m.unwrap() > 0.9, "{r:?}");
 }
