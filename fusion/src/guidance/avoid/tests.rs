@@ -291,6 +291,28 @@ fn formation_miss(movers: &[Mover], lambda: &[f64], o: &ObstacleView, t: f64) ->
     (obstacle_at(o, t) - x).cross(dv) / dv.norm()
 }
 
+/// A formation row's A·U on X's true motion against −σ ḃ, b by a central difference over a
+/// step scaled to that motion: (A·U, −σ ḃ, their relative difference, scaled by the row's
+/// terms and the difference's rounding).
+fn formation_row_fd_error(
+    movers: &[Mover],
+    lambda: &[f64],
+    o: &ObstacleView,
+    coef: &[f64],
+    sigma: f64,
+    b0: f64,
+) -> (f64, f64, f64) {
+    let (_, v_x) = formation_at(movers, lambda, 0.0);
+    let accel_x = movers.iter().zip(lambda).map(|(m, l)| l * accel(m)).sum::<f64>();
+    let h = H * ((o.velocity - v_x).norm() / (accel_x + 1e-9)).min(1.0);
+    let fd = fd1(h, |t| formation_miss(movers, lambda, o, t));
+    let au: f64 = coef.chunks_exact(2).zip(movers).map(|(c, m)| c[0] * m.u[0] + c[1] * m.u[1]).sum();
+    let scale: f64 =
+        coef.chunks_exact(2).zip(movers).map(|(c, m)| (c[0] * m.u[0]).abs() + (c[1] * m.u[1]).abs()).sum();
+    let rounding = 1e-14 * (1.0 + b0.abs()) / h;
+    (au, -sigma * fd, (au + sigma * fd).abs() / (scale + rounding).max(1e-12))
+}
+
 #[test]
 fn the_formation_row_matches_a_finite_difference_of_x_s_miss_over_random_formations() {
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(16);
@@ -326,23 +348,8 @@ fn the_formation_row_matches_a_finite_difference_of_x_s_miss_over_random_formati
         // The side asks the least: the other side's deficit is no smaller.
         let rho_other = movers.iter().map(|m| -row.sigma * (m.p - x).cross(dv_hat)).fold(0.0f64, f64::max);
         assert!(enlarged + rho - row.sigma * b0 <= enlarged + rho_other + row.sigma * b0 + 1e-9, "case {k}");
-        // A·U = −σ ḃ on X's true motion.
-        let accel_x = movers.iter().zip(&lambda).map(|(m, l)| l * accel(m)).sum::<f64>();
-        let h = H * ((o.velocity - v_x).norm() / (accel_x + 1e-9)).min(1.0);
-        let fd = fd1(h, |t| formation_miss(&movers, &lambda, &o, t));
-        let au: f64 = coef.chunks_exact(2).zip(&movers).map(|(c, m)| c[0] * m.u[0] + c[1] * m.u[1]).sum();
-        let scale: f64 = coef
-            .chunks_exact(2)
-            .zip(&movers)
-            .map(|(c, m)| (c[0] * m.u[0]).abs() + (c[1] * m.u[1]).abs())
-            .sum();
-        let rounding = 1e-14 * (1.0 + b0.abs()) / h;
-        let err = (au + row.sigma * fd).abs() / (scale + rounding).max(1e-12);
-        assert!(
-            err <= TOL_MISS,
-            "case {k}: A·U = {au} but −σ ḃ = {} (relative {err:e}) {row:?}",
-            -row.sigma * fd
-        );
+        let (au, want, err) = formation_row_fd_error(&movers, &lambda, &o, &coef, row.sigma, b0);
+        assert!(err <= TOL_MISS, "case {k}: A·U = {au} but −σ ḃ = {want} (relative {err:e}) {row:?}");
         worst = worst.max(err);
         checked += 1;
         threats += usize::from(row.threatens(8.0));
@@ -400,19 +407,8 @@ fn the_formation_row_on_a_given_side_matches_a_finite_difference_of_x_s_miss_on_
             assert!(row.threatens(8.0), "case {k}: {own:?} {row:?}");
             flipped_threats += 1;
         }
-        // A·U = −σ ḃ on X's true motion.
-        let accel_x = movers.iter().zip(&lambda).map(|(m, l)| l * accel(m)).sum::<f64>();
-        let h = H * ((o.velocity - v_x).norm() / (accel_x + 1e-9)).min(1.0);
-        let fd = fd1(h, |t| formation_miss(&movers, &lambda, &o, t));
-        let au: f64 = coef.chunks_exact(2).zip(&movers).map(|(c, m)| c[0] * m.u[0] + c[1] * m.u[1]).sum();
-        let scale: f64 = coef
-            .chunks_exact(2)
-            .zip(&movers)
-            .map(|(c, m)| (c[0] * m.u[0]).abs() + (c[1] * m.u[1]).abs())
-            .sum();
-        let rounding = 1e-14 * (1.0 + b0.abs()) / h;
-        let err = (au + sigma * fd).abs() / (scale + rounding).max(1e-12);
-        assert!(err <= TOL_MISS, "case {k}: A·U = {au} but −σ ḃ = {} (relative {err:e})", -sigma * fd);
+        let (au, want, err) = formation_row_fd_error(&movers, &lambda, &o, &coef, sigma, b0);
+        assert!(err <= TOL_MISS, "case {k}: A·U = {au} but −σ ḃ = {want} (relative {err:e})");
         worst = worst.max(err);
         checked += 1;
     }
