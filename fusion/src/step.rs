@@ -576,7 +576,7 @@ impl Fusion {
         let ws = &mut self.caging;
         let solve = |ws: &mut CagingWorkspace, graph: &RigidGraph| {
             ws.system
-                .assemble_from_frames_with(
+                .assemble_from_frames(
                     view,
                     graph,
                     rest,

@@ -101,28 +101,17 @@ impl CagingSystem {
     ) -> Result<(), GuidanceError> {
         self.frames.clear();
         self.frames.extend(agents.iter().map(AgentFrame::of));
-        self.assemble_from_frames(target, graph, rest_lengths, params, stabilise)
+        self.assemble_from_frames(target, graph, rest_lengths, params, stabilise, false)
     }
 
     /// [`CagingSystem::assemble_into`] for the agents whose frames `self.frames` already holds
-    /// (fusion makes them once a tick from the headings' unit vectors it has at hand).
+    /// (fusion makes them once a tick from the headings' unit vectors it has at hand), with the
+    /// stabiliser also on the chain links (i, i+1), the graph's first `n_chain` edges, when
+    /// `stabilise_chain` is set (`guidance.grip_chain_stabilise` while gripping: the links
+    /// that carry the rope keep their length; the braces, which give way, stay without).
+    /// `rest_lengths[e]` is edge e's rest length for the chain edges of every graph (they come
+    /// first in each).
     pub fn assemble_from_frames(
-        &mut self,
-        target: &TargetView,
-        graph: &RigidGraph,
-        rest_lengths: &[f64],
-        params: &CagingParams,
-        stabilise: bool,
-    ) -> Result<(), GuidanceError> {
-        self.assemble_from_frames_with(target, graph, rest_lengths, params, stabilise, false)
-    }
-
-    /// [`CagingSystem::assemble_from_frames`], with the stabiliser also on the chain links
-    /// (i, i+1), the graph's first `n_chain` edges, when `stabilise_chain` is set
-    /// (`guidance.grip_chain_stabilise` while gripping: the links that carry the rope keep
-    /// their length; the braces, which give way, stay without). `rest_lengths[e]` is edge
-    /// e's rest length for the chain edges of every graph (they come first in each).
-    pub fn assemble_from_frames_with(
         &mut self,
         target: &TargetView,
         graph: &RigidGraph,
