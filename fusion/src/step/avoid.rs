@@ -385,23 +385,13 @@ impl AvoidWorkspace {
         self.formation_rows.clear();
         if cfg.formation_common_side {
             self.common_side_rows(lambda, x, target_edge_m, cfg);
-        } else {
-            for o in self.views.iter() {
-                if cfg.formation_horizon_s > 0.0 && (o.position - x).norm() < target_edge_m {
-                    let k = self.formation.len();
-                    self.formation_coef.resize(2 * n * (k + 1), 0.0);
-                    let coef = &mut self.formation_coef[2 * n * k..];
-                    if let Ok(row) =
-                        formation_miss_row(&self.frames, lambda, o, params, cfg.formation_k, coef)
-                        && row.threatens(cfg.formation_horizon_s)
-                    {
-                        // Capped as every row is: the row alone asks at most `max` of X.
-                        let rhs = cap(row.rhs, accel_norm(coef, &self.frames), max);
-                        if rhs.is_finite() {
-                            self.formation.push((rhs, false));
-                        }
-                    }
-                    self.formation_coef.truncate(2 * n * self.formation.len());
+        } else if cfg.formation_horizon_s > 0.0 {
+            for index in 0..self.views.len() {
+                let o = self.views[index];
+                if (o.position - x).norm() < target_edge_m {
+                    self.push_formation_row(lambda, &o, cfg, None, |row| {
+                        row.threatens(cfg.formation_horizon_s)
+                    });
                 }
             }
         }
@@ -466,7 +456,7 @@ impl AvoidWorkspace {
     /// miss on that side gets §3's row on that side. A member alone keeps §3's row: its own
     /// side, when it threatens.
     fn common_side_rows(&mut self, lambda: &[f64], x: Vec2, target_edge_m: f64, cfg: &AvoidConfig) {
-        let (max, params, horizon) = (cfg.max_accel_mps2, &cfg.params, cfg.formation_horizon_s);
+        let (params, horizon) = (&cfg.params, cfg.formation_horizon_s);
         let n = self.frames.len();
         if horizon <= 0.0 {
             return;
@@ -532,20 +522,36 @@ impl AvoidWorkspace {
                 continue;
             }
             let o = self.views[index];
-            let at = self.formation.len();
-            self.formation_coef.resize(2 * n * (at + 1), 0.0);
-            let coef = &mut self.formation_coef[2 * n * at..];
-            if let Ok(row) =
-                formation_miss_row_on(&self.frames, lambda, &o, params, cfg.formation_k, Some(sigma), coef)
-            {
-                // Capped as every row is: the row alone asks at most `max` of X.
-                let rhs = cap(row.rhs, accel_norm(coef, &self.frames), max);
-                if rhs.is_finite() {
-                    self.formation.push((rhs, false));
-                }
-            }
-            self.formation_coef.truncate(2 * n * self.formation.len());
+            self.push_formation_row(lambda, &o, cfg, Some(sigma), |_| true);
         }
+    }
+
+    /// Forms §3's formation row of obstacle `o` (on side `side`, or the side that asks it the
+    /// least for `None`) in the next slot of `formation_coef`, and keeps it when `keep`
+    /// accepts it, capped as every row is (the row alone asks at most `max_accel_mps2` of X),
+    /// if its right side is finite.
+    fn push_formation_row(
+        &mut self,
+        lambda: &[f64],
+        o: &ObstacleView,
+        cfg: &AvoidConfig,
+        side: Option<f64>,
+        keep: impl Fn(&FormationMissRow) -> bool,
+    ) {
+        let n = self.frames.len();
+        let at = self.formation.len();
+        self.formation_coef.resize(2 * n * (at + 1), 0.0);
+        let coef = &mut self.formation_coef[2 * n * at..];
+        if let Ok(row) =
+            formation_miss_row_on(&self.frames, lambda, o, &cfg.params, cfg.formation_k, side, coef)
+            && keep(&row)
+        {
+            let rhs = cap(row.rhs, accel_norm(coef, &self.frames), cfg.max_accel_mps2);
+            if rhs.is_finite() {
+                self.formation.push((rhs, false));
+            }
+        }
+        self.formation_coef.truncate(2 * n * self.formation.len());
     }
 }
 
