@@ -166,6 +166,50 @@ fn with_lidar_in_closed_loop_and_clutter_the_swarm_lets_the_obstacle_cross_and_g
     avoids_and_grips_with_lidar("obstacle-crossing.toml");
 }
 
+#[test]
+fn with_lidar_in_closed_loop_each_obstacle_of_the_field_has_one_track_within_centimetres_and_so_has_the_target()
+ {
+    // `obstacle-field.toml` with lidar does not grip (end agents 1 and 4 meet at 13.53 s on
+    // the build this was written on), and the cause is not perception: what the laws fly on
+    // here is within centimetres of the truth. Fed the true obstacles instead of the tracks
+    // (an experiment, not a key), the same run fails the same way at 16.91 s, and in perfect
+    // state t_grip = 7 s (thesis-lidar's) fails too. Checked to the end of the run,
+    // whatever its outcome: one track per obstacle (no duplicate of an obstacle seen as two
+    // arcs, no clutter track), every obstacle tracked from 1 s on with its centre and radius
+    // (no bias of the far ones), and the target estimate while gripping.
+    let s = in_lidar_closed_loop("obstacle-field.toml", 0);
+    let obstacles = s.obstacles();
+    let (mut most_tracks, mut centre_m, mut radius_m, mut untracked, mut target_m) =
+        (0, 0.0f64, 0.0f64, 0, 0.0f64);
+    let r = Engine::new(&s, 0).run(|r| {
+        most_tracks = most_tracks.max(r.tracks.len());
+        if r.t_s >= 1.0 {
+            for o in &obstacles {
+                match lasso_core::obstacle::TrackSnapshot::of_obstacle(r.tracks, o, r.t_s) {
+                    Some(t) if t.confirmed => {
+                        centre_m = centre_m.max((t.centre() - o.centre_at(r.t_s)).norm());
+                        radius_m = radius_m.max((t.radius_m - o.radius_m).abs());
+                    }
+                    _ => untracked += 1,
+                }
+            }
+        }
+        if let Some(e) =
+            r.estimate.filter(|e| e.valid == 1 && r.phase == lasso_core::messages::Phase::Gripping)
+        {
+            let (truth, m) = (&r.diag.rel_x, e.mean);
+            let at = |r_m: f64, theta: f64| Vec2::from_angle(theta) * r_m;
+            target_m = target_m.max((at(m[0], m[1]) - at(truth.r_m, truth.theta_rad)).norm());
+        }
+    });
+    assert!(r.t_end_s > 13.0, "{r:?}");
+    assert_eq!((most_tracks, untracked), (obstacles.len(), 0), "{r:?}");
+    // Seen on range-noise seeds 1-10 (`scenario.seed`): centres within 0.048 m, radii within
+    // 0.013 m, the target within 0.019 m.
+    assert!(centre_m < 0.1 && radius_m < 0.05, "track errors: centre {centre_m} m, radius {radius_m} m");
+    assert!(target_m > 0.0 && target_m < 0.1, "the target estimate was {target_m} m off while gripping");
+}
+
 /// The campaign field of run seed `seed` (`lasso campaign --obstacles 3`: 3 obstacles of
 /// 2 m) on the shipped file `base`.
 fn campaign_field(base: &str, seed: u64) -> Scenario {
