@@ -202,7 +202,7 @@ fn with_lidar_in_closed_loop_each_obstacle_of_the_field_has_one_track_within_cen
             target_m = target_m.max((at(m[0], m[1]) - at(truth.r_m, truth.theta_rad)).norm());
         }
     });
-    assert!(r.t_end_s > 13.0, "{r:?}");
+    assert!(r.t_end_s > s.guidance.t_grip_s + 1.0, "{r:?}");
     assert_eq!((most_tracks, untracked), (obstacles.len(), 0), "{r:?}");
     // Seen on range-noise seeds 1-10 (`scenario.seed`): centres within 0.048 m, radii within
     // 0.013 m, the target within 0.019 m.
