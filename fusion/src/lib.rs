@@ -19,6 +19,8 @@ pub mod estimator;
 pub mod guidance;
 pub mod merge;
 pub mod process;
+#[cfg(target_arch = "x86_64")]
+pub(crate) mod simd;
 pub mod step;
 pub mod tracks;
 

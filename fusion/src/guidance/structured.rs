@@ -213,6 +213,66 @@ fn pair_norm2(p: &PairRow) -> (f64, bool) {
     (a * a + b * b + c * c + d * d, finite)
 }
 
+/// The link rows' squared norms ([`pair_norm2`]) and 1 / their norms into `norm2` and
+/// `inv` (graph order); returns whether every coefficient and right side is finite. On
+/// x86-64 (unless `scalar`) two links at a time in the two lanes of one SSE2 register
+/// ([`link_norms_lanes`], the same bits); elsewhere one at a time.
+fn link_norms(links: &[PairRow], norm2: &mut Vec<f64>, inv: &mut Vec<f64>, scalar: bool) -> bool {
+    // Every entry is written below before any read: resized only.
+    norm2.resize(links.len(), 0.0);
+    inv.resize(links.len(), 0.0);
+    #[cfg(target_arch = "x86_64")]
+    if !scalar {
+        return link_norms_lanes(links, norm2, inv);
+    }
+    let _ = scalar;
+    let mut finite = true;
+    for ((p, n2), iv) in links.iter().zip(norm2.iter_mut()).zip(inv.iter_mut()) {
+        let (v, finite_row) = pair_norm2(p);
+        finite &= finite_row;
+        (*n2, *iv) = (v, 1.0 / v.sqrt());
+    }
+    finite
+}
+
+/// [`link_norms`] two links at a time, lane by lane: each lane's Σ v² is [`pair_norm2`]'s
+/// sum in its order, its square root and reciprocal are `sqrtpd` and `divpd` (the bits of
+/// `sqrt` and `1.0 / x`). The finite check is one accumulator of v · 0 over every
+/// coefficient and right side: each product is ±0 for a finite v and a NaN for ±∞ or a
+/// NaN, a sum of ±0 stays ±0 and a NaN stays a NaN, so the sum is 0 exactly when every
+/// value is finite (the conjunction of `is_finite`, as the scalar path takes it). The
+/// last link of an odd count runs the scalar code.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn link_norms_lanes(links: &[PairRow], norm2: &mut [f64], inv: &mut [f64]) -> bool {
+    use crate::simd::F2;
+    let zero = F2::splat(0.0);
+    let mut nonfinite = zero;
+    let mut pairs = links.chunks_exact(2);
+    let mut out = norm2.chunks_exact_mut(2).zip(inv.chunks_exact_mut(2));
+    for (pq, (n2, iv)) in (&mut pairs).zip(&mut out) {
+        let (p, q) = (&pq[0], &pq[1]);
+        let a = F2::new(p.coef_i[0], q.coef_i[0]);
+        let b = F2::new(p.coef_i[1], q.coef_i[1]);
+        let c = F2::new(p.coef_j[0], q.coef_j[0]);
+        let d = F2::new(p.coef_j[1], q.coef_j[1]);
+        let r = F2::new(p.rhs, q.rhs);
+        let v = a * a + b * b + c * c + d * d;
+        nonfinite = nonfinite + ((a * zero + b * zero) + (c * zero + d * zero) + r * zero);
+        let w = v.sqrt().recip();
+        [n2[0], n2[1]] = v.to_array();
+        [iv[0], iv[1]] = w.to_array();
+    }
+    let mut finite = nonfinite.to_array() == [0.0, 0.0];
+    if let [p] = pairs.remainder() {
+        let (v, finite_row) = pair_norm2(p);
+        finite &= finite_row;
+        let last = links.len() - 1;
+        (norm2[last], inv[last]) = (v, 1.0 / v.sqrt());
+    }
+    finite
+}
+
 /// y ← (I + d u uᵀ) y for the link block's 5-entry reflectors, the u₀-free sums first: the
 /// tail's dot product (u's tail is the column's own, known before β) is summed as a tree
 /// and only u₀ y₀ waits for the square root, which shortens the factorisation's chain of
@@ -838,16 +898,7 @@ pub fn solve_structured(
     // compiler vectorises (packed square roots and divisions, correctly rounded lane by
     // lane, so the same values to the bit): in the assembly loop below, a square root and
     // a division per link on the way to its window's stores held that loop up.
-    ws.link_norm2.clear();
-    ws.link_norm2.extend(sys.links.iter().map(|p| {
-        let (norm2, finite_row) = pair_norm2(p);
-        finite &= finite_row;
-        norm2
-    }));
-    ws.link_inv.resize(links, 0.0);
-    for (inv, &norm2) in ws.link_inv.iter_mut().zip(&ws.link_norm2) {
-        *inv = 1.0 / norm2.sqrt();
-    }
+    finite &= link_norms(&sys.links, &mut ws.link_norm2, &mut ws.link_inv, ws.scalar);
     // One pass over the link rows: norms, the finite check, the windows. Link (i, j),
     // i < j = i + δ, is column 2i + δ − 1 of the left half if i < m (with agent i's
     // coefficients, and j's if j < m too), and column 2j' + δ − 1 of the right half, j' =

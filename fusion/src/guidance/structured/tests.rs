@@ -388,3 +388,57 @@ proptest! {
         prop_assert_eq!(straight.is_some(), matches!(scalar, Err(SolveError::RankDeficient { .. })), "n = {}", n);
     }
 }
+
+/// A coefficient or right side for the link-norm test: mostly ordinary values, some
+/// tiny, huge (their squares overflow), zero, ±∞ or NaN.
+fn norm_value() -> impl Strategy<Value = f64> {
+    prop_oneof![
+        8 => -20.0f64..20.0,
+        1 => -1e-160f64..1e-160,
+        1 => prop_oneof![Just(1e200), Just(-3e170), Just(0.0), Just(-0.0)],
+        1 => prop_oneof![Just(f64::INFINITY), Just(f64::NEG_INFINITY), Just(f64::NAN)],
+    ]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig {
+        cases: 200,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(7),
+        ..ProptestConfig::default()
+    })]
+
+    /// The link norms two at a time (`link_norm_lanes`, the default on x86-64) give the
+    /// scalar pass's Σ v², 1 / √(Σ v²) to the bit and its finite verdict, for odd and even
+    /// counts, with non-finite, tiny, huge and zero values among them.
+    #[test]
+    fn the_two_lane_link_norms_give_the_scalar_bits(
+        rows in proptest::collection::vec(proptest::collection::vec(norm_value(), 5), 0..12),
+    ) {
+        let links: Vec<PairRow> = rows
+            .iter()
+            .enumerate()
+            .map(|(e, v)| PairRow { i: e, j: e + 1, coef_i: [v[0], v[1]], coef_j: [v[2], v[3]], rhs: v[4] })
+            .collect();
+        let run = |scalar: bool| {
+            let (mut norm2, mut inv) = (vec![7.0; 3], Vec::new());
+            let finite = link_norms(&links, &mut norm2, &mut inv, scalar);
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            (finite, bits(&norm2), bits(&inv))
+        };
+        let expected_finite = rows.iter().flatten().all(|v| v.is_finite());
+        let scalar = run(true);
+        prop_assert_eq!(scalar.0, expected_finite);
+        prop_assert_eq!(&scalar, &run(false));
+    }
+
+    /// The whole solve below the split (one band, n = 3 … 15): the default path (the
+    /// link norms two at a time on x86-64) gives the scalar path's U to the bit, or its
+    /// error.
+    #[test]
+    fn the_default_path_gives_the_scalar_bits_below_the_split(c in case(3usize..SPLIT_FROM)) {
+        let n = c.agents.len();
+        let sys = system(&c).unwrap();
+        let [scalar, default] = scalar_and_default(&sys.rows);
+        prop_assert_eq!(&scalar, &default, "n = {}", n);
+    }
+}
