@@ -16,7 +16,7 @@ use core::arch::x86_64::{
     _mm_loadu_pd, _mm_max_pd, _mm_min_pd, _mm_mul_pd, _mm_or_pd, _mm_set_pd, _mm_set1_pd, _mm_setzero_pd,
     _mm_sqrt_pd, _mm_storeu_pd, _mm_sub_pd, _mm_unpackhi_pd, _mm_unpacklo_pd, _mm_xor_pd,
 };
-use core::ops::{Add, Mul, Sub};
+use core::ops::{Add, Mul, Neg, Sub};
 
 /// Two f64 lanes in one SSE2 register: lane 0 ("left"), lane 1 ("right").
 #[derive(Clone, Copy)]
@@ -135,5 +135,14 @@ impl F2 {
     #[inline(always)]
     pub(crate) fn to_array(self) -> [f64; 2] {
         [self.left(), self.right()]
+    }
+}
+
+impl Neg for F2 {
+    type Output = F2;
+    /// −self lane by lane: the sign bit flipped, exact, as `-x` is.
+    #[inline(always)]
+    fn neg(self) -> F2 {
+        F2(unsafe { _mm_xor_pd(self.0, _mm_set1_pd(-0.0)) })
     }
 }

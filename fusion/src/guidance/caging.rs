@@ -1,11 +1,19 @@
 //! The caging system A U = Y (SPEC §5): one cone row for the virtual point X, 2n − 3
 //! rigid-link rows, one open-end row; 2n − 1 rows for 2n unknowns.
+//!
+//! On x86-64 the link rows are built two at a time (`rows::link_rows_frames2`): both
+//! links' square roots and divisions 1 / r in one SSE2 instruction each, every other
+//! operation lane by lane in the scalar `link_row_frames`'s order, so the same rows to the
+//! bit (a property test compares both paths on random formations, stabiliser off, on every
+//! link, on the chain only).
 
 use super::graph::RigidGraph;
 use super::rows::{
     AgentFrame, LinkStabiliser, OpenEndGains, PairRow, cone_coef_frame, cone_target_term_frame,
     link_row_frames, open_end_row_frames,
 };
+#[cfg(target_arch = "x86_64")]
+use super::rows::{link_rows_frames2, with_stabiliser};
 use super::solver::{SolveError, solve_min_norm};
 use super::structured::{BorderedSystem, StructuredWorkspace, solve_banded, solve_structured};
 use super::{AgentKin, GuidanceError, TargetView};
@@ -50,6 +58,10 @@ pub struct CagingSystem {
     pub cone_x: Cone,
     /// The agents' frames (scratch: one sin_cos per agent per step).
     pub frames: Vec<AgentFrame>,
+    /// Assemble the link rows one at a time where the two-at-a-time path exists
+    /// (`link_rows_frames2`, x86-64): the reference, for the test that compares the two
+    /// to the bit.
+    pub(crate) scalar_links: bool,
 }
 
 /// The buffers of one caging solve, reused from step to step.
@@ -138,14 +150,29 @@ impl CagingSystem {
             params.k_cone * (cone_x.y_m2 - params.w) + cone_target_term_frame(&cone_x, target, e_x);
         // Rows 1..=2n−3: the rigid links (SPEC §5.2).
         rows.links.clear();
-        for (e, &(i, j)) in graph.edges.iter().enumerate() {
+        let stab = |e: usize| {
             let on = stabilise || (stabilise_chain && e < graph.n_chain && e < rest_lengths.len());
-            let stab = on.then(|| LinkStabiliser {
+            on.then(|| LinkStabiliser {
                 kp: params.link_kp,
                 kd: params.link_kd,
                 rest_length_m: rest_lengths[e],
-            });
-            rows.links.push(link_row_frames(frames, i, j, stab));
+            })
+        };
+        // On x86-64 two links at a time (`link_rows_frames2`, the same bits as
+        // `link_row_frames`), the last one of an odd count alone; elsewhere one at a time.
+        let mut first = 0;
+        #[cfg(target_arch = "x86_64")]
+        if !self.scalar_links {
+            for (k, pair) in graph.edges.chunks_exact(2).enumerate() {
+                let e = 2 * k;
+                let [a, b] = link_rows_frames2(frames, [pair[0], pair[1]]);
+                rows.links.push(with_stabiliser(a, stab(e)));
+                rows.links.push(with_stabiliser(b, stab(e + 1)));
+            }
+            first = graph.edges.len() & !1;
+        }
+        for (e, &(i, j)) in graph.edges.iter().enumerate().skip(first) {
+            rows.links.push(link_row_frames(frames, i, j, stab(e)));
         }
         // Last row: the open end (SPEC §5.3).
         rows.open_end = open_end_row_frames(frames, &params.open_end);

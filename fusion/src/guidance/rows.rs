@@ -154,6 +154,60 @@ pub fn link_row_frames(frames: &[AgentFrame], i: usize, j: usize, stab: Option<L
     PairRow { i, j, coef_i: [-ri[0], -ri[1]], coef_j: rj, rhs }
 }
 
+/// [`link_row_frames`] of two links at once on x86-64, in the two lanes of one SSE2
+/// register (lane 0 the first link, lane 1 the second): each lane runs the scalar
+/// function's operations in its order and parenthesisation ([`pair_frames`], `phi`, the
+/// radial coefficients, the right side), so the same bits; the square root and the
+/// division 1 / r of both links are one instruction each. Returns each row without its
+/// stabiliser term, with its r and V_r for it ([`with_stabiliser`], which adds that term
+/// as [`link_row_frames`] does).
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub fn link_rows_frames2(frames: &[AgentFrame], links: [(usize, usize); 2]) -> [(PairRow, f64, f64); 2] {
+    use crate::simd::F2;
+    let [(i0, j0), (i1, j1)] = links;
+    let (fi, fj) = ([&frames[i0], &frames[i1]], [&frames[j0], &frames[j1]]);
+    let lanes = |f: [&AgentFrame; 2], get: fn(&AgentFrame) -> f64| F2::new(get(f[0]), get(f[1]));
+    let (pix, piy) = (lanes(fi, |f| f.position.x), lanes(fi, |f| f.position.y));
+    let (pjx, pjy) = (lanes(fj, |f| f.position.x), lanes(fj, |f| f.position.y));
+    let (vix, viy) = (lanes(fi, |f| f.velocity.x), lanes(fi, |f| f.velocity.y));
+    let (vjx, vjy) = (lanes(fj, |f| f.velocity.x), lanes(fj, |f| f.velocity.y));
+    // pair_frames: d, r = √(d · d), 1 / r, e_r = d / r, e_t = (−e_r,y, e_r,x), V_r, V_t.
+    let (dx, dy) = (pjx - pix, pjy - piy);
+    let r = (dx * dx + dy * dy).sqrt();
+    let inv_r = r.recip();
+    let (erx, ery) = (dx * inv_r, dy * inv_r);
+    let (dvx, dvy) = (vjx - vix, vjy - viy);
+    let v_r = dvx * erx + dvy * ery;
+    let v_t = dvx * -ery + dvy * erx;
+    // radial: (cos φ, sin φ) = (t · e_r, e_r,x t_y − e_r,y t_x), [−V sin φ, cos φ].
+    let radial = |f: [&AgentFrame; 2]| {
+        let (tx, ty) = (lanes(f, |f| f.tangent.x), lanes(f, |f| f.tangent.y));
+        let c = tx * erx + ty * ery;
+        let s = erx * ty - ery * tx;
+        [-lanes(f, |f| f.speed_mps) * s, c]
+    };
+    let (ri, rj) = (radial(fi), radial(fj));
+    let rhs = -v_t * v_t * inv_r;
+    let (ci0, ci1, cj0, cj1) = ((-ri[0]).to_array(), (-ri[1]).to_array(), rj[0].to_array(), rj[1].to_array());
+    let (rhs, r, v_r) = (rhs.to_array(), r.to_array(), v_r.to_array());
+    let row = |k: usize, (i, j): (usize, usize)| {
+        (PairRow { i, j, coef_i: [ci0[k], ci1[k]], coef_j: [cj0[k], cj1[k]], rhs: rhs[k] }, r[k], v_r[k])
+    };
+    [row(0, links[0]), row(1, links[1])]
+}
+
+/// A row of [`link_rows_frames2`] with its stabiliser term added (if any), as
+/// [`link_row_frames`] adds it: the same bits as that function's row.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub fn with_stabiliser((mut row, r, v_r): (PairRow, f64, f64), stab: Option<LinkStabiliser>) -> PairRow {
+    if let Some(s) = stab {
+        row.rhs += -s.kd * v_r - s.kp * (r - s.rest_length_m);
+    }
+    row
+}
+
 /// [`open_end_row`] from the agents' frames (one atan2, for the bearing's error).
 pub fn open_end_row_frames(frames: &[AgentFrame], gains: &OpenEndGains) -> PairRow {
     let (i, j) = (0, frames.len() - 1);

@@ -121,7 +121,11 @@
 //!   chain of dependent operations is one square root and one division per column.
 //! - Zeros known from the structure are skipped, to the bit: a chain link's reflector has 4
 //!   entries and reaches 3 later columns, a brace's has 5 and reaches 4 (`Half::factor`).
-//! - One pass assembles the windows, the norms and the finite check.
+//! - The link rows' norms and the finite check are one pass before the windows
+//!   (`link_norms`): on x86-64 two links at a time in the two lanes of one SSE2 register
+//!   (`crate::simd::F2`; Σ v² in the scalar order, `sqrtpd`, `divpd`, so the same bits;
+//!   the finite check as one accumulator of v · 0, which is 0 exactly when every v is
+//!   finite). Then one pass assembles the windows.
 //! - The cone and open-end columns, which every reflector updates, are one array of pairs
 //!   (`Half::border`, [cone, open end] row by row): one two-lane pass per reflector
 //!   (`apply5_pair`), the same operations lane by lane as two passes, so the same bits.
@@ -894,10 +898,10 @@ pub fn solve_structured(
     ws.inv_norm.resize(rows, 0.0);
     ws.edge.clear();
     ws.edge.resize(links, usize::MAX);
-    // The link rows' squared norms, then 1 / their norms in a loop of its own, which the
-    // compiler vectorises (packed square roots and divisions, correctly rounded lane by
-    // lane, so the same values to the bit): in the assembly loop below, a square root and
-    // a division per link on the way to its window's stores held that loop up.
+    // The link rows' squared norms and 1 / their norms in a pass of their own, two links
+    // at a time on x86-64 (`link_norms`): in the assembly loop below, a square root and a
+    // division per link on the way to its window's stores held that loop up. (The
+    // compiler did not vectorise the earlier separate loop: scalar `sqrtsd` and `divsd`.)
     finite &= link_norms(&sys.links, &mut ws.link_norm2, &mut ws.link_inv, ws.scalar);
     // One pass over the link rows: norms, the finite check, the windows. Link (i, j),
     // i < j = i + δ, is column 2i + δ − 1 of the left half if i < m (with agent i's

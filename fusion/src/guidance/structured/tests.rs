@@ -442,3 +442,52 @@ proptest! {
         prop_assert_eq!(&scalar, &default, "n = {}", n);
     }
 }
+
+/// Every link row's coefficients and right side as bits, graph order.
+fn link_bits(sys: &CagingSystem) -> Vec<(usize, usize, [u64; 5])> {
+    let bits = |p: &PairRow| [p.coef_i[0], p.coef_i[1], p.coef_j[0], p.coef_j[1], p.rhs].map(f64::to_bits);
+    sys.rows.links.iter().map(|p| (p.i, p.j, bits(p))).collect()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig {
+        cases: 40,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(11),
+        ..ProptestConfig::default()
+    })]
+
+    /// The caging assembly's link rows two at a time (`link_rows_frames2`, the default on
+    /// x86-64) give the one-at-a-time rows (`link_row_frames`) to the bit, odd and even n,
+    /// with the stabiliser off, on every link, and on the chain only.
+    #[test]
+    fn the_two_link_assembly_gives_the_one_link_bits(
+        c in case(prop_oneof![3usize..=12, 13usize..=300]),
+        chain_only in any::<bool>(),
+    ) {
+        let n = c.agents.len();
+        let graph = RigidGraph::chain_with_braces(n);
+        let rest: Vec<f64> = graph
+            .edges
+            .iter()
+            .map(|&(i, j)| c.rest_scale * (c.agents[j].position - c.agents[i].position).norm())
+            .collect();
+        let params = CagingParams {
+            lambda: vec![1.0 / n as f64; n],
+            w: -0.5 * c.target.radius_m * c.target.radius_m,
+            k_cone: 1.0,
+            open_end: OpenEndGains { k1: 1.0, k2: 0.25, desired_rad: -0.2, desired_rate_radps: 0.0 },
+            link_kp: 1.0,
+            link_kd: 2.0,
+        };
+        let (stabilise, stabilise_chain) = if chain_only { (false, true) } else { (c.stabilise, false) };
+        let run = |scalar_links: bool| {
+            let mut sys = CagingSystem { scalar_links, ..CagingSystem::default() };
+            sys.frames.extend(c.agents.iter().map(crate::guidance::rows::AgentFrame::of));
+            sys.assemble_from_frames(&c.target, &graph, &rest, &params, stabilise, stabilise_chain).unwrap();
+            link_bits(&sys)
+        };
+        let scalar = run(true);
+        prop_assert_eq!(scalar.len(), 2 * n - 3);
+        prop_assert_eq!(&scalar, &run(false), "n = {}", n);
+    }
+}
