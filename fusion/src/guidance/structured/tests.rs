@@ -388,3 +388,106 @@ proptest! {
         prop_assert_eq!(straight.is_some(), matches!(scalar, Err(SolveError::RankDeficient { .. })), "n = {}", n);
     }
 }
+
+/// A coefficient or right side for the link-norm test: mostly ordinary values, some
+/// tiny, huge (their squares overflow), zero, ±∞ or NaN.
+fn norm_value() -> impl Strategy<Value = f64> {
+    prop_oneof![
+        8 => -20.0f64..20.0,
+        1 => -1e-160f64..1e-160,
+        1 => prop_oneof![Just(1e200), Just(-3e170), Just(0.0), Just(-0.0)],
+        1 => prop_oneof![Just(f64::INFINITY), Just(f64::NEG_INFINITY), Just(f64::NAN)],
+    ]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig {
+        cases: 200,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(7),
+        ..ProptestConfig::default()
+    })]
+
+    /// The link norms two at a time (`link_norm_lanes`, the default on x86-64) give the
+    /// scalar pass's Σ v², 1 / √(Σ v²) to the bit and its finite verdict, for odd and even
+    /// counts, with non-finite, tiny, huge and zero values among them.
+    #[test]
+    fn the_two_lane_link_norms_give_the_scalar_bits(
+        rows in proptest::collection::vec(proptest::collection::vec(norm_value(), 5), 0..12),
+    ) {
+        let links: Vec<PairRow> = rows
+            .iter()
+            .enumerate()
+            .map(|(e, v)| PairRow { i: e, j: e + 1, coef_i: [v[0], v[1]], coef_j: [v[2], v[3]], rhs: v[4] })
+            .collect();
+        let run = |scalar: bool| {
+            let (mut norm2, mut inv) = (vec![7.0; 3], Vec::new());
+            let finite = link_norms(&links, &mut norm2, &mut inv, scalar);
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            (finite, bits(&norm2), bits(&inv))
+        };
+        let expected_finite = rows.iter().flatten().all(|v| v.is_finite());
+        let scalar = run(true);
+        prop_assert_eq!(scalar.0, expected_finite);
+        prop_assert_eq!(&scalar, &run(false));
+    }
+
+    /// The whole solve below the split (one band, n = 3 … 15): the default path (the
+    /// link norms two at a time on x86-64) gives the scalar path's U to the bit, or its
+    /// error.
+    #[test]
+    fn the_default_path_gives_the_scalar_bits_below_the_split(c in case(3usize..SPLIT_FROM)) {
+        let n = c.agents.len();
+        let sys = system(&c).unwrap();
+        let [scalar, default] = scalar_and_default(&sys.rows);
+        prop_assert_eq!(&scalar, &default, "n = {}", n);
+    }
+}
+
+/// Every link row's coefficients and right side as bits, graph order.
+fn link_bits(sys: &CagingSystem) -> Vec<(usize, usize, [u64; 5])> {
+    let bits = |p: &PairRow| [p.coef_i[0], p.coef_i[1], p.coef_j[0], p.coef_j[1], p.rhs].map(f64::to_bits);
+    sys.rows.links.iter().map(|p| (p.i, p.j, bits(p))).collect()
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig {
+        cases: 40,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(11),
+        ..ProptestConfig::default()
+    })]
+
+    /// The caging assembly's link rows two at a time (`link_rows_frames2`, the default on
+    /// x86-64) give the one-at-a-time rows (`link_row_frames`) to the bit, odd and even n,
+    /// with the stabiliser off, on every link, and on the chain only.
+    #[test]
+    fn the_two_link_assembly_gives_the_one_link_bits(
+        c in case(prop_oneof![3usize..=12, 13usize..=300]),
+        chain_only in any::<bool>(),
+    ) {
+        let n = c.agents.len();
+        let graph = RigidGraph::chain_with_braces(n);
+        let rest: Vec<f64> = graph
+            .edges
+            .iter()
+            .map(|&(i, j)| c.rest_scale * (c.agents[j].position - c.agents[i].position).norm())
+            .collect();
+        let params = CagingParams {
+            lambda: vec![1.0 / n as f64; n],
+            w: -0.5 * c.target.radius_m * c.target.radius_m,
+            k_cone: 1.0,
+            open_end: OpenEndGains { k1: 1.0, k2: 0.25, desired_rad: -0.2, desired_rate_radps: 0.0 },
+            link_kp: 1.0,
+            link_kd: 2.0,
+        };
+        let (stabilise, stabilise_chain) = if chain_only { (false, true) } else { (c.stabilise, false) };
+        let run = |scalar_links: bool| {
+            let mut sys = CagingSystem { scalar_links, ..CagingSystem::default() };
+            sys.frames.extend(c.agents.iter().map(crate::guidance::rows::AgentFrame::of));
+            sys.assemble_from_frames(&c.target, &graph, &rest, &params, stabilise, stabilise_chain).unwrap();
+            link_bits(&sys)
+        };
+        let scalar = run(true);
+        prop_assert_eq!(scalar.len(), 2 * n - 3);
+        prop_assert_eq!(&scalar, &run(false), "n = {}", n);
+    }
+}
