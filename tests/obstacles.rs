@@ -472,3 +472,36 @@ fn with_lidar_static_obstacles_shown_static_until_moving_the_default_field_is_pa
     assert_eq!(r.contact_by_end_agent, Some(true), "{r:?}");
     assert!(r.min_obstacle_clearance_m.unwrap() > 0.9, "{r:?}");
 }
+
+#[test]
+fn with_the_cone_held_inside_the_disc_x_passes_the_centre_and_an_end_agent_grips() {
+    // A field of the 3-obstacle campaign (`--seed 5`, run seed from `campaign.json`): the
+    // open-end floor keeps the mouth open while the target comes in, and X passes 1.5 m from
+    // its centre with y_X − w = 1.5 m². As V_r,X → 0 (closest approach at 18.49 s) both
+    // partials of y_X vanish (|∇y| 0.11 at 18.27 s, 0.02 at 18.4 s) while K (y_X − w) does
+    // not: the cone row asks inner agent 3 (at 3 m/s) for u_α = −25 rad/s at 18.4 s, and
+    // the run diverges at 18.99 s. With the row held inside the disc, agent 4 grips.
+    let seed = 4_729_426_223_659_055_549;
+    let mut s = campaign_field("thesis-obstacles.toml", seed);
+    assert!(s.guidance.grip_cone_hold_inside, "the campaign bases ship the key on");
+    s.guidance.grip_cone_hold_inside = false;
+    let r = run(&s);
+    assert_eq!(r.outcome, "diverged", "{r:?}");
+    s.guidance.grip_cone_hold_inside = true;
+    let r = run(&s);
+    assert_eq!(r.outcome, "contact", "{r:?}");
+    assert_eq!(r.contact_by_end_agent, Some(true), "{r:?}");
+    // obstacle-field.toml with lidar in closed loop and the campaign bases' [guidance] keys:
+    // X 1.18 m from the target's centre, V_r,X → 0 at 15.26 s, agent 1 beyond 1e3 m/s².
+    let mut f = common::scenario_file("obstacle-field.toml");
+    f.guidance = common::scenario_file("thesis-lidar-obstacles.toml").guidance.clone();
+    let lidar = common::scenario_file("thesis-lidar-obstacles.toml");
+    (f.sensing, f.estimation) = (lidar.sensing.clone(), lidar.estimation.clone());
+    f.guidance.grip_cone_hold_inside = false;
+    let r = run(&f);
+    assert_eq!(r.outcome, "diverged", "{r:?}");
+    f.guidance.grip_cone_hold_inside = true;
+    let r = run(&f);
+    assert_eq!(r.outcome, "contact", "{r:?}");
+    assert_eq!(r.contact_by_end_agent, Some(true), "{r:?}");
+}

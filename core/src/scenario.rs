@@ -310,6 +310,14 @@ pub struct GuidanceSpec {
     /// `guidance/grip.rs`) meets the link row to the neighbour exactly and damps only the
     /// graze row (false, the default: both rows damped together, in least squares).
     pub grip_link_exact: bool,
+    /// Whether the cone row of X holds y_X (ẏ_X = 0: the row with K = 0, fusion
+    /// `guidance/caging.rs` `hold_cone`) instead of driving it to w while X is inside the
+    /// target's disc, r_X < R (false, the default: SPEC §5.1 throughout). Inside the disc every
+    /// relative velocity is a collision course (y_X ≤ r_X² − R² < 0: the cage holds the
+    /// target), and as X passes its closest approach (V_r,X → 0) both ∂y/∂V_θ and ∂y/∂V_r
+    /// vanish while K (y_X − w) does not, so the row asks for controls ∝ 1/V_r,X (issue 14:
+    /// the campaigns' late divergences).
+    pub grip_cone_hold_inside: bool,
 }
 
 /// The frame of `guidance.open_end_deg`.
@@ -483,6 +491,7 @@ impl Default for GuidanceSpec {
             obstacle_formation_common_side: false,
             grip_chain_stabilise: false,
             grip_link_exact: false,
+            grip_cone_hold_inside: false,
         }
     }
 }

@@ -54,6 +54,9 @@ pub struct FusionConfig {
     /// Whether the chain links keep their stabiliser while gripping
     /// (`guidance.grip_chain_stabilise`).
     pub grip_chain_stabilise: bool,
+    /// Whether the cone row of X holds y_X while X is inside the target's disc
+    /// (`guidance.grip_cone_hold_inside`; see [`crate::guidance::CagingSystem::hold_cone`]).
+    pub cone_hold_inside: bool,
     /// While gripping, the inner agents' demand above which the end braces are released
     /// (`guidance.grip_brace_release_mps2`; see `FusionState::guide`), m/s².
     pub brace_release_mps2: f64,
@@ -114,6 +117,7 @@ impl FusionConfig {
                 .then(|| g.open_end_deg.to_radians()),
             grip_end_braces: g.grip_end_braces,
             grip_chain_stabilise: g.grip_chain_stabilise,
+            cone_hold_inside: g.grip_cone_hold_inside,
             brace_release_mps2: g.grip_brace_release_mps2,
             dt_s: s.scenario.dt_s,
             mode: s.sensing.mode,
@@ -584,7 +588,14 @@ impl Fusion {
                     !gripping,
                     gripping && cfg.grip_chain_stabilise,
                 )
-                .and_then(|()| ws.system.solve_into(cfg.solver, &mut ws.structured, &mut ws.u))
+                .and_then(|()| {
+                    // `guidance.grip_cone_hold_inside`: X inside the target's disc, the cone
+                    // row holds y_X (CagingSystem::hold_cone).
+                    if cfg.cone_hold_inside && ws.system.los_x.r_m < view.radius_m {
+                        ws.system.hold_cone(view);
+                    }
+                    ws.system.solve_into(cfg.solver, &mut ws.structured, &mut ws.u)
+                })
         };
         // SPEC §13: the avoidance rows that threaten at this tick (step/avoid.rs).
         let threats = cfg.avoid.as_ref().is_some_and(|acfg| {

@@ -154,6 +154,31 @@ impl CagingSystem {
         Ok(())
     }
 
+    /// The cone row of X with K = 0: ẏ_X = 0, y_X held where it is (extension of SPEC §5.1,
+    /// `guidance.grip_cone_hold_inside`; `FusionState::guide` calls it while X is inside the
+    /// target's disc, r_X < R). The coefficients stay; the right side keeps only the a_B term.
+    ///
+    /// Why: by SPEC §3, with V² = V_θ² + V_r²,
+    ///
+    ///     ∂y/∂V_θ =  2 r² V_θ V_r² / V⁴,   ∂y/∂V_r = −2 r² V_θ² V_r / V⁴,
+    ///
+    /// so |∇y| = 2 r² |V_θ| |V_r| / V³: both partials vanish at X's closest approach to the
+    /// target, V_r,X = 0, where y_X = r_X² − R² is the largest y over the directions of the
+    /// relative velocity. The row ė = −K e then reads ∇y · a_X = K (y_X − w) + (a_B term)
+    /// with a left side ∝ V_r,X and a right side that does not vanish unless y_X = w: the
+    /// minimum-norm controls grow like K (y_X − w) / |∇y| ∝ 1/V_r,X. Inside the disc every
+    /// relative velocity is a collision course (y_X ≤ r_X² − R² < 0: the target is in the
+    /// cage), and the thesis's reference w (y_X = w: X's predicted miss √(R² + w)) has done
+    /// its work; with K = 0 the right side is the a_B term alone,
+    /// a_B [∂y/∂V_θ cos(β − θ_X) − ∂y/∂V_r sin(β − θ_X)], which is ∝ |∇y| too (at most
+    /// |a_B| |∇y|), so the row-normalised row (SPEC §5) keeps a bounded right side through
+    /// V_r,X = 0. Issue 14's campaigns: X passing 1–2 m from the target's centre with
+    /// y_X − w of 1–2 m², |∇y| 0.1 → 0.02 m·s over the last 0.3 s, an inner agent at 3 m/s
+    /// asked for u_α of −25 rad/s, then every agent beyond 1e3 m/s².
+    pub fn hold_cone(&mut self, target: &TargetView) {
+        self.rows.cone_rhs = cone_target_term_frame(&self.cone_x, target, self.los_x.e_r);
+    }
+
     /// A and Y as dense matrices, (2n − 1) × 2n: cone row, links in graph order, open end.
     pub fn dense(&self) -> (DMatrix<f64>, DVector<f64>) {
         let r = &self.rows;

@@ -154,6 +154,28 @@ proptest! {
     }
 
     #[test]
+    fn the_held_cone_row_is_the_cone_row_with_k_zero_its_rate_checked_and_bounded_by_a_b(w in (3usize..7).prop_flat_map(world_strategy)) {
+        // `CagingSystem::hold_cone` (`guidance.grip_cone_hold_inside`): the same A, the right
+        // side of K = 0, to the bit; its ẏ_X by finite differences; |rhs| ≤ |a_B| |∇y|.
+        prop_assume!(well_separated(&w));
+        let graph = RigidGraph::chain_with_braces(w.agents.len());
+        let rest = vec![1.0; graph.edges.len()];
+        let p = params(&w);
+        let mut held = CagingSystem::assemble(&w.agents, &w.target, &graph, &rest, &p, true).unwrap();
+        let driven = held.rows.cone_rhs;
+        held.hold_cone(&w.target);
+        let zero = CagingParams { k_cone: 0.0, ..p.clone() };
+        let k0 = CagingSystem::assemble(&w.agents, &w.target, &graph, &rest, &zero, true).unwrap();
+        prop_assert_eq!(held.dense(), k0.dense());
+        let e = held.cone_x.y_m2 - p.w;
+        prop_assert!((driven - held.rows.cone_rhs - p.k_cone * e).abs() <= 1e-9 * (1.0 + driven.abs()));
+        let (pred, fdv) = caging_checks(&w, &held.dense().0, &graph)[0];
+        prop_assert!(close(pred, fdv), "held cone row: predicted {} vs finite difference {}", pred, fdv);
+        let grad = held.cone_x.dy_dvtheta.hypot(held.cone_x.dy_dvr);
+        prop_assert!(held.rows.cone_rhs.abs() <= w.target.lateral_accel_mps2.abs() * grad * (1.0 + 1e-12));
+    }
+
+    #[test]
     fn the_caging_solution_satisfies_every_row_where_a_has_full_row_rank(w in (3usize..9).prop_flat_map(world_strategy)) {
         prop_assume!(well_separated(&w));
         let graph = RigidGraph::chain_with_braces(w.agents.len());
