@@ -310,6 +310,11 @@ pub struct GuidanceSpec {
     /// `guidance/grip.rs`) meets the link row to the neighbour exactly and damps only the
     /// graze row (false, the default: both rows damped together, in least squares).
     pub grip_link_exact: bool,
+    /// Whether each end agent's graze row is the signed one of fusion `guidance/grip.rs`
+    /// (ḋ_k = −k_g (d_k − s_k R) on its signed miss distance d_k = r V_θ / |v_rel|, the side
+    /// s_k set by the chain's winding about the target: agents 1 and n pass it on opposite,
+    /// outer sides) instead of SPEC §6's cone row ẏ_k = −k_g y_k (false, the default).
+    pub grip_outer_side: bool,
 }
 
 /// The frame of `guidance.open_end_deg`.
@@ -483,6 +488,7 @@ impl Default for GuidanceSpec {
             obstacle_formation_common_side: false,
             grip_chain_stabilise: false,
             grip_link_exact: false,
+            grip_outer_side: false,
         }
     }
 }

@@ -105,6 +105,7 @@ impl FusionConfig {
                 damping_above_mps2: g.grip_damping_above_mps2,
                 max_graze_accel_mps2: g.grip_max_graze_accel_mps2,
                 link_exact: g.grip_link_exact,
+                outer_side: g.grip_outer_side,
             },
             solver: g.solver,
             grip_tick: s.tick_at(g.t_grip_s),

@@ -11,6 +11,7 @@ use super::rows::{
     link_row_frames,
 };
 use super::{AgentKin, GuidanceError, TargetView};
+use lasso_core::Vec2;
 use lasso_core::cone::{Cone, ConeError};
 use lasso_core::kinematics::{LineOfSight, RelativeState};
 
@@ -32,6 +33,9 @@ pub struct GripParams {
     /// Whether the damped solve keeps the link row exact and damps the graze row alone
     /// (`guidance.grip_link_exact`; false: both rows damped, [`solve_grip_2x2`]).
     pub link_exact: bool,
+    /// Whether the graze row is the signed outer-side row of the module documentation
+    /// (`guidance.grip_outer_side`; false: the cone row of SPEC §6, ẏ_k = −k_g y_k).
+    pub outer_side: bool,
 }
 
 impl GripParams {
@@ -44,6 +48,7 @@ impl GripParams {
             damping_above_mps2: f64::INFINITY,
             max_graze_accel_mps2: f64::INFINITY,
             link_exact: false,
+            outer_side: false,
         }
     }
 }
@@ -140,6 +145,22 @@ pub fn grip_rows_framed(
         return Err(ConeError::NonFinite.into());
     }
     let cone = Cone::of_components(r, v_r, v_t, target.radius_m)?;
+    // Row 2: keep r_km; no stabiliser in the gripping phase (SPEC §6) unless `stab`.
+    let link_row = |pair: Option<[AgentFrame; 2]>| {
+        let pair = pair.unwrap_or_else(|| [AgentFrame::of(ag), AgentFrame::of(&agents[m])]);
+        let link = link_row_frames(&pair, 0, 1, stab);
+        (link.coef_i, link.rhs - (link.coef_j[0] * u_m[0] + link.coef_j[1] * u_m[1]))
+    };
+    if params.outer_side {
+        // `guidance.grip_outer_side`: the signed graze row (module documentation), regular
+        // where the cone row is singular (V_θ → 0), so no singular test here.
+        let frame = pair.map_or_else(|| AgentFrame::of(ag), |p| p[0]);
+        let side = outer_side(agents, target.position, k, m);
+        let (c1, y1) = outer_graze_row(&frame, target, side, params.k_grip)
+            .ok_or(GuidanceError::GripSingular { agent: k + 1, ratio: 0.0 })?;
+        let (c2, y2) = link_row(pair);
+        return Ok(([c1, c2], [y1, y2]));
+    }
     // Heading straight at the centre (V_θ → 0) makes the graze row vanish like V_θ while its
     // right side stays near −k_g R²: the controls would grow like 1/V_θ.
     // A plain square root, not hypot: the speeds are finite (the cone checked them) and far
@@ -158,12 +179,62 @@ pub fn grip_rows_framed(
         }
     };
     let y1 = params.k_grip * cone.y_m2 + target_term;
-    // Row 2: keep r_km; no stabiliser in the gripping phase (SPEC §6) unless `stab`.
-    let pair = pair.unwrap_or_else(|| [AgentFrame::of(ag), AgentFrame::of(&agents[m])]);
-    let link = link_row_frames(&pair, 0, 1, stab);
-    let c2 = link.coef_i;
-    let y2 = link.rhs - (link.coef_j[0] * u_m[0] + link.coef_j[1] * u_m[1]);
+    let (c2, y2) = link_row(pair);
     Ok(([c1, c2], [y1, y2]))
+}
+
+/// The side s_k = ±1 on which end agent `k` (chain neighbour `m`) passes the target centred
+/// at `centre`, for the signed graze row (module documentation): the sign of the angular
+/// momentum about the target that carries the end agent on along the chain's own winding
+/// about it, away from the other end. The chain's winding W = Σ_i ∠(p_i − c, p_{i+1} − c)
+/// (i = 1 … n − 1, each angle signed in (−π, π]): agent n goes on with sign W, agent 1 back
+/// against it, so the two always pass on opposite sides, and the side is set by the
+/// formation's geometry, not by the agent's velocity. W = 0 (the centre on the chain's
+/// line, outside it) counts as positive.
+pub fn outer_side(agents: &[AgentKin], centre: Vec2, k: usize, m: usize) -> f64 {
+    let winding: f64 = agents
+        .windows(2)
+        .map(|p| {
+            let (a, b) = (p[0].position - centre, p[1].position - centre);
+            a.cross(b).atan2(a.dot(b))
+        })
+        .sum();
+    let along = if winding >= 0.0 { 1.0 } else { -1.0 };
+    if k > m { along } else { -along }
+}
+
+/// The signed graze row of the end agent with frame `f` on side `side` (±1): coefficients
+/// of (u_α, u_V) and right side of ḋ = −k_g (d − s R) (module documentation, the derivation).
+/// `None` when the relative velocity vanishes (d undefined) or the row is not finite.
+pub fn outer_graze_row(
+    f: &AgentFrame,
+    target: &TargetView,
+    side: f64,
+    k_grip: f64,
+) -> Option<([f64; 2], f64)> {
+    let q = f.position - target.position;
+    let w = f.velocity - target.velocity;
+    let w2 = w.dot(w);
+    let wn = w2.sqrt();
+    if wn.is_nan() || wn <= 0.0 {
+        return None;
+    }
+    let d = q.cross(w) / wn;
+    // g = ∂d/∂w: ḋ = g · (a_k − a_B).
+    let g = Vec2::new(-q.y, q.x) * (1.0 / wn) - w * (d / w2);
+    let t = f.tangent;
+    let normal = Vec2::new(-t.y, t.x);
+    let coef = [f.speed_mps * g.dot(normal), g.dot(t)];
+    let target_term = if target.lateral_accel_mps2 == 0.0 {
+        0.0
+    } else {
+        let v = target.velocity;
+        let speed = v.dot(v).sqrt();
+        let tb = if speed > 0.0 { v * (1.0 / speed) } else { Vec2::new(1.0, 0.0) };
+        target.lateral_accel_mps2 * g.dot(Vec2::new(-tb.y, tb.x))
+    };
+    let rhs = -k_grip * (d - side * target.radius_m) + target_term;
+    (coef.iter().all(|c| c.is_finite()) && rhs.is_finite()).then_some((coef, rhs))
 }
 
 /// Saturates the graze row's right side `y` so that the row, on its own, asks for at most
@@ -381,6 +452,7 @@ mod tests {
             damping_above_mps2: f64::INFINITY,
             max_graze_accel_mps2: f64::INFINITY,
             link_exact: false,
+            outer_side: false,
         }
     }
 
@@ -393,6 +465,7 @@ mod tests {
             damping_above_mps2: 10.0,
             max_graze_accel_mps2: 50.0,
             link_exact: false,
+            outer_side: false,
         }
     }
 
