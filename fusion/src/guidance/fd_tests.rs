@@ -54,6 +54,14 @@ impl World {
         RelativeState::between(ag[k].0, ag[k].1, pt, vt)
     }
 
+    /// End agent k's signed miss distance d_k = q × w / |w| of the target at time t
+    /// (`guidance.grip_outer_side`, grip.rs module documentation), from the positions.
+    fn signed_miss(&self, k: usize, t: f64) -> f64 {
+        let (ag, (pt, vt)) = self.at(t);
+        let (q, w) = (ag[k].0 - pt, ag[k].1 - vt);
+        q.cross(w) / w.norm()
+    }
+
     fn u_flat(&self) -> Vec<f64> {
         self.u.iter().flat_map(|u| u.iter().copied()).collect()
     }
@@ -198,6 +206,78 @@ proptest! {
         prop_assert!(close(-1.3 * y, y_dot), "ẏ_k = {} but −k_g y_k = {} (u_k = {:?})", y_dot, -1.3 * y, uk);
         let vr_dot = fd(|t| w2.rel_pair(k, m, t).v_r_mps);
         prop_assert!(vr_dot.abs() <= 1e-5 * (1.0 + w2.agents[k].speed_mps), "V̇_r,km = {}", vr_dot);
+    }
+}
+
+/// (ḋ_k predicted by the outer-side grip row, −k_g (d_k − s_k R); ḋ_k by finite
+/// difference; V̇_r,km by finite difference) with end agent k's controls `uk` applied.
+fn outer_grip_check(w: &World, k: usize, m: usize, uk: [f64; 2], k_g: f64) -> (f64, f64, f64) {
+    let mut w2 = w.clone();
+    w2.u[k] = uk;
+    let side = super::grip::outer_side(&w.agents, w.target.position, k, m);
+    let goal = -k_g * (w2.signed_miss(k, 0.0) - side * w.target.radius_m);
+    (goal, fd(|t| w2.signed_miss(k, t)), fd(|t| w2.rel_pair(k, m, t).v_r_mps))
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(256))]
+
+    #[test]
+    fn the_outer_side_grip_law_drives_d_k_at_minus_k_g_d_k_minus_s_k_r_and_holds_the_link(
+        w in world_strategy(4), end in 0usize..2,
+    ) {
+        prop_assume!(well_separated(&w));
+        let (k, m) = if end == 0 { (0, 1) } else { (3, 2) };
+        let g = GripParams { outer_side: true, ..GripParams::exact(1.3) };
+        let Ok(uk) = grip_end_agent(&w.agents, &w.target, k, m, w.u[m], &g) else { return Ok(()) };
+        let a_k = uk[1].hypot(w.agents[k].speed_mps * uk[0]);
+        prop_assume!(a_k < lasso_core::DIVERGENCE_ACCEL_MPS2);
+        let (goal, d_dot, vr_dot) = outer_grip_check(&w, k, m, uk, 1.3);
+        prop_assert!(close(goal, d_dot), "ḋ_k = {} but −k_g (d_k − s_k R) = {} (u_k = {:?})", d_dot, goal, uk);
+        prop_assert!(vr_dot.abs() <= 1e-5 * (1.0 + w.agents[k].speed_mps), "V̇_r,km = {}", vr_dot);
+    }
+}
+
+#[test]
+fn the_outer_side_grip_row_passes_on_the_generic_geometry_and_fails_with_a_wrong_sign() {
+    let mut w = generic_world();
+    let g = GripParams { outer_side: true, ..GripParams::exact(1.0) };
+    // The target ahead of agent 1's heading and at its lateral acceleration: both the
+    // agent's and the target's terms of the row matter.
+    w.target.position = Vec2::new(60.0, 90.0);
+    for (k, m) in [(0, 1), (3, 2)] {
+        let (c, y) =
+            super::grip::grip_rows_framed(&w.agents, None, &w.target, k, m, w.u[m], &g, None).unwrap();
+        let uk = super::grip::solve_grip_2x2(w.agents[k].speed_mps, c, y, &g).unwrap();
+        let (goal, d_dot, vr_dot) = outer_grip_check(&w, k, m, uk, 1.0);
+        assert!(close(goal, d_dot), "agent {k}: {goal} vs {d_dot}");
+        assert!(vr_dot.abs() < 1e-6, "agent {k}: V̇_r = {vr_dot}");
+        // The two ends go round on opposite sides.
+        let side = |k, m| super::grip::outer_side(&w.agents, w.target.position, k, m);
+        assert_eq!(side(0, 1), -side(3, 2));
+        // A wrong sign of the turn coefficient, of the speed coefficient, of the target
+        // term, or the other side: the same check fails.
+        let term = super::grip::outer_graze_row(
+            &rows::AgentFrame::of(&w.agents[k]),
+            &TargetView { lateral_accel_mps2: 0.0, ..w.target },
+            side(k, m),
+            1.0,
+        )
+        .unwrap()
+        .1;
+        let target_term = y[0] - term;
+        assert!(target_term.abs() > 1e-3, "agent {k}: the target term {target_term} does not matter here");
+        let wrongs = [
+            ([[-c[0][0], c[0][1]], c[1]], y),
+            ([[c[0][0], -c[0][1]], c[1]], y),
+            (c, [y[0] - 2.0 * target_term, y[1]]),
+            (c, [y[0] - 2.0 * side(k, m) * w.target.radius_m, y[1]]),
+        ];
+        for (i, (cw, yw)) in wrongs.into_iter().enumerate() {
+            let uw = super::grip::solve_grip_2x2(w.agents[k].speed_mps, cw, yw, &g).unwrap();
+            let (goal, d_dot, _) = outer_grip_check(&w, k, m, uw, 1.0);
+            assert!(!close(goal, d_dot), "agent {k}, wrong row {i} still passed: {goal} vs {d_dot}");
+        }
     }
 }
 

@@ -5,6 +5,45 @@
 //! keep r_km (the rigid-link row with the neighbour's caging controls moved to the right
 //! side). This is what the thesis's eqs. 2.3.3–2.3.14 solve in closed form; the direct solve
 //! detects the singular case (heading straight at the centre) instead of dividing by zero.
+//!
+//! **The outer side** (`guidance.grip_outer_side`, issue 14; default off, SPEC §6 as
+//! printed). The cone row does not pick a side: y_k = r² V_θ² / (V_r² + V_θ²) − R² depends
+//! on V_θ², so ẏ_k = −k_g y_k steers the end agent to whichever tangent of the target is
+//! nearer its present velocity. In `scenarios/obstacle-field.toml` the avoidance rows
+//! turn both end agents inward across their lines of sight to the target (V_θ changes
+//! sign), the cone row then holds each on its inner tangent, agent 1 aims to pass the
+//! target on agent n's side and agent n on agent 1's, and their paths cross (agents 1 and 4
+//! meet at 13.53 s with lidar in closed loop). With the key on, the graze row drives the
+//! signed miss distance instead. With q = p_k − p_B, w = v_k − v_B (so r V_θ = q × w, the
+//! line of sight of SPEC §2 being −q, −w) the miss distance of the straight relative path
+//! is
+//!
+//! d_k = q × w / |w| = r V_θ / |v_rel|,  y_k = d_k² − R²,
+//!
+//! positive when the agent goes round the target counter-clockwise. Its rate, with q̇ = w
+//! and w × w = 0, is
+//!
+//! ḋ_k = q × ẇ / |w| − (q × w)(w · ẇ) / |w|³ = g · ẇ,  g = q^⊥ / |w| − d_k w / |w|²,
+//!
+//! q^⊥ = (−q_y, q_x), and ẇ = a_k − a_B n_B with a_k = u_V t + V u_α n (t = (cos α, sin α),
+//! n = (−sin α, cos α); n_B the target's left normal, a_B its lateral acceleration, as in
+//! SPEC §6's target term). The row ḋ_k = −k_g (d_k − s_k R) is
+//!
+//! (V g·n) u_α + (g·t) u_V = −k_g (d_k − s_k R) + a_B g·n_B,
+//!
+//! with s_k = ±1 the side ([`outer_side`]): the chain's winding W about the target,
+//! Σ ∠(p_i − c, p_{i+1} − c); agent n goes on round with sign W and agent 1 back against
+//! it, so the two pass the target on opposite sides, each on its own (outer) one, and close
+//! the ring behind it. The side is the formation's geometry, not the agent's velocity, so
+//! a swing across the line of sight does not change it. Near the goal the two rows agree
+//! to first order: ẏ = 2 d ḋ, and the cone row is ḋ = −k_g (d − R)(d + R) / (2d), which for
+//! d → s R is −k_g (d − s R)(1 + O(d − s R)); but on the wrong side (sign d = −s) the cone
+//! row holds the inner tangent d = −s R, which the signed row drives through d = 0 to s R.
+//! The signed row is regular where the cone row is singular: at d = 0 (heading straight at
+//! the centre, V_θ = 0) g = q^⊥ / |w| ≠ 0, so no singular test; only |w| = 0 (the agent at
+//! the target's velocity, d undefined) is reported, as [`GuidanceError::GripSingular`].
+//! The damped solve and its graze cap ([`solve_grip_2x2`], [`saturate_graze`]) take the
+//! row as they take the cone row (the cap in acceleration space is the row's own norm).
 
 use super::rows::{
     AgentFrame, LinkStabiliser, cone_coef, cone_coef_frame, cone_target_term, cone_target_term_frame,
