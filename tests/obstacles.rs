@@ -166,6 +166,41 @@ fn with_lidar_in_closed_loop_and_clutter_the_swarm_lets_the_obstacle_cross_and_g
     avoids_and_grips_with_lidar("obstacle-crossing.toml");
 }
 
+#[test]
+fn obstacle_field_in_lidar_closed_loop() {
+    // The file sets `guidance.grip_outer_side` (fusion `guidance/grip.rs`): with it, end-agent
+    // contact and no obstacle collision, with 0 and 50 clutter returns per scan.
+    assert!(common::scenario_file("obstacle-field.toml").guidance.grip_outer_side);
+    avoids_and_grips_with_lidar("obstacle-field.toml");
+    // Without it the end agents, turned inward by the avoidance, each hold the inner tangent
+    // of SPEC §6's graze row, and they meet.
+    for clutter in [0, 50] {
+        let mut s = in_lidar_closed_loop("obstacle-field.toml", clutter);
+        s.guidance.grip_outer_side = false;
+        let r = run(&s);
+        assert_eq!(r.outcome, "agent_collision", "{clutter} clutter, cone row: {r:?}");
+    }
+}
+
+#[test]
+fn on_the_field_with_lidar_the_outer_side_grips_for_most_range_noise_seeds_and_the_cone_row_does_not() {
+    // Robustness, not one lucky run: the lidar's range-noise seeds 1..=10, 0 clutter.
+    let grips = |outer: bool| {
+        (1..=10u64)
+            .filter(|&seed| {
+                let mut s = in_lidar_closed_loop("obstacle-field.toml", 0);
+                s.scenario.seed = seed;
+                s.guidance.grip_outer_side = outer;
+                let r = run(&s);
+                r.outcome == "contact" && r.contact_by_end_agent == Some(true)
+            })
+            .count()
+    };
+    let (outer, cone) = (grips(true), grips(false));
+    assert!(outer >= 8, "outer side: {outer} of 10 seeds grip");
+    assert!(cone <= 4, "cone row: {cone} of 10 seeds grip");
+}
+
 /// The campaign field of run seed `seed` (`lasso campaign --obstacles 3`: 3 obstacles of
 /// 2 m) on the shipped file `base`.
 fn campaign_field(base: &str, seed: u64) -> Scenario {
