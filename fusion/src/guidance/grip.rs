@@ -44,6 +44,18 @@
 //! the target's velocity, d undefined) is reported, as [`GuidanceError::GripSingular`].
 //! The damped solve and its graze cap ([`solve_grip_2x2`], [`saturate_graze`]) take the
 //! row as they take the cone row (the cap in acceleration space is the row's own norm).
+//!
+//! Measured (lidar in closed loop as `tests/obstacles.rs` `in_lidar_closed_loop` builds
+//! it, `obstacle-field.toml`, range-noise seeds 1–10): end-agent contact with no obstacle
+//! collision in 8 of 10 seeds with 0 clutter returns and 7 of 10 with 50, against 3 and 3
+//! with the cone row; perfect state, t_grip 5.8–8.0 s in 0.2 s steps: 12 of 12 in contact
+//! (11 by an end agent) against 6 of 12 (the other 6 end agents 1 and n meeting). It costs
+//! margin and time there (smallest clearance 0.78 m of the 1 m margin in perfect state,
+//! contact at 16.6–28 s instead of 15.3–15.5 s). Tried and not kept: the cone row kept
+//! where s_k d_k ≥ R, the signed row only inside the outer tangent (continuous: at
+//! s_k d_k = R both rows ask ḋ = 0 and the cone row is the signed one times 2 d_k, which
+//! neither the bare nor the damped solve sees): 4 and 8 of 10 seeds, 11 of 12 in the sweep.
+//! A switch at sign d_k = s_k would not be continuous: there the cone row is singular.
 
 use super::rows::{
     AgentFrame, LinkStabiliser, cone_coef, cone_coef_frame, cone_target_term, cone_target_term_frame,
