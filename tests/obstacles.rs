@@ -169,14 +169,15 @@ fn with_lidar_in_closed_loop_and_clutter_the_swarm_lets_the_obstacle_cross_and_g
 #[test]
 fn with_lidar_in_closed_loop_each_obstacle_of_the_field_has_one_track_within_centimetres_and_so_has_the_target()
  {
-    // `obstacle-field.toml` with lidar does not grip (end agents 1 and 4 meet at 13.53 s on
-    // the build this was written on), and the cause is not perception: what the laws fly on
-    // here is within centimetres of the truth. Fed the true obstacles instead of the tracks
-    // (an experiment, not a key), the same run fails the same way at 16.91 s, and in perfect
-    // state t_grip = 7 s (thesis-lidar's) fails too. Checked to the end of the run,
-    // whatever its outcome: one track per obstacle (no duplicate of an obstacle seen as two
-    // arcs, no clutter track), every obstacle tracked from 1 s on with its centre and radius
-    // (no bias of the far ones), and the target estimate while gripping.
+    // Without `guidance.grip_outer_side` (the file sets it now), `obstacle-field.toml` with
+    // lidar does not grip (end agents 1 and 4 meet at 13.53 s), and the cause is not
+    // perception: what the laws fly on here is within centimetres of the truth. Fed the true
+    // obstacles instead of the tracks (an experiment, not a key), that run fails the same way
+    // at 16.91 s, and in perfect state t_grip = 7 s (thesis-lidar's) fails too: the graze
+    // row's side (fusion `guidance/grip.rs`). Checked here, with the file's key, to the end of
+    // the run whatever its outcome: one track per obstacle (no duplicate of an obstacle seen
+    // as two arcs, no clutter track), every obstacle tracked from 1 s on with its centre and
+    // radius (no bias of the far ones), and the target estimate while gripping.
     let s = in_lidar_closed_loop("obstacle-field.toml", 0);
     let obstacles = s.obstacles();
     let (mut most_tracks, mut centre_m, mut radius_m, mut untracked, mut target_m) =
@@ -208,6 +209,41 @@ fn with_lidar_in_closed_loop_each_obstacle_of_the_field_has_one_track_within_cen
     // 0.013 m, the target within 0.019 m.
     assert!(centre_m < 0.1 && radius_m < 0.05, "track errors: centre {centre_m} m, radius {radius_m} m");
     assert!(target_m > 0.0 && target_m < 0.1, "the target estimate was {target_m} m off while gripping");
+}
+
+#[test]
+fn obstacle_field_in_lidar_closed_loop() {
+    // The file sets `guidance.grip_outer_side` (fusion `guidance/grip.rs`): with it, end-agent
+    // contact and no obstacle collision, with 0 and 50 clutter returns per scan.
+    assert!(common::scenario_file("obstacle-field.toml").guidance.grip_outer_side);
+    avoids_and_grips_with_lidar("obstacle-field.toml");
+    // Without it the end agents, turned inward by the avoidance, each hold the inner tangent
+    // of SPEC §6's graze row, and they meet.
+    for clutter in [0, 50] {
+        let mut s = in_lidar_closed_loop("obstacle-field.toml", clutter);
+        s.guidance.grip_outer_side = false;
+        let r = run(&s);
+        assert_eq!(r.outcome, "agent_collision", "{clutter} clutter, cone row: {r:?}");
+    }
+}
+
+#[test]
+fn on_the_field_with_lidar_the_outer_side_grips_for_most_range_noise_seeds_and_the_cone_row_does_not() {
+    // Robustness, not one lucky run: the lidar's range-noise seeds 1..=10, 0 clutter.
+    let grips = |outer: bool| {
+        (1..=10u64)
+            .filter(|&seed| {
+                let mut s = in_lidar_closed_loop("obstacle-field.toml", 0);
+                s.scenario.seed = seed;
+                s.guidance.grip_outer_side = outer;
+                let r = run(&s);
+                r.outcome == "contact" && r.contact_by_end_agent == Some(true)
+            })
+            .count()
+    };
+    let (outer, cone) = (grips(true), grips(false));
+    assert!(outer >= 8, "outer side: {outer} of 10 seeds grip");
+    assert!(cone <= 4, "cone row: {cone} of 10 seeds grip");
 }
 
 /// The campaign field of run seed `seed` (`lasso campaign --obstacles 3`: 3 obstacles of

@@ -318,6 +318,11 @@ pub struct GuidanceSpec {
     /// vanish while K (y_X − w) does not, so the row asks for controls ∝ 1/V_r,X (issue 14:
     /// the campaigns' late divergences).
     pub grip_cone_hold_inside: bool,
+    /// Whether each end agent's graze row is the signed one of fusion `guidance/grip.rs`
+    /// (ḋ_k = −k_g (d_k − s_k R) on its signed miss distance d_k = r V_θ / |v_rel|, the side
+    /// s_k set by the chain's winding about the target: agents 1 and n pass it on opposite,
+    /// outer sides) instead of SPEC §6's cone row ẏ_k = −k_g y_k (false, the default).
+    pub grip_outer_side: bool,
 }
 
 /// The frame of `guidance.open_end_deg`.
@@ -492,6 +497,7 @@ impl Default for GuidanceSpec {
             grip_chain_stabilise: false,
             grip_link_exact: false,
             grip_cone_hold_inside: false,
+            grip_outer_side: false,
         }
     }
 }

@@ -5,12 +5,64 @@
 //! keep r_km (the rigid-link row with the neighbour's caging controls moved to the right
 //! side). This is what the thesis's eqs. 2.3.3–2.3.14 solve in closed form; the direct solve
 //! detects the singular case (heading straight at the centre) instead of dividing by zero.
+//!
+//! **The outer side** (`guidance.grip_outer_side`, issue 14; default off, SPEC §6 as
+//! printed). The cone row does not pick a side: y_k = r² V_θ² / (V_r² + V_θ²) − R² depends
+//! on V_θ², so ẏ_k = −k_g y_k steers the end agent to whichever tangent of the target is
+//! nearer its present velocity. In `scenarios/obstacle-field.toml` the avoidance rows
+//! turn both end agents inward across their lines of sight to the target (V_θ changes
+//! sign), the cone row then holds each on its inner tangent, agent 1 aims to pass the
+//! target on agent n's side and agent n on agent 1's, and their paths cross (agents 1 and 4
+//! meet at 13.53 s with lidar in closed loop). With the key on, the graze row drives the
+//! signed miss distance instead. With q = p_k − p_B, w = v_k − v_B (so r V_θ = q × w, the
+//! line of sight of SPEC §2 being −q, −w) the miss distance of the straight relative path
+//! is
+//!
+//! d_k = q × w / |w| = r V_θ / |v_rel|,  y_k = d_k² − R²,
+//!
+//! positive when the agent goes round the target counter-clockwise. Its rate, with q̇ = w
+//! and w × w = 0, is
+//!
+//! ḋ_k = q × ẇ / |w| − (q × w)(w · ẇ) / |w|³ = g · ẇ,  g = q^⊥ / |w| − d_k w / |w|²,
+//!
+//! q^⊥ = (−q_y, q_x), and ẇ = a_k − a_B n_B with a_k = u_V t + V u_α n (t = (cos α, sin α),
+//! n = (−sin α, cos α); n_B the target's left normal, a_B its lateral acceleration, as in
+//! SPEC §6's target term). The row ḋ_k = −k_g (d_k − s_k R) is
+//!
+//! (V g·n) u_α + (g·t) u_V = −k_g (d_k − s_k R) + a_B g·n_B,
+//!
+//! with s_k = ±1 the side ([`outer_side`]): the chain's winding W about the target,
+//! Σ ∠(p_i − c, p_{i+1} − c); agent n goes on round with sign W and agent 1 back against
+//! it, so the two pass the target on opposite sides, each on its own (outer) one, and close
+//! the ring behind it. The side is the formation's geometry, not the agent's velocity, so
+//! a swing across the line of sight does not change it. Near the goal the two rows agree
+//! to first order: ẏ = 2 d ḋ, and the cone row is ḋ = −k_g (d − R)(d + R) / (2d), which for
+//! d → s R is −k_g (d − s R)(1 + O(d − s R)); but on the wrong side (sign d = −s) the cone
+//! row holds the inner tangent d = −s R, which the signed row drives through d = 0 to s R.
+//! The signed row is regular where the cone row is singular: at d = 0 (heading straight at
+//! the centre, V_θ = 0) g = q^⊥ / |w| ≠ 0, so no singular test; only |w| = 0 (the agent at
+//! the target's velocity, d undefined) is reported, as [`GuidanceError::GripSingular`].
+//! The damped solve and its graze cap ([`solve_grip_2x2`], [`saturate_graze`]) take the
+//! row as they take the cone row (the cap in acceleration space is the row's own norm).
+//!
+//! Measured (lidar in closed loop as `tests/obstacles.rs` `in_lidar_closed_loop` builds
+//! it, `obstacle-field.toml`, range-noise seeds 1–10): end-agent contact with no obstacle
+//! collision in 8 of 10 seeds with 0 clutter returns and 7 of 10 with 50, against 3 and 3
+//! with the cone row; perfect state, t_grip 5.8–8.0 s in 0.2 s steps: 12 of 12 in contact
+//! (11 by an end agent) against 6 of 12 (the other 6 end agents 1 and n meeting). It costs
+//! margin and time there (smallest clearance 0.78 m of the 1 m margin in perfect state,
+//! contact at 16.6–28 s instead of 15.3–15.5 s). Tried and not kept: the cone row kept
+//! where s_k d_k ≥ R, the signed row only inside the outer tangent (continuous: at
+//! s_k d_k = R both rows ask ḋ = 0 and the cone row is the signed one times 2 d_k, which
+//! neither the bare nor the damped solve sees): 4 and 8 of 10 seeds, 11 of 12 in the sweep.
+//! A switch at sign d_k = s_k would not be continuous: there the cone row is singular.
 
 use super::rows::{
     AgentFrame, LinkStabiliser, cone_coef, cone_coef_frame, cone_target_term, cone_target_term_frame,
     link_row_frames,
 };
 use super::{AgentKin, GuidanceError, TargetView};
+use lasso_core::Vec2;
 use lasso_core::cone::{Cone, ConeError};
 use lasso_core::kinematics::{LineOfSight, RelativeState};
 
@@ -32,6 +84,9 @@ pub struct GripParams {
     /// Whether the damped solve keeps the link row exact and damps the graze row alone
     /// (`guidance.grip_link_exact`; false: both rows damped, [`solve_grip_2x2`]).
     pub link_exact: bool,
+    /// Whether the graze row is the signed outer-side row of the module documentation
+    /// (`guidance.grip_outer_side`; false: the cone row of SPEC §6, ẏ_k = −k_g y_k).
+    pub outer_side: bool,
 }
 
 impl GripParams {
@@ -44,6 +99,7 @@ impl GripParams {
             damping_above_mps2: f64::INFINITY,
             max_graze_accel_mps2: f64::INFINITY,
             link_exact: false,
+            outer_side: false,
         }
     }
 }
@@ -140,6 +196,22 @@ pub fn grip_rows_framed(
         return Err(ConeError::NonFinite.into());
     }
     let cone = Cone::of_components(r, v_r, v_t, target.radius_m)?;
+    // Row 2: keep r_km; no stabiliser in the gripping phase (SPEC §6) unless `stab`.
+    let link_row = |pair: Option<[AgentFrame; 2]>| {
+        let pair = pair.unwrap_or_else(|| [AgentFrame::of(ag), AgentFrame::of(&agents[m])]);
+        let link = link_row_frames(&pair, 0, 1, stab);
+        (link.coef_i, link.rhs - (link.coef_j[0] * u_m[0] + link.coef_j[1] * u_m[1]))
+    };
+    if params.outer_side {
+        // `guidance.grip_outer_side`: the signed graze row (module documentation), regular
+        // where the cone row is singular (V_θ → 0), so no singular test here.
+        let frame = pair.map_or_else(|| AgentFrame::of(ag), |p| p[0]);
+        let side = outer_side(agents, target.position, k, m);
+        let (c1, y1) = outer_graze_row(&frame, target, side, params.k_grip)
+            .ok_or(GuidanceError::GripSingular { agent: k + 1, ratio: 0.0 })?;
+        let (c2, y2) = link_row(pair);
+        return Ok(([c1, c2], [y1, y2]));
+    }
     // Heading straight at the centre (V_θ → 0) makes the graze row vanish like V_θ while its
     // right side stays near −k_g R²: the controls would grow like 1/V_θ.
     // A plain square root, not hypot: the speeds are finite (the cone checked them) and far
@@ -158,12 +230,62 @@ pub fn grip_rows_framed(
         }
     };
     let y1 = params.k_grip * cone.y_m2 + target_term;
-    // Row 2: keep r_km; no stabiliser in the gripping phase (SPEC §6) unless `stab`.
-    let pair = pair.unwrap_or_else(|| [AgentFrame::of(ag), AgentFrame::of(&agents[m])]);
-    let link = link_row_frames(&pair, 0, 1, stab);
-    let c2 = link.coef_i;
-    let y2 = link.rhs - (link.coef_j[0] * u_m[0] + link.coef_j[1] * u_m[1]);
+    let (c2, y2) = link_row(pair);
     Ok(([c1, c2], [y1, y2]))
+}
+
+/// The side s_k = ±1 on which end agent `k` (chain neighbour `m`) passes the target centred
+/// at `centre`, for the signed graze row (module documentation): the sign of the angular
+/// momentum about the target that carries the end agent on along the chain's own winding
+/// about it, away from the other end. The chain's winding W = Σ_i ∠(p_i − c, p_{i+1} − c)
+/// (i = 1 … n − 1, each angle signed in (−π, π]): agent n goes on with sign W, agent 1 back
+/// against it, so the two always pass on opposite sides, and the side is set by the
+/// formation's geometry, not by the agent's velocity. W = 0 (the centre on the chain's
+/// line, outside it) counts as positive.
+pub fn outer_side(agents: &[AgentKin], centre: Vec2, k: usize, m: usize) -> f64 {
+    let winding: f64 = agents
+        .windows(2)
+        .map(|p| {
+            let (a, b) = (p[0].position - centre, p[1].position - centre);
+            a.cross(b).atan2(a.dot(b))
+        })
+        .sum();
+    let along = if winding >= 0.0 { 1.0 } else { -1.0 };
+    if k > m { along } else { -along }
+}
+
+/// The signed graze row of the end agent with frame `f` on side `side` (±1): coefficients
+/// of (u_α, u_V) and right side of ḋ = −k_g (d − s R) (module documentation, the derivation).
+/// `None` when the relative velocity vanishes (d undefined) or the row is not finite.
+pub fn outer_graze_row(
+    f: &AgentFrame,
+    target: &TargetView,
+    side: f64,
+    k_grip: f64,
+) -> Option<([f64; 2], f64)> {
+    let q = f.position - target.position;
+    let w = f.velocity - target.velocity;
+    let w2 = w.dot(w);
+    let wn = w2.sqrt();
+    if wn.is_nan() || wn <= 0.0 {
+        return None;
+    }
+    let d = q.cross(w) / wn;
+    // g = ∂d/∂w: ḋ = g · (a_k − a_B).
+    let g = Vec2::new(-q.y, q.x) * (1.0 / wn) - w * (d / w2);
+    let t = f.tangent;
+    let normal = Vec2::new(-t.y, t.x);
+    let coef = [f.speed_mps * g.dot(normal), g.dot(t)];
+    let target_term = if target.lateral_accel_mps2 == 0.0 {
+        0.0
+    } else {
+        let v = target.velocity;
+        let speed = v.dot(v).sqrt();
+        let tb = if speed > 0.0 { v * (1.0 / speed) } else { Vec2::new(1.0, 0.0) };
+        target.lateral_accel_mps2 * g.dot(Vec2::new(-tb.y, tb.x))
+    };
+    let rhs = -k_grip * (d - side * target.radius_m) + target_term;
+    (coef.iter().all(|c| c.is_finite()) && rhs.is_finite()).then_some((coef, rhs))
 }
 
 /// Saturates the graze row's right side `y` so that the row, on its own, asks for at most
@@ -381,6 +503,7 @@ mod tests {
             damping_above_mps2: f64::INFINITY,
             max_graze_accel_mps2: f64::INFINITY,
             link_exact: false,
+            outer_side: false,
         }
     }
 
@@ -393,6 +516,7 @@ mod tests {
             damping_above_mps2: 10.0,
             max_graze_accel_mps2: 50.0,
             link_exact: false,
+            outer_side: false,
         }
     }
 
