@@ -103,7 +103,14 @@ impl LineOfSight {
 /// e_r = (cos θ, sin θ), e_θ = (−sin θ, cos θ).
 pub fn los_frame(theta_rad: f64) -> (Vec2, Vec2) {
     let (s, c) = theta_rad.sin_cos();
-    (Vec2::new(c, s), Vec2::new(-s, c))
+    los_frame_from(s, c)
+}
+
+/// [`los_frame`] from a kept (sin θ, cos θ): e_r = (cos θ, sin θ), e_θ = (−sin θ, cos θ)
+/// (the same bits as `los_frame(θ)` when `(sin, cos)` is `θ.sin_cos()`).
+#[inline]
+pub fn los_frame_from(sin: f64, cos: f64) -> (Vec2, Vec2) {
+    (Vec2::new(cos, sin), Vec2::new(-sin, cos))
 }
 
 /// A unicycle's velocity V (cos α, sin α) (SPEC §1).

@@ -23,7 +23,7 @@
 use lasso_core::Vec2;
 use lasso_core::geometry::wrap_angle;
 use lasso_core::integrate::small_sin_cos;
-use lasso_core::kinematics::{RelativeState, los_frame};
+use lasso_core::kinematics::{RelativeState, los_frame, los_frame_from};
 
 mod model;
 pub use model::{dynamics, dynamics_augmented, jacobian, jacobian_augmented};
@@ -376,8 +376,7 @@ impl Ekf {
     /// The line-of-sight frame (e_r, e_θ) of the mean's bearing: `los_frame(θ̂)`, from the
     /// (sin θ̂, cos θ̂) the last commit computed.
     pub fn los_frame(&self) -> (Vec2, Vec2) {
-        let (s, c) = self.sin_cos;
-        (Vec2::new(c, s), Vec2::new(-s, c))
+        los_frame_from(self.sin_cos.0, self.sin_cos.1)
     }
 
     /// The mean as a [`RelativeState`] of the target from X.
@@ -430,7 +429,7 @@ impl Model {
             Some((sd, cd)) => (s0 * cd + c0 * sd, c0 * cd - s0 * sd),
             None => theta_rad.sin_cos(),
         };
-        (Vec2::new(c, s), Vec2::new(-s, c))
+        los_frame_from(s, c)
     }
 
     /// (ẋ, Ṗ) at (x, P); refuses r ≤ 0 (also at intermediate RK4 stages).
