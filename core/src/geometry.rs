@@ -2,7 +2,49 @@
 //!
 //! Angles are radians from +x, counter-clockwise, everywhere inside the code.
 
+use std::cell::Cell;
 use std::ops::{Add, AddAssign, Mul, Neg, Sub};
+
+/// Slots of [`heading_sin_cos`]'s memo (a power of two).
+const HEADING_MEMO_SLOTS: usize = 16;
+
+thread_local! {
+    /// [`heading_sin_cos`]'s memo: each slot holds an angle's bits and that angle's
+    /// `sin_cos`, always a true pair (the initial one is +0.0's, (0.0, 1.0), exactly what
+    /// `0.0f64.sin_cos()` returns).
+    static HEADING_MEMO: [Cell<(u64, f64, f64)>; HEADING_MEMO_SLOTS] =
+        const { [const { Cell::new((0, 0.0, 1.0)) }; HEADING_MEMO_SLOTS] };
+}
+
+/// `heading_rad.sin_cos()`, bit for bit, through a small per-thread memo keyed by the
+/// angle's bits (direct-mapped, 16 slots).
+///
+/// Why: one tick of an engagement takes the sine and cosine of the same heading bits in
+/// several places — the agent's and the target's RK4 ([`crate::integrate::HeadingStages`]),
+/// fusion's v_X and guidance tangents, and the referee's velocities
+/// ([`crate::kinematics::unicycle_velocity`]) — each about 25 ns of libm. `sin_cos` is a
+/// pure function of its argument's bits, so a slot that holds these bits holds the value
+/// the call would return: the same bits, whichever caller filled it; a miss (another angle
+/// in the slot) computes and stores. For headings only: many distinct angles (lidar
+/// beams) would only evict each other.
+#[inline]
+pub fn heading_sin_cos(heading_rad: f64) -> (f64, f64) {
+    let bits = heading_rad.to_bits();
+    // The slot: the top bits of a multiplicative hash of the angle's bits.
+    let slot =
+        (bits.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> (64 - HEADING_MEMO_SLOTS.trailing_zeros())) as usize;
+    HEADING_MEMO.with(|memo| {
+        let cell = &memo[slot];
+        let (b, s, c) = cell.get();
+        if b == bits {
+            (s, c)
+        } else {
+            let (s, c) = heading_rad.sin_cos();
+            cell.set((bits, s, c));
+            (s, c)
+        }
+    })
+}
 
 /// A vector in the global frame, metres (positions), m/s (velocities) or m/s² (accelerations).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -25,6 +67,20 @@ impl Vec2 {
     /// The unit vector at `angle_rad` from +x: (cos, sin).
     pub fn from_angle(angle_rad: f64) -> Self {
         let (s, c) = angle_rad.sin_cos();
+        Vec2 { x: c, y: s }
+    }
+
+    /// (y, x): the (sin, cos) of a unit vector made by [`Vec2::from_angle`].
+    #[cfg(test)]
+    fn into_sin_cos(self) -> (f64, f64) {
+        (self.y, self.x)
+    }
+
+    /// [`Vec2::from_angle`] of a heading, through [`heading_sin_cos`]'s memo (the same
+    /// bits).
+    #[inline]
+    pub fn from_heading(heading_rad: f64) -> Self {
+        let (s, c) = heading_sin_cos(heading_rad);
         Vec2 { x: c, y: s }
     }
 
@@ -159,6 +215,29 @@ pub fn point_in_polygon(p: Vec2, poly: &[Vec2]) -> bool {
 mod tests {
     use super::*;
     use std::f64::consts::PI;
+
+    #[test]
+    fn the_heading_memo_returns_the_bits_of_sin_cos_on_hits_misses_and_special_values() {
+        let bits = |(s, c): (f64, f64)| (s.to_bits(), c.to_bits());
+        // Headings that drift by a few ulp to a few mrad a tick, many sharing a slot, each
+        // asked several times (hits) and after others (misses), then special values.
+        let mut angles: Vec<f64> = (0..4000).map(|k| -7.0 + 0.0035 * f64::from(k)).collect();
+        angles.extend((0..64).map(|k| f64::from_bits(1.2f64.to_bits() + k)));
+        angles.extend([0.0, -0.0, PI, -PI, 1e-310, f64::MAX, f64::INFINITY, f64::NEG_INFINITY, f64::NAN]);
+        for (k, &a) in angles.iter().enumerate() {
+            for &b in [a, angles[k / 2], a, angles[(k * 7) % angles.len()], a].iter() {
+                let want = b.sin_cos();
+                let got = heading_sin_cos(b);
+                // NaN in, NaN out (sin_cos's NaN); otherwise the very bits.
+                if b.is_nan() || !b.is_finite() {
+                    assert!(got.0.is_nan() && got.1.is_nan(), "{b}: {got:?}");
+                } else {
+                    assert_eq!(bits(got), bits(want), "{b}");
+                }
+            }
+        }
+        assert_eq!(bits(Vec2::from_heading(0.7).into_sin_cos()), bits(0.7f64.sin_cos()));
+    }
 
     #[test]
     fn wrap_angle_maps_into_half_open_interval() {

@@ -35,7 +35,9 @@ impl HeadingStages {
         let half = dt_s / 2.0;
         // The stage headings exactly as `rk4` forms them: s + h k with k = ω.
         let angles_rad = [heading_rad, heading_rad + half * rate_radps, heading_rad + dt_s * rate_radps];
-        let (s0, c0) = heading_rad.sin_cos();
+        // The step's first heading is the state's: its sin_cos is usually in the memo already
+        // (fusion and the referee took it for the same state; the same bits).
+        let (s0, c0) = crate::geometry::heading_sin_cos(heading_rad);
         let trig = match small_sin_cos(half * rate_radps) {
             Some((sd, cd)) => {
                 let rotate = |(s, c): (f64, f64)| (s * cd + c * sd, c * cd - s * sd);

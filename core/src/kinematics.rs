@@ -115,12 +115,12 @@ pub fn los_frame_from(sin: f64, cos: f64) -> (Vec2, Vec2) {
 
 /// A unicycle's velocity V (cos α, sin α) (SPEC §1).
 pub fn unicycle_velocity(speed_mps: f64, heading_rad: f64) -> Vec2 {
-    Vec2::from_angle(heading_rad) * speed_mps
+    Vec2::from_heading(heading_rad) * speed_mps
 }
 
 /// A unicycle's acceleration a = u_V t + V u_α n (SPEC §1).
 pub fn unicycle_accel(speed_mps: f64, heading_rad: f64, u_alpha_radps: f64, u_v_mps2: f64) -> Vec2 {
-    let (s, c) = heading_rad.sin_cos();
+    let (s, c) = crate::geometry::heading_sin_cos(heading_rad);
     let t = Vec2::new(c, s);
     let n = Vec2::new(-s, c);
     t * u_v_mps2 + n * (speed_mps * u_alpha_radps)

@@ -224,14 +224,14 @@ pub struct Fusion {
 fn tangent_of(cache: &[(u64, Vec2)], i: usize, heading_rad: f64) -> Vec2 {
     match cache.get(i) {
         Some(&(bits, t)) if bits == heading_rad.to_bits() => t,
-        _ => Vec2::from_angle(heading_rad),
+        _ => Vec2::from_heading(heading_rad),
     }
 }
 
 /// Fills `cache` with the headings' unit vectors of `states` (id order).
 fn refresh_tangents(cache: &mut Vec<(u64, Vec2)>, states: &[AgentState]) {
     cache.clear();
-    cache.extend(states.iter().map(|s| (s.heading_rad.to_bits(), Vec2::from_angle(s.heading_rad))));
+    cache.extend(states.iter().map(|s| (s.heading_rad.to_bits(), Vec2::from_heading(s.heading_rad))));
 }
 
 impl Fusion {
