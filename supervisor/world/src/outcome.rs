@@ -77,7 +77,15 @@ impl Outcome {
 /// accelerations beyond [`DIVERGENCE_ACCEL_MPS2`].
 pub fn check_commands(states: &[AgentState], commands: &[Command]) -> Option<Outcome> {
     for (s, c) in states.iter().zip(commands) {
-        let a = c.u_v_mps2.hypot(s.speed_mps * c.u_alpha_radps);
+        let (u_v, u_n) = (c.u_v_mps2, s.speed_mps * c.u_alpha_radps);
+        // The same verdict without `hypot` for every ordinary command: |u_v| + |u_n| ≤ D/2
+        // (D = DIVERGENCE_ACCEL_MPS2; a NaN or ∞ fails the test) means both are finite and
+        // √(u_v² + u_n²) ≤ |u_v| + |u_n| ≤ D/2 (1 + ε) for the sum's rounding, so `hypot`
+        // (within an ulp) returns a finite a ≤ D/2 (1 + ε)² < D: neither branch below fires.
+        if u_v.abs() + u_n.abs() <= 0.5 * DIVERGENCE_ACCEL_MPS2 {
+            continue;
+        }
+        let a = u_v.hypot(u_n);
         if !a.is_finite() {
             return Some(Outcome::Diverged { reason: format!("agent {}: non-finite command", c.agent_id) });
         }
@@ -165,4 +173,57 @@ pub fn check_world(
             caged: point_in_polygon(centre, &poly),
         }
     })
+}
+
+#[cfg(test)]
+mod check_commands_tests {
+    use super::*;
+
+    /// The verdict as it was computed before the `hypot`-free test: whether the command is
+    /// refused, and why.
+    fn verdict_with_hypot(speed: f64, u_alpha: f64, u_v: f64) -> Option<bool> {
+        let a = u_v.hypot(speed * u_alpha);
+        if !a.is_finite() {
+            Some(false)
+        } else if a > DIVERGENCE_ACCEL_MPS2 {
+            Some(true)
+        } else {
+            None
+        }
+    }
+
+    #[test]
+    fn the_hypot_free_test_gives_the_verdict_of_hypot_on_ordinary_edge_and_special_commands() {
+        let d = DIVERGENCE_ACCEL_MPS2;
+        let near = |x: f64| [x, f64::from_bits(x.to_bits() - 1), f64::from_bits(x.to_bits() + 1)];
+        let mut values = vec![0.0, -0.0, 1.0, -3.5, 0.5 * d, d, 0.7 * d, 2.0 * d, 1e300, f64::MIN_POSITIVE];
+        values.extend(near(0.5 * d));
+        values.extend(near(d));
+        values.extend(near(d / 2f64.sqrt()));
+        values.extend([f64::INFINITY, f64::NEG_INFINITY, f64::NAN]);
+        let values: Vec<f64> = values.iter().flat_map(|&v| [v, -v]).collect();
+        let mut state = AgentState::default();
+        let mut command = Command::default();
+        let mut refused = [0; 2];
+        for &speed in &[0.0, 1.0, 10.0, f64::INFINITY] {
+            for &u_alpha in &values {
+                for &u_v in &values {
+                    state.speed_mps = speed;
+                    (command.u_alpha_radps, command.u_v_mps2) = (u_alpha, u_v);
+                    let got = check_commands(std::slice::from_ref(&state), std::slice::from_ref(&command));
+                    let got = got.map(|o| match o {
+                        Outcome::Diverged { reason } => !reason.contains("non-finite"),
+                        other => panic!("{other:?}"),
+                    });
+                    let want = verdict_with_hypot(speed, u_alpha, u_v);
+                    assert_eq!(got, want, "speed {speed}, u_alpha {u_alpha}, u_v {u_v}");
+                    if let Some(w) = want {
+                        refused[usize::from(w)] += 1;
+                    }
+                }
+            }
+        }
+        // Both refusals occur, so the test sees each branch.
+        assert!(refused[0] > 0 && refused[1] > 0, "{refused:?}");
+    }
 }
