@@ -103,17 +103,24 @@ impl LineOfSight {
 /// e_r = (cos θ, sin θ), e_θ = (−sin θ, cos θ).
 pub fn los_frame(theta_rad: f64) -> (Vec2, Vec2) {
     let (s, c) = theta_rad.sin_cos();
-    (Vec2::new(c, s), Vec2::new(-s, c))
+    los_frame_from(s, c)
+}
+
+/// [`los_frame`] from a kept (sin θ, cos θ): e_r = (cos θ, sin θ), e_θ = (−sin θ, cos θ)
+/// (the same bits as `los_frame(θ)` when `(sin, cos)` is `θ.sin_cos()`).
+#[inline]
+pub fn los_frame_from(sin: f64, cos: f64) -> (Vec2, Vec2) {
+    (Vec2::new(cos, sin), Vec2::new(-sin, cos))
 }
 
 /// A unicycle's velocity V (cos α, sin α) (SPEC §1).
 pub fn unicycle_velocity(speed_mps: f64, heading_rad: f64) -> Vec2 {
-    Vec2::from_angle(heading_rad) * speed_mps
+    Vec2::from_heading(heading_rad) * speed_mps
 }
 
 /// A unicycle's acceleration a = u_V t + V u_α n (SPEC §1).
 pub fn unicycle_accel(speed_mps: f64, heading_rad: f64, u_alpha_radps: f64, u_v_mps2: f64) -> Vec2 {
-    let (s, c) = heading_rad.sin_cos();
+    let (s, c) = crate::geometry::heading_sin_cos(heading_rad);
     let t = Vec2::new(c, s);
     let n = Vec2::new(-s, c);
     t * u_v_mps2 + n * (speed_mps * u_alpha_radps)
