@@ -187,7 +187,9 @@ impl CagingSystem {
     ///
     /// Why: by SPEC §3, with V² = V_θ² + V_r²,
     ///
-    ///     ∂y/∂V_θ =  2 r² V_θ V_r² / V⁴,   ∂y/∂V_r = −2 r² V_θ² V_r / V⁴,
+    /// ```text
+    /// ∂y/∂V_θ =  2 r² V_θ V_r² / V⁴,   ∂y/∂V_r = −2 r² V_θ² V_r / V⁴,
+    /// ```
     ///
     /// so |∇y| = 2 r² |V_θ| |V_r| / V³: both partials vanish at X's closest approach to the
     /// target, V_r,X = 0, where y_X = r_X² − R² is the largest y over the directions of the
