@@ -68,7 +68,8 @@ fn case(n: impl Strategy<Value = usize>) -> impl Strategy<Value = Case> {
     })
 }
 
-fn system(c: &Case) -> Result<CagingSystem, GuidanceError> {
+/// The case's rigid graph (the chain with its braces), rest lengths and caging gains.
+fn graph_rest_params(c: &Case) -> (RigidGraph, Vec<f64>, CagingParams) {
     let n = c.agents.len();
     let graph = RigidGraph::chain_with_braces(n);
     let rest: Vec<f64> = graph
@@ -84,6 +85,11 @@ fn system(c: &Case) -> Result<CagingSystem, GuidanceError> {
         link_kp: 1.0,
         link_kd: 2.0,
     };
+    (graph, rest, params)
+}
+
+fn system(c: &Case) -> Result<CagingSystem, GuidanceError> {
+    let (graph, rest, params) = graph_rest_params(c);
     CagingSystem::assemble(&c.agents, &c.target, &graph, &rest, &params, c.stabilise)
 }
 
@@ -465,20 +471,7 @@ proptest! {
         chain_only in any::<bool>(),
     ) {
         let n = c.agents.len();
-        let graph = RigidGraph::chain_with_braces(n);
-        let rest: Vec<f64> = graph
-            .edges
-            .iter()
-            .map(|&(i, j)| c.rest_scale * (c.agents[j].position - c.agents[i].position).norm())
-            .collect();
-        let params = CagingParams {
-            lambda: vec![1.0 / n as f64; n],
-            w: -0.5 * c.target.radius_m * c.target.radius_m,
-            k_cone: 1.0,
-            open_end: OpenEndGains { k1: 1.0, k2: 0.25, desired_rad: -0.2, desired_rate_radps: 0.0 },
-            link_kp: 1.0,
-            link_kd: 2.0,
-        };
+        let (graph, rest, params) = graph_rest_params(&c);
         let (stabilise, stabilise_chain) = if chain_only { (false, true) } else { (c.stabilise, false) };
         let run = |scalar_links: bool| {
             let mut sys = CagingSystem { scalar_links, ..CagingSystem::default() };
