@@ -412,18 +412,9 @@ fn root(norm_sq: f64) -> (f64, f64) {
 #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
 #[inline(always)]
 fn roots2(norm_sq: [f64; 2]) -> ([f64; 2], [f64; 2]) {
-    use std::arch::x86_64::{
-        __m128d, _mm_and_pd, _mm_cmpgt_pd, _mm_cvtsd_f64, _mm_div_pd, _mm_set_pd, _mm_set1_pd,
-        _mm_setzero_pd, _mm_sqrt_pd, _mm_unpackhi_pd,
-    };
-    // SAFETY: these intrinsics only need SSE2, which this cfg guarantees (every x86-64
-    // target has it); they take no pointers.
-    unsafe {
-        let dist = _mm_sqrt_pd(_mm_set_pd(norm_sq[1], norm_sq[0]));
-        let inv = _mm_and_pd(_mm_div_pd(_mm_set1_pd(1.0), dist), _mm_cmpgt_pd(dist, _mm_setzero_pd()));
-        let lanes = |v: __m128d| [_mm_cvtsd_f64(v), _mm_cvtsd_f64(_mm_unpackhi_pd(v, v))];
-        (lanes(dist), lanes(inv))
-    }
+    use crate::simd::F2;
+    let dist = F2::new(norm_sq[0], norm_sq[1]).sqrt();
+    (dist.to_array(), dist.recip_where_positive().to_array())
 }
 
 /// [`root`] of two values (targets without SSE2's packed forms).

@@ -6,15 +6,13 @@
 //! written lane by lane in the scalar code's order and parenthesisation gives the scalar
 //! code's bits in each lane. The comparisons used as masks keep the scalar comparisons'
 //! NaN behaviour (each method says which). Users: the structured solve's two-lane
-//! factorisation (`guidance::structured::lanes`) and its link-norm pass; the circle fit's
-//! `roots2` (a packed square root and a masked reciprocal of two values, written with the
-//! intrinsics directly) could take [`F2::sqrt`] and [`F2::recip`] from here, with a
-//! `cmpgtpd` mask added (not done: that file is another round's).
+//! factorisation (`guidance::structured::lanes`) and its link-norm pass, and the circle
+//! fit's `roots2` (a packed square root and a masked reciprocal of two values).
 
 use core::arch::x86_64::{
-    __m128d, _mm_add_pd, _mm_and_pd, _mm_andnot_pd, _mm_cmpge_pd, _mm_cmpneq_pd, _mm_cvtsd_f64, _mm_div_pd,
-    _mm_loadu_pd, _mm_max_pd, _mm_min_pd, _mm_mul_pd, _mm_or_pd, _mm_set_pd, _mm_set1_pd, _mm_setzero_pd,
-    _mm_sqrt_pd, _mm_storeu_pd, _mm_sub_pd, _mm_unpackhi_pd, _mm_unpacklo_pd, _mm_xor_pd,
+    __m128d, _mm_add_pd, _mm_and_pd, _mm_andnot_pd, _mm_cmpge_pd, _mm_cmpgt_pd, _mm_cmpneq_pd, _mm_cvtsd_f64,
+    _mm_div_pd, _mm_loadu_pd, _mm_max_pd, _mm_min_pd, _mm_mul_pd, _mm_or_pd, _mm_set_pd, _mm_set1_pd,
+    _mm_setzero_pd, _mm_sqrt_pd, _mm_storeu_pd, _mm_sub_pd, _mm_unpackhi_pd, _mm_unpacklo_pd, _mm_xor_pd,
 };
 use core::ops::{Add, Mul, Neg, Sub};
 
@@ -130,6 +128,15 @@ impl F2 {
     #[inline(always)]
     pub(crate) fn recip(self) -> Self {
         F2(unsafe { _mm_div_pd(_mm_set1_pd(1.0), self.0) })
+    }
+    /// 1 / self where self > 0 (ordered: false for a NaN, as `>`), +0.0 elsewhere (the
+    /// circle fit's `roots2`: a point at the centre has no gradient).
+    #[inline(always)]
+    pub(crate) fn recip_where_positive(self) -> Self {
+        F2(unsafe {
+            let positive = _mm_cmpgt_pd(self.0, _mm_setzero_pd());
+            _mm_and_pd(_mm_div_pd(_mm_set1_pd(1.0), self.0), positive)
+        })
     }
     /// Both lanes as [lane 0, lane 1].
     #[inline(always)]
