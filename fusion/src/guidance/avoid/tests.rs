@@ -313,24 +313,41 @@ fn formation_row_fd_error(
     (au, -sigma * fd, (au + sigma * fd).abs() / (scale + rounding).max(1e-12))
 }
 
+/// A random formation ([`random_formation`]), its X and v_X at t = 0, and an obstacle of
+/// random velocity and radius: `ahead`, on X's relative path within a formation's width;
+/// else 20–120 m from X in any direction.
+struct FormationCase {
+    movers: Vec<Mover>,
+    lambda: Vec<f64>,
+    frames: Vec<AgentFrame>,
+    x: Vec2,
+    v_x: Vec2,
+    o: ObstacleView,
+}
+
+fn formation_case(rng: &mut Xoshiro256PlusPlus, ahead: bool) -> FormationCase {
+    let (movers, lambda, frames) = random_formation(rng);
+    let (x, v_x) = formation_at(&movers, &lambda, 0.0);
+    let velocity = Vec2::new(rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0));
+    let radius_m = rng.random_range(0.5..5.0);
+    let rel_v = v_x - velocity;
+    let position = if ahead {
+        let side = Vec2::new(-rel_v.y, rel_v.x) * (1.0 / rel_v.norm());
+        x + rel_v * rng.random_range(0.5..6.0) + side * rng.random_range(-20.0..20.0)
+    } else {
+        x + Vec2::from_angle(rng.random_range(-PI..PI)) * rng.random_range(20.0..120.0)
+    };
+    FormationCase { movers, lambda, frames, x, v_x, o: ObstacleView { position, velocity, radius_m } }
+}
+
 #[test]
 fn the_formation_row_matches_a_finite_difference_of_x_s_miss_over_random_formations() {
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(16);
     let (mut checked, mut threats, mut worst) = (0, 0, 0.0f64);
     for k in 0..2000u32 {
-        let (movers, lambda, frames) = random_formation(&mut rng);
-        let (x, v_x) = formation_at(&movers, &lambda, 0.0);
-        let velocity = Vec2::new(rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0));
-        let radius_m = rng.random_range(0.5..5.0);
         // Every other obstacle ahead of X on its relative path, within a formation's width.
-        let rel_v = v_x - velocity;
-        let position = if k.is_multiple_of(2) {
-            let side = Vec2::new(-rel_v.y, rel_v.x) * (1.0 / rel_v.norm());
-            x + rel_v * rng.random_range(0.5..6.0) + side * rng.random_range(-20.0..20.0)
-        } else {
-            x + Vec2::from_angle(rng.random_range(-PI..PI)) * rng.random_range(20.0..120.0)
-        };
-        let o = ObstacleView { position, velocity, radius_m };
+        let FormationCase { movers, lambda, frames, x, v_x, o } =
+            formation_case(&mut rng, k.is_multiple_of(2));
         let mut coef = vec![0.0; 2 * movers.len()];
         let row = match formation_miss_row(&frames, &lambda, &o, &params(), 4.0, &mut coef) {
             Ok(row) => row,
@@ -343,7 +360,7 @@ fn the_formation_row_matches_a_finite_difference_of_x_s_miss_over_random_formati
         assert!((row.miss_m - row.sigma * b0).abs() <= 1e-9 * (1.0 + b0.abs()), "case {k}");
         let dv_hat = (o.velocity - v_x) * (1.0 / (o.velocity - v_x).norm());
         let rho = movers.iter().map(|m| row.sigma * (m.p - x).cross(dv_hat)).fold(0.0f64, f64::max);
-        let enlarged = radius_m + params().margin_m;
+        let enlarged = o.radius_m + params().margin_m;
         assert!((row.needed_m - (enlarged + rho)).abs() <= 1e-9 * row.needed_m, "case {k}");
         // The side asks the least: the other side's deficit is no smaller.
         let rho_other = movers.iter().map(|m| -row.sigma * (m.p - x).cross(dv_hat)).fold(0.0f64, f64::max);
@@ -365,14 +382,7 @@ fn the_formation_row_on_a_given_side_matches_a_finite_difference_of_x_s_miss_on_
     let mut rng = Xoshiro256PlusPlus::seed_from_u64(17);
     let (mut checked, mut flipped_threats, mut worst) = (0, 0, 0.0f64);
     for k in 0..2000u32 {
-        let (movers, lambda, frames) = random_formation(&mut rng);
-        let (x, v_x) = formation_at(&movers, &lambda, 0.0);
-        let velocity = Vec2::new(rng.random_range(-5.0..5.0), rng.random_range(-5.0..5.0));
-        let radius_m = rng.random_range(0.5..5.0);
-        let rel_v = v_x - velocity;
-        let side = Vec2::new(-rel_v.y, rel_v.x) * (1.0 / rel_v.norm());
-        let position = x + rel_v * rng.random_range(0.5..6.0) + side * rng.random_range(-20.0..20.0);
-        let o = ObstacleView { position, velocity, radius_m };
+        let FormationCase { movers, lambda, frames, x, v_x, o } = formation_case(&mut rng, true);
         let n = movers.len();
         let (mut own_coef, mut coef) = (vec![0.0; 2 * n], vec![0.0; 2 * n]);
         let own = match formation_miss_row(&frames, &lambda, &o, &params(), 4.0, &mut own_coef) {
@@ -394,7 +404,7 @@ fn the_formation_row_on_a_given_side_matches_a_finite_difference_of_x_s_miss_on_
         let dv_hat = (o.velocity - v_x) * (1.0 / (o.velocity - v_x).norm());
         let plus = movers.iter().map(|m| (m.p - x).cross(dv_hat)).fold(0.0f64, f64::max);
         let minus = movers.iter().map(|m| -(m.p - x).cross(dv_hat)).fold(0.0f64, f64::max);
-        let enlarged = radius_m + params().margin_m;
+        let enlarged = o.radius_m + params().margin_m;
         let tol = 1e-9 * (1.0 + enlarged + plus + minus + b0.abs());
         assert!((row.deficits_m[0] - (enlarged + plus - b0)).abs() <= tol, "case {k}");
         assert!((row.deficits_m[1] - (enlarged + minus + b0)).abs() <= tol, "case {k}");
