@@ -6,6 +6,16 @@
 //! circle fit, EKF predict and update, guidance) for n = 4, 64 and 1024 (issue 12: at
 //! n = 1024 it must fit well inside the 10 ms period, goal ≤ 2 ms).
 //!
+//! `guidance_step_structured/N` and `guidance_step_thesis/…` run the same states every
+//! iteration, so the per-thread `sin_cos` memo of the headings (`lasso_core::geometry::
+//! heading_sin_cos`, 16 slots) hits: in the generated arc every agent has the same
+//! heading (one slot serves all n), in the thesis geometry four headings fit. In an
+//! engagement every heading differs and changes every tick, and the memo misses.
+//! `guidance_step_structured_memo_miss/N` and `guidance_step_thesis_memo_miss/…` cycle
+//! through copies of the same states in which every agent's heading is moved by a distinct
+//! multiple of [`MEMO_CYCLE_STEP_RAD`] (distinct bits, the same geometry to 1e-5 rad at
+//! most), so that every step takes one `sin_cos` per agent as an engagement's does.
+//!
 //! Measured in CPU time of the benchmarking thread (CLOCK_THREAD_CPUTIME_ID), as the
 //! engagement bench is: the machine's cores are shared, and wall time would also measure
 //! the other load. Criterion prints the CPU times with its usual units.
@@ -27,6 +37,30 @@ const TICK: u64 = 700;
 #[path = "support/thread_cpu.rs"]
 mod thread_cpu;
 use thread_cpu::ThreadCpuTime;
+
+/// Heading offset between the `…_memo_miss` benches' agents and copies, rad: far above
+/// the ulp of any heading (so that every heading of every copy has bits of its own), far
+/// below anything that moves the step's branches.
+const MEMO_CYCLE_STEP_RAD: f64 = 1e-9;
+
+/// Copies of `states` for the `…_memo_miss` benches, agent i of copy j with its heading
+/// moved by (j n + i) × [`MEMO_CYCLE_STEP_RAD`]. Enough copies that between two visits of
+/// a copy at least 124 other headings pass through the memo's 16 slots, so that a
+/// heading's slot has been overwritten by then (but for (15/16)¹²⁴ ≈ 3e-4 of them), and at
+/// least two.
+fn memo_cycle(states: &[AgentState]) -> Vec<Vec<AgentState>> {
+    let n = states.len();
+    let copies = (128usize.div_ceil(n)).clamp(2, 32);
+    (0..copies)
+        .map(|j| {
+            let mut copy = states.to_vec();
+            for (i, s) in copy.iter_mut().enumerate() {
+                s.heading_rad += (j * n + i) as f64 * MEMO_CYCLE_STEP_RAD;
+            }
+            copy
+        })
+        .collect()
+}
 
 /// The generated arc of n agents and their states at [`TICK`].
 fn arc(n: usize) -> (Scenario, Vec<AgentState>) {
@@ -73,6 +107,31 @@ fn guidance_step(c: &mut Criterion<ThreadCpuTime>) {
         }
         group.finish();
     }
+    // The structured step with the heading memo defeated (module documentation).
+    let mut group = c.benchmark_group("guidance_step_structured_memo_miss");
+    for n in [4usize, 16, 64, 256, 1024, 4096] {
+        let (s, states) = arc(n);
+        let cycle = memo_cycle(&states);
+        let view = TargetView {
+            position: Vec2::new(150.0, 150.0),
+            velocity: Vec2::new(-5.0, 0.0),
+            lateral_accel_mps2: 0.5,
+            radius_m: 5.0,
+        };
+        let mut cfg = FusionConfig::from_scenario(&s, 0);
+        cfg.solver = SolverKind::Structured;
+        let mut fusion = Fusion::new(cfg);
+        let mut out = FusionOutput::empty();
+        let mut k = 0;
+        group.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
+            b.iter(|| {
+                k = (k + 1) % cycle.len();
+                fusion.step_with_view_into(TICK, black_box(&cycle[k]), Some(&view), 0, &mut out).unwrap();
+                black_box(&out);
+            })
+        });
+    }
+    group.finish();
 }
 
 /// The thesis engagement's state at t = 10 s (tick 1000, gripping since t = 6 s), from
@@ -124,6 +183,22 @@ fn guidance_step_thesis(c: &mut Criterion<ThreadCpuTime>) {
             })
         });
     }
+    group.finish();
+    // The structured step with the heading memo defeated (module documentation).
+    let cycle = memo_cycle(&states);
+    let mut group = c.benchmark_group("guidance_step_thesis_memo_miss");
+    let mut cfg = FusionConfig::from_scenario(&s, 0);
+    cfg.solver = SolverKind::Structured;
+    let mut fusion = Fusion::new(cfg);
+    let mut out = FusionOutput::empty();
+    let mut k = 0;
+    group.bench_function(BenchmarkId::new("structured", 4), |b| {
+        b.iter(|| {
+            k = (k + 1) % cycle.len();
+            fusion.step_with_view_into(1000, black_box(&cycle[k]), Some(&view), 0, &mut out).unwrap();
+            black_box(&out);
+        })
+    });
     group.finish();
 }
 
