@@ -6,7 +6,7 @@ use std::cell::Cell;
 use std::ops::{Add, AddAssign, Mul, Neg, Sub};
 
 /// Slots of [`heading_sin_cos`]'s memo (a power of two).
-const HEADING_MEMO_SLOTS: usize = 16;
+pub const HEADING_MEMO_SLOTS: usize = 16;
 
 thread_local! {
     /// [`heading_sin_cos`]'s memo: each slot holds an angle's bits and that angle's

@@ -9,6 +9,7 @@ use crate::guidance::{
     grip_end_agent_framed,
 };
 use lasso_core::Vec2;
+use lasso_core::geometry::HEADING_MEMO_SLOTS;
 use lasso_core::kinematics::weighted_sum;
 use lasso_core::messages::{
     AgentState, Command, Estimate, FUSION_ID, Header, LidarScan, Phase, TargetTruth, command_flags,
@@ -363,11 +364,12 @@ impl Fusion {
     pub fn step_into(&mut self, input: &FusionInput<'_>, out: &mut FusionOutput) -> Result<(), FusionError> {
         let (tick, states) = (input.tick, input.states);
         check_states(&self.ids, states)?;
-        refresh_tangents(&mut self.tangents, states);
         if self.cfg.mode == SensingMode::Perfect {
-            self.commands(tick, states, Some(&view_from_truth(input.truth)), input.stamp_ns, out);
+            // The tangents made in the commands' own pass over the states.
+            self.commands(tick, states, Some(&view_from_truth(input.truth)), input.stamp_ns, out, true);
             return Ok(());
         }
+        refresh_tangents(&mut self.tangents, states);
         let n = self.ids.len();
         if !input.scans.is_empty()
             && (input.scans.len() != n
@@ -421,7 +423,7 @@ impl Fusion {
             (false, BeforeFeedback::Truth) => Some(view_from_truth(input.truth)),
             (false, BeforeFeedback::Hold) => None,
         };
-        self.commands(tick, states, view.as_ref(), input.stamp_ns, out);
+        self.commands(tick, states, view.as_ref(), input.stamp_ns, out, false);
         // This tick's states are the next tick's previous ones.
         std::mem::swap(&mut self.tangents, &mut self.prev_tangents);
         let ekf = self.estimator.ekf();
@@ -469,13 +471,24 @@ impl Fusion {
         out: &mut FusionOutput,
     ) -> Result<(), FusionError> {
         check_states(&self.ids, states)?;
-        refresh_tangents(&mut self.tangents, states);
-        self.commands(tick, states, target, stamp_ns, out);
+        self.commands(tick, states, target, stamp_ns, out, true);
         Ok(())
     }
 
     /// [`Fusion::step_with_view`] on states already checked, into `out` (its estimate is
-    /// reset to `None`).
+    /// reset to `None`). `refresh`: this tick's tangents are made here ([`refresh_tangents`]'s
+    /// values, one `sin_cos` per agent); otherwise the caller has made them.
+    ///
+    /// One pass over the states makes the agents as the guidance sees them, their frames,
+    /// the tangents (with `refresh`) and the commands' input stamp (the latest of the
+    /// states'), where four passes (the tangents', the agents', the frames' and the stamp's)
+    /// read the states and the agents again: the same values, each from the same
+    /// operations. With `refresh` an agent's tangent is `sin_cos` of its heading (the
+    /// same bits whichever way): kept from the last step when its heading has the same
+    /// bits, else through the heading memo ([`lasso_core::geometry::heading_sin_cos`]) up
+    /// to the memo's 16 slots, where the in-process engine's integrator and referee then
+    /// find it, and from libm directly above (n headings through 16 slots: the memo
+    /// would only evict its own entries).
     fn commands(
         &mut self,
         tick: u64,
@@ -483,24 +496,48 @@ impl Fusion {
         target: Option<&TargetView>,
         stamp_ns: u64,
         out: &mut FusionOutput,
+        refresh: bool,
     ) {
         let n = self.ids.len();
         let mut agents = std::mem::take(&mut self.caging.agents);
         agents.clear();
-        agents.extend(states.iter().map(|s| AgentKin {
-            position: s.position(),
-            speed_mps: s.speed_mps,
-            heading_rad: s.heading_rad,
-        }));
+        agents.reserve(states.len());
         // The guidance rows' frames, from the headings' unit vectors of this tick.
         let frames = &mut self.caging.system.frames;
         frames.clear();
-        frames.extend(
-            agents
-                .iter()
-                .enumerate()
-                .map(|(i, a)| AgentFrame::with_tangent(a, tangent_of(&self.tangents, i, a.heading_rad))),
-        );
+        frames.reserve(states.len());
+        if refresh {
+            // Every entry a true pair (heading 0's, until overwritten below).
+            self.tangents.resize(states.len(), (0.0f64.to_bits(), Vec2::from_angle(0.0)));
+        }
+        // Above the memo's slots the memo only evicts itself (n headings through 16 slots),
+        // and its lookup and store are a cost per agent: libm directly, the same bits.
+        let memo = states.len() <= HEADING_MEMO_SLOTS;
+        let mut input_stamp_ns = 0;
+        for (i, s) in states.iter().enumerate() {
+            let a = AgentKin { position: s.position(), speed_mps: s.speed_mps, heading_rad: s.heading_rad };
+            let t = if refresh {
+                // The entry of the last step made from the same bits is kept (the same
+                // value): an agent whose heading did not change (a state seen again, a
+                // benchmark's fixed state) costs no sin_cos at any n.
+                let entry = &mut self.tangents[i];
+                let bits = s.heading_rad.to_bits();
+                if entry.0 != bits {
+                    let t = if memo {
+                        Vec2::from_heading(s.heading_rad)
+                    } else {
+                        Vec2::from_angle(s.heading_rad)
+                    };
+                    *entry = (bits, t);
+                }
+                entry.1
+            } else {
+                tangent_of(&self.tangents, i, a.heading_rad)
+            };
+            frames.push(AgentFrame::with_tangent(&a, t));
+            agents.push(a);
+            input_stamp_ns = input_stamp_ns.max(s.header.stamp_ns);
+        }
         if self.rest_lengths.is_none() {
             self.rest_lengths = Some(
                 self.graph
@@ -526,7 +563,6 @@ impl Fusion {
                 self.guide(&agents, view, phase, &mut flags)
             }
         }
-        let input_stamp_ns = states.iter().map(|s| s.header.stamp_ns).max().unwrap_or(0);
         out.commands.clear();
         out.commands.extend((0..n).map(|i| Command {
             header: Header::new(FUSION_ID, self.cfg.run_id, tick, stamp_ns),
@@ -722,5 +758,121 @@ pub fn view_from_truth(truth: &TargetTruth) -> TargetView {
         velocity: truth.velocity(),
         lateral_accel_mps2: truth.lateral_accel_mps2,
         radius_m: truth.radius_m,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use lasso_core::formation::{FormationKind, FormationSpec, formation_scenario};
+    use rand::rngs::Xoshiro256PlusPlus;
+    use rand::{RngExt, SeedableRng};
+
+    impl Fusion {
+        /// The guidance step as it was before `commands` made the tangents in its own pass:
+        /// [`refresh_tangents`] (every heading through the memo), then the commands from
+        /// them. The reference of the test below.
+        fn step_with_view_reference(
+            &mut self,
+            tick: u64,
+            states: &[AgentState],
+            target: Option<&TargetView>,
+            out: &mut FusionOutput,
+        ) {
+            check_states(&self.ids, states).unwrap();
+            refresh_tangents(&mut self.tangents, states);
+            self.commands(tick, states, target, 0, out, false);
+        }
+    }
+
+    fn command_bits(out: &FusionOutput) -> Vec<(u32, u32, u32, u64, u64, u64)> {
+        out.commands
+            .iter()
+            .map(|c| {
+                (
+                    c.agent_id,
+                    c.phase,
+                    c.flags,
+                    c.input_stamp_ns,
+                    c.u_alpha_radps.to_bits(),
+                    c.u_v_mps2.to_bits(),
+                )
+            })
+            .collect()
+    }
+
+    fn tangent_bits(t: &[(u64, Vec2)]) -> Vec<(u64, u64, u64)> {
+        t.iter().map(|&(b, v)| (b, v.x.to_bits(), v.y.to_bits())).collect()
+    }
+
+    /// The commands' single pass (tangents kept where a heading's bits did not change, the
+    /// memo up to its 16 slots, libm above) gives the bits of the old path: every command,
+    /// every flag and every tangent, at n below, at and above the memo's slots, through
+    /// caging and gripping ticks, with headings that change, that stay, and states seen
+    /// again after others.
+    #[test]
+    fn the_commands_single_pass_gives_the_old_path_s_bits() {
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(12);
+        for n in [3usize, 4, 5, 15, 16, 17, 33, 130] {
+            let (s, _) = formation_scenario(&FormationSpec::new(FormationKind::Arc, n)).unwrap();
+            let cfg = FusionConfig::from_scenario(&s, 7);
+            let grip_tick = cfg.grip_tick;
+            let (mut new, mut old) = (Fusion::new(cfg.clone()), Fusion::new(cfg));
+            let (mut out_new, mut out_old) = (FusionOutput::empty(), FusionOutput::empty());
+            let view = TargetView {
+                position: Vec2::new(150.0, 150.0),
+                velocity: Vec2::new(-5.0, 0.0),
+                lateral_accel_mps2: 0.5,
+                radius_m: 5.0,
+            };
+            let mut states: Vec<AgentState> = s
+                .agents
+                .iter()
+                .enumerate()
+                .map(|(i, a)| AgentState {
+                    header: Header::new((i + 1) as u32, 0, 0, 0),
+                    position_m: a.position_m,
+                    speed_mps: a.speed_mps,
+                    heading_rad: a.heading_deg.to_radians(),
+                    ..AgentState::default()
+                })
+                .collect();
+            let first = states.clone();
+            let mut compared = 0;
+            for (step, tick) in
+                [0, 1, 2, 3, grip_tick, grip_tick + 1, grip_tick + 2, grip_tick + 3].into_iter().enumerate()
+            {
+                // Step 3: the first states again (every heading back to bits seen steps
+                // earlier); otherwise half the headings change by up to 0.3 rad, a quarter by
+                // one ulp, the rest stay.
+                if step == 3 {
+                    states.clone_from(&first);
+                } else if step > 0 {
+                    for st in &mut states {
+                        match rng.random_range(0..4) {
+                            0 | 1 => st.heading_rad += rng.random_range(-0.3..0.3),
+                            // One ulp: the same sine and cosine, mostly, but other bits.
+                            2 => st.heading_rad = f64::from_bits(st.heading_rad.to_bits() + 1),
+                            _ => {}
+                        }
+                        st.header.stamp_ns = rng.random_range(0..1_000_000);
+                    }
+                }
+                for st in &mut states {
+                    st.header.tick = tick;
+                }
+                new.step_with_view_into(tick, &states, Some(&view), 0, &mut out_new).unwrap();
+                old.step_with_view_reference(tick, &states, Some(&view), &mut out_old);
+                assert_eq!(command_bits(&out_new), command_bits(&out_old), "n = {n}, tick {tick}");
+                assert_eq!(
+                    (out_new.phase, out_new.flags),
+                    (out_old.phase, out_old.flags),
+                    "n = {n}, tick {tick}"
+                );
+                assert_eq!(tangent_bits(&new.tangents), tangent_bits(&old.tangents), "n = {n}, tick {tick}");
+                compared += 1;
+            }
+            assert_eq!(compared, 8);
+        }
     }
 }

@@ -155,7 +155,12 @@ pub fn grip_end_agent_framed(
 /// adds rows of its own (the avoiding grip). `stab`: the link row's stabiliser
 /// −k_d V_r − k_p (r − r₀) (SPEC §5; `None`, as SPEC §6 has it: none while gripping), which
 /// `guidance.grip_chain_stabilise` keeps on the chain link (k, m) that carries the rope.
+///
+/// Inlined: called out of line it returned its rows through the stack, written 8 bytes
+/// at a time and read back by the caller 16 bytes at a time (a store-forwarding stall per
+/// end agent, the largest single cost of `Fusion::commands` at n = 4 in `perf annotate`).
 #[allow(clippy::too_many_arguments)]
+#[inline]
 pub fn grip_rows_framed(
     agents: &[AgentKin],
     frames: Option<&[AgentFrame]>,
