@@ -26,9 +26,9 @@ fn thesis_engagement_grips_near_the_reported_time_with_the_open_end_turned_and_l
     let mut open_end_deg = f64::NAN;
     let summary = Engine::new(&scenario, 0).run(|r| {
         if r.t_s >= 10.0 {
-            worst_after_10s = worst_after_10s.max((r.diag.y_x_m2.unwrap() - w).abs());
+            worst_after_10s = worst_after_10s.max((r.diag.y_x_m2().unwrap() - w).abs());
         }
-        open_end_deg = r.diag.theta_1n_rad.to_degrees();
+        open_end_deg = r.diag.theta_1n_rad().to_degrees();
     });
     assert_eq!(summary.outcome, "contact", "{summary:?}");
     let agent = summary.contact_agent.unwrap();

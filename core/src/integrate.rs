@@ -3,11 +3,24 @@
 
 /// One RK4 step of ẋ = f(x) over `dt_s`.
 pub fn rk4<const N: usize>(s0: [f64; N], dt_s: f64, f: impl Fn([f64; N]) -> [f64; N]) -> [f64; N] {
+    rk4_staged(s0, dt_s, |_, s| f(s))
+}
+
+/// [`rk4`] with the stage passed to `f` as well: `f(stage, x)` with stage 0 for k1 (at
+/// x₀), 1 for k2 and k3 (at the half step) and 2 for k4 (at the full step), the index of
+/// [`HeadingStages`]' headings. The same operations in the same order as [`rk4`], so the
+/// same bits for an `f` that ignores the stage.
+#[inline]
+pub fn rk4_staged<const N: usize>(
+    s0: [f64; N],
+    dt_s: f64,
+    f: impl Fn(usize, [f64; N]) -> [f64; N],
+) -> [f64; N] {
     let add = |s: [f64; N], k: [f64; N], h: f64| std::array::from_fn(|i| s[i] + h * k[i]);
-    let k1 = f(s0);
-    let k2 = f(add(s0, k1, dt_s / 2.0));
-    let k3 = f(add(s0, k2, dt_s / 2.0));
-    let k4 = f(add(s0, k3, dt_s));
+    let k1 = f(0, s0);
+    let k2 = f(1, add(s0, k1, dt_s / 2.0));
+    let k3 = f(1, add(s0, k2, dt_s / 2.0));
+    let k4 = f(2, add(s0, k3, dt_s));
     std::array::from_fn(|i| s0[i] + dt_s / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]))
 }
 
@@ -47,6 +60,16 @@ impl HeadingStages {
             None => [(s0, c0), angles_rad[1].sin_cos(), angles_rad[2].sin_cos()],
         };
         HeadingStages { angles_rad, trig }
+    }
+
+    /// (sin, cos) of stage `stage` of [`rk4_staged`] (0: α, 1: α + ω dt/2, 2: α + ω dt).
+    ///
+    /// Where the heading's derivative is the held ω (so `rk4_staged` forms the stage
+    /// headings exactly as [`HeadingStages::new`] does), this is
+    /// `self.sin_cos(heading at that stage)` without comparing the heading's bits.
+    #[inline]
+    pub fn at_stage(&self, stage: usize) -> (f64, f64) {
+        self.trig[stage]
     }
 
     /// (sin, cos) of the stage heading `heading_rad`.
@@ -122,6 +145,38 @@ mod tests {
         let st = HeadingStages::new(1.0, 30.0, 0.01);
         assert_eq!(st.sin_cos(2.0), 2f64.sin_cos());
         assert_eq!(st.sin_cos(1.0 + 0.005 * 30.0), (1.0 + 0.005 * 30.0f64).sin_cos());
+    }
+
+    #[test]
+    fn the_stage_index_names_the_heading_rk4_forms_at_that_stage() {
+        // With α̇ = ω held, rk4_staged's stage-k heading has the bits of HeadingStages'
+        // heading k, so `at_stage(k)` is `sin_cos(heading)` bit for bit (fast turns too).
+        for k in 0..2000 {
+            let alpha = -7.0 + 0.007 * f64::from(k);
+            let rate = 40.0 * (0.37 * f64::from(k)).sin();
+            let st = HeadingStages::new(alpha, rate, 0.01);
+            let seen = std::cell::Cell::new(0);
+            let _ = rk4_staged([alpha, 1.0], 0.01, |stage, s| {
+                assert_eq!(s[0].to_bits(), st.angles_rad[stage].to_bits(), "{alpha} {rate} {stage}");
+                let (a, b) = (st.at_stage(stage), st.sin_cos(s[0]));
+                assert_eq!((a.0.to_bits(), a.1.to_bits()), (b.0.to_bits(), b.1.to_bits()));
+                seen.set(seen.get() + 1);
+                [rate, -s[1]]
+            });
+            assert_eq!(seen.get(), 4);
+        }
+    }
+
+    #[test]
+    fn rk4_staged_gives_the_bits_of_rk4() {
+        let f = |s: [f64; 3]| [s[1].sin(), -s[0] * s[2], 0.3 * s[0] - s[1]];
+        let mut a = [0.3, -1.2, 2.5];
+        let mut b = a;
+        for _ in 0..500 {
+            a = rk4(a, 0.013, f);
+            b = rk4_staged(b, 0.013, |_, s| f(s));
+            assert_eq!(a.map(f64::to_bits), b.map(f64::to_bits));
+        }
     }
 
     #[test]

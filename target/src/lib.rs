@@ -22,8 +22,11 @@ pub fn initial_truth(spec: &TargetSpec, run_id: u64) -> TargetTruth {
     }
 }
 
-fn deriv(s: [f64; 3], speed: f64, turn_rate: f64, stages: &HeadingStages) -> [f64; 3] {
-    let (sb, cb) = stages.sin_cos(s[2]);
+/// d/dt of (x, y, β) at RK4 stage `stage`; the heading's (sin, cos) from `stages` (the
+/// turn rate is held, so the stage headings are its own).
+#[inline]
+fn deriv(stage: usize, speed: f64, turn_rate: f64, stages: &HeadingStages) -> [f64; 3] {
+    let (sb, cb) = stages.at_stage(stage);
     [speed * cb, speed * sb, turn_rate]
 }
 
@@ -34,7 +37,7 @@ pub fn step(truth: &TargetTruth, dt_s: f64, stamp_ns: u64) -> TargetTruth {
     let s0 = [truth.position_m[0], truth.position_m[1], truth.heading_rad];
     // One sin_cos for RK4's four stages (the turn rate is held; `HeadingStages`).
     let stages = HeadingStages::new(truth.heading_rad, turn, dt_s);
-    let s1 = lasso_core::integrate::rk4(s0, dt_s, |s| deriv(s, v, turn, &stages));
+    let s1 = lasso_core::integrate::rk4_staged(s0, dt_s, |k, _| deriv(k, v, turn, &stages));
     TargetTruth {
         header: Header::new(TARGET_ID, truth.header.run_id, truth.header.tick + 1, stamp_ns),
         position_m: [s1[0], s1[1]],

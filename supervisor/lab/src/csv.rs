@@ -79,7 +79,7 @@ pub fn row_fields(r: &TickRecord<'_>) -> Vec<String> {
         }
     }
     let d = &r.diag;
-    let y = d.y_x_m2.map_or(String::new(), |y| format!("{y}"));
+    let y = d.y_x_m2().map_or(String::new(), |y| format!("{y}"));
     for x in [
         r.truth.position_m[0],
         r.truth.position_m[1],
@@ -95,8 +95,8 @@ pub fn row_fields(r: &TickRecord<'_>) -> Vec<String> {
     }
     v.push(y);
     v.extend(d.chain_m.iter().map(|x| format!("{x}")));
-    v.push(format!("{}", d.r_1n_m));
-    v.push(format!("{}", d.theta_1n_rad.to_degrees()));
+    v.push(format!("{}", d.r_1n_m()));
+    v.push(format!("{}", d.theta_1n_rad().to_degrees()));
     let deg = 1f64.to_degrees();
     match r.estimate {
         Some(e) => {

@@ -68,8 +68,10 @@ impl Engine {
         let dt = self.scenario.scenario.dt_s;
         let mut referee = Referee::new(&self.scenario);
         let mut out = FusionOutput::empty();
-        let mut next: Vec<AgentState> = Vec::with_capacity(self.states.len());
+        let mut next: Vec<AgentState> = self.states.clone();
         let mut tracks: Vec<lasso_core::obstacle::TrackSnapshot> = Vec::new();
+        // The scan references' buffer, empty between ticks (see `recycle`).
+        let mut spare_refs: Vec<&'static LidarScan> = Vec::with_capacity(self.scans.len());
         let outcome = loop {
             if let Some(o) = referee.before_tick(self.tick, &self.states, &self.truth) {
                 break o;
@@ -82,7 +84,10 @@ impl Engine {
                     let _ = lasso_agent::scan_target(cfg, s, &self.truth, &self.obstacles, dt, 0, out);
                 }
             }
-            let scan_refs: Vec<&LidarScan> = if scanning { self.scans.iter().collect() } else { Vec::new() };
+            let mut scan_refs = recycle(std::mem::take(&mut spare_refs));
+            if scanning {
+                scan_refs.extend(self.scans.iter());
+            }
             let input = FusionInput {
                 tick: self.tick,
                 states: &self.states,
@@ -90,20 +95,21 @@ impl Engine {
                 scans: &scan_refs,
                 stamp_ns: 0,
             };
-            if let Err(e) = self.fusion.step_into(&input, &mut out) {
+            let stepped = self.fusion.step_into(&input, &mut out);
+            spare_refs = recycle(scan_refs);
+            if let Err(e) = stepped {
                 break Outcome::Diverged { reason: format!("fusion: {e}") };
             }
             tracks.clear();
             if self.lidar.is_some() {
                 tracks.extend(self.fusion.estimator().tracks().tracks().iter().map(|t| t.snapshot()));
             }
-            next.clear();
-            next.extend(
-                self.states
-                    .iter()
-                    .zip(&out.commands)
-                    .map(|(s, c)| lasso_agent::step(s, c, dt, &self.limits, 0)),
-            );
+            // Every agent has a command (fusion issues one per state, id order); each
+            // state is written in place.
+            next.truncate(out.commands.len().min(self.states.len()));
+            for ((s, c), n) in self.states.iter().zip(&out.commands).zip(next.iter_mut()) {
+                lasso_agent::kinematics::step_into(s, c, dt, &self.limits, 0, n);
+            }
             let ended = referee.tick(
                 self.tick,
                 &self.states,
@@ -123,4 +129,13 @@ impl Engine {
         };
         referee.finish(&outcome, self.tick, &self.states, &self.truth)
     }
+}
+
+/// An empty vector of references with `v`'s allocation, for a new lifetime: the engine
+/// keeps one buffer of scan references from tick to tick although each tick's references
+/// borrow that tick's scans. The collect reuses the allocation (`Vec`'s in-place
+/// collection of a same-layout item); nothing is kept, since the filter takes no item.
+fn recycle<'a, 'b>(mut v: Vec<&'a LidarScan>) -> Vec<&'b LidarScan> {
+    v.clear();
+    v.into_iter().filter_map(|_| None).collect()
 }

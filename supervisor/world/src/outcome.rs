@@ -109,17 +109,54 @@ pub fn obstacle_clearance(
     obstacles: &[Obstacle],
     t_s: f64,
 ) -> Option<(f64, String, usize)> {
+    nearest_obstacle(states, obstacles, t_s).map(|(c, near, o)| (c, near_name(states, near), o))
+}
+
+/// [`obstacle_clearance`] with what is nearest as a [`Near`] (no name formatted, nothing
+/// allocated for a formation of up to [`INLINE_AGENTS`] agents: the referee asks twice a
+/// tick).
+fn nearest_obstacle(states: &[AgentState], obstacles: &[Obstacle], t_s: f64) -> Option<(f64, Near, usize)> {
     if obstacles.is_empty() {
         return None;
     }
-    let positions: Vec<_> = states.iter().map(|s| s.position()).collect();
-    lasso_core::obstacle::nearest(&positions, obstacles, t_s).map(|(c, near, o)| {
-        let what = match near {
-            Near::Agent(i) => format!("agent {}", states[i - 1].agent_id()),
-            Near::Link(i) => format!("link ({}, {})", states[i - 1].agent_id(), states[i].agent_id()),
-        };
-        (c, what, o)
-    })
+    if states.len() <= INLINE_AGENTS {
+        let mut positions = [lasso_core::Vec2::default(); INLINE_AGENTS];
+        for (p, s) in positions.iter_mut().zip(states) {
+            *p = s.position();
+        }
+        lasso_core::obstacle::nearest(&positions[..states.len()], obstacles, t_s)
+    } else {
+        let positions: Vec<_> = states.iter().map(|s| s.position()).collect();
+        lasso_core::obstacle::nearest(&positions, obstacles, t_s)
+    }
+}
+
+/// Formations up to this size take their positions on the stack.
+const INLINE_AGENTS: usize = 16;
+
+/// `agent 3` or `link (2, 3)`, by the agents' ids.
+fn near_name(states: &[AgentState], near: Near) -> String {
+    match near {
+        Near::Agent(i) => format!("agent {}", states[i - 1].agent_id()),
+        Near::Link(i) => format!("link ({}, {})", states[i - 1].agent_id(), states[i].agent_id()),
+    }
+}
+
+/// The smallest clearance to an obstacle at `t_s` ([`obstacle_clearance`]'s first value),
+/// m; None without obstacles.
+pub fn min_obstacle_clearance(states: &[AgentState], obstacles: &[Obstacle], t_s: f64) -> Option<f64> {
+    nearest_obstacle(states, obstacles, t_s).map(|(c, _, _)| c)
+}
+
+/// A bound such that `x >= bound` implies `√x > limit` for the correctly rounded square
+/// root, so that a caller comparing √x with `limit` can skip the root. `bound` = limit²
+/// (1 + 8ε) rounded is at least limit² (1 + 5ε), so √x ≥ limit (1 + 2.5ε), above limit
+/// by more than half an ulp of it: √x rounds above limit. NaN (no x passes) where that
+/// argument needs care: a limit below 1e-150 (limit² may underflow) or not finite, or a
+/// bound that overflows.
+fn square_bound(limit: f64) -> f64 {
+    let bound = limit * limit * (1.0 + 8.0 * f64::EPSILON);
+    if limit >= 1e-150 && bound.is_finite() { bound } else { f64::NAN }
 }
 
 /// Checks the world at the end of a step (time `t_s`), in this order: divergence of a
@@ -149,23 +186,37 @@ pub fn check_world(
     if !truth.position_m.iter().all(|v| v.is_finite()) {
         return Some(Outcome::Diverged { reason: "target: non-finite state".into() });
     }
+    // A pair or an agent far beyond the distance that decides needs no square root: its
+    // squared distance at or above `square_bound` of that distance means the verdict is
+    // "no" ([`square_bound`]); otherwise the plain test, with the same bits, decides.
+    let sep2 = square_bound(min_separation_m);
     for (i, a) in states.iter().enumerate() {
         for b in &states[i + 1..] {
-            let d = (b.position() - a.position()).norm();
+            let d2 = (b.position() - a.position()).norm_sq();
+            if d2 >= sep2 {
+                continue;
+            }
+            let d = d2.sqrt();
             if d < min_separation_m {
                 return Some(Outcome::AgentCollision { agents: [a.agent_id(), b.agent_id()], distance_m: d });
             }
         }
     }
-    if let Some((c, what, obstacle)) = obstacle_clearance(states, obstacles, t_s)
+    if let Some((c, near, obstacle)) = nearest_obstacle(states, obstacles, t_s)
         && c <= 0.0
     {
-        return Some(Outcome::ObstacleCollision { what, obstacle, depth_m: -c });
+        return Some(Outcome::ObstacleCollision { what: near_name(states, near), obstacle, depth_m: -c });
     }
     let centre = truth.position();
     // The formation's ends: agents 1 and n, or the first and last survivor (degrade mode).
     let ends = [states.first(), states.last()].map(|s| s.map(|s| s.agent_id()));
-    states.iter().find(|s| (s.position() - centre).norm() <= truth.radius_m + reach_m).map(|s| {
+    let touch_m = truth.radius_m + reach_m;
+    let touch2 = square_bound(touch_m);
+    let touches = |s: &&AgentState| {
+        let d2 = (s.position() - centre).norm_sq();
+        !(d2 >= touch2) && d2.sqrt() <= touch_m
+    };
+    states.iter().find(touches).map(|s| {
         let poly: Vec<_> = states.iter().map(|s| s.position()).collect();
         Outcome::Contact {
             agent: s.agent_id(),

@@ -3,7 +3,7 @@
 //! messages, so their summaries (and trajectory hashes) agree bit for bit.
 
 use crate::diagnostics::Diagnostics;
-use crate::outcome::{Outcome, check_commands, check_world, obstacle_clearance};
+use crate::outcome::{Outcome, check_commands, check_world, min_obstacle_clearance};
 use crate::summary::{RunSummary, SummaryBuilder};
 use crate::tick::TickRecord;
 use lasso_core::messages::{AgentState, Command, Estimate, Phase, TargetTruth};
@@ -23,6 +23,9 @@ pub struct Referee {
     /// The smallest clearance to an obstacle so far, m (SPEC §13); None without obstacles.
     min_clearance_m: Option<f64>,
     summary: SummaryBuilder,
+    /// The previous tick's chain lengths, handed back to [`Diagnostics::of_reusing`] so a
+    /// tick allocates nothing.
+    spare_chain: Vec<f64>,
     started: Instant,
 }
 
@@ -48,6 +51,7 @@ impl Referee {
                 scenario.n_agents(),
                 sensing,
             ),
+            spare_chain: Vec::with_capacity(scenario.n_agents().saturating_sub(1)),
             started: Instant::now(),
         }
     }
@@ -88,7 +92,8 @@ impl Referee {
         observe: &mut dyn FnMut(&TickRecord<'_>),
     ) -> Option<Outcome> {
         let phase = commands.first().and_then(|c| Phase::from_wire(c.phase)).unwrap_or(Phase::Caging);
-        let diag = Diagnostics::of(states, truth, &self.lambda);
+        let chain = std::mem::take(&mut self.spare_chain);
+        let diag = Diagnostics::of_reusing(states, truth, &self.lambda, chain);
         let rec = TickRecord {
             nees: crate::tick::nees_of(estimate, &diag),
             tick,
@@ -105,6 +110,7 @@ impl Referee {
         self.summary.add(&rec);
         self.note_clearance(states, rec.t_s);
         observe(&rec);
+        self.spare_chain = rec.diag.chain_m;
         check_commands(states, commands)
     }
 
@@ -126,7 +132,7 @@ impl Referee {
     }
 
     fn note_clearance(&mut self, states: &[AgentState], t_s: f64) {
-        if let Some((c, _, _)) = obstacle_clearance(states, &self.obstacles, t_s) {
+        if let Some(c) = min_obstacle_clearance(states, &self.obstacles, t_s) {
             self.min_clearance_m = Some(self.min_clearance_m.map_or(c, |m| m.min(c)));
         }
     }

@@ -370,14 +370,14 @@ pub fn write_mcap(rec: &Recording, path: &Path) -> Result<(), ExportError> {
         let diag = DiagnosticsMsg {
             phase: phase.into(),
             x_m: [d.x.x, d.x.y],
-            y_x_m2: d.y_x_m2,
+            y_x_m2: d.y_x_m2(),
             r_x_m: d.rel_x.r_m,
             theta_x_rad: d.rel_x.theta_rad,
             v_r_x_mps: d.rel_x.v_r_mps,
             v_theta_x_mps: d.rel_x.v_theta_mps,
             chain_m: d.chain_m.clone(),
-            r_1n_m: d.r_1n_m,
-            theta_1n_rad: d.theta_1n_rad,
+            r_1n_m: d.r_1n_m(),
+            theta_1n_rad: d.theta_1n_rad(),
         };
         out.write("/diagnostics", "lasso.Diagnostics", ns, &stamped(k, t, &diag)).map_err(merr)?;
         for (i, o) in obstacles.iter().enumerate() {

@@ -96,12 +96,12 @@ impl Histories {
             h.target_heading_deg.push(r.truth.heading_rad.to_degrees());
             h.target_speed_mps.push(r.truth.speed_mps);
             h.target_radius_m.push(r.truth.radius_m);
-            h.y_x_m2.push(r.diag.y_x_m2.unwrap_or(f64::NAN));
+            h.y_x_m2.push(r.diag.y_x_m2().unwrap_or(f64::NAN));
             h.rel_x.push(r.diag.rel_x);
             for (c, v) in h.chain_m.iter_mut().zip(&r.diag.chain_m) {
                 c.push(*v);
             }
-            h.theta_1n_deg.push(r.diag.theta_1n_rad.to_degrees());
+            h.theta_1n_deg.push(r.diag.theta_1n_rad().to_degrees());
             h.estimate.push(frame.estimate);
             h.tracks.push(frame.tracks.clone());
             if h.grip_start_s.is_none() && r.phase == lasso_core::messages::Phase::Gripping {
