@@ -91,6 +91,37 @@ fn the_agent_and_target_steps_and_the_lidar_scan_allocate_nothing() {
     assert!(scan.n_points > 0, "the scan saw the target");
 }
 
+/// Issue 12: the in-process engine's tick (scans, fusion, the agents' and target's steps,
+/// the referee with its diagnostics, NEES and summary) allocates nothing once warm, on
+/// scan ticks and between them, caging and gripping, with and without obstacles (the
+/// campaign's loop). Counted between consecutive calls of the observer, from tick 50 on.
+#[test]
+fn an_engine_tick_allocates_nothing_once_warm() {
+    for file in ["thesis-lidar.toml", "thesis-lidar-obstacles.toml", "clutter.toml", "thesis.toml"] {
+        let s = common::scenario_file(file);
+        let grip_tick = s.tick_at(s.guidance.t_grip_s);
+        let mut last: Option<u64> = None;
+        let mut counted = 0u64;
+        let mut allocated = Vec::new();
+        let summary = lasso_world::Engine::new(&s, 1).run(|r| {
+            let now = allocations().unwrap();
+            if r.tick > 50
+                && let Some(before) = last
+            {
+                counted += 1;
+                if now != before {
+                    allocated.push((r.tick, now - before));
+                }
+            }
+            // The count after the observer's own work (none), for the next tick.
+            last = Some(allocations().unwrap());
+        });
+        assert!(counted > grip_tick.saturating_sub(50), "{file}: {counted} ticks counted");
+        assert_eq!(summary.outcome, "contact", "{file}");
+        assert!(allocated.is_empty(), "{file}: (tick, allocations) {allocated:?}");
+    }
+}
+
 /// Issue 10 item 3: the real-time fusion process calls `Fusion::step_into` with one output
 /// reused every period; once warm (the first step sizes every workspace and sets the rest
 /// lengths, the first scan tick initialises the filter) a step allocates nothing — on scan

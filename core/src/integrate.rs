@@ -16,12 +16,15 @@ pub fn rk4_staged<const N: usize>(
     dt_s: f64,
     f: impl Fn(usize, [f64; N]) -> [f64; N],
 ) -> [f64; N] {
+    // dt/6 first: a division (about 15 cycles), whose quotient the last line waits for when
+    // it is issued there; here it runs while the stages are evaluated (the same value).
+    let sixth = dt_s / 6.0;
     let add = |s: [f64; N], k: [f64; N], h: f64| std::array::from_fn(|i| s[i] + h * k[i]);
     let k1 = f(0, s0);
     let k2 = f(1, add(s0, k1, dt_s / 2.0));
     let k3 = f(1, add(s0, k2, dt_s / 2.0));
     let k4 = f(2, add(s0, k3, dt_s));
-    std::array::from_fn(|i| s0[i] + dt_s / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]))
+    std::array::from_fn(|i| s0[i] + sixth * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]))
 }
 
 /// The (sin, cos) of a heading at RK4's stages when it turns at a rate held over the step

@@ -135,6 +135,7 @@ impl Engine {
 /// keeps one buffer of scan references from tick to tick although each tick's references
 /// borrow that tick's scans. The collect reuses the allocation (`Vec`'s in-place
 /// collection of a same-layout item); nothing is kept, since the filter takes no item.
+#[inline]
 fn recycle<'a, 'b>(mut v: Vec<&'a LidarScan>) -> Vec<&'b LidarScan> {
     v.clear();
     v.into_iter().filter_map(|_| None).collect()

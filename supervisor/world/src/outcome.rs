@@ -278,3 +278,85 @@ mod check_commands_tests {
         assert!(refused[0] > 0 && refused[1] > 0, "{refused:?}");
     }
 }
+
+#[cfg(test)]
+mod check_world_tests {
+    use super::*;
+    use lasso_core::messages::Header;
+
+    /// The verdicts as they were computed before the square-root-free tests: collision
+    /// distance by `norm` (< the separation), contact by `norm` (≤ R + reach).
+    fn verdict_with_sqrt(
+        states: &[AgentState],
+        truth: &TargetTruth,
+        reach: f64,
+        sep: f64,
+    ) -> Option<Outcome> {
+        for (i, a) in states.iter().enumerate() {
+            for b in &states[i + 1..] {
+                let d = (b.position() - a.position()).norm();
+                if d < sep {
+                    return Some(Outcome::AgentCollision {
+                        agents: [a.agent_id(), b.agent_id()],
+                        distance_m: d,
+                    });
+                }
+            }
+        }
+        let centre = truth.position();
+        let ends = [states.first(), states.last()].map(|s| s.map(|s| s.agent_id()));
+        states.iter().find(|s| (s.position() - centre).norm() <= truth.radius_m + reach).map(|s| {
+            let poly: Vec<_> = states.iter().map(|s| s.position()).collect();
+            Outcome::Contact {
+                agent: s.agent_id(),
+                by_end_agent: ends.contains(&Some(s.agent_id())),
+                caged: point_in_polygon(centre, &poly),
+            }
+        })
+    }
+
+    #[test]
+    fn the_square_root_free_checks_give_the_verdicts_of_the_plain_ones_at_their_edges() {
+        let near = |x: f64| (-3i64..=3).map(move |k| f64::from_bits((x.to_bits() as i64 + k) as u64));
+        let agent = |id: u32, x: f64, y: f64| AgentState {
+            header: Header::new(id, 1, 0, 0),
+            position_m: [x, y],
+            speed_mps: 1.0,
+            ..AgentState::default()
+        };
+        let mut seen = [0usize; 3];
+        for &limit in
+            &[0.0, 1e-200, 1e-150, 0.3, 1.0, 2.0, 2.5, 7.3, 1e100, 1e160, f64::INFINITY, -1.0, f64::NAN]
+        {
+            let mut distances: Vec<f64> = vec![0.0, 1e-200, 0.1, 1.0, 3.0, 1e200, f64::MAX];
+            if limit.is_finite() && limit > 0.0 {
+                for k in [1.0, 1.0 / 3.0, 0.6, 0.8, 2f64.sqrt() / 2.0] {
+                    distances.extend(near(limit * k));
+                    distances.extend(near(limit / k));
+                }
+            }
+            for &d in &distances {
+                for &(cx, cy) in &[(1.0, 0.0), (0.6, 0.8), (0.28, 0.96)] {
+                    // Collisions: two agents d·(cx, cy) apart, the target far away.
+                    let far = TargetTruth { position_m: [1e6, 1e6], radius_m: 1.0, ..TargetTruth::default() };
+                    let pair = [agent(1, 0.0, 0.0), agent(2, d * cx, d * cy)];
+                    let want = verdict_with_sqrt(&pair, &far, 0.0, limit);
+                    assert_eq!(check_world(&pair, &far, 0.0, limit, &[], 0.0), want, "pair {d} {limit}");
+                    seen[usize::from(want.is_some())] += 1;
+                    // Contact: one agent d·(cx, cy) from a target of radius limit − 0.25.
+                    let target = TargetTruth {
+                        position_m: [0.0, 0.0],
+                        radius_m: limit - 0.25,
+                        ..TargetTruth::default()
+                    };
+                    let one = [agent(1, d * cx, d * cy)];
+                    let want = verdict_with_sqrt(&one, &target, 0.25, 0.0);
+                    assert_eq!(check_world(&one, &target, 0.25, 0.0, &[], 0.0), want, "touch {d} {limit}");
+                    seen[2] += usize::from(want.is_some());
+                }
+            }
+        }
+        // Each verdict occurs, so both paths are seen.
+        assert!(seen.iter().all(|&n| n > 0), "{seen:?}");
+    }
+}
