@@ -136,7 +136,9 @@ impl Engine {
 /// borrow that tick's scans. The collect reuses the allocation (`Vec`'s in-place
 /// collection of a same-layout item); nothing is kept, since the filter takes no item.
 #[inline]
-fn recycle<'a, 'b>(mut v: Vec<&'a LidarScan>) -> Vec<&'b LidarScan> {
+// `filter` would keep the old lifetime: the `None` of `filter_map` is what changes it.
+#[allow(clippy::unnecessary_filter_map)]
+fn recycle<'b>(mut v: Vec<&LidarScan>) -> Vec<&'b LidarScan> {
     v.clear();
     v.into_iter().filter_map(|_| None).collect()
 }

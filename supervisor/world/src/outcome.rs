@@ -214,7 +214,8 @@ pub fn check_world(
     let touch2 = square_bound(touch_m);
     let touches = |s: &&AgentState| {
         let d2 = (s.position() - centre).norm_sq();
-        !(d2 >= touch2) && d2.sqrt() <= touch_m
+        let beyond = d2 >= touch2;
+        !beyond && d2.sqrt() <= touch_m
     };
     states.iter().find(touches).map(|s| {
         let poly: Vec<_> = states.iter().map(|s| s.position()).collect();
