@@ -542,13 +542,40 @@ impl Half {
         [fc, fs[0], fs[1], fs[2]]
     }
 
+    /// [`Half::finish_back`], or its reference [`Half::finish_back_in_place`] if `reference`.
+    #[inline(always)]
+    fn finish_back_of(&mut self, reference: bool) {
+        if reference { self.finish_back_in_place() } else { self.finish_back() }
+    }
+
     /// Sizes the multipliers of `back` (each written by `back` before `finish_back` reads it).
     fn start_back(&mut self) {
         self.f.resize(self.own + REFLECTOR, 0.0);
     }
 
-    /// w⁰ + Σ f_c u_c in one pass, after `back` has run for every own column.
+    /// w⁰ + Σ f_c u_c in one pass, after `back` has run for every own column. Rows c … c + 4
+    /// of w are carried in registers from column to column (row c is final after column c,
+    /// which the later columns do not reach; row c + 5 is loaded untouched): each row gets
+    /// the same additions in the same order (c ascending) as in place, so the same bits,
+    /// without the store-to-load chain through memory of updating overlapping windows in
+    /// place (the reference: [`Half::finish_back_in_place`]).
     fn finish_back(&mut self) {
+        let own = self.own;
+        let (band, refl, f) = (&self.band[..own], &self.refl[..own], &self.f[..own]);
+        let w = &mut self.w[REFLECTOR..REFLECTOR + own + REFLECTOR];
+        let mut y: [f64; REFLECTOR] = w[..REFLECTOR].try_into().expect("5 entries");
+        for (c, ((b, r), &fc)) in band.iter().zip(refl).zip(f).enumerate() {
+            y[0] += fc * r[0];
+            y[1..].iter_mut().zip(&b[DIAG + 1..]).for_each(|(yi, ui)| *yi += fc * ui);
+            w[c] = y[0];
+            y = [y[1], y[2], y[3], y[4], w[c + REFLECTOR]];
+        }
+        w[own..own + REFLECTOR - 1].copy_from_slice(&y[..REFLECTOR - 1]);
+    }
+
+    /// [`Half::finish_back`] updating w in place, window by window: the reference path
+    /// (`StructuredWorkspace::scalar`), for the tests that compare the two to the bit.
+    fn finish_back_in_place(&mut self) {
         let w = &mut self.w[..];
         for (c, ((b, r), &fc)) in self.band.iter().zip(&self.refl).zip(self.f.iter()).enumerate() {
             let y = five(w, REFLECTOR + c);
@@ -628,6 +655,7 @@ fn final_stage<const ROWS: usize, const COLS: usize>(
     left: &Half,
     right: &Half,
     split: bool,
+    reference: bool,
 ) -> [f64; FINAL_ROWS] {
     // The final stage's rows of Rᵀ: each column's R entries in the halves' own rows,
     // then R₂ᵀ, lower triangular.
@@ -636,8 +664,13 @@ fn final_stage<const ROWS: usize, const COLS: usize>(
     let first = rhs.len() - cols;
     let seps = cols - 2;
     let mut z = [0.0; FINAL_ROWS];
-    let border_l = left.border_dot();
-    let border_r = if split { right.border_dot() } else { [0.0; 2] };
+    let [border_l, border_r] = if !split {
+        [left.border_dot(), [0.0; 2]]
+    } else if reference {
+        [left.border_dot(), right.border_dot()]
+    } else {
+        border_dots(left, right)
+    };
     for j in 0..cols {
         let mut s = rhs[first + j];
         if j < seps {
@@ -658,6 +691,26 @@ fn final_stage<const ROWS: usize, const COLS: usize>(
         z[j + 1..rows].iter_mut().zip(tail).for_each(|(zi, ui)| *zi += f * ui);
     }
     z
+}
+
+/// [`Half::border_dot`] of both halves in one loop: each half's two sums in its own row
+/// order from −0.0, as two calls give them (the same bits), the two halves' chains of
+/// additions interleaved (`reference` in [`final_stage`] takes the two calls).
+#[inline(always)]
+fn border_dots(left: &Half, right: &Half) -> [[f64; 2]; 2] {
+    let (own_l, own_r) = (left.own, right.own);
+    let rows_l = left.border[..own_l].iter().zip(&left.w[REFLECTOR..REFLECTOR + own_l]);
+    let rows_r = right.border[..own_r].iter().zip(&right.w[REFLECTOR..REFLECTOR + own_r]);
+    let (mut sl, mut sr) = ([-0.0f64; 2], [-0.0f64; 2]);
+    let add = |s: [f64; 2], b: &[f64; 2], z: f64| [s[0] + b[0] * z, s[1] + b[1] * z];
+    let (mut rows_l, mut rows_r) = (rows_l.fuse(), rows_r.fuse());
+    for ((bl, &zl), (br, &zr)) in (&mut rows_l).zip(&mut rows_r) {
+        sl = add(sl, bl, zl);
+        sr = add(sr, br, zr);
+    }
+    sl = rows_l.fold(sl, |s, (b, &z)| add(s, b, z));
+    sr = rows_r.fold(sr, |s, (b, &z)| add(s, b, z));
+    [sl, sr]
 }
 
 /// The local row of the right half that holds global unknown `g` (and back: the map is its
@@ -696,8 +749,9 @@ pub struct StructuredWorkspace {
     link_inv: Vec<f64>,
     /// The buffers of [`solve_banded`] (the released graph's solve).
     banded: BandedWorkspace,
-    /// Take the scalar path where the two-lane one exists (`lanes`): the reference, for
-    /// the tests that compare the two to the bit.
+    /// Take the reference path where a faster one exists (the scalar path where the
+    /// two-lane one exists, `lanes`; the in-place `finish_back`, the separate residual
+    /// loops): for the tests that compare the two to the bit.
     scalar: bool,
 }
 
@@ -772,9 +826,17 @@ impl StructuredWorkspace {
             }
         }
         let z = if self.split {
-            final_stage::<FINAL_ROWS, FINAL_COLS>(&self.fin, &self.fin_refl, rhs, left, right, true)
+            final_stage::<FINAL_ROWS, FINAL_COLS>(
+                &self.fin,
+                &self.fin_refl,
+                rhs,
+                left,
+                right,
+                true,
+                self.scalar,
+            )
         } else {
-            final_stage::<LEFTOVER, 2>(&self.fin, &self.fin_refl, rhs, left, right, false)
+            final_stage::<LEFTOVER, 2>(&self.fin, &self.fin_refl, rhs, left, right, false, self.scalar)
         };
         left.w[p + own_l..p + own_l + LEFTOVER].copy_from_slice(&z[..LEFTOVER]);
         // Then each half's reflectors in reverse order: interleaved too.
@@ -791,14 +853,14 @@ impl StructuredWorkspace {
                 fl = left.back(c, fl);
                 fr = right.back(c, fr);
             }
-            right.finish_back();
+            right.finish_back_of(self.scalar);
         } else {
             let mut f = [0.0; 4];
             for c in (0..own_l).rev() {
                 f = left.back(c, f);
             }
         }
-        left.finish_back();
+        left.finish_back_of(self.scalar);
     }
 
     /// The halves' solution in U's order, into `out` (2n).
@@ -1038,7 +1100,7 @@ pub fn solve_structured(
     ws.substitute(&rhs);
     ws.rhs = rhs;
     ws.gather(n, u);
-    let (mut res2, y2) = residual_norms(sys, u);
+    let (mut res2, y2) = residual_norms(sys, u, ws.scalar);
     // Iterative refinement with the same factors, as the SVD path does, where the first
     // solution needs it: the residual of the normalised rows (in slot order, computed only
     // here), solved again, added.
@@ -1051,7 +1113,7 @@ pub fn solve_structured(
         ws.gather(n, &mut corr);
         u.iter_mut().zip(&corr).for_each(|(ui, di)| *ui += di);
         ws.corr = corr;
-        res2 = residual_norms(sys, u).0;
+        res2 = residual_norms(sys, u, ws.scalar).0;
     }
     accept(res2, y2, u)
 }
@@ -1063,7 +1125,38 @@ pub fn solve_structured(
 /// of squares), which can move a verdict only for a residual within rounding of
 /// [`REFINE_ABOVE`] or [`RESIDUAL_TOLERANCE`] — thresholds that are decades apart from
 /// rounding level for every system either accepts.
-fn residual_norms(sys: &BorderedSystem, u: &[f64]) -> (f64, f64) {
+///
+/// The cone row's dot product runs in the links' loop (its entries 0 … 2n − 4 beside link
+/// 0 … 2n − 4, the last three after): each of the three sums keeps its order (links in
+/// graph order, the cone's entries in index order from −0.0 as `Iterator::sum`), only the
+/// chains of additions are interleaved, so the same bits as the separate loops
+/// ([`residual_norms_separate`], the reference path).
+fn residual_norms(sys: &BorderedSystem, u: &[f64], reference: bool) -> (f64, f64) {
+    if reference {
+        return residual_norms_separate(sys, u);
+    }
+    let m = sys.links.len().min(sys.cone.len()).min(u.len());
+    let (mut res2, mut y2, mut dot) = (0.0, 0.0, -0.0);
+    for (p, (a, b)) in sys.links.iter().zip(sys.cone[..m].iter().zip(&u[..m])) {
+        let res = p.rhs - pair_dot(p, u);
+        (res2, y2) = (res2 + res * res, y2 + p.rhs * p.rhs);
+        dot += a * b;
+    }
+    for p in &sys.links[m..] {
+        let res = p.rhs - pair_dot(p, u);
+        (res2, y2) = (res2 + res * res, y2 + p.rhs * p.rhs);
+    }
+    for (a, b) in sys.cone[m..].iter().zip(&u[m..]) {
+        dot += a * b;
+    }
+    let cone = sys.cone_rhs - dot;
+    let open = sys.open_end.rhs - pair_dot(&sys.open_end, u);
+    let rhs2 = sys.cone_rhs * sys.cone_rhs + sys.open_end.rhs * sys.open_end.rhs;
+    (res2 + cone * cone + open * open, y2 + rhs2)
+}
+
+/// [`residual_norms`] as separate loops, the links' then the cone's (the reference path).
+fn residual_norms_separate(sys: &BorderedSystem, u: &[f64]) -> (f64, f64) {
     let (mut res2, mut y2) = (0.0, 0.0);
     for p in &sys.links {
         let res = p.rhs - pair_dot(p, u);

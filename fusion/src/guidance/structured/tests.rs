@@ -484,3 +484,33 @@ proptest! {
         prop_assert_eq!(&scalar, &run(false), "n = {}", n);
     }
 }
+
+proptest! {
+    #![proptest_config(ProptestConfig {
+        cases: 40,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(43),
+        ..ProptestConfig::default()
+    })]
+
+    /// The residual check's norms (`residual_norms`): the cone's dot product in the links'
+    /// loop gives the separate loops' bits, for U the solution (residual at rounding level)
+    /// and U perturbed entry by entry (large residuals, every term of every sum non-zero).
+    #[test]
+    fn the_interleaved_residual_norms_give_the_separate_loops_bits(
+        c in case(3usize..=600),
+        perturb in proptest::collection::vec(-1.0f64..1.0, 16),
+    ) {
+        let sys = system(&c).unwrap();
+        let mut u = Vec::new();
+        let mut ws = StructuredWorkspace::default();
+        if solve_structured(&sys.rows, &mut ws, &mut u).is_err() {
+            u = vec![1.0; sys.rows.cone.len()];
+        }
+        let bits = |(a, b): (f64, f64)| (a.to_bits(), b.to_bits());
+        prop_assert_eq!(bits(residual_norms(&sys.rows, &u, false)), bits(residual_norms(&sys.rows, &u, true)));
+        for (k, v) in u.iter_mut().enumerate() {
+            *v += perturb[k % perturb.len()] * (1.0 + v.abs());
+        }
+        prop_assert_eq!(bits(residual_norms(&sys.rows, &u, false)), bits(residual_norms(&sys.rows, &u, true)));
+    }
+}
