@@ -713,6 +713,23 @@ fn border_dots(left: &Half, right: &Half) -> [[f64; 2]; 2] {
     [sl, sr]
 }
 
+/// The window of a link column (rows c − 5 … c + 4) of one half, for the link between
+/// local agents a and a + δ (δ = `delta`, 1 or 2; c = 2a + δ − 1) with coefficients `lo`
+/// (agent a) and `hi` (agent a + δ), scaled by `inv`: row 2a + k at window index 2a + k +
+/// [`DIAG`] − c, zeros elsewhere. The values the general assembly loop of
+/// [`solve_structured`] stores one by one into a cleared window (the reference path).
+#[inline(always)]
+fn link_window(delta: usize, lo: [f64; 2], hi: [f64; 2], inv: f64) -> [f64; WINDOW] {
+    let (a0, a1, b0, b1) = (lo[0] * inv, lo[1] * inv, hi[0] * inv, hi[1] * inv);
+    if delta == 1 {
+        // c = 2a: rows 2a … 2a + 3 at DIAG … DIAG + 3.
+        [0.0, 0.0, 0.0, 0.0, 0.0, a0, a1, b0, b1, 0.0]
+    } else {
+        // c = 2a + 1: rows 2a, 2a + 1 at DIAG − 1, DIAG; rows 2a + 4, 2a + 5 at DIAG + 3, DIAG + 4.
+        [0.0, 0.0, 0.0, 0.0, a0, a1, 0.0, 0.0, b0, b1]
+    }
+}
+
 /// The local row of the right half that holds global unknown `g` (and back: the map is its
 /// own inverse): agent j is local agent n − 1 − j, its (u_α, u_V) order kept.
 #[inline(always)]
@@ -969,6 +986,7 @@ pub fn solve_structured(
     // i < j = i + δ, is column 2i + δ − 1 of the left half if i < m (with agent i's
     // coefficients, and j's if j < m too), and column 2j' + δ − 1 of the right half, j' =
     // n − 1 − j, if j ≥ m; a link with both parts is a separator.
+    let reference = ws.scalar;
     let [left, right] = &mut ws.halves;
     for (e, p) in sys.links.iter().enumerate() {
         let (i, j) = (p.i.min(p.j), p.i.max(p.j));
@@ -980,39 +998,55 @@ pub fn solve_structured(
             return fail(sys, SolveError::ZeroRow { row: 1 + e });
         }
         let inv = ws.link_inv[e];
-        let (mut c_left, mut c_right) = (usize::MAX, usize::MAX);
-        if i < m {
-            let c = 2 * i + delta - 1;
-            // Cleared and written in place (a window built aside and copied would be read
-            // back by wide loads from narrow stores: a store-forwarding stall per link).
-            let col = &mut left.band[c];
-            *col = [0.0; WINDOW];
-            // Row 2·agent + k of column c sits at window index 2·agent + k + DIAG − c.
-            for (agent, coef) in [(p.i, p.coef_i), (p.j, p.coef_j)] {
-                if agent < m {
-                    col[2 * agent + DIAG - c] = coef[0] * inv;
-                    col[2 * agent + 1 + DIAG - c] = coef[1] * inv;
-                }
+        let slot = if !reference && (j < m || i >= m) {
+            // A link of one half (every link but the separators): its window built in
+            // registers and stored whole, the same values as the general path below
+            // writes (`link_window`).
+            let (ci, cj) = if p.i < p.j { (p.coef_i, p.coef_j) } else { (p.coef_j, p.coef_i) };
+            if j < m {
+                let c = 2 * i + delta - 1;
+                left.band[c] = link_window(delta, ci, cj, inv);
+                c
+            } else {
+                let c = 2 * (n - 1 - j) + delta - 1;
+                right.band[c] = link_window(delta, cj, ci, inv);
+                own_l + c
             }
-            c_left = c;
-        }
-        if j >= m {
-            let c = 2 * (n - 1 - j) + delta - 1;
-            let col = &mut right.band[c];
-            *col = [0.0; WINDOW];
-            for (agent, coef) in [(p.i, p.coef_i), (p.j, p.coef_j)] {
-                if agent >= m {
-                    let r = mirrored(n, 2 * agent);
-                    col[r + DIAG - c] = coef[0] * inv;
-                    col[r + 1 + DIAG - c] = coef[1] * inv;
+        } else {
+            let (mut c_left, mut c_right) = (usize::MAX, usize::MAX);
+            if i < m {
+                let c = 2 * i + delta - 1;
+                // Cleared and written in place (a window built aside and copied would be read
+                // back by wide loads from narrow stores: a store-forwarding stall per link).
+                let col = &mut left.band[c];
+                *col = [0.0; WINDOW];
+                // Row 2·agent + k of column c sits at window index 2·agent + k + DIAG − c.
+                for (agent, coef) in [(p.i, p.coef_i), (p.j, p.coef_j)] {
+                    if agent < m {
+                        col[2 * agent + DIAG - c] = coef[0] * inv;
+                        col[2 * agent + 1 + DIAG - c] = coef[1] * inv;
+                    }
                 }
+                c_left = c;
             }
-            c_right = c;
-        }
-        let slot = match (c_left != usize::MAX, c_right != usize::MAX) {
-            (true, true) => own_l + own_r + (c_left - own_l),
-            (true, false) => c_left,
-            _ => own_l + c_right,
+            if j >= m {
+                let c = 2 * (n - 1 - j) + delta - 1;
+                let col = &mut right.band[c];
+                *col = [0.0; WINDOW];
+                for (agent, coef) in [(p.i, p.coef_i), (p.j, p.coef_j)] {
+                    if agent >= m {
+                        let r = mirrored(n, 2 * agent);
+                        col[r + DIAG - c] = coef[0] * inv;
+                        col[r + 1 + DIAG - c] = coef[1] * inv;
+                    }
+                }
+                c_right = c;
+            }
+            match (c_left != usize::MAX, c_right != usize::MAX) {
+                (true, true) => own_l + own_r + (c_left - own_l),
+                (true, false) => c_left,
+                _ => own_l + c_right,
+            }
         };
         if ws.edge[slot] != usize::MAX {
             return fail(sys, SolveError::NotBanded { row: 1 + e });

@@ -31,37 +31,48 @@
 //! The scalar path stays the reference and the portable one (other targets, the unsplit
 //! factorisation, the right half's extra columns when n is odd).
 
-use super::{DIAG, Half, REFLECTOR};
+use super::{DIAG, Half, REFLECTOR, WINDOW};
 use crate::simd::F2;
 
-/// Entry `k` of column `c`'s window in both halves.
+/// Columns c … c + 4 of one half's band: the columns one step of `factor_halves` reads
+/// and writes, taken once per step as a fixed-size array (one bounds check per half and
+/// step; every index into it is then a constant the compiler checks at compile time).
+type Cols<'a> = &'a mut [[f64; WINDOW]; REFLECTOR];
+
+/// Columns c … c + 4 of `half`'s band ([`Cols`]).
 #[inline(always)]
-fn load(left: &Half, right: &Half, c: usize, k: usize) -> F2 {
-    F2::new(left.band[c][k], right.band[c][k])
+fn cols(half: &mut Half, c: usize) -> Cols<'_> {
+    (&mut half.band[c..c + REFLECTOR]).try_into().expect("5 columns")
 }
 
-/// Stores `v` into entry `k` of column `c`'s window of both halves.
+/// Entry `k` of column c + `j`'s window in both halves.
 #[inline(always)]
-fn store(left: &mut Half, right: &mut Half, c: usize, k: usize, v: F2) {
-    left.band[c][k] = v.left();
-    right.band[c][k] = v.right();
+fn load(left: &Cols<'_>, right: &Cols<'_>, j: usize, k: usize) -> F2 {
+    F2::new(left[j][k], right[j][k])
 }
 
-/// y ← (I + d u uᵀ) y on window entries `top … top + 5` of column `col`, both halves:
+/// Stores `v` into entry `k` of column c + `j`'s window of both halves.
+#[inline(always)]
+fn store(left: &mut Cols<'_>, right: &mut Cols<'_>, j: usize, k: usize, v: F2) {
+    left[j][k] = v.left();
+    right[j][k] = v.right();
+}
+
+/// y ← (I + d u uᵀ) y on window entries `top … top + 5` of column c + `j`, both halves:
 /// [`super::apply5`] (`FIVE`) or [`super::apply4`] (not `FIVE`) lane by lane.
 #[inline(always)]
 fn apply_col<const FIVE: bool>(
-    left: &mut Half,
-    right: &mut Half,
-    col: usize,
+    left: &mut Cols<'_>,
+    right: &mut Cols<'_>,
+    j: usize,
     top: usize,
     u: &[F2; 5],
     d: F2,
 ) {
-    let y: [F2; 5] = core::array::from_fn(|k| load(left, right, col, top + k));
+    let y: [F2; 5] = core::array::from_fn(|k| load(left, right, j, top + k));
     let y = apply::<FIVE>(u, d, y);
     for (k, &v) in y.iter().enumerate().take(if FIVE { 5 } else { 4 }) {
-        store(left, right, col, top + k, v);
+        store(left, right, j, top + k, v);
     }
 }
 
@@ -120,7 +131,6 @@ fn step<const FIVE: bool>(
     let beta = norm2.sqrt().negated_where_nonneg(x[0]);
     let u0 = x[0] - beta;
     let d = (beta * u0).recip_or_zero();
-    store(left, right, c, DIAG, beta);
     left.refl[c] = [u0.left(), d.left()];
     right.refl[c] = [u0.right(), d.right()];
     let inv = u0 * d;
@@ -129,16 +139,18 @@ fn step<const FIVE: bool>(
     let abs = beta.abs();
     *extremes = (abs.min_into(extremes.0), abs.max_into(extremes.1));
     let u = [u0, x[1], x[2], x[3], x[4]];
+    let (mut lc, mut rc) = (cols(left, c), cols(right, c));
+    store(&mut lc, &mut rc, 0, DIAG, beta);
     // Column c + 1 (Half::next), its rows c + 1 … c + 5 kept for the next step.
-    let y: [F2; 5] = core::array::from_fn(|k| load(left, right, c + 1, DIAG - 1 + k));
+    let y: [F2; 5] = core::array::from_fn(|k| load(&lc, &rc, 1, DIAG - 1 + k));
     let y = apply::<FIVE>(&u, d, y);
     for (k, &v) in y.iter().enumerate().take(if FIVE { 5 } else { 4 }) {
-        store(left, right, c + 1, DIAG - 1 + k, v);
+        store(&mut lc, &mut rc, 1, DIAG - 1 + k, v);
     }
-    let next = [y[1], y[2], y[3], y[4], load(left, right, c + 1, DIAG + 4)];
+    let next = [y[1], y[2], y[3], y[4], load(&lc, &rc, 1, DIAG + 4)];
     // The other columns with non-zeros in its rows, and the border (Half::rest).
     for k in 0..if FIVE { 3 } else { 2 } {
-        apply_col::<FIVE>(left, right, c + 2 + k, DIAG - 2 - k, &u, d);
+        apply_col::<FIVE>(&mut lc, &mut rc, 2 + k, DIAG - 2 - k, &u, d);
     }
     apply_border::<FIVE>(left, right, c, &u, d);
     next
