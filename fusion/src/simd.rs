@@ -11,8 +11,8 @@
 
 use core::arch::x86_64::{
     __m128d, _mm_add_pd, _mm_and_pd, _mm_andnot_pd, _mm_cmpge_pd, _mm_cmpgt_pd, _mm_cmpneq_pd, _mm_cvtsd_f64,
-    _mm_div_pd, _mm_loadu_pd, _mm_max_pd, _mm_min_pd, _mm_mul_pd, _mm_or_pd, _mm_set_pd, _mm_set1_pd,
-    _mm_setzero_pd, _mm_sqrt_pd, _mm_storeu_pd, _mm_sub_pd, _mm_unpackhi_pd, _mm_unpacklo_pd, _mm_xor_pd,
+    _mm_div_pd, _mm_loadu_pd, _mm_max_pd, _mm_min_pd, _mm_mul_pd, _mm_set_pd, _mm_set1_pd, _mm_setzero_pd,
+    _mm_sqrt_pd, _mm_storeu_pd, _mm_sub_pd, _mm_unpackhi_pd, _mm_unpacklo_pd, _mm_xor_pd,
 };
 use core::ops::{Add, Mul, Neg, Sub};
 
@@ -62,13 +62,16 @@ impl F2 {
     pub(crate) fn sqrt(self) -> Self {
         F2(unsafe { _mm_sqrt_pd(self.0) })
     }
-    /// −self where `x` ≥ 0 (ordered: false for a NaN, as `>=`), self elsewhere.
+    /// −self where `x` ≥ 0 (ordered: false for a NaN, as `>=`), self elsewhere: the sign
+    /// bit flipped by one `xorpd` with a mask made from `x` alone (the sign bit where `x` ≥
+    /// 0, zero elsewhere), so one operation after `self` is known (the two-lane
+    /// factorisation's chain: β = ∓‖x‖ right after the square root). Negation is exactly
+    /// the sign flip, as `-` is.
     #[inline(always)]
     pub(crate) fn negated_where_nonneg(self, x: F2) -> Self {
         F2(unsafe {
             let nonneg = _mm_cmpge_pd(x.0, _mm_setzero_pd());
-            let negated = _mm_xor_pd(self.0, _mm_set1_pd(-0.0));
-            _mm_or_pd(_mm_and_pd(nonneg, negated), _mm_andnot_pd(nonneg, self.0))
+            _mm_xor_pd(self.0, _mm_and_pd(nonneg, _mm_set1_pd(-0.0)))
         })
     }
     /// 1 / self where self ≠ 0 (true for a NaN, as `!=`), +0.0 elsewhere.
@@ -151,5 +154,26 @@ impl Neg for F2 {
     #[inline(always)]
     fn neg(self) -> F2 {
         F2(unsafe { _mm_xor_pd(self.0, _mm_set1_pd(-0.0)) })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::F2;
+
+    /// `negated_where_nonneg` against the scalar `if x >= 0.0 { -v } else { v }` to the bit,
+    /// lane by lane, on every pair of special and ordinary values (±0, ±1, ±∞, NaN, tiny).
+    #[test]
+    fn negated_where_nonneg_gives_the_scalar_select_s_bits() {
+        let values = [0.0, -0.0, 1.0, -1.0, f64::INFINITY, f64::NEG_INFINITY, f64::NAN, 5e-324, -2.5e-300];
+        for &v in &values {
+            for &x in &values {
+                for &(v2, x2) in &[(v, -x), (-v, x)] {
+                    let got = F2::new(v, v2).negated_where_nonneg(F2::new(x, x2)).to_array();
+                    let want = [if x >= 0.0 { -v } else { v }, if x2 >= 0.0 { -v2 } else { v2 }];
+                    assert_eq!(got.map(f64::to_bits), want.map(f64::to_bits), "v = {v}, x = {x}");
+                }
+            }
+        }
     }
 }

@@ -415,6 +415,8 @@ impl Half {
         // only, no clearing (a memset per array per step at n = 1024).
         self.refl.resize(own, [0.0; 2]);
         self.inv_diag.resize(own, 0.0);
+        // Written whole by `overlaps` (and the two-lane factorisation) before any read.
+        self.overlap.resize(own, [0.0; 4]);
         // The border's 2a rows are written whole by the assembly (the cone's value, the open
         // end's zero, then its two agents' entries); its padding is cleared.
         self.border.resize(2 * agents + REFLECTOR, [0.0; 2]);
@@ -586,7 +588,9 @@ impl Half {
 
     /// G_{c,k} = u_c[k..] · u_{c+k}[..5 − k] for k = 1 … 4: the overlaps of reflector c with
     /// the next four (zero past the last), for `back`.
-    fn overlaps(&mut self) {
+    /// Columns `first` … own − 1 only: the two-lane factorisation computes the ones before
+    /// (`lanes::overlaps_at`, the same bits).
+    fn overlaps(&mut self, first: usize) {
         let own = self.own;
         // u_c = (u₀, the tail) read in place (no copy of the reflectors); past the last own
         // column, zero.
@@ -613,8 +617,8 @@ impl Half {
         };
         self.overlap.resize(own, [0.0; 4]);
         // u_c … u_{c+4} carried along, one new one read per column.
-        let mut w = [u(0), u(1), u(2), u(3), u(4)];
-        for (c, o) in self.overlap.iter_mut().enumerate() {
+        let mut w = [u(first), u(first + 1), u(first + 2), u(first + 3), u(first + 4)];
+        for (c, o) in self.overlap.iter_mut().enumerate().skip(first) {
             *o = g(&w[0], &w[1], &w[2], &w[3], &w[4]);
             w = [w[1], w[2], w[3], w[4], u(c + 5)];
         }
@@ -626,10 +630,10 @@ impl Half {
 /// `x`. On x86-64 the two halves run in the two lanes of one SSE2 register (`lanes`, the
 /// same bits), unless `scalar`; elsewhere, and when `scalar`, the scalar path: the two
 /// chains interleaved column by column.
-fn factor_halves(left: &mut Half, right: &mut Half, scalar: bool) -> [f64; REFLECTOR] {
+fn factor_halves(left: &mut Half, right: &mut Half, scalar: bool) -> ([f64; REFLECTOR], usize) {
     #[cfg(target_arch = "x86_64")]
     if !scalar {
-        return lanes::factor_halves(left, right);
+        return (lanes::factor_halves(left, right), left.own - 4);
     }
     let _ = scalar;
     let (mut xl, mut xr) = (left.first(), right.first());
@@ -641,7 +645,7 @@ fn factor_halves(left: &mut Half, right: &mut Half, scalar: bool) -> [f64; REFLE
         left.rest(c, &ul, dl);
         right.rest(c, &ur, dr);
     }
-    xr
+    (xr, 0)
 }
 
 /// The final stage of [`StructuredWorkspace::substitute`] for a final stage of `ROWS` ×
@@ -1086,8 +1090,11 @@ pub fn solve_structured(
     }
     // Stage 1: Householder QR of each half's own links, the separators and the border
     // carried along; the two halves' chains are independent, and interleaved.
+    // The first column whose overlaps (`Half::overlaps`) are still to be computed.
+    let mut overlaps_done = 0;
     if split {
-        let mut xr = factor_halves(left, right, ws.scalar);
+        let (mut xr, done) = factor_halves(left, right, ws.scalar);
+        overlaps_done = done;
         for c in own_l..own_r {
             xr = right.factor(c, xr);
         }
@@ -1127,7 +1134,7 @@ pub fn solve_structured(
         return Err(SolveError::RankDeficient { rank, rows, sigma_ratio: d_min / d_max });
     }
     for h in &mut ws.halves[..1 + usize::from(split)] {
-        h.overlaps();
+        h.overlaps(overlaps_done);
     }
     // Rᵀ z = P Y by forward substitution, U = Q z (StructuredWorkspace::substitute).
     let rhs = std::mem::take(&mut ws.rhs);

@@ -156,23 +156,59 @@ fn step<const FIVE: bool>(
     next
 }
 
+/// [`super::Half::overlaps`] of column c of both halves, lane by lane (the same
+/// expression on the same values, so the same bits): G_{c,k} = u_c[k..] · u_{c+k}[..5 − k]
+/// from the factors of columns c … c + 4, which must all be own columns of both halves,
+/// already factored.
+#[inline(always)]
+fn overlaps_at(left: &mut Half, right: &mut Half, c: usize) {
+    let (lb, rb): (&[[f64; WINDOW]; REFLECTOR], &[[f64; WINDOW]; REFLECTOR]) = (
+        left.band[c..c + REFLECTOR].try_into().expect("5 columns"),
+        right.band[c..c + REFLECTOR].try_into().expect("5 columns"),
+    );
+    let (lr, rr): (&[[f64; 2]; REFLECTOR], &[[f64; 2]; REFLECTOR]) = (
+        left.refl[c..c + REFLECTOR].try_into().expect("5 reflectors"),
+        right.refl[c..c + REFLECTOR].try_into().expect("5 reflectors"),
+    );
+    // Entry j of u_{c+k}: u₀ from the reflector, the tail in place.
+    let u = |k: usize, j: usize| {
+        if j == 0 { F2::new(lr[k][0], rr[k][0]) } else { F2::new(lb[k][DIAG + j], rb[k][DIAG + j]) }
+    };
+    let a = |j: usize| u(0, j);
+    let g = [
+        (a(1) * u(1, 0) + a(2) * u(1, 1)) + (a(3) * u(1, 2) + a(4) * u(1, 3)),
+        (a(2) * u(2, 0) + a(3) * u(2, 1)) + a(4) * u(2, 2),
+        a(3) * u(3, 0) + a(4) * u(3, 1),
+        a(4) * u(4, 0),
+    ];
+    left.overlap[c] = g.map(F2::left);
+    right.overlap[c] = g.map(F2::right);
+}
+
 /// Stage 1 of the split factorisation for the left half's own columns 0 … own_l − 1 of
 /// both halves, side by side in the two lanes; returns the right half's next `x` (its
 /// column own_l's rows, for its remaining columns on the scalar path). The halves' d_min
 /// and d_max are updated as the scalar path updates them.
 pub(super) fn factor_halves(left: &mut Half, right: &mut Half) -> [f64; REFLECTOR] {
     let own = left.own;
-    debug_assert!(right.own >= own && own % 2 == 1);
+    debug_assert!(right.own >= own && own % 2 == 1 && own >= REFLECTOR);
     let (xl, xr) = (left.first(), right.first());
     let mut x: [F2; 5] = core::array::from_fn(|k| F2::new(xl[k], xr[k]));
     let mut extremes = (F2::new(left.d_min, right.d_min), F2::new(left.d_max, right.d_max));
     // Columns in pairs (chain link, then brace), the last one (own is odd, a chain link)
     // alone: the parity is then a constant in each step.
+    // The overlaps of column c − 4 and c − 3 (`overlaps_at`) ride along in the loop, off
+    // the chain of dependent operations, which leaves room for them.
     for c in (0..own - 1).step_by(2) {
         x = step::<false>(left, right, c, x, &mut extremes);
         x = step::<true>(left, right, c + 1, x, &mut extremes);
+        if c >= 4 {
+            overlaps_at(left, right, c - 4);
+            overlaps_at(left, right, c - 3);
+        }
     }
     x = step::<false>(left, right, own - 1, x, &mut extremes);
+    overlaps_at(left, right, own - 5);
     (left.d_min, right.d_min) = (extremes.0.left(), extremes.0.right());
     (left.d_max, right.d_max) = (extremes.1.left(), extremes.1.right());
     core::array::from_fn(|k| x[k].right())
