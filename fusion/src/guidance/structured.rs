@@ -218,16 +218,24 @@ fn pair_norm2(p: &PairRow) -> (f64, bool) {
 }
 
 /// The link rows' squared norms ([`pair_norm2`]) and 1 / their norms into `norm2` and
-/// `inv` (graph order); returns whether every coefficient and right side is finite. On
-/// x86-64 (unless `scalar`) two links at a time in the two lanes of one SSE2 register
-/// ([`link_norms_lanes`], the same bits); elsewhere one at a time.
-fn link_norms(links: &[PairRow], norm2: &mut Vec<f64>, inv: &mut Vec<f64>, scalar: bool) -> bool {
+/// `inv` (graph order), and the cone row's Σ v² (in index order): returns whether every
+/// link coefficient and right side is finite, the cone's Σ v², and whether every cone
+/// coefficient is finite. On x86-64 (unless `scalar`) two links at a time in the two lanes
+/// of one SSE2 register, two cone entries beside each pair ([`link_norms_lanes`], the
+/// same bits); elsewhere one at a time, the cone after.
+fn link_norms(
+    links: &[PairRow],
+    cone: &[f64],
+    norm2: &mut Vec<f64>,
+    inv: &mut Vec<f64>,
+    scalar: bool,
+) -> (bool, f64, bool) {
     // Every entry is written below before any read: resized only.
     norm2.resize(links.len(), 0.0);
     inv.resize(links.len(), 0.0);
     #[cfg(target_arch = "x86_64")]
     if !scalar {
-        return link_norms_lanes(links, norm2, inv);
+        return link_norms_lanes(links, cone, norm2, inv);
     }
     let _ = scalar;
     let mut finite = true;
@@ -236,7 +244,11 @@ fn link_norms(links: &[PairRow], norm2: &mut Vec<f64>, inv: &mut Vec<f64>, scala
         finite &= finite_row;
         (*n2, *iv) = (v, 1.0 / v.sqrt());
     }
-    finite
+    let (mut cone2, mut cone_finite) = (0.0, true);
+    for v in cone {
+        (cone2, cone_finite) = (cone2 + v * v, cone_finite & v.is_finite());
+    }
+    (finite, cone2, cone_finite)
 }
 
 /// [`link_norms`] two links at a time, lane by lane: each lane's Σ v² is [`pair_norm2`]'s
@@ -245,16 +257,33 @@ fn link_norms(links: &[PairRow], norm2: &mut Vec<f64>, inv: &mut Vec<f64>, scala
 /// coefficient and right side: each product is ±0 for a finite v and a NaN for ±∞ or a
 /// NaN, a sum of ±0 stays ±0 and a NaN stays a NaN, so the sum is 0 exactly when every
 /// value is finite (the conjunction of `is_finite`, as the scalar path takes it). The
-/// last link of an odd count runs the scalar code.
+/// last link of an odd count runs the scalar code. The cone's Σ v² is the scalar sum in
+/// index order, two entries per pair of links (its chain of additions, 3 cycles an entry,
+/// hidden under the pairs' square roots and divisions), the rest after.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-fn link_norms_lanes(links: &[PairRow], norm2: &mut [f64], inv: &mut [f64]) -> bool {
+fn link_norms_lanes(
+    links: &[PairRow],
+    cone: &[f64],
+    norm2: &mut [f64],
+    inv: &mut [f64],
+) -> (bool, f64, bool) {
     use crate::simd::F2;
     let zero = F2::splat(0.0);
     let mut nonfinite = zero;
     let mut pairs = links.chunks_exact(2);
     let mut out = norm2.chunks_exact_mut(2).zip(inv.chunks_exact_mut(2));
+    let mut cone_pairs = cone.chunks_exact(2);
+    let (mut cone2, mut cone_finite) = (0.0, true);
+    let mut add_cone = |v: &[f64]| {
+        for &v in v {
+            (cone2, cone_finite) = (cone2 + v * v, cone_finite & v.is_finite());
+        }
+    };
     for (pq, (n2, iv)) in (&mut pairs).zip(&mut out) {
+        if let Some(v) = cone_pairs.next() {
+            add_cone(v);
+        }
         let (p, q) = (&pq[0], &pq[1]);
         let a = F2::new(p.coef_i[0], q.coef_i[0]);
         let b = F2::new(p.coef_i[1], q.coef_i[1]);
@@ -274,7 +303,11 @@ fn link_norms_lanes(links: &[PairRow], norm2: &mut [f64], inv: &mut [f64]) -> bo
         let last = links.len() - 1;
         (norm2[last], inv[last]) = (v, 1.0 / v.sqrt());
     }
-    finite
+    for v in &mut cone_pairs {
+        add_cone(v);
+    }
+    add_cone(cone_pairs.remainder());
+    (finite, cone2, cone_finite)
 }
 
 /// y ← (I + d u uᵀ) y for the link block's 5-entry reflectors, the u₀-free sums first: the
@@ -659,7 +692,7 @@ fn final_stage<const ROWS: usize, const COLS: usize>(
     left: &Half,
     right: &Half,
     split: bool,
-    reference: bool,
+    borders: [[f64; 2]; 2],
 ) -> [f64; FINAL_ROWS] {
     // The final stage's rows of Rᵀ: each column's R entries in the halves' own rows,
     // then R₂ᵀ, lower triangular.
@@ -668,13 +701,7 @@ fn final_stage<const ROWS: usize, const COLS: usize>(
     let first = rhs.len() - cols;
     let seps = cols - 2;
     let mut z = [0.0; FINAL_ROWS];
-    let [border_l, border_r] = if !split {
-        [left.border_dot(), [0.0; 2]]
-    } else if reference {
-        [left.border_dot(), right.border_dot()]
-    } else {
-        border_dots(left, right)
-    };
+    let [border_l, border_r] = borders;
     for j in 0..cols {
         let mut s = rhs[first + j];
         if j < seps {
@@ -695,26 +722,6 @@ fn final_stage<const ROWS: usize, const COLS: usize>(
         z[j + 1..rows].iter_mut().zip(tail).for_each(|(zi, ui)| *zi += f * ui);
     }
     z
-}
-
-/// [`Half::border_dot`] of both halves in one loop: each half's two sums in its own row
-/// order from −0.0, as two calls give them (the same bits), the two halves' chains of
-/// additions interleaved (`reference` in [`final_stage`] takes the two calls).
-#[inline(always)]
-fn border_dots(left: &Half, right: &Half) -> [[f64; 2]; 2] {
-    let (own_l, own_r) = (left.own, right.own);
-    let rows_l = left.border[..own_l].iter().zip(&left.w[REFLECTOR..REFLECTOR + own_l]);
-    let rows_r = right.border[..own_r].iter().zip(&right.w[REFLECTOR..REFLECTOR + own_r]);
-    let (mut sl, mut sr) = ([-0.0f64; 2], [-0.0f64; 2]);
-    let add = |s: [f64; 2], b: &[f64; 2], z: f64| [s[0] + b[0] * z, s[1] + b[1] * z];
-    let (mut rows_l, mut rows_r) = (rows_l.fuse(), rows_r.fuse());
-    for ((bl, &zl), (br, &zr)) in (&mut rows_l).zip(&mut rows_r) {
-        sl = add(sl, bl, zl);
-        sr = add(sr, br, zr);
-    }
-    sl = rows_l.fold(sl, |s, (b, &z)| add(s, b, z));
-    sr = rows_r.fold(sr, |s, (b, &z)| add(s, b, z));
-    [sl, sr]
 }
 
 /// The window of a link column (rows c − 5 … c + 4) of one half, for the link between
@@ -828,7 +835,12 @@ impl StructuredWorkspace {
         }
         let [left, right] = &mut self.halves;
         let own_l = left.own;
-        // Rᵀ z = rhs on each half's own columns: two independent chains, interleaved.
+        // Rᵀ z = rhs on each half's own columns: two independent chains, interleaved. The
+        // border columns' dot products with z over the own rows (`Half::border_dot`) ride
+        // along: each half's two sums in row order from −0.0, z_k as it is made, so the
+        // same bits as the separate pass (which the reference path takes).
+        let add = |s: [f64; 2], b: [f64; 2], z: f64| [s[0] + b[0] * z, s[1] + b[1] * z];
+        let (mut sl, mut sr) = ([-0.0f64; 2], [-0.0f64; 2]);
         if self.split {
             let own_r = right.own;
             let (rhs_l, rhs_r) = (&rhs[..own_l], &rhs[own_l..own_l + own_r]);
@@ -836,28 +848,29 @@ impl StructuredWorkspace {
             for (k, (&yl, &yr)) in rhs_l.iter().zip(rhs_r).enumerate() {
                 zl = left.forward(k, yl, zl);
                 zr = right.forward(k, yr, zr);
+                sl = add(sl, left.border[k], zl[4]);
+                sr = add(sr, right.border[k], zr[4]);
             }
             for (k, &yr) in rhs_r.iter().enumerate().skip(own_l) {
                 zr = right.forward(k, yr, zr);
+                sr = add(sr, right.border[k], zr[4]);
             }
         } else {
             let mut z = [0.0; 5];
             for (k, &y) in rhs[..own_l].iter().enumerate() {
                 z = left.forward(k, y, z);
+                sl = add(sl, left.border[k], z[4]);
             }
         }
-        let z = if self.split {
-            final_stage::<FINAL_ROWS, FINAL_COLS>(
-                &self.fin,
-                &self.fin_refl,
-                rhs,
-                left,
-                right,
-                true,
-                self.scalar,
-            )
+        let borders = if self.scalar {
+            [left.border_dot(), if self.split { right.border_dot() } else { [0.0; 2] }]
         } else {
-            final_stage::<LEFTOVER, 2>(&self.fin, &self.fin_refl, rhs, left, right, false, self.scalar)
+            [sl, if self.split { sr } else { [0.0; 2] }]
+        };
+        let z = if self.split {
+            final_stage::<FINAL_ROWS, FINAL_COLS>(&self.fin, &self.fin_refl, rhs, left, right, true, borders)
+        } else {
+            final_stage::<LEFTOVER, 2>(&self.fin, &self.fin_refl, rhs, left, right, false, borders)
         };
         left.w[p + own_l..p + own_l + LEFTOVER].copy_from_slice(&z[..LEFTOVER]);
         // Then each half's reflectors in reverse order: interleaved too.
@@ -954,10 +967,14 @@ pub fn solve_structured(
     let fail =
         |sys: &BorderedSystem, e: SolveError| Err(if sys.all_finite() { e } else { SolveError::NonFinite });
     let tiny2 = f64::MIN_POSITIVE;
-    let (mut cone2, mut finite) = (0.0, sys.cone_rhs.is_finite());
-    for v in &sys.cone {
-        (cone2, finite) = (cone2 + v * v, finite & v.is_finite());
-    }
+    // The link rows' squared norms and 1 / their norms in a pass of their own, two links
+    // at a time on x86-64 (`link_norms`), the cone's Σ v² and finite check in it: in the
+    // assembly loop below, a square root and a division per link on the way to its
+    // window's stores held that loop up. (The compiler did not vectorise the earlier
+    // separate loop: scalar `sqrtsd` and `divsd`.)
+    let (links_finite, cone2, cone_finite) =
+        link_norms(&sys.links, &sys.cone, &mut ws.link_norm2, &mut ws.link_inv, ws.scalar);
+    let mut finite = sys.cone_rhs.is_finite() & cone_finite;
     if !finite {
         return Err(SolveError::NonFinite);
     }
@@ -981,11 +998,7 @@ pub fn solve_structured(
     ws.inv_norm.resize(rows, 0.0);
     ws.edge.clear();
     ws.edge.resize(links, usize::MAX);
-    // The link rows' squared norms and 1 / their norms in a pass of their own, two links
-    // at a time on x86-64 (`link_norms`): in the assembly loop below, a square root and a
-    // division per link on the way to its window's stores held that loop up. (The
-    // compiler did not vectorise the earlier separate loop: scalar `sqrtsd` and `divsd`.)
-    finite &= link_norms(&sys.links, &mut ws.link_norm2, &mut ws.link_inv, ws.scalar);
+    finite &= links_finite;
     // One pass over the link rows: norms, the finite check, the windows. Link (i, j),
     // i < j = i + δ, is column 2i + δ − 1 of the left half if i < m (with agent i's
     // coefficients, and j's if j < m too), and column 2j' + δ − 1 of the right half, j' =

@@ -419,21 +419,26 @@ proptest! {
     #[test]
     fn the_two_lane_link_norms_give_the_scalar_bits(
         rows in proptest::collection::vec(proptest::collection::vec(norm_value(), 5), 0..12),
+        cone_extra in 0usize..5,
     ) {
         let links: Vec<PairRow> = rows
             .iter()
             .enumerate()
             .map(|(e, v)| PairRow { i: e, j: e + 1, coef_i: [v[0], v[1]], coef_j: [v[2], v[3]], rhs: v[4] })
             .collect();
+        // The cone: the rows' values, 0 … 2 × the links + 4 of them (fewer, as many and more
+        // entries than the pairs of links take).
+        let cone: Vec<f64> = rows.iter().flatten().copied().take(2 * rows.len() + cone_extra).collect();
         let run = |scalar: bool| {
             let (mut norm2, mut inv) = (vec![7.0; 3], Vec::new());
-            let finite = link_norms(&links, &mut norm2, &mut inv, scalar);
+            let (finite, cone2, cone_finite) = link_norms(&links, &cone, &mut norm2, &mut inv, scalar);
             let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-            (finite, bits(&norm2), bits(&inv))
+            (finite, bits(&norm2), bits(&inv), cone2.to_bits(), cone_finite)
         };
         let expected_finite = rows.iter().flatten().all(|v| v.is_finite());
         let scalar = run(true);
         prop_assert_eq!(scalar.0, expected_finite);
+        prop_assert_eq!(scalar.4, cone.iter().all(|v| v.is_finite()));
         prop_assert_eq!(&scalar, &run(false));
     }
 
