@@ -135,6 +135,19 @@
 //!   multiply-add per column on the chain).
 //! - Refinement ([`REFINE_ABOVE`]) runs only when the first solution's residual is above
 //!   10⁻¹² ‖Y‖; the residual it computes is the check's.
+//! - Independent sums share a loop instead of a pass each, every sum in its own order (so
+//!   the same bits; only their chains of additions run side by side): the cone row's Σ v²
+//!   in the link-norm pass, the border columns' dot products with z in the forward
+//!   substitution, the cone's dot product with U in the residual check's loop over the
+//!   links, the reflectors' overlaps of columns 0 … own − 5 in the two-lane
+//!   factorisation's loop (`lanes::overlaps_at`, lane by lane).
+//! - A link of one half gets its window built in registers and stored whole
+//!   (`link_window`); `finish_back` carries rows c … c + 4 in registers instead of
+//!   updating overlapping windows in place (whose stores each next column loaded back); the
+//!   two-lane factorisation takes each step's five columns once as fixed-size arrays (no
+//!   bounds check per entry), and β's sign is one `xorpd` after the square root.
+//!   Each of these has its earlier form kept as the reference path
+//!   (`StructuredWorkspace::scalar`), which the bit-equality property tests compare with.
 
 use super::rows::PairRow;
 use super::solver::{RELATIVE_CUTOFF, RESIDUAL_TOLERANCE, SolveError};
