@@ -135,6 +135,19 @@
 //!   multiply-add per column on the chain).
 //! - Refinement ([`REFINE_ABOVE`]) runs only when the first solution's residual is above
 //!   10⁻¹² ‖Y‖; the residual it computes is the check's.
+//! - Independent sums share a loop instead of a pass each, every sum in its own order (so
+//!   the same bits; only their chains of additions run side by side): the cone row's Σ v²
+//!   in the link-norm pass, the border columns' dot products with z in the forward
+//!   substitution, the cone's dot product with U in the residual check's loop over the
+//!   links, the reflectors' overlaps of columns 0 … own − 5 in the two-lane
+//!   factorisation's loop (`lanes::overlaps_at`, lane by lane).
+//! - A link of one half gets its window built in registers and stored whole
+//!   (`link_window`); `finish_back` carries rows c … c + 4 in registers instead of
+//!   updating overlapping windows in place (whose stores each next column loaded back); the
+//!   two-lane factorisation takes each step's five columns once as fixed-size arrays (no
+//!   bounds check per entry), and β's sign is one `xorpd` after the square root.
+//!   Each of these has its earlier form kept as the reference path
+//!   (`StructuredWorkspace::scalar`), which the bit-equality property tests compare with.
 
 use super::rows::PairRow;
 use super::solver::{RELATIVE_CUTOFF, RESIDUAL_TOLERANCE, SolveError};
@@ -218,16 +231,24 @@ fn pair_norm2(p: &PairRow) -> (f64, bool) {
 }
 
 /// The link rows' squared norms ([`pair_norm2`]) and 1 / their norms into `norm2` and
-/// `inv` (graph order); returns whether every coefficient and right side is finite. On
-/// x86-64 (unless `scalar`) two links at a time in the two lanes of one SSE2 register
-/// ([`link_norms_lanes`], the same bits); elsewhere one at a time.
-fn link_norms(links: &[PairRow], norm2: &mut Vec<f64>, inv: &mut Vec<f64>, scalar: bool) -> bool {
+/// `inv` (graph order), and the cone row's Σ v² (in index order): returns whether every
+/// link coefficient and right side is finite, the cone's Σ v², and whether every cone
+/// coefficient is finite. On x86-64 (unless `scalar`) two links at a time in the two lanes
+/// of one SSE2 register, two cone entries beside each pair ([`link_norms_lanes`], the
+/// same bits); elsewhere one at a time, the cone after.
+fn link_norms(
+    links: &[PairRow],
+    cone: &[f64],
+    norm2: &mut Vec<f64>,
+    inv: &mut Vec<f64>,
+    scalar: bool,
+) -> (bool, f64, bool) {
     // Every entry is written below before any read: resized only.
     norm2.resize(links.len(), 0.0);
     inv.resize(links.len(), 0.0);
     #[cfg(target_arch = "x86_64")]
     if !scalar {
-        return link_norms_lanes(links, norm2, inv);
+        return link_norms_lanes(links, cone, norm2, inv);
     }
     let _ = scalar;
     let mut finite = true;
@@ -236,7 +257,11 @@ fn link_norms(links: &[PairRow], norm2: &mut Vec<f64>, inv: &mut Vec<f64>, scala
         finite &= finite_row;
         (*n2, *iv) = (v, 1.0 / v.sqrt());
     }
-    finite
+    let (mut cone2, mut cone_finite) = (0.0, true);
+    for v in cone {
+        (cone2, cone_finite) = (cone2 + v * v, cone_finite & v.is_finite());
+    }
+    (finite, cone2, cone_finite)
 }
 
 /// [`link_norms`] two links at a time, lane by lane: each lane's Σ v² is [`pair_norm2`]'s
@@ -245,16 +270,33 @@ fn link_norms(links: &[PairRow], norm2: &mut Vec<f64>, inv: &mut Vec<f64>, scala
 /// coefficient and right side: each product is ±0 for a finite v and a NaN for ±∞ or a
 /// NaN, a sum of ±0 stays ±0 and a NaN stays a NaN, so the sum is 0 exactly when every
 /// value is finite (the conjunction of `is_finite`, as the scalar path takes it). The
-/// last link of an odd count runs the scalar code.
+/// last link of an odd count runs the scalar code. The cone's Σ v² is the scalar sum in
+/// index order, two entries per pair of links (its chain of additions, 3 cycles an entry,
+/// hidden under the pairs' square roots and divisions), the rest after.
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-fn link_norms_lanes(links: &[PairRow], norm2: &mut [f64], inv: &mut [f64]) -> bool {
+fn link_norms_lanes(
+    links: &[PairRow],
+    cone: &[f64],
+    norm2: &mut [f64],
+    inv: &mut [f64],
+) -> (bool, f64, bool) {
     use crate::simd::F2;
     let zero = F2::splat(0.0);
     let mut nonfinite = zero;
     let mut pairs = links.chunks_exact(2);
     let mut out = norm2.chunks_exact_mut(2).zip(inv.chunks_exact_mut(2));
+    let mut cone_pairs = cone.chunks_exact(2);
+    let (mut cone2, mut cone_finite) = (0.0, true);
+    let mut add_cone = |v: &[f64]| {
+        for &v in v {
+            (cone2, cone_finite) = (cone2 + v * v, cone_finite & v.is_finite());
+        }
+    };
     for (pq, (n2, iv)) in (&mut pairs).zip(&mut out) {
+        if let Some(v) = cone_pairs.next() {
+            add_cone(v);
+        }
         let (p, q) = (&pq[0], &pq[1]);
         let a = F2::new(p.coef_i[0], q.coef_i[0]);
         let b = F2::new(p.coef_i[1], q.coef_i[1]);
@@ -274,7 +316,11 @@ fn link_norms_lanes(links: &[PairRow], norm2: &mut [f64], inv: &mut [f64]) -> bo
         let last = links.len() - 1;
         (norm2[last], inv[last]) = (v, 1.0 / v.sqrt());
     }
-    finite
+    for v in &mut cone_pairs {
+        add_cone(v);
+    }
+    add_cone(cone_pairs.remainder());
+    (finite, cone2, cone_finite)
 }
 
 /// y ← (I + d u uᵀ) y for the link block's 5-entry reflectors, the u₀-free sums first: the
@@ -415,6 +461,8 @@ impl Half {
         // only, no clearing (a memset per array per step at n = 1024).
         self.refl.resize(own, [0.0; 2]);
         self.inv_diag.resize(own, 0.0);
+        // Written whole by `overlaps` (and the two-lane factorisation) before any read.
+        self.overlap.resize(own, [0.0; 4]);
         // The border's 2a rows are written whole by the assembly (the cone's value, the open
         // end's zero, then its two agents' entries); its padding is cleared.
         self.border.resize(2 * agents + REFLECTOR, [0.0; 2]);
@@ -542,13 +590,40 @@ impl Half {
         [fc, fs[0], fs[1], fs[2]]
     }
 
+    /// [`Half::finish_back`], or its reference [`Half::finish_back_in_place`] if `reference`.
+    #[inline(always)]
+    fn finish_back_of(&mut self, reference: bool) {
+        if reference { self.finish_back_in_place() } else { self.finish_back() }
+    }
+
     /// Sizes the multipliers of `back` (each written by `back` before `finish_back` reads it).
     fn start_back(&mut self) {
         self.f.resize(self.own + REFLECTOR, 0.0);
     }
 
-    /// w⁰ + Σ f_c u_c in one pass, after `back` has run for every own column.
+    /// w⁰ + Σ f_c u_c in one pass, after `back` has run for every own column. Rows c … c + 4
+    /// of w are carried in registers from column to column (row c is final after column c,
+    /// which the later columns do not reach; row c + 5 is loaded untouched): each row gets
+    /// the same additions in the same order (c ascending) as in place, so the same bits,
+    /// without the store-to-load chain through memory of updating overlapping windows in
+    /// place (the reference: [`Half::finish_back_in_place`]).
     fn finish_back(&mut self) {
+        let own = self.own;
+        let (band, refl, f) = (&self.band[..own], &self.refl[..own], &self.f[..own]);
+        let w = &mut self.w[REFLECTOR..REFLECTOR + own + REFLECTOR];
+        let mut y: [f64; REFLECTOR] = w[..REFLECTOR].try_into().expect("5 entries");
+        for (c, ((b, r), &fc)) in band.iter().zip(refl).zip(f).enumerate() {
+            y[0] += fc * r[0];
+            y[1..].iter_mut().zip(&b[DIAG + 1..]).for_each(|(yi, ui)| *yi += fc * ui);
+            w[c] = y[0];
+            y = [y[1], y[2], y[3], y[4], w[c + REFLECTOR]];
+        }
+        w[own..own + REFLECTOR - 1].copy_from_slice(&y[..REFLECTOR - 1]);
+    }
+
+    /// [`Half::finish_back`] updating w in place, window by window: the reference path
+    /// (`StructuredWorkspace::scalar`), for the tests that compare the two to the bit.
+    fn finish_back_in_place(&mut self) {
         let w = &mut self.w[..];
         for (c, ((b, r), &fc)) in self.band.iter().zip(&self.refl).zip(self.f.iter()).enumerate() {
             let y = five(w, REFLECTOR + c);
@@ -559,7 +634,9 @@ impl Half {
 
     /// G_{c,k} = u_c[k..] · u_{c+k}[..5 − k] for k = 1 … 4: the overlaps of reflector c with
     /// the next four (zero past the last), for `back`.
-    fn overlaps(&mut self) {
+    /// Columns `first` … own − 1 only: the two-lane factorisation computes the ones before
+    /// (`lanes::overlaps_at`, the same bits).
+    fn overlaps(&mut self, first: usize) {
         let own = self.own;
         // u_c = (u₀, the tail) read in place (no copy of the reflectors); past the last own
         // column, zero.
@@ -586,8 +663,8 @@ impl Half {
         };
         self.overlap.resize(own, [0.0; 4]);
         // u_c … u_{c+4} carried along, one new one read per column.
-        let mut w = [u(0), u(1), u(2), u(3), u(4)];
-        for (c, o) in self.overlap.iter_mut().enumerate() {
+        let mut w = [u(first), u(first + 1), u(first + 2), u(first + 3), u(first + 4)];
+        for (c, o) in self.overlap.iter_mut().enumerate().skip(first) {
             *o = g(&w[0], &w[1], &w[2], &w[3], &w[4]);
             w = [w[1], w[2], w[3], w[4], u(c + 5)];
         }
@@ -599,10 +676,10 @@ impl Half {
 /// `x`. On x86-64 the two halves run in the two lanes of one SSE2 register (`lanes`, the
 /// same bits), unless `scalar`; elsewhere, and when `scalar`, the scalar path: the two
 /// chains interleaved column by column.
-fn factor_halves(left: &mut Half, right: &mut Half, scalar: bool) -> [f64; REFLECTOR] {
+fn factor_halves(left: &mut Half, right: &mut Half, scalar: bool) -> ([f64; REFLECTOR], usize) {
     #[cfg(target_arch = "x86_64")]
     if !scalar {
-        return lanes::factor_halves(left, right);
+        return (lanes::factor_halves(left, right), left.own - 4);
     }
     let _ = scalar;
     let (mut xl, mut xr) = (left.first(), right.first());
@@ -614,7 +691,7 @@ fn factor_halves(left: &mut Half, right: &mut Half, scalar: bool) -> [f64; REFLE
         left.rest(c, &ul, dl);
         right.rest(c, &ur, dr);
     }
-    xr
+    (xr, 0)
 }
 
 /// The final stage of [`StructuredWorkspace::substitute`] for a final stage of `ROWS` ×
@@ -628,6 +705,7 @@ fn final_stage<const ROWS: usize, const COLS: usize>(
     left: &Half,
     right: &Half,
     split: bool,
+    borders: [[f64; 2]; 2],
 ) -> [f64; FINAL_ROWS] {
     // The final stage's rows of Rᵀ: each column's R entries in the halves' own rows,
     // then R₂ᵀ, lower triangular.
@@ -636,8 +714,7 @@ fn final_stage<const ROWS: usize, const COLS: usize>(
     let first = rhs.len() - cols;
     let seps = cols - 2;
     let mut z = [0.0; FINAL_ROWS];
-    let border_l = left.border_dot();
-    let border_r = if split { right.border_dot() } else { [0.0; 2] };
+    let [border_l, border_r] = borders;
     for j in 0..cols {
         let mut s = rhs[first + j];
         if j < seps {
@@ -658,6 +735,23 @@ fn final_stage<const ROWS: usize, const COLS: usize>(
         z[j + 1..rows].iter_mut().zip(tail).for_each(|(zi, ui)| *zi += f * ui);
     }
     z
+}
+
+/// The window of a link column (rows c − 5 … c + 4) of one half, for the link between
+/// local agents a and a + δ (δ = `delta`, 1 or 2; c = 2a + δ − 1) with coefficients `lo`
+/// (agent a) and `hi` (agent a + δ), scaled by `inv`: row 2a + k at window index 2a + k +
+/// [`DIAG`] − c, zeros elsewhere. The values the general assembly loop of
+/// [`solve_structured`] stores one by one into a cleared window (the reference path).
+#[inline(always)]
+fn link_window(delta: usize, lo: [f64; 2], hi: [f64; 2], inv: f64) -> [f64; WINDOW] {
+    let (a0, a1, b0, b1) = (lo[0] * inv, lo[1] * inv, hi[0] * inv, hi[1] * inv);
+    if delta == 1 {
+        // c = 2a: rows 2a … 2a + 3 at DIAG … DIAG + 3.
+        [0.0, 0.0, 0.0, 0.0, 0.0, a0, a1, b0, b1, 0.0]
+    } else {
+        // c = 2a + 1: rows 2a, 2a + 1 at DIAG − 1, DIAG; rows 2a + 4, 2a + 5 at DIAG + 3, DIAG + 4.
+        [0.0, 0.0, 0.0, 0.0, a0, a1, 0.0, 0.0, b0, b1]
+    }
 }
 
 /// The local row of the right half that holds global unknown `g` (and back: the map is its
@@ -696,8 +790,9 @@ pub struct StructuredWorkspace {
     link_inv: Vec<f64>,
     /// The buffers of [`solve_banded`] (the released graph's solve).
     banded: BandedWorkspace,
-    /// Take the scalar path where the two-lane one exists (`lanes`): the reference, for
-    /// the tests that compare the two to the bit.
+    /// Take the reference path where a faster one exists (the scalar path where the
+    /// two-lane one exists, `lanes`; the in-place `finish_back`, the separate residual
+    /// loops): for the tests that compare the two to the bit.
     scalar: bool,
 }
 
@@ -753,7 +848,12 @@ impl StructuredWorkspace {
         }
         let [left, right] = &mut self.halves;
         let own_l = left.own;
-        // Rᵀ z = rhs on each half's own columns: two independent chains, interleaved.
+        // Rᵀ z = rhs on each half's own columns: two independent chains, interleaved. The
+        // border columns' dot products with z over the own rows (`Half::border_dot`) ride
+        // along: each half's two sums in row order from −0.0, z_k as it is made, so the
+        // same bits as the separate pass (which the reference path takes).
+        let add = |s: [f64; 2], b: [f64; 2], z: f64| [s[0] + b[0] * z, s[1] + b[1] * z];
+        let (mut sl, mut sr) = ([-0.0f64; 2], [-0.0f64; 2]);
         if self.split {
             let own_r = right.own;
             let (rhs_l, rhs_r) = (&rhs[..own_l], &rhs[own_l..own_l + own_r]);
@@ -761,20 +861,29 @@ impl StructuredWorkspace {
             for (k, (&yl, &yr)) in rhs_l.iter().zip(rhs_r).enumerate() {
                 zl = left.forward(k, yl, zl);
                 zr = right.forward(k, yr, zr);
+                sl = add(sl, left.border[k], zl[4]);
+                sr = add(sr, right.border[k], zr[4]);
             }
             for (k, &yr) in rhs_r.iter().enumerate().skip(own_l) {
                 zr = right.forward(k, yr, zr);
+                sr = add(sr, right.border[k], zr[4]);
             }
         } else {
             let mut z = [0.0; 5];
             for (k, &y) in rhs[..own_l].iter().enumerate() {
                 z = left.forward(k, y, z);
+                sl = add(sl, left.border[k], z[4]);
             }
         }
-        let z = if self.split {
-            final_stage::<FINAL_ROWS, FINAL_COLS>(&self.fin, &self.fin_refl, rhs, left, right, true)
+        let borders = if self.scalar {
+            [left.border_dot(), if self.split { right.border_dot() } else { [0.0; 2] }]
         } else {
-            final_stage::<LEFTOVER, 2>(&self.fin, &self.fin_refl, rhs, left, right, false)
+            [sl, if self.split { sr } else { [0.0; 2] }]
+        };
+        let z = if self.split {
+            final_stage::<FINAL_ROWS, FINAL_COLS>(&self.fin, &self.fin_refl, rhs, left, right, true, borders)
+        } else {
+            final_stage::<LEFTOVER, 2>(&self.fin, &self.fin_refl, rhs, left, right, false, borders)
         };
         left.w[p + own_l..p + own_l + LEFTOVER].copy_from_slice(&z[..LEFTOVER]);
         // Then each half's reflectors in reverse order: interleaved too.
@@ -791,14 +900,14 @@ impl StructuredWorkspace {
                 fl = left.back(c, fl);
                 fr = right.back(c, fr);
             }
-            right.finish_back();
+            right.finish_back_of(self.scalar);
         } else {
             let mut f = [0.0; 4];
             for c in (0..own_l).rev() {
                 f = left.back(c, f);
             }
         }
-        left.finish_back();
+        left.finish_back_of(self.scalar);
     }
 
     /// The halves' solution in U's order, into `out` (2n).
@@ -871,10 +980,14 @@ pub fn solve_structured(
     let fail =
         |sys: &BorderedSystem, e: SolveError| Err(if sys.all_finite() { e } else { SolveError::NonFinite });
     let tiny2 = f64::MIN_POSITIVE;
-    let (mut cone2, mut finite) = (0.0, sys.cone_rhs.is_finite());
-    for v in &sys.cone {
-        (cone2, finite) = (cone2 + v * v, finite & v.is_finite());
-    }
+    // The link rows' squared norms and 1 / their norms in a pass of their own, two links
+    // at a time on x86-64 (`link_norms`), the cone's Σ v² and finite check in it: in the
+    // assembly loop below, a square root and a division per link on the way to its
+    // window's stores held that loop up. (The compiler did not vectorise the earlier
+    // separate loop: scalar `sqrtsd` and `divsd`.)
+    let (links_finite, cone2, cone_finite) =
+        link_norms(&sys.links, &sys.cone, &mut ws.link_norm2, &mut ws.link_inv, ws.scalar);
+    let mut finite = sys.cone_rhs.is_finite() & cone_finite;
     if !finite {
         return Err(SolveError::NonFinite);
     }
@@ -898,15 +1011,12 @@ pub fn solve_structured(
     ws.inv_norm.resize(rows, 0.0);
     ws.edge.clear();
     ws.edge.resize(links, usize::MAX);
-    // The link rows' squared norms and 1 / their norms in a pass of their own, two links
-    // at a time on x86-64 (`link_norms`): in the assembly loop below, a square root and a
-    // division per link on the way to its window's stores held that loop up. (The
-    // compiler did not vectorise the earlier separate loop: scalar `sqrtsd` and `divsd`.)
-    finite &= link_norms(&sys.links, &mut ws.link_norm2, &mut ws.link_inv, ws.scalar);
+    finite &= links_finite;
     // One pass over the link rows: norms, the finite check, the windows. Link (i, j),
     // i < j = i + δ, is column 2i + δ − 1 of the left half if i < m (with agent i's
     // coefficients, and j's if j < m too), and column 2j' + δ − 1 of the right half, j' =
     // n − 1 − j, if j ≥ m; a link with both parts is a separator.
+    let reference = ws.scalar;
     let [left, right] = &mut ws.halves;
     for (e, p) in sys.links.iter().enumerate() {
         let (i, j) = (p.i.min(p.j), p.i.max(p.j));
@@ -918,39 +1028,55 @@ pub fn solve_structured(
             return fail(sys, SolveError::ZeroRow { row: 1 + e });
         }
         let inv = ws.link_inv[e];
-        let (mut c_left, mut c_right) = (usize::MAX, usize::MAX);
-        if i < m {
-            let c = 2 * i + delta - 1;
-            // Cleared and written in place (a window built aside and copied would be read
-            // back by wide loads from narrow stores: a store-forwarding stall per link).
-            let col = &mut left.band[c];
-            *col = [0.0; WINDOW];
-            // Row 2·agent + k of column c sits at window index 2·agent + k + DIAG − c.
-            for (agent, coef) in [(p.i, p.coef_i), (p.j, p.coef_j)] {
-                if agent < m {
-                    col[2 * agent + DIAG - c] = coef[0] * inv;
-                    col[2 * agent + 1 + DIAG - c] = coef[1] * inv;
-                }
+        let slot = if !reference && (j < m || i >= m) {
+            // A link of one half (every link but the separators): its window built in
+            // registers and stored whole, the same values as the general path below
+            // writes (`link_window`).
+            let (ci, cj) = if p.i < p.j { (p.coef_i, p.coef_j) } else { (p.coef_j, p.coef_i) };
+            if j < m {
+                let c = 2 * i + delta - 1;
+                left.band[c] = link_window(delta, ci, cj, inv);
+                c
+            } else {
+                let c = 2 * (n - 1 - j) + delta - 1;
+                right.band[c] = link_window(delta, cj, ci, inv);
+                own_l + c
             }
-            c_left = c;
-        }
-        if j >= m {
-            let c = 2 * (n - 1 - j) + delta - 1;
-            let col = &mut right.band[c];
-            *col = [0.0; WINDOW];
-            for (agent, coef) in [(p.i, p.coef_i), (p.j, p.coef_j)] {
-                if agent >= m {
-                    let r = mirrored(n, 2 * agent);
-                    col[r + DIAG - c] = coef[0] * inv;
-                    col[r + 1 + DIAG - c] = coef[1] * inv;
+        } else {
+            let (mut c_left, mut c_right) = (usize::MAX, usize::MAX);
+            if i < m {
+                let c = 2 * i + delta - 1;
+                // Cleared and written in place (a window built aside and copied would be read
+                // back by wide loads from narrow stores: a store-forwarding stall per link).
+                let col = &mut left.band[c];
+                *col = [0.0; WINDOW];
+                // Row 2·agent + k of column c sits at window index 2·agent + k + DIAG − c.
+                for (agent, coef) in [(p.i, p.coef_i), (p.j, p.coef_j)] {
+                    if agent < m {
+                        col[2 * agent + DIAG - c] = coef[0] * inv;
+                        col[2 * agent + 1 + DIAG - c] = coef[1] * inv;
+                    }
                 }
+                c_left = c;
             }
-            c_right = c;
-        }
-        let slot = match (c_left != usize::MAX, c_right != usize::MAX) {
-            (true, true) => own_l + own_r + (c_left - own_l),
-            (true, false) => c_left,
-            _ => own_l + c_right,
+            if j >= m {
+                let c = 2 * (n - 1 - j) + delta - 1;
+                let col = &mut right.band[c];
+                *col = [0.0; WINDOW];
+                for (agent, coef) in [(p.i, p.coef_i), (p.j, p.coef_j)] {
+                    if agent >= m {
+                        let r = mirrored(n, 2 * agent);
+                        col[r + DIAG - c] = coef[0] * inv;
+                        col[r + 1 + DIAG - c] = coef[1] * inv;
+                    }
+                }
+                c_right = c;
+            }
+            match (c_left != usize::MAX, c_right != usize::MAX) {
+                (true, true) => own_l + own_r + (c_left - own_l),
+                (true, false) => c_left,
+                _ => own_l + c_right,
+            }
         };
         if ws.edge[slot] != usize::MAX {
             return fail(sys, SolveError::NotBanded { row: 1 + e });
@@ -990,8 +1116,11 @@ pub fn solve_structured(
     }
     // Stage 1: Householder QR of each half's own links, the separators and the border
     // carried along; the two halves' chains are independent, and interleaved.
+    // The first column whose overlaps (`Half::overlaps`) are still to be computed.
+    let mut overlaps_done = 0;
     if split {
-        let mut xr = factor_halves(left, right, ws.scalar);
+        let (mut xr, done) = factor_halves(left, right, ws.scalar);
+        overlaps_done = done;
         for c in own_l..own_r {
             xr = right.factor(c, xr);
         }
@@ -1031,14 +1160,14 @@ pub fn solve_structured(
         return Err(SolveError::RankDeficient { rank, rows, sigma_ratio: d_min / d_max });
     }
     for h in &mut ws.halves[..1 + usize::from(split)] {
-        h.overlaps();
+        h.overlaps(overlaps_done);
     }
     // Rᵀ z = P Y by forward substitution, U = Q z (StructuredWorkspace::substitute).
     let rhs = std::mem::take(&mut ws.rhs);
     ws.substitute(&rhs);
     ws.rhs = rhs;
     ws.gather(n, u);
-    let (mut res2, y2) = residual_norms(sys, u);
+    let (mut res2, y2) = residual_norms(sys, u, ws.scalar);
     // Iterative refinement with the same factors, as the SVD path does, where the first
     // solution needs it: the residual of the normalised rows (in slot order, computed only
     // here), solved again, added.
@@ -1051,7 +1180,7 @@ pub fn solve_structured(
         ws.gather(n, &mut corr);
         u.iter_mut().zip(&corr).for_each(|(ui, di)| *ui += di);
         ws.corr = corr;
-        res2 = residual_norms(sys, u).0;
+        res2 = residual_norms(sys, u, ws.scalar).0;
     }
     accept(res2, y2, u)
 }
@@ -1063,7 +1192,38 @@ pub fn solve_structured(
 /// of squares), which can move a verdict only for a residual within rounding of
 /// [`REFINE_ABOVE`] or [`RESIDUAL_TOLERANCE`] — thresholds that are decades apart from
 /// rounding level for every system either accepts.
-fn residual_norms(sys: &BorderedSystem, u: &[f64]) -> (f64, f64) {
+///
+/// The cone row's dot product runs in the links' loop (its entries 0 … 2n − 4 beside link
+/// 0 … 2n − 4, the last three after): each of the three sums keeps its order (links in
+/// graph order, the cone's entries in index order from −0.0 as `Iterator::sum`), only the
+/// chains of additions are interleaved, so the same bits as the separate loops
+/// ([`residual_norms_separate`], the reference path).
+fn residual_norms(sys: &BorderedSystem, u: &[f64], reference: bool) -> (f64, f64) {
+    if reference {
+        return residual_norms_separate(sys, u);
+    }
+    let m = sys.links.len().min(sys.cone.len()).min(u.len());
+    let (mut res2, mut y2, mut dot) = (0.0, 0.0, -0.0);
+    for (p, (a, b)) in sys.links.iter().zip(sys.cone[..m].iter().zip(&u[..m])) {
+        let res = p.rhs - pair_dot(p, u);
+        (res2, y2) = (res2 + res * res, y2 + p.rhs * p.rhs);
+        dot += a * b;
+    }
+    for p in &sys.links[m..] {
+        let res = p.rhs - pair_dot(p, u);
+        (res2, y2) = (res2 + res * res, y2 + p.rhs * p.rhs);
+    }
+    for (a, b) in sys.cone[m..].iter().zip(&u[m..]) {
+        dot += a * b;
+    }
+    let cone = sys.cone_rhs - dot;
+    let open = sys.open_end.rhs - pair_dot(&sys.open_end, u);
+    let rhs2 = sys.cone_rhs * sys.cone_rhs + sys.open_end.rhs * sys.open_end.rhs;
+    (res2 + cone * cone + open * open, y2 + rhs2)
+}
+
+/// [`residual_norms`] as separate loops, the links' then the cone's (the reference path).
+fn residual_norms_separate(sys: &BorderedSystem, u: &[f64]) -> (f64, f64) {
     let (mut res2, mut y2) = (0.0, 0.0);
     for p in &sys.links {
         let res = p.rhs - pair_dot(p, u);

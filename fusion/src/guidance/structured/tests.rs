@@ -419,21 +419,26 @@ proptest! {
     #[test]
     fn the_two_lane_link_norms_give_the_scalar_bits(
         rows in proptest::collection::vec(proptest::collection::vec(norm_value(), 5), 0..12),
+        cone_extra in 0usize..5,
     ) {
         let links: Vec<PairRow> = rows
             .iter()
             .enumerate()
             .map(|(e, v)| PairRow { i: e, j: e + 1, coef_i: [v[0], v[1]], coef_j: [v[2], v[3]], rhs: v[4] })
             .collect();
+        // The cone: the rows' values, 0 … 2 × the links + 4 of them (fewer, as many and more
+        // entries than the pairs of links take).
+        let cone: Vec<f64> = rows.iter().flatten().copied().take(2 * rows.len() + cone_extra).collect();
         let run = |scalar: bool| {
             let (mut norm2, mut inv) = (vec![7.0; 3], Vec::new());
-            let finite = link_norms(&links, &mut norm2, &mut inv, scalar);
+            let (finite, cone2, cone_finite) = link_norms(&links, &cone, &mut norm2, &mut inv, scalar);
             let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
-            (finite, bits(&norm2), bits(&inv))
+            (finite, bits(&norm2), bits(&inv), cone2.to_bits(), cone_finite)
         };
         let expected_finite = rows.iter().flatten().all(|v| v.is_finite());
         let scalar = run(true);
         prop_assert_eq!(scalar.0, expected_finite);
+        prop_assert_eq!(scalar.4, cone.iter().all(|v| v.is_finite()));
         prop_assert_eq!(&scalar, &run(false));
     }
 
@@ -482,5 +487,35 @@ proptest! {
         let scalar = run(true);
         prop_assert_eq!(scalar.len(), 2 * n - 3);
         prop_assert_eq!(&scalar, &run(false), "n = {}", n);
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig {
+        cases: 40,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(43),
+        ..ProptestConfig::default()
+    })]
+
+    /// The residual check's norms (`residual_norms`): the cone's dot product in the links'
+    /// loop gives the separate loops' bits, for U the solution (residual at rounding level)
+    /// and U perturbed entry by entry (large residuals, every term of every sum non-zero).
+    #[test]
+    fn the_interleaved_residual_norms_give_the_separate_loops_bits(
+        c in case(3usize..=600),
+        perturb in proptest::collection::vec(-1.0f64..1.0, 16),
+    ) {
+        let sys = system(&c).unwrap();
+        let mut u = Vec::new();
+        let mut ws = StructuredWorkspace::default();
+        if solve_structured(&sys.rows, &mut ws, &mut u).is_err() {
+            u = vec![1.0; sys.rows.cone.len()];
+        }
+        let bits = |(a, b): (f64, f64)| (a.to_bits(), b.to_bits());
+        prop_assert_eq!(bits(residual_norms(&sys.rows, &u, false)), bits(residual_norms(&sys.rows, &u, true)));
+        for (k, v) in u.iter_mut().enumerate() {
+            *v += perturb[k % perturb.len()] * (1.0 + v.abs());
+        }
+        prop_assert_eq!(bits(residual_norms(&sys.rows, &u, false)), bits(residual_norms(&sys.rows, &u, true)));
     }
 }
