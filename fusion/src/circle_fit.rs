@@ -351,50 +351,131 @@ struct AtCentre {
 /// The sums run in [`LANES`] interleaved partial sums (point k into lane k mod 4, the
 /// lanes added in order at the end), so that the CPU overlaps the points' square roots and
 /// divisions instead of waiting on one chain of additions; the totals differ from one
-/// running sum by rounding only. The distances and their reciprocals of a block of four
-/// points are taken two at a time ([`roots2`]: on x86-64 one packed square root and one
-/// packed division per pair, SSE2 being in every x86-64 CPU), the bits of the scalar
-/// [`root`]'s, so the sums are those of the scalar pass.
+/// running sum by rounding only.
+///
+/// On x86-64 the lanes go two at a time through [`F2`](crate::simd::F2) (issue 12, sixth
+/// round): one sweep over the cloud takes the points of lanes 0 and 1 of every block of
+/// four, a second sweep those of lanes 2 and 3, each point's terms computed in its own SSE2
+/// lane with the scalar term's operations in its order (packed IEEE 754 operations round
+/// lane by lane, nothing fused), and each lane's sum takes its points in the same order as
+/// the scalar pass: the same bits as [`evaluate_scalar`] (tested bit for bit), with a packed
+/// square root and division per pair and nine two-lane sums that stay in registers.
+#[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
 fn evaluate<const BEAMS: bool>(points: &[Vec2], beams: &[Vec2], c: Vec2, radius_m: f64) -> AtCentre {
+    use crate::simd::F2;
+    let full = points.len() - points.len() % LANES;
     // Per lane: cost, JᵀJ (xx, xy, yy), Jᵀr (x, y), M (xx, xy, yy).
     let mut acc = [[0.0f64; LANES]; 9];
-    let width = if BEAMS { 9 } else { 6 };
-    // Point k's terms from d = c − q_k, |d| and 1/|d| (0 at d = 0).
-    let term = |k: usize, d: Vec2, dist: f64, inv: f64| {
-        let r = dist - radius_m;
-        let u = d * inv;
-        let (xx, xy, yy) = (u.x * u.x, u.x * u.y, u.y * u.y);
-        let w = if BEAMS {
-            let ud = u.dot(beams[k]);
-            ud * ud
-        } else {
-            0.0
-        };
-        [r * r, xx, xy, yy, u.x * r, u.y * r, w * xx, w * xy, w * yy]
+    let (cx, cy, radius) = (F2::splat(c.x), F2::splat(c.y), F2::splat(radius_m));
+    for half in [0, 2] {
+        let mut sums = [F2::splat(0.0); 9];
+        for base in (half..full).step_by(LANES) {
+            let (p, q) = (points[base], points[base + 1]);
+            let dx = cx - F2::new(p.x, q.x);
+            let dy = cy - F2::new(p.y, q.y);
+            let (dist, inv) = roots_f2(dx * dx + dy * dy);
+            let r = dist - radius;
+            let (ux, uy) = (dx * inv, dy * inv);
+            let (xx, xy, yy) = (ux * ux, ux * uy, uy * uy);
+            sums[0] = sums[0] + r * r;
+            sums[1] = sums[1] + xx;
+            sums[2] = sums[2] + xy;
+            sums[3] = sums[3] + yy;
+            sums[4] = sums[4] + ux * r;
+            sums[5] = sums[5] + uy * r;
+            if BEAMS {
+                let (a, b) = (beams[base], beams[base + 1]);
+                let ud = ux * F2::new(a.x, b.x) + uy * F2::new(a.y, b.y);
+                let w = ud * ud;
+                sums[6] = sums[6] + w * xx;
+                sums[7] = sums[7] + w * xy;
+                sums[8] = sums[8] + w * yy;
+            }
+        }
+        for (a, s) in acc.iter_mut().zip(sums) {
+            [a[half], a[half + 1]] = s.to_array();
+        }
+    }
+    add_tail::<BEAMS>(points, beams, full, c, radius_m, &mut acc);
+    reduce(acc)
+}
+
+/// Point k's nine terms (see [`evaluate`]) from d = c − q_k, |d| and 1/|d| (0 at d = 0):
+/// r², u uᵀ, u r and (u·d_k)² u uᵀ (zero without `BEAMS`).
+#[inline(always)]
+fn term<const BEAMS: bool>(
+    beams: &[Vec2],
+    k: usize,
+    d: Vec2,
+    dist: f64,
+    inv: f64,
+    radius_m: f64,
+) -> [f64; 9] {
+    let r = dist - radius_m;
+    let u = d * inv;
+    let (xx, xy, yy) = (u.x * u.x, u.x * u.y, u.y * u.y);
+    let w = if BEAMS {
+        let ud = u.dot(beams[k]);
+        ud * ud
+    } else {
+        0.0
     };
+    [r * r, xx, xy, yy, u.x * r, u.y * r, w * xx, w * xy, w * yy]
+}
+
+/// The points after the last whole block of four (`full`..), into lanes 0, 1, 2 in order.
+#[inline(always)]
+fn add_tail<const BEAMS: bool>(
+    points: &[Vec2],
+    beams: &[Vec2],
+    full: usize,
+    c: Vec2,
+    radius_m: f64,
+    acc: &mut [[f64; LANES]; 9],
+) {
+    let width = if BEAMS { 9 } else { 6 };
+    for (lane, k) in (full..points.len()).enumerate() {
+        let d = c - points[k];
+        let (dist, inv) = root(d.norm_sq());
+        let t = term::<BEAMS>(beams, k, d, dist, inv, radius_m);
+        for (a, v) in acc.iter_mut().zip(t).take(width) {
+            a[lane] += v;
+        }
+    }
+}
+
+/// The lanes' totals, (lane 0 + lane 1) + (lane 2 + lane 3).
+#[inline(always)]
+fn reduce(acc: [[f64; LANES]; 9]) -> AtCentre {
+    let [cost, xx, xy, yy, rx, ry, mxx, mxy, myy] = acc.map(|a| (a[0] + a[1]) + (a[2] + a[3]));
+    AtCentre { cost, jtj: [xx, xy, yy], jtr: [rx, ry], m: [mxx, mxy, myy] }
+}
+
+/// [`evaluate`] on targets without SSE2's packed forms.
+#[cfg(not(all(target_arch = "x86_64", target_feature = "sse2")))]
+fn evaluate<const BEAMS: bool>(points: &[Vec2], beams: &[Vec2], c: Vec2, radius_m: f64) -> AtCentre {
+    evaluate_scalar::<BEAMS>(points, beams, c, radius_m)
+}
+
+/// [`evaluate`] a point at a time (the reference of the two-lane form's bits, and its form
+/// on other targets): block by block of four, the four points into their own lanes.
+#[cfg_attr(all(target_arch = "x86_64", target_feature = "sse2"), allow(dead_code))]
+fn evaluate_scalar<const BEAMS: bool>(points: &[Vec2], beams: &[Vec2], c: Vec2, radius_m: f64) -> AtCentre {
+    let mut acc = [[0.0f64; LANES]; 9];
+    let width = if BEAMS { 9 } else { 6 };
     let full = points.len() - points.len() % LANES;
     for base in (0..full).step_by(LANES) {
-        let d: [Vec2; LANES] = std::array::from_fn(|lane| c - points[base + lane]);
-        let (d01, i01) = roots2([d[0].norm_sq(), d[1].norm_sq()]);
-        let (d23, i23) = roots2([d[2].norm_sq(), d[3].norm_sq()]);
-        let (dist, inv) = ([d01[0], d01[1], d23[0], d23[1]], [i01[0], i01[1], i23[0], i23[1]]);
         for lane in 0..LANES {
-            let t = term(base + lane, d[lane], dist[lane], inv[lane]);
+            let d = c - points[base + lane];
+            let (dist, inv) = root(d.norm_sq());
+            let t = term::<BEAMS>(beams, base + lane, d, dist, inv, radius_m);
             for (a, v) in acc.iter_mut().zip(t).take(width) {
                 a[lane] += v;
             }
         }
     }
-    for (lane, k) in (full..points.len()).enumerate() {
-        let d = c - points[k];
-        let (dist, inv) = root(d.norm_sq());
-        let t = term(k, d, dist, inv);
-        for (a, v) in acc.iter_mut().zip(t).take(width) {
-            a[lane] += v;
-        }
-    }
-    let [cost, xx, xy, yy, rx, ry, mxx, mxy, myy] = acc.map(|a| (a[0] + a[1]) + (a[2] + a[3]));
-    AtCentre { cost, jtj: [xx, xy, yy], jtr: [rx, ry], m: [mxx, mxy, myy] }
+    add_tail::<BEAMS>(points, beams, full, c, radius_m, &mut acc);
+    reduce(acc)
 }
 
 /// (√s, 1/√s), the reciprocal 0 unless √s > 0 (a point at the centre has no gradient; NaN
@@ -405,21 +486,26 @@ fn root(norm_sq: f64) -> (f64, f64) {
     (dist, if dist > 0.0 { 1.0 / dist } else { 0.0 })
 }
 
-/// [`root`] of two values at once: on x86-64 one `sqrtpd` and one `divpd` (IEEE 754's
-/// correctly rounded square root and quotient, lane by lane: the bits of `sqrtsd` and
-/// `divsd`), the reciprocal masked to 0 where √s > 0 fails, as [`root`]'s branch does;
-/// elsewhere [`root`] twice.
+/// [`root`] of two values at once: one `sqrtpd` and one `divpd` (IEEE 754's correctly
+/// rounded square root and quotient, lane by lane: the bits of `sqrtsd` and `divsd`), the
+/// reciprocal masked to 0 where √s > 0 fails, as [`root`]'s branch does. [`evaluate`]'s
+/// roots.
 #[cfg(all(target_arch = "x86_64", target_feature = "sse2"))]
 #[inline(always)]
+fn roots_f2(norm_sq: crate::simd::F2) -> (crate::simd::F2, crate::simd::F2) {
+    let dist = norm_sq.sqrt();
+    (dist, dist.recip_where_positive())
+}
+
+/// [`roots_f2`] of an array (the tests' view of it).
+#[cfg(all(test, target_arch = "x86_64", target_feature = "sse2"))]
 fn roots2(norm_sq: [f64; 2]) -> ([f64; 2], [f64; 2]) {
-    use crate::simd::F2;
-    let dist = F2::new(norm_sq[0], norm_sq[1]).sqrt();
-    (dist.to_array(), dist.recip_where_positive().to_array())
+    let (dist, inv) = roots_f2(crate::simd::F2::new(norm_sq[0], norm_sq[1]));
+    (dist.to_array(), inv.to_array())
 }
 
 /// [`root`] of two values (targets without SSE2's packed forms).
-#[cfg(not(all(target_arch = "x86_64", target_feature = "sse2")))]
-#[inline(always)]
+#[cfg(all(test, not(all(target_arch = "x86_64", target_feature = "sse2"))))]
 fn roots2(norm_sq: [f64; 2]) -> ([f64; 2], [f64; 2]) {
     let ((d0, i0), (d1, i1)) = (root(norm_sq[0]), root(norm_sq[1]));
     ([d0, d1], [i0, i1])
@@ -831,6 +917,53 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn the_two_lane_pass_has_the_bits_of_the_scalar_one() {
+        // Thesis-like arcs of every length mod 4 (the tail's lanes), noisy and exact, with
+        // and without the beams, at the algebraic start and off it; plus a point at the
+        // centre (no gradient), a point far off and clouds of 0-3 points.
+        let mut rng = Xoshiro256PlusPlus::seed_from_u64(14);
+        let bits = |a: &AtCentre| {
+            let v = [a.cost, a.jtj[0], a.jtj[1], a.jtj[2], a.jtr[0], a.jtr[1], a.m[0], a.m[1], a.m[2]];
+            v.map(f64::to_bits)
+        };
+        let mut clouds: Vec<Vec<Vec2>> = Vec::new();
+        for k in 0..24 {
+            let centre = Vec2::from_angle(0.3 + 0.41 * f64::from(k)) * (8.0 + 8.5 * f64::from(k));
+            let sigma = if k % 3 == 0 { 0.0 } else { 0.05 };
+            let arc = visible_arc(centre, 5.0, sigma, &mut rng);
+            for cut in 0..4 {
+                clouds.push(arc[..arc.len().saturating_sub(cut)].to_vec());
+            }
+        }
+        clouds.push(vec![
+            Vec2::new(30.0, 4.0),
+            Vec2::new(31.0, 5.0),
+            Vec2::new(29.0, 6.0),
+            Vec2::new(30.0, 5.0),
+        ]);
+        clouds.push(vec![Vec2::new(1e6, -3e5), Vec2::new(30.0, 5.0), Vec2::new(31.0, 5.5)]);
+        clouds.extend((0..4).map(|n| vec![Vec2::new(12.0, -7.0); n]));
+        let mut checked = 0;
+        for cloud in &clouds {
+            let beams: Vec<Vec2> =
+                cloud.iter().map(|q| *q * (1.0 / q.norm().max(f64::MIN_POSITIVE))).collect();
+            let start = initial_centre(cloud, 5.0, true).unwrap_or(Vec2::new(30.0, 5.0));
+            for c in [start, start + Vec2::new(0.013, -0.002), Vec2::new(30.0, 5.0), Vec2::new(12.0, -7.0)] {
+                assert_eq!(
+                    bits(&evaluate::<false>(cloud, &[], c, 5.0)),
+                    bits(&evaluate_scalar::<false>(cloud, &[], c, 5.0))
+                );
+                assert_eq!(
+                    bits(&evaluate::<true>(cloud, &beams, c, 5.0)),
+                    bits(&evaluate_scalar::<true>(cloud, &beams, c, 5.0))
+                );
+                checked += 1;
+            }
+        }
+        assert_eq!(checked, 4 * clouds.len());
     }
 
     #[test]
