@@ -11,7 +11,8 @@
 //! window reaches; the noise is the beam's own draw, so without obstacles every point is the
 //! bits it was before issue 14 (the windows are the target's alone and each beam makes the
 //! same operations). The period allocates nothing: the discs and their windows live in fixed
-//! arrays on the stack (at most [`MAX_OBSTACLES`] + 1 discs).
+//! arrays on the stack (at most [`MAX_OBSTACLES`] + 1 discs), and the beams' directions in
+//! a fixed per-thread table built once per azimuth step (`DirectionTable`).
 //!
 //! **Clutter** (`[sensing] clutter_per_scan`): after the beam points, `clutter_per_scan`
 //! false returns at azimuth −π + 2π u₁ and range u₂ · max_range, u₁, u₂ the keyed uniforms of
@@ -367,7 +368,6 @@ fn cast(
         }
         let mut acc = Accumulator::default();
         let noise = KeyedNormal::new(cfg.seed);
-        let mut beams = Beams::new(cfg);
         let target_seen = Seen {
             w: geo.agent_from_centre,
             c: geo.c,
@@ -388,29 +388,31 @@ fn cast(
             // The block's directions (a chain of rotations) and its roots (a square root and
             // a division each, independent) are passes of their own, so the roots overlap
             // instead of waiting on the chain: the bits of `Seen::hit` beam by beam.
+            // The directions are the thread's table of them (`with_directions`).
             let mut z = [0.0f64; NOISE_BLOCK];
-            let mut dirs = [Vec2::ZERO; NOISE_BLOCK];
             let mut hits = [0.0f64; NOISE_BLOCK];
-            for (lo, hi) in target_seen.ranges {
-                let mut k0 = lo;
-                while k0 <= hi {
-                    let m = ((hi - k0) as usize + 1).min(NOISE_BLOCK);
-                    noise.fill(agent_id, tick, k0, &mut z[..m]);
-                    for (k, d) in (k0..).zip(&mut dirs[..m]) {
-                        *d = beams.direction(k);
+            with_directions(cfg, geo.n_beams, |directions| {
+                for (lo, hi) in target_seen.ranges {
+                    let mut k0 = lo;
+                    while k0 <= hi {
+                        let m = ((hi - k0) as usize + 1).min(NOISE_BLOCK);
+                        noise.fill(agent_id, tick, k0, &mut z[..m]);
+                        let dirs = &directions[k0 as usize..k0 as usize + m];
+                        for (d, s) in dirs.iter().zip(&mut hits[..m]) {
+                            *s = target_seen.hit_unbranched(*d);
+                        }
+                        for ((&zk, &d), &s) in z[..m].iter().zip(dirs).zip(&hits[..m]) {
+                            acc.cast_with(cfg, zk, d, s, false, out);
+                        }
+                        k0 += m as u32;
                     }
-                    for (d, s) in dirs[..m].iter().zip(&mut hits[..m]) {
-                        *s = target_seen.hit_unbranched(*d);
-                    }
-                    for ((&zk, &d), &s) in z[..m].iter().zip(&dirs[..m]).zip(&hits[..m]) {
-                        acc.cast_with(cfg, zk, d, s, false, out);
-                    }
-                    k0 += m as u32;
                 }
-            }
+            });
         } else {
             let ctx = Cast { cfg, noise: &noise, agent_id, tick, agent_pos, n_beams: geo.n_beams, windowed };
-            cast_among_obstacles(&ctx, target_seen, obstacles, t_s, &mut beams, &mut acc, out);
+            with_directions(cfg, geo.n_beams, |directions| {
+                cast_among_obstacles(&ctx, target_seen, obstacles, t_s, directions, &mut acc, out);
+            });
         }
         acc.clutter(cfg, &noise, agent_id, tick, out);
         Ok(acc.stats)
@@ -438,7 +440,7 @@ fn cast_among_obstacles(
     target: Seen,
     obstacles: &[Obstacle],
     t_s: f64,
-    beams: &mut Beams,
+    directions: &[Vec2],
     acc: &mut Accumulator,
     out: &mut LidarScan,
 ) {
@@ -475,7 +477,7 @@ fn cast_among_obstacles(
     let mut next = 0u32; // the first beam not cast yet
     for &(lo, hi) in all.iter() {
         for k in lo.max(next)..=hi {
-            let d = beams.direction(k);
+            let d = directions[k as usize];
             let mut s = f64::INFINITY;
             let mut obstacle = false;
             for (i, disc) in seen.iter().enumerate() {
@@ -493,6 +495,48 @@ fn cast_among_obstacles(
     }
 }
 
+/// The direction of every beam of one azimuth step: [`Beams::direction`]`(k)` for
+/// k < `n`, built once per thread and step (issue 12, sixth round).
+///
+/// A scan used to rotate its directions from a `sin_cos` anchor every [`BLOCK`] beams: up
+/// to 31 rotations of four products and two sums in one chain before the window's first
+/// beam, then one per beam, and a `sin_cos` for Δ's rotation itself. The directions are a
+/// pure function of (Δ, k) ([`Beams`]: the same bits in any order of k), so a table made by
+/// [`Beams::direction`] holds exactly the bits every scan computed, and a scan reads its
+/// window's directions from it. The table lives in the thread's own storage, a fixed array
+/// of [`MAX_SCAN_POINTS`] (the most beams a valid configuration has), so no scan allocates;
+/// a scan with another Δ than the last rebuilds it (every agent of a scenario shares one Δ).
+struct DirectionTable {
+    /// `azimuth_step_rad`'s bits (0 before the first build: no valid Δ is +0.0).
+    step_bits: u64,
+    /// Beams N of that Δ.
+    n: usize,
+    directions: [Vec2; MAX_SCAN_POINTS],
+}
+
+thread_local! {
+    static DIRECTIONS: std::cell::RefCell<DirectionTable> = const {
+        std::cell::RefCell::new(DirectionTable { step_bits: 0, n: 0, directions: [Vec2::ZERO; MAX_SCAN_POINTS] })
+    };
+}
+
+/// Runs `f` on the directions of beams 0..`n_beams` of `cfg`'s Δ (`n_beams` its
+/// [`LidarConfig::validate`] count, ≤ [`MAX_SCAN_POINTS`]), from the thread's table
+/// ([`DirectionTable`]), built first if it holds another Δ.
+fn with_directions<T>(cfg: &LidarConfig, n_beams: usize, f: impl FnOnce(&[Vec2]) -> T) -> T {
+    DIRECTIONS.with_borrow_mut(|table| {
+        let bits = cfg.azimuth_step_rad.to_bits();
+        if table.step_bits != bits || table.n != n_beams {
+            let mut beams = Beams::new(cfg);
+            for (k, d) in (0..n_beams as u32).zip(table.directions.iter_mut()) {
+                *d = beams.direction(k);
+            }
+            (table.step_bits, table.n) = (bits, n_beams);
+        }
+        f(&table.directions[..n_beams])
+    })
+}
+
 /// Beams whose noise one call of `KeyedNormal::fill` draws in the obstacle-free scan.
 const NOISE_BLOCK: usize = 64;
 
@@ -502,7 +546,8 @@ const BLOCK: u32 = 32;
 
 /// The unit direction of every beam, a pure function of the beam index k (so the windowed
 /// and the brute-force scan see the same bits for the same beam), at the cost of one
-/// `sin_cos` per block of [`BLOCK`] beams instead of one per beam.
+/// `sin_cos` per block of [`BLOCK`] beams instead of one per beam. Scans read these bits
+/// from the thread's `DirectionTable`, which this builds.
 ///
 /// Beam k = 32 b + m points along (cos, sin)(−π + 32 b Δ) rotated m times by Δ, one exact
 /// angle-addition product at a time: (c, s) ← (c cos Δ − s sin Δ, s cos Δ + c sin Δ). At
@@ -765,6 +810,27 @@ mod tests {
         // Going back, or skipping ahead, gives the same bits.
         assert_eq!(ascending.direction(5), fresh(5));
         assert_eq!(ascending.direction(700), fresh(700));
+    }
+
+    #[test]
+    fn the_thread_s_direction_table_holds_the_bits_of_beams_direction_for_every_step() {
+        // Built for one Δ, rebuilt for another and back: every entry is the rotation's bits.
+        let one_degree = LidarConfig::from_degrees(1.0, 210.0, 0.0, 0).unwrap();
+        for cfg in [LidarConfig::thesis(0), one_degree, LidarConfig::thesis(9)] {
+            let n = cfg.validate().unwrap();
+            let fresh = |k: u32| Beams::new(&cfg).direction(k);
+            with_directions(&cfg, n, |dirs| {
+                assert_eq!(dirs.len(), n);
+                for (k, d) in (0..).zip(dirs) {
+                    let want = fresh(k);
+                    assert_eq!(
+                        (d.x.to_bits(), d.y.to_bits()),
+                        (want.x.to_bits(), want.y.to_bits()),
+                        "beam {k}"
+                    );
+                }
+            });
+        }
     }
 
     #[test]

@@ -7,7 +7,7 @@
 //! code's bits in each lane. The comparisons used as masks keep the scalar comparisons'
 //! NaN behaviour (each method says which). Users: the structured solve's two-lane
 //! factorisation (`guidance::structured::lanes`) and its link-norm pass, and the circle
-//! fit's `roots2` (a packed square root and a masked reciprocal of two values).
+//! fit's `evaluate` (its two-lane pass, with `roots_f2`: a packed square root and a masked reciprocal).
 
 use core::arch::x86_64::{
     __m128d, _mm_add_pd, _mm_and_pd, _mm_andnot_pd, _mm_cmpge_pd, _mm_cmpgt_pd, _mm_cmpneq_pd, _mm_cvtsd_f64,
