@@ -29,6 +29,8 @@ mod model;
 pub use model::{dynamics, dynamics_augmented, jacobian, jacobian_augmented};
 use nalgebra::{Matrix2, Matrix4, Matrix5, Matrix5x2, Vector2, Vector4, Vector5};
 
+use crate::simd::F2;
+
 /// A range–bearing fix of the target centre from X with its covariance (SPEC §8, §9).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RangeBearing {
@@ -277,10 +279,9 @@ impl Ekf {
         };
         let q = self.config.process_noise_mps2.powi(2);
         let h = dt_s / substeps.max(1.0);
-        // P is exactly symmetric (every commit stores a symmetrised matrix), and so is every
-        // RK4 stage's: 15 distinct entries carry the propagation (`symmetric`).
-        // nalgebra's column arrays are P's rows, P being symmetric: a plain copy.
-        let (mut x, mut p): (_, M5) = (self.x, self.p.into());
+        // P is exactly symmetric (every commit stores a symmetrised matrix); a prediction
+        // carries it as full rows of lane pairs (`Rows`), nalgebra's columns being P's rows.
+        let (mut x, mut p) = (self.x, to_rows(&self.p));
         for n in 0..substeps as usize {
             let t0 = n as f64 * h;
             // The substep's bearing and its (sin, cos): each stage's frame is this one
@@ -295,16 +296,24 @@ impl Ekf {
                 estimated: estimated.map(|(v, qj)| (v + a_x * tau, qj)),
                 base,
             };
-            let (k1x, k1p) = model(t0).derivative(&x, &p)?;
-            let (k2x, k2p) =
-                model(t0 + h / 2.0).derivative(&(x + k1x * (h / 2.0)), &stage(&p, &k1p, h / 2.0))?;
-            let (k3x, k3p) =
-                model(t0 + h / 2.0).derivative(&(x + k2x * (h / 2.0)), &stage(&p, &k2p, h / 2.0))?;
-            let (k4x, k4p) = model(t0 + h).derivative(&(x + k3x * h), &stage(&p, &k3p, h))?;
+            // RK4 on (x, P) jointly, with the same operations (the same bits) as one
+            // derivative of both at each stage. The state's stages do not depend on P: each
+            // gives the Jacobian F at its stage state, which P's stage then needs. So P's
+            // stage k is written after the state's stage k + 1: its arithmetic fills the wait
+            // on the state's chain (a frame, a square root and two divisions a stage).
+            let (m1, m2, m4) = (model(t0), model(t0 + h / 2.0), model(t0 + h));
+            let (k1x, f1) = m1.eval(&x)?;
+            let (k2x, f2) = m2.eval(&(x + k1x * (h / 2.0)))?;
+            let k1p = m1.p_dot(&f1, &p);
+            let (k3x, f3) = m2.eval(&(x + k2x * (h / 2.0)))?;
+            let k2p = m2.p_dot(&f2, &stage(&p, &k1p, h / 2.0));
+            let (k4x, f4) = m4.eval(&(x + k3x * h))?;
+            let k3p = m2.p_dot(&f3, &stage(&p, &k2p, h / 2.0));
             x += (k1x + k2x * 2.0 + k3x * 2.0 + k4x) * (h / 6.0);
+            let k4p = m4.p_dot(&f4, &stage(&p, &k3p, h));
             p = rk4_step(&p, [&k1p, &k2p, &k3p, &k4p], h / 6.0);
         }
-        self.commit(x, Matrix5::from(p))
+        self.commit(x, from_rows(&p))
     }
 
     /// Updates with a fix, H = [I₂ 0]: bearing innovation wrapped to (−π, π], Joseph-form
@@ -391,7 +400,7 @@ impl Ekf {
 
     /// Stores (x, P) only if x is finite with r > 0 and P is positive definite.
     fn commit(&mut self, mut x: Vector5<f64>, p: Matrix5<f64>) -> Result<(), EkfError> {
-        if !x.iter().chain(p.iter()).all(|v| v.is_finite()) {
+        if !all_finite(x.as_slice()) || !all_finite(p.as_slice()) {
             return Err(EkfError::NonFiniteResult);
         }
         if x[0] <= 0.0 {
@@ -432,73 +441,101 @@ impl Model {
         los_frame_from(s, c)
     }
 
-    /// (ẋ, Ṗ) at (x, P); refuses r ≤ 0 (also at intermediate RK4 stages).
-    fn derivative(&self, x: &Vector5<f64>, p: &M5) -> Result<(Vector5<f64>, M5), EkfError> {
+    /// (ẋ, F) at x: the state's derivative and its Jacobian; refuses r ≤ 0 (also at
+    /// intermediate RK4 stages).
+    #[inline(always)]
+    fn eval(&self, x: &Vector5<f64>) -> Result<(Vector5<f64>, [[f64; 5]; 5]), EkfError> {
         if x[0].is_nan() || x[0] <= 0.0 {
             return Err(EkfError::RangeNotPositive { r_m: x[0] });
         }
         let xs: [f64; 5] = (*x).into();
         let v_x = self.estimated.map(|(v, _)| v);
         let (x_dot, f) = model::model_in_frame(&xs, self.frame(xs[1]), self.a_x, v_x, self.known);
-        // P is symmetric at every stage, so PFᵀ = (FP)ᵀ: one product, and Ṗ exactly symmetric.
-        // F's rows 0, 1 and 4 are sparse (ṙ = V_r, θ̇ = V_θ/r, ȧ_B = 0; see `model`), so FP
-        // is written out: the rows of P they pick, two full rows, and a zero row.
-        let mut fp = [[0.0f64; 5]; 5];
-        for j in 0..5 {
-            fp[0][j] = p[2][j];
-            fp[1][j] = f[1][0] * p[0][j] + f[1][3] * p[3][j];
+        Ok((Vector5::from(x_dot), f))
+    }
+
+    /// Ṗ = FP + PFᵀ + GQGᵀ at the stage's P (symmetric) with the stage's Jacobian `f`.
+    ///
+    /// P is symmetric at every stage, so PFᵀ = (FP)ᵀ: one product, and Ṗ exactly symmetric
+    /// ((FP)_ij + (FP)_ji has the bits of (FP)_ji + (FP)_ij). F's rows 0, 1 and 4 are sparse
+    /// (ṙ = V_r, θ̇ = V_θ/r, ȧ_B = 0; see `model`), so FP is written out: the row of P that
+    /// row 0 picks, row 1's two terms, two full rows (the sum from 0.0, k = 0 … 4 in
+    /// order), and a zero row 4. Every entry is computed as the scalar formula computes
+    /// it, two columns at a time (`F2`: packed IEEE operations, nothing fused).
+    #[inline(always)]
+    fn p_dot(&self, f: &[[f64; 5]; 5], p: &Rows) -> Rows {
+        let zero = F2::splat(0.0);
+        let mut fp = [[zero; 3]; 4];
+        for c in 0..3 {
+            fp[0][c] = p[2][c];
+            fp[1][c] = F2::splat(f[1][0]) * p[0][c] + F2::splat(f[1][3]) * p[3][c];
             for i in 2..4 {
-                fp[i][j] = (0..5).fold(0.0, |acc, k| acc + f[i][k] * p[k][j]);
+                fp[i][c] = (0..5).fold(zero, |acc, k| acc + F2::splat(f[i][k]) * p[k][c]);
             }
         }
-        // Ṗ = FP + (FP)ᵀ + GQGᵀ on the upper triangle, mirrored (`symmetric`).
-        let mut p_dot = symmetric(|i, j| fp[i][j] + fp[j][i]);
-        p_dot[2][2] += self.q;
-        p_dot[3][3] += self.q;
-        if let Some((_, qj)) = self.estimated {
-            p_dot[4][4] += qj;
+        // (FP)ᵀ's row i, columns (2c, 2c + 1): (FP)_{2c,i} and (FP)_{2c+1,i}.
+        let lane = |v: F2, i: usize| if i.is_multiple_of(2) { v.left() } else { v.right() };
+        let mut out = [[zero; 3]; 5];
+        for i in 0..4 {
+            for c in 0..2 {
+                let t = F2::new(lane(fp[2 * c][i / 2], i), lane(fp[2 * c + 1][i / 2], i));
+                out[i][c] = fp[i][c] + t;
+            }
+            // Column 4: (FP)_i4 + (FP)_4i, the latter 0.
+            out[i][2] = fp[i][2] + zero;
         }
-        Ok((Vector5::from(x_dot), p_dot))
+        // Row 4: (FP)_4j + (FP)_j4 = 0 + (FP)_j4; (4, 4): 0 + 0, then + σ_j² if estimated.
+        out[4][0] = zero + F2::new(fp[0][2].left(), fp[1][2].left());
+        out[4][1] = zero + F2::new(fp[2][2].left(), fp[3][2].left());
+        let q44 = match self.estimated {
+            Some((_, qj)) => (0.0 + 0.0) + qj,
+            None => 0.0 + 0.0,
+        };
+        out[4][2] = F2::new(q44, 0.0);
+        // GQGᵀ on (2, 2) and (3, 3); x + (−0.0) is x, bit for bit, for every x.
+        out[2][1] = out[2][1] + F2::new(self.q, -0.0);
+        out[3][1] = out[3][1] + F2::new(-0.0, self.q);
+        out
     }
 }
 
-/// A 5 × 5 matrix, row-major: the covariance during a prediction.
-type M5 = [[f64; 5]; 5];
+/// P during a prediction: row i as three lane pairs, columns (0, 1), (2, 3) and (4, pad),
+/// the pad lane 0 (it never enters a real lane).
+type Rows = [[F2; 3]; 5];
 
-/// The symmetric matrix whose upper triangle (i ≤ j) is `entry(i, j)`, mirrored.
-///
-/// The filter's P is exactly symmetric (every commit stores a symmetrised matrix);
-/// Ṗ = FP + (FP)ᵀ + GQGᵀ is exactly symmetric entry by entry ((FP)_ij + (FP)_ji has the
-/// bits of (FP)_ji + (FP)_ij), and so is every RK4 stage P + c k built from them. So the
-/// upper triangle is computed, 15 of 25 entries, with the bits of the full matrices'.
-#[inline(always)]
-#[allow(clippy::needless_range_loop)] // (i, j) and its mirror (j, i) are both written
-fn symmetric(mut entry: impl FnMut(usize, usize) -> f64) -> M5 {
-    let mut out = [[0.0; 5]; 5];
-    for i in 0..5 {
-        for j in i..5 {
-            let v = entry(i, j);
-            out[i][j] = v;
-            out[j][i] = v;
-        }
-    }
-    out
+/// The rows of a symmetric `p` (nalgebra's columns).
+fn to_rows(p: &Matrix5<f64>) -> Rows {
+    core::array::from_fn(|i| {
+        [F2::new(p[(0, i)], p[(1, i)]), F2::new(p[(2, i)], p[(3, i)]), F2::new(p[(4, i)], 0.0)]
+    })
 }
 
-/// P + c k (an RK4 stage's input), both symmetric.
-#[inline(always)]
-fn stage(p: &M5, k: &M5, c: f64) -> M5 {
-    symmetric(|i, j| p[i][j] + k[i][j] * c)
+/// The matrix of `rows`.
+fn from_rows(rows: &Rows) -> Matrix5<f64> {
+    Matrix5::from_fn(|i, j| {
+        let v = rows[i][j / 2];
+        if j.is_multiple_of(2) { v.left() } else { v.right() }
+    })
 }
 
-/// The RK4 step P + (k₁ + 2k₂ + 2k₃ + k₄)·(h/6) (`h6` = h/6), in the order of operations
-/// of the full-matrix expression, symmetrised as the full matrix was, (a + a)·0.5: the
-/// bits of a, or ∞ where a + a overflows, as before.
+/// P + c k (an RK4 stage's input), both symmetric: entry by entry, so symmetric.
 #[inline(always)]
-fn rk4_step(p: &M5, [k1, k2, k3, k4]: [&M5; 4], h6: f64) -> M5 {
-    symmetric(|i, j| {
-        let a = p[i][j] + (k1[i][j] + k2[i][j] * 2.0 + k3[i][j] * 2.0 + k4[i][j]) * h6;
-        (a + a) * 0.5
+fn stage(p: &Rows, k: &Rows, c: f64) -> Rows {
+    let c = F2::splat(c);
+    core::array::from_fn(|i| core::array::from_fn(|j| p[i][j] + k[i][j] * c))
+}
+
+/// The RK4 step P + (k₁ + 2k₂ + 2k₃ + k₄)·(h/6) (`h6` = h/6), entry by entry in the order of
+/// operations of the full-matrix expression, symmetrised as the full matrix was, (a + a)·0.5:
+/// the bits of a, or ∞ where a + a overflows, as before.
+#[inline(always)]
+fn rk4_step(p: &Rows, [k1, k2, k3, k4]: [&Rows; 4], h6: f64) -> Rows {
+    let (two, half, h6) = (F2::splat(2.0), F2::splat(0.5), F2::splat(h6));
+    core::array::from_fn(|i| {
+        core::array::from_fn(|j| {
+            let a = p[i][j] + (k1[i][j] + k2[i][j] * two + k3[i][j] * two + k4[i][j]) * h6;
+            (a + a) * half
+        })
     })
 }
 
@@ -555,6 +592,13 @@ fn is_positive_definite(p: &Matrix5<f64>) -> bool {
         }
     }
     true
+}
+
+/// Whether every value is finite: `values.iter().all(|v| v.is_finite())` without the early
+/// exit, so the 30 tests of a commit are one straight, vectorisable pass (the same verdict).
+#[inline(always)]
+fn all_finite(values: &[f64]) -> bool {
+    values.iter().fold(true, |all, v| all & v.is_finite())
 }
 
 fn symmetrise(p: &Matrix5<f64>) -> Matrix5<f64> {

@@ -59,7 +59,9 @@ pub(super) fn model_at(
     model_in_frame(x, los_frame(x[1]), a_x, v_x, known)
 }
 
-/// [`model_at`] with the line-of-sight frame (e_r, e_θ) of x's θ given.
+/// [`model_at`] with the line-of-sight frame (e_r, e_θ) of x's θ given. Inlined: the
+/// prediction calls it at four RK4 stages a tick and reads F's entries where they are made.
+#[inline(always)]
 pub(super) fn model_in_frame(
     x: &[f64; 5],
     (e_r, e_t): (Vec2, Vec2),
