@@ -67,6 +67,13 @@ pub fn limit_command(
             flags |= limit_flags::ACCEL;
         }
     }
+    let (uv, flags) = limit_speed(speed_mps, uv, dt_s, lim, flags);
+    (ua, uv, flags)
+}
+
+/// [`limit_command`]'s second part: cuts u_V so that the speed after `dt_s` stays within
+/// `[min_speed_mps, max_speed_mps]`, adding the flag that acted to `flags`.
+fn limit_speed(speed_mps: f64, mut uv: f64, dt_s: f64, lim: &AgentLimits, mut flags: u32) -> (f64, u32) {
     let v_next = speed_mps + uv * dt_s;
     if v_next > lim.max_speed_mps {
         uv = ((lim.max_speed_mps - speed_mps) / dt_s).min(uv);
@@ -75,7 +82,7 @@ pub fn limit_command(
         uv = ((lim.min_speed_mps - speed_mps) / dt_s).max(uv);
         flags |= limit_flags::MIN_SPEED;
     }
-    (ua, uv, flags)
+    (uv, flags)
 }
 
 /// d/dt of (x, y, V, α) at RK4 stage `stage` with the controls held; the heading's
@@ -163,7 +170,7 @@ mod tests {
         assert_eq!(f, limit_flags::ACCEL);
     }
 
-    /// `limit_command` as it was before the square-root-free test.
+    /// `limit_command`'s acceleration limit as it was before the square-root-free test.
     fn limit_with_sqrt(
         speed_mps: f64,
         u_alpha: f64,
@@ -182,14 +189,8 @@ mod tests {
             uv *= k;
             flags |= limit_flags::ACCEL;
         }
-        let v_next = speed_mps + uv * dt_s;
-        if v_next > lim.max_speed_mps {
-            uv = ((lim.max_speed_mps - speed_mps) / dt_s).min(uv);
-            flags |= limit_flags::MAX_SPEED;
-        } else if v_next < lim.min_speed_mps {
-            uv = ((lim.min_speed_mps - speed_mps) / dt_s).max(uv);
-            flags |= limit_flags::MIN_SPEED;
-        }
+        // The speed limit did not change: the function's own second part.
+        let (uv, flags) = limit_speed(speed_mps, uv, dt_s, lim, flags);
         (ua, uv, flags)
     }
 

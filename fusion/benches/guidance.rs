@@ -80,6 +80,23 @@ fn arc(n: usize) -> (Scenario, Vec<AgentState>) {
     (s, states)
 }
 
+/// The target as [`guidance_step`] sees it: 200 m off the arc while gripping (tick 700).
+fn gripping_view() -> TargetView {
+    TargetView {
+        position: Vec2::new(150.0, 150.0),
+        velocity: Vec2::new(-5.0, 0.0),
+        lateral_accel_mps2: 0.5,
+        radius_m: 5.0,
+    }
+}
+
+/// A fusion step of scenario `s` with `solver`.
+fn fusion_with(s: &Scenario, solver: SolverKind) -> Fusion {
+    let mut cfg = FusionConfig::from_scenario(s, 0);
+    cfg.solver = solver;
+    Fusion::new(cfg)
+}
+
 fn guidance_step(c: &mut Criterion<ThreadCpuTime>) {
     for (solver, name, sizes) in [
         (SolverKind::Structured, "guidance_step_structured", &[4usize, 16, 64, 256, 1024, 4096][..]),
@@ -88,15 +105,8 @@ fn guidance_step(c: &mut Criterion<ThreadCpuTime>) {
         let mut group = c.benchmark_group(name);
         for &n in sizes {
             let (s, states) = arc(n);
-            let view = TargetView {
-                position: Vec2::new(150.0, 150.0),
-                velocity: Vec2::new(-5.0, 0.0),
-                lateral_accel_mps2: 0.5,
-                radius_m: 5.0,
-            };
-            let mut cfg = FusionConfig::from_scenario(&s, 0);
-            cfg.solver = solver;
-            let mut fusion = Fusion::new(cfg);
+            let view = gripping_view();
+            let mut fusion = fusion_with(&s, solver);
             let mut out = FusionOutput::empty();
             group.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
                 b.iter(|| {
@@ -112,15 +122,8 @@ fn guidance_step(c: &mut Criterion<ThreadCpuTime>) {
     for n in [4usize, 16, 64, 256, 1024, 4096] {
         let (s, states) = arc(n);
         let cycle = memo_cycle(&states);
-        let view = TargetView {
-            position: Vec2::new(150.0, 150.0),
-            velocity: Vec2::new(-5.0, 0.0),
-            lateral_accel_mps2: 0.5,
-            radius_m: 5.0,
-        };
-        let mut cfg = FusionConfig::from_scenario(&s, 0);
-        cfg.solver = SolverKind::Structured;
-        let mut fusion = Fusion::new(cfg);
+        let view = gripping_view();
+        let mut fusion = fusion_with(&s, SolverKind::Structured);
         let mut out = FusionOutput::empty();
         let mut k = 0;
         group.bench_with_input(BenchmarkId::from_parameter(n), &n, |b, _| {
@@ -171,9 +174,7 @@ fn guidance_step_thesis(c: &mut Criterion<ThreadCpuTime>) {
     };
     let mut group = c.benchmark_group("guidance_step_thesis");
     for solver in [SolverKind::Structured, SolverKind::Svd] {
-        let mut cfg = FusionConfig::from_scenario(&s, 0);
-        cfg.solver = solver;
-        let mut fusion = Fusion::new(cfg);
+        let mut fusion = fusion_with(&s, solver);
         let mut out = FusionOutput::empty();
         let name = if solver == SolverKind::Svd { "svd" } else { "structured" };
         group.bench_function(BenchmarkId::new(name, 4), |b| {
@@ -187,9 +188,7 @@ fn guidance_step_thesis(c: &mut Criterion<ThreadCpuTime>) {
     // The structured step with the heading memo defeated (module documentation).
     let cycle = memo_cycle(&states);
     let mut group = c.benchmark_group("guidance_step_thesis_memo_miss");
-    let mut cfg = FusionConfig::from_scenario(&s, 0);
-    cfg.solver = SolverKind::Structured;
-    let mut fusion = Fusion::new(cfg);
+    let mut fusion = fusion_with(&s, SolverKind::Structured);
     let mut out = FusionOutput::empty();
     let mut k = 0;
     group.bench_function(BenchmarkId::new("structured", 4), |b| {
