@@ -14,6 +14,7 @@ use super::rows::{
 };
 #[cfg(target_arch = "x86_64")]
 use super::rows::{link_rows_frames2, with_stabiliser};
+use super::small::solve_small;
 use super::solver::{SolveError, solve_min_norm};
 use super::structured::{BorderedSystem, StructuredWorkspace, solve_banded, solve_structured};
 use super::{AgentKin, GuidanceError, TargetView};
@@ -248,7 +249,14 @@ impl CagingSystem {
             Ok(())
         };
         match solver {
-            SolverKind::Structured if full_graph => Ok(solve_structured(&self.rows, ws, u)?),
+            // Up to `SMALL_MAX` agents the same solve with fixed sizes (`small.rs`, the
+            // same bits); off its path (a failure, a refinement) the general one.
+            SolverKind::Structured if full_graph => {
+                if solve_small(&self.rows, u) {
+                    return Ok(());
+                }
+                Ok(solve_structured(&self.rows, ws, u)?)
+            }
             SolverKind::Structured => match solve_banded(&self.rows, ws, u) {
                 Err(SolveError::NotBanded { .. }) => dense(u),
                 r => Ok(r?),

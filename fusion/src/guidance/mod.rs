@@ -11,6 +11,7 @@ pub mod graph;
 pub mod grip;
 pub mod prioritised;
 pub mod rows;
+pub mod small;
 pub mod solver;
 pub mod structured;
 
