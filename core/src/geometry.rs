@@ -5,42 +5,63 @@
 use std::cell::Cell;
 use std::ops::{Add, AddAssign, Mul, Neg, Sub};
 
-/// Slots of [`heading_sin_cos`]'s memo (a power of two).
+/// Slots of [`heading_sin_cos`]'s memo (a power of two): [`HEADING_MEMO_WAYS`] in each of
+/// its sets.
 pub const HEADING_MEMO_SLOTS: usize = 16;
+
+/// Slots of each set of [`heading_sin_cos`]'s memo.
+pub const HEADING_MEMO_WAYS: usize = 2;
+
+/// Sets of [`heading_sin_cos`]'s memo.
+const HEADING_MEMO_SETS: usize = HEADING_MEMO_SLOTS / HEADING_MEMO_WAYS;
+
+/// A memo slot: an angle's bits and that angle's `sin_cos`.
+type MemoSlot = (u64, f64, f64);
 
 thread_local! {
     /// [`heading_sin_cos`]'s memo: each slot holds an angle's bits and that angle's
     /// `sin_cos`, always a true pair (the initial one is +0.0's, (0.0, 1.0), exactly what
-    /// `0.0f64.sin_cos()` returns).
-    static HEADING_MEMO: [Cell<(u64, f64, f64)>; HEADING_MEMO_SLOTS] =
-        const { [const { Cell::new((0, 0.0, 1.0)) }; HEADING_MEMO_SLOTS] };
+    /// `0.0f64.sin_cos()` returns); the newest of a set first.
+    static HEADING_MEMO: [Cell<[MemoSlot; HEADING_MEMO_WAYS]>; HEADING_MEMO_SETS] =
+        const { [const { Cell::new([(0, 0.0, 1.0); HEADING_MEMO_WAYS]) }; HEADING_MEMO_SETS] };
 }
 
 /// `heading_rad.sin_cos()`, bit for bit, through a small per-thread memo keyed by the
-/// angle's bits (direct-mapped, 16 slots).
+/// angle's bits ([`HEADING_MEMO_SLOTS`] slots, two-way set-associative).
 ///
 /// Why: one tick of an engagement takes the sine and cosine of the same heading bits in
 /// several places — the agent's and the target's RK4 ([`crate::integrate::HeadingStages`]),
 /// fusion's v_X and guidance tangents, and the referee's velocities
 /// ([`crate::kinematics::unicycle_velocity`]) — each about 25 ns of libm. `sin_cos` is a
 /// pure function of its argument's bits, so a slot that holds these bits holds the value
-/// the call would return: the same bits, whichever caller filled it; a miss (another angle
-/// in the slot) computes and stores. For headings only: many distinct angles (lidar
-/// beams) would only evict each other.
+/// the call would return: the same bits, whichever caller filled it; a miss (the angle in
+/// neither slot of its set) computes it, stores it first in the set and moves the set's
+/// first slot to its second (the second's angle is dropped). For headings only: many
+/// distinct angles (lidar beams) would only evict each other.
+///
+/// Why two ways (issue 12, seventh round): a tick asks for the n + 1 headings of that tick
+/// (the agents' and the target's), each several times in turn (fusion, the agents' RK4,
+/// the target's, the referee), and two headings that share a slot of a direct-mapped memo
+/// evict each other at every ask. With n = 4 in 16 direct-mapped slots that happened in
+/// half of the ticks (1 − 15·14·13·12 / 16⁴), each time about five `sin_cos` calls more
+/// (the thesis-lidar profile: a third of the memo's calls). In 8 sets of 2 a set must
+/// receive three of the five headings for that, in 13 % of the ticks.
 #[inline]
 pub fn heading_sin_cos(heading_rad: f64) -> (f64, f64) {
     let bits = heading_rad.to_bits();
-    // The slot: the top bits of a multiplicative hash of the angle's bits.
-    let slot =
-        (bits.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> (64 - HEADING_MEMO_SLOTS.trailing_zeros())) as usize;
+    // The set: the top bits of a multiplicative hash of the angle's bits.
+    let set =
+        (bits.wrapping_mul(0x9E37_79B9_7F4A_7C15) >> (64 - HEADING_MEMO_SETS.trailing_zeros())) as usize;
     HEADING_MEMO.with(|memo| {
-        let cell = &memo[slot];
-        let (b, s, c) = cell.get();
-        if b == bits {
-            (s, c)
+        let cell = &memo[set];
+        let [first, second] = cell.get();
+        if first.0 == bits {
+            (first.1, first.2)
+        } else if second.0 == bits {
+            (second.1, second.2)
         } else {
             let (s, c) = heading_rad.sin_cos();
-            cell.set((bits, s, c));
+            cell.set([(bits, s, c), first]);
             (s, c)
         }
     })
@@ -237,6 +258,31 @@ mod tests {
             }
         }
         assert_eq!(bits(Vec2::from_heading(0.7).into_sin_cos()), bits(0.7f64.sin_cos()));
+    }
+
+    #[test]
+    fn two_headings_of_one_set_both_stay_in_the_memo_and_a_third_drops_the_older() {
+        let set_of = |a: f64| {
+            (a.to_bits().wrapping_mul(0x9E37_79B9_7F4A_7C15) >> (64 - HEADING_MEMO_SETS.trailing_zeros()))
+                as usize
+        };
+        // Three headings that share a set.
+        let mut same = (0..10_000).map(|k| 0.3 + 1e-3 * f64::from(k)).filter(|&a| set_of(a) == set_of(0.3));
+        let (a, b, c) = (same.next().unwrap(), same.next().unwrap(), same.next().unwrap());
+        let held = |set: usize| HEADING_MEMO.with(|m| m[set].get().map(|slot| slot.0));
+        let bits = |(s, c): (f64, f64)| (s.to_bits(), c.to_bits());
+        for &x in &[a, b, a, b, a] {
+            assert_eq!(bits(heading_sin_cos(x)), bits(x.sin_cos()));
+        }
+        // a and b alternately: both held (a direct-mapped slot would hold the last only).
+        let mut now = held(set_of(a));
+        now.sort_unstable();
+        let mut want = [a.to_bits(), b.to_bits()];
+        want.sort_unstable();
+        assert_eq!(now, want);
+        // A third: it goes first, the newer of the two second, the older is dropped.
+        assert_eq!(bits(heading_sin_cos(c)), bits(c.sin_cos()));
+        assert_eq!(held(set_of(a)), [c.to_bits(), b.to_bits()]);
     }
 
     #[test]
