@@ -159,7 +159,11 @@ pub struct SummaryBuilder {
     last: Option<Diagnostics>,
     chain0: Vec<f64>,
     max_drift: f64,
-    max_accel: f64,
+    /// The largest |a|² so far, m²/s⁴: its square root is the largest |a| = √|a|² the run
+    /// had, to the bit, because √ is correctly rounded and so monotone (x ≤ y gives
+    /// √x ≤ √y), `max` ignores a NaN either way (√NaN is NaN), and √0 = 0 is the start.
+    /// One root a run instead of one an agent a tick.
+    max_accel_sq: f64,
     limit_hits: u64,
     degenerate: u64,
     hold_course: u64,
@@ -196,7 +200,7 @@ impl SummaryBuilder {
             last: None,
             chain0: Vec::new(),
             max_drift: 0.0,
-            max_accel: 0.0,
+            max_accel_sq: 0.0,
             limit_hits: 0,
             degenerate: 0,
             hold_course: 0,
@@ -237,8 +241,10 @@ impl SummaryBuilder {
         }
         for s in rec.next_states {
             // |u_V t + V u_α n| = √(u_V² + (V u_α)²): t and n are orthonormal, so no sin_cos.
+            // The largest square is kept and its root taken once, in `build` (see
+            // `max_accel_sq`).
             let a = lasso_core::Vec2::new(s.applied_u_v_mps2, s.speed_mps * s.applied_u_alpha_radps);
-            self.max_accel = self.max_accel.max(a.norm());
+            self.max_accel_sq = self.max_accel_sq.max(a.norm_sq());
             if s.limit_flags != 0 {
                 self.limit_hits += 1;
             }
@@ -330,7 +336,7 @@ impl SummaryBuilder {
             v_theta_x_initial_mps: init.map_or(f64::NAN, |d| d.rel_x.v_theta_mps),
             open_end_final_deg: last.map_or(f64::NAN, |d| d.theta_1n_rad().to_degrees()),
             max_link_drift_m: self.max_drift,
-            max_accel_mps2: self.max_accel,
+            max_accel_mps2: self.max_accel_sq.sqrt(),
             min_obstacle_clearance_m: None,
             limit_hits: self.limit_hits,
             degenerate_steps: self.degenerate,
@@ -356,4 +362,58 @@ impl SummaryBuilder {
 
 fn rmse(st: &EstimationStats, i: usize, scale: f64) -> Option<f64> {
     (st.count > 0).then(|| (st.sq[i] / st.count as f64).sqrt() * scale)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use lasso_core::messages::{AgentState, TargetTruth};
+
+    /// The largest applied acceleration, with the root taken once at the end, is the
+    /// largest of the per-agent roots (the old form) to the bit: accelerations an ulp
+    /// apart, zero, subnormal, huge (their squares overflow), NaN and infinite controls.
+    #[test]
+    fn the_largest_acceleration_is_the_largest_root_to_the_bit() {
+        let states = [AgentState::default(); 2];
+        let truth = TargetTruth { radius_m: 1.0, position_m: [10.0, 0.0], ..TargetTruth::default() };
+        let lambda = [0.5, 0.5];
+        let near = f64::from_bits(3.7f64.to_bits() + 1);
+        let cases: [&[(f64, f64, f64)]; 6] = [
+            &[(3.7, 1.0, 0.0), (near, 1.0, 0.0), (0.0, 2.0, 1.85)],
+            &[(0.0, 0.0, 0.0), (1e-310, 1.0, 0.0)],
+            &[(f64::NAN, 1.0, 0.0), (1.0, 3.0, 0.5)],
+            &[(1e200, 1.0, 0.0), (1.0, 1.0, 1.0)],
+            &[(1.0, 1.0, f64::INFINITY), (2.0, 0.0, 0.0)],
+            &[(-2.5, 7.0, -0.3), (0.1, 7.0, 0.35), (2.4, 6.9, 0.1)],
+        ];
+        for (i, ticks) in cases.iter().enumerate() {
+            let mut b = SummaryBuilder::new("t", 0, 2, "perfect");
+            let mut want: f64 = 0.0;
+            for &(u_v, speed, u_alpha) in ticks.iter() {
+                let next = [AgentState {
+                    applied_u_v_mps2: u_v,
+                    speed_mps: speed,
+                    applied_u_alpha_radps: u_alpha,
+                    ..AgentState::default()
+                }; 2];
+                want = want.max(lasso_core::Vec2::new(u_v, speed * u_alpha).norm());
+                let rec = TickRecord {
+                    tick: 0,
+                    t_s: 0.0,
+                    phase: Phase::Caging,
+                    states: &states,
+                    truth: &truth,
+                    commands: &[],
+                    next_states: &next,
+                    estimate: None,
+                    tracks: &[],
+                    diag: Diagnostics::of(&states, &truth, &lambda),
+                    nees: None,
+                };
+                b.add(&rec);
+            }
+            let got = b.build(&Outcome::Timeout, 0.0, 0.0).max_accel_mps2;
+            assert_eq!(got.to_bits(), want.to_bits(), "case {i}: {got} against {want}");
+        }
+    }
 }
