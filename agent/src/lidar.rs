@@ -28,7 +28,7 @@ use lasso_core::Vec2;
 use lasso_core::messages::{LidarScan, MAX_SCAN_POINTS};
 use lasso_core::obstacle::Obstacle;
 use lasso_core::scenario::MAX_OBSTACLES;
-use std::f64::consts::{PI, TAU};
+use std::f64::consts::{FRAC_PI_2, PI, TAU};
 
 /// The thesis lidar's azimuth step, degrees (SPEC §7: 1083 beams per revolution).
 pub const THESIS_AZIMUTH_STEP_DEG: f64 = 0.332_409_9;
@@ -647,6 +647,19 @@ fn prepare(
 /// Beam k covers the azimuth −π + kΔ; the window [ψ − α, ψ + α] may cross ±π, so it is
 /// tried shifted by −2π, 0 and +2π (in that order, which is ascending k). The ranges are
 /// at least N − π/Δ − 4 beams apart, so they never overlap.
+///
+/// ψ and α come from [`coarse_atan2`] (issue 12, seventh round: libm's `atan2` and `asin`
+/// were 1.7 % of a thesis-lidar campaign's profile for these two angles a scan), within
+/// 2e-5 rad of the exact angles, α as atan(R / √(ρ² − R²)) (sin α = R/ρ, cos α = √(ρ² − R²)/ρ).
+/// That is below 0.004 of a beam (Δ ≥ 2π / `MAX_SCAN_POINTS` = 5.8e-3 rad), and an
+/// error δ < 1 − 1e-12 beam in the window's ends cannot drop a beam that hits: the first
+/// beam that can hit, k ≥ (ψ − α + π)/Δ − 1e-12 (the directions' own error), lies above
+/// ⌊(ψ − α + π)/Δ + δ⌋ − 1, and likewise at the upper end. So every beam that hits is cast,
+/// with its own direction, root and keyed draw: the scan's points have the bits they have
+/// with libm's angles (test `the_coarse_window_holds_every_beam_that_hits_and_is_libm_s_to_a_beam`;
+/// the windowed and brute-force scans still agree bit for bit). Only where an end lies
+/// within 0.004 beam of an integer may the window differ from libm's by one beam that
+/// misses (`ScanStats::n_beams_cast`).
 fn window(
     agent_from_centre: Vec2,
     distance_m: f64,
@@ -654,8 +667,37 @@ fn window(
     step: f64,
     n_beams: usize,
 ) -> [(u32, u32); 3] {
-    let los = (-agent_from_centre).angle();
-    let half = (radius_m / distance_m).min(1.0).asin();
+    let toward = -agent_from_centre;
+    let los = coarse_atan2(toward.y, toward.x);
+    // √(ρ² − R²) ≥ 0 (the agent is outside the disc; rounding may give 0: α = π/2).
+    let tangent_m = ((distance_m - radius_m) * (distance_m + radius_m)).max(0.0).sqrt();
+    let half = coarse_atan2(radius_m, tangent_m);
+    window_from(los, half, step, n_beams)
+}
+
+/// atan(z) for 0 ≤ z ≤ 1 within 1.2e-5 rad: Abramowitz & Stegun 4.4.49 (Hastings), the odd
+/// polynomial of degree 9 whose error they bound by 1e-5 (1.15e-5 with its coefficients
+/// rounded to seven places, measured on 2·10⁶ points).
+#[inline]
+fn coarse_atan_unit(z: f64) -> f64 {
+    let t = z * z;
+    z * (0.999_866_0 + t * (-0.330_299_5 + t * (0.180_141_0 + t * (-0.085_133_0 + t * 0.020_835_1))))
+}
+
+/// atan2(y, x) in [−π, π] within 2e-5 rad for finite (x, y) ≠ (0, 0) (by octant: the
+/// quotient of the smaller by the larger magnitude, [`coarse_atan_unit`], then π/2 − a, π − a
+/// and the sign; −0.0 counts as positive, so ψ = π where libm gives −π: the window's
+/// shifts by ±2π make that the same beams).
+#[inline]
+fn coarse_atan2(y: f64, x: f64) -> f64 {
+    let (ax, ay) = (x.abs(), y.abs());
+    let a = if ay <= ax { coarse_atan_unit(ay / ax) } else { FRAC_PI_2 - coarse_atan_unit(ax / ay) };
+    let a = if x < 0.0 { PI - a } else { a };
+    if y < 0.0 { -a } else { a }
+}
+
+/// [`window`]'s ranges from the line of sight ψ (`los`) and the half-width α (`half`).
+fn window_from(los: f64, half: f64, step: f64, n_beams: usize) -> [(u32, u32); 3] {
     let last = n_beams as f64 - 1.0;
     let mut ranges = [(1, 0); 3]; // (1, 0) is an empty range
     for (slot, shift) in ranges.iter_mut().zip([-TAU, 0.0, TAU]) {
@@ -831,6 +873,95 @@ mod tests {
                 }
             });
         }
+    }
+
+    /// The window as it was made with libm's angles (the reference of [`window`]).
+    fn libm_window(w: Vec2, distance_m: f64, radius_m: f64, step: f64, n_beams: usize) -> [(u32, u32); 3] {
+        window_from((-w).angle(), (radius_m / distance_m).min(1.0).asin(), step, n_beams)
+    }
+
+    #[test]
+    fn the_coarse_atan2_is_within_2e_5_rad_of_libm_s_on_every_octant_and_axis() {
+        let mut worst: f64 = 0.0;
+        let mut dirs: Vec<(f64, f64)> = (0..200_000)
+            .map(|k| {
+                let a = -PI + TAU * f64::from(k) / 200_000.0;
+                (a.sin(), a.cos())
+            })
+            .collect();
+        dirs.extend([
+            (0.0, 1.0),
+            (1.0, 0.0),
+            (0.0, -1.0),
+            (-1.0, 0.0),
+            (-0.0, 1.0),
+            (1.0, 1.0),
+            (-1.0, -1.0),
+        ]);
+        dirs.extend([(1e-300, 1.0), (1.0, 1e-300), (3.0e8, -2.0e8), (-7e-8, 5e-8)]);
+        for (y, x) in dirs {
+            let (got, want) = (coarse_atan2(y, x), y.atan2(x));
+            assert!((-PI..=PI).contains(&got), "({y}, {x}): {got}");
+            // Modulo 2π: ψ = π and −π are the same line of sight (−0.0 behind the agent).
+            let d = (got - want).abs();
+            worst = worst.max(d.min((d - TAU).abs()));
+        }
+        assert!(worst <= 2e-5, "{worst}");
+    }
+
+    #[test]
+    fn the_coarse_window_holds_every_beam_that_hits_and_is_libm_s_to_a_beam() {
+        let one_degree = LidarConfig::from_degrees(1.0, 210.0, 0.0, 0).unwrap();
+        let (mut differing, mut cases) = (0, 0);
+        for cfg in [exact(), one_degree] {
+            let n = cfg.validate().unwrap();
+            let step = cfg.azimuth_step_rad;
+            with_directions(&cfg, n, |dirs| {
+                for gap in [1e-12, 1e-9, 1e-6, 1e-3, 0.1, 1.0, 7.3, 40.0, 150.0, 204.9] {
+                    // Lines of sight all round, the seam at ±π and the axes included.
+                    for j in 0..=720 {
+                        let bearing = -PI + TAU * f64::from(j) / 720.0 + 1e-3 * f64::from(j % 7);
+                        let rho = R + gap;
+                        let w = Vec2::from_angle(bearing) * rho;
+                        let (distance_m, c) = (w.norm(), w.norm_sq() - R * R);
+                        if c <= 0.0 {
+                            continue;
+                        }
+                        let got = window(w, distance_m, R, step, n);
+                        let want = libm_window(w, distance_m, R, step, n);
+                        cases += 1;
+                        // Every beam that hits is inside a range.
+                        let seen = Seen { w, c, ranges: got };
+                        for (k, d) in (0u32..).zip(dirs) {
+                            if seen.hit(*d).is_finite() {
+                                assert!(
+                                    seen.holds(k),
+                                    "gap {gap}, bearing {bearing}: beam {k} hits, {got:?}"
+                                );
+                            }
+                        }
+                        // Libm's window to a beam at each end (the same ranges but for a
+                        // beam that misses).
+                        let beams = |r: [(u32, u32); 3]| -> Vec<u32> {
+                            r.iter().filter(|(lo, hi)| lo <= hi).flat_map(|&(lo, hi)| [lo, hi]).collect()
+                        };
+                        let (g, h) = (beams(got), beams(want));
+                        if g != h {
+                            differing += 1;
+                            assert_eq!(g.len(), h.len(), "gap {gap}, bearing {bearing}: {got:?} {want:?}");
+                            for (a, b) in g.iter().zip(&h) {
+                                assert!(
+                                    a.abs_diff(*b) <= 1,
+                                    "gap {gap}, bearing {bearing}: {got:?} {want:?}"
+                                );
+                            }
+                        }
+                    }
+                }
+            });
+        }
+        // An end moves only when it lies within about 0.004 beam of an integer.
+        assert!(differing * 50 < cases, "{differing} of {cases}");
     }
 
     #[test]
