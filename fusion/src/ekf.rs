@@ -58,7 +58,7 @@ pub struct EkfConfig {
     /// σ_a of the white acceleration noise on V_r and V_θ (`process_noise_mps2`), m/s²;
     /// the spectral density is σ_a², (m/s²)²·s.
     pub process_noise_mps2: f64,
-    /// Longest RK4 substep of a prediction, s (> 0).
+    /// Longest substep of a prediction (RK4 on the state, Heun on P), s (> 0).
     pub max_substep_s: f64,
     /// Extension: `Some(σ_j)` estimates a_B as a fifth state, a random walk whose rate has
     /// spectral density σ_j² ((m/s³)²·s); `None`: a_B is unknown (SPEC §9's default).
@@ -245,9 +245,11 @@ impl Ekf {
 
     /// Propagates mean and covariance over `dt_s` (s, ≥ 0) with X's commanded acceleration
     /// `a_x` (m/s², global frame) and optionally a known target acceleration, both held
-    /// constant. RK4 on (x, P) jointly, Ṗ = FP + PFᵀ + GQGᵀ, in n = ⌈dt/max_substep⌉ equal
-    /// substeps (deterministic for a given dt); P is re-symmetrised after every substep.
-    /// A filter that estimates a_B needs [`Ekf::predict_moving`].
+    /// constant, in n = ⌈dt/max_substep⌉ equal substeps (deterministic for a given dt): x by
+    /// RK4, P (Ṗ = FP + PFᵀ + GQGᵀ) by Heun's method with F at the state's first and last
+    /// RK4 stages (`heun_step` says why second order is enough), or by RK4 where Heun's P is
+    /// not positive definite; P stays exactly symmetric. A filter that estimates a_B needs
+    /// [`Ekf::predict_moving`].
     pub fn predict(&mut self, dt_s: f64, a_x: Vec2, known: Option<KnownTargetAccel>) -> Result<(), EkfError> {
         self.predict_moving(dt_s, a_x, None, known)
     }
@@ -279,10 +281,25 @@ impl Ekf {
         };
         let q = self.config.process_noise_mps2.powi(2);
         let h = dt_s / substeps.max(1.0);
+        let inputs = Inputs { a_x, known, q, estimated, h, substeps: substeps as usize };
+        // Heun's P, unless it fails the commit's positive-definiteness check: its O(h³)
+        // error is not a congruence, so where P is nearly singular in a direction the flow
+        // shears (filters without process noise, long substeps) it can lose definiteness;
+        // RK4's O(h⁵) error keeps it there, as before this change.
+        match self.propagate::<false>(&inputs) {
+            Err(EkfError::NotPositiveDefinite { .. }) => self.propagate::<true>(&inputs),
+            done => done,
+        }
+    }
+
+    /// The prediction's substeps and commit: x by RK4, P by Heun's method (`RK4_P` false)
+    /// or by RK4 (true, the fallback of [`Ekf::predict_moving`]).
+    fn propagate<const RK4_P: bool>(&mut self, inputs: &Inputs) -> Result<(), EkfError> {
+        let Inputs { a_x, known, q, estimated, h, substeps } = *inputs;
         // P is exactly symmetric (every commit stores a symmetrised matrix); a prediction
         // carries it as full rows of lane pairs (`Rows`), nalgebra's columns being P's rows.
         let (mut x, mut p) = (self.x, to_rows(&self.p));
-        for n in 0..substeps as usize {
+        for n in 0..substeps {
             let t0 = n as f64 * h;
             // The substep's bearing and its (sin, cos): each stage's frame is this one
             // rotated by the stage's small change of bearing (`Model::frame`). The first
@@ -296,22 +313,32 @@ impl Ekf {
                 estimated: estimated.map(|(v, qj)| (v + a_x * tau, qj)),
                 base,
             };
-            // RK4 on (x, P) jointly, with the same operations (the same bits) as one
-            // derivative of both at each stage. The state's stages do not depend on P: each
-            // gives the Jacobian F at its stage state, which P's stage then needs. So P's
-            // stage k is written after the state's stage k + 1: its arithmetic fills the wait
-            // on the state's chain (a frame, a square root and two divisions a stage).
+            // The state's stages do not depend on P: each gives the Jacobian F at its stage
+            // state, which P's stage then needs. So P's products are written after the
+            // state's next stage: their arithmetic fills the wait on the state's chain (a
+            // frame, a square root and two divisions a stage).
             let (m1, m2, m4) = (model(t0), model(t0 + h / 2.0), model(t0 + h));
             let (k1x, f1) = m1.eval(&x)?;
             let (k2x, f2) = m2.eval(&(x + k1x * (h / 2.0)))?;
             let k1p = m1.p_dot(&f1, &p);
             let (k3x, f3) = m2.eval(&(x + k2x * (h / 2.0)))?;
-            let k2p = m2.p_dot(&f2, &stage(&p, &k1p, h / 2.0));
-            let (k4x, f4) = m4.eval(&(x + k3x * h))?;
-            let k3p = m2.p_dot(&f3, &stage(&p, &k2p, h / 2.0));
-            x += (k1x + k2x * 2.0 + k3x * 2.0 + k4x) * (h / 6.0);
-            let k4p = m4.p_dot(&f4, &stage(&p, &k3p, h));
-            p = rk4_step(&p, [&k1p, &k2p, &k3p, &k4p], h / 6.0);
+            if RK4_P {
+                let k2p = m2.p_dot(&f2, &stage(&p, &k1p, h / 2.0));
+                let (k4x, f4) = m4.eval(&(x + k3x * h))?;
+                let k3p = m2.p_dot(&f3, &stage(&p, &k2p, h / 2.0));
+                x += (k1x + k2x * 2.0 + k3x * 2.0 + k4x) * (h / 6.0);
+                let k4p = m4.p_dot(&f4, &stage(&p, &k3p, h));
+                p = rk4_step(&p, [&k1p, &k2p, &k3p, &k4p], h / 6.0);
+            } else {
+                // Heun (`heun_step`): the Euler predictor with F₁, the corrector with F₄ at
+                // the state's fourth stage. F₂ and F₃ are unused here, so not computed
+                // (`eval` is inlined and this loop is compiled apart for each form).
+                let p_euler = stage(&p, &k1p, h);
+                let (k4x, f4) = m4.eval(&(x + k3x * h))?;
+                x += (k1x + k2x * 2.0 + k3x * 2.0 + k4x) * (h / 6.0);
+                let k2p = m4.p_dot(&f4, &p_euler);
+                p = heun_step(&p, &k1p, &k2p, h / 2.0);
+            }
         }
         self.commit(x, from_rows(&p))
     }
@@ -415,6 +442,20 @@ impl Ekf {
     }
 }
 
+/// A prediction's inputs, checked (`Ekf::predict_moving`).
+#[derive(Clone, Copy)]
+struct Inputs {
+    a_x: Vec2,
+    known: Option<KnownTargetAccel>,
+    /// σ_a².
+    q: f64,
+    /// When a_B is estimated: X's velocity at the start and σ_j².
+    estimated: Option<(Vec2, f64)>,
+    /// The substep, s, and how many.
+    h: f64,
+    substeps: usize,
+}
+
 /// The inputs held over one RK4 stage.
 struct Model {
     a_x: Vec2,
@@ -459,9 +500,8 @@ impl Model {
     /// P is symmetric at every stage, so PFᵀ = (FP)ᵀ: one product, and Ṗ exactly symmetric
     /// ((FP)_ij + (FP)_ji has the bits of (FP)_ji + (FP)_ij). F's rows 0, 1 and 4 are sparse
     /// (ṙ = V_r, θ̇ = V_θ/r, ȧ_B = 0; see `model`), so FP is written out: the row of P that
-    /// row 0 picks, row 1's two terms, two full rows (the sum from 0.0, k = 0 … 4 in
-    /// order), and a zero row 4. Every entry is computed as the scalar formula computes
-    /// it, two columns at a time (`F2`: packed IEEE operations, nothing fused).
+    /// row 0 picks, row 1's two terms, two full rows (k = 0 … 4), and a zero row 4, two
+    /// columns at a time (`F2`: packed IEEE operations, nothing fused).
     #[inline(always)]
     fn p_dot(&self, f: &[[f64; 5]; 5], p: &Rows) -> Rows {
         let zero = F2::splat(0.0);
@@ -470,7 +510,8 @@ impl Model {
             fp[0][c] = p[2][c];
             fp[1][c] = F2::splat(f[1][0]) * p[0][c] + F2::splat(f[1][3]) * p[3][c];
             for i in 2..4 {
-                fp[i][c] = (0..5).fold(zero, |acc, k| acc + F2::splat(f[i][k]) * p[k][c]);
+                fp[i][c] =
+                    (1..5).fold(F2::splat(f[i][0]) * p[0][c], |acc, k| acc + F2::splat(f[i][k]) * p[k][c]);
             }
         }
         // (FP)ᵀ's row i, columns (2c, 2c + 1): (FP)_{2c,i} and (FP)_{2c+1,i}.
@@ -482,16 +523,13 @@ impl Model {
                 out[i][c] = fp[i][c] + t;
             }
             // Column 4: (FP)_i4 + (FP)_4i, the latter 0.
-            out[i][2] = fp[i][2] + zero;
+            out[i][2] = fp[i][2];
         }
-        // Row 4: (FP)_4j + (FP)_j4 = 0 + (FP)_j4; (4, 4): 0 + 0, then + σ_j² if estimated.
-        out[4][0] = zero + F2::new(fp[0][2].left(), fp[1][2].left());
-        out[4][1] = zero + F2::new(fp[2][2].left(), fp[3][2].left());
-        let q44 = match self.estimated {
-            Some((_, qj)) => (0.0 + 0.0) + qj,
-            None => 0.0 + 0.0,
-        };
-        out[4][2] = F2::new(q44, 0.0);
+        // Row 4: (FP)_4j + (FP)_j4 = (FP)_j4, the mirror of column 4; (4, 4): σ_j² if
+        // estimated.
+        out[4][0] = F2::new(fp[0][2].left(), fp[1][2].left());
+        out[4][1] = F2::new(fp[2][2].left(), fp[3][2].left());
+        out[4][2] = F2::new(self.estimated.map_or(0.0, |(_, qj)| qj), 0.0);
         // GQGᵀ on (2, 2) and (3, 3); x + (−0.0) is x, bit for bit, for every x.
         out[2][1] = out[2][1] + F2::new(self.q, -0.0);
         out[3][1] = out[3][1] + F2::new(-0.0, self.q);
@@ -518,25 +556,44 @@ fn from_rows(rows: &Rows) -> Matrix5<f64> {
     })
 }
 
-/// P + c k (an RK4 stage's input), both symmetric: entry by entry, so symmetric.
+/// P + c k (Heun's Euler predictor), both symmetric: entry by entry, so symmetric.
 #[inline(always)]
 fn stage(p: &Rows, k: &Rows, c: f64) -> Rows {
     let c = F2::splat(c);
     core::array::from_fn(|i| core::array::from_fn(|j| p[i][j] + k[i][j] * c))
 }
 
-/// The RK4 step P + (k₁ + 2k₂ + 2k₃ + k₄)·(h/6) (`h6` = h/6), entry by entry in the order of
-/// operations of the full-matrix expression, symmetrised as the full matrix was, (a + a)·0.5:
-/// the bits of a, or ∞ where a + a overflows, as before.
+/// The RK4 step P + (k₁ + 2k₂ + 2k₃ + k₄)·(h/6) (`h6` = h/6), entry by entry: symmetric.
 #[inline(always)]
 fn rk4_step(p: &Rows, [k1, k2, k3, k4]: [&Rows; 4], h6: f64) -> Rows {
-    let (two, half, h6) = (F2::splat(2.0), F2::splat(0.5), F2::splat(h6));
+    let (two, h6) = (F2::splat(2.0), F2::splat(h6));
     core::array::from_fn(|i| {
-        core::array::from_fn(|j| {
-            let a = p[i][j] + (k1[i][j] + k2[i][j] * two + k3[i][j] * two + k4[i][j]) * h6;
-            (a + a) * half
-        })
+        core::array::from_fn(|j| p[i][j] + (k1[i][j] + k2[i][j] * two + k3[i][j] * two + k4[i][j]) * h6)
     })
+}
+
+/// Heun's step for P (the explicit trapezoidal rule): P + (k₁ + k₂)·(h/2) (`h2` = h/2),
+/// k₁ = Ṗ(F₁, P) and k₂ = Ṗ(F₄, P + h k₁), with F₁ and F₄ the Jacobians at the state's first
+/// and fourth RK4 stages (t and t + h). Entry by entry from symmetric k₁, k₂ and P, so P
+/// stays exactly symmetric (no re-symmetrisation needed).
+///
+/// Why second order is enough (SPEC §9 fixes the state's model, not P's integrator): P
+/// only weights the gain and the NEES. Heun's local error is O(h³): for Ṗ = L(P) + GQGᵀ
+/// with L(P) = FP + PFᵀ it is h³ (L³(P) + L²(GQGᵀ))/6 plus the terms of F's change along the
+/// step, against RK4's O(h⁵). Over a thesis-lidar run (h = dt = 0.01 s, one substep a
+/// tick) the largest difference after a tick, in P's own scale |ΔP_ij| / √(P_ii P_jj), is
+/// 3.3e-3 (near contact, r ≈ 8.5 m; median 2e-4) against the RK4 of before and against 100
+/// RK4 substeps alike (RK4's own: 2.2e-7; README, "Throughput, seventh round: the EKF's
+/// covariance by Heun's method"); the filter's modelling error is far larger: σ_a
+/// (the spectral density's square root) is a tuning value chosen once (SPEC §9), judged by
+/// a NEES band ±20 % wide over 50 runs, the target's acceleration is not white, and the
+/// linearisation itself neglects the curvature of f over P's spread. Positive definiteness is not guaranteed
+/// by any explicit step; `commit` checks it (Cholesky) as before, and a P that fails it
+/// is propagated again by RK4 (`Ekf::predict_moving`).
+#[inline(always)]
+fn heun_step(p: &Rows, k1: &Rows, k2: &Rows, h2: f64) -> Rows {
+    let h2 = F2::splat(h2);
+    core::array::from_fn(|i| core::array::from_fn(|j| p[i][j] + (k1[i][j] + k2[i][j]) * h2))
 }
 
 fn validate_config(c: &EkfConfig) -> Result<(), EkfError> {

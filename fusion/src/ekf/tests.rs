@@ -437,3 +437,161 @@ fn the_kept_frame_is_the_frame_of_the_committed_bearing() {
     }
     assert!(ekf.mean()[1] < 0.0, "the bearing wrapped past π: {:?}", ekf.mean());
 }
+
+/// The reference propagation: RK4 on (x, P) jointly in `n` equal substeps over `dt`, full
+/// 5 × 5 matrices, Ṗ = FP + PFᵀ + GQGᵀ with the public model (`dynamics_augmented`,
+/// `jacobian_augmented`), X's velocity `v_x + a_x τ` when a_B is estimated (σ_j² = `qj`).
+fn reference_predict(
+    (x0, p0): (Vector5<f64>, Matrix5<f64>),
+    dt: f64,
+    a_x: Vec2,
+    v_x: Option<Vec2>,
+    (q, qj): (f64, f64),
+    n: usize,
+) -> (Vector5<f64>, Matrix5<f64>) {
+    let gqg = Matrix5::from_diagonal(&Vector5::new(0.0, 0.0, q, q, qj));
+    let deriv = |tau: f64, x: &Vector5<f64>, p: &Matrix5<f64>| {
+        let xs: [f64; 5] = (*x).into();
+        let v = v_x.map(|v| v + a_x * tau);
+        let f = Vector5::from(dynamics_augmented(&xs, a_x, v, None));
+        let jac = jacobian_augmented(&xs, a_x, v, None);
+        let jf = Matrix5::from_fn(|i, j| jac[i][j]);
+        (f, jf * p + p * jf.transpose() + gqg)
+    };
+    let h = dt / n as f64;
+    let (mut x, mut p) = (x0, p0);
+    for k in 0..n {
+        let t = k as f64 * h;
+        let (k1x, k1p) = deriv(t, &x, &p);
+        let (k2x, k2p) = deriv(t + h / 2.0, &(x + k1x * (h / 2.0)), &(p + k1p * (h / 2.0)));
+        let (k3x, k3p) = deriv(t + h / 2.0, &(x + k2x * (h / 2.0)), &(p + k2p * (h / 2.0)));
+        let (k4x, k4p) = deriv(t + h, &(x + k3x * h), &(p + k3p * h));
+        x += (k1x + k2x * 2.0 + k3x * 2.0 + k4x) * (h / 6.0);
+        p += (k1p + k2p * 2.0 + k3p * 2.0 + k4p) * (h / 6.0);
+    }
+    (x, p)
+}
+
+/// The largest |ΔP_ij| / √(S_ii S_jj) of `p` against the reference `want`: the difference
+/// in the scale of `s` (a correlation's units when `s` is P).
+fn scaled_difference(p: &[[f64; 5]; 5], want: &Matrix5<f64>, s: &Matrix5<f64>) -> f64 {
+    let mut worst: f64 = 0.0;
+    for i in 0..5 {
+        for j in 0..5 {
+            let scale = (s[(i, i)] * s[(j, j)]).sqrt();
+            worst = worst.max((p[i][j] - want[(i, j)]).abs() / scale);
+        }
+    }
+    worst
+}
+
+#[test]
+fn the_covariance_prediction_is_second_order_against_a_fine_rk4_reference() {
+    // Heun's method on P: local error C h³ (the README's "Throughput, seventh round" and
+    // `heun_step`). So against a fine reference (100 RK4 substeps, whose own error is
+    // (1/100)⁴ of RK4's, far below Heun's) one substep of h and one of h/2 differ from it by
+    // a ratio near 2³ = 8 (Euler's local error gives 4, RK4's 32): the order, measured on
+    // random states and covariances. P stays exactly symmetric, and the state (RK4) within
+    // 1e-8 of the reference. Where Heun's P is not positive definite, `predict_moving` gives
+    // RK4's.
+    let mut rng = Xoshiro256PlusPlus::seed_from_u64(77);
+    let mut uniform = |lo: f64, hi: f64| rand_distr::Uniform::new(lo, hi).unwrap().sample(&mut rng);
+    let (mut ratio_min, mut ratio_max, mut worst, mut fallbacks) = (f64::INFINITY, 0.0f64, 0.0f64, 0);
+    for case in 0..300 {
+        let estimate = case % 3 != 0;
+        let x = Vector5::new(
+            uniform(5.0, 150.0),
+            uniform(-3.1, 3.1),
+            uniform(-10.0, 10.0),
+            uniform(-10.0, 10.0),
+            if estimate { uniform(-1.0, 1.0) } else { 0.0 },
+        );
+        // P = S C S: standard deviations over several decades, a random correlation C.
+        let sigmas = [
+            10f64.powf(uniform(-3.0, 0.0)),
+            10f64.powf(uniform(-5.0, -2.0)),
+            10f64.powf(uniform(-2.0, 1.0)),
+            10f64.powf(uniform(-2.0, 1.0)),
+            if estimate { 10f64.powf(uniform(-2.0, 0.0)) } else { 1.0 },
+        ];
+        let b = Matrix5::<f64>::from_fn(|_, _| uniform(-1.0, 1.0));
+        let mut c = b * b.transpose() + Matrix5::identity() * 0.2;
+        if !estimate {
+            for i in 0..4 {
+                (c[(i, 4)], c[(4, i)]) = (0.0, 0.0);
+            }
+        }
+        let d = Matrix5::from_fn(|i, j| if i == j { sigmas[i] / c[(i, i)].sqrt() } else { 0.0 });
+        let p = symmetrise(&(d * c * d));
+        let a_x = Vec2::new(uniform(-2.0, 2.0), uniform(-2.0, 2.0));
+        let v_x = Vec2::new(uniform(-10.0, 10.0), uniform(-10.0, 10.0));
+        let sigma_a = uniform(0.05, 1.0);
+        let sigma_j = if estimate { Some(uniform(0.01, 0.5)) } else { None };
+        let qj = sigma_j.map_or(0.0, |s| s * s);
+        let cfg = |h: f64| EkfConfig {
+            process_noise_mps2: sigma_a,
+            max_substep_s: h,
+            target_accel_noise_mps3: sigma_j,
+        };
+        let inputs = |h: f64| Inputs {
+            a_x,
+            known: None,
+            q: sigma_a * sigma_a,
+            estimated: sigma_j.map(|s| (v_x, s * s)),
+            h,
+            substeps: 1,
+        };
+        // Heun's P alone (`propagate::<false>`), or None where it is not positive definite.
+        let error = |h: f64| {
+            let mut ekf = Ekf::from_parts_augmented(x.into(), from_m5(&p), cfg(h)).unwrap();
+            match ekf.propagate::<false>(&inputs(h)) {
+                Err(EkfError::NotPositiveDefinite { .. }) => return None,
+                done => done.unwrap(),
+            }
+            let got = ekf.covariance_augmented();
+            for i in 0..5 {
+                for j in 0..5 {
+                    assert_eq!(
+                        got[i][j].to_bits(),
+                        got[j][i].to_bits(),
+                        "case {case}: not exactly symmetric"
+                    );
+                }
+            }
+            let v = estimate.then_some(v_x);
+            let (want_x, want_p) = reference_predict((x, p), h, a_x, v, (sigma_a * sigma_a, qj), 100);
+            let mut dx = Vector5::from(ekf.mean_augmented()) - want_x;
+            dx[1] = wrap_angle(dx[1]);
+            // RK4's local error, O(h⁵): 2e-9 at most here (h = 20 ms, rates |V|/r ≤ 2 /s).
+            assert!(dx.amax() <= 1e-8, "case {case}: the state's RK4 is {dx:?} from the reference");
+            // In the scale of the initial P, the same for both substeps (the final P's
+            // variances grow with h).
+            Some(scaled_difference(&got, &want_p, &p))
+        };
+        // `predict_moving` is Heun's P where that is positive definite, RK4's elsewhere.
+        for h in [0.02, 0.01] {
+            let mut ekf = Ekf::from_parts_augmented(x.into(), from_m5(&p), cfg(h)).unwrap();
+            ekf.predict_moving(h, a_x, Some(v_x), None).unwrap();
+            let mut alone = Ekf::from_parts_augmented(x.into(), from_m5(&p), cfg(h)).unwrap();
+            if alone.propagate::<false>(&inputs(h)).is_err() {
+                alone.propagate::<true>(&inputs(h)).unwrap();
+            }
+            assert_eq!(ekf, alone, "case {case}");
+        }
+        let (Some(e1), Some(e2)) = (error(0.02), error(0.01)) else {
+            fallbacks += 1;
+            continue;
+        };
+        let ratio = e1 / e2;
+        assert!((6.0..10.5).contains(&ratio), "case {case}: error {e1:e} at h, {e2:e} at h/2, ratio {ratio}");
+        (ratio_min, ratio_max, worst) = (ratio_min.min(ratio), ratio_max.max(ratio), worst.max(e2));
+    }
+    // These covariances are often far more ill-conditioned than a tracking filter's (σ_θ
+    // down to 1e-5 rad against σ_V up to 10 m/s at r ≥ 5 m, a 20 ms step): 45 of the 300
+    // lose definiteness by Heun in one step and take RK4's P. Most must not.
+    assert!(fallbacks <= 75, "{fallbacks} of 300 cases not positive definite by Heun");
+    eprintln!(
+        "error ratio h / (h/2) {ratio_min:.2} … {ratio_max:.2}; worst scaled error at h = 10 ms {worst:e}; \
+         {fallbacks} cases to RK4"
+    );
+}
