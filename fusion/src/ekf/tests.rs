@@ -549,15 +549,8 @@ fn the_covariance_prediction_is_second_order_against_a_fine_rk4_reference() {
                 done => done.unwrap(),
             }
             let got = ekf.covariance_augmented();
-            for i in 0..5 {
-                for j in 0..5 {
-                    assert_eq!(
-                        got[i][j].to_bits(),
-                        got[j][i].to_bits(),
-                        "case {case}: not exactly symmetric"
-                    );
-                }
-            }
+            let symmetric = (0..5).all(|i| (0..5).all(|j| got[i][j].to_bits() == got[j][i].to_bits()));
+            assert!(symmetric, "case {case}: not exactly symmetric");
             let v = estimate.then_some(v_x);
             let (want_x, want_p) = reference_predict((x, p), h, a_x, v, (sigma_a * sigma_a, qj), 100);
             let mut dx = Vector5::from(ekf.mean_augmented()) - want_x;
