@@ -15,9 +15,10 @@
 //! # The same bits
 //!
 //! Every floating-point operation is the one `solve_structured` performs on this path, in
-//! the same order and parenthesisation (the helpers below are its `house4`, `house5`,
-//! `apply4`, `apply5`, `apply4_pair`, `apply5_pair`, `link_window`, `pair_norm2`,
-//! `pair_dot` written out again; the steps are `link_norms`, the assembly, `Half::factor`,
+//! the same order and parenthesisation (its reflectors `house4` and `house5` are called
+//! as they are; the helpers below are its `apply4`, `apply5`, `apply4_pair`,
+//! `apply5_pair`, `link_window`, `pair_norm2`, `pair_dot` written out again for fixed
+//! sizes; the steps are `link_norms`, the assembly, `Half::factor`,
 //! `factor_final_of::<3, 2>`, `Half::overlaps`, `substitute`, `final_stage::<3, 2>`,
 //! `Half::back`, `Half::finish_back` and `residual_norms`, each named where it is
 //! mirrored), including the operations on zeros that can change a zero's sign (`s −=
@@ -35,7 +36,7 @@
 
 use super::rows::PairRow;
 use super::solver::RELATIVE_CUTOFF;
-use super::structured::{BorderedSystem, REFINE_ABOVE, accept};
+use super::structured::{BorderedSystem, REFINE_ABOVE, accept, house4, house5};
 
 /// The largest formation solved here; larger ones take `solve_structured` (whose split
 /// starts at 16 agents).
@@ -82,28 +83,6 @@ fn pair_dot<const C: usize>(p: &PairRow, u: &[f64; C]) -> f64 {
         + p.coef_i[1] * u[2 * p.i + 1]
         + p.coef_j[0] * u[2 * p.j]
         + p.coef_j[1] * u[2 * p.j + 1]
-}
-
-/// `structured::house5`: (β, u₀, d) of x's reflector H = I + d u uᵀ.
-#[inline(always)]
-fn house5(x: &[f64; P]) -> (f64, f64, f64) {
-    let norm2 = (x[0] * x[0] + x[1] * x[1]) + ((x[2] * x[2] + x[3] * x[3]) + x[4] * x[4]);
-    let norm = norm2.sqrt();
-    let beta = if x[0] >= 0.0 { -norm } else { norm };
-    let u0 = x[0] - beta;
-    let bu = beta * u0;
-    (beta, u0, if bu != 0.0 { 1.0 / bu } else { 0.0 })
-}
-
-/// `structured::house4`: [`house5`] for an x whose last entry is zero.
-#[inline(always)]
-fn house4(x: &[f64; P]) -> (f64, f64, f64) {
-    let norm2 = (x[0] * x[0] + x[1] * x[1]) + (x[2] * x[2] + x[3] * x[3]);
-    let norm = norm2.sqrt();
-    let beta = if x[0] >= 0.0 { -norm } else { norm };
-    let u0 = x[0] - beta;
-    let bu = beta * u0;
-    (beta, u0, if bu != 0.0 { 1.0 / bu } else { 0.0 })
 }
 
 /// `structured::apply5`: y ← (I + d u uᵀ) y on 5 entries starting at `at` of `v`.

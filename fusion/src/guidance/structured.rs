@@ -339,7 +339,7 @@ fn apply5(u: &[f64; REFLECTOR], d: f64, y: &mut [f64; REFLECTOR]) {
 /// sum of squares is a tree; no hypot: the columns are normalised (entries at most 1),
 /// nothing can overflow.
 #[inline(always)]
-fn house5(x: &[f64; REFLECTOR]) -> (f64, f64, f64) {
+pub(super) fn house5(x: &[f64; REFLECTOR]) -> (f64, f64, f64) {
     let norm2 = (x[0] * x[0] + x[1] * x[1]) + ((x[2] * x[2] + x[3] * x[3]) + x[4] * x[4]);
     let norm = norm2.sqrt();
     let beta = if x[0] >= 0.0 { -norm } else { norm };
@@ -394,7 +394,7 @@ fn apply4_pair(u: &[f64; REFLECTOR], d: f64, y: &mut [[f64; 2]; REFLECTOR]) {
 
 /// [`house5`] for an x whose last entry is zero, to the bit.
 #[inline(always)]
-fn house4(x: &[f64; REFLECTOR]) -> (f64, f64, f64) {
+pub(super) fn house4(x: &[f64; REFLECTOR]) -> (f64, f64, f64) {
     let norm2 = (x[0] * x[0] + x[1] * x[1]) + (x[2] * x[2] + x[3] * x[3]);
     let norm = norm2.sqrt();
     let beta = if x[0] >= 0.0 { -norm } else { norm };
