@@ -15,10 +15,9 @@
 //! # The same bits
 //!
 //! Every floating-point operation is the one `solve_structured` performs on this path, in
-//! the same order and parenthesisation (its reflectors `house4` and `house5` are called
-//! as they are; the helpers below are its `apply4`, `apply5`, `apply4_pair`,
-//! `apply5_pair`, `link_window`, `pair_norm2`, `pair_dot` written out again for fixed
-//! sizes; the steps are `link_norms`, the assembly, `Half::factor`,
+//! the same order and parenthesisation (its `house4`, `house5`, `apply4_pair`,
+//! `apply5_pair` are called as they are; the helpers below are its `apply4`, `apply5`,
+//! `link_window`, `pair_norm2`, `pair_dot` written out again for fixed sizes; the steps are `link_norms`, the assembly, `Half::factor`,
 //! `factor_final_of::<3, 2>`, `Half::overlaps`, `substitute`, `final_stage::<3, 2>`,
 //! `Half::back`, `Half::finish_back` and `residual_norms`, each named where it is
 //! mirrored), including the operations on zeros that can change a zero's sign (`s −=
@@ -36,7 +35,9 @@
 
 use super::rows::PairRow;
 use super::solver::RELATIVE_CUTOFF;
-use super::structured::{BorderedSystem, REFINE_ABOVE, accept, house4, house5};
+use super::structured::{
+    BorderedSystem, REFINE_ABOVE, accept, apply4_pair, apply5_pair, five_pairs, house4, house5,
+};
 
 /// The largest formation solved here; larger ones take `solve_structured` (whose split
 /// starts at 16 agents).
@@ -101,28 +102,6 @@ fn apply4<const K: usize>(u: &[f64; P], d: f64, v: &mut [f64; K], at: usize) {
     let tail = (u[1] * y[1] + u[2] * y[2]) + u[3] * y[3];
     let f = d * (u[0] * y[0] + tail);
     y.iter_mut().zip(u).for_each(|(yi, ui)| *yi += f * ui);
-}
-
-/// `structured::apply5_pair` on the border rows `at … at + 4`.
-#[inline(always)]
-fn apply5_pair(u: &[f64; P], d: f64, y: &mut [[f64; 2]]) {
-    let m = |k: usize| [u[k] * y[k][0], u[k] * y[k][1]];
-    let add = |a: [f64; 2], b: [f64; 2]| [a[0] + b[0], a[1] + b[1]];
-    let tail = add(add(m(1), m(2)), add(m(3), m(4)));
-    let s = add(m(0), tail);
-    let f = [d * s[0], d * s[1]];
-    y[..P].iter_mut().zip(u).for_each(|(yi, &ui)| *yi = [yi[0] + f[0] * ui, yi[1] + f[1] * ui]);
-}
-
-/// `structured::apply4_pair`.
-#[inline(always)]
-fn apply4_pair(u: &[f64; P], d: f64, y: &mut [[f64; 2]]) {
-    let m = |k: usize| [u[k] * y[k][0], u[k] * y[k][1]];
-    let add = |a: [f64; 2], b: [f64; 2]| [a[0] + b[0], a[1] + b[1]];
-    let tail = add(add(m(1), m(2)), m(3));
-    let s = add(m(0), tail);
-    let f = [d * s[0], d * s[1]];
-    y[..4].iter_mut().zip(u).for_each(|(yi, &ui)| *yi = [yi[0] + f[0] * ui, yi[1] + f[1] * ui]);
 }
 
 /// `structured::link_window`: link (a, a + δ)'s column window, scaled by `inv`.
@@ -225,12 +204,12 @@ fn solve_fixed<const N: usize, const C: usize, const L: usize, const B: usize, c
             for k in 0..2 {
                 apply4(&u, d, &mut band[c + 2 + k], DIAG - 2 - k);
             }
-            apply4_pair(&u, d, &mut border[c..c + P]);
+            apply4_pair(&u, d, five_pairs(&mut border, c));
         } else {
             for k in 0..3 {
                 apply5(&u, d, &mut band[c + 2 + k], DIAG - 2 - k);
             }
-            apply5_pair(&u, d, &mut border[c..c + P]);
+            apply5_pair(&u, d, five_pairs(&mut border, c));
         }
     }
     // Stage 2 (`factor_final_of::<3, 2>`): the border's leftover rows, a dense 3 × 2 QR.

@@ -365,14 +365,14 @@ fn apply4(u: &[f64; REFLECTOR], d: f64, y: &mut [f64; REFLECTOR]) {
 
 /// The 5 rows `start..start + 5` of the border pairs `v` as an array.
 #[inline(always)]
-fn five_pairs(v: &mut [[f64; 2]], start: usize) -> &mut [[f64; 2]; REFLECTOR] {
+pub(super) fn five_pairs(v: &mut [[f64; 2]], start: usize) -> &mut [[f64; 2]; REFLECTOR] {
     (&mut v[start..start + REFLECTOR]).try_into().expect("5 rows")
 }
 
 /// [`apply5`] on both border columns at once, lane by lane: the same operations in the
 /// same order on each column, so the same bits as two calls (two-lane packed arithmetic).
 #[inline(always)]
-fn apply5_pair(u: &[f64; REFLECTOR], d: f64, y: &mut [[f64; 2]; REFLECTOR]) {
+pub(super) fn apply5_pair(u: &[f64; REFLECTOR], d: f64, y: &mut [[f64; 2]; REFLECTOR]) {
     let m = |k: usize| [u[k] * y[k][0], u[k] * y[k][1]];
     let add = |a: [f64; 2], b: [f64; 2]| [a[0] + b[0], a[1] + b[1]];
     let tail = add(add(m(1), m(2)), add(m(3), m(4)));
@@ -383,7 +383,7 @@ fn apply5_pair(u: &[f64; REFLECTOR], d: f64, y: &mut [[f64; 2]; REFLECTOR]) {
 
 /// [`apply4`] on both border columns at once ([`apply5_pair`]).
 #[inline(always)]
-fn apply4_pair(u: &[f64; REFLECTOR], d: f64, y: &mut [[f64; 2]; REFLECTOR]) {
+pub(super) fn apply4_pair(u: &[f64; REFLECTOR], d: f64, y: &mut [[f64; 2]; REFLECTOR]) {
     let m = |k: usize| [u[k] * y[k][0], u[k] * y[k][1]];
     let add = |a: [f64; 2], b: [f64; 2]| [a[0] + b[0], a[1] + b[1]];
     let tail = add(add(m(1), m(2)), m(3));
