@@ -21,6 +21,7 @@ pub mod merge;
 pub mod process;
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod simd;
+pub(crate) mod sincos;
 pub mod step;
 pub mod tracks;
 

@@ -7,7 +7,8 @@
 //! code's bits in each lane. The comparisons used as masks keep the scalar comparisons'
 //! NaN behaviour (each method says which). Users: the structured solve's two-lane
 //! factorisation (`guidance::structured::lanes`) and its link-norm pass, and the circle
-//! fit's `evaluate` (its two-lane pass, with `roots_f2`: a packed square root and a masked reciprocal).
+//! fit's `evaluate` (its two-lane pass, with `roots_f2`: a packed square root and a masked reciprocal),
+//! and the headings' sine and cosine above 16 agents (`crate::sincos`).
 
 use core::arch::x86_64::{
     __m128d, _mm_add_pd, _mm_and_pd, _mm_andnot_pd, _mm_cmpge_pd, _mm_cmpgt_pd, _mm_cmpneq_pd, _mm_cvtsd_f64,
@@ -140,6 +141,16 @@ impl F2 {
             let positive = _mm_cmpgt_pd(self.0, _mm_setzero_pd());
             _mm_and_pd(_mm_div_pd(_mm_set1_pd(1.0), self.0), positive)
         })
+    }
+    /// The register itself (for intrinsics this type does not wrap: `crate::sincos`).
+    #[inline(always)]
+    pub(crate) fn raw(self) -> __m128d {
+        self.0
+    }
+    /// From a register.
+    #[inline(always)]
+    pub(crate) fn from_raw(v: __m128d) -> Self {
+        F2(v)
     }
     /// Both lanes as [lane 0, lane 1].
     #[inline(always)]

@@ -225,17 +225,62 @@ pub struct Fusion {
 }
 
 /// The unit vector (cos α, sin α) of `heading_rad`: entry `i` of `cache` when it was made
-/// from the same bits, else `sin_cos` (the same bits either way).
+/// from the same bits, else [`heading_tangent`] for a formation of `n` agents (the same
+/// bits either way).
 #[inline]
-fn tangent_of(cache: &[(u64, Vec2)], i: usize, heading_rad: f64) -> Vec2 {
+fn tangent_of(cache: &[(u64, Vec2)], n: usize, i: usize, heading_rad: f64) -> Vec2 {
     match cache.get(i) {
         Some(&(bits, t)) if bits == heading_rad.to_bits() => t,
-        _ => Vec2::from_heading(heading_rad),
+        _ => heading_tangent(n, heading_rad),
     }
 }
 
-/// Fills `cache` with the headings' unit vectors of `states` (id order).
+/// The unit vector (cos α, sin α) of a heading in a formation of `n` agents: libm's
+/// `sin_cos` through the heading memo up to its slots (where the in-process engine's
+/// integrator and referee find it), [`crate::sincos`]'s kernel above (every heading is new
+/// at every tick there, and libm's call per agent was 10 % of a step at n = 1024): a pure
+/// function of the heading's bits and of which side of the memo's slots n is.
+#[inline]
+fn heading_tangent(n: usize, heading_rad: f64) -> Vec2 {
+    if n <= HEADING_MEMO_SLOTS {
+        Vec2::from_heading(heading_rad)
+    } else {
+        crate::sincos::tangent(heading_rad)
+    }
+}
+
+/// Above the memo's slots: every entry of `cache` (as long as `states`) whose bits are not
+/// its state's heading made again, two headings at a time ([`crate::sincos::tangents_pair`],
+/// the same bits as [`heading_tangent`] one at a time); a pair whose headings both kept
+/// their bits is left as it is.
+fn refresh_wide(cache: &mut [(u64, Vec2)], states: &[AgentState]) {
+    debug_assert_eq!(cache.len(), states.len());
+    let mut pairs = cache.chunks_exact_mut(2);
+    let mut st = states.chunks_exact(2);
+    for (e, s) in (&mut pairs).zip(&mut st) {
+        let (a, b) = (s[0].heading_rad, s[1].heading_rad);
+        if e[0].0 != a.to_bits() || e[1].0 != b.to_bits() {
+            let [ta, tb] = crate::sincos::tangents_pair(a, b);
+            e[0] = (a.to_bits(), ta);
+            e[1] = (b.to_bits(), tb);
+        }
+    }
+    if let ([e], [s]) = (pairs.into_remainder(), st.remainder())
+        && e.0 != s.heading_rad.to_bits()
+    {
+        *e = (s.heading_rad.to_bits(), crate::sincos::tangent(s.heading_rad));
+    }
+}
+
+/// Fills `cache` with the headings' unit vectors of `states` (id order; [`heading_tangent`]).
 fn refresh_tangents(cache: &mut Vec<(u64, Vec2)>, states: &[AgentState]) {
+    if states.len() > HEADING_MEMO_SLOTS {
+        // Every entry's bits differ from its heading's (the complement): all made again.
+        cache.clear();
+        cache.extend(states.iter().map(|s| (!s.heading_rad.to_bits(), Vec2::ZERO)));
+        refresh_wide(cache, states);
+        return;
+    }
     cache.clear();
     cache.extend(states.iter().map(|s| (s.heading_rad.to_bits(), Vec2::from_heading(s.heading_rad))));
 }
@@ -394,7 +439,7 @@ impl Fusion {
             // v_X and a_X at the previous state, one sin_cos per agent for both (SPEC §1, §4).
             let (mut v_x_prev, mut a_x) = (Vec2::ZERO, Vec2::ZERO);
             for (i, ((w, p), s)) in lambda.iter().zip(prev).zip(states).enumerate() {
-                let t = tangent_of(&self.prev_tangents, i, p.heading_rad);
+                let t = tangent_of(&self.prev_tangents, states.len(), i, p.heading_rad);
                 let n = Vec2::new(-t.y, t.x);
                 v_x_prev += t * p.speed_mps * *w;
                 a_x += (t * s.applied_u_v_mps2 + n * (p.speed_mps * s.applied_u_alpha_radps)) * *w;
@@ -483,11 +528,12 @@ impl Fusion {
     /// the tangents (with `refresh`) and the commands' input stamp (the latest of the
     /// states'), where four passes (the tangents', the agents', the frames' and the stamp's)
     /// read the states and the agents again: the same values, each from the same
-    /// operations. With `refresh` an agent's tangent is `sin_cos` of its heading (the
-    /// same bits whichever way): kept from the last step when its heading has the same
-    /// bits, else through the heading memo ([`lasso_core::geometry::heading_sin_cos`]) up
-    /// to the memo's 16 slots, where the in-process engine's integrator and referee then
-    /// find it, and from libm directly above (n headings through 16 slots: the memo
+    /// operations. With `refresh` an agent's tangent is [`heading_tangent`] of its heading
+    /// (the same bits whichever way): kept from the last step when its heading has the
+    /// same bits, else through the heading memo ([`lasso_core::geometry::heading_sin_cos`])
+    /// up to the memo's 16 slots, where the in-process engine's integrator and referee then
+    /// find it, and from [`crate::sincos`]'s two-lane kernel above, two agents at a time in
+    /// a pass before this one ([`refresh_wide`]; n headings through 16 slots: the memo
     /// would only evict its own entries).
     fn commands(
         &mut self,
@@ -506,13 +552,18 @@ impl Fusion {
         let frames = &mut self.caging.system.frames;
         frames.clear();
         frames.reserve(states.len());
-        if refresh {
-            // Every entry a true pair (heading 0's, until overwritten below).
-            self.tangents.resize(states.len(), (0.0f64.to_bits(), Vec2::from_angle(0.0)));
-        }
         // Above the memo's slots the memo only evicts itself (n headings through 16 slots),
-        // and its lookup and store are a cost per agent: libm directly, the same bits.
+        // and its lookup and store are a cost per agent: the two-lane kernel instead
+        // (`heading_tangent`), in a pass of its own before the states' pass.
         let memo = states.len() <= HEADING_MEMO_SLOTS;
+        if refresh {
+            // Every entry a true pair (heading 0's, until overwritten below; libm's and the
+            // kernel's (cos 0, sin 0) are the same bits, (1, 0)).
+            self.tangents.resize(states.len(), (0.0f64.to_bits(), Vec2::from_angle(0.0)));
+            if !memo {
+                refresh_wide(&mut self.tangents, states);
+            }
+        }
         let mut input_stamp_ns = 0;
         for (i, s) in states.iter().enumerate() {
             let a = AgentKin { position: s.position(), speed_mps: s.speed_mps, heading_rad: s.heading_rad };
@@ -520,19 +571,15 @@ impl Fusion {
                 // The entry of the last step made from the same bits is kept (the same
                 // value): an agent whose heading did not change (a state seen again, a
                 // benchmark's fixed state) costs no sin_cos at any n.
+                // (Above the memo's slots `refresh_wide` has made every entry already.)
                 let entry = &mut self.tangents[i];
                 let bits = s.heading_rad.to_bits();
-                if entry.0 != bits {
-                    let t = if memo {
-                        Vec2::from_heading(s.heading_rad)
-                    } else {
-                        Vec2::from_angle(s.heading_rad)
-                    };
-                    *entry = (bits, t);
+                if memo && entry.0 != bits {
+                    *entry = (bits, Vec2::from_heading(s.heading_rad));
                 }
                 entry.1
             } else {
-                tangent_of(&self.tangents, i, a.heading_rad)
+                tangent_of(&self.tangents, states.len(), i, a.heading_rad)
             };
             frames.push(AgentFrame::with_tangent(&a, t));
             agents.push(a);
@@ -805,8 +852,39 @@ mod tests {
         t.iter().map(|&(b, v)| (b, v.x.to_bits(), v.y.to_bits())).collect()
     }
 
+    /// Which sine and cosine the tangents take (`heading_tangent`): libm's through the memo
+    /// up to the memo's 16 slots, [`crate::sincos`]'s kernel above, the pair pass's bits
+    /// those of one heading at a time (odd and even n); above the slots some tangent differs
+    /// from libm's at n = 130 (so the kernel, not libm, was taken).
+    #[test]
+    fn the_tangents_are_libm_s_up_to_the_memo_s_slots_and_the_kernel_s_above() {
+        for n in [5usize, 16, 17, 18, 33, 130] {
+            let states: Vec<AgentState> = (0..n)
+                .map(|i| AgentState { heading_rad: 0.37 * i as f64 - 2.0, ..AgentState::default() })
+                .collect();
+            let mut cache = Vec::new();
+            refresh_tangents(&mut cache, &states);
+            assert_eq!(cache.len(), n);
+            let mut differs = false;
+            for (s, &(b, t)) in states.iter().zip(&cache) {
+                assert_eq!(b, s.heading_rad.to_bits());
+                let libm = Vec2::from_angle(s.heading_rad);
+                let want = if n <= HEADING_MEMO_SLOTS { libm } else { crate::sincos::tangent(s.heading_rad) };
+                assert_eq!((t.x.to_bits(), t.y.to_bits()), (want.x.to_bits(), want.y.to_bits()), "n = {n}");
+                differs |= (t.x.to_bits(), t.y.to_bits()) != (libm.x.to_bits(), libm.y.to_bits());
+            }
+            if n <= HEADING_MEMO_SLOTS {
+                assert!(!differs, "n = {n}");
+            }
+            if n == 130 {
+                // 130 headings over 48 rad: libm and the kernel part in some last bit.
+                assert!(differs, "n = {n}");
+            }
+        }
+    }
+
     /// The commands' single pass (tangents kept where a heading's bits did not change, the
-    /// memo up to its 16 slots, libm above) gives the bits of the old path: every command,
+    /// memo up to its 16 slots, the two-lane kernel above) gives the bits of the old path: every command,
     /// every flag and every tangent, at n below, at and above the memo's slots, through
     /// caging and gripping ticks, with headings that change, that stay, and states seen
     /// again after others.
