@@ -44,6 +44,10 @@
 //! are correctly rounded lane by lane, nothing is fused), its branches as masks, so each
 //! lane gives [`sin_cos`]'s bits whatever the other lane holds (a test compares them).
 
+// fdlibm's constants are kept as fdlibm prints them (more digits than an f64 holds; each
+// parses to the same double as its shortest form), so that they can be checked against it.
+#![allow(clippy::excessive_precision)]
+
 use lasso_core::geometry::Vec2;
 
 /// Largest |x| reduced here; beyond it (and for ±∞, NaN) libm. k ≤ 6367 < 2²⁰.
@@ -76,7 +80,8 @@ const C6: f64 = -1.135_964_755_778_819_482_65e-11;
 /// (sin x, cos x): the scalar reference (module documentation), libm outside
 /// |x| ≤ [`MAX_ABS`].
 pub(crate) fn sin_cos(x: f64) -> (f64, f64) {
-    if !(x.abs() <= MAX_ABS) {
+    // Out of range, ±∞ or NaN: libm.
+    if x.is_nan() || x.abs() > MAX_ABS {
         return x.sin_cos();
     }
     let t = x * INV_PIO2 + MAGIC;
