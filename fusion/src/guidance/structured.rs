@@ -694,6 +694,39 @@ fn factor_halves(left: &mut Half, right: &mut Half, scalar: bool) -> ([f64; REFL
     (xr, 0)
 }
 
+/// Dense Householder QR of the first `ROWS` rows of the first `COLS` columns of `fin`
+/// (column by column, of storage R × C), the reflectors' (u₀, d) into `refl`, R on and
+/// above the diagonal and the reflectors' tails below: the final stage of the halves (3 × 2,
+/// 6 × 5) and of the eight blocks (24 × 23, `blocks`). Returns the smallest and largest
+/// |R_kk|.
+#[inline(always)]
+pub(super) fn householder_qr<const ROWS: usize, const COLS: usize, const R: usize, const C: usize>(
+    fin: &mut [[f64; R]; C],
+    fin_refl: &mut [[f64; 2]; C],
+) -> (f64, f64) {
+    let (rows, cols) = (ROWS, COLS);
+    let (mut d_min, mut d_max) = (f64::INFINITY, 0.0f64);
+    for j in 0..cols {
+        let x = &fin[j];
+        let norm = x[j..rows].iter().map(|v| v * v).sum::<f64>().sqrt();
+        let beta = if x[j] >= 0.0 { -norm } else { norm };
+        let u0 = x[j] - beta;
+        let bu = beta * u0;
+        let d = if bu != 0.0 { 1.0 / bu } else { 0.0 };
+        fin_refl[j] = [u0, d];
+        fin[j][j] = beta;
+        (d_min, d_max) = (d_min.min(beta.abs()), d_max.max(beta.abs()));
+        let (done, later) = fin.split_at_mut(j + 1);
+        let tail = &done[j][j + 1..rows];
+        for y in later[..cols - j - 1].iter_mut() {
+            let f = d * (u0 * y[j] + tail.iter().zip(&y[j + 1..rows]).map(|(a, b)| a * b).sum::<f64>());
+            y[j] += f * u0;
+            y[j + 1..rows].iter_mut().zip(tail).for_each(|(yi, ui)| *yi += f * ui);
+        }
+    }
+    (d_min, d_max)
+}
+
 /// The final stage of [`StructuredWorkspace::substitute`] for a final stage of `ROWS` ×
 /// `COLS` (3 × 2 unsplit, 6 × 5 split; fixed bounds, unrolled): its rows of Rᵀ z = rhs,
 /// then its reflectors on [z; 0]; returns the halves' leftover rows (left's, then right's).
@@ -792,8 +825,13 @@ pub struct StructuredWorkspace {
     banded: BandedWorkspace,
     /// Take the reference path where a faster one exists (the scalar path where the
     /// two-lane one exists, `lanes`; the in-place `finish_back`, the separate residual
-    /// loops): for the tests that compare the two to the bit.
+    /// loops): for the tests that compare the two to the bit. Implies `halves`.
     scalar: bool,
+    /// The buffers of the eight-block solve (`blocks`, n ≥ [`BLOCKS_FROM`]).
+    blocks: blocks::Blocks,
+    /// Solve with the two halves at every size (tests: the halves' own checks above
+    /// [`BLOCKS_FROM`], and the blocks compared with them).
+    halves_only: bool,
 }
 
 impl StructuredWorkspace {
@@ -807,30 +845,10 @@ impl StructuredWorkspace {
     }
 
     /// [`StructuredWorkspace::factor_final`] for a final stage of `ROWS` × `COLS` (3 × 2
-    /// unsplit, 6 × 5 split): the same loops with fixed bounds, which the compiler unrolls.
+    /// unsplit, 6 × 5 split): [`householder_qr`] with fixed bounds, which the compiler unrolls.
     #[inline(always)]
     fn factor_final_of<const ROWS: usize, const COLS: usize>(&mut self) -> (f64, f64) {
-        let (rows, cols) = (ROWS, COLS);
-        let (mut d_min, mut d_max) = (f64::INFINITY, 0.0f64);
-        for j in 0..cols {
-            let x = &self.fin[j];
-            let norm = x[j..rows].iter().map(|v| v * v).sum::<f64>().sqrt();
-            let beta = if x[j] >= 0.0 { -norm } else { norm };
-            let u0 = x[j] - beta;
-            let bu = beta * u0;
-            let d = if bu != 0.0 { 1.0 / bu } else { 0.0 };
-            self.fin_refl[j] = [u0, d];
-            self.fin[j][j] = beta;
-            (d_min, d_max) = (d_min.min(beta.abs()), d_max.max(beta.abs()));
-            let (done, later) = self.fin.split_at_mut(j + 1);
-            let tail = &done[j][j + 1..rows];
-            for y in later[..cols - j - 1].iter_mut() {
-                let f = d * (u0 * y[j] + tail.iter().zip(&y[j + 1..rows]).map(|(a, b)| a * b).sum::<f64>());
-                y[j] += f * u0;
-                y[j + 1..rows].iter_mut().zip(tail).for_each(|(yi, ui)| *yi += f * ui);
-            }
-        }
-        (d_min, d_max)
+        householder_qr::<ROWS, COLS, FINAL_ROWS, FINAL_COLS>(&mut self.fin, &mut self.fin_refl)
     }
 
     /// The halves' w = Q R⁻ᵀ rhs (the minimum-norm solution for the normalised rows, in the
@@ -993,6 +1011,10 @@ pub fn solve_structured(
     }
     if cone2 <= tiny2 {
         return fail(sys, SolveError::ZeroRow { row: 0 });
+    }
+    // From `BLOCKS_FROM` agents, eight blocks side by side (`blocks`).
+    if n >= BLOCKS_FROM && !ws.scalar && !ws.halves_only {
+        return blocks::solve(sys, &mut ws.blocks, &ws.link_norm2, &ws.link_inv, links_finite, cone2, u);
     }
     // The split: agents 0 … m − 1 on the left, m … n − 1 on the right (numbered from n − 1).
     let split = n >= SPLIT_FROM;
@@ -1250,9 +1272,11 @@ pub(super) fn accept(res2: f64, y2: f64, u: &[f64]) -> Result<(), SolveError> {
 }
 
 mod banded;
+mod blocks;
 #[cfg(target_arch = "x86_64")]
 mod lanes;
 pub use banded::{BandedWorkspace, solve_banded};
+pub use blocks::BLOCKS_FROM;
 
 #[cfg(test)]
 mod tests;

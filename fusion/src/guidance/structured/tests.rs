@@ -362,7 +362,7 @@ fn the_banded_solve_reports_bad_rows_and_graphs_it_cannot_take() {
 /// the default path (the two-lane one on x86-64, `lanes`).
 fn scalar_and_default(sys: &BorderedSystem) -> [Result<Vec<u64>, SolveError>; 2] {
     [true, false].map(|scalar| {
-        let mut ws = StructuredWorkspace { scalar, ..StructuredWorkspace::default() };
+        let mut ws = StructuredWorkspace { scalar, halves_only: true, ..StructuredWorkspace::default() };
         let mut u = Vec::new();
         solve_structured(sys, &mut ws, &mut u).map(|()| u.iter().map(|v| v.to_bits()).collect())
     })
@@ -517,5 +517,145 @@ proptest! {
             *v += perturb[k % perturb.len()] * (1.0 + v.abs());
         }
         prop_assert_eq!(bits(residual_norms(&sys.rows, &u, false)), bits(residual_norms(&sys.rows, &u, true)));
+    }
+}
+
+/// The solve (U, or the error) with the eight blocks (the default from `BLOCKS_FROM`
+/// agents) and with the two halves.
+fn blocks_and_halves(sys: &BorderedSystem) -> [Result<Vec<f64>, SolveError>; 2] {
+    [false, true].map(|halves_only| {
+        let mut ws = StructuredWorkspace { halves_only, ..StructuredWorkspace::default() };
+        let mut u = Vec::new();
+        solve_structured(sys, &mut ws, &mut u).map(|()| u)
+    })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig {
+        cases: 24,
+        rng_seed: proptest::test_runner::RngSeed::Fixed(44),
+        ..ProptestConfig::default()
+    })]
+
+    /// From `BLOCKS_FROM` agents (sizes that leave every remainder mod 8, so blocks with
+    /// and without a dummy agent): the eight blocks and the two halves give the same U to
+    /// 1e-10 (two orders of the same backward-stable factorisation: they differ by the
+    /// conditioning times rounding, up to 4e-12 measured), satisfy A U = Y, and
+    /// reject the same rank-deficient systems (a straight run of three agents) with the
+    /// same rank; the blocks agree with the SVD to 1e-9 where it is cheap (n ≤ 160).
+    #[test]
+    fn the_eight_blocks_agree_with_the_halves_and_the_svd(
+        c in case(prop_oneof![BLOCKS_FROM..=160usize, 161usize..=1100]),
+        straight in proptest::option::weighted(0.25, 0.0f64..1.0),
+    ) {
+        let mut c = c;
+        let n = c.agents.len();
+        if let Some(at) = straight {
+            let i = ((n - 2) as f64 * at) as usize;
+            c.agents[i + 1].position = (c.agents[i].position + c.agents[i + 2].position) * 0.5;
+        }
+        let sys = system(&c).unwrap();
+        let [blocks, halves] = blocks_and_halves(&sys.rows);
+        match (&blocks, &halves) {
+            (Ok(b), Ok(h)) => {
+                prop_assert!(straight.is_none(), "n = {}: a straight run accepted", n);
+                let d = max_rel_diff(b, h);
+                prop_assert!(d <= 1e-10, "n = {}: blocks against halves {:e}", n, d);
+                let r = relative_residual(&sys.rows, b);
+                prop_assert!(r <= 1e-9, "n = {}: relative residual {:e}", n, r);
+                if n <= 160 {
+                    let (a, y) = sys.dense();
+                    let svd: Vec<f64> = solve_min_norm(&a, &y).unwrap().iter().copied().collect();
+                    let d = max_rel_diff(b, &svd);
+                    prop_assert!(d <= 1e-9, "n = {}: blocks against the SVD {:e}", n, d);
+                }
+            }
+            (
+                Err(SolveError::RankDeficient { rank: rb, rows: nb, .. }),
+                Err(SolveError::RankDeficient { rank: rh, rows: nh, .. }),
+            ) => {
+                prop_assert!(straight.is_some(), "n = {}: rejected without a straight run", n);
+                prop_assert_eq!((rb, nb), (rh, nh), "n = {}", n);
+            }
+            _ => prop_assert!(false, "n = {}: blocks {:?}, halves {:?}", n, blocks, halves),
+        }
+    }
+}
+
+/// The eight blocks compiled for the CPU's widest vectors (AVX-512 or AVX2 where it has
+/// them) and for the baseline give the same bits (lane by lane IEEE operations, never
+/// fused); and links in another order than the graph's (the general slot assignment) give
+/// the same bits as in the graph's order (the one-pass placement), since every link lands
+/// in the same slot.
+#[test]
+fn the_blocks_give_the_same_bits_on_every_path() {
+    let mut runner = proptest::test_runner::TestRunner::deterministic();
+    for n in [BLOCKS_FROM, 131, 1024, 1029] {
+        let c = case(Just(n)).new_tree(&mut runner).unwrap().current();
+        let sys = system(&c).unwrap();
+        let solve = |rows: &BorderedSystem, portable: bool| {
+            let mut ws = StructuredWorkspace::default();
+            ws.blocks.portable = portable;
+            let mut u = Vec::new();
+            solve_structured(rows, &mut ws, &mut u).unwrap();
+            u.iter().map(|v| v.to_bits()).collect::<Vec<_>>()
+        };
+        let widest = solve(&sys.rows, false);
+        assert_eq!(widest, solve(&sys.rows, true), "n = {n}");
+        let mut shuffled = sys.rows.clone();
+        shuffled.links.reverse();
+        let last = shuffled.links.len() - 1;
+        shuffled.links.swap(3, last);
+        assert_eq!(widest, solve(&shuffled, false), "n = {n}: links in another order");
+    }
+}
+
+/// Bad rows through the eight blocks, in the graph's order and out of it: the errors the
+/// halves report (a zero row, a non-finite entry, a link that is not banded, a link twice,
+/// a cone row that repeats the open end's).
+#[test]
+fn the_blocks_report_bad_rows_as_the_halves_do() {
+    let mut runner = proptest::test_runner::TestRunner::deterministic();
+    let c = case(Just(300usize)).new_tree(&mut runner).unwrap().current();
+    let sys = system(&c).unwrap().rows;
+    let mut cases: Vec<(&str, BorderedSystem)> = Vec::new();
+    for e in [0, 40, 298, 299, 400, 596] {
+        let mut zero = sys.clone();
+        zero.links[e].coef_i = [0.0; 2];
+        zero.links[e].coef_j = [0.0; 2];
+        cases.push(("zero row", zero));
+    }
+    let mut nan = sys.clone();
+    nan.cone[77] = f64::NAN;
+    cases.push(("NaN in the cone", nan));
+    let mut inf = sys.clone();
+    inf.links[123].rhs = f64::INFINITY;
+    cases.push(("∞ in a right side", inf));
+    let mut skew = sys.clone();
+    skew.links[10].j = skew.links[10].i + 3;
+    cases.push(("a link over three agents", skew));
+    let mut twice = sys.clone();
+    twice.links[11] = twice.links[12];
+    cases.push(("a link twice", twice));
+    let mut open = sys.clone();
+    open.open_end.coef_i = [0.0; 2];
+    open.open_end.coef_j = [0.0; 2];
+    cases.push(("zero open end", open));
+    let mut twin = sys.clone();
+    twin.cone.iter_mut().for_each(|v| *v = 0.0);
+    let o = twin.open_end;
+    twin.cone[2 * o.i..2 * o.i + 2].copy_from_slice(&o.coef_i);
+    twin.cone[2 * o.j..2 * o.j + 2].copy_from_slice(&o.coef_j);
+    cases.push(("cone = open end", twin));
+    for (what, rows) in &cases {
+        let [blocks, halves] = blocks_and_halves(rows);
+        match (&blocks, &halves) {
+            (
+                Err(SolveError::RankDeficient { rank: rb, rows: nb, .. }),
+                Err(SolveError::RankDeficient { rank: rh, rows: nh, .. }),
+            ) => assert_eq!((rb, nb), (rh, nh), "{what}"),
+            _ => assert_eq!(blocks, halves, "{what}"),
+        }
+        assert!(blocks.is_err(), "{what}");
     }
 }
