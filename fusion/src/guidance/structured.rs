@@ -697,8 +697,8 @@ fn factor_halves(left: &mut Half, right: &mut Half, scalar: bool) -> ([f64; REFL
 /// Dense Householder QR of the first `ROWS` rows of the first `COLS` columns of `fin`
 /// (column by column, of storage R × C), the reflectors' (u₀, d) into `refl`, R on and
 /// above the diagonal and the reflectors' tails below: the final stage of the halves (3 × 2,
-/// 6 × 5) and of the eight blocks (24 × 23, `blocks`). Returns the smallest and largest
-/// |R_kk|.
+/// 6 × 5; the eight blocks' 24 × 23 is banded and has its own, `blocks::final_qr`). Returns
+/// the smallest and largest |R_kk|.
 #[inline(always)]
 pub(super) fn householder_qr<const ROWS: usize, const COLS: usize, const R: usize, const C: usize>(
     fin: &mut [[f64; R]; C],

@@ -48,8 +48,8 @@
 //! same factorisation); the property tests compare it with the SVD and with the halves.
 
 use super::{
-    BorderedSystem, DIAG, LEFTOVER, REFINE_ABOVE, REFLECTOR, SEPARATORS, WINDOW, accept, householder_qr,
-    link_window, pair_dot, pair_norm2, residual_norms,
+    BorderedSystem, DIAG, LEFTOVER, REFINE_ABOVE, REFLECTOR, SEPARATORS, WINDOW, accept, link_window,
+    pair_dot, pair_norm2, residual_norms,
 };
 use crate::guidance::solver::{RELATIVE_CUTOFF, SolveError};
 use core::ops::{Add, Mul, Sub};
@@ -288,8 +288,7 @@ pub(super) fn solve(
             bl.fin[FIN_COLS - 1][row] = bl.dense[OPEN][own + k].0[b];
         }
     }
-    let (f_min, f_max) =
-        householder_qr::<FIN_ROWS, FIN_COLS, FIN_ROWS, FIN_COLS>(&mut bl.fin, &mut bl.fin_refl);
+    let (f_min, f_max) = final_qr(&mut bl.fin, &mut bl.fin_refl);
     // Rank test on R's diagonal, the dummies (columns 0 and 1 of a short block) left out:
     // the extremes of columns 2 … own − 1 lane by lane, then those of columns 0 and 1.
     let (pad, band) = (bl.pad, &bl.band[..own]);
@@ -451,10 +450,20 @@ fn own_columns<const ORDERED: bool>(
 ) -> bool {
     let n = sys.n_agents();
     for c in 0..bl.own {
-        // The column's parity is its links' kind in every lane (c = 2 l + δ − 1).
+        // The column's parity is its links' kind in every lane (c = 2 l + δ − 1): a chain
+        // link's rows 2l … 2l + 3 at window entries DIAG … DIAG + 3, a brace's rows 2l,
+        // 2l + 1 and 2l + 4, 2l + 5 at DIAG − 1, DIAG and DIAG + 3, DIAG + 4
+        // (`link_window`'s non-zeros, the same values).
         let delta = 1 + c % 2;
-        let mut window = [[0.0; LANES]; WINDOW];
-        let mut rhs = [0.0; LANES];
+        let at = if delta == 1 {
+            [DIAG, DIAG + 1, DIAG + 2, DIAG + 3]
+        } else {
+            [DIAG - 1, DIAG, DIAG + 3, DIAG + 4]
+        };
+        // The window cleared whole, then each lane's entries stored into it in place (a
+        // window built aside and loaded whole would wait on eight narrow stores per entry).
+        let col = &mut bl.band[c];
+        *col = [V::ZERO; WINDOW];
         for b in 0..LANES {
             let e = if !ORDERED {
                 bl.owner[c * LANES + b]
@@ -471,20 +480,18 @@ fn own_columns<const ORDERED: bool>(
                 e
             };
             if e == DUMMY {
-                window[DIAG][b] = 1.0;
+                col[DIAG].0[b] = 1.0;
+                bl.rhs[c].0[b] = 0.0;
                 continue;
             }
             let p = &sys.links[e];
             let (ci, cj) = if p.i < p.j { (p.coef_i, p.coef_j) } else { (p.coef_j, p.coef_i) };
-            for (k, x) in link_window(delta, ci, cj, inv[e]).into_iter().enumerate() {
-                window[k][b] = x;
+            let inv = inv[e];
+            for (&k, x) in at.iter().zip([ci[0], ci[1], cj[0], cj[1]]) {
+                col[k].0[b] = x * inv;
             }
-            rhs[b] = p.rhs * inv[e];
+            bl.rhs[c].0[b] = p.rhs * inv;
         }
-        for (v, lanes) in bl.band[c].iter_mut().zip(window) {
-            *v = V(lanes);
-        }
-        bl.rhs[c] = V(rhs);
     }
     true
 }
@@ -517,6 +524,60 @@ fn substitute(bl: &mut Blocks) {
     back(bl);
 }
 
+/// The last row that column j of the final stage can have a non-zero in, from the
+/// reflectors' point of view: separator s of cut t lives in the leftover rows of blocks t
+/// and t + 1, rows 3t … 3t + 5, and stays there (the reflectors before it act on rows up to
+/// 3t + 5 at most: those of cut t − 1 reach 3t + 2, those of cut t itself 3t + 5); the cone
+/// and the open end are dense.
+#[inline(always)]
+fn final_last_row(j: usize) -> usize {
+    if j < CUTS * SEPARATORS { LEFTOVER * (j / SEPARATORS) + 2 * LEFTOVER - 1 } else { FIN_ROWS - 1 }
+}
+
+/// The columns a reflector of column j reaches: its own cut's later separators and the
+/// next cut's (which start in row 3t + 3, inside its rows), then the cone and the open end;
+/// a cut two on starts below its last row.
+#[inline(always)]
+fn final_reach(j: usize) -> impl Iterator<Item = usize> {
+    let seps = if j < CUTS * SEPARATORS {
+        j + 1..(SEPARATORS * (j / SEPARATORS + 2)).min(CUTS * SEPARATORS)
+    } else {
+        0..0
+    };
+    seps.chain((CUTS * SEPARATORS..FIN_COLS).filter(move |&k| k > j))
+}
+
+/// Householder QR of the final stage (`super::householder_qr`'s steps), each reflector on
+/// its rows j … [`final_last_row`] and the columns of [`final_reach`] only: the separators
+/// make the 24 × 23 matrix a band with two dense columns, and the skipped entries are zeros
+/// (a dense QR of it was ≈ 4 % of the step at n = 1024). Returns the extremes of |R_kk|.
+fn final_qr(fin: &mut [[f64; FIN_ROWS]; FIN_COLS], fin_refl: &mut [[f64; 2]; FIN_COLS]) -> (f64, f64) {
+    let (mut d_min, mut d_max) = (f64::INFINITY, 0.0f64);
+    for j in 0..FIN_COLS {
+        let last = final_last_row(j);
+        let x = &fin[j];
+        let norm = x[j..=last].iter().map(|v| v * v).sum::<f64>().sqrt();
+        let beta = if x[j] >= 0.0 { -norm } else { norm };
+        let u0 = x[j] - beta;
+        let bu = beta * u0;
+        let d = if bu != 0.0 { 1.0 / bu } else { 0.0 };
+        fin_refl[j] = [u0, d];
+        fin[j][j] = beta;
+        (d_min, d_max) = (d_min.min(beta.abs()), d_max.max(beta.abs()));
+        let tail: [f64; 2 * LEFTOVER] =
+            core::array::from_fn(|k| if j + 1 + k <= last { fin[j][j + 1 + k] } else { 0.0 });
+        for k in final_reach(j) {
+            let y = &mut fin[k];
+            let width = last - j;
+            let dot = tail[..width].iter().zip(&y[j + 1..=last]).map(|(a, b)| a * b).sum::<f64>();
+            let f = d * (u0 * y[j] + dot);
+            y[j] += f * u0;
+            y[j + 1..=last].iter_mut().zip(&tail[..width]).for_each(|(yi, ui)| *yi += f * ui);
+        }
+    }
+    (d_min, d_max)
+}
+
 /// The final stage's rows of Rᵀ z = rhs (each column's R entries in the blocks' own rows,
 /// then R₂ᵀ), then its reflectors on [z; 0]; returns the blocks' leftover rows.
 fn final_stage(bl: &Blocks) -> [f64; FIN_ROWS] {
@@ -540,10 +601,11 @@ fn final_stage(bl: &Blocks) -> [f64; FIN_ROWS] {
     }
     for j in (0..FIN_COLS).rev() {
         let [u0, d] = bl.fin_refl[j];
-        let tail = &bl.fin[j][j + 1..FIN_ROWS];
-        let f = d * (u0 * z[j] + tail.iter().zip(&z[j + 1..FIN_ROWS]).map(|(a, b)| a * b).sum::<f64>());
+        let last = final_last_row(j);
+        let tail = &bl.fin[j][j + 1..=last];
+        let f = d * (u0 * z[j] + tail.iter().zip(&z[j + 1..=last]).map(|(a, b)| a * b).sum::<f64>());
         z[j] += f * u0;
-        z[j + 1..FIN_ROWS].iter_mut().zip(tail).for_each(|(zi, ui)| *zi += f * ui);
+        z[j + 1..=last].iter_mut().zip(tail).for_each(|(zi, ui)| *zi += f * ui);
     }
     z
 }
