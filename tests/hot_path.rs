@@ -313,3 +313,49 @@ fn a_deadline_under_a_microsecond_away_never_blocks_the_waiter() {
     drop((waiter, node));
     lasso_processes::launch::remove_run_files(run_id, &dir.0);
 }
+
+/// Issue 12: a guidance step of a large formation (a generated arc of 300 agents: the eight
+/// blocks' structured solve, from `BLOCKS_FROM` = 128 agents, and the headings' two-lane
+/// sine and cosine above 16) allocates nothing once warm, its headings new at every step
+/// (two copies of the states in turn, their headings apart by 1e-9 rad) as in the fusion
+/// process.
+#[test]
+fn a_guidance_step_of_three_hundred_agents_allocates_nothing_once_warm() {
+    use lasso_core::formation::{FormationKind, FormationSpec, formation_scenario};
+    use lasso_core::messages::Header;
+    let n = 300;
+    assert!(n >= lasso_fusion::guidance::BLOCKS_FROM);
+    let (s, _) = formation_scenario(&FormationSpec::new(FormationKind::Arc, n)).unwrap();
+    let tick = 700;
+    let copies: Vec<Vec<AgentState>> = (0..2)
+        .map(|k| {
+            s.agents
+                .iter()
+                .enumerate()
+                .map(|(i, a)| AgentState {
+                    header: Header::new((i + 1) as u32, 0, tick, 0),
+                    position_m: a.position_m,
+                    speed_mps: a.speed_mps,
+                    heading_rad: a.heading_deg.to_radians() + (k * n + i) as f64 * 1e-9,
+                    ..AgentState::default()
+                })
+                .collect()
+        })
+        .collect();
+    let view = lasso_fusion::guidance::TargetView {
+        position: lasso_core::Vec2::new(150.0, 150.0),
+        velocity: lasso_core::Vec2::new(-5.0, 0.0),
+        lateral_accel_mps2: 0.5,
+        radius_m: 5.0,
+    };
+    let mut fusion = lasso_fusion::Fusion::new(lasso_fusion::FusionConfig::from_scenario(&s, 0));
+    let mut out = lasso_fusion::FusionOutput::empty();
+    let mut k = 0;
+    let allocated = allocations_of(20, || {
+        k = (k + 1) % copies.len();
+        fusion.step_with_view_into(tick, &copies[k], Some(&view), 0, &mut out).unwrap();
+    });
+    assert_eq!(out.commands.len(), n);
+    assert!(out.commands.iter().all(|c| c.u_alpha_radps.is_finite() && c.u_v_mps2.is_finite()));
+    assert_eq!(allocated, 0);
+}

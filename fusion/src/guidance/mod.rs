@@ -25,7 +25,7 @@ pub use graph::RigidGraph;
 pub use grip::{GripParams, grip_end_agent, grip_end_agent_framed};
 pub use lasso_core::scenario::SolverKind;
 pub use solver::{SolveError, solve_min_norm};
-pub use structured::{BorderedSystem, StructuredWorkspace, solve_structured};
+pub use structured::{BLOCKS_FROM, BorderedSystem, StructuredWorkspace, solve_structured};
 
 /// What the guidance knows of one agent: its exact state (every agent knows its own pose).
 #[derive(Debug, Clone, Copy, PartialEq)]

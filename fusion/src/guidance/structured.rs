@@ -67,6 +67,12 @@
 //! chains side by side; then the five dense rows) and U = Πᵀ diag(Q_L, Q_R) Q₂ [z; 0]
 //! applies the reflectors in reverse order, the two halves side by side, all O(n).
 //!
+//! From [`BLOCKS_FROM`] agents the link block is cut into eight blocks instead of two, all
+//! numbered forwards, factored side by side in the eight lanes of one vector (`blocks`:
+//! each left cut's separators filled in as dense columns beside the cone and the open end,
+//! a 24 × 23 final stage); at n = 1024 it takes the step from ≈ 95 to ≈ 62 µs on an
+//! AVX-512 machine (README, "Guidance step, eighth round").
+//!
 //! Below [`SPLIT_FROM`] agents the link block is one band (one "half" of all n agents, no
 //! separator) and the final stage is the 3 × 2 QR of the border's leftover rows: the same
 //! code with one chain, the stage 2 of the unsplit factorisation.
