@@ -157,6 +157,12 @@ impl F2 {
     pub(crate) fn to_array(self) -> [f64; 2] {
         [self.left(), self.right()]
     }
+    /// ((a₀, b₀), (a₁, b₁)) of a = (a₀, a₁) and b = (b₀, b₁): lane k of two values as one
+    /// pair (`unpcklpd`, `unpckhpd`; moves, no arithmetic).
+    #[inline(always)]
+    pub(crate) fn interleave(a: F2, b: F2) -> (F2, F2) {
+        unsafe { (F2(_mm_unpacklo_pd(a.0, b.0)), F2(_mm_unpackhi_pd(a.0, b.0))) }
+    }
 }
 
 impl Neg for F2 {

@@ -524,11 +524,12 @@ impl Fusion {
     /// reset to `None`). `refresh`: this tick's tangents are made here ([`refresh_tangents`]'s
     /// values, one `sin_cos` per agent); otherwise the caller has made them.
     ///
-    /// One pass over the states makes the agents as the guidance sees them, their frames,
-    /// the tangents (with `refresh`) and the commands' input stamp (the latest of the
-    /// states'), where four passes (the tangents', the agents', the frames' and the stamp's)
-    /// read the states and the agents again: the same values, each from the same
-    /// operations. With `refresh` an agent's tangent is [`heading_tangent`] of its heading
+    /// The agents as the guidance sees them, their frames, the tangents (with `refresh`) and
+    /// the commands' input stamp (the latest of the states') are each one tight pass over
+    /// slices (`extend` of an iterator of known length, no `push`): one fused loop of
+    /// pushes into vectors behind `self` reloaded their lengths and capacities at every
+    /// agent and cost more than the passes (eighth round, README). The same values, each
+    /// from the same operations. With `refresh` an agent's tangent is [`heading_tangent`] of its heading
     /// (the same bits whichever way): kept from the last step when its heading has the
     /// same bits, else through the heading memo ([`lasso_core::geometry::heading_sin_cos`])
     /// up to the memo's 16 slots, where the in-process engine's integrator and referee then
@@ -564,27 +565,37 @@ impl Fusion {
                 refresh_wide(&mut self.tangents, states);
             }
         }
-        let mut input_stamp_ns = 0;
-        for (i, s) in states.iter().enumerate() {
-            let a = AgentKin { position: s.position(), speed_mps: s.speed_mps, heading_rad: s.heading_rad };
-            let t = if refresh {
-                // The entry of the last step made from the same bits is kept (the same
-                // value): an agent whose heading did not change (a state seen again, a
-                // benchmark's fixed state) costs no sin_cos at any n.
-                // (Above the memo's slots `refresh_wide` has made every entry already.)
-                let entry = &mut self.tangents[i];
+        // Up to the memo's slots, this tick's entries (above them `refresh_wide` has made
+        // every entry already). The entry of the last step made from the same bits is kept
+        // (the same value): an agent whose heading did not change (a state seen again, a
+        // benchmark's fixed state) costs no sin_cos at any n.
+        if refresh && memo {
+            for (entry, s) in self.tangents.iter_mut().zip(states) {
                 let bits = s.heading_rad.to_bits();
-                if memo && entry.0 != bits {
+                if entry.0 != bits {
                     *entry = (bits, Vec2::from_heading(s.heading_rad));
                 }
-                entry.1
-            } else {
-                tangent_of(&self.tangents, states.len(), i, a.heading_rad)
-            };
-            frames.push(AgentFrame::with_tangent(&a, t));
-            agents.push(a);
-            input_stamp_ns = input_stamp_ns.max(s.header.stamp_ns);
+            }
         }
+        // The agents, then their frames, each in one `extend` of an iterator of known length
+        // (no `push` per agent, which reloaded each vector's length and capacity through
+        // `self` at every agent): the same values from the same operations.
+        agents.extend(states.iter().map(|s| AgentKin {
+            position: s.position(),
+            speed_mps: s.speed_mps,
+            heading_rad: s.heading_rad,
+        }));
+        if refresh {
+            frames.extend(
+                agents.iter().zip(&self.tangents).map(|(a, entry)| AgentFrame::with_tangent(a, entry.1)),
+            );
+        } else {
+            let tangents = &self.tangents;
+            frames.extend(agents.iter().enumerate().map(|(i, a)| {
+                AgentFrame::with_tangent(a, tangent_of(tangents, states.len(), i, a.heading_rad))
+            }));
+        }
+        let input_stamp_ns = states.iter().fold(0, |m: u64, s| m.max(s.header.stamp_ns));
         if self.rest_lengths.is_none() {
             self.rest_lengths = Some(
                 self.graph
@@ -610,17 +621,23 @@ impl Fusion {
                 self.guide(&agents, view, phase, &mut flags)
             }
         }
+        // One header for all, the agents' fields from zipped slices (indexed through `self`,
+        // every field was loaded again at every command: `perf annotate` at n = 1024).
+        let header = Header::new(FUSION_ID, self.cfg.run_id, tick, stamp_ns);
+        let phase_u32 = phase as u32;
         out.commands.clear();
-        out.commands.extend((0..n).map(|i| Command {
-            header: Header::new(FUSION_ID, self.cfg.run_id, tick, stamp_ns),
-            agent_id: self.ids[i],
-            phase: phase as u32,
-            flags: flags[i],
-            reserved: 0,
-            input_stamp_ns,
-            u_alpha_radps: self.last[i][0],
-            u_v_mps2: self.last[i][1],
-        }));
+        out.commands.extend(self.ids.iter().zip(&flags).zip(&self.last).map(
+            |((&agent_id, &flags), last)| Command {
+                header,
+                agent_id,
+                phase: phase_u32,
+                flags,
+                reserved: 0,
+                input_stamp_ns,
+                u_alpha_radps: last[0],
+                u_v_mps2: last[1],
+            },
+        ));
         out.phase = phase;
         out.flags = flags.iter().fold(0, |a, f| a | f);
         out.estimate = None;
@@ -789,7 +806,10 @@ fn inner_demand_mps2(agents: &[AgentKin], u: &[f64]) -> f64 {
 }
 
 fn check_states(ids: &[u32], states: &[AgentState]) -> Result<(), FusionError> {
-    if states.len() != ids.len() || states.iter().zip(ids).any(|(s, &id)| s.agent_id() != id) {
+    // Every id compared, without an exit per agent (the answer is all-or-nothing; the
+    // early exit's branch per agent cost more than the comparisons left).
+    let mismatch = states.iter().zip(ids).fold(false, |m, (s, &id)| m | (s.agent_id() != id));
+    if states.len() != ids.len() || mismatch {
         return Err(FusionError::StatesOutOfOrder {
             expected: ids.to_vec(),
             got: states.iter().map(|s| s.agent_id()).collect(),

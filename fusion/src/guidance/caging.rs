@@ -1,19 +1,19 @@
 //! The caging system A U = Y (SPEC §5): one cone row for the virtual point X, 2n − 3
 //! rigid-link rows, one open-end row; 2n − 1 rows for 2n unknowns.
 //!
-//! On x86-64 the link rows are built two at a time (`rows::link_rows_frames2`): both
+//! On x86-64 the link rows are built two at a time (`rows::link_rows_frames2_into`): both
 //! links' square roots and divisions 1 / r in one SSE2 instruction each, every other
 //! operation lane by lane in the scalar `link_row_frames`'s order, so the same rows to the
 //! bit (a property test compares both paths on random formations, stabiliser off, on every
 //! link, on the chain only).
 
 use super::graph::RigidGraph;
+#[cfg(target_arch = "x86_64")]
+use super::rows::link_rows_frames2_into;
 use super::rows::{
     AgentFrame, LinkStabiliser, OpenEndGains, PairRow, cone_coef_frame, cone_target_term_frame,
     link_row_frames, open_end_row_frames,
 };
-#[cfg(target_arch = "x86_64")]
-use super::rows::{link_rows_frames2, with_stabiliser};
 use super::small::solve_small;
 use super::solver::{SolveError, solve_min_norm};
 use super::structured::{BorderedSystem, StructuredWorkspace, solve_banded, solve_structured};
@@ -143,37 +143,63 @@ impl CagingSystem {
         let cone_x = Cone::of_components(los.r_m, los.v_r_mps, los.v_theta_mps, target.radius_m)?;
         let rows = &mut self.rows;
         // Row 0: the cone of X, ė = −K e with e = y_X − w (SPEC §5.1).
-        rows.cone.clear();
-        for (f, &lambda) in frames.iter().zip(&params.lambda) {
-            rows.cone.extend(cone_coef_frame(&cone_x, f, e_x, lambda));
+        // In place (resized once, each agent's pair written): `extend` of a pair per agent
+        // checked the capacity at every agent. `zip` stops at the shorter of the frames and
+        // the λ, as the `extend`s did.
+        let n_cone = frames.len().min(params.lambda.len());
+        rows.cone.resize(2 * n_cone, 0.0);
+        for ((c, f), &lambda) in rows.cone.chunks_exact_mut(2).zip(frames).zip(&params.lambda) {
+            let [cu, cv] = cone_coef_frame(&cone_x, f, e_x, lambda);
+            (c[0], c[1]) = (cu, cv);
         }
         rows.cone_rhs =
             params.k_cone * (cone_x.y_m2 - params.w) + cone_target_term_frame(&cone_x, target, e_x);
-        // Rows 1..=2n−3: the rigid links (SPEC §5.2).
-        rows.links.clear();
-        let stab = |e: usize| {
-            let on = stabilise || (stabilise_chain && e < graph.n_chain && e < rest_lengths.len());
-            on.then(|| LinkStabiliser {
-                kp: params.link_kp,
-                kd: params.link_kd,
-                rest_length_m: rest_lengths[e],
-            })
+        // Rows 1..=2n−3: the rigid links (SPEC §5.2), written in place. The stabiliser acts on
+        // edges 0 .. `stabilised` (every edge while caging; the chain's while gripping with
+        // `stabilise_chain`; none otherwise), decided once here, not per link.
+        let m = graph.edges.len();
+        let stabilised = if stabilise {
+            m
+        } else if stabilise_chain {
+            graph.n_chain.min(rest_lengths.len()).min(m)
+        } else {
+            0
         };
-        // On x86-64 two links at a time (`link_rows_frames2`, the same bits as
-        // `link_row_frames`), the last one of an odd count alone; elsewhere one at a time.
-        let mut first = 0;
+        let stabiliser = LinkStabiliser { kp: params.link_kp, kd: params.link_kd, rest_length_m: 0.0 };
+        let stab = |e: usize| {
+            (e < stabilised).then(|| LinkStabiliser { rest_length_m: rest_lengths[e], ..stabiliser })
+        };
+        rows.links.resize(m, PairRow::default());
+        // On x86-64 two links at a time in lanes (`link_rows_frames2_into`, the same bits as
+        // `link_row_frames`), the stabilised edges and the others each a run without a
+        // branch per link, a last odd one of each alone; elsewhere (and for the reference,
+        // `scalar_links`) one at a time.
         #[cfg(target_arch = "x86_64")]
         if !self.scalar_links {
-            for (k, pair) in graph.edges.chunks_exact(2).enumerate() {
-                let e = 2 * k;
-                let [a, b] = link_rows_frames2(frames, [pair[0], pair[1]]);
-                rows.links.push(with_stabiliser(a, stab(e)));
-                rows.links.push(with_stabiliser(b, stab(e + 1)));
-            }
-            first = graph.edges.len() & !1;
+            let run = |out: &mut [PairRow], from: usize, to: usize| {
+                let (edges, out) = (&graph.edges[from..to], &mut out[from..to]);
+                let on = from < stabilised;
+                let mut pairs = out.chunks_exact_mut(2);
+                for (k, (o, pair)) in (&mut pairs).zip(edges.chunks_exact(2)).enumerate() {
+                    let e = from + 2 * k;
+                    let stab = on.then(|| (&stabiliser, [rest_lengths[e], rest_lengths[e + 1]]));
+                    link_rows_frames2_into(frames, [pair[0], pair[1]], stab, o);
+                }
+                if let ([o], Some(&(i, j))) = (pairs.into_remainder(), edges.last()) {
+                    *o = link_row_frames(frames, i, j, stab(to - 1));
+                }
+            };
+            run(&mut rows.links, 0, stabilised);
+            run(&mut rows.links, stabilised, m);
         }
-        for (e, &(i, j)) in graph.edges.iter().enumerate().skip(first) {
-            rows.links.push(link_row_frames(frames, i, j, stab(e)));
+        #[cfg(target_arch = "x86_64")]
+        let scalar = self.scalar_links;
+        #[cfg(not(target_arch = "x86_64"))]
+        let scalar = true;
+        if scalar {
+            for (e, (out, &(i, j))) in rows.links.iter_mut().zip(&graph.edges).enumerate() {
+                *out = link_row_frames(frames, i, j, stab(e));
+            }
         }
         // Last row: the open end (SPEC §5.3).
         rows.open_end = open_end_row_frames(frames, &params.open_end);
@@ -270,5 +296,147 @@ impl CagingSystem {
         let mut u = Vec::new();
         self.solve_into(solver, &mut StructuredWorkspace::default(), &mut u)?;
         Ok(DVector::from_vec(u))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::guidance::rows::link_row_frames;
+    use lasso_core::Vec2;
+    use lasso_core::formation::{ARC_CENTRE_M, FormationKind, FormationSpec, formation_agents};
+    use proptest::prelude::*;
+
+    /// The assembly as it was before the eighth round, the reference: the cone's pairs
+    /// `extend`ed one by one, every link row `push`ed one at a time ([`link_row_frames`]) with
+    /// the stabiliser decided per link.
+    fn reference(
+        sys: &mut CagingSystem,
+        target: &TargetView,
+        graph: &RigidGraph,
+        rest_lengths: &[f64],
+        params: &CagingParams,
+        stabilise: bool,
+        stabilise_chain: bool,
+    ) -> Result<(), GuidanceError> {
+        let frames = &sys.frames;
+        let p_x = weighted_sum(&params.lambda, frames.iter().map(|f| f.position));
+        let v_x = weighted_sum(&params.lambda, frames.iter().map(|f| f.velocity));
+        let los = LineOfSight::between(p_x, v_x, target.position, target.velocity);
+        let e_x = los.e_r;
+        let cone_x = Cone::of_components(los.r_m, los.v_r_mps, los.v_theta_mps, target.radius_m)?;
+        let rows = &mut sys.rows;
+        rows.cone.clear();
+        for (f, &lambda) in frames.iter().zip(&params.lambda) {
+            rows.cone.extend(cone_coef_frame(&cone_x, f, e_x, lambda));
+        }
+        rows.cone_rhs =
+            params.k_cone * (cone_x.y_m2 - params.w) + cone_target_term_frame(&cone_x, target, e_x);
+        rows.links.clear();
+        for (e, &(i, j)) in graph.edges.iter().enumerate() {
+            let on = stabilise || (stabilise_chain && e < graph.n_chain && e < rest_lengths.len());
+            let stab = on.then(|| LinkStabiliser {
+                kp: params.link_kp,
+                kd: params.link_kd,
+                rest_length_m: rest_lengths[e],
+            });
+            rows.links.push(link_row_frames(frames, i, j, stab));
+        }
+        rows.open_end = open_end_row_frames(frames, &params.open_end);
+        sys.los_x = los;
+        sys.cone_x = cone_x;
+        Ok(())
+    }
+
+    /// Every number of the system as bits: cone coefficients and right side, each link row
+    /// (i, j, coefficients, right side), the open end.
+    type RowBits = (usize, usize, [u64; 5]);
+
+    fn bits(sys: &CagingSystem) -> (Vec<u64>, u64, Vec<RowBits>, RowBits) {
+        let row = |p: &PairRow| {
+            (p.i, p.j, [p.coef_i[0], p.coef_i[1], p.coef_j[0], p.coef_j[1], p.rhs].map(f64::to_bits))
+        };
+        let r = &sys.rows;
+        (
+            r.cone.iter().map(|v| v.to_bits()).collect(),
+            r.cone_rhs.to_bits(),
+            r.links.iter().map(row).collect(),
+            row(&r.open_end),
+        )
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig {
+            cases: 64,
+            rng_seed: proptest::test_runner::RngSeed::Fixed(8),
+            ..ProptestConfig::default()
+        })]
+
+        /// The assembly in place (cone pairs and link rows written into buffers resized once,
+        /// the links two at a time in lanes with the stabiliser in the lanes, its edges
+        /// decided once) gives the reference's system to the bit: odd and even n, the full
+        /// graph and the one without the end braces, the stabiliser off, on every link, on
+        /// the chain only, each assembly into a workspace left by a different graph (the
+        /// buffers grow and shrink), and the one-at-a-time path (`scalar_links`) too.
+        #[test]
+        fn the_in_place_assembly_gives_the_reference_bits(
+            n in prop_oneof![3usize..=12, 13usize..=200],
+            jitter in proptest::collection::vec((-1.0f64..1.0, -1.0f64..1.0, 7.0f64..13.0, -0.3f64..0.3), 200),
+            heading in 0.6f64..1.6,
+            rest_scale in 0.9f64..1.1,
+            mode in 0usize..3,
+            released in any::<bool>(),
+            scalar_links in any::<bool>(),
+        ) {
+            let arc = formation_agents(&FormationSpec::new(FormationKind::Arc, n)).unwrap();
+            let centre = Vec2::from(ARC_CENTRE_M);
+            let frames: Vec<AgentFrame> = arc
+                .agents
+                .iter()
+                .zip(&jitter)
+                .enumerate()
+                .map(|(i, (a, &(dx, dy, v, h)))| {
+                    let p = Vec2::from(a.position_m);
+                    let zig = if i % 2 == 0 { 0.35 } else { -0.35 } * arc.spacing_m / arc.radius_m;
+                    AgentFrame::of(&AgentKin {
+                        position: p + (p - centre) * zig + Vec2::new(dx, dy) * (0.1 * arc.spacing_m),
+                        speed_mps: v,
+                        heading_rad: heading + h,
+                    })
+                })
+                .collect();
+            let target = TargetView {
+                position: Vec2::new(150.0, 150.0),
+                velocity: Vec2::new(-5.0, 0.5),
+                lateral_accel_mps2: 0.5,
+                radius_m: 5.0,
+            };
+            let full = RigidGraph::chain_with_braces(n);
+            let graph = if released && n >= 5 { full.without_end_braces() } else { full.clone() };
+            let other = if released && n >= 5 { full.clone() } else { full.without_end_braces() };
+            let rest: Vec<f64> = full
+                .edges
+                .iter()
+                .map(|&(i, j)| rest_scale * (frames[j].position - frames[i].position).norm())
+                .collect();
+            let params = CagingParams {
+                lambda: vec![1.0 / n as f64; n],
+                w: -12.5,
+                k_cone: 1.0,
+                open_end: OpenEndGains { k1: 1.0, k2: 0.25, desired_rad: -0.2, desired_rate_radps: 0.0 },
+                link_kp: 1.0,
+                link_kd: 2.0,
+            };
+            let (stabilise, stabilise_chain) = [(false, false), (true, false), (false, true)][mode];
+            let mut want = CagingSystem { frames: frames.clone(), ..CagingSystem::default() };
+            reference(&mut want, &target, &graph, &rest, &params, stabilise, stabilise_chain).unwrap();
+            let mut got = CagingSystem { frames, scalar_links, ..CagingSystem::default() };
+            // First the other graph (the rest lengths of the full graph's chain serve both).
+            got.assemble_from_frames(&target, &other, &rest, &params, stabilise, stabilise_chain).unwrap();
+            got.assemble_from_frames(&target, &graph, &rest, &params, stabilise, stabilise_chain).unwrap();
+            prop_assert_eq!(got.rows.links.len(), graph.edges.len());
+            prop_assert_eq!(bits(&got), bits(&want), "n = {}", n);
+            prop_assert_eq!(got.los_x, want.los_x);
+        }
     }
 }

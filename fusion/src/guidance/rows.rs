@@ -155,15 +155,60 @@ pub fn link_row_frames(frames: &[AgentFrame], i: usize, j: usize, stab: Option<L
 }
 
 /// [`link_row_frames`] of two links at once on x86-64, in the two lanes of one SSE2
-/// register (lane 0 the first link, lane 1 the second): each lane runs the scalar
-/// function's operations in its order and parenthesisation ([`pair_frames`], `phi`, the
-/// radial coefficients, the right side), so the same bits; the square root and the
-/// division 1 / r of both links are one instruction each. Returns each row without its
-/// stabiliser term, with its r and V_r for it ([`with_stabiliser`], which adds that term
-/// as [`link_row_frames`] does).
+/// register (lane 0 the first link, lane 1 the second), written into `out[0]` and `out[1]`
+/// in place: each lane runs the scalar function's operations in its order and
+/// parenthesisation ([`pair_frames`], `phi`, the radial coefficients, the right side), so
+/// the same bits; the square root and the division 1 / r of both links are one instruction
+/// each. With `stab` (both links stabilised, `rest` their rest lengths) the stabiliser's
+/// term is made in the lanes too, rhs + (−k_d V_r − k_p (r − r₀)) in [`link_row_frames`]'s
+/// order. Why in place and in the lanes: the caller's pushes of 56-byte rows (a length and
+/// capacity check each, the row built on the stack first) and a scalar stabiliser per link
+/// after the lanes were taken apart were a fifth of the caging assembly at n = 1024
+/// (eighth round, README).
 #[cfg(target_arch = "x86_64")]
 #[inline(always)]
-pub fn link_rows_frames2(frames: &[AgentFrame], links: [(usize, usize); 2]) -> [(PairRow, f64, f64); 2] {
+pub fn link_rows_frames2_into(
+    frames: &[AgentFrame],
+    links: [(usize, usize); 2],
+    stab: Option<(&LinkStabiliser, [f64; 2])>,
+    out: &mut [PairRow],
+) {
+    use crate::simd::F2;
+    let l = link_lanes2(frames, links);
+    let mut rhs = l.rhs;
+    if let Some((s, [r0, r1])) = stab {
+        rhs = rhs + (-F2::splat(s.kd) * l.v_r - F2::splat(s.kp) * (l.r - F2::new(r0, r1)));
+    }
+    let (ci_0, ci_1) = F2::interleave(l.ci[0], l.ci[1]);
+    let (cj_0, cj_1) = F2::interleave(l.cj[0], l.cj[1]);
+    let rhs = rhs.to_array();
+    let [(i0, j0), (i1, j1)] = links;
+    let (o0, o1) = match out {
+        [o0, o1, ..] => (o0, o1),
+        _ => return,
+    };
+    (o0.i, o0.j, o0.rhs) = (i0, j0, rhs[0]);
+    ci_0.store_pair(&mut o0.coef_i);
+    cj_0.store_pair(&mut o0.coef_j);
+    (o1.i, o1.j, o1.rhs) = (i1, j1, rhs[1]);
+    ci_1.store_pair(&mut o1.coef_i);
+    cj_1.store_pair(&mut o1.coef_j);
+}
+
+/// The lanes of [`link_rows_frames2_into`]: (u_α, u_V) coefficients of agents i and j, the right
+/// side without the stabiliser, r and V_r, lane k link k.
+#[cfg(target_arch = "x86_64")]
+struct LinkLanes2 {
+    ci: [crate::simd::F2; 2],
+    cj: [crate::simd::F2; 2],
+    rhs: crate::simd::F2,
+    r: crate::simd::F2,
+    v_r: crate::simd::F2,
+}
+
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn link_lanes2(frames: &[AgentFrame], links: [(usize, usize); 2]) -> LinkLanes2 {
     use crate::simd::F2;
     let [(i0, j0), (i1, j1)] = links;
     let (fi, fj) = ([&frames[i0], &frames[i1]], [&frames[j0], &frames[j1]]);
@@ -189,23 +234,7 @@ pub fn link_rows_frames2(frames: &[AgentFrame], links: [(usize, usize); 2]) -> [
     };
     let (ri, rj) = (radial(fi), radial(fj));
     let rhs = -v_t * v_t * inv_r;
-    let (ci0, ci1, cj0, cj1) = ((-ri[0]).to_array(), (-ri[1]).to_array(), rj[0].to_array(), rj[1].to_array());
-    let (rhs, r, v_r) = (rhs.to_array(), r.to_array(), v_r.to_array());
-    let row = |k: usize, (i, j): (usize, usize)| {
-        (PairRow { i, j, coef_i: [ci0[k], ci1[k]], coef_j: [cj0[k], cj1[k]], rhs: rhs[k] }, r[k], v_r[k])
-    };
-    [row(0, links[0]), row(1, links[1])]
-}
-
-/// A row of [`link_rows_frames2`] with its stabiliser term added (if any), as
-/// [`link_row_frames`] adds it: the same bits as that function's row.
-#[cfg(target_arch = "x86_64")]
-#[inline(always)]
-pub fn with_stabiliser((mut row, r, v_r): (PairRow, f64, f64), stab: Option<LinkStabiliser>) -> PairRow {
-    if let Some(s) = stab {
-        row.rhs += -s.kd * v_r - s.kp * (r - s.rest_length_m);
-    }
-    row
+    LinkLanes2 { ci: [-ri[0], -ri[1]], cj: rj, rhs, r, v_r }
 }
 
 /// [`open_end_row`] from the agents' frames (one atan2, for the bearing's error).
