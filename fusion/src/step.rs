@@ -806,10 +806,7 @@ fn inner_demand_mps2(agents: &[AgentKin], u: &[f64]) -> f64 {
 }
 
 fn check_states(ids: &[u32], states: &[AgentState]) -> Result<(), FusionError> {
-    // Every id compared, without an exit per agent (the answer is all-or-nothing; the
-    // early exit's branch per agent cost more than the comparisons left).
-    let mismatch = states.iter().zip(ids).fold(false, |m, (s, &id)| m | (s.agent_id() != id));
-    if states.len() != ids.len() || mismatch {
+    if states.len() != ids.len() || states.iter().zip(ids).any(|(s, &id)| s.agent_id() != id) {
         return Err(FusionError::StatesOutOfOrder {
             expected: ids.to_vec(),
             got: states.iter().map(|s| s.agent_id()).collect(),

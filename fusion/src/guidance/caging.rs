@@ -86,6 +86,33 @@ impl PartialEq for CagingWorkspace {
     }
 }
 
+/// The link rows of `edges` into `out` (as long), two at a time in lanes
+/// ([`link_rows_frames2_into`]), a last odd one alone ([`link_row_frames`]), all with the
+/// stabiliser (`stab`: its gains, and the edges' rest lengths) or all without.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+fn link_run(
+    frames: &[AgentFrame],
+    edges: &[(usize, usize)],
+    out: &mut [PairRow],
+    stab: Option<(&LinkStabiliser, &[f64])>,
+) {
+    let mut pairs = out.chunks_exact_mut(2);
+    for (k, (o, pair)) in (&mut pairs).zip(edges.chunks_exact(2)).enumerate() {
+        let rest = stab.map(|(s, rest)| (s, [rest[2 * k], rest[2 * k + 1]]));
+        link_rows_frames2_into(frames, [pair[0], pair[1]], rest, o);
+    }
+    if let ([o], Some(&(i, j))) = (pairs.into_remainder(), edges.last()) {
+        let last = edges.len() - 1;
+        *o = link_row_frames(
+            frames,
+            i,
+            j,
+            stab.map(|(s, rest)| LinkStabiliser { rest_length_m: rest[last], ..*s }),
+        );
+    }
+}
+
 impl CagingSystem {
     /// Assembles A and Y. `rest_lengths` holds r_ij(0) for each edge of `graph`; the
     /// stabiliser acts only when `stabilise` is true (caging), SPEC §5.
@@ -169,28 +196,21 @@ impl CagingSystem {
         let stab = |e: usize| {
             (e < stabilised).then(|| LinkStabiliser { rest_length_m: rest_lengths[e], ..stabiliser })
         };
-        rows.links.resize(m, PairRow::default());
+        // To m rows: shorter or longer by the two end braces when the gripping step tries the
+        // released graph; pushes where it grows (a `resize` called memset for two rows).
+        rows.links.truncate(m);
+        while rows.links.len() < m {
+            rows.links.push(PairRow::default());
+        }
         // On x86-64 two links at a time in lanes (`link_rows_frames2_into`, the same bits as
         // `link_row_frames`), the stabilised edges and the others each a run without a
         // branch per link, a last odd one of each alone; elsewhere (and for the reference,
         // `scalar_links`) one at a time.
         #[cfg(target_arch = "x86_64")]
         if !self.scalar_links {
-            let run = |out: &mut [PairRow], from: usize, to: usize| {
-                let (edges, out) = (&graph.edges[from..to], &mut out[from..to]);
-                let on = from < stabilised;
-                let mut pairs = out.chunks_exact_mut(2);
-                for (k, (o, pair)) in (&mut pairs).zip(edges.chunks_exact(2)).enumerate() {
-                    let e = from + 2 * k;
-                    let stab = on.then(|| (&stabiliser, [rest_lengths[e], rest_lengths[e + 1]]));
-                    link_rows_frames2_into(frames, [pair[0], pair[1]], stab, o);
-                }
-                if let ([o], Some(&(i, j))) = (pairs.into_remainder(), edges.last()) {
-                    *o = link_row_frames(frames, i, j, stab(to - 1));
-                }
-            };
-            run(&mut rows.links, 0, stabilised);
-            run(&mut rows.links, stabilised, m);
+            let on = Some((&stabiliser, &rest_lengths[..stabilised]));
+            link_run(frames, &graph.edges[..stabilised], &mut rows.links[..stabilised], on);
+            link_run(frames, &graph.edges[stabilised..], &mut rows.links[stabilised..], None);
         }
         #[cfg(target_arch = "x86_64")]
         let scalar = self.scalar_links;
