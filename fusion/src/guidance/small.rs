@@ -36,7 +36,8 @@
 use super::rows::PairRow;
 use super::solver::RELATIVE_CUTOFF;
 use super::structured::{
-    BorderedSystem, REFINE_ABOVE, accept, apply4_pair, apply5_pair, five_pairs, house4, house5,
+    BorderedSystem, REFINE_ABOVE, accept, apply4_pair, apply5_pair, dense_reflector, five_pairs, house4,
+    house5,
 };
 
 /// The largest formation solved here; larger ones take `solve_structured` (whose split
@@ -220,12 +221,7 @@ fn solve_fixed<const N: usize, const C: usize, const L: usize, const B: usize, c
     let mut fin_refl = [[0.0; 2]; 2];
     let (mut f_min, mut f_max) = (f64::INFINITY, 0.0f64);
     for j in 0..2 {
-        let x = &fin[j];
-        let norm = x[j..].iter().map(|v| v * v).sum::<f64>().sqrt();
-        let beta = if x[j] >= 0.0 { -norm } else { norm };
-        let u0 = x[j] - beta;
-        let bu = beta * u0;
-        let d = if bu != 0.0 { 1.0 / bu } else { 0.0 };
+        let (beta, u0, d) = dense_reflector(&fin[j][j..]);
         fin_refl[j] = [u0, d];
         fin[j][j] = beta;
         (f_min, f_max) = (f_min.min(beta.abs()), f_max.max(beta.abs()));

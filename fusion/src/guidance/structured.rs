@@ -340,6 +340,39 @@ fn apply5(u: &[f64; REFLECTOR], d: f64, y: &mut [f64; REFLECTOR]) {
     y.iter_mut().zip(u).for_each(|(yi, ui)| *yi += f * ui);
 }
 
+/// [`apply5`] (`FIVE`) or [`apply4`] on values in registers, lane by lane, for the lane
+/// types of the two-lane (`lanes`, [`crate::simd::F2`]) and eight-block (`blocks`) paths:
+/// the same operations in the same order as the scalar forms, so each lane gets their bits.
+#[inline(always)]
+pub(super) fn apply_lanes<T, const FIVE: bool>(u: &[T; 5], d: T, mut y: [T; 5]) -> [T; 5]
+where
+    T: Copy + core::ops::Add<Output = T> + core::ops::Mul<Output = T>,
+{
+    let tail = if FIVE {
+        (u[1] * y[1] + u[2] * y[2]) + (u[3] * y[3] + u[4] * y[4])
+    } else {
+        (u[1] * y[1] + u[2] * y[2]) + u[3] * y[3]
+    };
+    let f = d * (u[0] * y[0] + tail);
+    for (yi, &ui) in y.iter_mut().zip(u).take(if FIVE { 5 } else { 4 }) {
+        *yi = *yi + f * ui;
+    }
+    y
+}
+
+/// The Householder reflector of a dense column x (x₀ the pivot, the rest the rows below
+/// it that can be non-zero) in the form H = I + d u uᵀ, u = x − β e₁: returns (β, u₀, d),
+/// d = 0 for a zero x. The final stages' QR (`householder_qr`, `blocks::final_qr`) and the
+/// small solve's (`small.rs`).
+#[inline(always)]
+pub(super) fn dense_reflector(x: &[f64]) -> (f64, f64, f64) {
+    let norm = x.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let beta = if x[0] >= 0.0 { -norm } else { norm };
+    let u0 = x[0] - beta;
+    let bu = beta * u0;
+    (beta, u0, if bu != 0.0 { 1.0 / bu } else { 0.0 })
+}
+
 /// The Householder reflector of x (x₀ first) in the form H = I + d u uᵀ, u = x − β e₁:
 /// returns (β, u₀, d) with H x = β e₁; u's tail is x's. A zero x gives d = 0 (H = I). The
 /// sum of squares is a tree; no hypot: the columns are normalised (entries at most 1),
@@ -713,12 +746,7 @@ pub(super) fn householder_qr<const ROWS: usize, const COLS: usize, const R: usiz
     let (rows, cols) = (ROWS, COLS);
     let (mut d_min, mut d_max) = (f64::INFINITY, 0.0f64);
     for j in 0..cols {
-        let x = &fin[j];
-        let norm = x[j..rows].iter().map(|v| v * v).sum::<f64>().sqrt();
-        let beta = if x[j] >= 0.0 { -norm } else { norm };
-        let u0 = x[j] - beta;
-        let bu = beta * u0;
-        let d = if bu != 0.0 { 1.0 / bu } else { 0.0 };
+        let (beta, u0, d) = dense_reflector(&fin[j][j..rows]);
         fin_refl[j] = [u0, d];
         fin[j][j] = beta;
         (d_min, d_max) = (d_min.min(beta.abs()), d_max.max(beta.abs()));

@@ -48,8 +48,8 @@
 //! same factorisation); the property tests compare it with the SVD and with the halves.
 
 use super::{
-    BorderedSystem, DIAG, LEFTOVER, REFINE_ABOVE, REFLECTOR, SEPARATORS, WINDOW, accept, link_window,
-    pair_dot, pair_norm2, residual_norms,
+    BorderedSystem, DIAG, LEFTOVER, REFINE_ABOVE, REFLECTOR, SEPARATORS, WINDOW, accept, apply_lanes,
+    dense_reflector, link_window, pair_dot, pair_norm2, residual_norms,
 };
 use crate::guidance::solver::{RELATIVE_CUTOFF, SolveError};
 use core::ops::{Add, Mul, Sub};
@@ -555,12 +555,7 @@ fn final_qr(fin: &mut [[f64; FIN_ROWS]; FIN_COLS], fin_refl: &mut [[f64; 2]; FIN
     let (mut d_min, mut d_max) = (f64::INFINITY, 0.0f64);
     for j in 0..FIN_COLS {
         let last = final_last_row(j);
-        let x = &fin[j];
-        let norm = x[j..=last].iter().map(|v| v * v).sum::<f64>().sqrt();
-        let beta = if x[j] >= 0.0 { -norm } else { norm };
-        let u0 = x[j] - beta;
-        let bu = beta * u0;
-        let d = if bu != 0.0 { 1.0 / bu } else { 0.0 };
+        let (beta, u0, d) = dense_reflector(&fin[j][j..=last]);
         fin_refl[j] = [u0, d];
         fin[j][j] = beta;
         (d_min, d_max) = (d_min.min(beta.abs()), d_max.max(beta.abs()));
@@ -646,21 +641,6 @@ widest!(factor, factor_body);
 widest!(forward, forward_body);
 widest!(back, back_body);
 
-/// [`super::apply5`] (`FIVE`) or [`super::apply4`] on values in registers, lane by lane.
-#[inline(always)]
-fn apply<const FIVE: bool>(u: &[V; 5], d: V, mut y: [V; 5]) -> [V; 5] {
-    let tail = if FIVE {
-        (u[1] * y[1] + u[2] * y[2]) + (u[3] * y[3] + u[4] * y[4])
-    } else {
-        (u[1] * y[1] + u[2] * y[2]) + u[3] * y[3]
-    };
-    let f = d * (u[0] * y[0] + tail);
-    for (yi, &ui) in y.iter_mut().zip(u).take(if FIVE { 5 } else { 4 }) {
-        *yi = *yi + f * ui;
-    }
-    y
-}
-
 /// Column c of every block (`Half::reflect`, `Half::next`, `Half::rest` lane by lane, the
 /// five dense columns for the border pair): returns column c + 1's rows c + 1 … c + 5.
 #[inline(always)]
@@ -679,18 +659,18 @@ fn step<const FIVE: bool>(bl: &mut Blocks, c: usize, x: [V; 5]) -> [V; 5] {
     let cols: &mut [[V; WINDOW]; REFLECTOR] = (&mut bl.band[c..c + REFLECTOR]).try_into().expect("5 columns");
     cols[0][DIAG] = beta;
     let touched = if FIVE { 5 } else { 4 };
-    let y = apply::<FIVE>(&u, d, core::array::from_fn(|k| cols[1][DIAG - 1 + k]));
+    let y = apply_lanes::<V, FIVE>(&u, d, core::array::from_fn(|k| cols[1][DIAG - 1 + k]));
     cols[1][DIAG - 1..DIAG - 1 + touched].copy_from_slice(&y[..touched]);
     let next = [y[1], y[2], y[3], y[4], cols[1][DIAG + 4]];
     for k in 0..if FIVE { 3 } else { 2 } {
         let top = DIAG - 2 - k;
         let col = &mut cols[2 + k];
-        let y = apply::<FIVE>(&u, d, core::array::from_fn(|i| col[top + i]));
+        let y = apply_lanes::<V, FIVE>(&u, d, core::array::from_fn(|i| col[top + i]));
         col[top..top + touched].copy_from_slice(&y[..touched]);
     }
     for col in &mut bl.dense {
         let rows: &mut [V; REFLECTOR] = (&mut col[c..c + REFLECTOR]).try_into().expect("5 rows");
-        let y = apply::<FIVE>(&u, d, *rows);
+        let y = apply_lanes::<V, FIVE>(&u, d, *rows);
         rows[..touched].copy_from_slice(&y[..touched]);
     }
     next

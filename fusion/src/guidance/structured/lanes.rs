@@ -31,7 +31,7 @@
 //! The scalar path stays the reference and the portable one (other targets, the unsplit
 //! factorisation, the right half's extra columns when n is odd).
 
-use super::{DIAG, Half, REFLECTOR, WINDOW};
+use super::{DIAG, Half, REFLECTOR, WINDOW, apply_lanes};
 use crate::simd::F2;
 
 /// Columns c … c + 4 of one half's band: the columns one step of `factor_halves` reads
@@ -70,25 +70,10 @@ fn apply_col<const FIVE: bool>(
     d: F2,
 ) {
     let y: [F2; 5] = core::array::from_fn(|k| load(left, right, j, top + k));
-    let y = apply::<FIVE>(u, d, y);
+    let y = apply_lanes::<F2, FIVE>(u, d, y);
     for (k, &v) in y.iter().enumerate().take(if FIVE { 5 } else { 4 }) {
         store(left, right, j, top + k, v);
     }
-}
-
-/// [`super::apply5`] / [`super::apply4`] on values in registers, lane by lane.
-#[inline(always)]
-fn apply<const FIVE: bool>(u: &[F2; 5], d: F2, mut y: [F2; 5]) -> [F2; 5] {
-    let tail = if FIVE {
-        (u[1] * y[1] + u[2] * y[2]) + (u[3] * y[3] + u[4] * y[4])
-    } else {
-        (u[1] * y[1] + u[2] * y[2]) + u[3] * y[3]
-    };
-    let f = d * (u[0] * y[0] + tail);
-    for (yi, &ui) in y.iter_mut().zip(u).take(if FIVE { 5 } else { 4 }) {
-        *yi = *yi + f * ui;
-    }
-    y
 }
 
 /// [`super::apply5_pair`] / [`super::apply4_pair`] on each half's border rows c … c + 4:
@@ -105,7 +90,7 @@ fn apply_border<const FIVE: bool>(left: &mut Half, right: &mut Half, c: usize, u
 fn border_half<const FIVE: bool>(half: &mut Half, c: usize, u: [F2; 5], d: F2) {
     let rows: &mut [[f64; 2]; 5] = super::five_pairs(&mut half.border, c);
     let y: [F2; 5] = core::array::from_fn(|k| F2::from_pair(&rows[k]));
-    let y = apply::<FIVE>(&u, d, y);
+    let y = apply_lanes::<F2, FIVE>(&u, d, y);
     for (row, v) in rows.iter_mut().zip(y).take(if FIVE { 5 } else { 4 }) {
         v.store_pair(row);
     }
@@ -143,7 +128,7 @@ fn step<const FIVE: bool>(
     store(&mut lc, &mut rc, 0, DIAG, beta);
     // Column c + 1 (Half::next), its rows c + 1 … c + 5 kept for the next step.
     let y: [F2; 5] = core::array::from_fn(|k| load(&lc, &rc, 1, DIAG - 1 + k));
-    let y = apply::<FIVE>(&u, d, y);
+    let y = apply_lanes::<F2, FIVE>(&u, d, y);
     for (k, &v) in y.iter().enumerate().take(if FIVE { 5 } else { 4 }) {
         store(&mut lc, &mut rc, 1, DIAG - 1 + k, v);
     }
