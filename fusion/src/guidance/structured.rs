@@ -340,6 +340,33 @@ fn apply5(u: &[f64; REFLECTOR], d: f64, y: &mut [f64; REFLECTOR]) {
     y.iter_mut().zip(u).for_each(|(yi, ui)| *yi += f * ui);
 }
 
+/// A vector of lanes, each the scalar computation of one chain: the two-lane
+/// ([`crate::simd::F2`]) and eight-block (`blocks`) factorisations' types, with the masked
+/// operations of [`house5`] (each as its scalar branch, lane by lane).
+pub(super) trait Lanes:
+    Copy + core::ops::Add<Output = Self> + core::ops::Sub<Output = Self> + core::ops::Mul<Output = Self>
+{
+    /// √ lane by lane.
+    fn sqrt(self) -> Self;
+    /// −self where `x` ≥ 0 (false for a NaN), self elsewhere.
+    fn negated_where_nonneg(self, x: Self) -> Self;
+    /// 1 / self where self ≠ 0 (true for a NaN), 0 elsewhere.
+    fn recip_or_zero(self) -> Self;
+}
+
+/// [`house5`] (`FIVE`) or [`house4`] lane by lane: (β, u₀, d) of each lane's x.
+#[inline(always)]
+pub(super) fn house_lanes<T: Lanes, const FIVE: bool>(x: &[T; 5]) -> (T, T, T) {
+    let norm2 = if FIVE {
+        (x[0] * x[0] + x[1] * x[1]) + ((x[2] * x[2] + x[3] * x[3]) + x[4] * x[4])
+    } else {
+        (x[0] * x[0] + x[1] * x[1]) + (x[2] * x[2] + x[3] * x[3])
+    };
+    let beta = norm2.sqrt().negated_where_nonneg(x[0]);
+    let u0 = x[0] - beta;
+    (beta, u0, (beta * u0).recip_or_zero())
+}
+
 /// [`apply5`] (`FIVE`) or [`apply4`] on values in registers, lane by lane, for the lane
 /// types of the two-lane (`lanes`, [`crate::simd::F2`]) and eight-block (`blocks`) paths:
 /// the same operations in the same order as the scalar forms, so each lane gets their bits.
@@ -1141,14 +1168,7 @@ pub fn solve_structured(
         ws.inv_norm[slot] = inv;
         ws.edge[slot] = e;
     }
-    let (open2, finite_open) = pair_norm2(&sys.open_end);
-    if !(finite & finite_open) {
-        return Err(SolveError::NonFinite);
-    }
-    if open2 <= tiny2 {
-        return Err(SolveError::ZeroRow { row: rows - 1 });
-    }
-    let (cone_inv, open_inv) = (1.0 / cone2.sqrt(), 1.0 / open2.sqrt());
+    let (cone_inv, open_inv) = border_scales(sys, finite, cone2)?;
     ws.rhs[links] = sys.cone_rhs * cone_inv;
     ws.rhs[links + 1] = sys.open_end.rhs * open_inv;
     ws.inv_norm[links] = cone_inv;
@@ -1239,6 +1259,25 @@ pub fn solve_structured(
         res2 = residual_norms(sys, u, ws.scalar).0;
     }
     accept(res2, y2, u)
+}
+
+/// The last checks before the factorisation of both structured solves (the halves' and
+/// the eight blocks'): every link finite (`links_finite`) and the open-end row finite, the
+/// open-end row not zero (the last row); then 1 / the norms of the cone row (its Σ v²
+/// `cone2`) and of the open-end row, for the row normalisation.
+pub(super) fn border_scales(
+    sys: &BorderedSystem,
+    links_finite: bool,
+    cone2: f64,
+) -> Result<(f64, f64), SolveError> {
+    let (open2, finite_open) = pair_norm2(&sys.open_end);
+    if !(links_finite & finite_open) {
+        return Err(SolveError::NonFinite);
+    }
+    if open2 <= f64::MIN_POSITIVE {
+        return Err(SolveError::ZeroRow { row: sys.rows() - 1 });
+    }
+    Ok((1.0 / cone2.sqrt(), 1.0 / open2.sqrt()))
 }
 
 /// ‖A U − Y‖² and ‖Y‖² on the unscaled rows, in one streaming pass over the rows in their

@@ -48,8 +48,8 @@
 //! same factorisation); the property tests compare it with the SVD and with the halves.
 
 use super::{
-    BorderedSystem, DIAG, LEFTOVER, REFINE_ABOVE, REFLECTOR, SEPARATORS, WINDOW, accept, apply_lanes,
-    dense_reflector, link_window, pair_dot, pair_norm2, residual_norms,
+    BorderedSystem, DIAG, LEFTOVER, Lanes, REFINE_ABOVE, REFLECTOR, SEPARATORS, WINDOW, accept, apply_lanes,
+    border_scales, dense_reflector, house_lanes, link_window, pair_dot, residual_norms,
 };
 use crate::guidance::solver::{RELATIVE_CUTOFF, SolveError};
 use core::ops::{Add, Mul, Sub};
@@ -92,6 +92,9 @@ impl V {
     fn each2(self, o: V, f: impl Fn(f64, f64) -> f64) -> V {
         V(core::array::from_fn(|k| f(self.0[k], o.0[k])))
     }
+}
+
+impl Lanes for V {
     #[inline(always)]
     fn sqrt(self) -> V {
         self.each(f64::sqrt)
@@ -234,7 +237,6 @@ pub(super) fn solve(
     let rows = links + 2;
     let fail =
         |sys: &BorderedSystem, e: SolveError| Err(if sys.all_finite() { e } else { SolveError::NonFinite });
-    let tiny2 = f64::MIN_POSITIVE;
     bl.reset(n);
     let own = bl.own;
     bl.slot.clear();
@@ -246,15 +248,7 @@ pub(super) fn solve(
         assign_slots(sys, bl, norm2, inv).or_else(|e| fail(sys, e))?;
         own_columns::<false>(sys, bl, norm2, inv);
     }
-    let (open2, finite_open) = pair_norm2(&sys.open_end);
-    if !(links_finite & finite_open) {
-        return Err(SolveError::NonFinite);
-    }
-    if open2 <= tiny2 {
-        return Err(SolveError::ZeroRow { row: rows - 1 });
-    }
-    // With 2n − 3 links each in a slot of its own, every slot is taken (2n − 3 of them).
-    let (cone_inv, open_inv) = (1.0 / cone2.sqrt(), 1.0 / open2.sqrt());
+    let (cone_inv, open_inv) = border_scales(sys, links_finite, cone2)?;
     bl.fin_rhs[FIN_COLS - 2] = sys.cone_rhs * cone_inv;
     bl.fin_rhs[FIN_COLS - 1] = sys.open_end.rhs * open_inv;
     // The cone's column row by row, all eight lanes at once (a dummy's rows 0).
@@ -645,14 +639,7 @@ widest!(back, back_body);
 /// five dense columns for the border pair): returns column c + 1's rows c + 1 … c + 5.
 #[inline(always)]
 fn step<const FIVE: bool>(bl: &mut Blocks, c: usize, x: [V; 5]) -> [V; 5] {
-    let norm2 = if FIVE {
-        (x[0] * x[0] + x[1] * x[1]) + ((x[2] * x[2] + x[3] * x[3]) + x[4] * x[4])
-    } else {
-        (x[0] * x[0] + x[1] * x[1]) + (x[2] * x[2] + x[3] * x[3])
-    };
-    let beta = norm2.sqrt().negated_where_nonneg(x[0]);
-    let u0 = x[0] - beta;
-    let d = (beta * u0).recip_or_zero();
+    let (beta, u0, d) = house_lanes::<V, FIVE>(&x);
     bl.refl[c] = [u0, d];
     bl.inv_diag[c] = u0 * d;
     let u = [u0, x[1], x[2], x[3], x[4]];

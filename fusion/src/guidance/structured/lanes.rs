@@ -31,8 +31,24 @@
 //! The scalar path stays the reference and the portable one (other targets, the unsplit
 //! factorisation, the right half's extra columns when n is odd).
 
-use super::{DIAG, Half, REFLECTOR, WINDOW, apply_lanes};
+use super::{DIAG, Half, REFLECTOR, WINDOW, apply_lanes, house_lanes};
 use crate::simd::F2;
+
+/// The two lanes' masked operations as [`super::house_lanes`] takes them: `F2`'s own.
+impl super::Lanes for F2 {
+    #[inline(always)]
+    fn sqrt(self) -> Self {
+        F2::sqrt(self)
+    }
+    #[inline(always)]
+    fn negated_where_nonneg(self, x: Self) -> Self {
+        F2::negated_where_nonneg(self, x)
+    }
+    #[inline(always)]
+    fn recip_or_zero(self) -> Self {
+        F2::recip_or_zero(self)
+    }
+}
 
 /// Columns c … c + 4 of one half's band: the columns one step of `factor_halves` reads
 /// and writes, taken once per step as a fixed-size array (one bounds check per half and
@@ -107,15 +123,7 @@ fn step<const FIVE: bool>(
     x: [F2; 5],
     extremes: &mut (F2, F2),
 ) -> [F2; 5] {
-    // house5 / house4.
-    let norm2 = if FIVE {
-        (x[0] * x[0] + x[1] * x[1]) + ((x[2] * x[2] + x[3] * x[3]) + x[4] * x[4])
-    } else {
-        (x[0] * x[0] + x[1] * x[1]) + (x[2] * x[2] + x[3] * x[3])
-    };
-    let beta = norm2.sqrt().negated_where_nonneg(x[0]);
-    let u0 = x[0] - beta;
-    let d = (beta * u0).recip_or_zero();
+    let (beta, u0, d) = house_lanes::<F2, FIVE>(&x);
     left.refl[c] = [u0.left(), d.left()];
     right.refl[c] = [u0.right(), d.right()];
     let inv = u0 * d;
